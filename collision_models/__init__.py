@@ -1,0 +1,1 @@
+"""Collision world data (wheelchair, seated user, ADL environments, arm envelope) and its loaders."""

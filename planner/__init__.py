@@ -1,0 +1,1 @@
+"""adl-motion planner: robot model, kinematics, IK, dynamics, collision, planning pipeline."""
