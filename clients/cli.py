@@ -122,9 +122,10 @@ def _fail(doc: dict, want_json: bool, code: int) -> int:
         emit_json(doc)
     else:
         from rich.console import Console
+        from rich.markup import escape
 
         err = doc["error"]
-        Console(stderr=True).print(f"[bold red]error[/] [{err['code']}] {err['message']}")
+        Console(stderr=True, soft_wrap=True).print(f"[bold red]error[/] {escape('[' + err['code'] + ']')} {escape(err['message'])}")
     return code
 
 

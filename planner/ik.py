@@ -80,7 +80,7 @@ class InverseKinematics:
     # -- the scalar equation ------------------------------------------------------------------
     @staticmethod
     def _branch_eval(T: np.ndarray, th6: np.ndarray, shoulder: np.ndarray, elbow: np.ndarray):
-        """f and theta1..3 (phi2 = theta2 + offset, Phi = phi2 + phi3) for arrays of (theta6, branch)."""
+        """f, reach mask and the angles theta1, phi2 (= theta2 + offset), Phi (= phi2 + phi3)."""
         R, p = T[:3, :3], T[:3, 3]
         c6, s6 = np.cos(th6), np.sin(th6)
         W = p[:, None] + R @ np.vstack([-L5 * c6, L5 * s6, np.full_like(th6, -L6)])
@@ -99,6 +99,49 @@ class InverseKinematics:
         y3 = np.vstack([-sP * np.cos(th1), -sP * np.sin(th1), -cP])
         f = np.einsum("ij,ij->j", y3, z5)
         return f, valid, th1, phi2, Phi, c
+
+    @staticmethod
+    def _f(T: np.ndarray, th6: np.ndarray, b: np.ndarray):
+        """f and the reach mask only, without trigonometry beyond cos/sin theta6 (the hot loop).
+
+        Uses unit complex numbers for the planar angles: e^{i Phi} = e^{i atan2(py,px)}
+        * conj(e^{i atan2(D s_gamma, L2 + D c)}) * e^{i gamma} * e^{-i beta}.
+        """
+        r = T[:3, :3]
+        c6, s6 = np.cos(th6), np.sin(th6)
+        wc0, wc1, wc2 = T[0, 3] - L6 * r[0, 2], T[1, 3] - L6 * r[1, 2], T[2, 3] - L6 * r[2, 2]
+        W0 = wc0 - L5 * (r[0, 0] * c6 - r[0, 1] * s6)
+        W1 = wc1 - L5 * (r[1, 0] * c6 - r[1, 1] * s6)
+        W2 = wc2 - L5 * (r[2, 0] * c6 - r[2, 1] * s6)
+        rho = np.sqrt(W0 * W0 + W1 * W1)
+        sgn = np.where(b >= 2, -1.0, 1.0)  # shoulder flip: theta1 + pi
+        el = np.where(b % 2 == 0, 1.0, -1.0)
+        px = sgn * rho
+        py = L1 - W2
+        rr = px * px + py * py
+        c = (rr - L2 * L2 - _D * _D) / (2.0 * L2 * _D)
+        valid = np.abs(c) <= 1.0
+        cc = np.clip(c, -1.0, 1.0)
+        sg = el * np.sqrt(1.0 - cc * cc)
+        # e^{i a1} with a1 = atan2(py, px); e^{i a2} with a2 = atan2(D sg, L2 + D cc)
+        n1 = np.sqrt(rr)
+        n1 = np.where(n1 > 0, n1, 1.0)
+        a1r, a1i = px / n1, py / n1
+        qr, qi = L2 + _D * cc, _D * sg
+        n2 = np.sqrt(qr * qr + qi * qi)
+        a2r, a2i = qr / n2, qi / n2
+        # phi2 = a1 - a2 ; Phi = phi2 + gamma - beta
+        pr, pi_ = a1r * a2r + a1i * a2i, a1i * a2r - a1r * a2i
+        gr, gi = cc * _CB + sg * _SB, sg * _CB - cc * _SB
+        cP, sP = pr * gr - pi_ * gi, pr * gi + pi_ * gr
+        # theta1 = atan2(W1, W0) (+pi): cos/sin without trig
+        rn = np.where(rho > 0, rho, 1.0)
+        ct1, st1 = sgn * W0 / rn, sgn * W1 / rn
+        z50 = -s6 * r[0, 0] - c6 * r[0, 1]
+        z51 = -s6 * r[1, 0] - c6 * r[1, 1]
+        z52 = -s6 * r[2, 0] - c6 * r[2, 1]
+        f = -sP * (ct1 * z50 + st1 * z51) - cP * z52
+        return f, valid, c
 
     def _complete(self, T: np.ndarray, th6: np.ndarray, shoulder: np.ndarray, elbow: np.ndarray) -> np.ndarray:
         """Full joint vectors (K, 6) for roots theta6 on the given branches."""
@@ -134,48 +177,125 @@ class InverseKinematics:
     def solve_all(self, T_flange: np.ndarray) -> IKResult:
         T = np.asarray(T_flange, dtype=float)
         n = self.samples
-        th = np.tile(self._grid, 4)
-        shoulder = np.repeat(np.array([0, 0, 1, 1]), n)
-        elbow = np.repeat(np.array([1.0, -1.0, 1.0, -1.0]), n)
-        f, valid, *_rest, c = self._branch_eval(T, th, shoulder, elbow)
-        if not valid.any():
-            over = float(np.min(np.abs(c)) - 1.0)
-            return IKResult((), "unreachable", f"the wrist point is out of reach for every joint-6 angle (by {over * 2 * L2 * _D / (L2 + _D) * 1000:.1f} mm or more)")
+        grid = self._grid
+        step = _TWO_PI / n
+        th = np.tile(grid, 4)
+        f, valid, c = self._f(T, th, _B4[n])
+        # reachability of the wrist point does not depend on the branch: one mask for all four
+        V = valid[:n]
+        if not V.any():
+            return IKResult((), "unreachable", self._reach_text(T))
         F = f.reshape(4, n)
-        V = valid.reshape(4, n)
+        Vn = np.roll(V, -1)
         Fn = np.roll(F, -1, axis=1)
-        Vn = np.roll(V, -1, axis=1)
-        both = V & Vn
-        seeds_b, seeds_i = np.nonzero(both & (np.sign(F) != np.sign(Fn)))
-        starts = self._grid[seeds_i] + (_TWO_PI / n) * (F[seeds_b, seeds_i] / (F[seeds_b, seeds_i] - Fn[seeds_b, seeds_i]))
-        # near-double roots: local minima of |f| without a sign change
+        lo_b, lo_x, hi_x = [], [], []
+        # 1. sign changes between valid neighbours
+        b, i = np.nonzero((V & Vn)[None, :] & (np.sign(F) != np.sign(Fn)))
+        lo_b.append(b); lo_x.append(grid[i]); hi_x.append(grid[i] + step)
+        # 2. near-double roots: a local minimum of |f| close to zero hides two roots in one cell
         A = np.abs(F)
-        Ap, An = np.roll(A, 1, axis=1), np.roll(A, -1, axis=1)
-        Vp = np.roll(V, 1, axis=1)
-        mb, mi = np.nonzero(V & Vp & Vn & (A <= Ap) & (A <= An) & (A < 0.05))
-        starts = np.concatenate([starts, self._grid[mi]])
-        branch_idx = np.concatenate([seeds_b, mb])
-        # branch-validity edges: the elbow branches meet where c = +-1; roots can sit right there
-        eb, ei = np.nonzero(V & ~Vn)
-        sb, si = np.nonzero(V & ~np.roll(V, 1, axis=1))
-        starts = np.concatenate([starts, self._grid[ei], self._grid[si]])
-        branch_idx = np.concatenate([branch_idx, eb, sb])
-        if starts.size == 0:
-            return IKResult((), "orientation_unreachable", "the wrist point is reachable but no joint-6 angle aligns joints 4 and 5 with the orientation")
-        roots, rb = self._newton(T, starts, branch_idx)
-        return self._collect(T, roots, rb)
+        Vp = np.roll(V, 1)
+        mb, mi = np.nonzero((V & Vp & Vn)[None, :] & (A <= np.roll(A, 1, axis=1)) & (A <= np.roll(A, -1, axis=1)) & (A < 0.02))
+        if mb.size:
+            sb, sa, sz = self._subgrid_brackets(T, mb, grid[mi] - step, grid[mi] + step, 24, quadratic=False)
+            lo_b.append(sb); lo_x.append(sa); hi_x.append(sz)
+        # 3. reach edges: elbow branches meet where |cos| = 1 and f there varies like a square root,
+        #    so sample both sides of each edge (found in closed form) on a grid squeezed towards it
+        edges = self._reach_edges(T)
+        if edges.size:
+            eb = np.repeat(np.arange(4), 2 * edges.size)
+            e = np.tile(np.concatenate([edges, edges]), 4)
+            far = np.tile(np.concatenate([edges - step, edges + step]), 4)
+            sb, sa, sz = self._subgrid_brackets(T, eb, e, far, 16, quadratic=True)
+            lo_b.append(sb); lo_x.append(sa); hi_x.append(sz)
+        bb = np.concatenate(lo_b)
+        if bb.size == 0:
+            return IKResult((), "orientation_unreachable", "the wrist point is reachable but no joint-6 angle lets joints 4 and 5 reach the orientation; change the tool orientation")
+        roots = self._bracketed_roots(T, bb, np.concatenate(lo_x), np.concatenate(hi_x))
+        return self._collect(T, np.mod(roots + math.pi, _TWO_PI) - math.pi, bb)
+
+    def _eval_b(self, T, th, b):
+        return self._f(T, th, b)
+
+    @staticmethod
+    def _shoulder_distance_range(T) -> tuple[float, float, float, float]:
+        """|W - O1|^2 = K + A cos(theta6) + B sin(theta6): (K, A, B, M = hypot(A, B))."""
+        R = T[:3, :3]
+        a = T[:3, 3] - L6 * R[:, 2] - np.array([0.0, 0.0, L1])
+        K = float(a @ a + L5 * L5)
+        A, B = -2.0 * L5 * float(a @ R[:, 0]), 2.0 * L5 * float(a @ R[:, 1])
+        return K, A, B, math.hypot(A, B)
+
+    def _reach_text(self, T) -> str:
+        K, _, _, M = self._shoulder_distance_range(T)
+        near, far = math.sqrt(max(0.0, K - M)), math.sqrt(K + M)
+        if near > L2 + _D:
+            return (f"out of reach: the wrist point is {(near - L2 - _D) * 1000:.1f} mm beyond the arm's reach "
+                    f"({(L2 + _D) * 1000:.0f} mm from the shoulder); move the goal closer")
+        return (f"out of reach: the wrist point is {(_D - L2 - far) * 1000:.1f} mm too close to the shoulder; "
+                "move the goal away from the base")
+
+    @classmethod
+    def _reach_edges(cls, T) -> np.ndarray:
+        """theta6 values where the wrist point crosses the reach boundary |W - O1| = L2 +- D.
+
+        |W - O1|^2 = K + A cos(theta6) + B sin(theta6), so each radius gives at most two edges.
+        """
+        K, A, B, M = cls._shoulder_distance_range(T)
+        if M < 1e-12:
+            return np.empty(0)
+        phi = math.atan2(B, A)
+        out = []
+        for r in (L2 + _D, _D - L2):
+            x = (r * r - K) / M
+            if -1.0 <= x <= 1.0:
+                d = math.acos(x)
+                out.extend((phi + d, phi - d))
+        return np.array(out)
+
+    def _subgrid_brackets(self, T, b, a, z, k: int, quadratic: bool):
+        """Sign-change brackets of f on k points between a and z (squared spacing towards a if quadratic)."""
+        u = np.linspace(0.0, 1.0, k)
+        if quadratic:
+            u = u * u
+        X = a[:, None] + (z - a)[:, None] * u[None, :]
+        B = np.repeat(b, k)
+        f, _, c = self._eval_b(T, X.ravel(), B)
+        f = f.reshape(X.shape)
+        v = (np.abs(c) <= 1.0 + 1e-9).reshape(X.shape)  # the edge point itself counts as reachable
+        r, j = np.nonzero(v[:, :-1] & v[:, 1:] & (np.sign(f[:, :-1]) != np.sign(f[:, 1:])))
+        exact_r, exact_j = np.nonzero(v & (f == 0.0))
+        return (np.concatenate([b[r], b[exact_r]]), np.concatenate([X[r, j], X[exact_r, exact_j]]),
+                np.concatenate([X[r, j + 1], X[exact_r, exact_j]]))
+
+    def _bracketed_roots(self, T, b, x0, x1, iters: int = 60):
+        """Vectorized Illinois (regula falsi) on sign-change brackets; converges to ~1e-15 rad."""
+        f0, *_ = self._eval_b(T, x0, b)
+        f1, *_ = self._eval_b(T, x1, b)
+        side = np.zeros(b.size)
+        for _ in range(iters):
+            denom = f1 - f0
+            x = np.where(denom != 0, x1 - f1 * (x1 - x0) / np.where(denom == 0, 1.0, denom), 0.5 * (x0 + x1))
+            fx, *_ = self._eval_b(T, x, b)
+            same = np.sign(fx) == np.sign(f1)
+            # replace the endpoint on fx's side; halve the stale one (Illinois) to avoid stalling
+            f0 = np.where(same, np.where(side > 0, 0.5 * f0, f0), f1)
+            x0 = np.where(same, x0, x1)
+            side = np.where(same, 1.0, 0.0)
+            x1, f1 = x, fx
+            if np.all((np.abs(fx) < 1e-14) | (np.abs(x1 - x0) < 1e-13)):
+                break
+        return x1
 
     def _newton(self, T, th, b, iters: int = 8):
-        shoulder = np.where(b >= 2, 1, 0)
-        elbow = np.where(b % 2 == 0, 1.0, -1.0)
         h = 1e-7
         for _ in range(iters):
-            f0, v0, *_ = self._branch_eval(T, th, shoulder, elbow)
-            f1, v1, *_ = self._branch_eval(T, th + h, shoulder, elbow)
+            f0, v0, *_ = self._eval_b(T, th, b)
+            f1, v1, *_ = self._eval_b(T, th + h, b)
             d = (f1 - f0) / h
             step = np.where(np.abs(d) > 1e-12, f0 / np.where(d == 0, 1.0, d), 0.0)
             th = th - np.clip(step, -0.2, 0.2)
-        f0, v0, *_ = self._branch_eval(T, th, shoulder, elbow)
+        f0, v0, *_ = self._eval_b(T, th, b)
         keep = v0 & (np.abs(f0) < 1e-9)
         return np.mod(th[keep] + math.pi, _TWO_PI) - math.pi, b[keep]
 
@@ -188,11 +308,9 @@ class InverseKinematics:
         Q = np.mod(Q + math.pi, _TWO_PI) - math.pi
         # exactness check against FK (also drops spurious roots), then dedupe
         frames = self.kin.link_frames_batch(Q)[:, 5]
-        good = []
-        for k in range(Q.shape[0]):
-            dp, dr = pose_error(frames[k], T)
-            if dp < POSITION_TOL_M and dr < ROTATION_TOL_RAD:
-                good.append(k)
+        dp = np.linalg.norm(frames[:, :3, 3] - T[:3, 3], axis=1)
+        cos_r = (np.einsum("kij,ij->k", frames[:, :3, :3], T[:3, :3]) - 1.0) / 2.0
+        good = np.nonzero((dp < POSITION_TOL_M) & (cos_r > math.cos(ROTATION_TOL_RAD)))[0]
         distinct: list[tuple[np.ndarray, tuple[int, int]]] = []
         for k in good:
             if all(_angdist(Q[k], d[0]) > 1e-6 for d in distinct):
@@ -232,25 +350,38 @@ class InverseKinematics:
                 out.extend(extra)
         return out
 
-    # -- nearest to seed ---------------------------------------------------------------------------
-    def solve_nearest(self, T_flange: np.ndarray, seed) -> np.ndarray | None:
-        """The solution closest to ``seed`` (max-norm over joints, using the best turn per wide joint).
+    # -- near a seed -----------------------------------------------------------------------------
+    def solve_local(self, T_flange: np.ndarray, seed) -> np.ndarray | None:
+        """The solution the seed's own branch leads to (Newton on f from the seed's theta6).
 
-        Fast path: Newton on f from the seed's own theta6 on the seed's branch; accepted when it lands
-        within 0.5 rad of the seed on every joint. Otherwise all solutions are enumerated.
+        The continuation used along Cartesian paths: microseconds, no enumeration. It is the
+        nearest solution in all but near-singular cases (where two solutions lie close together);
+        ``solve_nearest`` is exact. Falls back to ``solve_nearest`` when Newton fails or lands more
+        than 0.5 rad from the seed on some joint.
         """
         T = np.asarray(T_flange, dtype=float)
         seed = np.asarray(seed, dtype=float)
-        br = self._branch_of(seed)
-        b = np.array([br[0] * 2 + (0 if br[1] > 0 else 1)])
-        roots, rb = self._newton(T, np.array([seed[5]]), b, iters=6)
-        if roots.size:
-            q = self._complete(T, roots, np.where(rb >= 2, 1, 0), np.where(rb % 2 == 0, 1.0, -1.0))[0]
-            q = self._nearest_turns(q, seed)
-            if q is not None and np.max(np.abs(q - seed)) < 0.5:
-                dp, dr = pose_error(self.kin.link_frames(q)[5], T)
-                if dp < POSITION_TOL_M and dr < ROTATION_TOL_RAD:
-                    return q
+        q = self._local(T, seed)
+        return q if q is not None else self.solve_nearest(T, seed)
+
+    def _local(self, T: np.ndarray, seed: np.ndarray) -> np.ndarray | None:
+        shoulder, elbow = self._branch_of(seed)
+        b = shoulder * 2 + (0 if elbow > 0 else 1)
+        th6 = _newton_scalar(T, float(seed[5]), b)
+        if th6 is None:
+            return None
+        q = self._complete(T, np.array([th6]), np.array([shoulder]), np.array([float(elbow)]))[0]
+        q = self._nearest_turns(q, seed)
+        if q is None or np.max(np.abs(q - seed)) >= 0.5:
+            return None
+        dp, dr = pose_error(self.kin.flange(q), T)
+        return q if dp < POSITION_TOL_M and dr < ROTATION_TOL_RAD else None
+
+    def solve_nearest(self, T_flange: np.ndarray, seed) -> np.ndarray | None:
+        """The solution closest to ``seed`` in max-norm over joints (best turn per joint), exactly:
+        all solutions are enumerated. None when the pose has no solution within limits."""
+        T = np.asarray(T_flange, dtype=float)
+        seed = np.asarray(seed, dtype=float)
         res = self.solve_all(T)
         best, best_d = None, math.inf
         for s in res.solutions:
@@ -276,7 +407,11 @@ class InverseKinematics:
 
     def _branch_of(self, q: np.ndarray) -> tuple[int, int]:
         """(shoulder, elbow) of a configuration: which of the four closed-form branches produced it."""
-        W = self.kin.link_frames(q)[3, :3, 3]
+        # wrist point from theta1..3 (planar chain, see module docstring)
+        phi2 = q[1] + THETA2_OFFSET
+        Phi = phi2 + q[2] + THETA3_OFFSET
+        x1 = L2 * math.cos(phi2) + L3 * math.cos(Phi) - L4 * math.sin(Phi)
+        W = (x1 * math.cos(q[0]), x1 * math.sin(q[0]))
         th1_direct = math.atan2(W[1], W[0])
         shoulder = 0 if abs(math.remainder(q[0] - th1_direct, _TWO_PI)) < math.pi / 2 else 1
         gamma = math.remainder(q[2] + THETA3_OFFSET + _BETA, _TWO_PI)
@@ -290,8 +425,59 @@ class InverseKinematics:
         return res
 
 
+_B4 = {n: np.repeat(np.arange(4), n) for n in (90, 180, 360, 720)}
+_CB, _SB = math.cos(_BETA), math.sin(_BETA)
 _ROTX_M90 = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 _ROTX_P90 = _ROTX_M90.T
+
+
+def _f_scalar(T, th6: float, b: int) -> tuple[float, bool]:
+    """Scalar twin of InverseKinematics._f (plain floats are ~20x faster than numpy for one value)."""
+    r = T
+    c6, s6 = math.cos(th6), math.sin(th6)
+    W0 = r[0][3] - L6 * r[0][2] - L5 * (r[0][0] * c6 - r[0][1] * s6)
+    W1 = r[1][3] - L6 * r[1][2] - L5 * (r[1][0] * c6 - r[1][1] * s6)
+    W2 = r[2][3] - L6 * r[2][2] - L5 * (r[2][0] * c6 - r[2][1] * s6)
+    rho = math.hypot(W0, W1)
+    sgn = -1.0 if b >= 2 else 1.0
+    el = 1.0 if b % 2 == 0 else -1.0
+    px, py = sgn * rho, L1 - W2
+    rr = px * px + py * py
+    c = (rr - L2 * L2 - _D * _D) / (2.0 * L2 * _D)
+    valid = abs(c) <= 1.0
+    cc = min(1.0, max(-1.0, c))
+    sg = el * math.sqrt(1.0 - cc * cc)
+    n1 = math.sqrt(rr) or 1.0
+    a1r, a1i = px / n1, py / n1
+    qr, qi = L2 + _D * cc, _D * sg
+    n2 = math.hypot(qr, qi)
+    a2r, a2i = qr / n2, qi / n2
+    pr, pi_ = a1r * a2r + a1i * a2i, a1i * a2r - a1r * a2i
+    gr, gi = cc * _CB + sg * _SB, sg * _CB - cc * _SB
+    cP, sP = pr * gr - pi_ * gi, pr * gi + pi_ * gr
+    rn = rho or 1.0
+    ct1, st1 = sgn * W0 / rn, sgn * W1 / rn
+    z50 = -s6 * r[0][0] - c6 * r[0][1]
+    z51 = -s6 * r[1][0] - c6 * r[1][1]
+    z52 = -s6 * r[2][0] - c6 * r[2][1]
+    return -sP * (ct1 * z50 + st1 * z51) - cP * z52, valid
+
+
+def _newton_scalar(T: np.ndarray, th: float, b: int, iters: int = 12) -> float | None:
+    rows = T.tolist()
+    h = 1e-7
+    for _ in range(iters):
+        f0, v0 = _f_scalar(rows, th, b)
+        if not v0:
+            return None
+        if abs(f0) < 1e-14:
+            return th
+        d = (_f_scalar(rows, th + h, b)[0] - f0) / h
+        if abs(d) < 1e-12:
+            return None
+        th -= max(-0.2, min(0.2, f0 / d))
+    f0, v0 = _f_scalar(rows, th, b)
+    return th if v0 and abs(f0) < 1e-10 else None
 
 
 def _angdist(a: np.ndarray, b: np.ndarray) -> float:

@@ -1,0 +1,118 @@
+import math
+
+import numpy as np
+import pytest
+
+from planner.ik import POSITION_TOL_M, ROTATION_TOL_RAD, InverseKinematics
+from planner.poses import pose_error
+from planner.robot_model import RobotModel
+from tests.independent import fk_frames
+
+TWO_PI = 2 * math.pi
+
+
+@pytest.fixture(scope="module")
+def ik():
+    return InverseKinematics(RobotModel.default())
+
+
+def random_q(n, seed):
+    lim = RobotModel.default().limits
+    return np.random.default_rng(seed).uniform(lim.lower, lim.upper, size=(n, 6))
+
+
+def same_up_to_turns(a, b, tol=1e-6):
+    d = np.mod(np.asarray(a) - np.asarray(b) + math.pi, TWO_PI) - math.pi
+    return float(np.max(np.abs(d))) < tol
+
+
+def test_round_trip_1000_configs(ik):
+    """Every returned solution reproduces the pose (checked by an independent FK) and the original
+    configuration is among the solutions up to turns."""
+    lim = RobotModel.default().limits
+    missing = 0
+    for q in random_q(1000, seed=7):
+        T = fk_frames(q)[5]
+        res = ik.solve_all(T)
+        assert res.ok, res.detail
+        for s in res.solutions:
+            dp, dr = pose_error(fk_frames(s.q)[5], T)
+            assert dp < POSITION_TOL_M and dr < ROTATION_TOL_RAD
+            assert lim.within_position(s.q)
+            for e in s.equivalents:
+                assert lim.within_position(e) and same_up_to_turns(e, s.q)
+        if not any(same_up_to_turns(s.q, q) for s in res.solutions):
+            missing += 1
+    assert missing == 0
+
+
+def test_solutions_are_distinct_and_at_most_16(ik):
+    for q in random_q(200, seed=11):
+        sols = ik.solve_all(fk_frames(q)[5]).solutions
+        assert 1 <= len(sols) <= 16
+        for i in range(len(sols)):
+            for j in range(i):
+                assert not same_up_to_turns(sols[i].q, sols[j].q, tol=1e-6)
+
+
+def test_equivalent_turns_cover_wide_joints(ik):
+    q = np.array([0.3, 0.2, -1.0, 0.4, 0.8, 0.5])
+    sol = next(s for s in ik.solve_all(fk_frames(q)[5]).solutions if same_up_to_turns(s.q, q))
+    # J1, J4, J6 each have two representatives within +-360 deg: 2^3 combinations
+    assert len(sol.equivalents) == 8
+
+
+def test_nearest_is_the_closest_of_all(ik):
+    rng = np.random.default_rng(3)
+    for q in random_q(100, seed=5):
+        T = fk_frames(q)[5]
+        seed = q + rng.normal(0, 0.3, 6)
+        best = ik.solve_nearest(T, seed)
+        # brute force over all solutions and all their turns
+        cands = [e for s in ik.solve_all(T).solutions for e in s.equivalents]
+        d_best = min(float(np.max(np.abs(c - seed))) for c in cands)
+        assert best is not None
+        assert float(np.max(np.abs(best - seed))) <= d_best + 1e-9
+
+
+def test_local_continuation_returns_seed_solution(ik):
+    rng = np.random.default_rng(9)
+    hits = 0
+    Q = random_q(300, seed=13)
+    for q in Q:
+        T = fk_frames(q)[5]
+        got = ik.solve_local(T, q + rng.normal(0, 0.01, 6))
+        dp, dr = pose_error(fk_frames(got)[5], T)
+        assert dp < POSITION_TOL_M and dr < ROTATION_TOL_RAD
+        hits += float(np.max(np.abs(got - q))) < 1e-6
+    assert hits >= 0.98 * len(Q)
+
+
+def test_unreachable_reasons(ik):
+    far = np.eye(4)
+    far[:3, 3] = [1.5, 0.0, 0.3]
+    res = ik.solve_all(far)
+    assert not res.ok and res.reason == "unreachable" and "mm beyond" in res.detail
+    # orientation not achievable: this wrist position is reachable for some theta6, but no theta6
+    # makes the joint-4 axis perpendicular to the joint-5 axis: the reason must name the orientation.
+    import pinocchio as pin
+
+    T = np.eye(4)
+    T[:3, :3] = pin.rpy.rpyToMatrix(-2.1391901, 1.35848313, -0.60399423)
+    T[:3, 3] = [0.56860276, 0.31770575, -0.112257]
+    res2 = ik.solve_all(T)
+    assert not res2.ok and res2.reason == "orientation_unreachable"
+    th6 = np.linspace(-math.pi, math.pi, 20000, endpoint=False)
+    _, valid, _ = ik._f(T, th6, np.zeros(th6.size, dtype=int))
+    assert valid.any()  # the position part is reachable
+
+
+def test_joint_limit_reason():
+    # a robot whose J2 range is tiny: every solution violates it
+    lim = RobotModel.default().limits
+    from dataclasses import replace
+
+    tight = replace(lim, lower=(lim.lower[0], 0.0) + lim.lower[2:], upper=(lim.upper[0], 0.01) + lim.upper[2:])
+    ik = InverseKinematics(RobotModel.default().with_limits(tight))
+    res = ik.solve_all(fk_frames([0.0, -1.0, -1.0, 0.0, 1.0, 0.0])[5])
+    assert not res.ok and res.reason == "joint_limits" and "J2=" in res.detail
