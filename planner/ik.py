@@ -79,28 +79,6 @@ class InverseKinematics:
 
     # -- the scalar equation ------------------------------------------------------------------
     @staticmethod
-    def _branch_eval(T: np.ndarray, th6: np.ndarray, shoulder: np.ndarray, elbow: np.ndarray):
-        """f, reach mask and the angles theta1, phi2 (= theta2 + offset), Phi (= phi2 + phi3)."""
-        R, p = T[:3, :3], T[:3, 3]
-        c6, s6 = np.cos(th6), np.sin(th6)
-        W = p[:, None] + R @ np.vstack([-L5 * c6, L5 * s6, np.full_like(th6, -L6)])
-        z5 = R @ np.vstack([-s6, -c6, np.zeros_like(th6)])
-        rho = np.hypot(W[0], W[1])
-        th1 = np.arctan2(W[1], W[0]) + shoulder * math.pi
-        x1 = np.where(shoulder == 1, -rho, rho)
-        z1 = W[2] - L1
-        px, py = x1, -z1  # the wrist point in frame 2's plane
-        c = (px * px + py * py - L2 * L2 - _D * _D) / (2.0 * L2 * _D)
-        valid = np.abs(c) <= 1.0
-        gamma = elbow * np.arccos(np.clip(c, -1.0, 1.0))
-        phi2 = np.arctan2(py, px) - np.arctan2(_D * np.sin(gamma), L2 + _D * np.cos(gamma))
-        Phi = phi2 + gamma - _BETA
-        sP, cP = np.sin(Phi), np.cos(Phi)
-        y3 = np.vstack([-sP * np.cos(th1), -sP * np.sin(th1), -cP])
-        f = np.einsum("ij,ij->j", y3, z5)
-        return f, valid, th1, phi2, Phi, c
-
-    @staticmethod
     def _f(T: np.ndarray, th6: np.ndarray, b: np.ndarray):
         """f and the reach mask only, without trigonometry beyond cos/sin theta6 (the hot loop).
 
@@ -145,33 +123,9 @@ class InverseKinematics:
 
     def _complete(self, T: np.ndarray, th6: np.ndarray, shoulder: np.ndarray, elbow: np.ndarray) -> np.ndarray:
         """Full joint vectors (K, 6) for roots theta6 on the given branches."""
-        f, valid, th1, phi2, Phi, _ = self._branch_eval(T, th6, shoulder, elbow)
-        phi3 = Phi - phi2
-        q = np.empty((th6.size, 6))
-        q[:, 0] = th1
-        q[:, 1] = phi2 - THETA2_OFFSET
-        q[:, 2] = phi3 - THETA3_OFFSET
-        q[:, 5] = th6
-        R = T[:3, :3]
-        for k in range(th6.size):
-            c1, s1 = math.cos(th1[k]), math.sin(th1[k])
-            cP, sP = math.cos(Phi[k]), math.sin(Phi[k])
-            # Rb = Rz(th1) RotX(-pi/2) Rz(Phi) RotX(-pi/2): the frame-4 rotation at theta4 = 0.
-            R3 = np.array([[c1, -s1, 0.0], [s1, c1, 0.0], [0.0, 0.0, 1.0]]) @ np.array(
-                [[cP, -sP, 0.0], [0.0, 0.0, 1.0], [-sP, -cP, 0.0]]
-            )
-            Rb = R3 @ _ROTX_M90
-            c6, s6 = math.cos(th6[k]), math.sin(th6[k])
-            z5 = R @ np.array([-s6, -c6, 0.0])
-            v = Rb.T @ (-z5)  # = (-sin th4, cos th4, 0)
-            th4 = math.atan2(-v[0], v[1])
-            c4, s4 = math.cos(th4), math.sin(th4)
-            R4 = Rb @ np.array([[c4, -s4, 0.0], [s4, c4, 0.0], [0.0, 0.0, 1.0]])
-            R5req = R @ np.array([[c6, s6, 0.0], [-s6, c6, 0.0], [0.0, 0.0, 1.0]]) @ _ROTX_P90
-            M = (R4 @ _ROTX_P90).T @ R5req
-            q[k, 3] = th4
-            q[k, 4] = math.atan2(M[1, 0], M[0, 0])
-        return q
+        rows = T.tolist()
+        return np.array([_complete_scalar(rows, float(t), int(sh) * 2 + (0 if el > 0 else 1))
+                         for t, sh, el in zip(th6, shoulder, elbow)]).reshape(-1, 6)
 
     # -- all solutions ---------------------------------------------------------------------------
     def solve_all(self, T_flange: np.ndarray) -> IKResult:
@@ -427,8 +381,6 @@ class InverseKinematics:
 
 _B4 = {n: np.repeat(np.arange(4), n) for n in (90, 180, 360, 720)}
 _CB, _SB = math.cos(_BETA), math.sin(_BETA)
-_ROTX_M90 = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
-_ROTX_P90 = _ROTX_M90.T
 
 
 def _f_scalar(T, th6: float, b: int) -> tuple[float, bool]:
@@ -461,6 +413,37 @@ def _f_scalar(T, th6: float, b: int) -> tuple[float, bool]:
     z51 = -s6 * r[1][0] - c6 * r[1][1]
     z52 = -s6 * r[2][0] - c6 * r[2][1]
     return -sP * (ct1 * z50 + st1 * z51) - cP * z52, valid
+
+
+def _complete_scalar(r, th6: float, b: int) -> list[float]:
+    """theta1..theta5 in closed form for a root theta6 on branch b (see the module docstring)."""
+    c6, s6 = math.cos(th6), math.sin(th6)
+    W0 = r[0][3] - L6 * r[0][2] - L5 * (r[0][0] * c6 - r[0][1] * s6)
+    W1 = r[1][3] - L6 * r[1][2] - L5 * (r[1][0] * c6 - r[1][1] * s6)
+    W2 = r[2][3] - L6 * r[2][2] - L5 * (r[2][0] * c6 - r[2][1] * s6)
+    sgn = -1.0 if b >= 2 else 1.0
+    el = 1.0 if b % 2 == 0 else -1.0
+    th1 = math.atan2(W1, W0) + (math.pi if b >= 2 else 0.0)
+    px, py = sgn * math.hypot(W0, W1), L1 - W2
+    c = (px * px + py * py - L2 * L2 - _D * _D) / (2.0 * L2 * _D)
+    gamma = el * math.acos(min(1.0, max(-1.0, c)))
+    phi2 = math.atan2(py, px) - math.atan2(_D * math.sin(gamma), L2 + _D * math.cos(gamma))
+    Phi = phi2 + gamma - _BETA
+    c1, s1, cP, sP = math.cos(th1), math.sin(th1), math.cos(Phi), math.sin(Phi)
+    # frame 4 at theta4 = 0: Rb = Rz(th1) RotX(-pi/2) Rz(Phi) RotX(-pi/2), by columns
+    rb0 = (c1 * cP, s1 * cP, -sP)
+    rb1 = (s1, -c1, 0.0)
+    rb2 = (-c1 * sP, -s1 * sP, -cP)
+    mz5 = [s6 * r[i][0] + c6 * r[i][1] for i in range(3)]  # -z5
+    vx = rb0[0] * mz5[0] + rb0[1] * mz5[1] + rb0[2] * mz5[2]
+    vy = rb1[0] * mz5[0] + rb1[1] * mz5[1] + rb1[2] * mz5[2]
+    th4 = math.atan2(-vx, vy)
+    c4, s4 = math.cos(th4), math.sin(th4)
+    x5 = [r[i][0] * c6 - r[i][1] * s6 for i in range(3)]  # x axis of frame 5 required by the pose
+    r40 = [c4 * rb0[i] + s4 * rb1[i] for i in range(3)]
+    m00 = r40[0] * x5[0] + r40[1] * x5[1] + r40[2] * x5[2]
+    m10 = rb2[0] * x5[0] + rb2[1] * x5[1] + rb2[2] * x5[2]
+    return [th1, phi2 - THETA2_OFFSET, Phi - phi2 - THETA3_OFFSET, th4, math.atan2(m10, m00), th6]
 
 
 def _newton_scalar(T: np.ndarray, th: float, b: int, iters: int = 12) -> float | None:
