@@ -19,12 +19,73 @@ from .poses import Pose, parse_joints
 from .robot_model import JOINT_NAMES, RobotModel
 
 
+# Where every plan starts unless the request gives "start": the arm folded beside the armrest,
+# clear of the user and the chair (checked collision-free in every shipped scene by the tests).
+HOME = (0.0, -0.5, -1.0, 0.0, 1.5, 0.0)
+
+
 class Planner:
     def __init__(self, scene: str = "default", robot: RobotModel | None = None):
         self.robot = robot or RobotModel.default()
         self.scene_name = scene
         self.kin = Kinematics(self.robot)
         self.iksolver = InverseKinematics(self.robot)
+        self._pipelines: dict[str, object] = {}
+
+    # -- scene and checking ------------------------------------------------------------------------
+    def pipeline(self, scene: str | None = None):
+        """The PlanningPipeline of a scene (built once per scene name or file)."""
+        from .collision import CollisionChecker
+        from .pipeline import PlanningPipeline
+
+        name = scene or self.scene_name
+        if name not in self._pipelines:
+            self._pipelines[name] = PlanningPipeline(self.robot, CollisionChecker(name, self.robot))
+        return self._pipelines[name]
+
+    def check(self, joints, scene: str | None = None) -> dict[str, Any]:
+        q = self.joints_within_limits(joints)
+        return self.pipeline(scene).checker.check(q).to_dict()
+
+    # -- planning ------------------------------------------------------------------------------------
+    def plan(self, request: dict):
+        """A plan request (DESIGN.md goal document + options) -> PlanResult. Raises InvalidInput
+        for a malformed request; an infeasible one returns a PlanResult with ok False and a reason."""
+        from service.protocol import PlanRequest, planner_document, validate
+
+        from .path_planning import PlannerSettings
+        from .pipeline import SegmentGoal, pose_goal_base
+
+        if not isinstance(request, dict):
+            raise InvalidInput("a plan request must be a JSON object (a goal document plus options)")
+        req = validate(PlanRequest, request)
+        doc = planner_document(req)
+        scene = req.scene or self.scene_name
+        pipe = self.pipeline(scene)
+        start = self.joints_within_limits(req.start, "start") if req.start is not None else np.array(HOME)
+        payload = float(req.payload_kg or 0.0)
+        if payload > self.robot.rated_payload_kg:
+            from .pipeline import PlanResult, plan_id_for
+
+            return PlanResult(False, plan_id_for(doc), doc, scene, error={
+                "code": "payload_limit",
+                "message": f"payload {payload:g} kg exceeds the xArm6's rated {self.robot.rated_payload_kg:g} kg; "
+                           "lighten the object or use a stronger arm"})
+        settings = PlannerSettings(planner=req.planner or "RRTConnect", time_budget_s=req.time_budget_s or 2.0,
+                                   seed=int(req.seed if req.seed is not None else 1))
+        if req.adl is not None:
+            from .adl_catalog import task_segments
+
+            goals, scene = task_segments(req.adl, pipe.checker.scene, payload_override=req.payload_kg)
+            pipe = self.pipeline(scene) if scene != (req.scene or self.scene_name) else pipe
+        elif req.joints is not None:
+            q = self.joints_within_limits(req.joints, "joints")
+            goals = [SegmentGoal("free", "joint goal", joints=q, payload_kg=payload)]
+        else:
+            pose = Pose.from_dict(req.pose.model_dump(exclude_none=True), "pose")
+            T = pose_goal_base(pipe.checker.scene, pose, req.frame or "base")
+            goals = [SegmentGoal("free", "pose goal", tcp_pose=T, payload_kg=payload)]
+        return pipe.run(doc, start, goals, settings, scene)
 
     # -- kinematics ---------------------------------------------------------------------------
     def fk(self, joints, link: str = "flange") -> dict[str, Any]:

@@ -325,7 +325,7 @@ class InverseKinematics:
         if th6 is None:
             return None
         q = self._complete(T, np.array([th6]), np.array([shoulder]), np.array([float(elbow)]))[0]
-        q = self._nearest_turns(q, seed)
+        q = self.nearest_turns(q, seed)
         if q is None or np.max(np.abs(q - seed)) >= 0.5:
             return None
         dp, dr = pose_error(self.kin.flange(q), T)
@@ -339,7 +339,7 @@ class InverseKinematics:
         res = self.solve_all(T)
         best, best_d = None, math.inf
         for s in res.solutions:
-            q = self._nearest_turns(s.q, seed)
+            q = self.nearest_turns(s.q, seed)
             if q is None:
                 continue
             d = float(np.max(np.abs(q - seed)))
@@ -347,7 +347,8 @@ class InverseKinematics:
                 best, best_d = q, d
         return best
 
-    def _nearest_turns(self, q: np.ndarray, seed: np.ndarray) -> np.ndarray | None:
+    def nearest_turns(self, q: np.ndarray, seed: np.ndarray) -> np.ndarray | None:
+        """q shifted by 2pi per joint to lie nearest the seed within limits (None if impossible)."""
         q = q.copy()
         for j in range(6):
             q[j] = seed[j] + (math.remainder(q[j] - seed[j], _TWO_PI))

@@ -1,0 +1,229 @@
+"""Path planning in joint space: OMPL for free-space moves, IK chains for Cartesian segments.
+
+Collision checking is the checker's (planner/collision.py): OMPL gets its state validity from
+``checker.is_valid`` and, through a custom MotionValidator, whole edges from
+``checker.motion_valid`` (one batched call per edge, not one Python call per state).
+
+Reproducibility: OMPL seeds every RNG it creates from one global generator. ``ou.RNG.setSeed``
+resets that generator (OMPL logs that sampling "already started", but new RNG instances are
+seeded from the reset generator), and every plan builds a fresh SpaceInformation, planner and
+simplifier, so a given seed gives the same path in any process, whatever ran before.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Protocol, Sequence
+
+import numpy as np
+
+from .errors import Infeasible, InvalidInput
+from .ik import InverseKinematics
+from .poses import pose_error
+
+PLANNERS = ("RRTConnect", "RRTstar", "BITstar", "PRM", "AORRTC", "InformedRRTstar", "PRMstar")
+DEFAULT_PLANNER = "RRTConnect"
+
+
+class ValidityChecker(Protocol):
+    def is_valid(self, q) -> bool: ...
+
+    def motion_valid(self, q0, q1) -> bool: ...
+
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    planner: str = DEFAULT_PLANNER
+    time_budget_s: float = 2.0
+    seed: int = 1
+    simplify: bool = True
+    # OMPL's RRT step: joint-space distance (rad, Euclidean) of one tree extension
+    range_rad: float = 1.5
+
+    def __post_init__(self):
+        if self.planner not in PLANNERS:
+            raise InvalidInput(f"unknown planner {self.planner!r}; choose one of {', '.join(PLANNERS)}", field="planner")
+        if not (0.0 < self.time_budget_s <= 60.0) or not math.isfinite(self.time_budget_s):
+            raise InvalidInput(f"time_budget_s must be in (0, 60] s, got {self.time_budget_s}", field="time_budget_s")
+
+
+@dataclass(frozen=True)
+class JointPath:
+    """A piecewise-linear joint-space path whose every edge the checker validated."""
+
+    waypoints: np.ndarray  # (K, 6)
+    kind: str  # "free" | "cartesian" | "direct"
+    planner: str
+    planning_time_s: float
+    goal_index: int = 0  # which goal candidate was reached
+    notes: tuple[str, ...] = field(default=())
+
+    @property
+    def length_rad(self) -> float:
+        return float(np.sum(np.linalg.norm(np.diff(self.waypoints, axis=0), axis=1)))
+
+
+def _ompl():
+    from ompl import base as ob
+    from ompl import geometric as og
+    from ompl import util as ou
+
+    ou.setLogLevel(ou.LOG_NONE)
+    return ob, og, ou
+
+
+def plan_free(
+    checker: ValidityChecker,
+    start: np.ndarray,
+    goals: Sequence[np.ndarray],
+    lower: np.ndarray,
+    upper: np.ndarray,
+    settings: PlannerSettings = PlannerSettings(),
+) -> JointPath:
+    """A collision-free joint path from ``start`` to any of ``goals`` (a goal region of IK solutions)."""
+    t0 = time.perf_counter()
+    start = np.asarray(start, dtype=float)
+    goals = [np.asarray(g, dtype=float) for g in goals]
+    if not goals:
+        raise Infeasible("no goal configuration to plan to", code="no_path")
+    if not checker.is_valid(start):
+        raise Infeasible("the start configuration is in collision (or inside a safety margin)", code="start_in_collision")
+    # The straight joint-space move is the shortest and the most predictable for the user: take it
+    # whenever it is free.
+    for i, g in enumerate(goals):
+        if checker.motion_valid(start, g):
+            return JointPath(np.vstack([start, g]), "direct", "direct", time.perf_counter() - t0, i)
+
+    ob, og, ou = _ompl()
+    ou.RNG.setSeed(int(settings.seed) % (2**31 - 2) + 1)
+    space = ob.RealVectorStateSpace(6)
+    bounds = ob.RealVectorBounds(6)
+    # Sample only within a turn of where the motion happens: the +-360 deg ranges of J1/J4/J6
+    # otherwise quadruple the sampled volume for nothing.
+    pts = np.vstack([start] + goals)
+    lo = np.maximum(lower, pts.min(axis=0) - math.pi)
+    hi = np.minimum(upper, pts.max(axis=0) + math.pi)
+    for j in range(6):
+        bounds.setLow(j, float(lo[j]))
+        bounds.setHigh(j, float(hi[j]))
+    space.setBounds(bounds)
+    si = ob.SpaceInformation(space)
+    si.setStateValidityChecker(lambda s: checker.is_valid([s[0], s[1], s[2], s[3], s[4], s[5]]))
+
+    class EdgeValidator(ob.MotionValidator):
+        def checkMotion(self, s1, s2, *rest):  # noqa: N802 - OMPL API
+            return checker.motion_valid([s1[k] for k in range(6)], [s2[k] for k in range(6)])
+
+    mv = EdgeValidator(si)
+    si.setMotionValidator(mv)
+    si.setup()
+    ss = og.SimpleSetup(si)
+    s = space.allocState()
+    for j in range(6):
+        s[j] = float(start[j])
+    ss.setStartState(s)
+    goal_states = ob.GoalStates(si)
+    valid_goals = []
+    for i, g in enumerate(goals):
+        gs = space.allocState()
+        for j in range(6):
+            gs[j] = float(g[j])
+        if np.all(g >= lo - 1e-9) and np.all(g <= hi + 1e-9):
+            goal_states.addState(gs)
+            valid_goals.append(i)
+    ss.setGoal(goal_states)
+    planner = getattr(og, settings.planner)(si)
+    if hasattr(planner, "setRange") and settings.planner in ("RRTConnect", "RRTstar", "InformedRRTstar"):
+        planner.setRange(settings.range_rad)
+    ss.setPlanner(planner)
+    status = ss.solve(settings.time_budget_s)
+    if not ss.haveExactSolutionPath():
+        raise Infeasible(
+            f"{settings.planner} found no collision-free path within {settings.time_budget_s:g} s "
+            f"({str(status)}); the goal may be enclosed by obstacles, or allow more time",
+            code="no_path",
+        )
+    if settings.simplify:
+        ss.simplifySolution(min(0.25, settings.time_budget_s))
+    path = ss.getSolutionPath()
+    W = np.array([[path.getState(k)[j] for j in range(6)] for k in range(path.getStateCount())])
+    W = shortcut(checker, W)
+    end = W[-1]
+    gi = int(np.argmin([np.max(np.abs(end - goals[i])) for i in range(len(goals))]))
+    # keep ss/mv alive until here: OMPL holds raw pointers to the Python validator
+    del ss, mv
+    return JointPath(W, "free", settings.planner, time.perf_counter() - t0, gi)
+
+
+def shortcut(checker: ValidityChecker, W: np.ndarray) -> np.ndarray:
+    """Greedy line-of-sight shortcutting: from each kept waypoint jump to the farthest one the
+    checker lets us reach in a straight line. Deterministic; every kept edge is validated."""
+    if len(W) <= 2:
+        return W
+    out = [W[0]]
+    i = 0
+    while i < len(W) - 1:
+        j = len(W) - 1
+        while j > i + 1 and not checker.motion_valid(W[i], W[j]):
+            j -= 1
+        out.append(W[j])
+        i = j
+    return np.array(out)
+
+
+# -- Cartesian segments ---------------------------------------------------------------------------
+
+CARTESIAN_STEP_M = 0.005  # TCP spacing of IK samples along a Cartesian segment
+CARTESIAN_STEP_RAD = math.radians(2.0)
+MAX_JOINT_STEP_RAD = 0.15  # per IK sample: larger means a configuration flip or a singularity
+
+
+def interpolate_poses(T0: np.ndarray, T1: np.ndarray) -> list[np.ndarray]:
+    """Straight line in position, slerp in rotation, no sample farther apart than the steps."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    dp, dr = pose_error(T0, T1)
+    n = max(1, int(math.ceil(max(dp / CARTESIAN_STEP_M, dr / CARTESIAN_STEP_RAD))))
+    slerp = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([T0[:3, :3], T1[:3, :3]])))
+    out = []
+    for s in np.linspace(0.0, 1.0, n + 1):
+        T = np.eye(4)
+        T[:3, :3] = slerp([s]).as_matrix()[0]
+        T[:3, 3] = (1 - s) * T0[:3, 3] + s * T1[:3, 3]
+        out.append(T)
+    return out
+
+
+def plan_cartesian(
+    checker: ValidityChecker, ik: InverseKinematics, start: np.ndarray, tcp_poses: Sequence[np.ndarray], what: str = "segment"
+) -> JointPath:
+    """Follow TCP poses (densely sampled by the caller or by ``interpolate_poses``) with IK continuation.
+
+    Fails with ``cartesian_discontinuity`` when a step would flip the configuration or cross a
+    singularity (a joint jump above MAX_JOINT_STEP_RAD), ``unreachable`` when a pose has no IK
+    solution near the previous one, ``collision`` when a sample or an edge is not free.
+    """
+    t0 = time.perf_counter()
+    q = np.asarray(start, dtype=float)
+    path = [q]
+    for k, T in enumerate(tcp_poses[1:], start=1):
+        Tf = ik.tcp_to_flange(T)
+        qn = ik.solve_local(Tf, q)
+        if qn is None:
+            raise Infeasible(f"the {what} leaves the reachable workspace at sample {k} of {len(tcp_poses) - 1} "
+                             f"(TCP at {np.round(T[:3, 3], 3).tolist()} m)", code="unreachable")
+        step = float(np.max(np.abs(qn - q)))
+        if step > MAX_JOINT_STEP_RAD:
+            raise Infeasible(
+                f"the {what} cannot be followed continuously: joint step of {math.degrees(step):.1f} deg at sample {k} "
+                f"(a configuration flip or a singularity); move the goal or approach from another direction",
+                code="cartesian_discontinuity",
+            )
+        if not checker.motion_valid(q, qn):
+            raise Infeasible(f"the {what} collides at sample {k} of {len(tcp_poses) - 1}", code="collision")
+        path.append(qn)
+        q = qn
+    W = np.array(path)
+    return JointPath(W, "cartesian", "ik_chain", time.perf_counter() - t0)

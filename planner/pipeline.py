@@ -1,0 +1,310 @@
+"""The planning pipeline: segment goals -> joint paths -> TOPPRA -> ruckig setpoints -> verification.
+
+A task is a sequence of ``SegmentGoal``s (one for a pose or joint goal; several for an ADL). Each
+segment starts at rest where the previous one ended, is planned, timed and turned into 4 ms
+setpoints with its own payload and carried object, and is verified on every setpoint with the
+checker that carries that object. The chained stream is what the result returns and what the
+service streams: nothing else reaches the arm.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .collision import CollisionChecker
+from .errors import AdlMotionError, Infeasible
+from .goals import GoalCandidates, rank_configurations, resolve_pose
+from .ik import InverseKinematics
+from .kinematics import Kinematics
+from .parameterization import ParameterizationOptions, RegionSpeedLimits, parameterize
+from .path_planning import JointPath, PlannerSettings, interpolate_poses, plan_cartesian, plan_free
+from .poses import Pose, pose_error
+from .robot_model import JOINT_NAMES, RobotModel
+from .setpoints import DT, SetpointStream, chain, follow
+from .verification import VerificationReport, verify
+
+GOAL_TOL_M = 1e-3
+GOAL_TOL_RAD = math.radians(0.5)
+
+
+@dataclass(frozen=True)
+class SegmentGoal:
+    """One move of a task, in the arm's base frame.
+
+    kind: ``free`` (OMPL to a TCP pose or joint goal), ``linear`` (straight TCP line to a pose),
+    ``poses`` (follow a dense TCP pose sequence: door arcs, pen strokes).
+    """
+
+    kind: str
+    label: str
+    tcp_pose: np.ndarray | None = None  # 4x4, base frame (free / linear)
+    joints: np.ndarray | None = None  # joint goal (free)
+    poses: tuple[np.ndarray, ...] = ()  # dense TCP poses (poses)
+    payload_kg: float = 0.0
+    attached: str | None = None  # object carried during this segment
+    level_tolerance_rad: float | None = None  # keep the TCP z axis within this of its start direction
+
+
+@dataclass(frozen=True)
+class SegmentResult:
+    goal: SegmentGoal
+    path: JointPath
+    stream: SetpointStream
+    report: VerificationReport
+    n_goal_candidates: int
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """The outcome of one plan request. ``to_dict()`` is the wire reply; ``trajectory()`` the file."""
+
+    ok: bool
+    plan_id: str
+    request: dict
+    scene: str
+    stream: SetpointStream | None = None
+    segments: tuple[SegmentResult, ...] = ()
+    timing_ms: dict[str, float] = field(default_factory=dict)
+    error: dict | None = None  # {"code", "message", ...} when not ok
+    tau: np.ndarray | None = None
+    goal_error_m: float | None = None
+    goal_error_rad: float | None = None
+
+    @property
+    def reason(self) -> str:
+        return "ok" if self.ok else self.error["code"]
+
+    def summary(self) -> dict[str, Any]:
+        reps = [s.report for s in self.segments]
+        peak = np.max([r.peak_torque_nm for r in reps], axis=0) if reps else np.zeros(6)
+        clear = [r.min_clearance_m for r in reps if r.min_clearance_m is not None]
+        return {
+            "duration_s": float(self.stream.duration) if self.stream is not None else 0.0,
+            "dt": DT,
+            "n_setpoints": len(self.stream) if self.stream is not None else 0,
+            "timing_ms": {k: round(v, 3) for k, v in self.timing_ms.items()},
+            "peak_torque_nm": [float(v) for v in peak],
+            "energy_j": float(sum(r.energy_j for r in reps)),
+            "min_clearance_m": float(min(clear)) if clear else None,
+            "goal_error_m": self.goal_error_m,
+            "goal_error_rad": self.goal_error_rad,
+            "segments": [
+                {"label": s.goal.label, "kind": s.path.kind, "planner": s.path.planner, "duration_s": float(s.stream.duration),
+                 "n_waypoints": int(len(s.path.waypoints)), "payload_kg": s.goal.payload_kg, "attached": s.goal.attached,
+                 "peak_torque_nm": [float(v) for v in s.report.peak_torque_nm],
+                 "min_clearance_m": s.report.min_clearance_m, "max_tcp_speed_mps": s.report.max_tcp_speed_mps}
+                for s in self.segments
+            ],
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        if not self.ok:
+            return {"ok": False, "plan_id": self.plan_id, "error": self.error, "timing_ms": self.timing_ms}
+        return {"ok": True, "plan_id": self.plan_id, "scene": self.scene, **self.summary()}
+
+    def trajectory(self) -> dict[str, Any]:
+        if not self.ok or self.stream is None:
+            raise Infeasible("this plan failed; it has no trajectory", code=self.reason)
+        s = self.stream
+        pl = s.payload_kg if s.payload_kg is not None else np.zeros(len(s))
+        seg_bounds, t0 = [], 0.0
+        for seg in self.segments:
+            seg_bounds.append({"label": seg.goal.label, "t_start": t0, "t_end": t0 + float(seg.stream.duration),
+                               "payload_kg": seg.goal.payload_kg, "attached": seg.goal.attached})
+            t0 += float(seg.stream.duration)
+        return {
+            "plan_id": self.plan_id,
+            "joint_names": list(JOINT_NAMES),
+            "dt": s.dt,
+            "t": s.t.tolist(),
+            "q": s.q.tolist(),
+            "qd": s.qd.tolist(),
+            "qdd": s.qdd.tolist(),
+            "tau": self.tau.tolist() if self.tau is not None else [],
+            "scene": self.scene,
+            "payload_kg": float(np.max(pl)) if len(pl) else 0.0,
+            "payload_kg_per_setpoint": pl.tolist(),
+            "segments": seg_bounds,
+            "goal": self.request,
+            "summary": self.summary(),
+        }
+
+
+def plan_id_for(request: dict) -> str:
+    """Content address of a request: the same request (with its seed) gives the same id."""
+    blob = json.dumps(request, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+class PlanningPipeline:
+    """Stages over one robot model and one scene, built once per worker."""
+
+    def __init__(self, robot: RobotModel, checker: CollisionChecker,
+                 speed_limits: RegionSpeedLimits | None = None, options: ParameterizationOptions | None = None):
+        self.robot = robot
+        self.checker = checker
+        self.ik = InverseKinematics(robot)
+        self.kin = Kinematics(robot)
+        self.speed_limits = speed_limits or RegionSpeedLimits()
+        self.options = options or ParameterizationOptions()
+        self._carrying: dict[str | None, CollisionChecker] = {None: checker}
+
+    def checker_for(self, attached: str | None) -> CollisionChecker:
+        if attached not in self._carrying:
+            self._carrying[attached] = self.checker.with_attached(attached)
+        return self._carrying[attached]
+
+    def run(self, request: dict, start: np.ndarray, goals: list[SegmentGoal], settings: PlannerSettings,
+            scene_name: str, plan_id: str | None = None) -> PlanResult:
+        timing = {"ik": 0.0, "path": 0.0, "parameterize": 0.0, "setpoints": 0.0, "verify": 0.0}
+        t_all = time.perf_counter()
+        pid = plan_id or plan_id_for(request)
+        results: list[SegmentResult] = []
+        q = np.asarray(start, dtype=float)
+        try:
+            for i, g in enumerate(goals):
+                seg_settings = PlannerSettings(settings.planner, settings.time_budget_s, settings.seed + i,
+                                               settings.simplify, settings.range_rad)
+                res = self._segment(g, q, seg_settings, timing)
+                results.append(res)
+                q = res.stream.q[-1]
+        except AdlMotionError as e:
+            timing["total"] = (time.perf_counter() - t_all) * 1000
+            err = e.to_dict()["error"]
+            if results:
+                err["segment"] = goals[len(results)].label
+            return PlanResult(False, pid, request, scene_name, timing_ms=timing, error=err)
+        t0 = time.perf_counter()
+        stream = chain([r.stream for r in results], [r.goal.payload_kg for r in results]) if len(results) > 1 else results[0].stream
+        tau = np.concatenate([r.report.tau[(1 if k else 0):] for k, r in enumerate(results)]) if results else None
+        last = goals[-1]
+        gerr = self._goal_error(last, stream.q[-1])
+        timing["verify"] += (time.perf_counter() - t0) * 1000
+        timing["total"] = (time.perf_counter() - t_all) * 1000
+        return PlanResult(True, pid, request, scene_name, stream, tuple(results), timing, None, tau, *gerr)
+
+    # -- one segment -------------------------------------------------------------------------------
+    def _segment(self, g: SegmentGoal, q0: np.ndarray, settings: PlannerSettings, timing: dict) -> SegmentResult:
+        checker = self.checker_for(g.attached)
+        lim = self.robot.limits
+        t0 = time.perf_counter()
+        n_cand = 0
+        if g.kind == "free":
+            if g.joints is not None:
+                cands = rank_configurations(checker, [np.asarray(g.joints, float)], q0, g.label)
+            else:
+                cands = resolve_pose(self.ik, checker, g.tcp_pose, q0, g.label)
+            n_cand = len(cands.configurations)
+            timing["ik"] += (time.perf_counter() - t0) * 1000
+            t0 = time.perf_counter()
+            if g.level_tolerance_rad is not None:
+                path = self._plan_level(checker, q0, cands, g, settings)
+            else:
+                path = plan_free(checker, q0, cands.configurations, np.asarray(lim.lower), np.asarray(lim.upper), settings)
+        else:
+            poses = g.poses if g.kind == "poses" else tuple(interpolate_poses(self.kin.tcp(q0), g.tcp_pose))
+            timing["ik"] += (time.perf_counter() - t0) * 1000
+            t0 = time.perf_counter()
+            path = plan_cartesian(checker, self.ik, q0, poses, g.label)
+        timing["path"] += (time.perf_counter() - t0) * 1000
+
+        t0 = time.perf_counter()
+        traj = parameterize(path.waypoints, lim, robot=self.robot, payload_kg=g.payload_kg,
+                            region_distances=checker.region_distances, speed_limits=self.speed_limits,
+                            options=self.options)
+        timing["parameterize"] += (time.perf_counter() - t0) * 1000
+        t0 = time.perf_counter()
+        stream = follow(traj, lim, robot=self.robot)
+        timing["setpoints"] += (time.perf_counter() - t0) * 1000
+        t0 = time.perf_counter()
+        goal = g.tcp_pose if g.tcp_pose is not None else (g.joints if g.joints is not None else self.kin.tcp(path.waypoints[-1]))
+        if g.kind == "poses":
+            goal = g.poses[-1]
+        report = verify(stream, self.robot, lim, g.payload_kg, checker, goal, self.speed_limits)
+        if report.ok and g.level_tolerance_rad is not None:
+            report = self._check_level(stream, g, report)
+        timing["verify"] += (time.perf_counter() - t0) * 1000
+        if not report.ok:
+            raise Infeasible(f"{g.label}: verification failed: {report.detail}", code=report.reason)
+        return SegmentResult(g, path, stream, report, n_cand)
+
+    def _goal_error(self, g: SegmentGoal, q: np.ndarray) -> tuple[float, float]:
+        if g.joints is not None and g.tcp_pose is None:
+            return pose_error(self.kin.tcp(q), self.kin.tcp(g.joints))
+        target = g.poses[-1] if g.kind == "poses" else g.tcp_pose
+        return pose_error(self.kin.tcp(q), target)
+
+    # -- orientation-constrained carry -----------------------------------------------------------
+    def _plan_level(self, checker, q0, cands: GoalCandidates, g: SegmentGoal, settings: PlannerSettings) -> JointPath:
+        """A carry that keeps the TCP z axis within the tolerance of its start direction.
+
+        First the straight TCP line (orientation held exactly, yaw interpolated); if it is blocked,
+        OMPL plans with a validity checker that also requires the tilt, on edges subdivided so the
+        tilt is checked every 2 degrees of joint motion. The tolerance is then verified on every
+        setpoint (``_check_level``).
+        """
+        try:
+            return plan_cartesian(checker, self.ik, q0, interpolate_poses(self.kin.tcp(q0), g.tcp_pose), g.label)
+        except Infeasible:
+            pass
+        z0 = self.kin.tcp(q0)[:3, 2]
+        tol = 0.7 * g.level_tolerance_rad  # leave room for the smoothing between waypoints
+        kin = self.kin
+
+        class Level:
+            def is_valid(self, q):
+                return _tilt(kin, q, z0) <= tol and checker.is_valid(q)
+
+            def motion_valid(self, a, b):
+                a, b = np.asarray(a), np.asarray(b)
+                n = max(2, int(np.ceil(np.max(np.abs(b - a)) / math.radians(2.0))) + 1)
+                for s in np.linspace(0, 1, n):
+                    if _tilt(kin, a + s * (b - a), z0) > tol:
+                        return False
+                return checker.motion_valid(a, b)
+
+        lim = self.robot.limits
+        goals = [c for c in cands.configurations if _tilt(kin, c, z0) <= tol]
+        if not goals:
+            raise Infeasible(f"{g.label}: no goal configuration keeps the carried object level", code="orientation_constraint")
+        path = plan_free(Level(), q0, goals, np.asarray(lim.lower), np.asarray(lim.upper), settings)
+        return JointPath(_densify(path.waypoints, math.radians(2.0)), "carry", path.planner, path.planning_time_s, path.goal_index)
+
+    def _check_level(self, stream: SetpointStream, g: SegmentGoal, report: VerificationReport) -> VerificationReport:
+        from dataclasses import replace
+
+        z0 = self.kin.tcp(stream.q[0])[:3, 2]
+        tilts = np.array([_tilt(self.kin, q, z0) for q in stream.q])
+        worst = float(tilts.max())
+        if worst > g.level_tolerance_rad:
+            k = int(tilts.argmax())
+            return replace(report, ok=False, reason="orientation_constraint",
+                           detail=f"the carried object tilts {math.degrees(worst):.1f} deg at t = {stream.t[k]:.3f} s "
+                                  f"(tolerance {math.degrees(g.level_tolerance_rad):.1f} deg)",
+                           failures=report.failures + ("orientation_constraint",))
+        return report
+
+
+def _tilt(kin: Kinematics, q, z0) -> float:
+    z = kin.tcp(q)[:3, 2]
+    return float(math.acos(max(-1.0, min(1.0, float(z @ z0)))))
+
+
+def _densify(W: np.ndarray, step: float) -> np.ndarray:
+    out = [W[0]]
+    for a, b in zip(W[:-1], W[1:]):
+        n = max(1, int(np.ceil(np.max(np.abs(b - a)) / step)))
+        out.extend(a + (b - a) * s for s in np.linspace(0, 1, n + 1)[1:])
+    return np.array(out)
+
+
+def pose_goal_base(scene, pose: Pose, frame: str) -> np.ndarray:
+    T = pose.matrix()
+    return scene.to_base(T) if frame == "wheelchair" else T
