@@ -30,3 +30,15 @@ def load_arm_shapes(path: str | None = None) -> tuple[ArmCapsule, ...]:
         for s in shapes:
             out.append(ArmCapsule(name, parent, float(s["radius"]), tuple(map(float, s["a"])), tuple(map(float, s["b"]))))
     return tuple(out)
+
+
+@lru_cache(maxsize=None)
+def load_arm_acm(path: str | None = None) -> tuple[tuple[str, str], ...]:
+    """Allowed pairs of arm.yaml (arm links, 'attached', and the wheelchair's 'mount')."""
+    doc = yaml.safe_load(Path(path or ARM_FILE).read_text())
+    out = []
+    for i, pair in enumerate(doc.get("allowed_collisions") or []):
+        if not (isinstance(pair, list) and len(pair) == 2 and all(isinstance(n, str) for n in pair)):
+            raise ValueError(f"{path or ARM_FILE}: allowed_collisions[{i}]: expected [body_a, body_b], got {pair!r}")
+        out.append((pair[0], pair[1]))
+    return tuple(out)
