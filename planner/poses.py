@@ -58,8 +58,15 @@ class Pose:
             raise InvalidInput(f"'{field}.position' is missing: give [x, y, z] in metres", field=f"{field}.position")
         p = _floats(doc["position"], 3, f"{field}.position")
         has_q, has_rpy = "quaternion_wxyz" in doc, "rpy" in doc
-        if has_q == has_rpy:
-            raise InvalidInput(f"'{field}' needs exactly one of 'quaternion_wxyz' or 'rpy'", field=field)
+        if not (has_q or has_rpy):
+            raise InvalidInput(f"'{field}' needs an orientation: 'quaternion_wxyz' [w, x, y, z] or 'rpy' [r, p, y] (rad)", field=field)
+        if has_q and has_rpy:
+            # our own outputs carry both; accept them when they describe the same rotation
+            a = Pose.from_dict({"position": doc["position"], "quaternion_wxyz": doc["quaternion_wxyz"]}, field).matrix()
+            b = Pose.from_dict({"position": doc["position"], "rpy": doc["rpy"]}, field).matrix()
+            if pose_error(a, b)[1] > 1e-6:
+                raise InvalidInput(f"'{field}' gives both 'quaternion_wxyz' and 'rpy' and they disagree; give one", field=field)
+            return Pose.from_matrix(a)
         if has_q:
             q = _floats(doc["quaternion_wxyz"], 4, f"{field}.quaternion_wxyz")
             n = float(np.linalg.norm(q))

@@ -1,0 +1,159 @@
+"""The planning pipeline end to end on pose and joint goals (ADL tasks: test_adl_tasks.py)."""
+
+import json
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from planner.api import HOME, Planner
+from planner.collision import CollisionChecker
+from planner.kinematics import Kinematics
+from planner.path_planning import PlannerSettings
+from planner.pipeline import PlanningPipeline, SegmentGoal
+from planner.robot_model import RobotModel
+
+GOAL_JOINTS = [0.9, 0.2, -1.4, 0.4, 1.1, -0.3]
+
+
+@pytest.fixture(scope="module")
+def planner():
+    return Planner()
+
+
+@pytest.fixture(scope="module")
+def joint_plan(planner):
+    res = planner.plan({"joints": GOAL_JOINTS, "seed": 3})
+    assert res.ok, res.error
+    return res
+
+
+def test_trajectory_file_is_consistent_by_finite_differences(joint_plan):
+    tr = joint_plan.trajectory()
+    t, q, qd, qdd = (np.array(tr[k]) for k in ("t", "q", "qd", "qdd"))
+    dt = tr["dt"]
+    assert dt == 0.004 and np.allclose(np.diff(t), dt)
+    # central differences of q agree with the file's qd, and of qd with qdd (to O(dt^2 * jerk))
+    np.testing.assert_allclose((q[2:] - q[:-2]) / (2 * dt), qd[1:-1], atol=2e-3)
+    np.testing.assert_allclose((qd[2:] - qd[:-2]) / (2 * dt), qdd[1:-1], atol=0.12)
+    assert np.allclose(qd[0], 0) and np.allclose(qd[-1], 0)
+    np.testing.assert_allclose(q[-1], GOAL_JOINTS, atol=1e-6)
+    assert len(tr["tau"]) == len(q) and tr["joint_names"] == [f"joint{i}" for i in range(1, 7)]
+
+
+def test_limits_hold_on_every_setpoint_independently(joint_plan):
+    """Recompute velocity/acceleration/jerk from q alone and check them against the limits."""
+    lim = RobotModel.default().limits
+    q = joint_plan.stream.q
+    dt = joint_plan.stream.dt
+    v = np.diff(q, axis=0) / dt
+    a = np.diff(v, axis=0) / dt
+    j = np.diff(a, axis=0) / dt
+    assert np.all(np.abs(v) <= np.array(lim.velocity) * 1.001)
+    assert np.all(np.abs(a) <= np.array(lim.acceleration) * 1.01)
+    assert np.all(np.abs(j) <= np.array(lim.jerk) * 1.05)
+
+
+def test_every_setpoint_is_collision_free_for_a_fresh_checker(joint_plan):
+    checker = CollisionChecker("default")
+    assert checker.states_valid(joint_plan.stream.q).all()
+
+
+@pytest.fixture(scope="module")
+def blocked_scene(tmp_path_factory, planner):
+    """The default scene plus a box across the direct joint-space move from HOME to GOAL_JOINTS."""
+    base = planner.pipeline().checker.scene.export("base")
+    kin = Kinematics()
+    mid = kin.tcp(0.5 * (np.array(HOME) + np.array(GOAL_JOINTS)))[:3, 3]
+    block = {"name": "blocker", "shape": "box", "size": [0.12, 0.12, 0.12],
+             "pose": {"position": mid.tolist(), "quaternion_wxyz": [1, 0, 0, 0]}, "margin_m": 0.01}
+    path = tmp_path_factory.mktemp("scenes") / "blocked.json"
+    path.write_text(json.dumps(dict(base, bodies=base["bodies"] + [block])))
+    return str(path)
+
+
+def test_fixed_seed_reproduces_the_trajectory(blocked_scene):
+    """OMPL runs (the direct move is blocked); two fresh planners, one seed: the same setpoints."""
+    req = {"joints": GOAL_JOINTS, "scene": blocked_scene, "seed": 11, "time_budget_s": 3.0}
+    a, b = Planner().plan(req), Planner().plan(dict(req))
+    assert a.ok and b.ok and a.plan_id == b.plan_id, (a.error, b.error)
+    assert a.segments[0].path.kind == "free"
+    np.testing.assert_array_equal(a.stream.q, b.stream.q)
+    c = Planner().plan(dict(req, seed=12))
+    assert c.ok and c.plan_id != a.plan_id
+
+
+def test_pose_goal_reached_within_tolerance(planner):
+    res = planner.plan({"pose": {"position": [0.35, -0.1, 0.2], "rpy": [math.pi, 0, 0]}, "seed": 2})  # base frame
+    assert res.ok, res.error
+    assert res.goal_error_m <= 1e-3 and res.goal_error_rad <= math.radians(0.5)
+    T = Kinematics().tcp(res.stream.q[-1])
+    np.testing.assert_allclose(T[:3, 3], [0.35, -0.1, 0.2], atol=1e-3)
+
+
+def test_tightened_torque_limit_is_reported_not_returned(planner):
+    lim = RobotModel.default().limits
+    weak = RobotModel.default().with_limits(replace(lim, torque=(50.0, 3.0, 32.0, 32.0, 32.0, 20.0)))
+    pipe = PlanningPipeline(weak, CollisionChecker("default", weak))
+    res = pipe.run({"joints": GOAL_JOINTS}, np.array(HOME), [SegmentGoal("free", "weak", joints=np.array(GOAL_JOINTS))],
+                   PlannerSettings(seed=1), "default")
+    assert not res.ok and res.reason == "torque_limit"
+
+
+def test_obstacle_on_the_straight_path_forces_a_detour_or_no_path(planner, blocked_scene):
+    """A box across the direct joint-space move: the plan goes around it or fails, never through."""
+    checker = CollisionChecker(blocked_scene)
+    assert not checker.motion_valid(np.array(HOME), np.array(GOAL_JOINTS))  # the straight move is blocked
+    res = planner.plan({"joints": GOAL_JOINTS, "scene": blocked_scene, "seed": 5, "time_budget_s": 3.0})
+    if res.ok:
+        assert res.segments[0].path.kind == "free"
+        assert checker.states_valid(res.stream.q).all()
+    else:
+        assert res.reason == "no_path"
+
+
+def test_goal_inside_an_obstacle_is_refused_with_the_bodies(planner):
+    # TCP goal inside the user's torso
+    torso = next(b for b in planner.pipeline().checker.scene.export("base")["bodies"] if b["name"] == "torso")
+    res = planner.plan({"pose": {"position": torso["pose"]["position"], "rpy": [math.pi, 0, 0]}, "seed": 1})
+    assert not res.ok and res.reason in ("collision", "unreachable")
+    assert res.error["message"]
+
+
+def test_level_carry_holds_tolerance_on_every_setpoint():
+    robot = RobotModel.default()
+    kin = Kinematics(robot)
+    pipe = PlanningPipeline(robot, CollisionChecker("default", robot))
+    q0 = np.array([0.3, 0.1, -1.3, 0.0, 1.2, 0.0])
+    T0 = kin.tcp(q0)
+    T1 = T0.copy()
+    T1[:3, 3] += [0.05, 0.15, 0.10]
+    tol = math.radians(5)
+    res = pipe.run({}, q0, [SegmentGoal("free", "carry", tcp_pose=T1, payload_kg=0.3, level_tolerance_rad=tol)],
+                   PlannerSettings(seed=1), "default")
+    assert res.ok, res.error
+    z0 = T0[:3, 2]
+    tilts = [math.acos(min(1.0, float(kin.tcp(q)[:3, 2] @ z0))) for q in res.stream.q]
+    assert max(tilts) <= tol
+
+
+def test_payload_over_rating_is_refused(planner):
+    res = planner.plan({"joints": GOAL_JOINTS, "payload_kg": 6.0})
+    assert not res.ok and res.reason == "payload_limit" and "5" in res.error["message"]
+
+
+@pytest.mark.parametrize("bad, field", [
+    ({"joints": [0, 0, 0]}, "joints"),
+    ({"joints": GOAL_JOINTS, "adl": "table_pick"}, "goal"),
+    ({"joints": GOAL_JOINTS, "bogus": 1}, "bogus"),
+    ({"pose": {"position": [0.3, 0, 0.2], "quaternion_wxyz": [2, 0, 0, 0]}}, "quaternion"),
+    ({"joints": [0, 3.0, 0, 0, 0, 0]}, "joint2"),
+    ({"joints": GOAL_JOINTS, "planner": "Nope"}, "planner"),
+])
+def test_bad_requests_raise_structured_errors(planner, bad, field):
+    from planner.errors import InvalidInput
+
+    with pytest.raises(InvalidInput) as e:
+        planner.plan(bad)
+    assert field in json.dumps(e.value.to_dict())
