@@ -1,0 +1,653 @@
+"""Time parameterization (TOPP-RA) of a planned joint-space path.
+
+Input: the planner's waypoints (K, 6), the arm's limits, the segment's payload and, near the
+user, a TCP speed limit per body region. Output: a ``TimedTrajectory`` that the 250 Hz setpoint
+stage follows.
+
+Path shape. The planner validated the polyline through its waypoints. We replace each interior
+corner by a quintic blend (C2: position, tangent and zero curvature match the straight segments)
+whose size is chosen so that its distance from the polyline is at most
+``PathOptions.max_deviation_rad`` (joint-space 2-norm). The deviation of a blend scales linearly
+with its size for a given corner angle, so the bound is met by construction (and re-measured).
+Start and goal are reached exactly. For dense waypoint lists (Cartesian segments from IK) an
+interpolating cubic spline is available instead (``shape="spline"``); its deviation is measured
+and reported, not bounded.
+
+Constraints (composable toppra constraint objects):
+- joint velocity and acceleration (``safety_factor`` x limits),
+- joint torque from pinocchio RNEA with tool and payload (``safety_factor`` x limits),
+- near-user Cartesian speed of the TCP and carried-object points: ``CartesianSpeedConstraint``.
+
+What is guaranteed. TOPP-RA enforces the constraints at the gridpoints only (with the
+interpolation discretization, at both ends of each interval using the interval's path
+acceleration), and its time law has piecewise-constant path acceleration (infinite jerk at the
+gridpoints). We box-filter the time law over ``smoothing_s`` (C2, bounded jerk, same path), sample
+the result every 4 ms and re-solve TOPP-RA with lower caps wherever a sample exceeds a margin of
+the limits (``reference_margin``). Nothing is proven between samples of this reference; what
+makes the motion safe is ``planner.verification`` on every 4 ms setpoint actually streamed
+(docs/SAFETY.md).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Mapping
+
+import numpy as np
+import toppra
+import toppra.algorithm as ta
+import toppra.constraint as tc
+from scipy.interpolate import CubicSpline, PPoly
+
+from .dynamics import Dynamics
+from .errors import Infeasible, InvalidInput
+from .kinematics import Kinematics
+from .robot_model import N_JOINTS, JointLimits, RobotModel
+
+RegionDistanceFn = Callable[[np.ndarray], Mapping[str, np.ndarray]]
+SpeedLimitFn = Callable[[np.ndarray], np.ndarray]
+
+# Upper bound on the squared path velocity where no Cartesian limit applies (toppra's MAXX).
+_X_UNBOUNDED = 1e4
+
+
+# ---------------------------------------------------------------------------------------------
+# Near-user speed limits
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RegionSpeedLimits:
+    """Max TCP (and carried-object) speed, m/s, when the arm is within ``near_m`` of a body region.
+
+    Defaults (derivation in docs/SAFETY.md): 0.15 m/s near the head and face (a transient face
+    contact stays below ISO/TS 15066's 65 N), 0.25 m/s near any other region the distance
+    function reports (ISO 10218 reduced speed), and the xArm's 1 m/s TCP maximum elsewhere.
+    """
+
+    near_m: float = 0.30
+    per_region_mps: tuple[tuple[str, float], ...] = (("head", 0.15), ("face", 0.15))
+    body_mps: float = 0.25
+    elsewhere_mps: float = 1.0
+
+    def limit_for_region(self, region: str) -> float:
+        return dict(self.per_region_mps).get(region, self.body_mps)
+
+    def speed_limit(self, distances: Mapping[str, np.ndarray]) -> np.ndarray:
+        """(N,) allowed speed for N states given each region's (N,) distance: the strictest that is near."""
+        n = _common_length(distances)
+        out = np.full(n, float(self.elsewhere_mps))
+        for region, d in distances.items():
+            near = np.asarray(d, dtype=float) < self.near_m
+            out = np.where(near, np.minimum(out, self.limit_for_region(region)), out)
+        return out
+
+    def near_regions(self, distances: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        return {r: np.asarray(d, dtype=float) < self.near_m for r, d in distances.items()}
+
+
+def permissible_contact_speed(force_n: float, stiffness_n_per_m: float, body_mass_kg: float, robot_mass_kg: float) -> float:
+    """ISO/TS 15066 Annex A transient contact: v = F / sqrt(mu k), mu = reduced mass of body region and robot (docs/SAFETY.md)."""
+    mu = 1.0 / (1.0 / body_mass_kg + 1.0 / robot_mass_kg)
+    return force_n / math.sqrt(mu * stiffness_n_per_m)
+
+
+def face_speed_limit(robot: RobotModel, payload_kg: float, force_n: float = 65.0, stiffness_n_per_m: float = 75e3, head_mass_kg: float = 4.4) -> float:
+    """Face contact speed for this arm and payload: robot effective mass M/2 + payload (ISO/TS 15066 A.3), M = links + tool."""
+    moving = sum(li.mass for li in robot.inertials) + robot.tool.mass
+    return permissible_contact_speed(force_n, stiffness_n_per_m, head_mass_kg, moving / 2.0 + payload_kg)
+
+
+def _common_length(distances: Mapping[str, np.ndarray]) -> int:
+    lengths = {len(np.atleast_1d(d)) for d in distances.values()}
+    if len(lengths) != 1:
+        raise InvalidInput(f"region distances must all have one length per state, got lengths {sorted(lengths)}")
+    return lengths.pop()
+
+
+def speed_limit_fn(region_distances: RegionDistanceFn, limits: RegionSpeedLimits) -> SpeedLimitFn:
+    """Compose the caller's distance function with the per-region limits: Q (N,6) -> (N,) m/s."""
+    return lambda Q: limits.speed_limit(region_distances(np.atleast_2d(Q)))
+
+
+# ---------------------------------------------------------------------------------------------
+# Geometric path
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PathOptions:
+    shape: str = "blend"  # "blend" (bounded corner deviation) or "spline" (interpolating cubic)
+    max_deviation_rad: float = 0.01  # blends: bound on the distance from the polyline
+    grid_spacing_rad: float = 0.03  # uniform gridpoint spacing along the path
+    min_gridpoints: int = 30
+    blend_gridpoints: int = 8  # extra gridpoints inside every blend (curvature lives there)
+
+
+class JointPath(toppra.interpolator.AbstractGeometricPath):
+    """A C2 joint-space path q(s), s = path length (rad, 2-norm), as a piecewise polynomial.
+
+    ``deviation_rad`` is the measured max distance from the input polyline; ``breakpoints`` holds
+    the ends of every blend (where the gridpoints are refined).
+    """
+
+    def __init__(self, ppoly: PPoly, waypoints: np.ndarray, blend_intervals: np.ndarray, deviation_rad: float):
+        self._pp = (ppoly, ppoly.derivative(1), ppoly.derivative(2), ppoly.derivative(3))
+        self.waypoints_in = waypoints
+        self.blend_intervals = blend_intervals  # (B, 2) s ranges of blends
+        self.deviation_rad = float(deviation_rad)
+
+    def __call__(self, s, order: int = 0) -> np.ndarray:
+        if order > 3:
+            raise ValueError(f"order {order} not supported")
+        return self._pp[order](s)
+
+    @property
+    def dof(self) -> int:
+        return N_JOINTS
+
+    @property
+    def path_interval(self) -> np.ndarray:
+        x = self._pp[0].x
+        return np.array([x[0], x[-1]])
+
+    @property
+    def length(self) -> float:
+        a, b = self.path_interval
+        return float(b - a)
+
+
+def build_path(waypoints, options: PathOptions = PathOptions()) -> JointPath:
+    """The C2 path the trajectory follows (module docstring: shapes and their deviation)."""
+    W = np.asarray(waypoints, dtype=float)
+    if W.ndim != 2 or W.shape[1] != N_JOINTS or len(W) < 2 or not np.all(np.isfinite(W)):
+        raise InvalidInput(f"waypoints must be a finite (K>=2, 6) array, got shape {W.shape}")
+    # Repeated waypoints carry no geometry (and would make a zero-length segment).
+    keep = np.r_[True, np.linalg.norm(np.diff(W, axis=0), axis=1) > 1e-9]
+    W = W[keep]
+    if len(W) < 2:
+        raise InvalidInput("the path has zero length: start and goal coincide", code="zero_length_path")
+    if options.shape == "spline":
+        path = _spline_path(W)
+    elif options.shape == "blend":
+        path = _blended_path(W, options.max_deviation_rad)
+    else:
+        raise InvalidInput(f"unknown path shape {options.shape!r}; use 'blend' or 'spline'")
+    return path
+
+
+def _spline_path(W: np.ndarray) -> JointPath:
+    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(W, axis=0), axis=1))]
+    cs = CubicSpline(s, W, bc_type="natural")
+    pp = PPoly(cs.c, cs.x)
+    dev = _polyline_deviation(pp(np.linspace(s[0], s[-1], max(200, 20 * len(W)))), W)
+    return JointPath(pp, W, np.zeros((0, 2)), dev)
+
+
+def _quintic_blend(A, u1, B, u2, length):
+    """Coefficients (6, dof), descending powers, of q(x), x in [0, length]: q=A, q'=u1, q''=0 at 0; B, u2, 0 at length."""
+    L = length
+    M = np.array([[L**3, L**4, L**5], [3 * L**2, 4 * L**3, 5 * L**4], [6 * L, 12 * L**2, 20 * L**3]])
+    rhs = np.stack([B - A - u1 * L, u2 - u1, np.zeros_like(A)])
+    c345 = np.linalg.solve(M, rhs)
+    return np.stack([c345[2], c345[1], c345[0], np.zeros_like(A), u1, A])
+
+
+def _unit_blend_deviation(theta: float) -> float:
+    """Max distance from the corner's two legs of the blend with leg length d = 1 (it scales with d)."""
+    u1 = np.array([1.0, 0.0])
+    u2 = np.array([math.cos(theta), math.sin(theta)])
+    c = _quintic_blend(-u1, u1, u2, u2, 2.0)
+    x = np.linspace(0.0, 2.0, 201)
+    P = np.stack([np.polyval(c[:, j], x) for j in range(2)], axis=1)
+    return _polyline_deviation(P, np.stack([-u1, np.zeros(2), u2]))
+
+
+def _blended_path(W: np.ndarray, max_dev: float) -> JointPath:
+    seg = np.diff(W, axis=0)
+    seg_len = np.linalg.norm(seg, axis=1)
+    U = seg / seg_len[:, None]
+    n_corner = len(W) - 2
+    d = np.zeros(max(n_corner, 0))
+    for i in range(n_corner):
+        theta = math.acos(float(np.clip(U[i] @ U[i + 1], -1.0, 1.0)))
+        room = 0.5 * min(seg_len[i], seg_len[i + 1])  # blends of adjacent corners never overlap
+        f = _unit_blend_deviation(theta) if theta > 1e-9 else 0.0
+        d[i] = room if f * room <= 0.98 * max_dev else 0.98 * max_dev / f
+    # Pieces along s: line, blend, line, blend, ..., line. Lines are degree-5 polynomials with
+    # zero high coefficients so that one PPoly holds the whole path.
+    breaks, coefs, blends = [0.0], [], []
+    s = 0.0
+    start = W[0]
+    for i in range(len(seg)):
+        d_in = d[i - 1] if i >= 1 else 0.0
+        d_out = d[i] if i < n_corner else 0.0
+        line_len = seg_len[i] - d_in - d_out
+        if line_len > 1e-12:
+            c = np.zeros((6, N_JOINTS))
+            c[4], c[5] = U[i], start
+            coefs.append(c)
+            s += line_len
+            breaks.append(s)
+        if i < n_corner and d_out > 0:
+            A = W[i + 1] - d_out * U[i]
+            B = W[i + 1] + d_out * U[i + 1]
+            L = 2.0 * d_out
+            coefs.append(_quintic_blend(A, U[i], B, U[i + 1], L))
+            blends.append((s, s + L))
+            s += L
+            breaks.append(s)
+            start = B
+        else:
+            start = W[i + 1]
+    pp = PPoly(np.stack(coefs, axis=1), np.asarray(breaks))
+    samples = pp(_dense_s(pp.x, np.asarray(blends).reshape(-1, 2), 41))
+    dev = _polyline_deviation(samples, W)
+    if dev > max_dev * (1 + 1e-6):  # by construction this cannot happen; keep the promise checked
+        raise AssertionError(f"blend deviation {dev:.3g} rad exceeds the bound {max_dev:.3g} rad")
+    return JointPath(pp, W, np.asarray(blends).reshape(-1, 2), dev)
+
+
+def _dense_s(breaks: np.ndarray, blends: np.ndarray, per_blend: int) -> np.ndarray:
+    parts = [breaks]
+    for a, b in blends:
+        parts.append(np.linspace(a, b, per_blend))
+    return np.unique(np.concatenate(parts))
+
+
+def _polyline_deviation(P: np.ndarray, W: np.ndarray) -> float:
+    """Max over the points P (M, n) of the distance to the polyline through W (K, n)."""
+    A, B = W[:-1], W[1:]
+    AB = B - A
+    denom = np.maximum((AB * AB).sum(axis=1), 1e-300)
+    AP = P[:, None, :] - A[None]
+    t = np.clip((AP * AB[None]).sum(axis=2) / denom[None], 0.0, 1.0)
+    dist = np.linalg.norm(AP - t[..., None] * AB[None], axis=2)
+    return float(dist.min(axis=1).max())
+
+
+def make_gridpoints(path: JointPath, options: PathOptions = PathOptions()) -> np.ndarray:
+    """Uniform gridpoints plus ``blend_gridpoints`` inside every blend."""
+    a, b = path.path_interval
+    n = max(options.min_gridpoints, int(math.ceil((b - a) / options.grid_spacing_rad)) + 1)
+    parts = [np.linspace(a, b, n)]
+    for lo, hi in path.blend_intervals:
+        parts.append(np.linspace(lo, hi, options.blend_gridpoints + 2))
+    g = np.unique(np.concatenate(parts))
+    # Drop near-duplicates (toppra needs strictly increasing gridpoints with sane spacing).
+    keep = np.r_[True, np.diff(g) > 1e-6 * max(b - a, 1e-9)]
+    g = g[keep]
+    g[-1] = b
+    return g
+
+
+# ---------------------------------------------------------------------------------------------
+# Constraints
+# ---------------------------------------------------------------------------------------------
+class CartesianSpeedConstraint(tc.LinearConstraint):
+    """|v_p| <= v_max(q) for points p fixed in the TCP frame, as a bound on x = s-dot^2.
+
+    v_p = (dp/ds) s-dot, so x <= (v_max / |dp/ds|)^2. The limit and |dp/ds| are evaluated at the
+    gridpoints and at the interval midpoints; each gridpoint takes the strictest value of its two
+    half-intervals, so a region boundary crossed between gridpoints still slows the motion.
+    """
+
+    def __init__(self, speed_limit: SpeedLimitFn, kinematics: Kinematics, points_tcp=((0.0, 0.0, 0.0),)):
+        super().__init__()
+        self.speed_limit = speed_limit
+        self.kin = kinematics
+        self.points = np.atleast_2d(np.asarray(points_tcp, dtype=float))
+        self.dof = N_JOINTS
+        self._format_string = f"    Cartesian speed limit at {len(self.points)} TCP-frame points\n"
+
+    def point_speed_gain(self, path, s: np.ndarray) -> np.ndarray:
+        """max over points of |dp/ds| (m per unit s) at path positions s."""
+        q, qs = path(s), path(s, 1)
+        h = 1e-5 / max(float(np.abs(qs).max()), 1e-9)
+        Pp, Pm = self.points_at(q + h * qs), self.points_at(q - h * qs)
+        return (np.linalg.norm(Pp - Pm, axis=2) / (2 * h)).max(axis=1)
+
+    def points_at(self, Q: np.ndarray) -> np.ndarray:
+        T = self.kin.tcp_batch(Q)  # (N, 4, 4)
+        return np.einsum("nij,pj->npi", T[:, :3, :3], self.points) + T[:, None, :3, 3]
+
+    def compute_constraint_params(self, path, gridpoints, *args, **kwargs):
+        g = np.asarray(gridpoints, dtype=float)
+        fine = np.empty(2 * len(g) - 1)
+        fine[0::2], fine[1::2] = g, 0.5 * (g[1:] + g[:-1])
+        vmax = np.asarray(self.speed_limit(path(fine)), dtype=float)
+        gain = self.point_speed_gain(path, fine)
+        xf = np.where(gain > 1e-12, (vmax / np.maximum(gain, 1e-12)) ** 2, _X_UNBOUNDED)
+        xf = np.minimum(xf, _X_UNBOUNDED)
+        return None, None, None, None, None, None, _strictest_per_gridpoint(xf)
+
+
+class CurvatureJerkConstraint(tc.LinearConstraint):
+    """A velocity cap where the path bends, so that the joint jerk the curvature causes stays in budget.
+
+    Joint jerk along a path: q' s''' + 3 q'' s' s'' + q''' s'^3. TOPP-RA cannot bound jerk, but the
+    last two terms are geometric: with |s''| <= u_max(s) = min_i a_i / |q'_i| they are bounded by
+    capping s': |q'''_i| s'^3 <= f3 j_i and 3 |q''_i| s' u_max <= f2 j_i. The first term is the
+    time law's own jerk, left to the follower's smoothing. Evaluated on a 2x refined grid like
+    ``CartesianSpeedConstraint``.
+    """
+
+    def __init__(self, accel: np.ndarray, jerk: np.ndarray, f2: float | None = None, f3: float = 0.3):
+        super().__init__()
+        self.a, self.j = np.asarray(accel, float), np.asarray(jerk, float)
+        self.f2, self.f3 = f2, f3
+        self.dof = N_JOINTS
+        self._format_string = "    curvature jerk cap\n"
+
+    def compute_constraint_params(self, path, gridpoints, *args, **kwargs):
+        g = np.asarray(gridpoints, dtype=float)
+        fine = np.empty(2 * len(g) - 1)
+        fine[0::2], fine[1::2] = g, 0.5 * (g[1:] + g[:-1])
+        q1, q2, q3 = np.abs(path(fine, 1)), np.abs(path(fine, 2)), np.abs(path(fine, 3))
+        u_max = np.min(self.a[None] / np.maximum(q1, 1e-9), axis=1)
+        with np.errstate(divide="ignore"):
+            sd3 = np.min(np.cbrt(self.f3 * self.j[None] / np.maximum(q3, 1e-12)), axis=1)
+            sd_cap = sd3
+            if self.f2:
+                sd_cap = np.minimum(sd_cap, np.min(self.f2 * self.j[None] / (3.0 * np.maximum(q2, 1e-12) * u_max[:, None]), axis=1))
+        xf = np.minimum(sd_cap**2, _X_UNBOUNDED)
+        return None, None, None, None, None, None, _strictest_per_gridpoint(xf)
+
+
+def _strictest_per_gridpoint(xf: np.ndarray) -> np.ndarray:
+    """(G, 2) xbound from values on the refined grid: each gridpoint takes its two half-intervals' min."""
+    padded = np.r_[xf[0], xf, xf[-1]]
+    x_hi = np.minimum(np.minimum(padded[1:-1:2], padded[0:-2:2]), padded[2::2])
+    return np.stack([np.zeros_like(x_hi), x_hi], axis=1)
+
+
+def torque_constraint(dynamics: Dynamics, torque_limit) -> tc.JointTorqueConstraint:
+    tau = np.asarray(torque_limit, dtype=float)
+    return tc.JointTorqueConstraint(
+        dynamics.inverse_dynamics,
+        np.stack([-tau, tau], axis=1),
+        np.zeros(N_JOINTS),
+        discretization_scheme=tc.DiscretizationType.Interpolation,
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Result
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class TimeLaw:
+    """TOPP-RA's s(t): constant path acceleration ``sdd[i]`` on each interval [t_grid[i], t_grid[i+1]]."""
+
+    gridpoints: np.ndarray  # (G,)
+    sd: np.ndarray  # (G,)
+    sdd: np.ndarray  # (G-1,)
+    t_grid: np.ndarray  # (G,)
+
+    @staticmethod
+    def from_velocities(gridpoints: np.ndarray, sd: np.ndarray) -> "TimeLaw":
+        ds = np.diff(gridpoints)
+        avg = sd[1:] + sd[:-1]
+        if np.any(avg <= 0):
+            raise Infeasible("time parameterization stalls (zero path velocity inside the path)", code="parameterization_failed")
+        t = np.r_[0.0, np.cumsum(2.0 * ds / avg)]
+        return TimeLaw(gridpoints, sd, 0.5 * np.diff(sd**2) / ds, t)
+
+    @property
+    def duration(self) -> float:
+        return float(self.t_grid[-1])
+
+    def state(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(s, s-dot, s-ddot) at times t; at rest at s=0 before 0 and at the end after the duration."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        i = np.clip(np.searchsorted(self.t_grid, t, side="right") - 1, 0, len(self.sdd) - 1)
+        tau = np.clip(t, 0.0, self.duration) - self.t_grid[i]
+        u = self.sdd[i]
+        s = self.gridpoints[i] + self.sd[i] * tau + 0.5 * u * tau**2
+        sd = np.maximum(self.sd[i] + u * tau, 0.0)
+        before, after = t <= 0.0, t >= self.duration
+        s = np.where(before, self.gridpoints[0], np.where(after, self.gridpoints[-1], s))
+        sd = np.where(before | after, 0.0, sd)
+        u = np.where(before | after, 0.0, u)
+        return s, sd, u
+
+    def integral(self, t) -> np.ndarray:
+        """The integral of s from 0 to t (s held at its end values outside [0, duration])."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        dt = np.diff(self.t_grid)
+        g, v, u = self.gridpoints[:-1], self.sd[:-1], self.sdd
+        cum = np.r_[0.0, np.cumsum(g * dt + v * dt**2 / 2 + u * dt**3 / 6)]
+        i = np.clip(np.searchsorted(self.t_grid, t, side="right") - 1, 0, len(u) - 1)
+        tau = np.clip(t, 0.0, self.duration) - self.t_grid[i]
+        mid = cum[i] + g[i] * tau + v[i] * tau**2 / 2 + u[i] * tau**3 / 6
+        T = self.duration
+        return np.where(
+            t <= 0.0, self.gridpoints[0] * t, np.where(t >= T, cum[-1] + self.gridpoints[-1] * (t - T), mid)
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class TimedTrajectory:
+    """A timed path: TOPP-RA's time law, box-filtered over ``smoothing_s`` so that it is C2.
+
+    ``sample(t)`` evaluates q(s_w(t)) with s_w(t) = (1/w) * integral of s over [t - w, t]: the path
+    is unchanged, s_w's acceleration is continuous and its jerk bounded by 2 max|s''| / w. The
+    duration is TOPP-RA's plus w. ``toppra_data`` keeps toppra's ParameterizationData.
+    """
+
+    path: JointPath
+    law: TimeLaw
+    smoothing_s: float
+    payload_kg: float
+    limits: JointLimits  # the limits it was made for (before safety factors)
+    safety_factor: float
+    toppra_data: object = field(repr=False)
+    refinements: int = 0  # TOPP-RA re-solves needed to bring the sampled reference inside the limits
+    reference_ratios: dict = field(default_factory=dict)  # peak |value| / limit of the sampled reference
+
+    @property
+    def duration(self) -> float:
+        return self.law.duration + self.smoothing_s
+
+    @property
+    def gridpoints(self) -> np.ndarray:
+        return self.law.gridpoints
+
+    @property
+    def n_gridpoints(self) -> int:
+        return len(self.law.gridpoints)
+
+    def path_state(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(s, s-dot, s-ddot) of the smoothed time law at times t."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        w = self.smoothing_s
+        if w <= 0:
+            return self.law.state(t)
+        s = (self.law.integral(t) - self.law.integral(t - w)) / w
+        s1, sd1, _ = self.law.state(t)
+        s0, sd0, _ = self.law.state(t - w)
+        s = np.clip(s, self.gridpoints[0], self.gridpoints[-1])
+        return s, (s1 - s0) / w, (sd1 - sd0) / w
+
+    def sample(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q, qd, qdd) at times t; shapes (6,) for a scalar t, else (N, 6)."""
+        scalar = np.ndim(t) == 0
+        s, sd, sdd = self.path_state(t)
+        qs = self.path(s, 1)
+        q = self.path(s)
+        qd = qs * sd[:, None]
+        qdd = self.path(s, 2) * (sd**2)[:, None] + qs * sdd[:, None]
+        if scalar:
+            return q[0], qd[0], qdd[0]
+        return q, qd, qdd
+
+    @property
+    def start(self) -> np.ndarray:
+        return self.path(self.gridpoints[0])
+
+    @property
+    def goal(self) -> np.ndarray:
+        return self.path(self.gridpoints[-1])
+
+
+@dataclass(frozen=True)
+class ParameterizationOptions:
+    safety_factor: float = 0.95  # on velocity, acceleration and torque limits given to TOPP-RA
+    speed_safety_factor: float = 0.9  # on the near-user Cartesian speed limits given to TOPP-RA
+    path: PathOptions = PathOptions()
+    torque: bool = True
+    jerk_aware: bool = True  # cap the speed in bends so the curvature's jerk stays in budget
+    smoothing_s: float | None = None  # box filter of the time law; None: 2 max(a_i / j_i)
+    # Re-solve TOPP-RA (slowing down where needed) until the smoothed reference, sampled every
+    # ``check_dt``, is inside these fractions of the limits (jerk: so ruckig can track it exactly).
+    max_refinements: int = 6
+    check_dt: float = 0.004
+    reference_margin: tuple[tuple[str, float], ...] = (
+        ("velocity", 0.98), ("acceleration", 0.98), ("jerk", 0.9), ("torque", 0.98), ("speed", 0.95),
+    )
+    speed_points_tcp: tuple[tuple[float, float, float], ...] = ((0.0, 0.0, 0.0),)  # TCP, carried object
+
+
+class ExtraSpeedCap(tc.LinearConstraint):
+    """A plain bound x_i <= cap_i on s-dot^2 per gridpoint (the refinement loop's slow-downs)."""
+
+    def __init__(self, cap: np.ndarray):
+        super().__init__()
+        self.cap = np.asarray(cap, dtype=float)
+        self.dof = N_JOINTS
+        self._format_string = "    refinement caps\n"
+
+    def compute_constraint_params(self, path, gridpoints, *args, **kwargs):
+        return None, None, None, None, None, None, np.stack([np.zeros_like(self.cap), self.cap], axis=1)
+
+
+def parameterize(
+    waypoints,
+    limits: JointLimits | None = None,
+    *,
+    robot: RobotModel | None = None,
+    payload_kg: float = 0.0,
+    region_distances: RegionDistanceFn | None = None,
+    speed_limits: RegionSpeedLimits | None = None,
+    options: ParameterizationOptions = ParameterizationOptions(),
+    gridpoints: np.ndarray | None = None,
+) -> TimedTrajectory:
+    """Rest-to-rest timing of the path through ``waypoints`` under the limits (module docstring).
+
+    ``region_distances(Q (N,6)) -> {region: (N,) m}`` (the collision checker's) switches on the
+    near-user speed limit; ``speed_limits`` defaults to ``RegionSpeedLimits()``. Without a
+    distance function the TCP is still capped at ``speed_limits.elsewhere_mps``.
+    Raises ``Infeasible``: ``torque_limit`` when the payload cannot be held statically somewhere
+    on the path, ``parameterization_failed`` when TOPP-RA finds no profile.
+    """
+    robot = robot or RobotModel.default()
+    limits = limits or robot.limits
+    speed_limits = speed_limits or RegionSpeedLimits()
+    k = options.safety_factor
+    path = build_path(waypoints, options.path)
+    grid = make_gridpoints(path, options.path) if gridpoints is None else np.asarray(gridpoints, dtype=float)
+    lim = limits.arrays()
+    kin = Kinematics(robot)
+    dyn = Dynamics(robot, payload_kg)
+    w = options.smoothing_s if options.smoothing_s is not None else 2.0 * float(np.max(lim["acceleration"] / lim["jerk"]))
+
+    if region_distances is not None:
+        vfn = speed_limit_fn(region_distances, speed_limits)
+    else:
+        vfn = lambda Q: np.full(len(np.atleast_2d(Q)), speed_limits.elsewhere_mps)
+    ks = options.speed_safety_factor
+    cart = CartesianSpeedConstraint(lambda Q: ks * vfn(Q), kin, options.speed_points_tcp)
+    constraints: list = [
+        tc.JointVelocityConstraint(k * lim["velocity"]),
+        tc.JointAccelerationConstraint(k * lim["acceleration"], discretization_scheme=tc.DiscretizationType.Interpolation),
+        cart,
+    ]
+    if options.torque:
+        _check_static_torque(dyn, path, grid, k * lim["torque"], payload_kg)
+        constraints.append(torque_constraint(dyn, k * lim["torque"]))
+    if options.jerk_aware:
+        constraints.append(CurvatureJerkConstraint(k * lim["acceleration"], lim["jerk"]))
+    # The Cartesian bound is evaluated once: the distance function is the expensive part.
+    cart_x = cart.compute_constraint_params(path, grid)[-1][:, 1]
+    constraints[2] = ExtraSpeedCap(cart_x)
+    caps = np.full(len(grid), _X_UNBOUNDED)
+    margins = dict(options.reference_margin)
+
+    for it in range(options.max_refinements + 1):
+        law, data = _solve(constraints + [ExtraSpeedCap(caps)], path, grid)
+        traj = TimedTrajectory(path, law, w, float(payload_kg), limits, k, data, it)
+        ratios, factor_t, t_check = _reference_ratios(traj, lim, dyn if options.torque else None, kin, vfn, options, margins)
+        if np.all(factor_t >= 1.0) or it == options.max_refinements:
+            break
+        caps = _tighten(caps, law, traj, t_check, factor_t, w)
+    return TimedTrajectory(path, law, w, float(payload_kg), limits, k, data, it, ratios)
+
+
+def _solve(constraints, path, grid) -> tuple[TimeLaw, object]:
+    algo = ta.TOPPRA(constraints, path, gridpoints=grid, solver_wrapper="seidel")
+    _sdd, sd_vec, _v, _K = algo.compute_parameterization(0.0, 0.0, return_data=True)
+    data = algo.problem_data
+    if sd_vec is None or data.return_code != ta.ParameterizationReturnCode.Ok:
+        raise Infeasible(
+            f"time parameterization failed ({data.return_code}); the path is not traversable under the limits",
+            code="parameterization_failed",
+        )
+    sd = np.asarray(sd_vec, dtype=float).copy()
+    sd[0] = sd[-1] = 0.0
+    return TimeLaw.from_velocities(grid, sd), data
+
+
+def _reference_ratios(traj: TimedTrajectory, lim, dyn, kin, vfn, options, margins):
+    """Peak ratios value/limit of the sampled reference, and per sample the factor (<1: slow down) on s-dot^2."""
+    dt = options.check_dt
+    t = np.arange(0.0, traj.duration + dt, dt)
+    q, qd, qdd = traj.sample(t)
+    jerk = np.zeros_like(qdd)
+    jerk[:-1] = np.diff(qdd, axis=0) / dt
+    r = {
+        "velocity": np.max(np.abs(qd) / lim["velocity"], axis=1),
+        "acceleration": np.max(np.abs(qdd) / lim["acceleration"], axis=1),
+        "jerk": np.max(np.abs(jerk) / lim["jerk"], axis=1),
+    }
+    if dyn is not None:
+        tau = dyn.inverse_dynamics_batch(q, qd, qdd)
+        r["torque"] = np.max(np.abs(tau) / lim["torque"], axis=1)
+    cart = CartesianSpeedConstraint(vfn, kin, options.speed_points_tcp)
+    P = cart.points_at(q)
+    v = np.zeros(len(t))
+    v[:-1] = np.linalg.norm(np.diff(P, axis=0), axis=2).max(axis=1) / dt
+    vlim = np.minimum(vfn(q), np.r_[vfn(q[1:]), np.inf])  # the strictest of each step's two ends
+    r["speed"] = v / vlim
+    # s-dot^2 scales velocity^2, acceleration^1 (roughly), jerk^(3/2), torque's dynamic part ^1.
+    power = {"velocity": 2.0, "acceleration": 1.0, "jerk": 2.0 / 3.0, "torque": 1.0, "speed": 2.0}
+    factor = np.ones(len(t))
+    for key, ratio in r.items():
+        m = margins.get(key, 1.0)
+        over = ratio > m
+        factor[over] = np.minimum(factor[over], 0.9 * (m / ratio[over]) ** power[key])
+    return {key: float(val.max()) for key, val in r.items()}, factor, t
+
+
+def _tighten(caps, law: TimeLaw, traj: TimedTrajectory, t, factor, w) -> np.ndarray:
+    """Lower the s-dot^2 caps on the gridpoints that shaped each over-limit sample (its window [t-w, t])."""
+    caps = caps.copy()
+    x_now = np.maximum(law.sd**2, 1e-8)
+    over = factor < 1.0
+    s_hi, s_lo = law.state(t[over])[0], law.state(t[over] - w)[0]
+    g = law.gridpoints
+    lo = np.clip(np.searchsorted(g, s_lo, side="left") - 1, 0, len(g) - 1)
+    hi = np.clip(np.searchsorted(g, s_hi, side="right"), 0, len(g) - 1)
+    for a, b, f in zip(lo, hi, factor[over]):
+        caps[a : b + 1] = np.minimum(caps[a : b + 1], f * x_now[a : b + 1])
+    caps[0] = caps[-1] = _X_UNBOUNDED  # rest at both ends is set by toppra itself
+    return caps
+
+
+def _check_static_torque(dyn: Dynamics, path: JointPath, grid: np.ndarray, tau_lim: np.ndarray, payload_kg: float) -> None:
+    Q = path(grid)
+    G = np.array([dyn.gravity(q) for q in Q])
+    over = np.abs(G) > tau_lim
+    if over.any():
+        k, j = np.argwhere(over)[0]
+        raise Infeasible(
+            f"holding {payload_kg:g} kg needs {abs(G[k, j]):.1f} N m at joint{j + 1} (allowed {tau_lim[j]:.1f} N m incl. "
+            "safety factor) somewhere on the path; lower the payload or choose another path",
+            code="torque_limit",
+            joint=int(j + 1),
+        )

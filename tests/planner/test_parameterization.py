@@ -1,0 +1,189 @@
+"""TOPP-RA stage: path shape, limits on the sampled reference, torque and near-user speed constraints."""
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from planner.errors import Infeasible
+from planner.parameterization import (
+    ParameterizationOptions,
+    PathOptions,
+    RegionSpeedLimits,
+    build_path,
+    parameterize,
+)
+from planner.robot_model import JointLimits, RobotModel
+
+WAYPOINTS = np.array(
+    [
+        [0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        [0.8, -0.3, -0.5, 0.4, 0.6, 0.2],
+        [1.2, 0.2, -1.0, -0.3, 1.0, -0.5],
+        [0.5, 0.3, -0.4, 0.0, 0.5, 0.0],
+    ]
+)
+DT = 0.004
+ROBOT = RobotModel.default()
+
+
+def _tcp_positions(Q):
+    """Independent FK: pinocchio frame placement, one state at a time."""
+    model = ROBOT.pin_model
+    data = model.createData()
+    fid = model.getFrameId("tcp")
+    out = []
+    for q in Q:
+        pin.framesForwardKinematics(model, data, q)
+        out.append(data.oMf[fid].translation.copy())
+    return np.array(out)
+
+
+def _rnea(Q, QD, QDD, payload):
+    model = ROBOT.pin_model_with_payload(payload)
+    data = model.createData()
+    return np.array([pin.rnea(model, data, q, v, a) for q, v, a in zip(Q, QD, QDD)])
+
+
+@pytest.fixture(scope="module")
+def traj():
+    return parameterize(WAYPOINTS, payload_kg=1.0)
+
+
+def _reference(tr):
+    t = np.arange(0.0, tr.duration + DT, DT)
+    return (t, *tr.sample(t))
+
+
+def test_blended_path_is_c2_bounded_and_exact_at_ends():
+    for bound in (0.005, 0.02, 0.05):
+        path = build_path(WAYPOINTS, PathOptions(max_deviation_rad=bound))
+        a, b = path.path_interval
+        np.testing.assert_allclose(path(a), WAYPOINTS[0], atol=1e-12)
+        np.testing.assert_allclose(path(b), WAYPOINTS[-1], atol=1e-12)
+        # Independent deviation: dense samples against a brute-force polyline distance.
+        P = path(np.linspace(a, b, 4000))
+        seg = [(WAYPOINTS[i], WAYPOINTS[i + 1]) for i in range(len(WAYPOINTS) - 1)]
+        dist = []
+        for p in P:
+            best = np.inf
+            for A, B in seg:
+                u = np.clip(np.dot(p - A, B - A) / np.dot(B - A, B - A), 0, 1)
+                best = min(best, np.linalg.norm(p - (A + u * (B - A))))
+            dist.append(best)
+        assert max(dist) <= bound * (1 + 1e-6)
+        # C2 across every breakpoint: left and right limits of q, q', q'' agree.
+        for x in path._pp[0].x[1:-1]:
+            for order in range(3):
+                np.testing.assert_allclose(path(x - 1e-9, order), path(x + 1e-9, order), atol=1e-5)
+
+
+def test_reference_derivatives_agree_with_finite_differences(traj):
+    t, q, qd, qdd = _reference(traj)
+    np.testing.assert_allclose(np.diff(q, axis=0) / DT, 0.5 * (qd[1:] + qd[:-1]), atol=5e-4)
+    np.testing.assert_allclose(np.diff(qd, axis=0) / DT, 0.5 * (qdd[1:] + qdd[:-1]), atol=0.2)
+    np.testing.assert_allclose(q[0], WAYPOINTS[0], atol=1e-12)
+    np.testing.assert_allclose(q[-1], WAYPOINTS[-1], atol=1e-12)
+    assert np.all(qd[[0, -1]] == 0)
+
+
+def test_reference_respects_limits_at_every_4ms_sample(traj):
+    lim = ROBOT.limits.arrays()
+    t, q, qd, qdd = _reference(traj)
+    jerk = np.diff(qdd, axis=0) / DT
+    assert np.all(np.abs(qd) <= lim["velocity"])
+    assert np.all(np.abs(qdd) <= lim["acceleration"])
+    assert np.all(np.abs(jerk) <= lim["jerk"])
+    assert np.all(np.abs(_rnea(q, qd, qdd, 1.0)) <= lim["torque"])
+
+
+def test_torque_constraint_is_active():
+    lim = ROBOT.limits
+    loose = parameterize(WAYPOINTS, payload_kg=2.0)
+    t, q, qd, qdd = _reference(loose)
+    tau = _rnea(q, qd, qdd, 2.0)
+    # Independent torque path agrees with planner.dynamics.
+    from planner.dynamics import Dynamics
+
+    np.testing.assert_allclose(Dynamics(ROBOT, 2.0).inverse_dynamics_batch(q, qd, qdd), tau, atol=1e-9)
+    peak = np.abs(tau).max(axis=0)
+    gravity = np.array([np.abs(Dynamics(ROBOT, 2.0).gravity(x)) for x in q]).max(axis=0)
+    # Tighten joints 2 and 3 between their static need and their dynamic peak: the motion must slow down.
+    tight_tau = np.array(lim.torque)
+    tight_tau[1:3] = gravity[1:3] + 0.5 * (peak[1:3] - gravity[1:3]) / 0.95
+    tight_tau[1:3] = np.maximum(tight_tau[1:3], gravity[1:3] / 0.95 + 0.2)
+    tight = JointLimits(lim.lower, lim.upper, lim.velocity, lim.acceleration, lim.jerk, tuple(tight_tau))
+    slow = parameterize(WAYPOINTS, tight, payload_kg=2.0)
+    assert slow.duration > loose.duration * 1.02
+    t, q, qd, qdd = _reference(slow)
+    assert np.all(np.abs(_rnea(q, qd, qdd, 2.0)) <= tight_tau * (1 + 1e-6))
+
+
+def test_statically_impossible_payload_is_torque_limit():
+    with pytest.raises(Infeasible) as e:
+        parameterize(WAYPOINTS, payload_kg=20.0)
+    assert e.value.code == "torque_limit"
+
+
+def _fake_face(center, radius=0.05):
+    """Distances of the TCP from a sphere (the 'face') and, far away, a 'lap' region."""
+    from planner.kinematics import Kinematics
+
+    kin = Kinematics(ROBOT)
+
+    def region_distances(Q):
+        p = kin.tcp_batch(Q)[:, :3, 3]
+        return {"face": np.linalg.norm(p - center, axis=1) - radius, "lap": np.full(len(Q), 5.0)}
+
+    return region_distances
+
+
+def test_near_face_speed_limit_holds_on_the_reference():
+    path = build_path(WAYPOINTS)
+    a, b = path.path_interval
+    center = _tcp_positions(path(np.array([0.45 * (a + b)])))[0]
+    fn = _fake_face(center)
+    tr = parameterize(WAYPOINTS, payload_kg=0.5, region_distances=fn)
+    free = parameterize(WAYPOINTS, payload_kg=0.5)
+    assert tr.duration > free.duration
+    t, q, qd, qdd = _reference(tr)
+    P = _tcp_positions(q)
+    v = np.linalg.norm(np.diff(P, axis=0), axis=1) / DT
+    near = (fn(q)["face"] < 0.3)
+    near_step = near[1:] | near[:-1]
+    assert near_step.sum() > 50  # the fake face is really on the way
+    assert v[near_step].max() <= 0.15 + 1e-6
+    assert v.max() <= 1.0 + 1e-6
+    # Without the limit the same stretch is faster than 0.15 m/s.
+    tf, qf, _, _ = _reference(free)
+    vf = np.linalg.norm(np.diff(_tcp_positions(qf), axis=0), axis=1) / DT
+    assert vf.max() > 0.3
+
+
+def test_region_speed_limits_take_the_strictest_near_region():
+    rsl = RegionSpeedLimits()
+    d = {"face": np.array([0.1, 0.5, 0.5, 0.2]), "chest": np.array([0.5, 0.1, 0.5, 0.1])}
+    np.testing.assert_allclose(rsl.speed_limit(d), [0.15, 0.25, 1.0, 0.15])
+    custom = RegionSpeedLimits(near_m=0.2, per_region_mps=(("chest", 0.1),), body_mps=0.2)
+    np.testing.assert_allclose(custom.speed_limit(d), [0.2, 0.1, 1.0, 0.1])
+
+
+def test_deterministic():
+    a = parameterize(WAYPOINTS, payload_kg=1.0)
+    b = parameterize(WAYPOINTS, payload_kg=1.0)
+    np.testing.assert_array_equal(a.law.sd, b.law.sd)
+    t = np.linspace(0, a.duration, 97)
+    np.testing.assert_array_equal(a.sample(t)[0], b.sample(t)[0])
+
+
+def test_random_paths_parameterize_inside_limits():
+    rng = np.random.default_rng(7)
+    lim = ROBOT.limits.arrays()
+    for _ in range(3):
+        W = np.cumsum(rng.uniform(-0.6, 0.6, size=(5, 6)), axis=0) * np.array([1, 0.3, 0.3, 1, 0.5, 1])
+        W = np.clip(W, lim["lower"] + 0.1, lim["upper"] - 0.1)
+        tr = parameterize(W, payload_kg=float(rng.uniform(0, 2)))
+        t, q, qd, qdd = _reference(tr)
+        assert np.all(np.abs(qd) <= lim["velocity"])
+        assert np.all(np.abs(qdd) <= lim["acceleration"])
+        assert np.all(np.abs(np.diff(qdd, axis=0) / DT) <= lim["jerk"])
+        assert tr.path.deviation_rad <= ParameterizationOptions().path.max_deviation_rad * (1 + 1e-6)

@@ -1,0 +1,140 @@
+"""ruckig 250 Hz stage: following, connection, stop; checked against independent computations."""
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from planner.parameterization import parameterize
+from planner.robot_model import JOINT_NAMES, RobotModel
+from planner.setpoints import ArmState, chain, connect, follow, stop_from
+
+WAYPOINTS = np.array(
+    [
+        [0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        [0.8, -0.3, -0.5, 0.4, 0.6, 0.2],
+        [1.2, 0.2, -1.0, -0.3, 1.0, -0.5],
+        [0.5, 0.3, -0.4, 0.0, 0.5, 0.0],
+    ]
+)
+ROBOT = RobotModel.default()
+LIM = ROBOT.limits.arrays()
+TOL = 1e-6
+
+
+@pytest.fixture(scope="module")
+def traj():
+    return parameterize(WAYPOINTS, payload_kg=1.0)
+
+
+@pytest.fixture(scope="module")
+def stream(traj):
+    return follow(traj)
+
+
+def _assert_limits_from_q(s):
+    """Velocity, acceleration and jerk limits on finite differences of q alone, every setpoint."""
+    dt = s.dt
+    for n, key in ((1, "velocity"), (2, "acceleration"), (3, "jerk")):
+        d = np.diff(s.q, n=n, axis=0) / dt**n
+        assert np.all(np.abs(d) <= LIM[key] * (1 + TOL)), key
+    assert np.all(np.abs(s.qd) <= LIM["velocity"] * (1 + TOL))
+    assert np.all(np.abs(s.qdd) <= LIM["acceleration"] * (1 + TOL))
+
+
+def _assert_consistent(s):
+    dt = s.dt
+    j = LIM["jerk"]
+    # Trapezoid-rule bounds for a C2 motion with |jerk| <= j (the tightest that a correct stream meets).
+    assert np.all(np.abs(np.diff(s.q, axis=0) / dt - 0.5 * (s.qd[1:] + s.qd[:-1])) <= j * dt**2 / 12 + 1e-9)
+    assert np.all(np.abs(np.diff(s.qd, axis=0) / dt - 0.5 * (s.qdd[1:] + s.qdd[:-1])) <= j * dt / 4 + 1e-9)
+    np.testing.assert_allclose(s.t, np.arange(len(s)) * dt, atol=1e-12)
+
+
+def test_follow_starts_and_ends_exactly_at_rest(traj, stream):
+    np.testing.assert_array_equal(stream.q[0], traj.start)
+    np.testing.assert_array_equal(stream.q[-1], traj.goal)
+    assert np.all(stream.qd[[0, -1]] == 0) and np.all(stream.qdd[[0, -1]] == 0)
+    assert stream.dt == 0.004 and stream.kind == "follow"
+
+
+def test_follow_derivatives_and_limits(stream):
+    _assert_consistent(stream)
+    _assert_limits_from_q(stream)
+    np.testing.assert_allclose(stream.jerk[:-1], np.diff(stream.qdd, axis=0) / stream.dt)
+
+
+def test_follow_deviation_is_small_and_measured_correctly(traj, stream):
+    # Independent: brute-force distance to very dense path samples (upper bound of the true distance).
+    a, b = traj.path.path_interval
+    P = traj.path(np.linspace(a, b, 20001))
+    idx = np.arange(0, len(stream), 7)
+    d = np.array([np.linalg.norm(P - q, axis=1).min() for q in stream.q[idx]])
+    assert d.max() <= stream.max_path_deviation_rad + 2e-4
+    assert stream.max_path_deviation_rad < 1e-3
+    assert stream.max_tcp_deviation_m < 1e-3
+    assert stream.max_lag_rad < 1e-2
+
+
+def test_stop_from_full_speed_respects_jerk_and_ends_at_rest():
+    rng = np.random.default_rng(3)
+    for sync in (True, False):
+        sign = rng.choice([-1.0, 1.0], size=6)
+        state = ArmState.of(np.zeros(6), sign * 0.95 * LIM["velocity"], -sign * 0.5 * LIM["acceleration"])
+        s = stop_from(state, synchronize=sync)
+        assert s.kind == "stop"
+        np.testing.assert_array_equal(s.q[0], np.zeros(6))
+        assert np.all(s.qd[-1] == 0) and np.all(s.qdd[-1] == 0)
+        _assert_consistent(s)
+        _assert_limits_from_q(s)
+        # A stop is short: v/a + a/j plus the time to undo the initial acceleration, well under 1.5 s.
+        assert s.duration < 1.5
+
+
+def test_stop_from_every_point_of_a_followed_stream(stream):
+    for k in range(10, len(stream) - 10, 97):
+        s = stop_from(ArmState.of(stream.q[k], stream.qd[k], stream.qdd[k]))
+        _assert_consistent(s)
+        _assert_limits_from_q(s)
+        assert np.all(s.qd[-1] == 0)
+
+
+def test_connect_reaches_target_at_rest():
+    rng = np.random.default_rng(11)
+    for _ in range(3):
+        q0 = rng.uniform(-1, 1, 6)
+        state = ArmState.of(q0, rng.uniform(-1, 1, 6), rng.uniform(-2, 2, 6))
+        target = q0 + rng.uniform(-0.8, 0.8, 6)
+        s = connect(state, target)
+        np.testing.assert_array_equal(s.q[-1], target)
+        assert np.all(s.qd[-1] == 0) and np.all(s.qdd[-1] == 0)
+        np.testing.assert_array_equal(s.q[0], q0)
+        _assert_consistent(s)
+        _assert_limits_from_q(s)
+
+
+def test_trajectory_doc_fields_and_torques(stream):
+    doc = stream.to_trajectory_doc(payload_kg=1.0, scene="kitchen", goal={"joints": WAYPOINTS[-1].tolist()})
+    assert doc["joint_names"] == list(JOINT_NAMES)
+    assert doc["dt"] == 0.004 and doc["scene"] == "kitchen" and doc["payload_kg"] == 1.0
+    n = len(stream)
+    assert len(doc["t"]) == n and all(len(doc[k]) == n and len(doc[k][0]) == 6 for k in ("q", "qd", "qdd", "tau"))
+    model = ROBOT.pin_model_with_payload(1.0)
+    data = model.createData()
+    for k in (0, n // 3, n // 2, n - 1):
+        tau = pin.rnea(model, data, np.array(doc["q"][k]), np.array(doc["qd"][k]), np.array(doc["qdd"][k]))
+        np.testing.assert_allclose(doc["tau"][k], tau, atol=1e-9)
+
+
+def test_chain_joins_segments_without_duplicates(stream):
+    back = connect(stream.final, WAYPOINTS[0])
+    c = chain([stream, back], payloads_kg=[1.0, 0.0])
+    assert len(c) == len(stream) + len(back) - 1
+    _assert_consistent(c)
+    _assert_limits_from_q(c)
+    assert c.payload_kg[0] == 1.0 and c.payload_kg[-1] == 0.0
+
+
+def test_deterministic(traj, stream):
+    again = follow(parameterize(WAYPOINTS, payload_kg=1.0))
+    np.testing.assert_array_equal(again.q, stream.q)
+    np.testing.assert_array_equal(again.qdd, stream.qdd)
