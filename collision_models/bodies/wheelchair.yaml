@@ -18,7 +18,7 @@ headrest_thickness: 0.07
 headrest_gap: 0.03         # behind the back of the user's head
 armrest_height: 0.24       # above the seat: the elbow rests on it
 armrest_length: 0.40
-armrest_width: 0.08
+armrest_width: 0.07
 armrest_thickness: 0.05
 armrest_front_x: 0.22
 chassis_length: 0.92
