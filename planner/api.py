@@ -74,10 +74,12 @@ class Planner:
         settings = PlannerSettings(planner=req.planner or "RRTConnect", time_budget_s=req.time_budget_s or 2.0,
                                    seed=int(req.seed if req.seed is not None else 1))
         if req.adl is not None:
-            from .adl_catalog import task_segments
+            from .adl_catalog import compile_task, get_task
 
-            goals, scene = task_segments(req.adl, pipe.checker.scene, payload_override=req.payload_kg)
-            pipe = self.pipeline(scene) if scene != (req.scene or self.scene_name) else pipe
+            task = get_task(req.adl)
+            scene = req.scene or task.scene
+            pipe = self.pipeline(scene)
+            goals = compile_task(task, pipe.checker.scene, self.kin.tcp(start), payload_override=req.payload_kg)
         elif req.joints is not None:
             q = self.joints_within_limits(req.joints, "joints")
             goals = [SegmentGoal("free", "joint goal", joints=q, payload_kg=payload)]

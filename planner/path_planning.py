@@ -173,11 +173,57 @@ def shortcut(checker: ValidityChecker, W: np.ndarray) -> np.ndarray:
     return np.array(out)
 
 
+def _closest_text(checker, q0, q1) -> str:
+    """Name the closest pair on a failed edge (the worst of a few samples along it)."""
+    worst = None
+    for s in np.linspace(0.0, 1.0, 11):
+        rep = checker.check(np.asarray(q0) + s * (np.asarray(q1) - np.asarray(q0)))
+        if worst is None or rep.min_clearance_m < worst.min_clearance_m:
+            worst = rep
+    return f"{' - '.join(worst.closest)} ({worst.min_clearance_m * 1000:.0f} mm clearance)"
+
+
 # -- Cartesian segments ---------------------------------------------------------------------------
 
 CARTESIAN_STEP_M = 0.005  # TCP spacing of IK samples along a Cartesian segment
 CARTESIAN_STEP_RAD = math.radians(2.0)
 MAX_JOINT_STEP_RAD = 0.15  # per IK sample: larger means a configuration flip or a singularity
+
+
+def _continue(ik: InverseKinematics, q: np.ndarray, T0: np.ndarray, T1: np.ndarray, k: int, n: int, what: str,
+              depth: int = 0) -> list[np.ndarray]:
+    """IK samples from q (at T0) to T1, bisecting the pose step where a joint moves fast.
+
+    A joint step above MAX_JOINT_STEP_RAD is either a fast but continuous motion (near a
+    singularity: halving the pose step halves the joint step) or a jump to another branch (it
+    does not shrink). Up to five halvings tell them apart.
+    """
+    qn = ik.solve_local(ik.tcp_to_flange(T1), q)
+    if qn is None:
+        raise Infeasible(f"the {what} leaves the reachable workspace at sample {k} of {n} "
+                         f"(TCP at {np.round(T1[:3, 3], 3).tolist()} m)", code="unreachable")
+    step = float(np.max(np.abs(qn - q)))
+    if step <= MAX_JOINT_STEP_RAD:
+        return [qn]
+    if depth >= 5:
+        raise Infeasible(
+            f"the {what} cannot be followed continuously: joint step of {math.degrees(step):.1f} deg at sample {k} "
+            f"(a configuration flip or a singularity); move the goal or approach from another direction",
+            code="cartesian_discontinuity",
+        )
+    mid = interpolate_poses(T0, T1)
+    Tm = _midpose(T0, T1) if len(mid) <= 2 else mid[len(mid) // 2]
+    first = _continue(ik, q, T0, Tm, k, n, what, depth + 1)
+    return first + _continue(ik, first[-1], Tm, T1, k, n, what, depth + 1)
+
+
+def _midpose(T0: np.ndarray, T1: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation, Slerp
+
+    T = np.eye(4)
+    T[:3, :3] = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([T0[:3, :3], T1[:3, :3]])))([0.5]).as_matrix()[0]
+    T[:3, 3] = 0.5 * (T0[:3, 3] + T1[:3, 3])
+    return T
 
 
 def interpolate_poses(T0: np.ndarray, T1: np.ndarray) -> list[np.ndarray]:
@@ -208,22 +254,14 @@ def plan_cartesian(
     t0 = time.perf_counter()
     q = np.asarray(start, dtype=float)
     path = [q]
+    prev_T = None
     for k, T in enumerate(tcp_poses[1:], start=1):
-        Tf = ik.tcp_to_flange(T)
-        qn = ik.solve_local(Tf, q)
-        if qn is None:
-            raise Infeasible(f"the {what} leaves the reachable workspace at sample {k} of {len(tcp_poses) - 1} "
-                             f"(TCP at {np.round(T[:3, 3], 3).tolist()} m)", code="unreachable")
-        step = float(np.max(np.abs(qn - q)))
-        if step > MAX_JOINT_STEP_RAD:
-            raise Infeasible(
-                f"the {what} cannot be followed continuously: joint step of {math.degrees(step):.1f} deg at sample {k} "
-                f"(a configuration flip or a singularity); move the goal or approach from another direction",
-                code="cartesian_discontinuity",
-            )
-        if not checker.motion_valid(q, qn):
-            raise Infeasible(f"the {what} collides at sample {k} of {len(tcp_poses) - 1}", code="collision")
-        path.append(qn)
-        q = qn
+        prev_T = tcp_poses[k - 1]
+        for qn in _continue(ik, q, prev_T, T, k, len(tcp_poses) - 1, what):
+            if not checker.motion_valid(q, qn):
+                raise Infeasible(f"the {what} collides at sample {k} of {len(tcp_poses) - 1}: {_closest_text(checker, q, qn)}",
+                                 code="collision")
+            path.append(qn)
+            q = qn
     W = np.array(path)
     return JointPath(W, "cartesian", "ik_chain", time.perf_counter() - t0)

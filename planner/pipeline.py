@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from .collision import CollisionChecker
+from .collision import AttachedObject, CollisionChecker
 from .errors import AdlMotionError, Infeasible
 from .goals import GoalCandidates, rank_configurations, resolve_pose
 from .ik import InverseKinematics
@@ -48,7 +48,8 @@ class SegmentGoal:
     joints: np.ndarray | None = None  # joint goal (free)
     poses: tuple[np.ndarray, ...] = ()  # dense TCP poses (poses)
     payload_kg: float = 0.0
-    attached: str | None = None  # object carried during this segment
+    attached: AttachedObject | None = None  # object carried during this segment
+    allow: tuple[tuple[str, str], ...] = ()  # contacts allowed in this segment (gripper with the grasped body)
     level_tolerance_rad: float | None = None  # keep the TCP z axis within this of its start direction
 
 
@@ -97,7 +98,7 @@ class PlanResult:
             "goal_error_rad": self.goal_error_rad,
             "segments": [
                 {"label": s.goal.label, "kind": s.path.kind, "planner": s.path.planner, "duration_s": float(s.stream.duration),
-                 "n_waypoints": int(len(s.path.waypoints)), "payload_kg": s.goal.payload_kg, "attached": s.goal.attached,
+                 "n_waypoints": int(len(s.path.waypoints)), "payload_kg": s.goal.payload_kg, "attached": s.goal.attached.name if s.goal.attached else None,
                  "peak_torque_nm": [float(v) for v in s.report.peak_torque_nm],
                  "min_clearance_m": s.report.min_clearance_m, "max_tcp_speed_mps": s.report.max_tcp_speed_mps}
                 for s in self.segments
@@ -117,7 +118,7 @@ class PlanResult:
         seg_bounds, t0 = [], 0.0
         for seg in self.segments:
             seg_bounds.append({"label": seg.goal.label, "t_start": t0, "t_end": t0 + float(seg.stream.duration),
-                               "payload_kg": seg.goal.payload_kg, "attached": seg.goal.attached})
+                               "payload_kg": seg.goal.payload_kg, "attached": seg.goal.attached.name if seg.goal.attached else None})
             t0 += float(seg.stream.duration)
         return {
             "plan_id": self.plan_id,
@@ -154,12 +155,15 @@ class PlanningPipeline:
         self.kin = Kinematics(robot)
         self.speed_limits = speed_limits or RegionSpeedLimits()
         self.options = options or ParameterizationOptions()
-        self._carrying: dict[str | None, CollisionChecker] = {None: checker}
+        self._variants: dict[tuple, CollisionChecker] = {((), ()): checker}
 
-    def checker_for(self, attached: str | None) -> CollisionChecker:
-        if attached not in self._carrying:
-            self._carrying[attached] = self.checker.with_attached(attached)
-        return self._carrying[attached]
+    def checker_for(self, attached: AttachedObject | None, allow: tuple = ()) -> CollisionChecker:
+        """The scene's checker carrying ``attached`` and allowing ``allow`` contacts (built once each)."""
+        key = ((attached,) if attached is not None else (), tuple(sorted(tuple(sorted(p)) for p in allow)))
+        if key not in self._variants:
+            self._variants[key] = CollisionChecker(self.checker.scene, self.robot, attached=key[0], allow=key[1],
+                                                   max_step_m=self.checker.max_step_m)
+        return self._variants[key]
 
     def run(self, request: dict, start: np.ndarray, goals: list[SegmentGoal], settings: PlannerSettings,
             scene_name: str, plan_id: str | None = None) -> PlanResult:
@@ -192,7 +196,7 @@ class PlanningPipeline:
 
     # -- one segment -------------------------------------------------------------------------------
     def _segment(self, g: SegmentGoal, q0: np.ndarray, settings: PlannerSettings, timing: dict) -> SegmentResult:
-        checker = self.checker_for(g.attached)
+        checker = self.checker_for(g.attached, g.allow)
         lim = self.robot.limits
         t0 = time.perf_counter()
         n_cand = 0
