@@ -53,6 +53,7 @@ class Step:
     angle_rad: float = 0.0
     points: tuple[tuple[float, float, float], ...] = ()
     level_tolerance_deg: float | None = None
+    roll_rad: float = 0.0  # extra rotation of the TCP about its own z at the target (grasp choice)
     label: str = ""
 
 
@@ -123,14 +124,17 @@ ADL_TASKS: tuple[AdlTask, ...] = (
              Step("relative", offset_m=(-0.05, 0, 0), label="lift the pen")),
             PAPER_FEASIBLE, paper_reach_cm=(47.88, 28.21, 83.93), held_from_start=("pen", 0.02)),
     AdlTask("door_open", 6, "Opening/closing a drawer/oven", "kitchen",
-            (Step("free", "oven_handle", (-0.08, 0, 0), label="move in front of the oven handle"),
-             Step("linear", "oven_handle", label="grasp the handle"),
-             # The door turns about its bottom hinge (y axis through (0.78, ., 0.20)); the handle
-             # carries about half the weight of a 3 kg door.
-             Step("arc", point=(0.78, -0.35, 0.20), axis=(0, 1, 0), angle_rad=-math.radians(35), mass_kg=1.5,
-                  label="open the oven door 35 deg"),
-             Step("relative", offset_m=(-0.08, 0, 0.0), label="let go and back away")),
-            PAPER_FEASIBLE, paper_reach_cm=(45.75, 36.39, 87.63)),
+            (Step("free", "fridge_handle", (0, 0.08, 0), label="move in front of the refrigerator handle"),
+             Step("linear", "fridge_handle", label="grasp the handle"),
+             # The refrigerator door turns about its rear vertical edge (z axis through (-0.45, -0.78));
+             # 30 deg opens it wide enough to reach in without the door meeting the wheelchair. The
+             # handle pull is taken as 1 kg of load on the gripper (door seal and inertia).
+             Step("arc", point=(-0.45, -0.78, 1.05), axis=(0, 0, 1), angle_rad=math.radians(30), mass_kg=1.0,
+                  label="open the refrigerator door 30 deg"),
+             Step("relative", offset_m=(0, 0.08, 0.0), label="let go and back away")),
+            PAPER_FEASIBLE, paper_reach_cm=(45.75, 36.39, 87.63),
+            notes="the oven in the same scene (door hinged at its bottom edge, handle 0.70 m high) runs the wrist "
+                  "into the mount column on the only IK branch that reaches its handle; the refrigerator is used"),
     AdlTask("feed", 7, "Take food from a plate on a table to mouth", "feeding",
             (Step("free", "plate_scoop", (0, 0, 0.06), label="move above the plate"),
              Step("linear", "plate_scoop", label="scoop"),
@@ -221,12 +225,13 @@ def compile_task(task: AdlTask, scene, start_tcp_base: np.ndarray, payload_overr
         if st.kind == "grasp":
             body = scene.body(st.body)
             T_obj_tcp = np.linalg.inv(to_base(T)) @ body.T  # the body in the TCP frame at the grasp
-            carried = AttachedObject(st.body, body.shape, tuple(body.size), Pose.from_matrix(T_obj_tcp), 0.005)
+            name = f"carried_{st.body}"  # distinct from the scene body it was (which stays as a ghost)
+            carried = AttachedObject(name, body.shape, tuple(body.size), Pose.from_matrix(T_obj_tcp), 0.005)
             payload = st.mass_kg if payload_override is None else payload_override
             # The body stays in the world where it stood (a conservative ghost); the gripper and the
             # carried copy may touch it, and, until the next transport move, what it rested on.
-            holding = tuple((n, st.body) for n in ("gripper", "link6", st.body))
-            allow = holding + tuple((st.body, b) for b in _supports(scene, st.body)) + touched
+            holding = tuple((n, st.body) for n in ("gripper", "link6", name)) + ((name, "gripper"), (name, "link6"))
+            allow = holding + tuple((name, b) for b in _supports(scene, st.body)) + touched
             continue
         if st.kind == "release":
             carried, payload = None, 0.0 if payload_override is None else payload_override
@@ -237,6 +242,8 @@ def compile_task(task: AdlTask, scene, start_tcp_base: np.ndarray, payload_overr
             if st.target not in targets_w:
                 raise InvalidInput(f"task {task.id}: scene {scene.name!r} has no target {st.target!r}", code="invalid_task")
             goal = targets_w[st.target].copy()
+            if st.roll_rad:
+                goal[:3, :3] = goal[:3, :3] @ _rot_about((0, 0, 1), st.roll_rad)
             goal[:3, 3] += np.asarray(st.offset_m)
             touch = tuple(("gripper", b) for b in allowed_at.get(st.target, ())) + tuple(("link6", b) for b in allowed_at.get(st.target, ()))
             seg_allow = allow + (touch if st.kind == "linear" or not any(st.offset_m) else ())

@@ -23,7 +23,7 @@ from .errors import AdlMotionError, Infeasible
 from .goals import GoalCandidates, rank_configurations, resolve_pose
 from .ik import InverseKinematics
 from .kinematics import Kinematics
-from .parameterization import ParameterizationOptions, RegionSpeedLimits, parameterize
+from .parameterization import ParameterizationOptions, RegionSpeedLimits, face_speed_limit, parameterize
 from .path_planning import JointPath, PlannerSettings, interpolate_poses, plan_cartesian, plan_free
 from .poses import Pose, pose_error
 from .robot_model import JOINT_NAMES, RobotModel
@@ -165,6 +165,15 @@ class PlanningPipeline:
                                                    max_step_m=self.checker.max_step_m)
         return self._variants[key]
 
+    def speed_limits_for(self, payload_kg: float) -> RegionSpeedLimits:
+        """The configured limits, with head/face tightened when a heavy payload raises the effective
+        mass above what keeps a face contact under ISO/TS 15066's 65 N (docs/SAFETY.md)."""
+        from dataclasses import replace
+
+        face = face_speed_limit(self.robot, payload_kg)
+        regions = tuple((r, min(v, face) if r in ("head", "face") else v) for r, v in self.speed_limits.per_region_mps)
+        return replace(self.speed_limits, per_region_mps=regions)
+
     def run(self, request: dict, start: np.ndarray, goals: list[SegmentGoal], settings: PlannerSettings,
             scene_name: str, plan_id: str | None = None) -> PlanResult:
         timing = {"ik": 0.0, "path": 0.0, "parameterize": 0.0, "setpoints": 0.0, "verify": 0.0}
@@ -173,17 +182,14 @@ class PlanningPipeline:
         results: list[SegmentResult] = []
         q = np.asarray(start, dtype=float)
         try:
-            for i, g in enumerate(goals):
-                seg_settings = PlannerSettings(settings.planner, settings.time_budget_s, settings.seed + i,
-                                               settings.simplify, settings.range_rad)
-                res = self._segment(g, q, seg_settings, timing)
-                results.append(res)
-                q = res.stream.q[-1]
+            for block in _blocks(goals):
+                block_results = self._block(goals, block, q, settings, timing)
+                results.extend(block_results)
+                q = results[-1].stream.q[-1]
         except AdlMotionError as e:
             timing["total"] = (time.perf_counter() - t_all) * 1000
             err = e.to_dict()["error"]
-            if results:
-                err["segment"] = goals[len(results)].label
+            err.setdefault("segment", getattr(e, "segment", goals[min(len(results), len(goals) - 1)].label))
             return PlanResult(False, pid, request, scene_name, timing_ms=timing, error=err)
         t0 = time.perf_counter()
         stream = chain([r.stream for r in results], [r.goal.payload_kg for r in results]) if len(results) > 1 else results[0].stream
@@ -194,8 +200,41 @@ class PlanningPipeline:
         timing["total"] = (time.perf_counter() - t_all) * 1000
         return PlanResult(True, pid, request, scene_name, stream, tuple(results), timing, None, tau, *gerr)
 
+    def _block(self, goals, block: range, q0: np.ndarray, settings: PlannerSettings, timing: dict) -> list[SegmentResult]:
+        """A free move and the Cartesian moves that follow it (approach, lift, arc...).
+
+        Which IK solution the free move ends in decides whether the Cartesian moves can be followed
+        (an arc may run the wrist into the mount on one branch and not on another), so on a
+        Cartesian failure the block is retried with the free move's next goal candidate, best cost
+        first, as task-level planners do. The first error is reported if every candidate fails.
+        """
+        first_err: AdlMotionError | None = None
+        head = goals[block.start]
+        n_try = MAX_BLOCK_RETRIES if head.kind == "free" and len(block) > 1 else 1
+        for attempt in range(n_try):
+            out: list[SegmentResult] = []
+            q = q0
+            try:
+                for i in block:
+                    g = goals[i]
+                    s = PlannerSettings(settings.planner, settings.time_budget_s, settings.seed + i, settings.simplify, settings.range_rad)
+                    res = self._segment(g, q, s, timing, candidate=attempt if i == block.start else 0)
+                    out.append(res)
+                    q = res.stream.q[-1]
+                return out
+            except AdlMotionError as e:
+                e.segment = goals[block.start + len(out)].label
+                if first_err is None:
+                    first_err = e
+                if not out or e.code in ("no_path", "start_in_collision") and len(out) == 0:
+                    break  # the free move itself failed: other candidates were already its goal region
+                if attempt + 1 >= out[0].n_goal_candidates:
+                    break
+        raise first_err
+
     # -- one segment -------------------------------------------------------------------------------
-    def _segment(self, g: SegmentGoal, q0: np.ndarray, settings: PlannerSettings, timing: dict) -> SegmentResult:
+    def _segment(self, g: SegmentGoal, q0: np.ndarray, settings: PlannerSettings, timing: dict,
+                 candidate: int = 0) -> SegmentResult:
         checker = self.checker_for(g.attached, g.allow)
         lim = self.robot.limits
         t0 = time.perf_counter()
@@ -206,6 +245,11 @@ class PlanningPipeline:
             else:
                 cands = resolve_pose(self.ik, checker, g.tcp_pose, q0, g.label)
             n_cand = len(cands.configurations)
+            if candidate:
+                if candidate >= n_cand:
+                    raise Infeasible(f"{g.label}: no further goal candidate", code="no_path")
+                cands = GoalCandidates(cands.configurations[candidate:candidate + 1], cands.costs[candidate:candidate + 1],
+                                       cands.rejected, cands.n_ik_solutions)
             timing["ik"] += (time.perf_counter() - t0) * 1000
             t0 = time.perf_counter()
             if g.level_tolerance_rad is not None:
@@ -220,8 +264,9 @@ class PlanningPipeline:
         timing["path"] += (time.perf_counter() - t0) * 1000
 
         t0 = time.perf_counter()
+        speed_limits = self.speed_limits_for(g.payload_kg)
         traj = parameterize(path.waypoints, lim, robot=self.robot, payload_kg=g.payload_kg,
-                            region_distances=checker.region_distances, speed_limits=self.speed_limits,
+                            region_distances=checker.region_distances, speed_limits=speed_limits,
                             options=self.options)
         timing["parameterize"] += (time.perf_counter() - t0) * 1000
         t0 = time.perf_counter()
@@ -231,7 +276,7 @@ class PlanningPipeline:
         goal = g.tcp_pose if g.tcp_pose is not None else (g.joints if g.joints is not None else self.kin.tcp(path.waypoints[-1]))
         if g.kind == "poses":
             goal = g.poses[-1]
-        report = verify(stream, self.robot, lim, g.payload_kg, checker, goal, self.speed_limits)
+        report = verify(stream, self.robot, lim, g.payload_kg, checker, goal, speed_limits)
         if report.ok and g.level_tolerance_rad is not None:
             report = self._check_level(stream, g, report)
         timing["verify"] += (time.perf_counter() - t0) * 1000
@@ -294,6 +339,19 @@ class PlanningPipeline:
                                   f"(tolerance {math.degrees(g.level_tolerance_rad):.1f} deg)",
                            failures=report.failures + ("orientation_constraint",))
         return report
+
+
+MAX_BLOCK_RETRIES = 6
+
+
+def _blocks(goals: list[SegmentGoal]) -> list[range]:
+    """Indices grouped as [free, cartesian, cartesian, ...] blocks."""
+    out, start = [], 0
+    for i in range(1, len(goals) + 1):
+        if i == len(goals) or goals[i].kind == "free":
+            out.append(range(start, i))
+            start = i
+    return out
 
 
 def _tilt(kin: Kinematics, q, z0) -> float:
