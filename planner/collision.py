@@ -387,14 +387,14 @@ class CollisionChecker:
         for n, p in zip(*np.nonzero(amb_e)):
             if hit[n]:
                 continue
-            v = self._fcl_pair_distance(self._ek[p], self._em[p], F[n]) - self._emargin[p]
+            v = min(self._fcl_pair_distance(self._ek[p], self._em[p], F[n]) - self._emargin[p], ub_e[n, p])
             lb_e[n, p] = ub_e[n, p] = v
             if v < 0:
                 hit[n] = True
         for n, p in zip(*np.nonzero(amb_s)):
             if hit[n]:
                 continue
-            v = self._fcl_pair_distance(self._sa[p], None, F[n], k2=self._sb[p]) - self._smargin[p]
+            v = min(self._fcl_pair_distance(self._sa[p], None, F[n], k2=self._sb[p]) - self._smargin[p], ub_s[n, p])
             lb_s[n, p] = ub_s[n, p] = v
             if v < 0:
                 hit[n] = True
@@ -442,7 +442,7 @@ class CollisionChecker:
             for p in order:
                 if lb[n, p] >= best:
                     break
-                v, d = self._exact_pair(int(p), n_e, F[n])
+                v, d = self._exact_pair(int(p), n_e, F[n], ub[n, p])
                 if v < best:
                     best, best_p, best_d = v, int(p), d
             if best_p < 0:
@@ -451,13 +451,20 @@ class CollisionChecker:
                 out.append((best, self._pair_names(best_p, n_e), best_d))
         return out
 
-    def _exact_pair(self, p: int, n_e: int, Fn: np.ndarray) -> tuple[float, float]:
+    def _exact_pair(self, p: int, n_e: int, Fn: np.ndarray, ub: float = math.inf) -> tuple[float, float]:
+        """(clearance, distance) of pair p: python-fcl's value, capped by a numpy upper bound.
+
+        The cap matters: python-fcl's GJK overestimates capsule distances by up to ~1.5e-3 relative
+        (0.26 mm at 0.17 m, against an exact segment distance and brute-force surface sampling),
+        so a free verdict needs python-fcl *and* the upper bound to clear the margin."""
         if p < n_e:
+            mg = self._emargin[p]
             d = self._fcl_pair_distance(self._ek[p], self._em[p], Fn)
-            return d - self._emargin[p], d
-        q = p - n_e
-        d = self._fcl_pair_distance(self._sa[q], None, Fn, k2=self._sb[q])
-        return d - self._smargin[q], d
+        else:
+            mg = self._smargin[p - n_e]
+            d = self._fcl_pair_distance(self._sa[p - n_e], None, Fn, k2=self._sb[p - n_e])
+        d = min(d, ub + mg)
+        return d - mg, d
 
     def _pair_names(self, p: int, n_e: int) -> tuple[str, str]:
         if p < n_e:

@@ -1,0 +1,283 @@
+"""CollisionChecker: verdicts per body group, clearances against brute force, properties,
+thin obstacles on edges, attached objects, per-region distances."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from planner.collision import AttachedObject, CollisionChecker, ContactReport
+from planner.ik import InverseKinematics
+from planner.poses import Pose
+from planner.scene import Scene
+
+HOME = (0.0, -0.5, -1.0, 0.0, 1.5, 0.0)
+PI = math.pi
+LO = np.array([-2 * PI, -2.059, -3.927, -2 * PI, -1.693, -2 * PI])
+HI = np.array([2 * PI, 2.094, 0.192, 2 * PI, PI, 2 * PI])
+HSET = settings(derandomize=True, max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+@pytest.fixture(scope="module")
+def default():
+    return CollisionChecker("default")
+
+
+@pytest.fixture(scope="module")
+def table():
+    return CollisionChecker("table")
+
+
+_IK = InverseKinematics()
+
+
+def _solutions(scene: Scene, pos, rpy):
+    T = scene.to_base(Pose.from_dict({"position": list(pos), "rpy": list(rpy)}).matrix())
+    return [s.q for s in _IK.solve_all(_IK.tcp_to_flange(T)).solutions]
+
+
+def _group(checker, name):
+    sc = checker.scene
+    return sc.body(name).group if name in sc.index else "arm"
+
+
+# -- known configurations per group -------------------------------------------------------------
+def test_home_is_free_everywhere_and_report_format(default):
+    rep = default.check(HOME)
+    assert isinstance(rep, ContactReport) and not rep.collision and rep.min_clearance_m >= 0
+    d = rep.to_dict()
+    assert d == {"ok": True, "collision": False, "min_clearance_m": rep.min_clearance_m, "closest": list(rep.closest)}
+    assert default.is_valid(HOME) and default.states_valid([HOME])[0]
+
+
+def test_known_collisions_per_group(default, table):
+    face = _solutions(default.scene, (0.12, 0.0, 1.26), (0, -PI / 2, 0))  # gripper in front of the face
+    assert face and all(default.check(q).collision for q in face)
+    assert {_group(default, default.check(q).closest[1]) for q in face} == {"user"}
+    top = _solutions(table.scene, (0.8, -0.3, 0.74), (PI, 0, 0))  # TCP on the table top
+    assert top and all(table.check(q).closest[1] == "table_top" and table.check(q).collision for q in top)
+    self_hit = default.check((0, 0, 0.192, 0, 0, 0))  # elbow folded past zero: wrist into link 1
+    assert self_hit.collision and _group(default, self_hit.closest[1]) == "arm"
+    # wheelchair: a seeded search for states whose deepest contact is a wheelchair body
+    rng = np.random.default_rng(11)
+    Q = rng.uniform(LO, HI, (3000, 6))
+    bad = Q[~default.states_valid(Q)]
+    hits = [default.check(q) for q in bad[:400]]
+    wc = [h for h in hits if _group(default, h.closest[1]) == "wheelchair"]
+    assert wc and all(h.collision for h in wc)
+
+
+def test_known_free_clears_every_group_by_its_margin(default):
+    """HOME, brute force over every body: distance >= margin for all of them (python-fcl pairs)."""
+    from collision_models.geometry import signed_distance
+    import fcl
+
+    F = default._frames(np.asarray(HOME)[None])[0]
+    for k, m in enumerate(default._mov):
+        o = fcl.CollisionObject(m.geometry, fcl.Transform(F[m.frame][:3, :3] @ m.local[:3, :3], F[m.frame][:3, :3] @ m.local[:3, 3] + F[m.frame][:3, 3]))
+        for i, b in enumerate(default.scene.bodies):
+            if default._allowed(m, b.name):
+                continue
+            assert signed_distance(o, default.scene.fcl_objects[i]) >= b.margin_m - 1e-9, (m.name, b.name)
+
+
+# -- exactness ---------------------------------------------------------------------------------------
+def _surface(shape, size, T, n=30):
+    s = [float(v) for v in size]
+    if shape == "box":
+        h = np.asarray(s) / 2
+        g = np.linspace(-1, 1, n)
+        A, B = np.meshgrid(g, g)
+        pts = []
+        for ax in range(3):
+            o = [i for i in range(3) if i != ax]
+            for sign in (-1, 1):
+                P = np.zeros((A.size, 3))
+                P[:, ax] = sign
+                P[:, o[0]] = A.ravel()
+                P[:, o[1]] = B.ravel()
+                pts.append(P * h)
+        local = np.concatenate(pts)
+    else:
+        r = s[0]
+        half = 0.0 if shape == "sphere" else s[1] / 2
+        u = np.linspace(0, 2 * PI, 2 * n, endpoint=False)
+        if shape == "cylinder":
+            z = np.linspace(-half, half, n)
+            U, Z = np.meshgrid(u, z)
+            side = np.stack([r * np.cos(U).ravel(), r * np.sin(U).ravel(), Z.ravel()], 1)
+            rr = np.linspace(0, r, n // 2)
+            U2, R2 = np.meshgrid(u, rr)
+            cap = np.stack([(R2 * np.cos(U2)).ravel(), (R2 * np.sin(U2)).ravel(), np.zeros(U2.size)], 1)
+            local = np.concatenate([side, cap + [0, 0, half], cap - [0, 0, half]])
+        else:
+            v = np.linspace(-PI / 2, PI / 2, n)
+            U, V = np.meshgrid(u, v)
+            sph = np.stack([np.cos(V) * np.cos(U), np.cos(V) * np.sin(U), np.sin(V)], -1).reshape(-1, 3) * r
+            z = np.linspace(-half, half, n)
+            U3, Z3 = np.meshgrid(u, z)
+            side = np.stack([r * np.cos(U3).ravel(), r * np.sin(U3).ravel(), Z3.ravel()], 1)
+            up = sph[sph[:, 2] >= 0] + [0, 0, half]
+            dn = sph[sph[:, 2] <= 0] - [0, 0, half]
+            local = np.concatenate([up, dn, side])
+    return local @ T[:3, :3].T + T[:3, 3]
+
+
+def _min_dist(P, Q):
+    best = np.inf
+    for i in range(0, len(P), 2000):
+        d = np.sqrt(((P[i:i + 2000, None, :] - Q[None, :, :]) ** 2).sum(-1)).min()
+        best = min(best, d)
+    return best
+
+
+def test_clearance_matches_brute_force_surface_distances(table):
+    rng = np.random.default_rng(5)
+    Q = rng.uniform(LO, HI, (600, 6))
+    Q = Q[table.states_valid(Q)][:60]
+    shapes_seen = set()
+    for q in Q:
+        rep = table.check(q)
+        a, b = rep.closest
+        if b not in table.scene.index or a == "link_base":
+            continue
+        body = table.scene.body(b)
+        if body.shape in shapes_seen and len(shapes_seen) < 3:
+            continue
+        F = table._frames(q[None])[0]
+        m = next(m for m in table._mov if m.name == a)
+        L = float(np.linalg.norm(m.b - m.a))
+        Pa = _surface("capsule", (m.radius, L), F[m.frame] @ m.local)
+        Pb = _surface(body.shape, body.size, body.T)
+        brute = _min_dist(Pa, Pb)
+        assert rep.distance_m <= brute + 1e-6
+        assert brute - rep.distance_m < 0.015, (a, b, body.shape)
+        shapes_seen.add(body.shape)
+    assert len(shapes_seen) >= 2
+
+
+def test_numpy_bounds_bracket_python_fcl(table):
+    rng = np.random.default_rng(9)
+    Q = rng.uniform(LO, HI, (25, 6))
+    F = table._frames(Q)
+    A, B = table._segments(F)
+    lb_e, ub_e, lb_s, ub_s = table._pair_bounds(A, B, full=True)
+    lb = np.concatenate([lb_e, lb_s], 1)
+    ub = np.concatenate([ub_e, ub_s], 1)
+    n_e = lb_e.shape[1]
+    for n in range(len(Q)):
+        for p in range(lb.shape[1]):
+            v, _ = table._exact_pair(p, n_e, F[n])  # raw python-fcl (no cap)
+            tol = 1e-5 + 2e-3 * (abs(v) + 0.15)  # python-fcl's GJK overestimates, relative to the distance
+            assert lb[n, p] <= v + tol and v <= ub[n, p] + tol, table._pair_names(p, n_e)
+
+
+# -- properties --------------------------------------------------------------------------------------
+@HSET
+@given(st.lists(st.floats(0.0, 1.0), min_size=6, max_size=6))
+def test_free_state_has_clearance_at_least_its_margins(u):
+    c = _CHECKER["default"]
+    q = LO + np.asarray(u) * (HI - LO)
+    valid = c.is_valid(q)
+    rep = c.check(q)
+    assert valid == (not rep.collision)
+    if valid:
+        assert rep.min_clearance_m >= 0.0
+        assert rep.distance_m >= rep.min_clearance_m
+
+
+_CHECKER = {"default": CollisionChecker("default")}
+
+
+def _ball_scene(tmp_path_factory, z):
+    p = tmp_path_factory.mktemp("ball") / f"ball_{z:.4f}.json"
+    p.write_text(json.dumps({"frame": "base", "bodies": [
+        {"name": "ball", "shape": "sphere", "size": [0.08], "pose": {"position": [0.3, 0.1, z], "rpy": [0, 0, 0]}, "margin_m": 0.02}]}))
+    return CollisionChecker(Scene.load(str(p)))
+
+
+@settings(derandomize=True, max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(st.lists(st.floats(0.0, 1.0), min_size=6, max_size=6), st.floats(0.0, 0.3), st.floats(0.01, 0.3))
+def test_moving_a_body_away_never_reduces_clearance(tmp_path_factory, u, h, dh):
+    q = LO + np.asarray(u) * (HI - LO)
+    probe = _CHECKER["default"]
+    A, B = probe._segments(probe._frames(q[None]))
+    top = float(np.max(np.maximum(A[0, :, 2], B[0, :, 2]) + probe._mr))
+    z1 = top + 0.08 + h
+    c1 = _ball_scene(tmp_path_factory, z1).clearances(q[None])[0]
+    c2 = _ball_scene(tmp_path_factory, z1 + dh).clearances(q[None])[0]
+    assert c2 >= c1 - 1e-9
+
+
+# -- motions -----------------------------------------------------------------------------------------
+def _plate_checker(tmp_path, with_plate=True):
+    bodies = []
+    if with_plate:
+        bodies.append({"name": "plate", "shape": "box", "size": [0.5, 0.002, 0.8],
+                       "pose": {"position": [0.45, 0.0, 0.2], "rpy": [0, 0, 0]}, "margin_m": 0.0})
+    p = tmp_path / f"plate_{with_plate}.json"
+    p.write_text(json.dumps({"frame": "base", "bodies": bodies}))
+    return CollisionChecker(Scene.load(str(p)))
+
+
+def test_thin_obstacle_between_two_free_states_is_caught(tmp_path):
+    c = _plate_checker(tmp_path)
+    q0 = np.array([-0.6, 0.3, -1.2, 0.0, 0.9, 0.0])
+    q1 = q0.copy()
+    q1[0] = 0.6
+    assert c.is_valid(q0) and c.is_valid(q1)
+    assert not c.motion_valid(q0, q1)
+    assert _plate_checker(tmp_path, with_plate=False).motion_valid(q0, q1)
+    # the densest fallback is at most max_step_m of motion per check
+    assert c.displacement_bound(q0, q1) > 0.5
+
+
+def test_motion_valid_agrees_with_dense_sampling(default):
+    rng = np.random.default_rng(2)
+    starts = rng.uniform(LO, HI, (300, 6))
+    starts = starts[default.states_valid(starts)][:25]
+    for q0 in starts:
+        q1 = np.clip(q0 + rng.normal(0, 0.3, 6), LO, HI)
+        if not default.is_valid(q1):
+            continue
+        ok = default.motion_valid(q0, q1)
+        dense = default.states_valid(q0 + np.linspace(0, 1, 400)[:, None] * (q1 - q0)).all()
+        if ok:
+            assert dense  # never claims free where a dense check finds a collision
+
+
+# -- attached objects ------------------------------------------------------------------------------
+def test_attached_object_collides_with_the_users_head():
+    base = CollisionChecker("default")
+    sc = base.scene
+    mouth = sc.spec.landmark("mouth")
+    qs = [q for q in _solutions(sc, mouth + [0.30, 0.0, 0.0], (0, -PI / 2, 0)) if base.is_valid(q)]
+    assert qs, "a free state with the gripper 30 cm in front of the mouth"
+    rod = AttachedObject("rod", "capsule", (0.012, 0.25), Pose.from_dict({"position": [0, 0, 0.14], "rpy": [0, 0, 0]}), 0.0)
+    carrying = base.with_attached(rod)
+    assert base.attached == ()  # with_attached leaves the original alone
+    for q in qs:
+        rep = carrying.check(q)
+        assert rep.collision and rep.closest[0] == "rod" and rep.closest[1] in ("face", "head"), rep
+        assert not carrying.motion_valid(HOME, q)
+    base.attach("bottle")
+    assert base.attached[0].name == "bottle"
+    base.detach()
+    assert base.attached == ()
+
+
+def test_region_distances_are_lower_bounds_of_the_tool_distance(default):
+    rng = np.random.default_rng(4)
+    Q = rng.uniform(LO, HI, (50, 6))
+    d = default.region_distances(Q)
+    assert set(d) >= {"head", "face", "chest", "arms", "lap"}
+    F = default._frames(Q)
+    k = next(i for i, m in enumerate(default._mov) if m.name == "gripper")
+    head = default.scene.index["head"]
+    for n in range(len(Q)):
+        assert d["head"][n] <= default._fcl_pair_distance(k, head, F[n]) + 1e-7
