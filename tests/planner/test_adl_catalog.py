@@ -1,0 +1,80 @@
+"""The ADL catalog (seed Table 1) and the six ADLs the paper achieved, planned and verified."""
+
+import numpy as np
+import pytest
+
+from planner.adl_catalog import ADL_CATALOG, ADL_TASKS, FEASIBLE_IN_PAPER, compile_task, get_task
+from planner.api import HOME, Planner
+from planner.collision import CollisionChecker
+from planner.errors import InvalidInput
+from planner.kinematics import Kinematics
+
+TABLE1_IDS = ["ground_pick", "table_pick", "shelf_pick", "hold_medicine", "pen_draw", "door_open", "feed",
+              "closet_hanger", "phone_ear", "hold_heavy", "jar_lid"]
+# Known gaps, tracked in the issue notes: these two do not plan yet (strict: a fix makes them fail loudly).
+KNOWN_GAPS = {
+    "door_open": "the refrigerator handle approach passes the user's right hand; the oven arc runs the wrist into the mount",
+    "closet_hanger": "the carried hanger is reported inside the closet back's margin at the grasp (under investigation)",
+}
+
+
+@pytest.fixture(scope="module")
+def planner():
+    return Planner()
+
+
+def test_catalog_is_table_1():
+    assert [t.id for t in ADL_TASKS] == TABLE1_IDS
+    assert [t.table1_no for t in ADL_TASKS] == list(range(1, 12))
+    assert set(FEASIBLE_IN_PAPER) == {"ground_pick", "table_pick", "shelf_pick", "closet_hanger", "pen_draw", "door_open"}
+    for t in ADL_TASKS:
+        assert (t.paper_reach_cm is not None) == (t.id in FEASIBLE_IN_PAPER)
+
+
+def test_adls_cli_lists_eleven(capsys):
+    import json
+
+    from clients.cli import main
+
+    assert main(["adls", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert [a["id"] for a in doc["adls"]] == TABLE1_IDS
+    assert all({"id", "table1_no", "title", "paper_verdict"} <= set(a) for a in doc["adls"])
+
+
+@pytest.mark.parametrize("adl", TABLE1_IDS)
+def test_every_task_compiles_in_its_scene(planner, adl):
+    task = get_task(adl)
+    scene = planner.pipeline(task.scene).checker.scene
+    goals = compile_task(task, scene, Kinematics().tcp(np.array(HOME)))
+    assert goals and all(g.kind in ("free", "linear", "poses") for g in goals)
+    assert goals[0].kind == "free"
+
+
+def test_unknown_adl_is_a_structured_error():
+    with pytest.raises(InvalidInput) as e:
+        get_task("make_coffee")
+    assert e.value.code == "unknown_adl" and "ground_pick" in e.value.message
+
+
+@pytest.mark.parametrize("adl", [pytest.param(a, marks=pytest.mark.xfail(strict=True, reason=KNOWN_GAPS[a])) if a in KNOWN_GAPS else a
+                                 for a in FEASIBLE_IN_PAPER])
+def test_feasible_adl_plans_and_verifies(planner, adl):
+    res = planner.plan({"adl": adl, "seed": 1})
+    assert res.ok, res.error
+    assert res.goal_error_m <= 1e-3 and res.goal_error_rad <= np.radians(0.5)
+    # independent re-check of every setpoint of every segment, with that segment's carried object
+    t0 = 0
+    for seg in res.segments:
+        checker = CollisionChecker(planner.pipeline(get_task(adl).scene).checker.scene,
+                                   attached=(seg.goal.attached,) if seg.goal.attached else (), allow=seg.goal.allow)
+        assert checker.states_valid(seg.stream.q).all(), seg.goal.label
+        t0 += len(seg.stream)
+    assert len(res.stream) == t0 - (len(res.segments) - 1)  # chained: shared rest states counted once
+    tr = res.trajectory()
+    assert len(tr["segments"]) == len(res.segments) and tr["segments"][-1]["t_end"] == pytest.approx(res.stream.duration, abs=0.01)
+
+
+def test_heavy_payload_is_refused_by_rating(planner):
+    res = planner.plan({"adl": "hold_heavy", "payload_kg": 5.5})
+    assert not res.ok and res.reason == "payload_limit"
