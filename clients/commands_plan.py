@@ -46,12 +46,16 @@ def plan_request_from_args(args) -> dict:
 def _plan(args) -> dict:
     req = plan_request_from_args(args)
     if args.service:
-        from .client import AdlClient
+        from .client import Client, ServiceError
 
-        with AdlClient(connect=args.service) as c:
-            doc = c.plan(req)
+        with Client(connect=args.service) as c:
+            try:
+                doc = c.plan(req)
+            except ServiceError as e:  # infeasible plans and bad requests come back as structured errors
+                return e.to_dict()
             if args.out and doc.get("ok"):
                 Path(args.out).write_text(json.dumps(c.fetch(doc["plan_id"])))
+                doc["out"] = str(args.out)
             return doc
     from planner.api import Planner
 
