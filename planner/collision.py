@@ -408,7 +408,8 @@ class CollisionChecker:
         hit = self._resolve(F, lb_e, ub_e, lb_s, ub_s)
         ce = lb_e.min(axis=1) if lb_e.shape[1] else np.full(len(Q), np.inf)
         cs = lb_s.min(axis=1) if lb_s.shape[1] else np.full(len(Q), np.inf)
-        return hit, np.minimum(ce, self._static_clear), cs
+        # static pairs (base, link 1 vs the world) cannot change along an edge: not part of coverage
+        return hit, ce, cs
 
     # -- public API ------------------------------------------------------------------------------
     def states_valid(self, Q) -> np.ndarray:
@@ -480,18 +481,25 @@ class CollisionChecker:
     def motion_valid(self, q0, q1) -> bool:
         """True when the straight joint-space segment q0 -> q1 keeps every margin (docs/SCENE.md)."""
         q0 = np.asarray(q0, float); q1 = np.asarray(q1, float)
-        D = self.displacement_bound(q0, q1)
+        Dk = self._rho @ np.abs(q1 - q0)  # per moving body: how far any of its points can travel
+        Dk[self._static] = 0.0
+        D = float(Dk.max())
         m = max(1, math.ceil(D / COARSE_STEP_M))
         t = np.linspace(0.0, 1.0, m + 1)
         Q = q0 + t[:, None] * (q1 - q0)
-        hit, ce, cs = self._evaluate(Q)
-        if hit.any():
+        F = self._frames(Q)
+        A, B = self._segments(F)
+        lb_e, ub_e, lb_s, ub_s = self._pair_bounds(A, B, full=False)
+        if self._resolve(F, lb_e, ub_e, lb_s, ub_s).any():
             return False
-        Di = D / m
-        bad = np.nonzero((ce[:-1] + ce[1:] < Di) | (cs[:-1] + cs[1:] < 2 * Di))[0]
+        # coverage per pair: the two ends' clearances must exceed what the pair can close in between
+        need_e = Dk[self._ek] / m
+        need_s = (Dk[self._sa] + Dk[self._sb]) / m
+        bad = ((lb_e[:-1] + lb_e[1:]) < need_e).any(axis=1) | ((lb_s[:-1] + lb_s[1:]) < need_s).any(axis=1)
+        bad = np.nonzero(bad)[0]
         if bad.size == 0:
             return True
-        sub = max(2, math.ceil(Di / self.max_step_m))
+        sub = max(2, math.ceil((D / m) / self.max_step_m))
         s = np.arange(1, sub) / sub
         Qf = (Q[bad][:, None, :] + s[None, :, None] * (Q[bad + 1] - Q[bad])[:, None, :]).reshape(-1, 6)
         return bool(not self._evaluate(Qf, values=False)[0].any())
