@@ -9,7 +9,7 @@ bodies:
 allowed_collisions:
   - [spoon, plate]
 targets:
-  - {name: plate_scoop, position: [0.78, -0.18, 0.82], rpy: [3.141592653589793, 0, 0], adl: 7, allowed_bodies: [plate]}
+  - {name: plate_scoop, position: [0.78, -0.18, 0.82], rpy: [3.141592653589793, 0, 0], adl: 7, allowed_bodies: [plate], paper_feasible: false}
   # spoon held in front of the mouth, pointing back at it; no contact with the face is planned
   - {name: mouth, landmark: mouth, offset: [0.17, 0.0, 0.0], rpy: [0, -1.5707963267948966, 0], adl: 7, paper_feasible: false,
      note: "seed: not achieved; the face margin keeps the gripper 12 cm away"}
