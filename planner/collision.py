@@ -212,6 +212,8 @@ class CollisionChecker:
         self._e_thr2 = (self._e_sum + FCL_BAND_M) ** 2
         self._wc_e = wc[self._em]
         self._eexact = ~self._ebox & wexact[self._em] & np.array([mov[k].exact for k in ek], bool)
+        # moving body is its bounding capsule: only then is a capsule-to-box distance an upper bound
+        self._emov_exact = np.array([mov[k].exact for k in ek], bool)
         # self pairs: moving x moving, not allowed, not both static, not on the same link
         sa, sb = [], []
         for i in range(K):
@@ -349,7 +351,9 @@ class CollisionChecker:
                 if isbox.any():
                     lo, hi = _seg_box_bounds(a[isbox], b[isbox], w["c"][m[isbox]], w["R"][m[isbox]], w["h"][m[isbox]])
                     lb[isbox] = lo - r[isbox]
-                    ub[isbox] = hi - r[isbox]
+                    # an attached box is only enclosed by its capsule: the capsule's distance is a
+                    # lower bound of its own, never an upper one
+                    ub[isbox] = np.where(self._emov_exact[p_i[isbox]], hi - r[isbox], np.inf)
                 mg = self._emargin[p_i]
                 lb_e[n_i, p_i] = lb - mg
                 ub_e[n_i, p_i] = ub - mg

@@ -281,3 +281,37 @@ def test_region_distances_are_lower_bounds_of_the_tool_distance(default):
     head = default.scene.index["head"]
     for n in range(len(Q)):
         assert d["head"][n] <= default._fcl_pair_distance(k, head, F[n]) + 1e-7
+
+
+def test_attached_box_clearance_is_exact_not_its_bounding_capsule(tmp_path):
+    """Regression: an attached box is enclosed by a capsule; that capsule's distance to a world box
+    was once used as an upper bound, reporting a 0.42 m hanger 0.10 m closer than it is."""
+    import fcl
+
+    from collision_models.geometry import fcl_geometry, fcl_transform
+    from planner.collision import AttachedObject, CollisionChecker
+    from planner.kinematics import Kinematics
+    from planner.poses import Pose
+
+    wall = {"name": "wall", "shape": "box", "size": [1.2, 0.02, 2.0],
+            "pose": {"position": [0.25, -0.55, 0.3], "quaternion_wxyz": [1, 0, 0, 0]}, "margin_m": 0.015}
+    path = tmp_path / "wall.json"
+    path.write_text(json.dumps({"frame": "base", "bodies": [wall]}))
+    hanger = AttachedObject("hanger_box", "box", (0.012, 0.42, 0.20), Pose((0.0, 0.0, 0.15), (1.0, 0.0, 0.0, 0.0)), 0.005)
+    checker = CollisionChecker(str(path), attached=(hanger,))
+    kin = Kinematics()
+    wall_obj = fcl.CollisionObject(fcl.Box(1.2, 0.02, 2.0), fcl_transform(Pose.from_dict(wall["pose"]).matrix()))
+    rng = np.random.default_rng(4)
+    compared = 0
+    for q in rng.uniform([-1.0, -0.5, -2.0, -1.0, 0.0, -1.0], [0.0, 0.8, -0.5, 1.0, 2.0, 1.0], size=(300, 6)):
+        rep = checker.check(q)
+        assert checker.is_valid(q) == (not rep.collision)
+        T = kin.tcp(q) @ hanger.pose.matrix()
+        box = fcl.CollisionObject(fcl_geometry("box", hanger.size), fcl_transform(T))
+        d = fcl.distance(box, wall_obj, fcl.DistanceRequest(enable_signed_distance=True), fcl.DistanceResult())
+        ref = d - 0.015 - 0.005
+        assert rep.min_clearance_m <= ref + 1e-6
+        if set(rep.closest) == {"hanger_box", "wall"} and d > 0:
+            assert rep.min_clearance_m == pytest.approx(ref, abs=1e-6)
+            compared += 1
+    assert compared > 10
