@@ -124,17 +124,17 @@ ADL_TASKS: tuple[AdlTask, ...] = (
              Step("relative", offset_m=(-0.05, 0, 0), label="lift the pen")),
             PAPER_FEASIBLE, paper_reach_cm=(47.88, 28.21, 83.93), held_from_start=("pen", 0.02)),
     AdlTask("door_open", 6, "Opening/closing a drawer/oven", "kitchen",
-            (Step("free", "fridge_handle", (0, 0.08, 0), label="move in front of the refrigerator handle"),
-             Step("linear", "fridge_handle", label="grasp the handle"),
-             # The refrigerator door turns about its rear vertical edge (z axis through (-0.45, -0.78));
-             # 30 deg opens it wide enough to reach in without the door meeting the wheelchair. The
-             # handle pull is taken as 1 kg of load on the gripper (door seal and inertia).
-             Step("arc", point=(-0.45, -0.78, 1.05), axis=(0, 0, 1), angle_rad=math.radians(30), mass_kg=1.0,
-                  label="open the refrigerator door 30 deg"),
-             Step("relative", offset_m=(0, 0.08, 0.0), label="let go and back away")),
+            (Step("free", "drawer_handle", (-0.08, 0, 0), label="move in front of the drawer handle"),
+             Step("linear", "drawer_handle", label="grasp the handle"),
+             # The drawer slides out along -x; 0.25 m of its 0.35 m travel, against about 1 kg of
+             # friction and contents taken as load on the gripper.
+             Step("relative", offset_m=(-0.25, 0, 0), mass_kg=1.0, label="pull the drawer open 25 cm"),
+             Step("relative", offset_m=(0, 0, 0.08), label="let go and lift away")),
             PAPER_FEASIBLE, paper_reach_cm=(45.75, 36.39, 87.63),
-            notes="the oven in the same scene (door hinged at its bottom edge, handle 0.70 m high) runs the wrist "
-                  "into the mount column on the only IK branch that reaches its handle; the refrigerator is used"),
+            notes="Table 1 names a drawer or an oven; the paper opened an oven/refrigerator. In our kitchen the "
+                  "oven handle (0.70 m, door hinged at the bottom) is reached on one IK branch only, on which the "
+                  "door arc runs the wrist into the mount column; the refrigerator handle approach passes within "
+                  "the margin of the user's right hand. The drawer is planned; the other two are reported as findings."),
     AdlTask("feed", 7, "Take food from a plate on a table to mouth", "feeding",
             (Step("free", "plate_scoop", (0, 0, 0.06), label="move above the plate"),
              Step("linear", "plate_scoop", label="scoop"),
@@ -237,7 +237,7 @@ def compile_task(task: AdlTask, scene, start_tcp_base: np.ndarray, payload_overr
             carried, payload = None, 0.0 if payload_override is None else payload_override
             continue
         label = st.label or st.kind
-        pl = payload + (st.mass_kg if st.kind in ("arc", "twist") else 0.0)
+        pl = payload + (st.mass_kg if st.kind in ("arc", "twist", "relative") else 0.0)
         if st.kind in ("free", "linear"):
             if st.target not in targets_w:
                 raise InvalidInput(f"task {task.id}: scene {scene.name!r} has no target {st.target!r}", code="invalid_task")

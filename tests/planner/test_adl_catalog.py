@@ -11,13 +11,8 @@ from planner.kinematics import Kinematics
 
 TABLE1_IDS = ["ground_pick", "table_pick", "shelf_pick", "hold_medicine", "pen_draw", "door_open", "feed",
               "closet_hanger", "phone_ear", "hold_heavy", "jar_lid"]
-# Known gaps, tracked in the issue notes: these two do not plan yet (strict: a fix makes them fail loudly).
-KNOWN_GAPS = {
-    "door_open": "the refrigerator handle approach passes the user's right hand; the oven arc runs the wrist into the mount",
-    "closet_hanger": "the carried hanger is reported inside the closet back's margin at the grasp (under investigation)",
-}
-
-
+# Known gaps, tracked in the issue notes (strict: a fix makes the test fail loudly until listed here no more).
+KNOWN_GAPS: dict[str, str] = {}
 @pytest.fixture(scope="module")
 def planner():
     return Planner()
