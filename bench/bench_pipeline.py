@@ -23,13 +23,24 @@ def _pct(x, p):
     return float(np.percentile(np.asarray(x), p)) if len(x) else None
 
 
+def _growth(rows):
+    """Median stage ms per segment, binned by the number of setpoints (how stages scale with length)."""
+    out = {}
+    for lo, hi in ((0, 500), (500, 1000), (1000, 2000), (2000, 10**9)):
+        sel = [r for r in rows if lo <= r["n_setpoints"] < hi]
+        if sel:
+            out[f"{lo}-{hi if hi < 10**9 else 'inf'} setpoints"] = {
+                "n": len(sel), **{k: _pct([r[k] for r in sel], 50) for k in STAGES[:-1]}}
+    return out
+
+
 def run(seeds: int = 50) -> dict:
     from planner.adl_catalog import FEASIBLE_IN_PAPER
     from planner.api import Planner
 
     planner = Planner()
     per_adl = {}
-    free_seg_ms = []
+    free_seg_ms, free_stage = [], []
     growth = []
     for adl in FEASIBLE_IN_PAPER:
         totals, fails, stage = [], 0, {k: [] for k in STAGES}
@@ -43,11 +54,13 @@ def run(seeds: int = 50) -> dict:
             totals.append(wall)
             for k in STAGES:
                 stage[k].append(res.timing_ms.get(k, 0.0))
-            n_free = sum(1 for s in res.segments if s.goal.kind == "free")
-            free_seg_ms.append(wall / max(1, len(res.segments)))
             for s in res.segments:
-                growth.append((float(s.path.length_rad), float(s.stream.duration), len(s.stream)))
-            del n_free
+                seg_ms = sum(s.timing_ms.values())
+                if s.goal.kind == "free":
+                    free_seg_ms.append(seg_ms)
+                    free_stage.append(dict(s.timing_ms))
+                growth.append({"kind": s.path.kind, "path_rad": float(s.path.length_rad), "duration_s": float(s.stream.duration),
+                               "n_setpoints": len(s.stream), **{k: round(v, 2) for k, v in s.timing_ms.items()}})
         per_adl[adl] = {
             "success": (seeds - fails) / seeds,
             "median_ms": _pct(totals, 50), "p95_ms": _pct(totals, 95), "max_ms": _pct(totals, 100),
@@ -57,10 +70,12 @@ def run(seeds: int = 50) -> dict:
     return {
         "seeds": seeds,
         "per_adl": per_adl,
-        "per_segment_median_ms": _pct(free_seg_ms, 50),
-        "per_segment_p95_ms": _pct(free_seg_ms, 95),
+        "free_segment_median_ms": _pct(free_seg_ms, 50),
+        "free_segment_p95_ms": _pct(free_seg_ms, 95),
+        "free_segment_stage_median_ms": {k: _pct([d[k] for d in free_stage], 50) for k in STAGES[:-1]},
+        "growth_by_setpoints": _growth(growth),
         "targets": {"segment_median_ms": 50, "segment_p95_ms": 250, "success": 1.0},
-        "segment_growth_samples": growth[:400],
+
     }
 
 

@@ -436,25 +436,47 @@ class CollisionChecker:
         F = self._frames(Q)
         A, B = self._segments(F)
         lb_e, ub_e, lb_s, ub_s = self._pair_bounds(A, B, full=True)
-        out = []
         n_e = lb_e.shape[1]
         lb = np.concatenate([lb_e, lb_s], axis=1)
         ub = np.concatenate([ub_e, ub_s], axis=1)
-        for n in range(Q.shape[0]):
-            order = np.argsort(lb[n])
-            best, best_p, best_d = self._static_clear, -1, self._static_dist
-            # branch and bound: exact values (python-fcl) only while a lower bound can still win
-            for p in order:
-                if lb[n, p] >= best:
-                    break
-                v, d = self._exact_pair(int(p), n_e, F[n], ub[n, p])
-                if v < best:
-                    best, best_p, best_d = v, int(p), d
-            if best_p < 0:
-                out.append((best, self._static_pair, best_d))
-            else:
-                out.append((best, self._pair_names(best_p, n_e), best_d))
-        return out
+        return [self._state_clearance(n, lb, ub, F, n_e) for n in range(Q.shape[0])]
+
+    def _state_clearance(self, n: int, lb, ub, F, n_e: int, best: float | None = None):
+        """Branch and bound over the pairs of state n: exact values (python-fcl) only while a lower
+        bound can still beat ``best``. Returns (clearance, pair names, distance)."""
+        order = np.argsort(lb[n])
+        start = self._static_clear if best is None else min(best, self._static_clear)
+        best_v, best_p, best_d = start, -1, self._static_dist
+        for p in order:
+            if lb[n, p] >= best_v:
+                break
+            v, d = self._exact_pair(int(p), n_e, F[n], ub[n, p])
+            if v < best_v:
+                best_v, best_p, best_d = v, int(p), d
+        if best_p < 0:
+            return best_v, self._static_pair, best_d
+        return best_v, self._pair_names(best_p, n_e), best_d
+
+    def min_clearance(self, Q) -> tuple[float, int, tuple[str, str]]:
+        """Exact minimum clearance over all states of Q, (value, state index, pair), for the price of
+        the few states whose lower bounds could hold it: states are visited in order of their best
+        lower bound and the search stops when no remaining state can go below the minimum found."""
+        Q = _states(Q)
+        F = self._frames(Q)
+        A, B = self._segments(F)
+        lb_e, ub_e, lb_s, ub_s = self._pair_bounds(A, B, full=False)  # sphere bounds suffice far away
+        n_e = lb_e.shape[1]
+        lb = np.concatenate([lb_e, lb_s], axis=1)
+        ub = np.concatenate([ub_e, ub_s], axis=1)
+        state_lb = lb.min(axis=1) if lb.shape[1] else np.full(len(Q), np.inf)
+        best, best_n, best_pair = self._static_clear, 0, self._static_pair
+        for n in np.argsort(state_lb):
+            if state_lb[n] >= best:
+                break
+            v, pair, _ = self._state_clearance(int(n), lb, ub, F, n_e, best)
+            if v < best:
+                best, best_n, best_pair = v, int(n), pair
+        return float(best), best_n, best_pair
 
     def _exact_pair(self, p: int, n_e: int, Fn: np.ndarray, ub: float = math.inf) -> tuple[float, float]:
         """(clearance, distance) of pair p: python-fcl's value, capped by a numpy upper bound.

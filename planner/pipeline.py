@@ -60,6 +60,7 @@ class SegmentResult:
     stream: SetpointStream
     report: VerificationReport
     n_goal_candidates: int
+    timing_ms: dict[str, float] = field(default_factory=dict)  # this segment's stage times
 
 
 @dataclass(frozen=True)
@@ -100,6 +101,7 @@ class PlanResult:
                 {"label": s.goal.label, "kind": s.path.kind, "planner": s.path.planner, "duration_s": float(s.stream.duration),
                  "n_waypoints": int(len(s.path.waypoints)), "payload_kg": s.goal.payload_kg, "attached": s.goal.attached.name if s.goal.attached else None,
                  "peak_torque_nm": [float(v) for v in s.report.peak_torque_nm],
+                 "timing_ms": {k: round(v, 3) for k, v in s.timing_ms.items()},
                  "min_clearance_m": s.report.min_clearance_m, "max_tcp_speed_mps": s.report.max_tcp_speed_mps}
                 for s in self.segments
             ],
@@ -235,6 +237,16 @@ class PlanningPipeline:
     # -- one segment -------------------------------------------------------------------------------
     def _segment(self, g: SegmentGoal, q0: np.ndarray, settings: PlannerSettings, timing: dict,
                  candidate: int = 0) -> SegmentResult:
+        own = {k: 0.0 for k in ("ik", "path", "parameterize", "setpoints", "verify")}
+        try:
+            res = self._segment_stages(g, q0, settings, own, candidate)
+        finally:
+            for k, v in own.items():
+                timing[k] += v
+        return SegmentResult(res.goal, res.path, res.stream, res.report, res.n_goal_candidates, own)
+
+    def _segment_stages(self, g: SegmentGoal, q0: np.ndarray, settings: PlannerSettings, timing: dict,
+                        candidate: int) -> SegmentResult:
         checker = self.checker_for(g.attached, g.allow)
         lim = self.robot.limits
         t0 = time.perf_counter()

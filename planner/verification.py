@@ -152,8 +152,14 @@ def verify(
         valid = np.asarray(checker.states_valid(Q), dtype=bool)
         if not valid.all():
             k = int(np.argmin(valid))
-            fails.append(("collision", f"setpoint {k} (t = {k * dt:.3f} s) is in collision or inside a safety margin"))
-    if checker is not None and hasattr(checker, "clearances"):
+            who = ""
+            if hasattr(checker, "check"):
+                rep = checker.check(Q[k])
+                who = f": {' - '.join(rep.closest)} ({rep.min_clearance_m * 1000:.0f} mm clearance)"
+            fails.append(("collision", f"setpoint {k} (t = {k * dt:.3f} s) is in collision or inside a safety margin{who}"))
+    if checker is not None and hasattr(checker, "min_clearance"):
+        min_clear = checker.min_clearance(Q)[0]
+    elif checker is not None and hasattr(checker, "clearances"):
         min_clear = float(np.min(np.asarray(checker.clearances(Q), dtype=float)))
 
     # Near-user speed.

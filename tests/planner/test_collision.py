@@ -315,3 +315,16 @@ def test_attached_box_clearance_is_exact_not_its_bounding_capsule(tmp_path):
             assert rep.min_clearance_m == pytest.approx(ref, abs=1e-6)
             compared += 1
     assert compared > 10
+
+
+def test_min_clearance_over_states_equals_brute_force_minimum():
+    from planner.robot_model import RobotModel
+
+    checker = CollisionChecker("table")
+    lim = RobotModel.default().limits
+    Q = np.random.default_rng(21).uniform(lim.lower, lim.upper, size=(150, 6))
+    per_state = checker.clearances(Q)
+    value, n, pair = checker.min_clearance(Q)
+    assert value == pytest.approx(float(per_state.min()), abs=1e-12)
+    assert per_state[n] == pytest.approx(value, abs=1e-12)
+    assert checker.check(Q[n]).closest == pair
