@@ -28,6 +28,7 @@ COMMAND_MODULES = (
     "clients.commands_plan",
     "clients.commands_service",
     "clients.commands_analysis",
+    "clients.demo",
 )
 
 

@@ -1,0 +1,288 @@
+"""`adl-motion demo` (what `make demo` runs): the main job on embedded defaults.
+
+Starts the service and the MuJoCo-simulated arm as separate processes (zenoh peers on loopback,
+no router, no hardware), runs every Table 1 ADL through the service, executes the ones that
+planned on the simulated arm, prints a table (ADL, our verdict and reason, the paper's verdict,
+planning ms, duration, peak torque, final error) and writes figures and a report to demo-out/.
+Exits non-zero if an ADL the paper achieved fails to plan or to execute.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+ROOT_OUT = Path("demo-out")
+
+
+@dataclass
+class AdlOutcome:
+    id: str
+    table1_no: int
+    title: str
+    paper_verdict: str
+    ok: bool
+    reason: str
+    detail: str = ""
+    plan_ms: float = 0.0
+    duration_s: float = 0.0
+    peak_torque_nm: list = field(default_factory=list)
+    energy_j: float = 0.0
+    min_clearance_m: float | None = None
+    executed: str = ""  # done / stopped / aborted / "" (not executed)
+    final_error_mm: float | None = None
+    max_tracking_error_rad: float | None = None
+    plan_id: str = ""
+
+
+def free_endpoint(preferred: int = 7447) -> str:
+    """tcp/127.0.0.1:7447 unless it is taken (another service running): then a free port."""
+    for port in (preferred, 0):
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", port))
+                return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+            except OSError:
+                continue
+    raise RuntimeError("no free loopback port")
+
+
+@contextmanager
+def running(cmd: list[str], log: Path):
+    """A child process (own process group) that is always terminated on exit."""
+    fh = open(log, "w")
+    proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True,
+                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGTERM)
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+        fh.close()
+
+
+class ArmStateListener:
+    """Keeps the simulated arm's latest reported state (adl/<arm>/state)."""
+
+    def __init__(self, client):
+        self.last: dict | None = None
+        self._lock = threading.Lock()
+        self._sub = client.session.declare_subscriber(client.keys.state, self._on)
+
+    def _on(self, sample) -> None:
+        try:
+            doc = json.loads(sample.payload.to_bytes())
+        except ValueError:
+            return
+        with self._lock:
+            self.last = doc
+
+    def q(self) -> np.ndarray | None:
+        with self._lock:
+            return None if self.last is None else np.asarray(self.last["q"], dtype=float)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+def run_demo(out_dir: Path = ROOT_OUT, seed: int = 1, progress=None) -> dict:
+    from planner.adl_catalog import ADL_TASKS, PAPER_FEASIBLE
+    from planner.api import HOME
+    from planner.kinematics import Kinematics
+
+    from .client import Client, ServiceError
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ep = free_endpoint()
+    py = sys.executable
+    kin = Kinematics()
+    outcomes: list[AdlOutcome] = []
+    trajectories: dict[str, dict] = {}
+    say = progress or (lambda msg: None)
+    with running([py, "-m", "clients.cli", "serve", "--listen", ep, "--workers", "1"], out_dir / "service.log") as svc, \
+            running([py, "-m", "clients.cli", "sim-arm", "--connect", ep, "--q0", *map(str, HOME)], out_dir / "sim-arm.log") as arm:
+        say(f"service and simulated arm starting on {ep}")
+        client = _connect(ep, svc, arm)
+        listener = ArmStateListener(client)
+        try:
+            for task in ADL_TASKS:
+                say(f"planning {task.id}")
+                o = AdlOutcome(task.id, task.table1_no, task.title, task.paper_verdict, False, "")
+                t0 = time.perf_counter()
+                try:
+                    plan = client.plan({"adl": task.id, "seed": seed}, timeout=120)
+                    o.ok, o.reason = True, "ok"
+                    o.plan_ms = (time.perf_counter() - t0) * 1000
+                    o.duration_s, o.peak_torque_nm = plan["duration_s"], plan["peak_torque_nm"]
+                    o.energy_j, o.min_clearance_m, o.plan_id = plan["energy_j"], plan["min_clearance_m"], plan["plan_id"]
+                except ServiceError as e:
+                    o.plan_ms = (time.perf_counter() - t0) * 1000
+                    o.reason, o.detail = e.code, e.message
+                outcomes.append(o)
+                if not o.ok:
+                    continue
+                traj = client.fetch(o.plan_id, timeout=30)
+                trajectories[task.id] = traj
+                say(f"executing {task.id} on the simulated arm ({o.duration_s:.1f} s)")
+                try:
+                    final = client.execute(o.plan_id, connect=True, timeout=10).wait(timeout=o.duration_s + 30)
+                except ServiceError as e:
+                    o.executed, o.detail = "refused", f"{e.code}: {e.message}"
+                    continue
+                o.executed = final.get("event", "")
+                if o.executed != "done":
+                    o.detail = f"execution {o.executed}: {final.get('reason', '')}"
+                o.max_tracking_error_rad = final.get("max_tracking_error_rad")
+                time.sleep(0.1)  # let the last state arrive
+                q_arm = listener.q()
+                if q_arm is not None:
+                    goal_q = np.asarray(traj["q"][-1])
+                    o.final_error_mm = float(np.linalg.norm(kin.tcp(q_arm)[:3, 3] - kin.tcp(goal_q)[:3, 3]) * 1000)
+                # back home for the next ADL, through the service like any other plan
+                try:
+                    home = client.plan({"joints": list(HOME), "start": list(map(float, q_arm if q_arm is not None else traj["q"][-1])),
+                                        "scene": task.scene, "seed": seed}, timeout=60)
+                    client.execute(home["plan_id"], connect=True, timeout=10).wait(timeout=home["duration_s"] + 30)
+                except ServiceError as e:
+                    say(f"could not return home after {task.id}: {e.code} {e.message}")
+        finally:
+            listener.close()
+            client.close()
+    report = write_report(out_dir, outcomes, trajectories)
+    failed = [o.id for o in outcomes if o.paper_verdict == PAPER_FEASIBLE and not (o.ok and o.executed == "done")]
+    return {"ok": not failed, "endpoint": ep, "adls": [o.__dict__ for o in outcomes], "failed_feasible": failed,
+            "report": str(report)}
+
+
+def _connect(ep: str, svc, arm, wait_s: float = 60.0):
+    from .client import Client, ServiceUnavailable
+
+    t_end = time.monotonic() + wait_s
+    last = None
+    while time.monotonic() < t_end:
+        for p, name in ((svc, "service"), (arm, "simulated arm")):
+            if p.poll() is not None:
+                raise RuntimeError(f"the {name} exited with code {p.returncode}; see demo-out/*.log")
+        try:
+            c = Client(connect=ep)
+            if c.service_alive(timeout=1.0) and c.arm_alive(timeout=1.0):
+                return c
+            c.close()
+        except ServiceUnavailable as e:
+            last = e
+        time.sleep(0.3)
+    raise RuntimeError(f"service or simulated arm did not come up on {ep} within {wait_s:.0f} s ({last})")
+
+
+def write_report(out_dir: Path, outcomes: list[AdlOutcome], trajectories: dict[str, dict]) -> Path:
+    """demo-out/report.md, results.json and figures (joint torques per ADL, TCP paths)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from planner.kinematics import Kinematics
+    from planner.robot_model import RobotModel
+
+    lim = RobotModel.default().limits
+    kin = Kinematics()
+    (out_dir / "results.json").write_text(json.dumps([o.__dict__ for o in outcomes], indent=2))
+    figs = []
+    if trajectories:
+        n = len(trajectories)
+        fig, axes = plt.subplots(n, 1, figsize=(8, 2.2 * n), sharex=False, squeeze=False)
+        for ax, (adl, tr) in zip(axes[:, 0], trajectories.items()):
+            t, tau = np.asarray(tr["t"]), np.asarray(tr["tau"])
+            for j in range(6):
+                ax.plot(t, tau[:, j], label=f"J{j + 1}")
+            ax.axhline(lim.torque[1], color="k", lw=0.6, ls="--")
+            ax.axhline(-lim.torque[1], color="k", lw=0.6, ls="--")
+            ax.set_title(f"{adl}: joint torques (J2 limit dashed)", fontsize=9)
+            ax.set_ylabel("N·m")
+        axes[-1, 0].set_xlabel("t [s]")
+        axes[0, 0].legend(ncol=6, fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out_dir / "torques.png", dpi=110)
+        plt.close(fig)
+        figs.append("torques.png")
+        fig, (top, side) = plt.subplots(1, 2, figsize=(11, 5))
+        for adl, tr in trajectories.items():
+            P = kin.tcp_batch(np.asarray(tr["q"]))[:, :3, 3]
+            top.plot(P[:, 0], P[:, 1], label=adl)
+            side.plot(P[:, 0], P[:, 2], label=adl)
+        top.set(title="TCP paths, top view (base frame)", xlabel="x [m]", ylabel="y [m]", aspect="equal")
+        side.set(title="TCP paths, lateral view (base frame)", xlabel="x [m]", ylabel="z [m]", aspect="equal")
+        top.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out_dir / "tcp_paths.png", dpi=110)
+        plt.close(fig)
+        figs.append("tcp_paths.png")
+    lines = ["# adl-motion demo report", "", f"Generated {time.strftime('%Y-%m-%d %H:%M:%S')}.", "",
+             "| no. | ADL | ours | reason | paper | plan [ms] | duration [s] | peak torque [N·m] | energy [J] | execution | final error [mm] |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for o in outcomes:
+        peak = f"J{int(np.argmax(o.peak_torque_nm)) + 1} {max(o.peak_torque_nm):.1f}" if o.peak_torque_nm else ""
+        lines.append(f"| {o.table1_no} | {o.id} | {'feasible' if o.ok else 'infeasible'} | {o.reason} | {o.paper_verdict} | "
+                     f"{o.plan_ms:.0f} | {o.duration_s:.1f} | {peak} | {o.energy_j:.1f} | {o.executed or '-'} | "
+                     f"{'' if o.final_error_mm is None else f'{o.final_error_mm:.2f}'} |")
+    lines += ["", "Reasons for infeasible ADLs:", ""]
+    lines += [f"- **{o.id}** ({o.reason}): {o.detail}" for o in outcomes if not o.ok]
+    lines += [""] + [f"![{f}]({f})" for f in figs]
+    path = out_dir / "report.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def render_demo(doc: dict, console) -> None:
+    from rich.table import Table
+
+    t = Table(title="adl-motion demo: every Table 1 ADL through the service, executed on the simulated arm")
+    for c in ("no.", "ADL", "ours", "reason", "paper", "plan ms", "duration s", "peak torque N·m", "execution", "final error mm"):
+        t.add_column(c)
+    for o in doc["adls"]:
+        peak = f"J{int(np.argmax(o['peak_torque_nm'])) + 1} {max(o['peak_torque_nm']):.1f}" if o["peak_torque_nm"] else ""
+        ours = "[green]feasible[/]" if o["ok"] else "[red]infeasible[/]"
+        t.add_row(str(o["table1_no"]), o["id"], ours, o["reason"], o["paper_verdict"], f"{o['plan_ms']:.0f}",
+                  f"{o['duration_s']:.1f}", peak, o["executed"] or "-",
+                  "" if o["final_error_mm"] is None else f"{o['final_error_mm']:.2f}")
+    console.print(t)
+    console.print(f"report: {doc['report']}  (the assistive UI: `adl-motion ui`, then open http://127.0.0.1:8765/)")
+    if doc["failed_feasible"]:
+        console.print(f"[bold red]failed:[/] {', '.join(doc['failed_feasible'])}")
+
+
+def _demo(args) -> dict:
+    from rich.console import Console
+
+    console = Console(stderr=True)
+    with console.status("adl-motion demo") as status:
+        doc = run_demo(Path(args.out), seed=args.seed, progress=lambda m: status.update(m))
+    return doc
+
+
+def register(sub, common) -> None:
+    from .cli import command
+
+    p = command(sub, common, "demo", "The main job: service + simulated arm, every Table 1 ADL planned and executed.", _demo,
+                render_demo)
+    p.add_argument("--out", default=str(ROOT_OUT), help="output folder (default demo-out/)")
+    p.add_argument("--seed", type=int, default=1)
+
+
+__all__ = ["run_demo", "register"]
