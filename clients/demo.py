@@ -125,8 +125,12 @@ def run_demo(out_dir: Path = ROOT_OUT, seed: int = 1, progress=None) -> dict:
                 say(f"planning {task.id}")
                 o = AdlOutcome(task.id, task.table1_no, task.title, task.paper_verdict, False, "")
                 t0 = time.perf_counter()
+                req = {"adl": task.id, "seed": seed}
+                q_now = listener.q()
+                if q_now is not None and float(np.max(np.abs(q_now - np.asarray(HOME)))) > 0.005:
+                    req["start"] = [float(v) for v in q_now]  # an earlier ADL did not get back home
                 try:
-                    plan = client.plan({"adl": task.id, "seed": seed}, timeout=120)
+                    plan = client.plan(req, timeout=120)
                     o.ok, o.reason = True, "ok"
                     o.plan_ms = (time.perf_counter() - t0) * 1000
                     o.duration_s, o.peak_torque_nm = plan["duration_s"], plan["peak_torque_nm"]
