@@ -28,3 +28,23 @@ bench: $(STAMP)
 
 clean:
 	rm -rf $(VENV) demo-out
+	rm -rf .venv-peers
+
+# Side-by-side comparison with mplib and pyroboplan (issue 9): the peers live in .venv-peers, one
+# environment each (mplib 0.2.1 needs numpy < 2; pyroboplan 1.3.1's pin 4.0.0 needs numpy >= 2).
+PEERS := .venv-peers
+PEERS_STAMP := $(PEERS)/.installed
+$(PEERS_STAMP): bench/peers/requirements.txt bench/peers/requirements-pyroboplan.txt bench/peers/requirements-pyroboplan-nodeps.txt
+	@command -v $(PY) >/dev/null 2>&1 || { echo "need $(PY) on PATH"; exit 2; }
+	$(PY) -m venv $(PEERS)/mplib
+	$(PEERS)/mplib/bin/pip install -q --upgrade pip
+	$(PEERS)/mplib/bin/pip install -q -r bench/peers/requirements.txt
+	$(PY) -m venv $(PEERS)/pyroboplan
+	$(PEERS)/pyroboplan/bin/pip install -q --upgrade pip
+	$(PEERS)/pyroboplan/bin/pip install -q -r bench/peers/requirements-pyroboplan.txt
+	$(PEERS)/pyroboplan/bin/pip install -q --no-deps -r bench/peers/requirements-pyroboplan-nodeps.txt
+	echo "*" > $(PEERS)/.gitignore
+	touch $(PEERS_STAMP)
+
+bench-peers: $(STAMP) $(PEERS_STAMP)
+	OMP_NUM_THREADS=1 PYTHONPATH=. $(BIN)/python -m bench.peers.run
