@@ -103,6 +103,14 @@ def render_adls(doc: dict, console) -> None:
     console.print(t)
 
 
+def _paper_comparison(args) -> dict:
+    from planner.paper_comparison import compare, write_markdown
+
+    rows = compare(seed=args.seed)
+    write_markdown(rows, args.out)
+    return {"ok": True, "out": args.out, "adls": [r.__dict__ for r in rows]}
+
+
 def register(sub, common) -> None:
     p = command(sub, common, "plan", "Plan a verified 250 Hz trajectory to an ADL, a pose or a joint goal.", _plan, render_plan)
     p.add_argument("--adl", help="ADL id (see `adl-motion adls`)")
@@ -123,6 +131,10 @@ def register(sub, common) -> None:
     p.add_argument("--service", metavar="ENDPOINT", help="plan through a running service, e.g. tcp/127.0.0.1:7447")
 
     command(sub, common, "adls", "List the eleven ADLs of the seed's Table 1.", _adls, render_adls)
+
+    p = command(sub, common, "paper-comparison", "Plan the paper's six ADLs and compare extents, torques, energy.", _paper_comparison)
+    p.add_argument("--out", default="docs/PAPER_COMPARISON.md")
+    p.add_argument("--seed", type=int, default=1)
 
 
 __all__ = ["register", "plan_request_from_args"]
