@@ -1,0 +1,81 @@
+"""Service benchmark: plan round trip (new / repeated), streaming jitter and rate at 250 Hz.
+
+    .venv/bin/python -m bench.bench_service [--seconds 4] [--fake]
+
+Runs `adl-motion serve` and `adl-motion sim-arm` as processes on a free loopback port; writes
+bench/results/service.json. Jitter = lateness of each setpoint's publication against its absolute
+deadline (from the executor's own record) and receive inter-arrival deviation from 4 ms (measured
+here, on the receiving side). Uses the real planner when planner.api exists, else --fake.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from tests.service.e2e_helpers import Recorder  # noqa: E402
+from tests.service.procs import FAKE, free_port, plan_from_arm, ready_client, service, sim_arm  # noqa: E402
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seconds", type=float, default=4.0)
+    ap.add_argument("--fake", action="store_true", help="use the test planner (quintic motions)")
+    args = ap.parse_args(argv)
+    real = not args.fake and importlib.util.find_spec("planner.api") is not None
+    factory = "planner.api:Planner" if real else FAKE
+    tmp, port = Path(tempfile.mkdtemp()), free_port()
+    out: dict = {"planner": factory}
+    with service(tmp, port, factory=factory, heartbeat_ms=250), sim_arm(tmp, port, watchdog_cycles=60):
+        c = ready_client(port, timeout=120)
+        rec = Recorder(c)
+        # plan round trips: new (distinct goals) and repeated (served from the store)
+        new, rep = [], []
+        for i in range(5):
+            req = {"joints": [0.2 + 0.05 * i, -0.2, -0.4, 0.3, 0.4, 0.5], "start": [0.0] * 6, "seed": 1}
+            t0 = time.perf_counter(); c.plan(req, timeout=120); new.append(time.perf_counter() - t0)
+            t0 = time.perf_counter(); c.plan(req, timeout=120); rep.append(time.perf_counter() - t0)
+        out["plan_round_trip_ms"] = {"new_median": 1e3 * float(np.median(new)), "repeated_median": 1e3 * float(np.median(rep))}
+        # streaming: a motion of about --seconds from the arm's joints
+        d = args.seconds * 0.6 / 1.875 if not real else 1.0
+        plan = plan_from_arm(c, [d, -0.2, -0.4, 0.3, 0.4, 0.5])
+        ex = c.execute(plan["plan_id"])
+        ev = ex.wait(60)
+        sp = rec.setpoints(ex.execution_id)
+        t = np.array([s[0] for s in sp])
+        gaps = np.diff(t) * 1e3
+        dev = np.abs(gaps - 4.0)
+        out["stream"] = {
+            "event": ev["event"], "n_setpoints": plan["n_setpoints"], "received": len(sp),
+            "receive_rate_hz": (len(t) - 1) / (t[-1] - t[0]),
+            "receive_interarrival_dev_ms": {"p50": float(np.percentile(dev, 50)), "p99": float(np.percentile(dev, 99)),
+                                            "max": float(dev.max())},
+            "publish_lateness_ms": ev.get("timing"),
+        }
+        rec.close()
+        c.close()
+    res = ROOT / "bench" / "results"
+    res.mkdir(parents=True, exist_ok=True)
+    (res / "service.json").write_text(json.dumps(out, indent=2) + "\n")
+    s = out["stream"]
+    print(f"planner {factory}")
+    print(f"plan round trip: new {out['plan_round_trip_ms']['new_median']:.1f} ms, repeated "
+          f"{out['plan_round_trip_ms']['repeated_median']:.2f} ms (median of 5)")
+    print(f"stream ({s['event']}): {s['received']}/{s['n_setpoints']} received at {s['receive_rate_hz']:.2f} Hz; "
+          f"publish lateness {s['publish_lateness_ms']}; receive jitter p50 {s['receive_interarrival_dev_ms']['p50']:.3f} "
+          f"p99 {s['receive_interarrival_dev_ms']['p99']:.3f} ms")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

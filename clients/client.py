@@ -1,0 +1,208 @@
+"""Typed Python client of the adl-motion zenoh service (docs/PROTOCOL.md).
+
+    with Client() as c:                       # connects to tcp/127.0.0.1:7447
+        plan = c.plan({"joints": [...], "seed": 1})
+        ex = c.execute(plan["plan_id"])       # streaming starts
+        final = ex.wait(timeout=30)           # the done / stopped / aborted event
+
+Replies are the wire documents (dicts). An error reply raises ``ServiceError`` (``.code``,
+``.message``, ``.doc``); no answer raises ``ServiceUnavailable`` (nobody serves the key, or the
+service cannot be reached) or ``ServiceTimeout`` (the service did not answer in time).
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections import defaultdict
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import zenoh
+
+from service.config import DEFAULT_ARM, DEFAULT_ENDPOINT, Keys, client_config
+
+TERMINAL_EVENTS = frozenset({"done", "stopped", "aborted"})
+
+
+class ServiceError(Exception):
+    """The service answered with a structured error."""
+
+    def __init__(self, code: str, message: str, doc: dict | None = None):
+        super().__init__(f"[{code}] {message}")
+        self.code, self.message = code, message
+        self.doc = doc or {"ok": False, "error": {"code": code, "message": message}}
+
+    def to_dict(self) -> dict[str, Any]:
+        return self.doc
+
+
+class ServiceUnavailable(ServiceError):
+    def __init__(self, message: str):
+        super().__init__("service_unavailable", message)
+
+
+class ServiceTimeout(ServiceError):
+    def __init__(self, message: str):
+        super().__init__("timeout", message)
+
+
+@dataclass(frozen=True)
+class Execution:
+    """A started execution; ``wait`` returns its terminal status event."""
+
+    execution_id: str
+    plan_id: str
+    reply: dict[str, Any]
+    client: "Client"
+
+    def wait(self, timeout: float = 60.0) -> dict[str, Any]:
+        return self.client.wait(self.execution_id, timeout)
+
+    def events(self) -> list[dict[str, Any]]:
+        return self.client.events(self.execution_id)
+
+
+class Subscription:
+    def __init__(self, sub):
+        self._sub = sub
+
+    def close(self) -> None:
+        try:
+            self._sub.undeclare()
+        except Exception:  # noqa: BLE001 - the session may be closed already
+            pass
+
+
+class Client:
+    def __init__(self, connect: str | None = None, config_file: str | None = None, arm: str = DEFAULT_ARM,
+                 timeout_s: float = 60.0, session: zenoh.Session | None = None):
+        self.keys = Keys(arm)
+        self.timeout_s = timeout_s
+        self._endpoint = connect or DEFAULT_ENDPOINT
+        self._own = session is None
+        if session is None:
+            try:
+                session = zenoh.open(client_config(config_file, connect))
+            except zenoh.ZError as e:
+                raise ServiceUnavailable(f"cannot reach the adl-motion service at {self._endpoint} ({e}); start it with "
+                                         "`adl-motion serve` or pass the right --connect endpoint") from None
+        self.session = session
+        self._events: dict[str, list[dict]] = defaultdict(list)
+        self._cond = threading.Condition()
+        self._listeners: list[Callable[[dict], None]] = []
+        self._status_sub = session.declare_subscriber(self.keys.status, self._on_status)
+
+    # -- requests ----------------------------------------------------------------------------
+    def request(self, key: str, doc: dict | None = None, timeout: float | None = None, raw: bool = False):
+        """One query; the reply document (or bytes with ``raw``)."""
+        timeout = self.timeout_s if timeout is None else timeout
+        payload = None if doc is None else json.dumps(doc, allow_nan=False)
+        t0 = time.monotonic()
+        replies = list(self.session.get(key, payload=payload, timeout=timeout))
+        if not replies:
+            raise ServiceUnavailable(f"nobody serves {key}; is `adl-motion serve` running (arm {self.keys.arm!r})?")
+        r = replies[0]
+        if r.ok is None:
+            msg = r.err.payload.to_string() if r.err is not None else "no reply"
+            if "timeout" in msg.lower():
+                raise ServiceTimeout(f"{key} did not answer within {timeout:.1f} s (waited "
+                                     f"{time.monotonic() - t0:.1f} s); retry or raise the timeout")
+            raise ServiceError("reply_error", msg)
+        data = r.ok.payload.to_bytes()
+        try:
+            reply = json.loads(data)
+        except ValueError:
+            raise ServiceError("invalid_reply", f"{key} answered with non-JSON ({len(data)} bytes)") from None
+        if isinstance(reply, dict) and reply.get("ok") is False:
+            err = reply.get("error", {})
+            raise ServiceError(err.get("code", "error"), err.get("message", ""), reply)
+        return data if raw else reply
+
+    def plan(self, request: dict[str, Any], timeout: float | None = None) -> dict[str, Any]:
+        return self.request(self.keys.plan, request, timeout)
+
+    def fetch(self, plan_id: str, timeout: float | None = None) -> dict[str, Any]:
+        """The full trajectory file of a stored plan."""
+        return self.request(self.keys.plan_key(plan_id), None, timeout)
+
+    def feasibility(self, goals: list[dict[str, Any]], timeout: float | None = None) -> dict[str, Any]:
+        return self.request(self.keys.feasibility, {"goals": goals}, timeout)
+
+    def execute(self, plan_id: str, connect: bool = True, timeout: float = 5.0) -> Execution:
+        reply = self.request(self.keys.execute, {"plan_id": plan_id, "connect": connect}, timeout)
+        return Execution(reply["execution_id"], plan_id, reply, self)
+
+    def stop(self, reason: str | None = None, timeout: float = 2.0) -> dict[str, Any]:
+        return self.request(self.keys.stop, {} if reason is None else {"reason": reason}, timeout)
+
+    def status(self, timeout: float = 2.0) -> dict[str, Any]:
+        return self.request(self.keys.service_status, None, timeout)
+
+    def service_alive(self, timeout: float = 1.0) -> bool:
+        return any(r.ok is not None for r in self.session.liveliness().get(self.keys.alive_service, timeout=timeout))
+
+    def arm_alive(self, timeout: float = 1.0) -> bool:
+        return any(r.ok is not None for r in self.session.liveliness().get(self.keys.alive_arm, timeout=timeout))
+
+    # -- status events -----------------------------------------------------------------------
+    def _on_status(self, sample: zenoh.Sample) -> None:
+        try:
+            ev = json.loads(sample.payload.to_bytes())
+            eid = ev["execution_id"]
+        except Exception:  # noqa: BLE001
+            return
+        ev["_recv"] = time.monotonic()
+        with self._cond:
+            self._events[eid].append(ev)
+            self._cond.notify_all()
+        for fn in list(self._listeners):
+            try:
+                fn(ev)
+            except Exception:  # noqa: BLE001 - a listener's bug is not the client's
+                pass
+
+    def subscribe_status(self, callback: Callable[[dict[str, Any]], None]) -> Subscription:
+        """Call ``callback(event)`` for every status event (from a zenoh thread: keep it short)."""
+        self._listeners.append(callback)
+
+        class _L:
+            def undeclare(_self):
+                if callback in self._listeners:
+                    self._listeners.remove(callback)
+
+        return Subscription(_L())
+
+    def events(self, execution_id: str) -> list[dict[str, Any]]:
+        with self._cond:
+            return list(self._events.get(execution_id, []))
+
+    def wait(self, execution_id: str, timeout: float = 60.0) -> dict[str, Any]:
+        """Block until the execution's done / stopped / aborted event; ``ServiceTimeout`` otherwise."""
+        end = time.monotonic() + timeout
+
+        def terminal():
+            return next((e for e in self._events.get(execution_id, []) if e["event"] in TERMINAL_EVENTS), None)
+
+        with self._cond:
+            while (ev := terminal()) is None:
+                left = end - time.monotonic()
+                if left <= 0:
+                    raise ServiceTimeout(f"execution {execution_id} did not finish within {timeout:.1f} s")
+                self._cond.wait(min(left, 0.5))
+        return ev
+
+    def close(self) -> None:
+        try:
+            self._status_sub.undeclare()
+        except Exception:  # noqa: BLE001
+            pass
+        if self._own:
+            self.session.close()
+
+    def __enter__(self) -> "Client":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,61 @@
+"""CLI: ``serve`` (the zenoh service) and ``sim-arm`` (the simulated xArm6 controller)."""
+
+from __future__ import annotations
+
+import argparse
+
+from clients.cli import command
+from planner.errors import InvalidInput
+
+
+def _parse_joints(values):
+    if values is None:
+        return None
+    if len(values) != 6:
+        raise InvalidInput("--q0 takes 6 joint angles (rad)", code="invalid_arguments")
+    return [float(v) for v in values]
+
+
+def _serve(args: argparse.Namespace) -> dict:
+    from service.executor import ExecutorConfig
+    from service.server import ServerOptions, serve
+
+    if args.workers < 1 or args.queue < 0:
+        raise InvalidInput("--workers must be >= 1 and --queue >= 0", code="invalid_arguments")
+    opts = ServerOptions(config_file=args.config, listen=args.listen, workers=args.workers, queue_max=args.queue,
+                         arm=args.arm, planner_factory=args.planner_factory, max_plans=args.max_plans,
+                         executor=ExecutorConfig(heartbeat_timeout_s=args.heartbeat_ms / 1e3))
+    serve(opts)
+    return None
+
+
+def _sim_arm(args: argparse.Namespace) -> dict:
+    from clients.sim_arm import run_sim_arm
+
+    return run_sim_arm(connect=args.connect, config_file=args.config, arm=args.arm, q0=_parse_joints(args.q0),
+                       scene_file=args.scene, wait_s=args.wait, duration_s=args.duration,
+                       watchdog_cycles=args.watchdog_cycles)
+
+
+def register(sub, common) -> None:
+    p = command(sub, common, "serve", "Run the zenoh planning and execution service (docs/PROTOCOL.md).", _serve)
+    p.add_argument("--config", metavar="FILE.json5", help="any zenoh config file (router, client, TLS, ACL)")
+    p.add_argument("--listen", metavar="ENDPOINT", help="listen endpoint (default tcp/127.0.0.1:7447)")
+    p.add_argument("--workers", type=int, default=1, help="planning worker processes (default 1)")
+    p.add_argument("--queue", type=int, default=8, help="requests that may wait for a worker before `busy` (default 8)")
+    p.add_argument("--max-plans", type=int, default=64, help="plans kept in the store (LRU, default 64)")
+    p.add_argument("--arm", default="xarm6", help="key prefix adl/<arm> (default xarm6)")
+    p.add_argument("--heartbeat-ms", type=float, default=40.0,
+                   help="abort execution after this long without arm state (default 40 ms)")
+    p.add_argument("--planner-factory", default="planner.api:Planner", help=argparse.SUPPRESS)  # tests
+
+    p = command(sub, common, "sim-arm", "Run the simulated xArm6 controller (MuJoCo) on zenoh.", _sim_arm)
+    p.add_argument("--config", metavar="FILE.json5", help="any zenoh config file")
+    p.add_argument("--connect", metavar="ENDPOINT", help="the service's endpoint (default tcp/127.0.0.1:7447)")
+    p.add_argument("--arm", default="xarm6", help="key prefix adl/<arm> (default xarm6)")
+    p.add_argument("--q0", nargs=6, metavar="Q", help="initial joints, rad (default all zero)")
+    p.add_argument("--scene", metavar="SCENE.json", help="export-scene document (base frame) for contact reporting")
+    p.add_argument("--watchdog-cycles", type=int, default=3,
+                   help="stop after this many 4 ms cycles without a setpoint while moving (default 3)")
+    p.add_argument("--wait", type=float, default=30.0, help="seconds to wait for the service at start (default 30)")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: run until signalled)")

@@ -1,0 +1,384 @@
+"""``adl-motion sim-arm``: a simulated xArm6 controller, an independent check of execution.
+
+Three layers:
+
+* ``ArmBackend`` (protocol) – what moves: ``read()`` the joints, ``apply()`` one 4 ms cycle's
+  reference. ``MujocoBackend`` integrates the arm on MuJoCo (model from ``export_urdf()``) under a
+  joint torque controller updated every 4 ms, as the seed's controller (Fig. 3): computed torque
+  from *our* pinocchio model (inverse-dynamics feed-forward) plus PID feedback, torques clipped to
+  the URDF effort limits; MuJoCo's own dynamics are the plant.
+* ``ArmController`` – backend-agnostic safety logic: setpoint checks (finite, joint position and
+  velocity limits, continuity: no jump larger than the velocity limit allows), a watchdog (no
+  setpoint for 3 cycles while moving -> ruckig jerk-limited stop of the reference), tracking error.
+* ``SimArmNode`` – zenoh glue: subscribes ``adl/<arm>/setpoints``, publishes ``adl/<arm>/state`` at
+  250 Hz on absolute deadlines and ``adl/<arm>/arm/events``, holds the ``alive/arm`` token.
+
+Where a real arm plugs in: an ``XArmBackend`` implementing ``ArmBackend`` with the vendor's
+xArm-Python-SDK in servo mode -- ``XArmAPI(ip)``, ``motion_enable(True)``, ``set_mode(1)``,
+``set_state(0)``; ``apply()`` calls ``set_servo_angle_j(q, is_radian=True)`` (only the latest
+command is executed; its speed arguments are reserved), ``read()`` uses ``get_servo_angle`` /
+``get_joint_states``. Servo mode has no stream watchdog of its own and ``set_servo_angle_j`` has
+been seen to block ~190 ms (xArm-Python-SDK issue 154), so keep ``ArmController``'s watchdog and the
+service's heartbeat in front of it, and call the SDK from a thread that cannot stall the state loop.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from planner.robot_model import JOINT_NAMES, JointLimits, RobotModel
+
+log = logging.getLogger("adl_motion.sim_arm")
+DT = 0.004
+
+
+class ArmBackend(Protocol):
+    """One arm: a 4 ms cycle is ``apply(reference)`` then ``read()``."""
+
+    joint_names: tuple[str, ...]
+
+    def read(self) -> tuple[np.ndarray, np.ndarray]:
+        """Measured joint positions (rad) and velocities (rad/s)."""
+
+    def apply(self, q_ref: np.ndarray, qd_ref: np.ndarray, qdd_ref: np.ndarray) -> None:
+        """Track this reference for one control cycle (blocks for the cycle on a simulator)."""
+
+    def close(self) -> None: ...
+
+
+@dataclass(frozen=True)
+class Gains:
+    """PID on joint acceleration (computed torque): natural frequency wn, damping ratio zeta, ki."""
+
+    wn: float = 25.0
+    zeta: float = 1.0
+    ki: float = 2000.0  # < kd * kp for stability
+    i_clamp: float = 0.02  # rad s, anti wind-up
+
+
+class MujocoBackend:
+    """The xArm6 on MuJoCo; contacts only between the arm and optional scene bodies (no self-contact,
+    the capsule envelopes of neighbouring links overlap by design)."""
+
+    joint_names = JOINT_NAMES
+
+    def __init__(self, robot: RobotModel | None = None, q0=None, gains: Gains = Gains(), scene: dict | None = None,
+                 substeps: int = 4, dt: float = DT):
+        import mujoco
+
+        from planner.dynamics import Dynamics
+        from planner.urdf_export import export_urdf
+
+        self._mj = mujoco
+        self.robot = robot or RobotModel.default()
+        spec = mujoco.MjSpec.from_string(export_urdf(self.robot))
+        for g in spec.geoms:
+            g.contype, g.conaffinity = 1, 0
+        self.scene_geoms = _add_scene(spec, scene) if scene else []
+        spec.option.timestep = dt / substeps
+        self.model = spec.compile()
+        self.data = mujoco.MjData(self.model)
+        self.substeps, self.dt = substeps, dt
+        self.dyn = Dynamics(self.robot)
+        self.tau_max = np.asarray(self.robot.limits.torque)
+        self.kp, self.kd, self.ki = gains.wn**2, 2 * gains.zeta * gains.wn, gains.ki
+        self.i_clamp = gains.i_clamp
+        self._ei = np.zeros(6)
+        self.tau = np.zeros(6)
+        self.saturated = False
+        self._scene_ids = {self.model.geom(n).id for n in self.scene_geoms}
+        self.contacts: list[str] = []
+        if q0 is not None:
+            self.data.qpos[:] = q0
+        mujoco.mj_forward(self.model, self.data)
+
+    def read(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.data.qpos.copy(), self.data.qvel.copy()
+
+    def apply(self, q_ref, qd_ref, qdd_ref) -> None:
+        q, qd = self.read()
+        e, ed = q_ref - q, qd_ref - qd
+        self._ei = np.clip(self._ei + e * self.dt, -self.i_clamp, self.i_clamp)
+        a = qdd_ref + self.kp * e + self.kd * ed + self.ki * self._ei
+        tau = self.dyn.inverse_dynamics(q, qd, a)
+        self.saturated = bool(np.any(np.abs(tau) > self.tau_max))
+        self.tau = np.clip(tau, -self.tau_max, self.tau_max)
+        self.data.qfrc_applied[:] = self.tau  # held for the whole 4 ms cycle, as the controller's output
+        for _ in range(self.substeps):
+            self._mj.mj_step(self.model, self.data)
+        self.contacts = self._scene_contacts()
+
+    def _scene_contacts(self) -> list[str]:
+        if not self._scene_ids:
+            return []
+        out = []
+        for c in self.data.contact[: self.data.ncon]:
+            for a, b in ((c.geom1, c.geom2), (c.geom2, c.geom1)):
+                if a in self._scene_ids and c.dist < 0:
+                    body = self.model.body(self.model.geom_bodyid[b]).name
+                    out.append(f"{self.model.geom(a).name}:{body}")
+        return sorted(set(out))
+
+    def close(self) -> None:
+        pass
+
+
+def _add_scene(spec, scene: dict) -> list[str]:
+    """Static bodies of an ``export-scene`` document (frame ``base``) as MuJoCo geoms."""
+    import mujoco
+
+    if scene.get("frame", "base") != "base":
+        raise ValueError("sim-arm needs the scene in the base frame: `adl-motion export-scene --frame base`")
+    types = {"box": mujoco.mjtGeom.mjGEOM_BOX, "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
+             "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE, "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER}
+    names = []
+    for i, b in enumerate(scene.get("bodies", [])):
+        shape, size = b["shape"], list(map(float, b["size"]))
+        half = {"box": [s / 2 for s in size], "sphere": size[:1],
+                "capsule": [size[0], size[1] / 2], "cylinder": [size[0], size[1] / 2]}[shape]
+        pose = b.get("pose", {"position": [0, 0, 0], "quaternion_wxyz": [1, 0, 0, 0]})
+        name = f"scene_{i}_{b.get('name', shape)}"
+        spec.worldbody.add_geom(type=types[shape], size=half + [0] * (3 - len(half)), pos=pose["position"],
+                                quat=pose.get("quaternion_wxyz", [1, 0, 0, 0]), name=name, contype=0, conaffinity=1)
+        names.append(name)
+    return names
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    execution_id: str
+    seq: int
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+
+    @staticmethod
+    def parse(doc: dict) -> "Setpoint":
+        arrs = [np.asarray(doc[k], dtype=float) for k in ("q", "qd", "qdd")]
+        if any(a.shape != (6,) for a in arrs):
+            raise ValueError("q, qd, qdd must have 6 values")
+        return Setpoint(str(doc["execution_id"]), int(doc["seq"]), *arrs)
+
+
+@dataclass
+class ControllerStats:
+    accepted: int = 0
+    rejected: int = 0
+    watchdog_stops: int = 0
+    max_tracking_error: float = 0.0
+    events: list[dict] = field(default_factory=list)
+
+
+class ArmController:
+    """Checks setpoints, runs the watchdog and the stop, drives a backend one cycle at a time."""
+
+    def __init__(self, backend: ArmBackend, limits: JointLimits | None = None, dt: float = DT,
+                 watchdog_cycles: int = 3, first_jump_rad: float = 0.012):
+        self.backend, self.dt = backend, dt
+        self.limits = limits or RobotModel.default().limits
+        self.lo, self.hi = np.asarray(self.limits.lower), np.asarray(self.limits.upper)
+        self.vmax = np.asarray(self.limits.velocity)
+        self.watchdog_cycles, self.first_jump_rad = watchdog_cycles, first_jump_rad
+        q, _ = backend.read()
+        self.ref = [q.copy(), np.zeros(6), np.zeros(6)]
+        self.mode = "idle"  # idle | tracking | stopping | fault
+        self.missed = 0
+        self.last_seq = -1
+        self.applied_seq = -1
+        self._stopper = None
+        self.tracking_error = 0.0
+        self.stats = ControllerStats()
+
+    def _event(self, event: str, **kw) -> dict:
+        ev = {"event": event, **kw}
+        self.stats.events.append(ev)
+        del self.stats.events[:-100]
+        return ev
+
+    def check(self, sp: Setpoint) -> str | None:
+        if not all(np.all(np.isfinite(a)) for a in (sp.q, sp.qd, sp.qdd)):
+            return "non-finite values"
+        if np.any(sp.q < self.lo - 1e-6) or np.any(sp.q > self.hi + 1e-6):
+            j = int(np.argmax((sp.q < self.lo - 1e-6) | (sp.q > self.hi + 1e-6)))
+            return f"joint{j + 1} position {sp.q[j]:.4f} outside [{self.lo[j]:.4f}, {self.hi[j]:.4f}]"
+        if np.any(np.abs(sp.qd) > self.vmax * (1 + 1e-6)):
+            j = int(np.argmax(np.abs(sp.qd) - self.vmax))
+            return f"joint{j + 1} velocity {sp.qd[j]:.4f} over the limit {self.vmax[j]:.4f} rad/s"
+        step = np.abs(sp.q - self.ref[0])
+        if self.mode in ("idle", "fault"):
+            allowed = np.full(6, self.first_jump_rad)
+        else:
+            gap = min(self.missed, self.watchdog_cycles) + 1 if self.mode == "tracking" else 1
+            allowed = self.vmax * self.dt * gap * 1.5 + 1e-4
+        if np.any(step > allowed):
+            j = int(np.argmax(step - allowed))
+            return f"joint{j + 1} jumps {step[j]:.4f} rad from the current reference (allowed {allowed[j]:.4f})"
+        return None
+
+    def _start_stop(self) -> None:
+        from service.executor import _Stopper
+
+        self._stopper = _Stopper(self.limits, *self.ref, self.dt)
+
+    def cycle(self, sp: Setpoint | None) -> list[dict]:
+        """One 4 ms cycle with the newest setpoint received since the last cycle (or None)."""
+        events = []
+        if sp is not None and sp.seq <= self.last_seq:
+            sp = None  # stale or repeated
+        if sp is not None:
+            self.last_seq = sp.seq
+            bad = self.check(sp)
+            if bad is None and self.mode != "fault":
+                self.ref = [sp.q, sp.qd, sp.qdd]
+                self.mode, self.missed, self._stopper = "tracking", 0, None
+                self.applied_seq = sp.seq
+                self.stats.accepted += 1
+            else:
+                self.stats.rejected += 1
+                if bad:
+                    events.append(self._event("setpoint_rejected", seq=sp.seq, execution_id=sp.execution_id, reason=bad))
+                if self.mode != "fault":
+                    self.mode = "fault"
+                    self._start_stop()
+        if sp is None or self.mode == "fault":
+            self.missed += 1 if sp is None else 0
+            if self.mode == "tracking":
+                moving = float(np.max(np.abs(self.ref[1]))) > 1e-6 or float(np.max(np.abs(self.ref[2]))) > 1e-6
+                if self.missed >= self.watchdog_cycles and moving:
+                    self.mode = "stopping"
+                    self._start_stop()
+                    self.stats.watchdog_stops += 1
+                    events.append(self._event("watchdog_stop", missed_cycles=self.missed, last_seq=self.applied_seq))
+                elif moving:  # a late setpoint: keep the reference's velocity for a cycle or two
+                    self.ref = [self.ref[0] + self.ref[1] * self.dt, self.ref[1], self.ref[2]]
+                else:
+                    self.mode = "idle"
+            if self._stopper is not None:
+                q, qd, qdd, finished = self._stopper.step()
+                self.ref = [np.clip(q, self.lo, self.hi), qd, qdd]
+                if finished:
+                    self._stopper = None
+                    self.ref = [self.ref[0], np.zeros(6), np.zeros(6)]
+                    events.append(self._event("at_rest", after=self.mode))
+                    self.mode = "idle"
+        self.backend.apply(*self.ref)
+        q, _ = self.backend.read()
+        self.tracking_error = float(np.max(np.abs(q - self.ref[0])))
+        if self.mode == "tracking":
+            self.stats.max_tracking_error = max(self.stats.max_tracking_error, self.tracking_error)
+        return events
+
+
+class SimArmNode:
+    """The zenoh side of the simulated arm. ``run()`` until ``stop_event`` (or ``duration_s``)."""
+
+    def __init__(self, session, keys, controller: ArmController, t_start: float | None = None):
+        self.session, self.keys, self.ctl = session, keys, controller
+        self._latest: Setpoint | None = None
+        self._lock = threading.Lock()
+        self._bad_payloads = 0
+        import zenoh
+
+        self._pub_state = session.declare_publisher(keys.state, express=True, priority=zenoh.Priority.REAL_TIME)
+        self._pub_events = session.declare_publisher(keys.arm_events)
+        self._sub = session.declare_subscriber(keys.setpoints, self._on_setpoint)
+        self._token = session.liveliness().declare_token(keys.alive_arm)
+        self.cycles = 0
+
+    def _on_setpoint(self, sample) -> None:
+        try:
+            sp = Setpoint.parse(json.loads(sample.payload.to_bytes()))
+        except Exception as e:  # noqa: BLE001 - malformed: reported, never applied
+            self._bad_payloads += 1
+            self._pub_events.put(json.dumps({"event": "setpoint_rejected", "reason": f"malformed setpoint: {e}"}))
+            return
+        with self._lock:
+            if self._latest is None or sp.seq > self._latest.seq:
+                self._latest = sp
+
+    def run(self, stop_event: threading.Event, duration_s: float | None = None) -> None:
+        dt = self.ctl.dt
+        t0 = time.monotonic()
+        k = 0
+        end = None if duration_s is None else t0 + duration_s
+        while not stop_event.is_set() and (end is None or time.monotonic() < end):
+            k += 1
+            deadline = t0 + k * dt
+            rem = deadline - time.monotonic()
+            if rem > 0:
+                time.sleep(rem)
+            elif rem < -2 * dt:  # overrun: re-anchor, never burst
+                t0, k = time.monotonic(), 0
+            with self._lock:
+                sp, self._latest = self._latest, None
+            for ev in self.ctl.cycle(sp):
+                self._pub_events.put(json.dumps(ev))
+            q, qd = self.ctl.backend.read()
+            self.cycles += 1
+            st = {"t": round(self.cycles * dt, 6), "q": q.tolist(), "qd": qd.tolist(), "seq": self.ctl.applied_seq,
+                  "mode": self.ctl.mode, "tracking_error_rad": round(self.ctl.tracking_error, 7)}
+            contacts = getattr(self.ctl.backend, "contacts", None)
+            if contacts:
+                st["collision"] = contacts
+            self._pub_state.put(json.dumps(st))
+
+    def close(self) -> None:
+        for ent in (self._token, self._sub, self._pub_state, self._pub_events):
+            try:
+                ent.undeclare()
+            except Exception:  # noqa: BLE001
+                pass
+
+
+def open_session_with_retry(config, wait_s: float):
+    """A client session, retried until ``wait_s`` (the service may start after the arm)."""
+    import zenoh
+
+    end = time.monotonic() + wait_s
+    while True:
+        try:
+            return zenoh.open(config)
+        except zenoh.ZError:
+            if time.monotonic() >= end:
+                raise
+            time.sleep(0.2)
+
+
+def run_sim_arm(connect: str | None = None, config_file: str | None = None, arm: str = "xarm6", q0=None,
+                scene_file: str | None = None, wait_s: float = 30.0, duration_s: float | None = None,
+                stop_event: threading.Event | None = None, watchdog_cycles: int = 3) -> dict[str, Any]:
+    import signal
+
+    from service.config import Keys, boost_priority, client_config, realtime_thread
+
+    boost_priority()
+    sys.setswitchinterval(0.0005)
+
+    logging.basicConfig(stream=sys.stderr, level=logging.INFO, format="%(message)s")
+    stop_event = stop_event or threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop_event.set())
+    scene = json.loads(open(scene_file).read()) if scene_file else None
+    backend = MujocoBackend(q0=None if q0 is None else np.asarray(q0, float), scene=scene)
+    ctl = ArmController(backend, watchdog_cycles=watchdog_cycles)
+    session = open_session_with_retry(client_config(config_file, connect), wait_s)
+    node = SimArmNode(session, Keys(arm), ctl)
+    realtime_thread()  # the main thread runs the 250 Hz loop
+    log.info(json.dumps({"event": "sim_arm_ready", "arm": arm, "q0": backend.read()[0].tolist()}))
+    try:
+        node.run(stop_event, duration_s)
+    finally:
+        node.close()
+        session.close()
+    s = ctl.stats
+    return {"ok": True, "cycles": node.cycles, "accepted": s.accepted, "rejected": s.rejected,
+            "watchdog_stops": s.watchdog_stops, "max_tracking_error_rad": s.max_tracking_error}

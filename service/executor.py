@@ -1,0 +1,549 @@
+"""The executor: streams a stored plan's verified setpoints to the arm at 250 Hz.
+
+Safety rules, in the order the stream thread applies them every cycle:
+
+1. Setpoints go out only while the arm's liveliness token ``alive/arm`` is present and its 250 Hz
+   state stream (the heartbeat) is fresh. No state for ``heartbeat_timeout_s`` (40 ms) -> status
+   ``aborted`` at once and a jerk-limited stop is streamed to the end (the vendor's servo mode has
+   no watchdog of its own, so this is the only one between a dead link and a moving arm).
+2. ``stop`` is taken at the next cycle boundary (<= one 4 ms cycle): ruckig's velocity interface
+   (target velocity and acceleration 0) from the last published setpoint state, streamed until
+   ruckig reports the arm at rest. Never an instantaneous halt.
+3. The schedule is drift-free: setpoint k is due at ``t0 + k * dt`` (absolute deadlines), so a late
+   cycle is caught up by the following ones and the mean rate stays exactly 1/dt. A stall longer
+   than ``max_catchup_cycles`` (100 ms) re-anchors the schedule (counted as an overrun) instead of
+   bursting a long backlog; by then the arm's own 3-cycle watchdog has stopped it anyway.
+
+Before streaming, the arm's reported joints must match the plan's start within
+``start_tolerance_rad`` (0.01 rad per joint, MoveIt's ``allowed_start_tolerance``) with the arm at
+rest. Up to ``connect_max_rad`` (0.1 rad) away, a slow ruckig connection (25 % of the velocity
+limit, 50 % of acceleration and jerk) from the reported state to the start is prepended and checked
+against the same limits; further away the request is refused with ``start_mismatch``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import logging
+import queue
+import threading
+import time
+import uuid
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+import zenoh
+from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig
+
+from planner.robot_model import JointLimits, RobotModel
+
+from .config import Keys, realtime_thread
+from .plan_store import StoredPlan
+
+log = logging.getLogger("adl_motion.executor")
+DT = 0.004
+
+
+@dataclass(frozen=True)
+class ExecutorConfig:
+    dt: float = DT
+    heartbeat_timeout_s: float = 0.040
+    start_tolerance_rad: float = 0.01
+    start_velocity_tolerance: float = 0.05  # rad/s: "at rest" for the start check
+    connect_max_rad: float = 0.10
+    connect_scale: tuple[float, float, float] = (0.25, 0.5, 0.5)  # of velocity, acceleration, jerk limits
+    progress_every: int = 25  # cycles (10 Hz)
+    spin_s: float = 0.0002  # busy-wait the last 0.2 ms before a deadline (sleep overshoot)
+    settle_cycles: int = 25  # wait for the arm to acknowledge the last setpoint before ``done``
+    max_catchup_cycles: int = 25
+
+
+@dataclass
+class ArmView:
+    """What the service knows about the arm: the latest state sample and the liveliness token."""
+
+    alive: bool = False
+    recv: float = -1.0  # time.monotonic() of the last state sample
+    q: np.ndarray | None = None
+    qd: np.ndarray | None = None
+    seq: int = -1
+    mode: str | None = None
+    samples: int = 0
+
+    def age(self, now: float | None = None) -> float:
+        return float("inf") if self.recv < 0 else (now or time.monotonic()) - self.recv
+
+
+@dataclass
+class _Job:
+    execution_id: str
+    plan_id: str
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    connection_n: int
+
+
+@dataclass
+class _Run:
+    """The execution in progress (read by ``status``)."""
+
+    job: _Job
+    phase: str = "starting"  # starting | following | stopping | settling
+    k: int = 0
+    stop_reason: str | None = None
+    lateness: list[float] = field(default_factory=list)
+    overruns: int = 0
+    max_err: float = 0.0
+
+
+class StartRefused(Exception):
+    def __init__(self, code: str, message: str, **detail: Any):
+        super().__init__(message)
+        self.code, self.message, self.detail = code, message, detail
+
+    def to_dict(self) -> dict[str, Any]:
+        err = {"code": self.code, "message": self.message}
+        if self.detail:
+            err["detail"] = self.detail
+        return {"ok": False, "error": err}
+
+
+def check_limits(limits: JointLimits, q: np.ndarray, qd: np.ndarray, dt: float, tol: float = 1e-6) -> str | None:
+    """Cheap invariants of a setpoint sequence (the planner verified it fully); None if fine."""
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
+        return "non-finite setpoint"
+    lo, hi, vmax = (np.asarray(a) for a in (limits.lower, limits.upper, limits.velocity))
+    if np.any(q < lo - tol) or np.any(q > hi + tol):
+        return "position outside the joint limits"
+    if np.any(np.abs(qd) > vmax * (1 + 1e-6) + tol):
+        return "velocity over the joint limit"
+    if len(q) > 1 and np.any(np.abs(np.diff(q, axis=0)) > vmax * dt * 1.05 + 1e-6):
+        return "step between consecutive setpoints over velocity limit x dt"
+    return None
+
+
+def ruckig_stop(limits: JointLimits, q, qd, qdd, dt: float = DT, max_steps: int = 5000):
+    """Jerk-limited stop samples (after the current state) to rest, via ruckig's velocity interface."""
+    otg = Ruckig(6, dt)
+    inp, out = InputParameter(6), OutputParameter(6)
+    inp.control_interface = ControlInterface.Velocity
+    inp.current_position, inp.current_velocity, inp.current_acceleration = list(q), list(qd), list(qdd)
+    inp.target_velocity, inp.target_acceleration = [0.0] * 6, [0.0] * 6
+    inp.max_velocity = list(limits.velocity)
+    inp.max_acceleration = list(limits.acceleration)
+    inp.max_jerk = list(limits.jerk)
+    return _roll(otg, inp, out, max_steps)
+
+
+def ruckig_connect(limits: JointLimits, q_from, q_to, scale=(0.25, 0.5, 0.5), dt: float = DT, max_steps: int = 20000):
+    otg = Ruckig(6, dt)
+    inp, out = InputParameter(6), OutputParameter(6)
+    inp.current_position = list(map(float, q_from))
+    inp.current_velocity, inp.current_acceleration = [0.0] * 6, [0.0] * 6
+    inp.target_position = list(map(float, q_to))
+    inp.target_velocity, inp.target_acceleration = [0.0] * 6, [0.0] * 6
+    inp.max_velocity = [v * scale[0] for v in limits.velocity]
+    inp.max_acceleration = [v * scale[1] for v in limits.acceleration]
+    inp.max_jerk = [v * scale[2] for v in limits.jerk]
+    return _roll(otg, inp, out, max_steps)
+
+
+def _roll(otg, inp, out, max_steps):
+    Q, QD, QDD = [], [], []
+    for _ in range(max_steps):
+        res = otg.update(inp, out)
+        if res not in (Result.Working, Result.Finished):
+            raise RuntimeError(f"ruckig failed: {res}")
+        Q.append(list(out.new_position))
+        QD.append(list(out.new_velocity))
+        QDD.append(list(out.new_acceleration))
+        out.pass_to_input(inp)
+        if res == Result.Finished:
+            break
+    return np.asarray(Q), np.asarray(QD), np.asarray(QDD)
+
+
+class _Stopper:
+    """Online ruckig stop, one ``step()`` per cycle (the stop is computed from the live state)."""
+
+    def __init__(self, limits: JointLimits, q, qd, qdd, dt: float):
+        self.otg = Ruckig(6, dt)
+        self.inp, self.out = InputParameter(6), OutputParameter(6)
+        self.inp.control_interface = ControlInterface.Velocity
+        self.inp.current_position = list(map(float, q))
+        self.inp.current_velocity = list(map(float, qd))
+        self.inp.current_acceleration = list(map(float, qdd))
+        self.inp.target_velocity, self.inp.target_acceleration = [0.0] * 6, [0.0] * 6
+        self.inp.max_velocity = list(limits.velocity)
+        self.inp.max_acceleration = list(limits.acceleration)
+        self.inp.max_jerk = list(limits.jerk)
+        self.limits, self.dt = limits, dt
+        self.fallback = False
+        self._q, self._qd = np.asarray(q, float), np.asarray(qd, float)
+        self.duration_s = 0.0
+
+    def step(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        if not self.fallback:
+            res = self.otg.update(self.inp, self.out)
+            if res in (Result.Working, Result.Finished):
+                if self.duration_s == 0.0:
+                    self.duration_s = float(self.out.trajectory.duration)
+                q, qd, qdd = (np.asarray(v) for v in (self.out.new_position, self.out.new_velocity, self.out.new_acceleration))
+                self.out.pass_to_input(self.inp)
+                self._q, self._qd = q, qd
+                return q, qd, qdd, res == Result.Finished
+            self.fallback = True  # should not happen; still brake, at the acceleration limit
+            log.error("ruckig stop failed (%s); braking at the acceleration limit", res)
+        amax = np.asarray(self.limits.acceleration) * self.dt
+        qd = np.sign(self._qd) * np.maximum(np.abs(self._qd) - amax, 0.0)
+        qdd = (qd - self._qd) / self.dt
+        self._q = self._q + 0.5 * (qd + self._qd) * self.dt
+        self._qd = qd
+        return self._q, qd, qdd, bool(np.all(qd == 0.0))
+
+
+class Executor:
+    """One execution at a time. ``execute``/``stop``/``status`` are called from zenoh callbacks."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, limits: JointLimits | None = None,
+                 config: ExecutorConfig | None = None, on_event: Callable[[dict], None] | None = None):
+        self.session, self.keys = session, keys
+        self.limits = limits or RobotModel.default().limits
+        self.cfg = config or ExecutorConfig()
+        self.on_event = on_event
+        self.arm = ArmView()
+        self._arm_lock = threading.Lock()
+        self._seq = itertools.count(1)  # setpoint seq: monotonic over the service's lifetime
+        self._sent: deque[tuple[int, np.ndarray]] = deque(maxlen=512)  # (seq, q) for tracking error
+        self._sent_lock = threading.Lock()
+        self._lock = threading.Lock()
+        self._run: _Run | None = None
+        self._jobs: queue.Queue[_Job] = queue.Queue(maxsize=1)
+        self._stop_req: str | None = None
+        self._stop_ack = threading.Condition(self._lock)
+        self._stop_info: dict | None = None
+        self._closed = threading.Event()
+        self.last_timing: dict[str, Any] = {}
+        rt = dict(priority=zenoh.Priority.REAL_TIME, express=True, congestion_control=zenoh.CongestionControl.DROP)
+        self._pub_sp = session.declare_publisher(keys.setpoints, **rt)
+        self._pub_status = session.declare_publisher(keys.status, express=True)
+        self._sub_state = session.declare_subscriber(keys.state, self._on_state)
+        self._sub_alive = session.liveliness().declare_subscriber(keys.alive_arm, self._on_alive, history=True)
+        self._thread = threading.Thread(target=self._loop, name="executor", daemon=True)
+        self._thread.start()
+
+    # -- arm view (zenoh threads) ------------------------------------------------------------
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        try:
+            doc = json.loads(sample.payload.to_bytes())
+            q = np.asarray(doc["q"], dtype=float)
+            qd = np.asarray(doc.get("qd", [0.0] * 6), dtype=float)
+            if q.shape != (6,) or qd.shape != (6,):
+                return
+            seq = int(doc.get("seq", -1))
+        except Exception:  # noqa: BLE001 - a malformed state is ignored (and so ages out)
+            return
+        with self._arm_lock:
+            a = self.arm
+            a.recv, a.q, a.qd, a.seq, a.mode = time.monotonic(), q, qd, seq, doc.get("mode")
+            a.samples += 1
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        with self._arm_lock:
+            self.arm.alive = sample.kind == zenoh.SampleKind.PUT
+
+    def arm_snapshot(self) -> ArmView:
+        with self._arm_lock:
+            a = self.arm
+            return ArmView(a.alive, a.recv, None if a.q is None else a.q.copy(),
+                           None if a.qd is None else a.qd.copy(), a.seq, a.mode, a.samples)
+
+    # -- requests ----------------------------------------------------------------------------
+    def execute(self, plan: StoredPlan, connect: bool = True) -> dict[str, Any]:
+        try:
+            job = self._prepare(plan, connect)
+        except StartRefused as e:
+            return e.to_dict()
+        with self._lock:
+            if self._run is not None:
+                r = self._run
+                return StartRefused("executing", f"execution {r.job.execution_id} is {r.phase}; send stop or wait "
+                                    "for its done/stopped/aborted status", execution_id=r.job.execution_id).to_dict()
+            self._run = _Run(job)
+            self._stop_req = None
+        self._jobs.put(job)
+        n = len(job.q)
+        return {"ok": True, "execution_id": job.execution_id, "plan_id": plan.plan_id, "n_setpoints": n,
+                "duration_s": round(n * self.cfg.dt, 6), "connection_s": round(job.connection_n * self.cfg.dt, 6)}
+
+    def _prepare(self, plan: StoredPlan, connect: bool) -> _Job:
+        cfg = self.cfg
+        if abs(plan.dt - cfg.dt) > 1e-9:
+            raise StartRefused("invalid_plan", f"plan dt is {plan.dt} s; the arm runs at {cfg.dt} s")
+        bad = check_limits(self.limits, plan.q, plan.qd, cfg.dt)
+        if bad:
+            raise StartRefused("invalid_plan", f"plan {plan.plan_id} fails the stream checks: {bad}; re-plan it")
+        arm = self.arm_snapshot()
+        if not arm.alive:
+            raise StartRefused("arm_absent", f"no arm liveliness token on {self.keys.alive_arm}; start the arm "
+                               "controller (`adl-motion sim-arm` or the xArm driver) and retry")
+        age = arm.age()
+        if age > cfg.heartbeat_timeout_s or arm.q is None:
+            raise StartRefused("arm_state_stale", f"the arm's last state on {self.keys.state} is "
+                               f"{age * 1e3:.0f} ms old (limit {cfg.heartbeat_timeout_s * 1e3:.0f} ms); "
+                               "check the arm's link and retry")
+        if arm.mode == "fault":
+            raise StartRefused("arm_fault", "the arm reports a fault; clear it on the arm and retry")
+        start = plan.q[0]
+        dev = np.abs(arm.q - start)
+        at_rest = float(np.max(np.abs(arm.qd))) <= cfg.start_velocity_tolerance
+        detail = {"arm_q": arm.q.round(6).tolist(), "plan_start": start.round(6).tolist(),
+                  "max_deviation_rad": round(float(dev.max()), 6), "tolerance_rad": cfg.start_tolerance_rad}
+        if not at_rest:
+            raise StartRefused("arm_moving", "the arm is moving; wait until it is at rest and retry", **detail)
+        q, qd, qdd, n_conn = plan.q, plan.qd, plan.qdd, 0
+        if float(dev.max()) > cfg.start_tolerance_rad:
+            if not connect or float(dev.max()) > cfg.connect_max_rad:
+                raise StartRefused(
+                    "start_mismatch",
+                    f"the arm is {float(dev.max()):.4f} rad from the plan's start (tolerance "
+                    f"{cfg.start_tolerance_rad} rad{', connection up to ' + str(cfg.connect_max_rad) + ' rad' if connect else ''}); "
+                    "re-plan with \"start\" set to the arm's joints (detail.arm_q)", **detail)
+            cq, cqd, cqdd = ruckig_connect(self.limits, arm.q, start, cfg.connect_scale, cfg.dt)
+            bad = check_limits(self.limits, np.vstack([arm.q, cq]), cqd, cfg.dt)
+            if bad:
+                raise StartRefused("start_mismatch", f"no safe connection to the plan's start ({bad}); re-plan from "
+                                   "the arm's joints", **detail)
+            n_conn = len(cq)
+            q, qd, qdd = np.vstack([cq, plan.q[1:]]), np.vstack([cqd, plan.qd[1:]]), np.vstack([cqdd, plan.qdd[1:]])
+        return _Job(uuid.uuid4().hex[:12], plan.plan_id, q, qd, qdd, n_conn)
+
+    def stop(self, reason: str | None = None, timeout: float = 0.1) -> dict[str, Any]:
+        """Returns once the stream thread has switched to the jerk-limited stop (<= one cycle)."""
+        t0 = time.monotonic()
+        with self._lock:
+            run = self._run
+            if run is None:
+                return {"ok": True, "state": "idle", "execution_id": None, "message": "no motion to stop"}
+            if run.phase in ("stopping", "settling"):
+                return {"ok": True, "state": run.phase, "execution_id": run.job.execution_id,
+                        "reason": run.stop_reason}
+            self._stop_req = reason or "stop requested"
+            self._stop_info = None
+            self._stop_ack.wait_for(lambda: self._stop_info is not None or self._run is None, timeout)
+            info = self._stop_info
+        if info is None:  # finished meanwhile (or the thread is late): report what happened
+            return {"ok": True, "state": "idle" if self._run is None else "stopping",
+                    "execution_id": run.job.execution_id}
+        return {"ok": True, "state": "stopping", **info, "honoured_after_ms": round((time.monotonic() - t0) * 1e3, 3)}
+
+    def status(self) -> dict[str, Any]:
+        arm = self.arm_snapshot()
+        with self._lock:
+            run = self._run
+            ex = None
+            if run is not None:
+                ex = {"execution_id": run.job.execution_id, "plan_id": run.job.plan_id, "phase": run.phase,
+                      "k": run.k, "n_setpoints": len(run.job.q), "stop_reason": run.stop_reason}
+        age = arm.age()
+        return {"state": "idle" if run is None else run.phase, "execution": ex,
+                "arm": {"alive": arm.alive, "state_age_ms": None if age == float("inf") else round(age * 1e3, 2),
+                        "q": None if arm.q is None else arm.q.round(6).tolist(), "seq": arm.seq, "mode": arm.mode},
+                "last_timing": self.last_timing}
+
+    def close(self) -> None:
+        self.stop("service shutting down")
+        deadline = time.monotonic() + 3.0
+        while self._run is not None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        self._closed.set()
+        self._thread.join(1.0)
+        for ent in (self._sub_state, self._sub_alive, self._pub_sp, self._pub_status):
+            try:
+                ent.undeclare()
+            except Exception:  # noqa: BLE001 - the session may already be closed
+                pass
+
+    # -- stream thread -----------------------------------------------------------------------
+    def _loop(self) -> None:
+        realtime_thread()
+        while not self._closed.is_set():
+            try:
+                job = self._jobs.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            try:
+                self._stream(job)
+            except Exception:  # noqa: BLE001 - never leave the arm without a stop
+                log.exception("executor stream failed")
+                self._emergency_stop(job)
+            finally:
+                with self._lock:
+                    self._run = None
+                    self._stop_ack.notify_all()
+
+    def _emit(self, run: _Run, event: str, **extra: Any) -> None:
+        doc = {"execution_id": run.job.execution_id, "plan_id": run.job.plan_id, "event": event,
+               "t": round(run.k * self.cfg.dt, 6), **extra}
+        self._pub_status.put(json.dumps(doc, allow_nan=False))
+        if self.on_event:
+            self.on_event(doc)
+
+    def _publish(self, run: _Run, q, qd, qdd) -> int:
+        seq = next(self._seq)
+        self._pub_sp.put(json.dumps({"execution_id": run.job.execution_id, "seq": seq, "t": round(run.k * self.cfg.dt, 6),
+                                     "q": q.tolist(), "qd": qd.tolist(), "qdd": qdd.tolist()}))
+        with self._sent_lock:
+            self._sent.append((seq, q))
+        return seq
+
+    def _tracking_error(self, arm: ArmView) -> float | None:
+        if arm.q is None:
+            return None
+        with self._sent_lock:
+            for seq, q in reversed(self._sent):
+                if seq == arm.seq:
+                    return float(np.max(np.abs(arm.q - q)))
+        return None
+
+    def _sleep_until(self, deadline: float) -> None:
+        while True:
+            rem = deadline - time.monotonic()
+            if rem <= 0:
+                return
+            if rem > self.cfg.spin_s:
+                time.sleep(rem - self.cfg.spin_s)
+
+    def _heartbeat_fault(self, now: float) -> tuple[str, str, dict] | None:
+        arm = self.arm_snapshot()
+        age = arm.age(now)
+        if not arm.alive:
+            return "arm_absent", "the arm's liveliness token disappeared", {"last_state_age_ms": round(age * 1e3, 2)}
+        if age > self.cfg.heartbeat_timeout_s:
+            return "arm_heartbeat_lost", (f"no arm state for {age * 1e3:.1f} ms (limit "
+                                          f"{self.cfg.heartbeat_timeout_s * 1e3:.0f} ms)"), {"last_state_age_ms": round(age * 1e3, 2)}
+        if arm.mode == "fault":
+            return "arm_fault", "the arm reported a fault (see adl/<arm>/arm/events)", {}
+        return None
+
+    def _stream(self, job: _Job) -> None:
+        cfg = self.cfg
+        run = self._run
+        assert run is not None and run.job is job
+        n = len(job.q)
+        cur = (job.q[0], job.qd[0], job.qdd[0])
+        stopper: _Stopper | None = None
+        terminal: tuple[str, dict] | None = None
+        t0 = time.monotonic() + cfg.dt
+        i = 0  # index into the schedule since the last anchor
+        errs: list[float] = []
+        run.phase = "following"
+        self._emit(run, "started", n_setpoints=n, duration_s=round(n * cfg.dt, 6),
+                   connection_s=round(job.connection_n * cfg.dt, 6))
+        while True:
+            deadline = t0 + i * cfg.dt
+            self._sleep_until(deadline)
+            now = time.monotonic()
+            late = now - deadline
+            if late > cfg.max_catchup_cycles * cfg.dt:  # a long stall: re-anchor, no long burst
+                run.overruns += 1
+                t0, i = now, 0
+            run.lateness.append(late)
+            i += 1
+            if stopper is None:
+                with self._lock:
+                    req = self._stop_req
+                fault = self._heartbeat_fault(now)
+                if fault is not None:
+                    code, msg, det = fault
+                    stopper = _Stopper(self.limits, *cur, cfg.dt)
+                    run.phase, run.stop_reason = "stopping", code
+                    log.warning("execution %s aborted: %s", job.execution_id, msg)
+                    self._emit(run, "aborted", reason=code, message=msg, overruns=run.overruns,
+                               max_lateness_ms=round(max(run.lateness) * 1e3, 3), **det)
+                    terminal = ("aborted", {"reason": code})
+                elif req is not None:
+                    stopper = _Stopper(self.limits, *cur, cfg.dt)
+                    run.phase, run.stop_reason = "stopping", req
+                    terminal = ("stopped", {"reason": req})
+            if stopper is None:
+                if run.k >= n:
+                    break
+                q, qd, qdd = job.q[run.k], job.qd[run.k], job.qdd[run.k]
+                finished = False
+            else:
+                q, qd, qdd, finished = stopper.step()
+                lo, hi = np.asarray(self.limits.lower), np.asarray(self.limits.upper)
+                if np.any(q < lo) or np.any(q > hi):  # braking across a limit: hold at it
+                    log.error("stop profile crosses a joint limit; clamping")
+                    q = np.clip(q, lo, hi)
+            self._publish(run, q, qd, qdd)
+            cur = (q, qd, qdd)
+            run.k += 1
+            if stopper is not None and self._stop_info is None and terminal and terminal[0] == "stopped":
+                with self._lock:
+                    self._stop_info = {"execution_id": job.execution_id, "reason": run.stop_reason,
+                                       "stop_duration_s": round(stopper.duration_s, 4)}
+                    self._stop_ack.notify_all()
+            if run.k % cfg.progress_every == 0 and stopper is None:
+                err = self._tracking_error(self.arm_snapshot())
+                if err is not None:
+                    errs.append(err)
+                    run.max_err = max(run.max_err, err)
+                self._emit(run, "progress", fraction=round(run.k / n, 4),
+                           tracking_error_rad=None if err is None else round(err, 6))
+            if stopper is not None and finished:
+                break
+        timing = self._timing(run)
+        self.last_timing = timing
+        if terminal is None:
+            run.phase = "settling"
+            final = self._settle(run)
+            self._emit(run, "done", final_error_rad=final, max_tracking_error_rad=round(run.max_err, 6), timing=timing)
+        elif terminal[0] == "stopped":
+            self._emit(run, "stopped", **terminal[1], q=np.round(cur[0], 6).tolist(), timing=timing)
+        else:
+            log.info("execution %s: stop after abort streamed (%d setpoints)", job.execution_id, run.k)
+
+    def _settle(self, run: _Run) -> float | None:
+        """Wait briefly for the arm to acknowledge the last setpoint; the final joint error."""
+        with self._sent_lock:
+            last_seq, last_q = self._sent[-1]
+        for _ in range(self.cfg.settle_cycles):
+            arm = self.arm_snapshot()
+            if arm.seq >= last_seq and arm.q is not None:
+                return round(float(np.max(np.abs(arm.q - last_q))), 6)
+            time.sleep(self.cfg.dt)
+        return None
+
+    def _timing(self, run: _Run) -> dict[str, Any]:
+        lat = np.asarray(run.lateness[1:] or [0.0]) * 1e3
+        return {"cycles": len(run.lateness), "lateness_p50_ms": round(float(np.percentile(lat, 50)), 4),
+                "lateness_p99_ms": round(float(np.percentile(lat, 99)), 4),
+                "lateness_max_ms": round(float(lat.max()), 4), "overruns": run.overruns}
+
+    def _emergency_stop(self, job: _Job) -> None:
+        """Last resort after an internal error: stream a stop from the last published setpoint."""
+        with self._sent_lock:
+            if not self._sent:
+                return
+            _, q = self._sent[-1]
+        try:
+            run = self._run or _Run(job)
+            idx = min(max(run.k - 1, 0), len(job.q) - 1)
+            stopper = _Stopper(self.limits, q, job.qd[idx], job.qdd[idx], self.cfg.dt)
+            deadline = time.monotonic()
+            for _ in range(5000):
+                deadline += self.cfg.dt
+                self._sleep_until(deadline)
+                q, qd, qdd, done = stopper.step()
+                self._publish(run, q, qd, qdd)
+                if done:
+                    break
+            self._emit(run, "aborted", reason="internal_error", message="the executor failed; the arm was stopped")
+        except Exception:  # noqa: BLE001
+            log.exception("emergency stop failed")

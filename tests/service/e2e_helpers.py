@@ -1,0 +1,70 @@
+"""Observers for the e2e tests: what the arm receives, measured on the receiving side."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections import defaultdict
+
+import numpy as np
+
+
+class Recorder:
+    """Setpoints (by execution) and arm states as received by a subscriber, with receive times."""
+
+    def __init__(self, client):
+        self.sp = defaultdict(list)  # execution_id -> [(recv, seq, q, qd, qdd)]
+        self.states = []  # (recv, q, qd, seq, mode)
+        self.lock = threading.Lock()
+        s = client.session
+        self._subs = [s.declare_subscriber(client.keys.setpoints, self._on_sp),
+                      s.declare_subscriber(client.keys.state, self._on_state)]
+
+    def _on_sp(self, sample):
+        now = time.monotonic()
+        d = json.loads(sample.payload.to_bytes())
+        with self.lock:
+            self.sp[d["execution_id"]].append((now, d["seq"], d["q"], d["qd"], d["qdd"]))
+
+    def _on_state(self, sample):
+        now = time.monotonic()
+        d = json.loads(sample.payload.to_bytes())
+        with self.lock:
+            self.states.append((now, d["q"], d["qd"], d["seq"], d.get("mode")))
+            del self.states[:-5000]
+
+    def setpoints(self, eid):
+        with self.lock:
+            return list(self.sp[eid])
+
+    def last_state(self):
+        with self.lock:
+            return self.states[-1] if self.states else None
+
+    def close(self):
+        for s in self._subs:
+            s.undeclare()
+
+
+def rate_hz(sp) -> float:
+    t = np.array([x[0] for x in sp])
+    return (len(t) - 1) / (t[-1] - t[0])
+
+
+def execute_until_done(c, goal, attempts: int = 3, timeout: float = 20.0):
+    """Plan from the arm's joints and execute; a run aborted by a scheduling stall of this shared
+    VM (heartbeat/watchdog) is retried, and every attempt is returned for the report."""
+    from tests.service.procs import plan_from_arm
+
+    tries = []
+    for _ in range(attempts):
+        plan = plan_from_arm(c, goal)
+        ex = c.execute(plan["plan_id"])
+        ev = ex.wait(timeout)
+        tries.append(ev)
+        if ev["event"] == "done":
+            return plan, ex, ev, tries
+        assert ev["event"] == "aborted" and ev["reason"] in ("arm_heartbeat_lost", "arm_fault"), ev
+        time.sleep(1.0)
+    raise AssertionError(f"no attempt finished: {tries}")

@@ -1,0 +1,101 @@
+"""Real processes on loopback for the service tests: a random free port each, always cleaned up."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+FAKE = "tests.service.fake_planner:FakePlanner"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _env() -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    env.setdefault("RUST_LOG", "error")
+    return env
+
+
+def spawn(args: list[str], log_path: Path) -> subprocess.Popen:
+    log = open(log_path, "wb")
+    return subprocess.Popen([sys.executable, "-m", "clients.cli", *args], cwd=ROOT, env=_env(),
+                            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+
+
+def terminate(proc: subprocess.Popen, timeout: float = 5.0) -> None:
+    """SIGTERM, then SIGKILL of the process group (the service's workers included)."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            pass
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(proc.pid, signal.SIGKILL)
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        proc.wait(2)
+
+
+def wait_for(pred, timeout: float, what: str, interval: float = 0.05):
+    end = time.monotonic() + timeout
+    last = None
+    while time.monotonic() < end:
+        try:
+            v = pred()
+            if v:
+                return v
+        except Exception as e:  # noqa: BLE001
+            last = e
+        time.sleep(interval)
+    raise TimeoutError(f"{what} not ready within {timeout} s ({last})")
+
+
+@contextlib.contextmanager
+def service(tmp: Path, port: int, workers: int = 1, queue: int = 8, factory: str = FAKE, heartbeat_ms: float = 40):
+    proc = spawn(["serve", "--listen", f"tcp/127.0.0.1:{port}", "--workers", str(workers), "--queue", str(queue),
+                  "--planner-factory", factory, "--heartbeat-ms", str(heartbeat_ms)], tmp / f"serve-{port}.log")
+    try:
+        yield proc
+    finally:
+        terminate(proc)
+
+
+@contextlib.contextmanager
+def sim_arm(tmp: Path, port: int, name: str = "arm", watchdog_cycles: int = 3):
+    proc = spawn(["sim-arm", "--connect", f"tcp/127.0.0.1:{port}", "--wait", "20", "--watchdog-cycles",
+                  str(watchdog_cycles)], tmp / f"{name}-{port}.log")
+    try:
+        yield proc
+    finally:
+        terminate(proc)
+
+
+def ready_client(port: int, workers: int = 1, arm: bool = True, timeout: float = 30.0):
+    """A client once the service answers with all workers ready (and the arm streams state)."""
+    from clients.client import Client
+
+    c = wait_for(lambda: Client(connect=f"tcp/127.0.0.1:{port}", timeout_s=30), timeout, "service session")
+
+    def ready():
+        st = c.status()
+        return st["workers"]["ready"] == workers and (not arm or (st["arm"]["alive"] and st["arm"]["state_age_ms"] is not None
+                                                                 and st["arm"]["state_age_ms"] < 200))
+    wait_for(ready, timeout, "service workers / arm", interval=0.1)
+    return c
+
+
+def plan_from_arm(c, goal, **extra) -> dict:
+    start = c.status()["arm"]["q"]
+    return c.plan({"joints": list(goal), "start": start, **extra})

@@ -1,0 +1,66 @@
+import math
+
+import pytest
+
+from planner.errors import InvalidInput
+from service import protocol as P
+
+
+def err(model, payload):
+    with pytest.raises(InvalidInput) as e:
+        P.parse(model, payload)
+    return e.value.to_dict()["error"]
+
+
+def test_valid_plan_request_keeps_only_given_keys():
+    req = P.parse(P.PlanRequest, b'{"joints": [0, 0.1, -0.2, 0, 0.5, 1], "seed": 3, "payload_kg": 1}')
+    assert P.planner_document(req) == {"joints": [0, 0.1, -0.2, 0, 0.5, 1], "seed": 3, "payload_kg": 1.0}
+
+
+@pytest.mark.parametrize("payload, field", [
+    (b'{"joints": [0, 0, 0, 0, 0, NaN]}', "joints[5]"),
+    (b'{"joints": [0, 0, 0, 0, 0, Infinity]}', "joints[5]"),
+    (b'{"joints": [0, 0, 0, 0, 0]}', "joints"),
+    (b'{"joints": [0, 0, 0, 0, 0, "x"]}', "joints[5]"),
+    (b'{"joints": [0, 0, 0, 0, 0, 0], "colour": "red"}', "colour"),
+    (b'{"joints": [0, 0, 0, 0, 0, 0], "seed": 1.5}', "seed"),
+    (b'{"joints": [0, 0, 0, 0, 0, 0], "payload_kg": -1}', "payload_kg"),
+    (b'{"adl": "table_pick", "frame": "base"}', "(document)"),
+    (b'{"pose": {"position": [0.3, 0, 0.2]}}', "pose"),
+    (b'{"pose": {"position": [0.3, 0, 0.2], "rpy": [0, 0, 0]}, "frame": "moon"}', "frame"),
+])
+def test_invalid_plan_requests_name_the_field_and_fix(payload, field):
+    e = err(P.PlanRequest, payload)
+    assert e["code"] == "invalid_request"
+    assert e["detail"]["errors"][0]["field"] == field
+    assert e["message"].startswith(field) and e["detail"]["errors"][0]["fix"]
+
+
+@pytest.mark.parametrize("payload, code", [(b"", "invalid_json"), (b"[1, 2]", "invalid_json"),
+                                           (b"{not json", "invalid_json"), (b"\xff\xfe", "invalid_json"),
+                                           (b'{"a": "' + b"x" * (P.MAX_PAYLOAD_BYTES + 1) + b'"}', "request_too_large")])
+def test_undecodable_payloads(payload, code):
+    assert err(P.PlanRequest, payload)["code"] == code
+
+
+def test_goal_needs_exactly_one_target():
+    assert "exactly one goal" in err(P.PlanRequest, b'{"adl": "a", "joints": [0,0,0,0,0,0]}')["message"]
+    assert "exactly one goal" in err(P.PlanRequest, b'{"seed": 1}')["message"]
+
+
+def test_feasibility_execute_stop_status():
+    assert len(P.parse(P.FeasibilityRequest, b'{"goals": [{"adl": "table_pick"}, {"joints": [0,0,0,0,0,0]}]}').goals) == 2
+    assert err(P.FeasibilityRequest, b'{"goals": []}')["detail"]["errors"][0]["field"] == "goals"
+    assert err(P.FeasibilityRequest, b'{"goals": [{"adl": "x", "bogus": 1}]}')["detail"]["errors"][0]["field"] == "goals[0].bogus"
+    assert P.parse(P.ExecuteRequest, b'{"plan_id": "abc-1"}').connect is True
+    assert err(P.ExecuteRequest, b'{"plan_id": "../etc"}')["detail"]["errors"][0]["field"] == "plan_id"
+    assert err(P.ExecuteRequest, b'{"plan_id": 5}')["detail"]["errors"][0]["field"] == "plan_id"
+    assert P.parse(P.StopRequest, None).reason is None
+    assert P.parse(P.StatusRequest, b"{}") == P.StatusRequest()
+    assert err(P.StatusRequest, b'{"x": 1}')["code"] == "invalid_request"
+
+
+def test_pose_quaternion_not_zero():
+    e = err(P.PlanRequest, b'{"pose": {"position": [0.3, 0, 0.2], "quaternion_wxyz": [0, 0, 0, 0]}}')
+    assert "zero quaternion" in e["message"]
+    assert not math.isnan(P.parse(P.PlanRequest, b'{"pose": {"position": [0.3, 0, 0.2], "rpy": [0, 3, 0]}}').pose.rpy[1])
