@@ -160,6 +160,7 @@ def summarize(runs: list[dict], systems, problems) -> dict:
             "colliding_results": sum(1 for r in returned if r.get("failure") == "collision"),
             "penetrating_results": sum(1 for r in returned if r.get("penetrating")),
             "goal_not_reached": sum(1 for r in returned if r.get("failure") == "goal_not_reached"),
+            "outside_joint_limits": sum(1 for r in returned if r.get("failure") == "joint_limits"),
             "no_result": sum(1 for r in rs if r["failure"] == "no_result"),
             "plan_time_s": {"median": pct([r["plan_time_s"] for r in rs], 50), "p95": pct([r["plan_time_s"] for r in rs], 95),
                             "max": max((r["plan_time_s"] or 0.0) for r in rs) if rs else None},
@@ -268,11 +269,11 @@ def markdown(res: dict, cfg: dict, info: dict) -> str:
     L.append("")
     L.append("### Success (counted by our checker on every 4 ms sample)")
     L.append("")
-    L.append("| system | success | returned a result | of which collide (our checker) | penetrate (distance < 0) | missed goal | no result |")
-    L.append("| --- | --- | --- | --- | --- | --- | --- |")
+    L.append("| system | success | returned a result | of which collide (our checker) | penetrate (distance < 0) | leave the joint limits | missed goal | no result |")
+    L.append("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for s, v in S.items():
         L.append(f"| {s} | {v['success']}/{v['runs']} ({_f(v['success_rate'], '%')}) | {v['returned']} | {v['colliding_results']} | "
-                 f"{v['penetrating_results']} | {v['goal_not_reached']} | {v['no_result']} |")
+                 f"{v['penetrating_results']} | {v.get('outside_joint_limits', 0)} | {v['goal_not_reached']} | {v['no_result']} |")
     L.append("")
     L.append("| system | straight joint move free: success | detour needed: success |")
     L.append("| --- | --- | --- |")
@@ -332,6 +333,26 @@ def markdown(res: dict, cfg: dict, info: dict) -> str:
         st = ", ".join(f"{k} {_f(x, 'ms')}" for k, x in v["stage_median_s"].items() if x is not None)
         L.append(f"| {s} | {st} |")
     L.append("")
+    m = S.get("mplib")
+    if m and o["plan_time_s"]["median"] and m["plan_time_s"]["median"]:
+        os_, ms_ = o["stage_median_s"], m["stage_median_s"]
+        rest = sum(os_.get(k) or 0.0 for k in ("parameterize", "setpoints", "verify"))
+        verdict = "slower" if o["plan_time_s"]["median"] > m["plan_time_s"]["median"] else "faster"
+        L.append(f"Ours vs mplib: our median call is {verdict} ({_f(o['plan_time_s']['median'], 'ms')} vs "
+                 f"{_f(m['plan_time_s']['median'], 'ms')}; target: ≤ mplib, aim half). The path stage alone is "
+                 f"{_f(os_.get('path'), 'ms')} (OMPL + our batched motion checks + shortcutting) against mplib's "
+                 f"{_f(ms_.get('path'), 'ms')} (OMPL + simplify, coarse edge checks); the difference is the stages mplib does not have: "
+                 f"TOPP-RA with torque and near-user speed constraints and its re-solve ({_f(os_.get('parameterize'), 'ms')}), ruckig "
+                 f"setpoints ({_f(os_.get('setpoints'), 'ms')}) and the verification of every 4 ms setpoint "
+                 f"({_f(os_.get('verify'), 'ms')}), together {_f(rest, 'ms')} per median call. What would close the gap: "
+                 "(1) verification computes the exact signed clearance of every setpoint (branch and bound with one python-fcl call "
+                 "per close pair and setpoint) only to report a minimum: the collision verdict (`states_valid`, batched numpy bounds) "
+                 "is what gates the plan, and exact clearances are needed only where the bounds come within a few mm of the margin; "
+                 "(2) TOPP-RA's torque constraint calls inverse dynamics per gridpoint through a Python callback, and the re-solve after the 4 ms reference "
+                 "check can run it again: a vectorized RNEA (pinocchio batch) or fewer gridpoints on long straight segments; "
+                 "(3) mplib's 'success' includes results our checker rejects; counting only checked results, its successful-run "
+                 "median is the fairer bar.")
+        L.append("")
     return "\n".join(L)
 
 
@@ -369,9 +390,13 @@ def main(argv=None) -> int:
     ap.add_argument("--peers-venv", type=Path, default=ROOT / ".venv-peers")
     ap.add_argument("--systems", default=",".join(SYSTEMS))
     ap.add_argument("--no-report", action="store_true", help="do not write results, figure or docs")
+    ap.add_argument("--report-only", action="store_true", help="rebuild report, figure and docs from bench/results/peers.json")
     args = ap.parse_args(argv)
     t_wall = time.perf_counter()
     doc = json.loads((HERE / "problems.json").read_text())
+    if args.report_only:
+        old = json.loads((ROOT / "bench" / "results" / "peers.json").read_text())
+        return _report(old["runs"], tuple(old["config"]["systems"]), doc["problems"], old["config"], old["workers"], old)
     problems = doc["problems"][: args.limit or None]
     systems = tuple(s for s in args.systems.split(",") if s)
     meta = write_world(BUILD, sorted({p["scene"] for p in problems}))
@@ -413,15 +438,22 @@ def main(argv=None) -> int:
     print(json.dumps(res["systems"], indent=1))
     if args.no_report:
         return 0
+    return _report(runs, systems, problems, cfg, info)
+
+
+def _report(runs, systems, problems, cfg, info, old=None) -> int:
+    ids = {p["id"] for p in problems}
+    res = summarize(runs, systems, [p for p in problems if p["id"] in ids])
     info.setdefault("mplib", {}); info.setdefault("pyroboplan", {})
-    md = markdown(res, cfg, info)
-    findings = FINDINGS(res)
-    md += "\n" + findings
-    plot(runs, systems, args.budget)
+    md = markdown(res, cfg, info) + "\n" + FINDINGS(res)
+    plot(runs, systems, cfg["budget_s"])
+    extra = {"date": old["date"], "machine": old["machine"]} if old else {}
     path = write_result("peers", {"config": cfg, "workers": info, **res, "runs": runs, "summary_md": md})
+    if extra:  # a rebuilt report keeps the date and machine of the run it reports
+        d = json.loads(path.read_text()); d.update(extra); path.write_text(json.dumps(d, indent=2))
     from bench.report import write_report
 
-    print(f"wrote {path}, {FIG}, {write_report()} in {wall:.0f} s")
+    print(f"wrote {path}, {FIG}, {write_report()}")
     return 0
 
 
@@ -438,6 +470,9 @@ def FINDINGS(res: dict) -> str:  # noqa: N802 - filled from the measured numbers
                  "(crashes on import with numpy 2); its TOPP defaults to 1 rad/s and 1 rad/s² unless limits are passed (we pass ours); "
                  "with the vendor ±2π limits on J1/J4/J6 it would accept a goal shifted by 2π (hence the ±π URDF). Its OMPL seed is "
                  "not exposed: its runs are not reproducible.")
+    if m and m.get("outside_joint_limits"):
+        L.append(f"- mplib: {m['outside_joint_limits']} of its returned trajectories leave the joint limits of the URDF it was given "
+                 "(its TOPP spline overshoots between waypoints; nothing checks the sampled trajectory).")
     pr = S.get("pyroboplan")
     if pr:
         L.append(f"- pyroboplan: {pr['colliding_results']} of its {pr['returned']} returned trajectories collide per our checker "
