@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import threading
 import time
+import uuid
 from collections import defaultdict
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -93,6 +94,10 @@ class Client:
         self._cond = threading.Condition()
         self._listeners: list[Callable[[dict], None]] = []
         self._status_sub = session.declare_subscriber(self.keys.status, self._on_status)
+        # Presence: an execution this client starts stops if this token disappears (the process died or
+        # its link broke: the user lost their STOP button). docs/PROTOCOL.md, "Client liveliness".
+        self.client_id = uuid.uuid4().hex[:16]
+        self._token = session.liveliness().declare_token(self.keys.alive_client(self.client_id))
 
     # -- requests ----------------------------------------------------------------------------
     def request(self, key: str, doc: dict | None = None, timeout: float | None = None, raw: bool = False):
@@ -130,8 +135,11 @@ class Client:
     def feasibility(self, goals: list[dict[str, Any]], timeout: float | None = None) -> dict[str, Any]:
         return self.request(self.keys.feasibility, {"goals": goals}, timeout)
 
-    def execute(self, plan_id: str, connect: bool = True, timeout: float = 5.0) -> Execution:
-        reply = self.request(self.keys.execute, {"plan_id": plan_id, "connect": connect}, timeout)
+    def execute(self, plan_id: str, connect: bool = True, timeout: float = 5.0,
+                on_client_loss: str = "stop") -> Execution:
+        """Start streaming; by default the execution stops if this client disappears (``on_client_loss``)."""
+        reply = self.request(self.keys.execute, {"plan_id": plan_id, "connect": connect, "client_id": self.client_id,
+                                                 "on_client_loss": on_client_loss}, timeout)
         return Execution(reply["execution_id"], plan_id, reply, self)
 
     def stop(self, reason: str | None = None, timeout: float = 2.0) -> dict[str, Any]:
@@ -194,10 +202,11 @@ class Client:
         return ev
 
     def close(self) -> None:
-        try:
-            self._status_sub.undeclare()
-        except Exception:  # noqa: BLE001
-            pass
+        for ent in (self._status_sub, self._token):
+            try:
+                ent.undeclare()
+            except Exception:  # noqa: BLE001
+                pass
         if self._own:
             self.session.close()
 

@@ -34,7 +34,8 @@ def _sim_arm(args: argparse.Namespace) -> dict:
 
     return run_sim_arm(connect=args.connect, config_file=args.config, arm=args.arm, q0=_parse_joints(args.q0),
                        scene_file=args.scene, wait_s=args.wait, duration_s=args.duration,
-                       watchdog_cycles=args.watchdog_cycles)
+                       watchdog_cycles=args.watchdog_cycles, monitor=not args.no_monitor,
+                       monitor_scene=args.monitor_scene)
 
 
 def register(sub, common) -> None:
@@ -59,3 +60,6 @@ def register(sub, common) -> None:
                    help="stop after this many 4 ms cycles without a setpoint while moving (default 3)")
     p.add_argument("--wait", type=float, default=30.0, help="seconds to wait for the service at start (default 30)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: run until signalled)")
+    p.add_argument("--no-monitor", action="store_true", help="do not run the independent invariant monitor (clients/invariants.py)")
+    p.add_argument("--monitor-scene", default="default",
+                   help="scene the monitor checks clearance against when a plan does not name one (default: default)")

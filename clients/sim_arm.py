@@ -174,6 +174,8 @@ class ControllerStats:
     rejected: int = 0
     watchdog_stops: int = 0
     max_tracking_error: float = 0.0
+    invariant_violations: int = 0
+    monitored: int = 0
     events: list[dict] = field(default_factory=list)
 
 
@@ -227,6 +229,8 @@ class ArmController:
         from service.executor import _Stopper
 
         self._stopper = _Stopper(self.limits, *self.ref, self.dt)
+        self._stop_t0, self._stop_jerk, self._stop_acc = time.monotonic(), 0.0, 0.0
+        self._stop_prev_qdd = np.asarray(self.ref[2], float)
 
     def cycle(self, sp: Setpoint | None) -> list[dict]:
         """One 4 ms cycle with the newest setpoint received since the last cycle (or None)."""
@@ -263,11 +267,18 @@ class ArmController:
                     self.mode = "idle"
             if self._stopper is not None:
                 q, qd, qdd, finished = self._stopper.step()
+                self._stop_jerk = max(self._stop_jerk, float(np.max(np.abs(qdd - self._stop_prev_qdd))) / self.dt)
+                self._stop_acc = max(self._stop_acc, float(np.max(np.abs(qdd))))
+                self._stop_prev_qdd = np.asarray(qdd, float)
                 self.ref = [np.clip(q, self.lo, self.hi), qd, qdd]
                 if finished:
                     self._stopper = None
                     self.ref = [self.ref[0], np.zeros(6), np.zeros(6)]
-                    events.append(self._event("at_rest", after=self.mode))
+                    # the stop profile's own peak jerk / acceleration (finite differences): jerk-limited, not a halt
+                    events.append(self._event("at_rest", after=self.mode, stop_s=round(time.monotonic() - self._stop_t0, 4),
+                                              max_jerk=round(self._stop_jerk, 4), max_acceleration=round(self._stop_acc, 4),
+                                              jerk_limit=float(np.max(self.limits.jerk)),
+                                              acceleration_limit=float(np.max(self.limits.acceleration))))
                     self.mode = "idle"
         self.backend.apply(*self.ref)
         q, _ = self.backend.read()
@@ -280,9 +291,18 @@ class ArmController:
 class SimArmNode:
     """The zenoh side of the simulated arm. ``run()`` until ``stop_event`` (or ``duration_s``)."""
 
-    def __init__(self, session, keys, controller: ArmController, t_start: float | None = None):
+    def __init__(self, session, keys, controller: ArmController, t_start: float | None = None,
+                 monitor: bool = True, monitor_scene: str | None = "default"):
         self.session, self.keys, self.ctl = session, keys, controller
         self._latest: Setpoint | None = None
+        # Independent invariant monitor (clients/invariants.py) of every setpoint this arm applies; one per
+        # execution, configured from the service's ``started`` event (scene, payload), built off the 250 Hz loop.
+        self._monitor_on = monitor
+        self._monitor_scene = monitor_scene
+        self._monitors: dict[str, Any] = {}
+        self._monitor_default = self._build_monitor(monitor_scene, 0.0, None) if monitor else None
+        self._monitor_eid: str | None = None
+        self.last_setpoint_recv = -1.0
         self._lock = threading.Lock()
         self._bad_payloads = 0
         import zenoh
@@ -290,8 +310,47 @@ class SimArmNode:
         self._pub_state = session.declare_publisher(keys.state, express=True, priority=zenoh.Priority.REAL_TIME)
         self._pub_events = session.declare_publisher(keys.arm_events)
         self._sub = session.declare_subscriber(keys.setpoints, self._on_setpoint)
+        self._sub_status = session.declare_subscriber(keys.status, self._on_status) if monitor else None
         self._token = session.liveliness().declare_token(keys.alive_arm)
         self.cycles = 0
+
+    @staticmethod
+    def _build_monitor(scene: str | None, payload_kg: float, goal: str | None):
+        from clients.invariants import InvariantMonitor, scene_document
+
+        try:
+            doc = scene_document(scene) if scene and scene != "none" else None
+        except Exception:  # noqa: BLE001 - an unknown scene: limits and torque only
+            doc = None
+        # ADL plans grasp and touch their environment (the planner's per-segment allowances): the
+        # monitor then checks the bodies nothing may touch, the user and the wheelchair.
+        groups = ("user", "wheelchair") if goal == "adl" else None
+        return InvariantMonitor(scene_doc=doc, payload_kg=float(payload_kg or 0.0), check_groups=groups)
+
+    def _on_status(self, sample) -> None:
+        try:
+            ev = json.loads(sample.payload.to_bytes())
+            if ev.get("event") != "started":
+                return
+            eid = str(ev["execution_id"])
+            mon = self._build_monitor(ev.get("scene", self._monitor_scene), ev.get("payload_kg", 0.0), ev.get("goal"))
+        except Exception:  # noqa: BLE001
+            return
+        with self._lock:
+            self._monitors[eid] = mon
+            while len(self._monitors) > 8:
+                self._monitors.pop(next(iter(self._monitors)))
+
+    def _monitor(self, sp: Setpoint) -> list[dict]:
+        with self._lock:
+            mon = self._monitors.get(sp.execution_id, self._monitor_default)
+        if self._monitor_eid != sp.execution_id:
+            mon.reset(sp.execution_id)
+            self._monitor_eid = sp.execution_id
+        self.ctl.stats.monitored += 1
+        found = mon.feed(sp.q, sp.qd, sp.qdd, sp.seq)
+        self.ctl.stats.invariant_violations += len(found)
+        return [{"event": "invariant_violation", **v} for v in found[:3]]
 
     def _on_setpoint(self, sample) -> None:
         try:
@@ -301,6 +360,7 @@ class SimArmNode:
             self._pub_events.put(json.dumps({"event": "setpoint_rejected", "reason": f"malformed setpoint: {e}"}))
             return
         with self._lock:
+            self.last_setpoint_recv = time.monotonic()
             if self._latest is None or sp.seq > self._latest.seq:
                 self._latest = sp
 
@@ -319,19 +379,30 @@ class SimArmNode:
                 t0, k = time.monotonic(), 0
             with self._lock:
                 sp, self._latest = self._latest, None
-            for ev in self.ctl.cycle(sp):
+            events = self.ctl.cycle(sp)
+            if self._monitor_on and sp is not None and self.ctl.applied_seq == sp.seq:
+                events += self._monitor(sp)
+            for ev in events:
+                if ev["event"] in ("watchdog_stop", "at_rest", "invariant_violation"):
+                    since = (time.monotonic() - self.last_setpoint_recv) * 1e3 if self.last_setpoint_recv > 0 else None
+                    log.info(json.dumps({**ev, "t_mono": round(time.monotonic(), 4), "cycle": self.cycles,
+                                         "since_last_setpoint_ms": None if since is None else round(since, 2)}))
                 self._pub_events.put(json.dumps(ev))
             q, qd = self.ctl.backend.read()
             self.cycles += 1
             st = {"t": round(self.cycles * dt, 6), "q": q.tolist(), "qd": qd.tolist(), "seq": self.ctl.applied_seq,
-                  "mode": self.ctl.mode, "tracking_error_rad": round(self.ctl.tracking_error, 7)}
+                  "mode": self.ctl.mode, "tracking_error_rad": round(self.ctl.tracking_error, 7),
+                  "accepted": self.ctl.stats.accepted, "rejected": self.ctl.stats.rejected,
+                  "monitored": self.ctl.stats.monitored, "invariant_violations": self.ctl.stats.invariant_violations}
             contacts = getattr(self.ctl.backend, "contacts", None)
             if contacts:
                 st["collision"] = contacts
             self._pub_state.put(json.dumps(st))
 
     def close(self) -> None:
-        for ent in (self._token, self._sub, self._pub_state, self._pub_events):
+        for ent in (self._token, self._sub, self._sub_status, self._pub_state, self._pub_events):
+            if ent is None:
+                continue
             try:
                 ent.undeclare()
             except Exception:  # noqa: BLE001
@@ -354,7 +425,8 @@ def open_session_with_retry(config, wait_s: float):
 
 def run_sim_arm(connect: str | None = None, config_file: str | None = None, arm: str = "xarm6", q0=None,
                 scene_file: str | None = None, wait_s: float = 30.0, duration_s: float | None = None,
-                stop_event: threading.Event | None = None, watchdog_cycles: int = 3) -> dict[str, Any]:
+                stop_event: threading.Event | None = None, watchdog_cycles: int = 3, monitor: bool = True,
+                monitor_scene: str | None = "default") -> dict[str, Any]:
     import signal
 
     from service.config import Keys, boost_priority, client_config, realtime_thread
@@ -371,7 +443,7 @@ def run_sim_arm(connect: str | None = None, config_file: str | None = None, arm:
     backend = MujocoBackend(q0=None if q0 is None else np.asarray(q0, float), scene=scene)
     ctl = ArmController(backend, watchdog_cycles=watchdog_cycles)
     session = open_session_with_retry(client_config(config_file, connect), wait_s)
-    node = SimArmNode(session, Keys(arm), ctl)
+    node = SimArmNode(session, Keys(arm), ctl, monitor=monitor, monitor_scene=monitor_scene)
     realtime_thread()  # the main thread runs the 250 Hz loop
     log.info(json.dumps({"event": "sim_arm_ready", "arm": arm, "q0": backend.read()[0].tolist()}))
     try:
@@ -381,4 +453,5 @@ def run_sim_arm(connect: str | None = None, config_file: str | None = None, arm:
         session.close()
     s = ctl.stats
     return {"ok": True, "cycles": node.cycles, "accepted": s.accepted, "rejected": s.rejected,
-            "watchdog_stops": s.watchdog_stops, "max_tracking_error_rad": s.max_tracking_error}
+            "watchdog_stops": s.watchdog_stops, "max_tracking_error_rad": s.max_tracking_error,
+            "monitored": s.monitored, "invariant_violations": s.invariant_violations}

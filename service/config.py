@@ -81,6 +81,10 @@ class Keys:
     def alive_arm(self) -> str:
         return self._k("alive/arm")
 
+    def alive_client(self, client_id: str = "*") -> str:
+        """``adl/<arm>/alive/client/<id>``: a UI client's presence; an execution it started stops when it goes."""
+        return self._k(f"alive/client/{client_id}")
+
 
 def _base(mode: str) -> zenoh.Config:
     c = zenoh.Config()

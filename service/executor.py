@@ -59,6 +59,9 @@ class ExecutorConfig:
     spin_s: float = 0.0002  # busy-wait the last 0.2 ms before a deadline (sleep overshoot)
     settle_cycles: int = 25  # wait for the arm to acknowledge the last setpoint before ``done``
     max_catchup_cycles: int = 25
+    # An execution started with a client_id whose token never shows up within this long counts as
+    # client lost (the token normally arrives before the execute query, on the same link).
+    client_grace_s: float = 1.0
 
 
 @dataclass
@@ -85,6 +88,10 @@ class _Job:
     qd: np.ndarray
     qdd: np.ndarray
     connection_n: int
+    client_id: str | None = None
+    on_client_loss: str = "stop"
+    meta: dict = field(default_factory=dict)
+    started: float = 0.0  # time.monotonic() when streaming began
 
 
 @dataclass
@@ -233,6 +240,10 @@ class Executor:
         self._pub_status = session.declare_publisher(keys.status, express=True)
         self._sub_state = session.declare_subscriber(keys.state, self._on_state)
         self._sub_alive = session.liveliness().declare_subscriber(keys.alive_arm, self._on_alive, history=True)
+        self._clients: set[str] = set()  # client ids whose liveliness token is present
+        self._clients_seen: set[str] = set()
+        self._sub_clients = session.liveliness().declare_subscriber(keys.alive_client("*"), self._on_client,
+                                                                    history=True)
         self._thread = threading.Thread(target=self._loop, name="executor", daemon=True)
         self._thread.start()
 
@@ -256,6 +267,22 @@ class Executor:
         with self._arm_lock:
             self.arm.alive = sample.kind == zenoh.SampleKind.PUT
 
+    def _on_client(self, sample: zenoh.Sample) -> None:
+        cid = str(sample.key_expr).rsplit("/", 1)[-1]
+        with self._arm_lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._clients.add(cid)
+                self._clients_seen.add(cid)
+                if len(self._clients_seen) > 4096:
+                    self._clients_seen = set(self._clients)
+            else:
+                self._clients.discard(cid)
+
+    def client_alive(self, client_id: str) -> tuple[bool, bool]:
+        """(present now, ever seen) of a client's liveliness token."""
+        with self._arm_lock:
+            return client_id in self._clients, client_id in self._clients_seen
+
     def arm_snapshot(self) -> ArmView:
         with self._arm_lock:
             a = self.arm
@@ -263,11 +290,13 @@ class Executor:
                            None if a.qd is None else a.qd.copy(), a.seq, a.mode, a.samples)
 
     # -- requests ----------------------------------------------------------------------------
-    def execute(self, plan: StoredPlan, connect: bool = True) -> dict[str, Any]:
+    def execute(self, plan: StoredPlan, connect: bool = True, client_id: str | None = None,
+                on_client_loss: str = "stop") -> dict[str, Any]:
         try:
             job = self._prepare(plan, connect)
         except StartRefused as e:
             return e.to_dict()
+        job.client_id, job.on_client_loss, job.meta = client_id, on_client_loss, dict(plan.meta)
         with self._lock:
             if self._run is not None:
                 r = self._run
@@ -362,7 +391,7 @@ class Executor:
             time.sleep(0.01)
         self._closed.set()
         self._thread.join(1.0)
-        for ent in (self._sub_state, self._sub_alive, self._pub_sp, self._pub_status):
+        for ent in (self._sub_state, self._sub_alive, self._sub_clients, self._pub_sp, self._pub_status):
             try:
                 ent.undeclare()
             except Exception:  # noqa: BLE001 - the session may already be closed
@@ -418,7 +447,14 @@ class Executor:
             if rem > self.cfg.spin_s:
                 time.sleep(rem - self.cfg.spin_s)
 
-    def _heartbeat_fault(self, now: float) -> tuple[str, str, dict] | None:
+    def _heartbeat_fault(self, now: float, job: _Job | None = None) -> tuple[str, str, dict] | None:
+        if job is not None and job.client_id and job.on_client_loss == "stop":
+            present, seen = self.client_alive(job.client_id)
+            if not present and (seen or now - job.started > self.cfg.client_grace_s):
+                return "client_lost", (f"the client {job.client_id}'s liveliness token "
+                                       f"({self.keys.alive_client(job.client_id)}) "
+                                       f"{'disappeared' if seen else 'never appeared'}: the user may have lost "
+                                       "their STOP button, so the arm stops"), {"client_id": job.client_id}
         arm = self.arm_snapshot()
         age = arm.age(now)
         if not arm.alive:
@@ -442,8 +478,11 @@ class Executor:
         i = 0  # index into the schedule since the last anchor
         errs: list[float] = []
         run.phase = "following"
+        job.started = time.monotonic()
         self._emit(run, "started", n_setpoints=n, duration_s=round(n * cfg.dt, 6),
-                   connection_s=round(job.connection_n * cfg.dt, 6))
+                   connection_s=round(job.connection_n * cfg.dt, 6), client_id=job.client_id,
+                   on_client_loss=job.on_client_loss, **{k: job.meta[k] for k in ("scene", "payload_kg", "goal")
+                                                         if k in job.meta})
         while True:
             deadline = t0 + i * cfg.dt
             self._sleep_until(deadline)
@@ -457,7 +496,7 @@ class Executor:
             if stopper is None:
                 with self._lock:
                     req = self._stop_req
-                fault = self._heartbeat_fault(now)
+                fault = self._heartbeat_fault(now, job)
                 if fault is not None:
                     code, msg, det = fault
                     stopper = _Stopper(self.limits, *cur, cfg.dt)

@@ -25,6 +25,7 @@ class StoredPlan:
     qd: np.ndarray = field(repr=False)
     qdd: np.ndarray = field(repr=False)
     dt: float = 0.004
+    meta: dict[str, Any] = field(default_factory=dict)  # scene, payload_kg, goal kind (for the arm's monitor)
 
     @property
     def nbytes(self) -> int:

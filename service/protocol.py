@@ -82,6 +82,11 @@ class ExecuteRequest(_Doc):
     plan_id: Annotated[str, Field(min_length=1, max_length=128, pattern=r"^[A-Za-z0-9_.-]+$")]
     # Plan a short jerk-limited connection when the arm is near, not at, the plan's start.
     connect: bool = True
+    # The client's liveliness token adl/<arm>/alive/client/<client_id> (clients.client.Client declares it):
+    # when it disappears mid-execution (client crashed, link lost: the user lost their STOP button),
+    # ``on_client_loss`` decides: "stop" (default) or "continue".
+    client_id: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")] | None = None
+    on_client_loss: Literal["stop", "continue"] = "stop"
 
 
 class StopRequest(_Doc):

@@ -136,7 +136,8 @@ class Server:
             summary = out["summary"]
             if summary.get("ok") and "trajectory_json" in out:
                 plan = StoredPlan(plan_id=summary["plan_id"], summary=summary, trajectory_json=out["trajectory_json"],
-                                  t=out["t"], q=out["q"], qd=out["qd"], qdd=out["qdd"], dt=out.get("dt", 0.004))
+                                  t=out["t"], q=out["q"], qd=out["qd"], qdd=out["qdd"], dt=out.get("dt", 0.004),
+                                  meta=out.get("meta", {}))
                 self.store.put(plan, req_key)
             self._reply(query, rid, self.keys.plan, summary, t0, plan_id=summary.get("plan_id"),
                         queue_ms=round(out.get("queue_ms", 0.0), 2))
@@ -169,7 +170,8 @@ class Server:
         if plan is None:
             raise InvalidInput(f"no plan {req.plan_id!r} in the store; plan it first (adl/{self.opts.arm}/plan)",
                                code="unknown_plan")
-        reply = self.executor.execute(plan, connect=req.connect)
+        reply = self.executor.execute(plan, connect=req.connect, client_id=req.client_id,
+                                      on_client_loss=req.on_client_loss)
         self._reply(query, rid, self.keys.execute, reply, t0, plan_id=req.plan_id,
                     execution_id=reply.get("execution_id"))
 

@@ -65,7 +65,10 @@ def _plan_result(planner, doc: dict) -> dict[str, Any]:
     arrays = {k: np.ascontiguousarray(np.asarray(traj[k], dtype=float)) for k in ("t", "q", "qd", "qdd")}
     # Serialized here, in the worker, so the service process never spends GIL time on it.
     blob = json.dumps(_jsonable(traj), allow_nan=False, separators=(",", ":")).encode()
-    return {"summary": summary, "trajectory_json": blob, "dt": float(traj.get("dt", 0.004)), **arrays}
+    meta = {"scene": traj.get("scene") or doc.get("scene") or "default",
+            "payload_kg": max(float(doc.get("payload_kg") or 0.0), float(traj.get("payload_kg") or 0.0)),
+            "goal": next((k for k in ("adl", "pose", "joints") if k in doc), None)}
+    return {"summary": summary, "trajectory_json": blob, "dt": float(traj.get("dt", 0.004)), "meta": meta, **arrays}
 
 
 def _orphan_guard(parent: int) -> None:
