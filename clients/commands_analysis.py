@@ -1,0 +1,165 @@
+"""CLI commands for batch analysis: feasibility, workspace, mounts (docs/FEASIBILITY.md, docs/WORKSPACE.md)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from planner.errors import InvalidInput
+
+from .cli import command
+
+
+def _positive(name: str, v) -> int:
+    if v is None:
+        return v
+    if v < 1:
+        raise InvalidInput(f"--{name} must be >= 1, got {v}", code="invalid_arguments", field=name)
+    return v
+
+
+def _writable(path: str, what: str) -> Path:
+    p = Path(path)
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InvalidInput(f"cannot create the directory of {what} {path!r}: {e.strerror}; choose a writable path",
+                           field=what) from None
+    return p
+
+
+def _progress(args) -> bool:
+    return not args.no_progress and sys.stderr.isatty()
+
+
+def _feasibility(args) -> dict:
+    from planner.feasibility import run_feasibility, to_csv
+
+    _positive("workers", args.workers)
+    csv_path = _writable(args.csv, "csv") if args.csv else None
+    out_path = _writable(args.out, "out") if args.out else None
+    journal = str(_writable(args.journal, "journal")) if args.journal else None
+    goals = args.goals
+    opts = {}
+    if args.service_timeout is not None:
+        opts["timeout_s"] = args.service_timeout
+    doc = run_feasibility(goals, workers=args.workers, seed=args.seed, mode=args.mode, journal=journal, progress=_progress(args),
+                          service=args.service or None, service_options=opts or None)
+    if csv_path:
+        csv_path.write_text(to_csv(doc))
+        doc["summary"]["csv"] = str(csv_path)
+    if out_path:
+        out_path.write_text(json.dumps(doc, allow_nan=False))
+        doc["summary"]["out"] = str(out_path)
+    return doc
+
+
+def _render_feasibility(doc: dict, console) -> None:
+    from planner.feasibility import render_table
+
+    render_table(doc, console)
+
+
+def _workspace(args) -> dict:
+    from planner.workspace import WorkspaceOptions, workspace_report
+
+    for n in ("samples", "orientations"):
+        _positive(n, getattr(args, n))
+    if args.voxel is not None and not (0.02 <= args.voxel <= 0.5):
+        raise InvalidInput(f"--voxel must be within [0.02, 0.5] m, got {args.voxel}", code="invalid_arguments", field="voxel")
+    opts = WorkspaceOptions(
+        samples=args.samples or WorkspaceOptions.samples,
+        voxel_m=args.voxel or WorkspaceOptions.voxel_m,
+        orientations=args.orientations or WorkspaceOptions.orientations,
+        seed=args.seed if args.seed is not None else 1,
+        adls=tuple(args.adls) if args.adls else None,
+        stow_samples=args.stow_samples or WorkspaceOptions.stow_samples,
+        scene=args.scene or "default",
+    )
+    out = _writable(str(Path(args.out) / "x"), "out").parent
+    return workspace_report(out, opts, progress=_progress(args))
+
+
+def _render_workspace(doc: dict, console) -> None:
+    console.print(f"[bold green]workspace report[/] {doc['report']}")
+    for f in doc["figures"]:
+        console.print(f"  {f}")
+    d = doc["door"]
+    console.print(f"door passage: {d['total_width_m'] * 1000:.0f} mm wide in the best stow pose vs {d['door_clear_m'] * 1000:.0f} mm "
+                  f"opening ({'fits' if d['fits'] else 'protrudes by ' + format(-d['margin_m'] * 1000, '.0f') + ' mm'})")
+    c = doc["combined"]
+    console.print(f"combined ADL extents X/Y/Z: {c['extent_cm']} cm (paper {c['paper_cm']})")
+
+
+def _mounts(args) -> dict:
+    from planner.mounts import MountOptions, mount_sweep
+
+    _positive("workers", args.workers)
+    opts = MountOptions(
+        xs=tuple(args.x) if args.x else MountOptions.xs,
+        ys=tuple(args.y) if args.y else MountOptions.ys,
+        zs=tuple(args.z) if args.z else MountOptions.zs,
+        mode=args.mode or "plan",
+        seed=args.seed if args.seed is not None else 1,
+        adls=tuple(args.adls) if args.adls else None,
+        stow_samples=args.stow_samples or MountOptions.stow_samples,
+    )
+    out = _writable(str(Path(args.out) / "x"), "out").parent
+    return mount_sweep(out, opts, workers=args.workers, progress=_progress(args), journal=args.journal)
+
+
+def _render_mounts(doc: dict, console) -> None:
+    from rich.table import Table
+
+    t = Table(title="mount positions (xArm base in the wheelchair frame), best first")
+    for c in ("rank", "mount x, y, z [m]", "ADLs feasible", "stow width [mm]", "door margin [mm]", "feasible ADLs"):
+        t.add_column(c)
+    for i, m in enumerate(doc["mounts"][:15]):
+        t.add_row(str(i + 1), ", ".join(f"{v:.2f}" for v in m["position"]), f"{m['n_feasible']}/{m['n_adls']}",
+                  f"{m['stow_width_m'] * 1000:.0f}" if m["stow_width_m"] is not None else "-",
+                  f"{m['door_margin_m'] * 1000:.0f}" if m["door_margin_m"] is not None else "-", ", ".join(m["feasible"]))
+    console.print(t)
+    console.print(f"best: {doc['best']['position']} ({doc['best']['n_feasible']} ADLs); figure {doc['figure']}")
+
+
+def register(sub, common) -> None:
+    p = command(sub, common, "feasibility", "batch verdicts (feasible, reason, cause) for a goal set; default: the eleven Table 1 ADLs",
+                _feasibility, _render_feasibility)
+    p.add_argument("goals", nargs="?", metavar="GOALS.yaml", help="goal-set file (docs/FEASIBILITY.md); default: the Table 1 ADLs")
+    p.add_argument("--workers", type=int, default=1, help="worker processes on this machine (default 1)")
+    p.add_argument("--seed", type=int, help="planning seed for every goal (overrides the file's; default 1)")
+    p.add_argument("--mode", choices=("plan", "reach"), help="override every goal's mode: full planning or IK+collision+torque only")
+    p.add_argument("--csv", metavar="FILE", help="also write the results as CSV")
+    p.add_argument("--out", metavar="FILE", help="also write the JSON reply to FILE")
+    p.add_argument("--journal", metavar="FILE", help="JSONL journal: finished goals are appended; a rerun skips them (resume)")
+    p.add_argument("--service", metavar="ENDPOINT", action="append",
+                   help="fan the goals out to `adl-motion serve` instances reachable at this zenoh endpoint (repeatable)")
+    p.add_argument("--service-timeout", type=float, metavar="S", help="seconds to wait for one goal's answer before retrying elsewhere")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    p = command(sub, common, "workspace", "reachability maps, ADL paths and extents, torque plots, door passage (PNG + HTML + extents.json)",
+                _workspace, _render_workspace)
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument("--samples", type=int, help="joint-space samples for the reachable workspace (default 20000)")
+    p.add_argument("--voxel", type=float, help="voxel edge in metres for the reachability map (default 0.1)")
+    p.add_argument("--orientations", type=int, help="approach directions per voxel for the dexterity measure (default 14)")
+    p.add_argument("--stow-samples", type=int, help="random configurations in the stow-pose search (default 20000)")
+    p.add_argument("--adls", nargs="+", metavar="ID", help="ADLs to plan (default: all eleven)")
+    p.add_argument("--scene", help="scene for the reachability map and stow search (default: default)")
+    p.add_argument("--seed", type=int, help="sampling and planning seed (default 1)")
+    p.add_argument("--no-progress", action="store_true")
+
+    p = command(sub, common, "mounts", "sweep arm mount positions on the wheelchair; rank by Table 1 ADLs feasible and door width",
+                _mounts, _render_mounts)
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory (mounts.json, mounts.png)")
+    p.add_argument("--x", type=float, nargs="+", metavar="X", help="mount x positions (m, wheelchair frame)")
+    p.add_argument("--y", type=float, nargs="+", metavar="Y", help="mount y positions (m; negative = right side)")
+    p.add_argument("--z", type=float, nargs="+", metavar="Z", help="mount heights (m)")
+    p.add_argument("--adls", nargs="+", metavar="ID", help="ADLs to judge (default: all eleven)")
+    p.add_argument("--mode", choices=("plan", "reach"), help="plan (default) or reach (IK + collision + torque only)")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--seed", type=int)
+    p.add_argument("--stow-samples", type=int, help="random configurations per mount in the stow search (default 4000)")
+    p.add_argument("--journal", metavar="FILE", help="resume journal for the feasibility part")
+    p.add_argument("--no-progress", action="store_true")
