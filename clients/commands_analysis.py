@@ -120,6 +120,8 @@ def _render_mounts(doc: dict, console) -> None:
                   f"{m['stow_width_m'] * 1000:.0f}" if m["stow_width_m"] is not None else "-",
                   f"{m['door_margin_m'] * 1000:.0f}" if m["door_margin_m"] is not None else "-", ", ".join(m["feasible"]))
     console.print(t)
+    for m in doc.get("invalid_mounts", []):
+        console.print(f"[yellow]skipped[/] {m['id']}: {m['error']['message']}")
     console.print(f"best: {doc['best']['position']} ({doc['best']['n_feasible']} ADLs); figure {doc['figure']}")
 
 

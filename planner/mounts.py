@@ -23,7 +23,7 @@ from .workspace import DOOR_CLEAR_M
 @dataclass(frozen=True)
 class MountOptions:
     xs: tuple[float, ...] = (0.05, 0.18, 0.30)
-    ys: tuple[float, ...] = (-0.41,)
+    ys: tuple[float, ...] = (-0.37, -0.41, -0.45)
     zs: tuple[float, ...] = (0.50, 0.60, 0.70)
     mode: str = "plan"
     seed: int = 1
@@ -55,14 +55,27 @@ def mount_sweep(out_dir, opts: MountOptions | None = None, workers: int = 1, pro
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    mounts = {mount_id(p): {"id": mount_id(p), "position": list(p), "rpy": [0.0, 0.0, 0.0]} for p in positions}
+    from .errors import AdlMotionError
+
+    mounts, invalid = {}, []
+    planner = Planner()
+    for p in positions:
+        m = {"id": mount_id(p), "position": list(p), "rpy": [0.0, 0.0, 0.0]}
+        try:  # a mount where the arm's own base would sit in the chair is refused by the scene loader
+            planner.pipeline(variant_scene_file("default", None, m))
+        except AdlMotionError as e:
+            invalid.append({**m, "error": e.to_dict()["error"]})
+            continue
+        mounts[m["id"]] = m
+    if not mounts:
+        raise InvalidInput("every mount position is invalid: " + "; ".join(f"{m['id']}: {m['error']['message']}" for m in invalid),
+                           code="invalid_mount", field="mount")
     doc = {"name": "mounts", "seed": opts.seed, "mode": opts.mode, "mounts": mounts,
            "sweep": {"mount": list(mounts)}, "goals": [{"id": a, "adl": a} for a in adls]}
     feas = run_feasibility(doc, workers=workers, journal=journal, progress=progress)
     by_mount: dict[str, dict] = {m: {} for m in mounts}
     for r in feas["results"]:
         by_mount[r["mount"]][r["adl"]] = r
-    planner = Planner()
     rows = []
     for mid, m in mounts.items():
         scene_file = variant_scene_file("default", None, m)
@@ -80,7 +93,7 @@ def mount_sweep(out_dir, opts: MountOptions | None = None, workers: int = 1, pro
     rows.sort(key=lambda r: (-r["n_feasible"], r["stow_width_m"] if r["stow_width_m"] is not None else 9.0, r["id"]))
     fig = out / "mounts.png"
     _figure(fig, rows, adls, opts)
-    result = {"ok": True, "mode": opts.mode, "adls": adls, "mounts": rows, "best": rows[0], "figure": str(fig),
+    result = {"ok": True, "mode": opts.mode, "adls": adls, "mounts": rows, "best": rows[0], "figure": str(fig), "invalid_mounts": invalid,
               "door_clear_m": opts.door_clear_m, "options": asdict(opts), "elapsed_s": round(time.perf_counter() - t0, 2),
               "feasibility_summary": feas["summary"]}
     (out / "mounts.json").write_text(json.dumps(result, indent=1, allow_nan=False))

@@ -67,7 +67,7 @@ def test_workspace_and_mounts_commands(tmp_path, capsys):
     assert code == 0 and doc["ok"]
     assert (tmp_path / "ws" / "extents.json").is_file() and (tmp_path / "ws" / "report.html").is_file()
     assert all((tmp_path / "ws" / p.split("/")[-1]).stat().st_size > 5000 for p in doc["figures"])
-    code, doc = run(capsys, "mounts", "--out", str(tmp_path / "m"), "--x", "0.18", "--z", "0.6", "0.7", "--mode", "reach",
+    code, doc = run(capsys, "mounts", "--out", str(tmp_path / "m"), "--x", "0.18", "--y", "-0.41", "--z", "0.6", "0.7", "--mode", "reach",
                     "--adls", "table_pick", "ground_pick", "--stow-samples", "300", "--json")
     assert code == 0 and len(doc["mounts"]) == 2 and (tmp_path / "m" / "mounts.png").stat().st_size > 5000
     code, doc = run(capsys, "workspace", "--out", str(tmp_path / "ws2"), "--adls", "nope", "--json")
