@@ -29,6 +29,7 @@ COMMAND_MODULES = (
     "clients.commands_service",
     "clients.commands_analysis",
     "clients.demo",
+    "clients.commands_ui",
 )
 
 

@@ -1,0 +1,135 @@
+"""Plain words for the people using the arm: reason codes, body names, outcomes.
+
+The service's messages are written for engineers ("phone - head (-47 mm clearance)"); the page shows
+these sentences instead, with the original message kept under "Details".
+"""
+
+from __future__ import annotations
+
+import re
+
+_SIDE = {"left": "left", "right": "right"}
+
+_USER_PARTS = {
+    "face": "your face", "head": "your head", "neck": "your neck", "torso": "your body", "chest": "your body",
+    "upper_arm": "your upper arm", "forearm": "your forearm", "hand": "your hand", "thigh": "your lap",
+    "shank": "your leg", "foot": "your foot",
+}
+_CHAIR_PARTS = {
+    "chassis": "the wheelchair base", "drive_wheel": "a wheelchair wheel", "caster": "a wheelchair wheel",
+    "seat": "the seat", "seat_frame": "the seat", "backrest": "the backrest", "headrest": "the headrest",
+    "headrest_post": "the headrest", "armrest": "the armrest", "armrest_post": "the armrest",
+    "joystick": "the joystick", "footplate": "the footplate", "legrest": "the leg rest",
+    "mount": "the arm's mount", "mount_bracket": "the arm's mount", "floor": "the floor",
+}
+
+
+def thing(name: str) -> str:
+    """A body name of the scene or the arm as a person would say it."""
+    n = name.strip()
+    if re.fullmatch(r"link\d|link_base|base|gripper|tool|flange|attached", n):
+        return "the arm"
+    side = ""
+    m = re.fullmatch(r"(.+)_(left|right)", n)
+    if m:
+        n, side = m.group(1), m.group(2)
+    if n in _USER_PARTS:
+        s = _USER_PARTS[n]
+        return f"your {side} {s[5:]}" if side else s
+    if n in _CHAIR_PARTS:
+        s = _CHAIR_PARTS[n]
+        return f"the {side} {s[4:]}" if side and s.startswith("the ") else s
+    words = n.replace("_on_", " on the ").replace("_", " ")
+    return f"the {words}"
+
+
+def _pairs(message: str, detail: dict | None) -> list[tuple[str, str]]:
+    raw = list((detail or {}).get("pairs") or [])
+    if not raw:
+        raw = re.findall(r"([A-Za-z0-9_]+ - [A-Za-z0-9_]+)", message or "")
+    out = []
+    for p in raw:
+        m = re.match(r"\s*([A-Za-z0-9_]+)\s+-\s+([A-Za-z0-9_]+)", p)
+        if m and (m.group(1), m.group(2)) not in out:
+            out.append((m.group(1), m.group(2)))
+    return out
+
+
+REASONS = {
+    "unreachable": "The arm cannot reach that far from where it is mounted.",
+    "joint_limits": "The arm's joints cannot turn far enough for this.",
+    "no_path": "No safe way was found for the arm around you and the wheelchair.",
+    "torque_limit": "This would overload the arm's motors: too heavy at that distance.",
+    "payload_limit": "The object is too heavy for the arm to hold.",
+    "start_in_collision": "The arm is too close to something to start safely. Move it back to rest first.",
+    "orientation_constraint": "The arm cannot keep the object level along the way.",
+    "cartesian_discontinuity": "The arm cannot follow the required straight movement smoothly.",
+    "parameterization_failed": "No safe speed could be found for this movement.",
+    "setpoint_generation_failed": "No smooth, safe movement could be made for this.",
+    "zero_length_path": "The arm is already there.",
+    "busy": "The planner is busy with other requests. Try again in a moment.",
+    "timeout": "The arm service did not answer in time. Try again.",
+    "service_unavailable": "The arm service is not answering.",
+    "start_mismatch": "The arm has moved since this motion was planned. Plan it again.",
+    "arm_absent": "The arm is not connected.",
+    "arm_state_stale": "The arm is not reporting its position.",
+    "arm_moving": "The arm is still moving. Wait until it stops.",
+    "executing": "The arm is already doing something. Stop it or wait until it finishes.",
+    "unknown_plan": "This motion plan expired. Plan it again.",
+    "invalid_plan": "This motion plan failed the safety checks. Plan it again.",
+    "unknown_adl": "This task is not known to the arm service.",
+    "invalid_request": "The request was not understood by the arm service.",
+    "internal_error": "Something went wrong inside the arm service.",
+}
+
+
+def reason_text(code: str, message: str = "", detail: dict | None = None) -> str:
+    """One or two short sentences for an error or infeasibility reason."""
+    if code == "collision":
+        pairs = _pairs(message, detail)
+        if pairs:
+            a, b = pairs[0]
+            ta, tb = thing(a), thing(b)
+            if tb.startswith("the arm") and not ta.startswith("the arm"):
+                ta, tb = tb, ta
+            if ta == tb:
+                return f"{ta[0].upper()}{ta[1:]} would hit itself."
+            return f"{ta[0].upper()}{ta[1:]} would come too close to {tb}."
+        return "The arm would come too close to you, the wheelchair or something nearby."
+    if code in REASONS:
+        return REASONS[code]
+    return "This is not possible right now."
+
+
+ABORT_REASONS = {
+    "arm_heartbeat_lost": "The arm stopped reporting its position, so the motion was stopped.",
+    "arm_fault": "The arm reported a fault, so the motion was stopped.",
+    "arm_lost": "The arm disconnected, so the motion was stopped.",
+    "internal_error": "Something went wrong in the arm service; the arm was stopped.",
+}
+
+
+def outcome_text(event: dict) -> tuple[str, str]:
+    """(heading, sentence) for a terminal execution event."""
+    kind = event.get("event")
+    if kind == "done":
+        return "Done", "The arm finished the task and is holding still."
+    if kind == "stopped":
+        why = str(event.get("reason") or "")
+        if why.startswith("ui safety stop"):
+            if "arm" in why:
+                return "Stopped for safety", "The arm stopped reporting its position, so the motion was stopped."
+            return "Stopped for safety", "This screen was closed or stopped responding, so the arm was stopped. It is holding still."
+        return "Stopped", "The arm stopped and is holding still."
+    if kind == "aborted":
+        code = str(event.get("reason") or "")
+        return "Stopped for safety", ABORT_REASONS.get(code, "The motion was stopped for safety. The arm is holding still.")
+    return "Finished", "The motion has ended."
+
+
+def step_text(label: str) -> str:
+    """A segment label of the plan ("approach bottle_on_floor") in plain words."""
+    s = label.replace("_on_", " on the ").replace("_", " ").replace("the user's", "your").strip()
+    s = re.sub(r"^bring to ", "bring it to ", s)
+    s = re.sub(r"\b(above|approach|lift|with|to) (?!the |your |a )([a-z])", r"\1 the \2", s)
+    return s[:1].upper() + s[1:]

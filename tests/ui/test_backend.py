@@ -1,0 +1,189 @@
+"""The UI app without a browser or zenoh: plain words, preview geometry, the heartbeat watchdog,
+STOP not queueing behind a plan, and the same-origin guard. A fake client stands in for the service."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from clients.client import ServiceError
+from clients.ui import preview as PV
+from clients.ui.app import HOME, Backend, create_app
+from clients.ui.words import reason_text, step_text, thing
+from tests.service.procs import wait_for
+
+CATALOG = [{"id": "a", "title": "Task A", "table1_no": 1}, {"id": "b", "title": "Task B", "table1_no": 2}]
+
+
+class FakeClient:
+    def __init__(self, plan_gate: threading.Event | None = None):
+        self.stops: list[str] = []
+        self.plan_gate = plan_gate
+        self.plans_done = 0
+        self.listeners = []
+        self.q = list(HOME)
+
+    def subscribe_status(self, cb):
+        self.listeners.append(cb)
+
+    def status(self, timeout=1.0):
+        return {"state": "following" if self.stops == [] else "idle",
+                "arm": {"alive": True, "state_age_ms": 4.0, "q": self.q}}
+
+    def plan(self, req, timeout=None):
+        if self.plan_gate is not None:
+            self.plan_gate.wait(10)
+        self.plans_done += 1
+        if req.get("adl") == "b":
+            raise ServiceError("collision", "lift: every IK solution collides: phone - head (-47 mm clearance)",
+                               {"ok": False, "error": {"code": "collision", "message": "x", "detail": {"pairs": ["phone - head (-47 mm clearance)"]}}})
+        return {"ok": True, "plan_id": "p1", "duration_s": 1.0, "segments": [{"label": "approach cup_on_table"}], "min_clearance_m": 0.02}
+
+    def fetch(self, plan_id, timeout=None):
+        q = np.linspace(HOME, np.array(HOME) + 0.3, 50)
+        return {"plan_id": plan_id, "dt": 0.004, "q": q.tolist(), "scene": "table"}
+
+    def execute(self, plan_id, connect=True, timeout=5):
+        class Ex:
+            execution_id, reply = "e1", {"duration_s": 1.0}
+        return Ex()
+
+    def events(self, eid):
+        return []
+
+    def stop(self, reason=None, timeout=2.0):
+        self.stops.append(reason)
+        return {"ok": True, "state": "stopping"}
+
+    def close(self):
+        pass
+
+
+def make(fake, **kw) -> Backend:
+    return Backend(client_factory=lambda: fake, catalog=CATALOG, poll_s=0.05, **kw)
+
+
+def test_plain_words():
+    assert thing("hand_right") == "your right hand"
+    assert thing("face") == "your face"
+    assert thing("link5") == "the arm"
+    assert thing("armrest_left") == "the left armrest"
+    assert thing("bottle_on_floor") == "the bottle on the floor"
+    assert reason_text("collision", "x: spoon - face (-100 mm clearance)") == "The spoon would come too close to your face."
+    assert reason_text("collision", "link5 - hand_right (-55 mm clearance)") == "The arm would come too close to your right hand."
+    assert reason_text("collision", "", {"pairs": ["hand_right - link3 (-1 mm)"]}) == "The arm would come too close to your right hand."
+    for code in ("unreachable", "torque_limit", "no_path", "payload_limit", "joint_limits", "something_new"):
+        t = reason_text(code)
+        assert t and "_" not in t and t.endswith(".")
+    assert step_text("bring to the user's hand") == "Bring it to your hand"
+
+
+def test_preview_geometry_in_the_wheelchair_frame():
+    q = np.linspace(HOME, np.array(HOME) + [0.5, 0.2, 0.1, 0, 0, 0], 200)
+    pv = PV.build_preview({"q": q.tolist(), "dt": 0.004, "scene": "table"}, {"plan_id": "x", "duration_s": 0.8}, "T")
+    assert pv["scene"] == "table" and pv["duration_s"] == 0.8
+    for view in ("top", "side"):
+        v = pv["views"][view]
+        x, y, w, h = v["bounds"]
+        pts = np.array(v["path"])
+        assert len(pts) >= 100 and w > 0 and h > 0
+        assert np.all(pts[:, 0] >= x) and np.all(pts[:, 0] <= x + w) and np.all(pts[:, 1] >= y) and np.all(pts[:, 1] <= y + h)
+        kinds = {s["kind"] for s in v["shapes"]}
+        assert {"wheelchair", "user", "environment"} <= kinds
+    # the TCP path matches the kinematics, mapped by the scene's mount
+    P = PV.tcp_points("table", q[[0]])[0]
+    assert pv["views"]["top"]["path"][0] == pytest.approx([-P[1], -P[0]], abs=1e-3)
+    assert pv["views"]["side"]["path"][0] == pytest.approx([P[0], -P[2]], abs=1e-3)
+    # the user's seat is at the wheelchair origin and the arm is mounted on the right (y < 0 -> u > 0 in the top view)
+    assert pv["views"]["top"]["arm_start"][0][0] > 0
+
+
+def test_hull_and_outline_of_a_rotated_box():
+    body = {"shape": "box", "size": [2, 1, 1], "pose": {"position": [0, 0, 0], "quaternion_wxyz": [np.cos(np.pi / 8), 0, 0, np.sin(np.pi / 8)]}}
+    poly = PV.outline(body, "top")
+    assert len(poly) == 4  # a rotated rectangle seen from above
+    cyl = {"shape": "cylinder", "size": [0.1, 0.4], "pose": {"position": [0, 0, 0.5], "quaternion_wxyz": [1, 0, 0, 0]}}
+    side = PV.outline(cyl, "side")
+    assert np.ptp(side[:, 1]) == pytest.approx(0.4, abs=1e-6) and np.ptp(side[:, 0]) == pytest.approx(0.2, abs=1e-2)
+
+
+def test_feasibility_ordering_and_reasons():
+    b = make(FakeClient())
+    b.start()
+    try:
+        wait_for(lambda: b.snapshot()["checking"] == 0, 10, "feasibility")
+        adls = b.snapshot()["adls"]
+        assert [a["status"] for a in adls] == ["feasible", "infeasible"]
+        assert adls[1]["reason_text"] == "The phone would come too close to your head."
+    finally:
+        b.close()
+
+
+def _to_executing(b: Backend):
+    wait_for(lambda: b.snapshot()["checking"] == 0, 10, "feasibility")
+    b.page_opened()
+    assert b.select("a")["ok"]
+    wait_for(lambda: b.snapshot()["phase"] == "preview", 10, "preview")
+    assert b.execute("p1")["ok"]
+    assert b.snapshot()["phase"] == "executing"
+
+
+def test_heartbeat_lost_during_motion_stops_the_arm():
+    fake = FakeClient()
+    b = make(fake, heartbeat_s=0.3)
+    b.start()
+    try:
+        _to_executing(b)
+        # no heartbeats from the page from now on
+        wait_for(lambda: fake.stops, 5, "stop after the heartbeat timeout")
+        assert "heartbeat" in fake.stops[0] and fake.stops[0].startswith("ui safety stop")
+        assert b.snapshot()["phase"] in ("stopping", "finished")
+    finally:
+        b.close()
+
+
+def test_heartbeats_keep_the_motion_going_and_closing_the_page_stops_it():
+    fake = FakeClient()
+    b = make(fake, heartbeat_s=0.3)
+    b.start()
+    try:
+        _to_executing(b)
+        for _ in range(15):
+            b.heartbeat()
+            time.sleep(0.05)
+        assert fake.stops == []
+        b.page_closed()
+        wait_for(lambda: fake.stops, 5, "stop when the page closes")
+        assert "closed" in fake.stops[0]
+    finally:
+        b.close()
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+def test_stop_does_not_queue_behind_a_plan_and_other_origins_are_refused():
+    from starlette.testclient import TestClient
+
+    gate = threading.Event()
+    fake = FakeClient(plan_gate=gate)
+    b = make(fake)
+    app = create_app(b)
+    try:
+        with TestClient(app) as http:
+            # a plan request is blocked inside the "service" (the feasibility pass and the select below)
+            r = http.post("/api/select", json={"adl": "a"})
+            assert r.status_code in (200, 409)
+            reply = http.post("/api/stop", json={})
+            assert reply.status_code == 200 and reply.json()["state"] == "stopping"
+            assert fake.stops and fake.plans_done == 0, "STOP answered while the plan was still blocked"
+            bad = http.post("/api/stop", json={}, headers={"Origin": "http://evil.example"})
+            assert bad.status_code == 403
+            assert http.post("/api/execute", json={"plan_id": "p1"}, headers={"Origin": "http://evil.example"}).status_code == 403
+            gate.set()
+            assert http.get("/").status_code == 200 and "STOP" in http.get("/").text
+            assert http.get("/static/app.js").status_code == 200
+    finally:
+        gate.set()
+        b.close()
