@@ -110,6 +110,7 @@ def fan_out(endpoints: list[str], jobs: list, finish: Callable, *, arm: str = "x
     for j in jobs:
         work.put(j)
     lock = threading.Lock()
+    finish_lock = threading.Lock()  # finish() writes the journal and the progress bar: one at a time
     done: set[str] = set()
     attempts: dict[str, int] = {}
     stats = {"instances": [i.endpoint for i in instances], "unreachable": errors, "retried": 0, "duplicates": 0, "failed": 0}
@@ -124,7 +125,8 @@ def fan_out(endpoints: list[str], jobs: list, finish: Callable, *, arm: str = "x
                 return
             done.add(job.key)
             last = len(done) == len(jobs)
-        finish(job, res)
+        with finish_lock:
+            finish(job, res)
         if last:
             all_done.set()
 

@@ -273,7 +273,11 @@ def test_fanout_exactly_once_when_an_instance_is_killed(tmp_path):
                 killed.set()
                 threading.Timer(0.5, os.killpg, (procs[0].pid, signal.SIGKILL)).start()
 
-        doc = run_feasibility(goals, service=eps, service_options={"timeout_s": 60, "on_dispatch": on_dispatch})
+        journal = tmp_path / "fanout.jsonl"
+        doc = run_feasibility(goals, service=eps, journal=journal,
+                              service_options={"timeout_s": 60, "on_dispatch": on_dispatch})
+    assert sorted(r["id"] for r in Journal(journal).done.values()) == sorted(g["id"] for g in goals["goals"])
+    assert len(journal.read_text().splitlines()) == 1 + len(goals["goals"])  # header + one line per goal
     assert killed.is_set()
     ids = [r["id"] for r in doc["results"]]
     assert ids == [g["id"] for g in goals["goals"]]  # each goal exactly once, in goal order
