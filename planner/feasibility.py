@@ -11,8 +11,9 @@ Two modes per job:
   limits, 250 Hz setpoints, verification. The verdict is the planner's own: ``reason`` is its error
   code, ``detail`` its message, with the cause pulled out into fields (``bodies``, ``joint``,
   ``torque_nm`` / ``limit_nm`` / ``excess_nm``, ``out_of_reach_m``).
-- ``reach``: IK + collision + static gravity torque at the goal only (no path): about 1000x
-  cheaper, for position grids. A ``reach`` ok means "a collision-free, torque-feasible goal
+- ``reach``: IK + collision + static gravity torque at the goal only (no path): about 2 ms a
+  goal (15x faster than planning a grid, most of whose unreachable poses fail fast anyway; 30-50x
+  for reachable poses), for position grids and mount sweeps. A ``reach`` ok means "a collision-free, torque-feasible goal
   configuration exists", not "a path exists".
 
 Determinism: every job's seed is fixed by the file (default 1), independent of worker count and
