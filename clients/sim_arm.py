@@ -219,6 +219,10 @@ class ArmController:
             allowed = np.full(6, self.first_jump_rad)
         else:
             gap = min(self.missed, self.watchdog_cycles) + 1 if self.mode == "tracking" else 1
+            # setpoints skipped in transit (a stall delivers a burst; the arm applies the newest):
+            # the stream itself may move vmax*dt per sequence number
+            if self.mode == "tracking" and self.applied_seq is not None and sp.seq > self.applied_seq:
+                gap = max(gap, min(sp.seq - self.applied_seq, self.watchdog_cycles + 1))
             allowed = self.vmax * self.dt * gap * 1.5 + 1e-4
         if np.any(step > allowed):
             j = int(np.argmax(step - allowed))

@@ -120,6 +120,12 @@ class Planner:
         q = self.iksolver.solve_nearest(T, seed)
         return {"ok": True, "solutions": [[float(v) for v in q]], "link": link}
 
+    def feasibility(self, request: dict | None = None) -> dict[str, Any]:
+        """``{"goals": [...]}`` (default: the eleven Table 1 ADLs) -> verdicts (planner/feasibility.py)."""
+        from .feasibility import run_feasibility
+
+        return run_feasibility(request, planner=self)
+
     def joints_within_limits(self, joints, field: str = "joints") -> np.ndarray:
         q = parse_joints(joints, field)
         bad = self.robot.limits.position_violations(q)
