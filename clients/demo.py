@@ -5,6 +5,12 @@ no router, no hardware), runs every Table 1 ADL through the service, executes th
 planned on the simulated arm, prints a table (ADL, our verdict and reason, the paper's verdict,
 planning ms, duration, peak torque, final error) and writes figures and a report to demo-out/.
 Exits non-zero if an ADL the paper achieved fails to plan or to execute.
+
+This shared VM loses its CPU for 40-150 ms at a time, longer than the product's 40 ms heartbeat
+and the arm's 3-cycle (12 ms) watchdog: the demo runs the service with a 250 ms heartbeat and the
+arm with a 25-cycle (100 ms) watchdog, says so in its report, and re-plans and retries an
+execution such a stall aborted (at most twice). The defaults themselves are checked by the fault
+tests (tests/service/test_e2e_faults.py).
 """
 
 from __future__ import annotations
@@ -24,6 +30,8 @@ from pathlib import Path
 import numpy as np
 
 ROOT_OUT = Path("demo-out")
+DEMO_HEARTBEAT_MS = 250
+DEMO_WATCHDOG_CYCLES = 25
 
 
 @dataclass
@@ -44,6 +52,7 @@ class AdlOutcome:
     final_error_mm: float | None = None
     max_tracking_error_rad: float | None = None
     plan_id: str = ""
+    attempts: int = 0
 
 
 def free_endpoint(preferred: int = 7447) -> str:
@@ -97,6 +106,18 @@ class ArmStateListener:
         with self._lock:
             return None if self.last is None else np.asarray(self.last["q"], dtype=float)
 
+    def wait_at_rest(self, timeout: float = 5.0, tol: float = 1e-3) -> bool:
+        """Until the arm reports (almost) zero joint velocity: the service refuses to start a motion
+        while the arm still moves."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            with self._lock:
+                qd = None if self.last is None else self.last.get("qd")
+            if qd is not None and max(abs(v) for v in qd) < tol:
+                return True
+            time.sleep(0.02)
+        return False
+
     def close(self) -> None:
         self._sub.undeclare()
 
@@ -115,8 +136,10 @@ def run_demo(out_dir: Path = ROOT_OUT, seed: int = 1, progress=None) -> dict:
     outcomes: list[AdlOutcome] = []
     trajectories: dict[str, dict] = {}
     say = progress or (lambda msg: None)
-    with running([py, "-m", "clients.cli", "serve", "--listen", ep, "--workers", "1"], out_dir / "service.log") as svc, \
-            running([py, "-m", "clients.cli", "sim-arm", "--connect", ep, "--q0", *map(str, HOME)], out_dir / "sim-arm.log") as arm:
+    serve = [py, "-m", "clients.cli", "serve", "--listen", ep, "--workers", "1", "--heartbeat-ms", str(DEMO_HEARTBEAT_MS)]
+    sim = [py, "-m", "clients.cli", "sim-arm", "--connect", ep, "--watchdog-cycles", str(DEMO_WATCHDOG_CYCLES),
+           "--q0", *map(str, HOME)]
+    with running(serve, out_dir / "service.log") as svc, running(sim, out_dir / "sim-arm.log") as arm:
         say(f"service and simulated arm starting on {ep}")
         client = _connect(ep, svc, arm)
         listener = ArmStateListener(client)
@@ -125,53 +148,101 @@ def run_demo(out_dir: Path = ROOT_OUT, seed: int = 1, progress=None) -> dict:
                 say(f"planning {task.id}")
                 o = AdlOutcome(task.id, task.table1_no, task.title, task.paper_verdict, False, "")
                 t0 = time.perf_counter()
-                req = {"adl": task.id, "seed": seed}
-                q_now = listener.q()
-                if q_now is not None and float(np.max(np.abs(q_now - np.asarray(HOME)))) > 0.005:
-                    req["start"] = [float(v) for v in q_now]  # an earlier ADL did not get back home
-                try:
-                    plan = client.plan(req, timeout=120)
-                    o.ok, o.reason = True, "ok"
-                    o.plan_ms = (time.perf_counter() - t0) * 1000
-                    o.duration_s, o.peak_torque_nm = plan["duration_s"], plan["peak_torque_nm"]
-                    o.energy_j, o.min_clearance_m, o.plan_id = plan["energy_j"], plan["min_clearance_m"], plan["plan_id"]
-                except ServiceError as e:
-                    o.plan_ms = (time.perf_counter() - t0) * 1000
-                    o.reason, o.detail = e.code, e.message
+                say(f"planning {task.id}")
+                plan = _plan_adl(client, listener, task.id, seed, o)
                 outcomes.append(o)
-                if not o.ok:
+                if plan is None:
                     continue
                 traj = client.fetch(o.plan_id, timeout=30)
                 trajectories[task.id] = traj
-                say(f"executing {task.id} on the simulated arm ({o.duration_s:.1f} s)")
-                try:
-                    final = client.execute(o.plan_id, connect=True, timeout=10).wait(timeout=o.duration_s + 30)
-                except ServiceError as e:
-                    o.executed, o.detail = "refused", f"{e.code}: {e.message}"
-                    continue
-                o.executed = final.get("event", "")
-                if o.executed != "done":
-                    o.detail = f"execution {o.executed}: {final.get('reason', '')}"
-                o.max_tracking_error_rad = final.get("max_tracking_error_rad")
-                time.sleep(0.1)  # let the last state arrive
+                for attempt in range(3):
+                    listener.wait_at_rest()
+                    say(f"executing {task.id} on the simulated arm ({o.duration_s:.1f} s)" + (f", retry {attempt}" if attempt else ""))
+                    try:
+                        final = client.execute(o.plan_id, connect=True, timeout=10).wait(timeout=o.duration_s + 30)
+                    except ServiceError as e:
+                        o.executed, o.detail = "refused", f"{e.code}: {e.message}"
+                        break
+                    o.executed = final.get("event", "")
+                    o.max_tracking_error_rad = final.get("max_tracking_error_rad")
+                    o.attempts = attempt + 1
+                    if o.executed != "aborted":
+                        break
+                    o.detail = f"execution aborted ({final.get('reason', '')}); retried after re-planning from the arm"
+                    _go_home(client, listener, task.scene, seed, say)
+                    if _plan_adl(client, listener, task.id, seed, o) is None:
+                        break
+                    traj = trajectories[task.id] = client.fetch(o.plan_id, timeout=30)
+                time.sleep(0.2)  # let the last state arrive
                 q_arm = listener.q()
-                if q_arm is not None:
+                if q_arm is not None and o.executed == "done":
                     goal_q = np.asarray(traj["q"][-1])
                     o.final_error_mm = float(np.linalg.norm(kin.tcp(q_arm)[:3, 3] - kin.tcp(goal_q)[:3, 3]) * 1000)
-                # back home for the next ADL, through the service like any other plan
-                try:
-                    home = client.plan({"joints": list(HOME), "start": list(map(float, q_arm if q_arm is not None else traj["q"][-1])),
-                                        "scene": task.scene, "seed": seed}, timeout=60)
-                    client.execute(home["plan_id"], connect=True, timeout=10).wait(timeout=home["duration_s"] + 30)
-                except ServiceError as e:
-                    say(f"could not return home after {task.id}: {e.code} {e.message}")
+                _go_home(client, listener, task.scene, seed, say)
         finally:
             listener.close()
             client.close()
-    report = write_report(out_dir, outcomes, trajectories)
+    say("workspace report (reachability, dexterity, extents, torques, door passage)")
+    workspace = _workspace(out_dir / "workspace", seed)
+    report = write_report(out_dir, outcomes, trajectories, workspace)
     failed = [o.id for o in outcomes if o.paper_verdict == PAPER_FEASIBLE and not (o.ok and o.executed == "done")]
     return {"ok": not failed, "endpoint": ep, "adls": [o.__dict__ for o in outcomes], "failed_feasible": failed,
             "report": str(report)}
+
+
+def _plan_adl(client, listener, adl: str, seed: int, o: AdlOutcome):
+    """Plan an ADL through the service from where the arm is; fills ``o``; None if infeasible."""
+    from planner.api import HOME
+
+    from .client import ServiceError
+
+    req = {"adl": adl, "seed": seed}
+    q_now = listener.q()
+    if q_now is not None and float(np.max(np.abs(q_now - np.asarray(HOME)))) > 0.005:
+        req["start"] = [float(v) for v in q_now]  # not quite home (an earlier run stopped early)
+    t0 = time.perf_counter()
+    try:
+        plan = client.plan(req, timeout=120)
+    except ServiceError as e:
+        o.plan_ms, o.ok, o.reason, o.detail = (time.perf_counter() - t0) * 1000, False, e.code, e.message
+        return None
+    o.plan_ms = (time.perf_counter() - t0) * 1000
+    o.ok, o.reason = True, "ok"
+    o.duration_s, o.peak_torque_nm = plan["duration_s"], plan["peak_torque_nm"]
+    o.energy_j, o.min_clearance_m, o.plan_id = plan["energy_j"], plan["min_clearance_m"], plan["plan_id"]
+    return plan
+
+
+def _go_home(client, listener, scene: str, seed: int, say) -> None:
+    """Back to the home pose, through the service like any other plan."""
+    from planner.api import HOME
+
+    from .client import ServiceError
+
+    listener.wait_at_rest()
+    q = listener.q()
+    if q is None or float(np.max(np.abs(q - np.asarray(HOME)))) < 0.005:
+        return
+    for _ in range(3):
+        listener.wait_at_rest()
+        try:
+            home = client.plan({"joints": list(HOME), "start": [float(v) for v in listener.q()], "scene": scene, "seed": seed}, timeout=60)
+            ev = client.execute(home["plan_id"], connect=True, timeout=10).wait(timeout=home["duration_s"] + 30)
+            if ev.get("event") == "done":
+                return
+        except ServiceError as e:
+            say(f"could not return home: {e.code} {e.message}")
+            return
+
+
+def _workspace(out: Path, seed: int) -> dict | None:
+    """The issue-6 workspace report (figures, report.html, extents.json) at modest sample counts."""
+    from planner.workspace import WorkspaceOptions, workspace_report
+
+    try:
+        return workspace_report(out, WorkspaceOptions(seed=seed))
+    except Exception as e:  # noqa: BLE001 - the demo's ADL results stand without it
+        return {"ok": False, "error": f"{type(e).__name__}: {e}"}
 
 
 def _connect(ep: str, svc, arm, wait_s: float = 60.0):
@@ -194,7 +265,7 @@ def _connect(ep: str, svc, arm, wait_s: float = 60.0):
     raise RuntimeError(f"service or simulated arm did not come up on {ep} within {wait_s:.0f} s ({last})")
 
 
-def write_report(out_dir: Path, outcomes: list[AdlOutcome], trajectories: dict[str, dict]) -> Path:
+def write_report(out_dir: Path, outcomes: list[AdlOutcome], trajectories: dict[str, dict], workspace: dict | None = None) -> Path:
     """demo-out/report.md, results.json and figures (joint torques per ADL, TCP paths)."""
     import matplotlib
 
@@ -247,6 +318,18 @@ def write_report(out_dir: Path, outcomes: list[AdlOutcome], trajectories: dict[s
                      f"{'' if o.final_error_mm is None else f'{o.final_error_mm:.2f}'} |")
     lines += ["", "Reasons for infeasible ADLs:", ""]
     lines += [f"- **{o.id}** ({o.reason}): {o.detail}" for o in outcomes if not o.ok]
+    retried = [o for o in outcomes if o.attempts > 1]
+    lines += ["", f"Watchdogs in this demo: service heartbeat {DEMO_HEARTBEAT_MS} ms, arm watchdog {DEMO_WATCHDOG_CYCLES} cycles "
+                  "(product defaults 40 ms and 3 cycles; this shared VM stalls for 40-150 ms at a time). "
+              + (f"Executions retried after a stall: {', '.join(f'{o.id} ({o.attempts} attempts)' for o in retried)}." if retried
+                 else "No execution needed a retry.")]
+    if workspace and workspace.get("ok", True) and (out_dir / "workspace" / "report.html").exists():
+        lines += ["", "Workspace report (reachability, dexterity, ADL extents vs the paper, torques, door passage): "
+                      "[workspace/report.html](workspace/report.html)."]
+    elif workspace:
+        lines += ["", f"Workspace report failed: {workspace.get('error')}"]
+    lines += ["", "The assistive page: `adl-motion ui --with-sim` (or `adl-motion ui` beside a running service), "
+                  "then open http://127.0.0.1:8765/."]
     lines += [""] + [f"![{f}]({f})" for f in figs]
     path = out_dir / "report.md"
     path.write_text("\n".join(lines) + "\n")
