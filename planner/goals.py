@@ -53,11 +53,13 @@ def resolve_pose(ik: InverseKinematics, checker, T_tcp: np.ndarray, start: np.nd
 
 
 def rank_configurations(checker, qs, start: np.ndarray, what: str = "goal", n_ik: int = 0) -> GoalCandidates:
-    kept, costs, rejected = [], [], []
+    kept, costs, rejected, worst = [], [], [], None
     for q in qs:
         rep = checker.check(q)
         if rep.collision:
             rejected.append(f"{' - '.join(rep.closest)} ({rep.min_clearance_m * 1000:.0f} mm clearance)")
+            if worst is None or rep.min_clearance_m > worst.min_clearance_m:
+                worst = rep  # the least bad solution names what is in the way
             continue
         c = float(np.sum(JOINT_WEIGHTS * np.abs(q - start))) - CLEARANCE_BONUS * min(rep.min_clearance_m, 0.10)
         kept.append(q)
@@ -65,6 +67,7 @@ def rank_configurations(checker, qs, start: np.ndarray, what: str = "goal", n_ik
     if not kept:
         pairs = sorted(set(rejected))
         raise Infeasible(f"{what}: every one of the {len(qs)} IK solutions collides or violates a safety margin: "
-                         + "; ".join(pairs[:4]), code="collision", pairs=pairs[:8])
+                         + "; ".join(pairs[:4]), code="collision", pairs=pairs[:8], bodies=list(worst.closest),
+                         clearance_mm=round(worst.min_clearance_m * 1000, 1))
     order = np.argsort(costs)[:MAX_CANDIDATES]
     return GoalCandidates(tuple(kept[i] for i in order), tuple(costs[i] for i in order), tuple(rejected), n_ik or len(qs))

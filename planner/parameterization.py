@@ -650,4 +650,7 @@ def _check_static_torque(dyn: Dynamics, path: JointPath, grid: np.ndarray, tau_l
             "safety factor) somewhere on the path; lower the payload or choose another path",
             code="torque_limit",
             joint=int(j + 1),
+            needed_nm=round(float(abs(G[k, j])), 3),
+            limit_nm=round(float(tau_lim[j]), 3),
+            excess_nm=round(float(abs(G[k, j]) - tau_lim[j]), 3),
         )

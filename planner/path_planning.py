@@ -173,14 +173,14 @@ def shortcut(checker: ValidityChecker, W: np.ndarray) -> np.ndarray:
     return np.array(out)
 
 
-def _closest_text(checker, q0, q1) -> str:
-    """Name the closest pair on a failed edge (the worst of a few samples along it)."""
+def _closest(checker, q0, q1):
+    """The contact report of the worst of a few samples along a failed edge (names the pair)."""
     worst = None
     for s in np.linspace(0.0, 1.0, 11):
         rep = checker.check(np.asarray(q0) + s * (np.asarray(q1) - np.asarray(q0)))
         if worst is None or rep.min_clearance_m < worst.min_clearance_m:
             worst = rep
-    return f"{' - '.join(worst.closest)} ({worst.min_clearance_m * 1000:.0f} mm clearance)"
+    return worst
 
 
 # -- Cartesian segments ---------------------------------------------------------------------------
@@ -259,8 +259,10 @@ def plan_cartesian(
         prev_T = tcp_poses[k - 1]
         for qn in _continue(ik, q, prev_T, T, k, len(tcp_poses) - 1, what):
             if not checker.motion_valid(q, qn):
-                raise Infeasible(f"the {what} collides at sample {k} of {len(tcp_poses) - 1}: {_closest_text(checker, q, qn)}",
-                                 code="collision")
+                rep = _closest(checker, q, qn)
+                raise Infeasible(f"the {what} collides at sample {k} of {len(tcp_poses) - 1}: "
+                                 f"{' - '.join(rep.closest)} ({rep.min_clearance_m * 1000:.0f} mm clearance)",
+                                 code="collision", bodies=list(rep.closest), clearance_mm=round(rep.min_clearance_m * 1000, 1))
             path.append(qn)
             q = qn
     W = np.array(path)

@@ -293,7 +293,7 @@ class PlanningPipeline:
             report = self._check_level(stream, g, report)
         timing["verify"] += (time.perf_counter() - t0) * 1000
         if not report.ok:
-            raise Infeasible(f"{g.label}: verification failed: {report.detail}", code=report.reason)
+            raise Infeasible(f"{g.label}: verification failed: {report.detail}", code=report.reason, **report.facts)
         return SegmentResult(g, path, stream, report, n_cand)
 
     def _goal_error(self, g: SegmentGoal, q: np.ndarray) -> tuple[float, float]:

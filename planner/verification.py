@@ -74,6 +74,7 @@ class VerificationReport:
     max_tcp_speed_mps: float
     max_speed_by_region_mps: dict[str, float] = field(default_factory=dict)  # while near that region
     min_clearance_m: float | None = None
+    facts: dict = field(default_factory=dict)  # structured cause of the first failure (joint, bodies, ...)
     goal_error_m: float | None = None
     goal_error_rad: float | None = None
     tau: np.ndarray | None = field(default=None, repr=False, compare=False)  # (N, 6), for the trajectory file
@@ -116,7 +117,8 @@ def verify(
     hi_bad = Q > lim["upper"] + ABS_TOL
     if lo_bad.any() or hi_bad.any():
         k, j = np.argwhere(lo_bad | hi_bad)[0]
-        fails.append(("joint_limits", f"setpoint {k}: joint{j + 1} at {Q[k, j]:.4f} rad outside [{lim['lower'][j]:.4f}, {lim['upper'][j]:.4f}]"))
+        fails.append(("joint_limits", f"setpoint {k}: joint{j + 1} at {Q[k, j]:.4f} rad outside [{lim['lower'][j]:.4f}, {lim['upper'][j]:.4f}]",
+                      {"joint": j + 1, "value_rad": float(Q[k, j]), "setpoint": k}))
 
     # Derivatives: the stream's own and finite differences of q (and of qd, qdd).
     d1 = np.diff(Q, axis=0) / dt
@@ -144,7 +146,9 @@ def verify(
     if np.any(peak_tau > lim["torque"] * (1 + REL_TOL)):
         j = int(np.argmax(t_ratio))
         k = int(np.argmax(np.abs(tau[:, j])))
-        fails.append(("torque_limit", f"setpoint {k}: joint{j + 1} needs {peak_tau[j]:.2f} N m, limit {lim['torque'][j]:.2f} N m"))
+        fails.append(("torque_limit", f"setpoint {k}: joint{j + 1} needs {peak_tau[j]:.2f} N m, limit {lim['torque'][j]:.2f} N m",
+                      {"joint": j + 1, "needed_nm": float(peak_tau[j]), "limit_nm": float(lim["torque"][j]),
+                       "excess_nm": float(peak_tau[j] - lim["torque"][j]), "setpoint": k}))
 
     # Collision.
     min_clear = None
@@ -152,11 +156,12 @@ def verify(
         valid = np.asarray(checker.states_valid(Q), dtype=bool)
         if not valid.all():
             k = int(np.argmin(valid))
-            who = ""
+            who, facts = "", {"setpoint": k}
             if hasattr(checker, "check"):
                 rep = checker.check(Q[k])
                 who = f": {' - '.join(rep.closest)} ({rep.min_clearance_m * 1000:.0f} mm clearance)"
-            fails.append(("collision", f"setpoint {k} (t = {k * dt:.3f} s) is in collision or inside a safety margin{who}"))
+                facts.update(bodies=list(rep.closest), clearance_mm=round(rep.min_clearance_m * 1000, 1))
+            fails.append(("collision", f"setpoint {k} (t = {k * dt:.3f} s) is in collision or inside a safety margin{who}", facts))
     if checker is not None and hasattr(checker, "min_clearance"):
         min_clear = checker.min_clearance(Q)[0]
     elif checker is not None and hasattr(checker, "clearances"):
@@ -197,8 +202,9 @@ def verify(
     return VerificationReport(
         ok=not fails,
         reason=fails[0][0] if fails else "ok",
-        detail="; ".join(d for _, d in fails) if fails else "every setpoint within limits",
-        failures=tuple(c for c, _ in fails),
+        detail="; ".join(f[1] for f in fails) if fails else "every setpoint within limits",
+        failures=tuple(f[0] for f in fails),
+        facts=fails[0][2] if fails and len(fails[0]) > 2 else {},
         n_setpoints=n,
         duration_s=float(stream.t[-1] - stream.t[0]),
         peak_torque_nm=tuple(map(float, peak_tau)),
