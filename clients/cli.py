@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 from typing import Any, Callable
 
 from planner.errors import AdlMotionError, InvalidInput
+from planner.wire import jsonable
 
 Handler = Callable[[argparse.Namespace], dict]
 Renderer = Callable[[dict, Any], None]
@@ -65,21 +65,8 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _jsonable(doc):
-    """Strict JSON: NaN/inf become null so every consumer can parse the output."""
-    if isinstance(doc, float):
-        return doc if math.isfinite(doc) else None
-    if isinstance(doc, dict):
-        return {k: _jsonable(v) for k, v in doc.items()}
-    if isinstance(doc, (list, tuple)):
-        return [_jsonable(v) for v in doc]
-    if hasattr(doc, "tolist"):
-        return _jsonable(doc.tolist())
-    return doc
-
-
 def emit_json(doc: dict, stream=None) -> None:
-    (stream or sys.stdout).write(json.dumps(_jsonable(doc), allow_nan=False) + "\n")
+    (stream or sys.stdout).write(json.dumps(jsonable(doc), allow_nan=False) + "\n")
 
 
 def _render_default(doc: dict, console) -> None:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from collision_models.geometry import outline
 from planner.errors import InvalidInput, SceneError
 
 from .cli import command
@@ -120,7 +121,7 @@ def draw_scene(scene, path: str, q=None, checker=None, title: str = "") -> None:
     shapes.sort(key=lambda s: order[s[0]])
     for ax, (label, i, j) in zip(axes, views):
         for group, shape, size, T, name in shapes:
-            pts = _outline(shape, size, T)
+            pts = outline(shape, size, T)
             P = pts[:, [i, j]]
             try:
                 hull = P[ConvexHull(P).vertices]
@@ -145,27 +146,6 @@ def draw_scene(scene, path: str, q=None, checker=None, title: str = "") -> None:
     fig.tight_layout(rect=(0, 0.05, 1, 0.96))
     fig.savefig(path, dpi=110)
     plt.close(fig)
-
-
-def _outline(shape: str, size, T: np.ndarray, n: int = 16) -> np.ndarray:
-    """Surface sample points of a primitive in the frame T maps to (enough for a convex outline)."""
-    s = [float(v) for v in size]
-    if shape == "box":
-        h = np.asarray(s) / 2
-        local = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * h
-    else:
-        r = s[0]
-        half = 0.0 if shape == "sphere" else s[1] / 2
-        u = np.linspace(0, 2 * np.pi, n, endpoint=False)
-        v = np.linspace(-np.pi / 2, np.pi / 2, 7)
-        U, V = np.meshgrid(u, v)
-        sph = np.stack([np.cos(V) * np.cos(U), np.cos(V) * np.sin(U), np.sin(V)], -1).reshape(-1, 3) * r
-        if shape == "cylinder":
-            ring = np.stack([np.cos(u) * r, np.sin(u) * r, np.zeros_like(u)], -1)
-            local = np.concatenate([ring + [0, 0, half], ring - [0, 0, half]])
-        else:
-            local = np.concatenate([sph + [0, 0, half], sph - [0, 0, half]])
-    return local @ T[:3, :3].T + T[:3, 3]
 
 
 def render_check(doc: dict, console) -> None:

@@ -35,3 +35,24 @@ _DREQ = fcl.DistanceRequest(enable_signed_distance=True)
 def signed_distance(a: fcl.CollisionObject, b: fcl.CollisionObject) -> float:
     """Signed distance (negative = penetration depth), as python-fcl computes it."""
     return float(fcl.distance(a, b, _DREQ, fcl.DistanceResult()))
+
+
+def outline(shape: str, size, T: np.ndarray, n: int = 16) -> np.ndarray:
+    """Surface points of a primitive (box full extents; capsule/cylinder [radius, length] along z)."""
+    s = [float(v) for v in size]
+    if shape == "box":
+        h = np.asarray(s) / 2
+        local = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * h
+    else:
+        r = s[0]
+        half = 0.0 if shape == "sphere" else s[1] / 2
+        u = np.linspace(0, 2 * np.pi, n, endpoint=False)
+        v = np.linspace(-np.pi / 2, np.pi / 2, 7)
+        U, V = np.meshgrid(u, v)
+        sph = np.stack([np.cos(V) * np.cos(U), np.cos(V) * np.sin(U), np.sin(V)], -1).reshape(-1, 3) * r
+        if shape == "cylinder":
+            ring = np.stack([np.cos(u) * r, np.sin(u) * r, np.zeros_like(u)], -1)
+            local = np.concatenate([ring + [0, 0, half], ring - [0, 0, half]])
+        else:
+            local = np.concatenate([sph + [0, 0, half], sph - [0, 0, half]])
+    return local @ T[:3, :3].T + T[:3, 3]

@@ -41,6 +41,7 @@ from typing import Any, Callable, Iterable
 import numpy as np
 import yaml
 
+from .wire import jsonable
 from .errors import AdlMotionError, InvalidInput
 
 DEFAULT_SEED = 1
@@ -663,20 +664,6 @@ def _json_default(o):
     raise TypeError(type(o).__name__)
 
 
-def _clean(x):
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    if isinstance(x, np.generic):
-        return _clean(x.item())
-    if isinstance(x, np.ndarray):
-        return _clean(x.tolist())
-    return x
-
-
 _WORKER_PLANNER = None
 
 
@@ -688,7 +675,7 @@ def _worker_init() -> None:
 
 
 def _worker_eval(job_doc: dict) -> dict:
-    return _clean(evaluate(_WORKER_PLANNER, Job.from_dict(job_doc)))
+    return jsonable(evaluate(_WORKER_PLANNER, Job.from_dict(job_doc)))
 
 
 def _worker_eval_many(job_docs: list[dict]) -> list[dict]:
@@ -739,7 +726,7 @@ def run_feasibility(goals_doc: "dict | str | Path | None" = None, workers: int =
     bar = _Progress(len(gs.jobs), resumed, progress)
 
     def finish(job: Job, res: dict) -> None:
-        res = _clean(res)
+        res = jsonable(res)
         results[job.key] = res
         if jr is not None:
             jr.add(job, res)

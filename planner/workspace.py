@@ -30,6 +30,9 @@ from typing import Any
 
 import numpy as np
 
+from .wire import jsonable
+from collision_models.geometry import outline
+
 DOOR_CLEAR_M = 0.813  # 32 in clear opening (ADA)
 PAPER_COMBINED_CM = (60.10, 43.96, 86.63)  # seed section 4 (its list gives 87.63 cm for the oven door)
 _COLORS = {"wheelchair": "#7f7f7f", "user": "#e3a06b", "environment": "#5b8fd6", "arm": "#c0392b"}
@@ -78,27 +81,6 @@ def arm_capsules_w(kin, scene, Q: np.ndarray):
         A[:, c] = np.einsum("nij,j->ni", Tw[:, :3, :3], np.asarray(s.a)) + Tw[:, :3, 3]
         B[:, c] = np.einsum("nij,j->ni", Tw[:, :3, :3], np.asarray(s.b)) + Tw[:, :3, 3]
     return A, B, np.array([s.radius for s in shapes])
-
-
-def outline(shape: str, size, T: np.ndarray, n: int = 16) -> np.ndarray:
-    """Surface points of a primitive (box full extents; capsule/cylinder [radius, length] along z)."""
-    s = [float(v) for v in size]
-    if shape == "box":
-        h = np.asarray(s) / 2
-        local = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * h
-    else:
-        r = s[0]
-        half = 0.0 if shape == "sphere" else s[1] / 2
-        u = np.linspace(0, 2 * np.pi, n, endpoint=False)
-        v = np.linspace(-np.pi / 2, np.pi / 2, 7)
-        U, V = np.meshgrid(u, v)
-        sph = np.stack([np.cos(V) * np.cos(U), np.cos(V) * np.sin(U), np.sin(V)], -1).reshape(-1, 3) * r
-        if shape == "cylinder":
-            ring = np.stack([np.cos(u) * r, np.sin(u) * r, np.zeros_like(u)], -1)
-            local = np.concatenate([ring + [0, 0, half], ring - [0, 0, half]])
-        else:
-            local = np.concatenate([sph + [0, 0, half], sph - [0, 0, half]])
-    return local @ T[:3, :3].T + T[:3, 3]
 
 
 def body_outlines_w(scene, groups=("wheelchair", "user")) -> list[tuple[str, str, np.ndarray]]:
@@ -592,27 +574,13 @@ def workspace_report(out_dir, opts: WorkspaceOptions | None = None, progress: bo
         "door": door, "timing_s": phase_s,
         "figures": [Path(p).name for p in written],
     }
-    (out / "extents.json").write_text(json.dumps(_clean(extents), indent=1, allow_nan=False))
+    (out / "extents.json").write_text(json.dumps(jsonable(extents), indent=1, allow_nan=False))
     report = out / "report.html"
     report.write_text(_html(extents))
     return {"ok": True, "out": str(out), "report": str(report), "extents": str(out / "extents.json"),
             "figures": written, "combined": combined, "door": door,
             "adls": [{k: a.get(k) for k in ("id", "feasible", "reason", "extent_cm", "paper_reach_cm", "energy_j")} for a in plans],
             "reachability": extents["reachability"], "timing_s": phase_s}
-
-
-def _clean(x):
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    if isinstance(x, np.generic):
-        return _clean(x.item())
-    if isinstance(x, np.ndarray):
-        return _clean(x.tolist())
-    return x
 
 
 def _html(e: dict) -> str:

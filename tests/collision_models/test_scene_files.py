@@ -16,7 +16,7 @@ FEASIBLE = {"ground": 1, "table": 2, "shelf": 3, "board": 5, "kitchen": 6, "clos
 
 
 def _extent(spec, axis, group="wheelchair"):
-    from clients.commands_scene import _outline
+    from collision_models.geometry import outline as _outline
 
     pts = np.concatenate([_outline(b.shape, b.size, b.matrix(), n=64) for b in spec.bodies
                           if b.group == group and not b.name.startswith("mount")])
