@@ -13,15 +13,31 @@ def _parse_joints(values):
         return None
     if len(values) != 6:
         raise InvalidInput("--q0 takes 6 joint angles (rad)", code="invalid_arguments")
-    return [float(v) for v in values]
+    import math
+
+    from planner.robot_model import RobotModel
+
+    try:
+        q = [float(v) for v in values]
+    except ValueError:
+        raise InvalidInput(f"--q0 takes 6 numbers (rad), got {values}", code="invalid_arguments") from None
+    lim = RobotModel.default().limits
+    if not all(math.isfinite(v) for v in q) or not lim.within_position(q):
+        raise InvalidInput(f"--q0 {q} must be finite and within the joint limits {list(zip(lim.lower, lim.upper))}",
+                           code="invalid_arguments")
+    return q
 
 
 def _serve(args: argparse.Namespace) -> dict:
     from service.executor import ExecutorConfig
     from service.server import ServerOptions, serve
 
+    import math
+
     if args.workers < 1 or args.queue < 0:
         raise InvalidInput("--workers must be >= 1 and --queue >= 0", code="invalid_arguments")
+    if not (math.isfinite(args.heartbeat_ms) and 4.0 <= args.heartbeat_ms <= 10_000):
+        raise InvalidInput("--heartbeat-ms must be a number of milliseconds in [4, 10000]", code="invalid_arguments")
     opts = ServerOptions(config_file=args.config, listen=args.listen, workers=args.workers, queue_max=args.queue,
                          arm=args.arm, planner_factory=args.planner_factory, max_plans=args.max_plans,
                          executor=ExecutorConfig(heartbeat_timeout_s=args.heartbeat_ms / 1e3))
@@ -30,7 +46,13 @@ def _serve(args: argparse.Namespace) -> dict:
 
 
 def _sim_arm(args: argparse.Namespace) -> dict:
+    import math
+
     from clients.sim_arm import run_sim_arm
+
+    if args.watchdog_cycles < 1 or not math.isfinite(args.wait) or args.wait < 0 or (
+            args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0)):
+        raise InvalidInput("--watchdog-cycles must be >= 1, --wait >= 0 and --duration > 0 (finite)", code="invalid_arguments")
 
     return run_sim_arm(connect=args.connect, config_file=args.config, arm=args.arm, q0=_parse_joints(args.q0),
                        scene_file=args.scene, wait_s=args.wait, duration_s=args.duration,

@@ -443,10 +443,23 @@ def run_sim_arm(connect: str | None = None, config_file: str | None = None, arm:
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stop_event.set())
-    scene = json.loads(open(scene_file).read()) if scene_file else None
-    backend = MujocoBackend(q0=None if q0 is None else np.asarray(q0, float), scene=scene)
+    from planner.errors import InvalidInput
+
+    try:
+        scene = json.loads(open(scene_file).read()) if scene_file else None
+        backend = MujocoBackend(q0=None if q0 is None else np.asarray(q0, float), scene=scene)
+    except (OSError, ValueError, KeyError, TypeError, IndexError, AttributeError) as e:
+        raise InvalidInput(f"--scene {scene_file}: not a usable export-scene document ({type(e).__name__}: {e}); "
+                           "write one with `adl-motion export-scene --frame base --out FILE`", code="invalid_scene") from None
     ctl = ArmController(backend, watchdog_cycles=watchdog_cycles)
-    session = open_session_with_retry(client_config(config_file, connect), wait_s)
+    try:
+        session = open_session_with_retry(client_config(config_file, connect), wait_s)
+    except Exception as e:  # noqa: BLE001 - zenoh.ZError: nobody listens there, or a bad config
+        from planner.errors import AdlMotionError
+
+        raise AdlMotionError(f"cannot reach the service at {connect or 'the configured endpoint'} within {wait_s} s "
+                             f"({str(e).splitlines()[0][:200]}); start `adl-motion serve` first or fix --connect/--config",
+                             code="service_unavailable") from None
     node = SimArmNode(session, Keys(arm), ctl, monitor=monitor, monitor_scene=monitor_scene)
     realtime_thread()  # the main thread runs the 250 Hz loop
     log.info(json.dumps({"event": "sim_arm_ready", "arm": arm, "q0": backend.read()[0].tolist()}))

@@ -138,6 +138,9 @@ def parse_json(payload: bytes | str | None, *, allow_empty: bool = False) -> dic
         doc = json.loads(payload)  # NaN/Infinity literals parse; the schema then names the field
     except (ValueError, UnicodeDecodeError) as e:
         raise InvalidInput(f"request is not valid UTF-8 JSON ({e}); send one JSON object", code="invalid_json") from None
+    except RecursionError:
+        raise InvalidInput("request nests too deeply; send a flat JSON object (see docs/PROTOCOL.md)",
+                           code="invalid_json") from None
     if not isinstance(doc, dict):
         raise InvalidInput(f"request must be a JSON object, got {type(doc).__name__}", code="invalid_json")
     return doc

@@ -58,9 +58,11 @@ class Server:
         self.pool = WorkerPool(self.opts.workers, self.opts.queue_max, self.opts.planner_factory)
         try:
             self.session = zenoh.open(service_config(self.opts.config_file, self.opts.listen))
-        except Exception:
+        except Exception as e:
             self.pool.close()
-            raise
+            raise AdlMotionError(f"cannot open the zenoh session ({str(e).splitlines()[0][:300]}); check --listen / "
+                                 "--config (is the port in use? are the certificate paths right?)",
+                                 code="zenoh_open_failed") from None
         self.executor = Executor(self.session, self.keys, config=self.opts.executor, on_event=self._log_event)
         k = self.keys
         for key, handler in ((k.plan, self._plan), (k.plans, self._fetch), (k.feasibility, self._feasibility),

@@ -1,0 +1,156 @@
+"""Safety invariants checked independently of the planner's verification (issue 8 §1).
+
+``make test`` runs a seeded subset; the >= 10,000 ruckig cases and >= 1,000 plans are
+``bench/bench_reliability.py --invariants`` and the ``slow`` tests (``make test-long``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from clients.invariants import InvariantMonitor, check_joint_stream, scene_document
+from planner.api import Planner
+from tests.reliability.invariant_cases import LIM, SCENES, connect_case, monitor_for, plan_case, random_goal, stop_case
+from tests.service.fake_planner import quintic
+
+_PLANNERS: dict[str, Planner] = {}
+STATS: dict[str, int] = {}
+
+
+def planner_for(scene: str) -> Planner:
+    if scene not in _PLANNERS:
+        _PLANNERS[scene] = Planner(scene=scene)
+    return _PLANNERS[scene]
+
+
+def _run_ruckig(n: int, seed: int) -> dict[str, int]:
+    rng = np.random.default_rng(seed)
+    total: dict[str, int] = {}
+    for _ in range(n):
+        for case in (stop_case, connect_case):
+            for k, v in case(rng).items():
+                total[k] = total.get(k, 0) + v
+    return total
+
+
+def test_ruckig_stop_and_connection_streams_seeded_subset():
+    total = _run_ruckig(500, seed=8)  # 1,000 streams
+    assert sum(total.values()) == 0, total
+
+
+@pytest.mark.slow
+def test_ruckig_stop_and_connection_streams_10k():
+    total = _run_ruckig(5000, seed=80)  # 10,000 streams
+    assert sum(total.values()) == 0, total
+
+
+@settings(derandomize=True, deadline=None, database=None, max_examples=20,
+          suppress_health_check=list(HealthCheck))
+@given(seed=st.integers(0, 2**31 - 1))
+def test_random_plans_satisfy_every_invariant_seeded_subset(seed):
+    """Random reachable joint goals, payloads and scenes: each planned stream re-checked by MuJoCo."""
+    r = plan_case(planner_for, np.random.default_rng(seed), seed % 1000)
+    STATS["planned" if r["ok"] else "refused"] = STATS.get("planned" if r["ok"] else "refused", 0) + 1
+    if not r["ok"]:  # an infeasible random goal (collision, no path, torque): the planner said so, structured
+        assert r["code"], r
+        return
+    assert r["violations"] == [], (r["doc"], r["violations"][:5])
+
+
+@pytest.mark.slow
+def test_random_plans_satisfy_every_invariant_200():
+    rng = np.random.default_rng(2026)
+    planned = violations = 0
+    for i in range(200):
+        r = plan_case(planner_for, rng, i)
+        if r["ok"]:
+            planned += 1
+            violations += len(r["violations"])
+    assert planned > 50 and violations == 0
+
+
+def test_seeded_subset_planned_enough():
+    print(f"\nseeded plans: {STATS}")
+    assert STATS.get("planned", 0) >= 3
+
+
+@pytest.mark.parametrize("adl", ["table_pick", "ground_pick"])
+def test_adl_plans_keep_clear_of_user_and_wheelchair(adl):
+    res = Planner().plan({"adl": adl, "seed": 1})
+    assert res.ok, res.to_dict()
+    tr = res.trajectory()
+    mon = monitor_for(tr["scene"], float(tr.get("payload_kg") or 0.0), "adl")
+    v = mon.check_stream(np.asarray(tr["q"]), np.asarray(tr["qd"]), np.asarray(tr["qdd"]))
+    assert v == [], v[:5]
+
+
+# -- the monitor is not vacuous: it catches what it must ---------------------------------------------
+def test_monitor_detects_injected_violations():
+    mon = InvariantMonitor(scene_doc=scene_document("default"))
+    t, q, qd, qdd = quintic([0.0] * 6, [0.5, -0.3, -0.5, 0.4, 0.3, 0.6], 2.0)
+    # the service tests' stand-in planner ignores the near-user speed limit: the monitor says so
+    assert {v["check"] for v in mon.check_stream(q, qd, qdd)} == {"near_user_speed"}
+    t, q, qd, qdd = quintic([0.0] * 6, [0.5, -0.3, -0.5, 0.4, 0.3, 0.6], 8.0)
+    assert mon.check_stream(q, qd, qdd) == []
+    bad = q.copy()
+    bad[100:, 0] += 0.05  # a 50 mrad jump: 12.5 rad/s for one cycle
+    kinds = {v["check"] for v in mon.check_stream(bad, qd, qdd)}
+    assert "velocity_fd" in kinds
+    fast = qd.copy()
+    fast[50, 2] = 4.0
+    assert "velocity" in {v["check"] for v in mon.check_stream(q, fast, qdd)}
+    jerky = qdd.copy()
+    jerky[60, 1] += 1.0  # 250 rad/s^3 for a cycle
+    assert "jerk" in {v["check"] for v in mon.check_stream(q, qd, jerky)}
+    heavy = InvariantMonitor(scene_doc=None, payload_kg=12.0)  # far beyond the rated 5 kg, arm stretched out
+    stretched = np.tile([0.0, 1.4, -0.2, 0.0, 0.0, 0.0], (3, 1))
+    assert "torque" in {v["check"] for v in heavy.check_stream(stretched, np.zeros((3, 6)), np.zeros((3, 6)))}
+
+
+def test_monitor_detects_clearance_and_near_user_speed():
+    from planner.collision import CollisionChecker
+    from planner.scene import Scene
+
+    scene = Scene.load("default")
+    checker = CollisionChecker(scene)
+    mon = InvariantMonitor(scene_doc=scene.export("base"))
+    rng = np.random.default_rng(3)
+    lo, hi = np.asarray(LIM.lower), np.asarray(LIM.upper)
+    hits = 0
+    for _ in range(400):  # random states the product's checker calls in collision: the monitor must agree
+        qs = rng.uniform(np.maximum(lo, -np.pi), np.minimum(hi, np.pi))
+        if checker.states_valid(qs[None])[0]:
+            continue
+        mon.reset()
+        found = mon.feed(qs, np.zeros(6), np.zeros(6))
+        hits += any(v["check"] == "clearance" for v in found)
+        if hits >= 5:
+            break
+    assert hits >= 5
+    # a fast TCP sweep past the face: find a configuration near the head, then move fast through it
+    dist = checker.region_distances
+    for _ in range(4000):
+        qs = rng.uniform(np.maximum(lo, -np.pi), np.minimum(hi, np.pi))
+        d = dist(qs[None])
+        near = min(float(d[r][0]) for r in d if r in ("head", "face")) if any(r in d for r in ("head", "face")) else 1.0
+        if 0.05 < near < 0.2:
+            break
+    else:
+        pytest.skip("no random configuration near the face")
+    mon.reset()
+    mon.feed(qs, np.zeros(6), np.zeros(6))
+    step = qs + np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0]) + 0.01 * np.sign(rng.uniform(-1, 1, 6))  # ~0.5 m/s TCP
+    found = mon.feed(step, np.zeros(6), np.zeros(6))
+    assert "near_user_speed" in {v["check"] for v in found} or "velocity_fd" in {v["check"] for v in found}
+
+
+def test_joint_stream_checker_counts():
+    t, q, qd, qdd = quintic([0.0] * 6, [0.1] * 6, 1.0)
+    assert sum(check_joint_stream(LIM, q, qd, qdd).values()) == 0
+    q2 = q.copy()
+    q2[10, 1] = 5.0
+    assert check_joint_stream(LIM, q2, qd, qdd)["position"] == 1
+    assert random_goal(np.random.default_rng(0)) and SCENES
