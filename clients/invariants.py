@@ -203,7 +203,7 @@ class InvariantMonitor:
         self.geometry = geometry
         self.world = _World(self.robot, scene_doc, payload_kg, check_groups) if geometry else None
         self.stats = MonitorStats()
-        self._prev: tuple | None = None  # (q, qd, qdd, tcp, speed limit) of the previous sample
+        self._prev: tuple | None = None  # (q, qd, qdd, tcp, speed limit, k) of the previous sample
         self.stream_id: str | None = None
 
     def reset(self, stream_id: str | None = None) -> None:
@@ -220,7 +220,11 @@ class InvariantMonitor:
         return v
 
     def feed(self, q, qd, qdd, k: int | None = None) -> list[dict]:
-        """Check one sample (and its differences to the previous one); the violations found."""
+        """Check one sample (and its differences to the previous one); the violations found.
+
+        ``k`` is the sample's index in the stream (the setpoint ``seq`` on the wire): when samples in
+        between were not seen (dropped, or superseded within one arm cycle), the differences span the gap.
+        """
         tol, out = self.tol, []
         q, qd, qdd = (np.asarray(x, float) for x in (q, qd, qdd))
         self.stats.samples += 1
@@ -254,8 +258,9 @@ class InvariantMonitor:
                                                margin_m=b["margin"]))
             lim_v = speed_limit(region)
         if self._prev is not None:
-            pq, pqd, pqdd, ptcp, plim = self._prev
-            dt = self.dt
+            pq, pqd, pqdd, ptcp, plim, pk = self._prev
+            gap = (k - pk) if (k is not None and pk is not None and k > pk) else 1
+            dt = self.dt * gap
             for name, dx, lim in (("velocity_fd", (q - pq) / dt, self.v), ("acceleration_fd", (qd - pqd) / dt, self.a)):
                 over = np.abs(dx) - lim * (1 + tol.fd_rel)
                 if np.any(over > 0):
@@ -272,7 +277,7 @@ class InvariantMonitor:
                 self.stats.max_speed_ratio = max(self.stats.max_speed_ratio, speed / limit)
                 if speed > limit * (1 + tol.speed_rel):
                     out.append(self._violation("near_user_speed", k, speed_mps=round(speed, 4), limit_mps=limit))
-        self._prev = (q, qd, qdd, tcp, lim_v)
+        self._prev = (q, qd, qdd, tcp, lim_v, k)
         return out
 
     def check_stream(self, Q, QD, QDD, stream_id: str | None = None) -> list[dict]:

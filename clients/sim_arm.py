@@ -348,9 +348,8 @@ class SimArmNode:
     def _monitor(self, sp: Setpoint) -> list[dict]:
         with self._lock:
             mon = self._monitors.get(sp.execution_id, self._monitor_default)
-        if self._monitor_eid != sp.execution_id:
+        if mon.stream_id != sp.execution_id:
             mon.reset(sp.execution_id)
-            self._monitor_eid = sp.execution_id
         self.ctl.stats.monitored += 1
         found = mon.feed(sp.q, sp.qd, sp.qdd, sp.seq)
         self.ctl.stats.invariant_violations += len(found)

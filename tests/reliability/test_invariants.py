@@ -154,3 +154,40 @@ def test_joint_stream_checker_counts():
     q2[10, 1] = 5.0
     assert check_joint_stream(LIM, q2, qd, qdd)["position"] == 1
     assert random_goal(np.random.default_rng(0)) and SCENES
+
+
+# -- end to end: the simulated arm's monitor on what it actually receives ------------------------------
+@pytest.mark.e2e
+def test_streamed_real_plans_and_stops_pass_the_arms_monitor(tmp_path):
+    import json
+    import time
+
+    from tests.service.e2e_helpers import execute_until_done
+    from tests.service.procs import free_port, plan_from_arm, ready_client, service, sim_arm, wait_for
+
+    port = free_port()
+    with service(tmp_path, port, factory="planner.api:Planner", heartbeat_ms=250), sim_arm(tmp_path, port, watchdog_cycles=60):
+        c = ready_client(port, timeout=90)
+        last = {}
+        sub = c.session.declare_subscriber(c.keys.state, lambda s: last.update(json.loads(s.payload.to_bytes())))
+        try:
+            before = wait_for(lambda: dict(last) if last else None, 10, "arm state")
+            plan, ex, done, tries = execute_until_done(c, [0.5, -0.3, -0.5, 0.4, 0.3, 0.6], attempts=3, timeout=60)
+            started = next(e for e in ex.events() if e["event"] == "started")
+            assert started["scene"] == "default" and started["goal"] == "joints"
+            # a stop mid-motion: the stop profile is monitored too
+            plan2 = plan_from_arm(c, [0.0, 0.0, -0.2, 0.0, 0.3, 0.0])
+            ex2 = c.execute(plan2["plan_id"])
+            time.sleep(0.6)
+            c.stop("test")
+            ev2 = ex2.wait(20)
+            time.sleep(0.3)
+            after = dict(last)
+            n = after["monitored"] - before["monitored"]
+            print(f"\narm monitor: {n} setpoints checked, violations {after['invariant_violations']}; "
+                  f"runs {done['event']}/{ev2['event']}")
+            assert n >= 0.99 * plan["n_setpoints"]
+            assert after["invariant_violations"] == 0
+        finally:
+            sub.undeclare()
+            c.close()
