@@ -82,9 +82,10 @@ class _World:
             spec.delete(g)
         tcp = np.asarray(robot.tcp_offset, float)
         link6 = spec.body("link6")
-        if payload_kg > 0:
-            link6.add_body(name="payload", pos=tcp[:3, 3].tolist(), mass=float(payload_kg),
-                           inertia=[1e-9, 1e-9, 1e-9])
+        # The payload is a point mass at the TCP, added to the torques explicitly (J^T m (a_tcp - g)):
+        # a massive child body is fused into link6 by MuJoCo's compiler and did not reproduce that.
+        self.payload_kg = float(payload_kg)
+        del link6
         self.arm_geoms: list[str] = []
         for i, s in enumerate(load_arm_shapes()):
             body = spec.worldbody if s.parent == "link_base" and _missing(spec, "link_base") else spec.body(s.parent)
@@ -129,15 +130,35 @@ class _World:
         spec.compiler.inertiafromgeom = mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_FALSE
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
+        self._jdata = mujoco.MjData(self.model)
         m = self.model
         self.scene_by_id = {m.geom(b["geom"]).id: b for b in self.bodies}
         self.arm_by_id = {m.geom(n).id: self.arm_link[n] for n in self.arm_geoms}
         self.allowed = {(gid, sid) for gid, link in self.arm_by_id.items() for sid, b in self.scene_by_id.items()
                         if frozenset((link, b["name"])) in acm}
-        self._no_contact = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+        # torques of the free arm: no contact or joint-limit constraint forces in mj_inverse
+        self._no_contact = int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)
         self.link6 = m.body("link6").id
         self.tcp = tcp
         self.tau_max = np.asarray(robot.limits.torque, float)
+
+    def _jac(self, q) -> np.ndarray:
+        mj, m, d = self.mj, self.model, self._jdata
+        d.qpos[:] = q
+        mj.mj_kinematics(m, d)
+        mj.mj_comPos(m, d)
+        p = d.xpos[self.link6] + d.xmat[self.link6].reshape(3, 3) @ self.tcp[:3, 3]
+        jacp = np.zeros((3, m.nv))
+        mj.mj_jac(m, d, jacp, None, p, self.link6)
+        return jacp
+
+    def _payload_torque(self, q, qd, qdd) -> np.ndarray:
+        """Point mass at the TCP: tau = J^T m (J qdd + Jdot qd - g), Jdot qd by a central difference along qd."""
+        J = self._jac(q)
+        h = 1e-6
+        jdot_qd = (self._jac(q + h * qd) - self._jac(q - h * qd)) @ qd / (2 * h)
+        a = J @ qdd + jdot_qd - self.model.opt.gravity
+        return J.T @ (self.payload_kg * a)
 
     def tcp_position(self) -> np.ndarray:
         d = self.data
@@ -153,6 +174,8 @@ class _World:
         mj.mj_inverse(m, d)
         tau = d.qfrc_inverse.copy()
         m.opt.disableflags &= ~self._no_contact
+        if self.payload_kg > 0:
+            tau += self._payload_torque(np.asarray(q, float), np.asarray(qd, float), np.asarray(qdd, float))
         mj.mj_kinematics(m, d)
         mj.mj_collision(m, d)
         clear: dict[str, float] = {}
