@@ -20,8 +20,13 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -m "not slow"
 
+# Long suites (issue 8): the `slow` pytest marker (10,000 ruckig stop/connection streams, 200 random
+# plans re-checked by the independent monitor, ...), then the reliability bench: >= 10,000 ruckig
+# cases + 1,000 full plans, 10,000 bad requests with the service's RSS, 16 clients x 100 requests
+# while an execution streams -> bench/results/reliability.json (figures in docs/RELIABILITY.md).
 test-long: $(STAMP)
 	$(BIN)/python -m pytest -m slow
+	OMP_NUM_THREADS=1 PYTHONPATH=. $(BIN)/python -m bench.bench_reliability
 
 bench: $(STAMP)
 	$(BIN)/python -m bench.run_all

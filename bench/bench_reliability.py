@@ -126,7 +126,90 @@ def bench_flood(n: int) -> dict:
 
 
 # -- load -------------------------------------------------------------------------------------------
-def bench_load(clients: int = 16, per_client: int = 100, workers: int = 2, queue: int = 8) -> dict:
+def _load_client(i: int, port: int, per_client: int, stats: dict, kinds: Counter, lat: list, lock) -> None:
+    from clients.client import Client
+    from tests.reliability.fuzzlib import bad_request, is_structured
+    rng = random.Random(i)
+    c = Client(connect=f"tcp/127.0.0.1:{port}", timeout_s=60)
+    plan_ids = []
+    try:
+        for j in range(per_client):
+            r = rng.random()
+            if r < 0.4:
+                kind, key = "plan", c.keys.plan
+                doc = {"joints": [round(rng.uniform(-1, 1), 3), round(rng.uniform(-0.5, 0.5), 3), -0.5, 0, 0.3, 0],
+                       "id": f"c{i}-{j}"}
+                payload = json.dumps(doc)
+            elif r < 0.55 and plan_ids:
+                kind, key, payload = "fetch", c.keys.plan_key(rng.choice(plan_ids)), None
+            elif r < 0.65:
+                kind, key = "feasibility", c.keys.feasibility
+                payload = json.dumps({"goals": [{"id": "a", "joints": [0.1, 0, 0, 0, 0, 0]}]})
+            elif r < 0.85:
+                kind, key, payload = "status", c.keys.service_status, None
+            else:
+                ks, payload, _ = bad_request(rng)
+                if ks in ("stop", "execute"):
+                    ks = "plan"  # the load must not stop the execution it measures
+                kind, key = "bad", f"adl/{c.keys.arm}/{ks}"
+            for attempt in range(20):
+                t0 = time.monotonic()
+                replies = list(c.session.get(key, payload=payload, timeout=60))
+                dt = time.monotonic() - t0
+                with lock:
+                    stats["sent"] += 1
+                    kinds[kind] += 1
+                    lat.append(dt)
+                    good = [x for x in replies if x.ok is not None]
+                    if not good:
+                        stats["lost"] += 1
+                        break
+                    stats["replies"] += 1
+                    if len(replies) > 1:
+                        stats["duplicated"] += 1
+                    out = json.loads(good[0].ok.payload.to_bytes())
+                    if not is_structured(out):
+                        stats["unstructured"] += 1
+                    if out.get("ok") is False and out["error"]["code"] == "busy":
+                        stats["busy"] += 1
+                        wait = out["error"].get("detail", {}).get("retry_after_s", 1.0)
+                    else:
+                        if attempt:
+                            stats["busy_retried_ok"] += 1
+                        if out.get("ok") is False:
+                            stats["structured_errors"] += 1
+                        else:
+                            stats["ok"] += 1
+                            if kind == "plan":
+                                plan_ids.append(out["plan_id"])
+                        break
+                time.sleep(wait * (0.5 + rng.random()))
+            else:
+                with lock:
+                    stats["gave_up_busy"] += 1
+    finally:
+        c.close()
+
+
+def _load_process(args) -> dict:
+    """One load-generator process: ``threads`` clients, each its own zenoh session (kept out of the
+    process that records the stream, so the load's GIL contention does not distort the jitter figures)."""
+    first, threads, port, per_client = args
+    stats = Counter()
+    kinds = Counter()
+    lat: list[float] = []
+    lock = threading.Lock()
+    ts = [threading.Thread(target=_load_client, args=(first + k, port, per_client, stats, kinds, lat, lock))
+          for k in range(threads)]
+    for t in ts:
+        t.start()
+    for t in ts:
+        t.join()
+    return {"stats": dict(stats), "kinds": dict(kinds), "lat": lat}
+
+
+def bench_load(clients: int = 16, per_client: int = 100, workers: int = 2, queue: int = 8,
+               heartbeat_ms: float = 40.0) -> dict:
     from clients.client import Client, ServiceError
     from tests.reliability.fuzzlib import bad_request, is_structured
     from tests.service.e2e_helpers import Recorder
@@ -136,14 +219,13 @@ def bench_load(clients: int = 16, per_client: int = 100, workers: int = 2, queue
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         port = free_port()
-        with service(tmp, port, workers=workers, queue=queue, heartbeat_ms=40), sim_arm(tmp, port):
+        with service(tmp, port, workers=workers, queue=queue, heartbeat_ms=heartbeat_ms), sim_arm(tmp, port):
             exec_c = ready_client(port, workers=workers)
             rec = Recorder(exec_c)
             requests_before = exec_c.status()["requests"]
             stats = {"sent": 0, "replies": 0, "lost": 0, "duplicated": 0, "busy": 0, "busy_retried_ok": 0,
                      "gave_up_busy": 0, "structured_errors": 0, "ok": 0, "unstructured": 0}
             kinds = Counter()
-            lock = threading.Lock()
             lat: list[float] = []
             stop = threading.Event()
             executions = []
@@ -161,78 +243,20 @@ def bench_load(clients: int = 16, per_client: int = 100, workers: int = 2, queue
                         executions.append((None, 0, {"event": "refused", "code": e.code}))
                         time.sleep(0.5)
 
-            def load_client(i: int):
-                rng = random.Random(i)
-                c = Client(connect=f"tcp/127.0.0.1:{port}", timeout_s=60)
-                plan_ids = []
-                try:
-                    for j in range(per_client):
-                        r = rng.random()
-                        if r < 0.4:
-                            kind, key = "plan", c.keys.plan
-                            doc = {"joints": [round(rng.uniform(-1, 1), 3), round(rng.uniform(-0.5, 0.5), 3), -0.5, 0, 0.3, 0],
-                                   "id": f"c{i}-{j}"}
-                            payload = json.dumps(doc)
-                        elif r < 0.55 and plan_ids:
-                            kind, key, payload = "fetch", c.keys.plan_key(rng.choice(plan_ids)), None
-                        elif r < 0.65:
-                            kind, key = "feasibility", c.keys.feasibility
-                            payload = json.dumps({"goals": [{"id": "a", "joints": [0.1, 0, 0, 0, 0, 0]}]})
-                        elif r < 0.85:
-                            kind, key, payload = "status", c.keys.service_status, None
-                        else:
-                            ks, payload, _ = bad_request(rng)
-                            if ks in ("stop", "execute"):
-                                ks = "plan"  # the load must not stop the execution it measures
-                            kind, key = "bad", f"adl/{c.keys.arm}/{ks}"
-                        for attempt in range(20):
-                            t0 = time.monotonic()
-                            replies = list(c.session.get(key, payload=payload, timeout=60))
-                            dt = time.monotonic() - t0
-                            with lock:
-                                stats["sent"] += 1
-                                kinds[kind] += 1
-                                lat.append(dt)
-                                good = [x for x in replies if x.ok is not None]
-                                if not good:
-                                    stats["lost"] += 1
-                                    break
-                                stats["replies"] += 1
-                                if len(replies) > 1:
-                                    stats["duplicated"] += 1
-                                out = json.loads(good[0].ok.payload.to_bytes())
-                                if not is_structured(out):
-                                    stats["unstructured"] += 1
-                                if out.get("ok") is False and out["error"]["code"] == "busy":
-                                    stats["busy"] += 1
-                                    wait = out["error"].get("detail", {}).get("retry_after_s", 1.0)
-                                else:
-                                    if attempt:
-                                        stats["busy_retried_ok"] += 1
-                                    if out.get("ok") is False:
-                                        stats["structured_errors"] += 1
-                                    else:
-                                        stats["ok"] += 1
-                                        if kind == "plan":
-                                            plan_ids.append(out["plan_id"])
-                                    break
-                            time.sleep(wait * (0.5 + rng.random()))
-                        else:
-                            with lock:
-                                stats["gave_up_busy"] += 1
-                finally:
-                    c.close()
-
             ex_t = threading.Thread(target=executor_loop)
             ex_t.start()
             time.sleep(1.0)
             t0 = time.monotonic()
-            ts = [threading.Thread(target=load_client, args=(i,)) for i in range(clients)]
-            for t in ts:
-                t.start()
-            for t in ts:
-                t.join()
+            procs = 4
+            per_proc = clients // procs
+            with mp.get_context("spawn").Pool(procs) as pool:
+                parts = pool.map(_load_process, [(i * per_proc, per_proc, port, per_client) for i in range(procs)])
             wall = time.monotonic() - t0
+            for part in parts:
+                for k, v in part["stats"].items():
+                    stats[k] = stats.get(k, 0) + v
+                kinds.update(part["kinds"])
+                lat.extend(part["lat"])
             stop.set()
             ex_t.join(60)
             requests_after = exec_c.status()["requests"]
@@ -254,7 +278,7 @@ def bench_load(clients: int = 16, per_client: int = 100, workers: int = 2, queue
             exec_c.close()
     jit = np.abs(np.asarray(jit or [0.0])) * 1e3
     latency = np.asarray(lat or [0.0]) * 1e3
-    doc = {"clients": clients, "per_client": per_client, "workers": workers, "queue_max": queue,
+    doc = {"clients": clients, "per_client": per_client, "workers": workers, "queue_max": queue, "heartbeat_ms": heartbeat_ms,
            "logical_requests": clients * per_client, "wall_s": round(wall, 1), **stats, "kinds": dict(kinds),
            "service_request_counter_delta": requests_after - requests_before,
            "latency_ms": {"p50": round(float(np.percentile(latency, 50)), 2), "p99": round(float(np.percentile(latency, 99)), 2),
@@ -266,7 +290,7 @@ def bench_load(clients: int = 16, per_client: int = 100, workers: int = 2, queue
                                    "max": max((t["lateness_max_ms"] for t in service_timing), default=None),
                                    "overruns": sum(t["overruns"] for t in service_timing)}}
     print(json.dumps(doc, indent=1), flush=True)
-    _save("load", doc)
+    _save("load" if heartbeat_ms == 40.0 else f"load_heartbeat_{heartbeat_ms:g}ms", doc)
     return doc
 
 
@@ -281,6 +305,7 @@ def main(argv=None) -> int:
     ap.add_argument("--requests", type=int, default=10_000)
     ap.add_argument("--clients", type=int, default=16)
     ap.add_argument("--per-client", type=int, default=100)
+    ap.add_argument("--heartbeat-ms", type=float, default=40.0, help="the service's heartbeat for the load run (default: the product's 40)")
     a = ap.parse_args(argv)
     every = not (a.invariants or a.flood or a.load)
     if a.invariants or every:
@@ -288,7 +313,7 @@ def main(argv=None) -> int:
     if a.flood or every:
         bench_flood(a.requests)
     if a.load or every:
-        bench_load(a.clients, a.per_client)
+        bench_load(a.clients, a.per_client, heartbeat_ms=a.heartbeat_ms)
     return 0
 
 
