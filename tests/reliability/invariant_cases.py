@@ -77,9 +77,18 @@ def plan_case(planner_for, rng: np.random.Generator, seed: int) -> dict:
     """One random plan; its stream checked independently. planner_for(scene) -> Planner."""
     scene = str(rng.choice(SCENES))
     payload = float(rng.choice([0.0, 0.0, 0.2, 0.5, 1.0, 1.5]))
-    start = random_goal(rng) if rng.random() < 0.3 else [0.0] * 6
-    doc = {"joints": random_goal(rng), "start": start, "payload_kg": payload, "scene": scene, "seed": seed}
-    res = planner_for(scene).plan(doc)
+    planner = planner_for(scene)
+
+    def free() -> list[float]:  # a reachable goal: within limits and collision-free (the planner's own check)
+        for _ in range(50):
+            q = random_goal(rng)
+            if not planner.check(q)["collision"]:
+                return q
+        return q
+
+    start = free() if rng.random() < 0.3 else [0.0] * 6
+    doc = {"joints": free(), "start": start, "payload_kg": payload, "scene": scene, "seed": seed}
+    res = planner.plan(doc)
     if not res.ok:
         return {"ok": False, "code": res.to_dict().get("error", {}).get("code"), "doc": doc}
     tr = res.trajectory()

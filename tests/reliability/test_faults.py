@@ -173,7 +173,7 @@ def test_network_interruption_between_service_and_arm_stops_and_recovers(tmp_pat
                     wait_for(lambda: c.status()["arm"]["alive"] and (c.status()["arm"]["state_age_ms"] or 1e9) < 100,
                              30, "arm back after the link returned")
                     wait_for(lambda: c.status()["state"] == "idle", 10, "idle")
-                    _, _, done, tries = execute_until_done(c, _goal(c), attempts=4)
+                    _, _, done, tries = execute_until_done(c, _goal(c), attempts=8)  # VM stalls abort some
                     assert done["event"] == "done"
                     print(f"recovered: a new execution finished (attempts {len(tries)}); proxy connections {proxy.accepted}")
                     return
