@@ -23,6 +23,7 @@ from planner.adl_catalog import FEASIBLE_IN_PAPER
 from planner.api import HOME
 from planner.kinematics import Kinematics
 from tests.service.e2e_helpers import Recorder
+from clients.client import ServiceError
 from tests.service.procs import free_port, ready_client, spawn, terminate
 
 pytestmark = pytest.mark.e2e
@@ -57,7 +58,14 @@ def _execute(c, request: dict, attempts: int = 3):
     tries, last_done = [], None
     for _ in range(attempts):
         plan = c.plan(dict(request, start=_arm_q(c)), timeout=120)
-        ex = c.execute(plan["plan_id"], timeout=10)
+        try:
+            ex = c.execute(plan["plan_id"], timeout=10)
+        except ServiceError as e:
+            # a stall made the arm's state stale, or the arm still settles: a refusal, not a motion
+            assert e.code in ("arm_state_stale", "arm_moving", "start_mismatch"), e.doc
+            tries.append(e.doc)
+            time.sleep(0.5)
+            continue
         ev = ex.wait(timeout=plan["duration_s"] + 30)
         tries.append(ev)
         if ev["event"] == "done":
@@ -100,9 +108,14 @@ def test_feasible_adl_executes_on_the_simulated_arm(rig, adl):
     assert n >= len(traj["q"]) * 0.95, (n, len(traj["q"]))
     seqs = [s[1] for s in sp]
     assert seqs == sorted(seqs)
-    elapsed = sp[-1][0] - sp[0][0]
-    rate = (n - 1) / elapsed
-    if ev.get("timing", {}).get("overruns", 0) == 0:  # a re-anchored schedule is not a 250 Hz measurement
+    # The long-run rate, robust to a late burst: median over 1 s windows (250 sequence numbers) of
+    # receive-time per sequence number. A stall delays some setpoints (then the executor catches
+    # up), it does not change the schedule; a re-anchored schedule is not a 250 Hz measurement.
+    t_by_seq = np.array([(x[1], x[0]) for x in sp])
+    period = [(t_by_seq[k + 250, 1] - t_by_seq[k, 1]) / (t_by_seq[k + 250, 0] - t_by_seq[k, 0])
+              for k in range(0, len(sp) - 250, 25)]
+    rate = 1.0 / float(np.median(period))
+    if ev.get("timing", {}).get("overruns", 0) == 0:
         assert abs(rate - 250.0) <= 2.5, (adl, rate, tries)
     # tracking: the arm's reported joints against the setpoint it had applied (state.seq)
     by_seq = {s[1]: np.asarray(s[2]) for s in sp}
