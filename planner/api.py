@@ -64,13 +64,6 @@ class Planner:
         pipe = self.pipeline(scene)
         start = self.joints_within_limits(req.start, "start") if req.start is not None else np.array(HOME)
         payload = float(req.payload_kg or 0.0)
-        if payload > self.robot.rated_payload_kg:
-            from .pipeline import PlanResult, plan_id_for
-
-            return PlanResult(False, plan_id_for(doc), doc, scene, error={
-                "code": "payload_limit",
-                "message": f"payload {payload:g} kg exceeds the xArm6's rated {self.robot.rated_payload_kg:g} kg; "
-                           "lighten the object or use a stronger arm"})
         settings = PlannerSettings(planner=req.planner or "RRTConnect", time_budget_s=req.time_budget_s or 2.0,
                                    seed=int(req.seed if req.seed is not None else 1))
         if req.adl is not None:
@@ -87,7 +80,26 @@ class Planner:
             pose = Pose.from_dict(req.pose.model_dump(exclude_none=True), "pose")
             T = pose_goal_base(pipe.checker.scene, pose, req.frame or "base")
             goals = [SegmentGoal("free", "pose goal", tcp_pose=T, payload_kg=payload)]
+        refusal = self._payload_refusal(goals)
+        if refusal is not None:
+            from .pipeline import PlanResult, plan_id_for
+
+            return PlanResult(False, plan_id_for(doc), doc, scene, error=refusal)
         return pipe.run(doc, start, goals, settings, scene)
+
+    def _payload_refusal(self, goals) -> dict | None:
+        """The xArm6's 5 kg rating is the load at the flange: the tool counts (docs/MODEL.md)."""
+        seg = max(goals, key=lambda g: g.payload_kg)
+        total = seg.payload_kg + self.robot.tool.mass
+        rated = self.robot.rated_payload_kg
+        if total <= rated + 1e-9:
+            return None
+        return {"code": "payload_limit",
+                "message": f"{seg.label}: the object's {seg.payload_kg:g} kg plus the {self.robot.tool.name}'s "
+                           f"{self.robot.tool.mass:g} kg is {total:g} kg at the flange, over the xArm6's rated {rated:g} kg; "
+                           "lighten the object, use a lighter tool or a stronger arm",
+                "detail": {"payload_kg": seg.payload_kg, "tool_kg": self.robot.tool.mass, "rated_kg": rated,
+                           "excess_kg": round(total - rated, 3), "segment": seg.label}}
 
     # -- kinematics ---------------------------------------------------------------------------
     def fk(self, joints, link: str = "flange") -> dict[str, Any]:

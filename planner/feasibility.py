@@ -481,11 +481,12 @@ def explain(error: dict) -> dict:
     return out
 
 
-def _payload_detail(payload: float, rated: float) -> dict:
+def _payload_detail(payload: float, tool: float, rated: float) -> dict:
+    total = payload + tool
     return {"feasible": False, "reason": "payload_limit",
-            "detail": f"payload {payload:g} kg exceeds the xArm6's rated {rated:g} kg by {payload - rated:.3g} kg; "
-                      "lighten the object or use a stronger arm",
-            "payload_kg": payload, "rated_kg": rated, "excess_kg": round(payload - rated, 4)}
+            "detail": f"payload {payload:g} kg plus the {tool:g} kg tool is {total:g} kg at the flange, over the xArm6's "
+                      f"rated {rated:g} kg by {total - rated:.3g} kg; lighten the object or use a stronger arm",
+            "payload_kg": payload, "tool_kg": tool, "rated_kg": rated, "excess_kg": round(total - rated, 4)}
 
 
 def evaluate(planner, job: Job) -> dict:
@@ -499,9 +500,9 @@ def evaluate(planner, job: Job) -> dict:
         base.update(table1_no=task.table1_no, paper_verdict=task.paper_verdict)
     try:
         payload = float(job.request.get("payload_kg") or 0.0)
-        rated = planner.robot.rated_payload_kg
-        if payload > rated:
-            out = _payload_detail(payload, rated)
+        rated, tool = planner.robot.rated_payload_kg, planner.robot.tool.mass
+        if payload + tool > rated + 1e-9:  # the rating is the load at the flange, tool included
+            out = _payload_detail(payload, tool, rated)
         elif job.mode == "reach":
             out = _evaluate_reach(planner, job)
         else:

@@ -73,3 +73,12 @@ def test_feasible_adl_plans_and_verifies(planner, adl):
 def test_heavy_payload_is_refused_by_rating(planner):
     res = planner.plan({"adl": "hold_heavy", "payload_kg": 5.5})
     assert not res.ok and res.reason == "payload_limit"
+
+
+def test_ten_pound_object_is_over_the_rating_with_the_gripper(planner):
+    """Table 1 no. 10: 10 lb = 4.54 kg; with the 0.82 kg gripper that is 5.36 kg at the flange, over
+    the xArm6's 5 kg: the paper's verdict (not achieved), for the reason it names (payload)."""
+    res = planner.plan({"adl": "hold_heavy", "seed": 1})
+    assert not res.ok and res.reason == "payload_limit"
+    d = res.error["detail"]
+    assert d["payload_kg"] == pytest.approx(4.54) and d["excess_kg"] == pytest.approx(4.54 + 0.82 - 5.0)

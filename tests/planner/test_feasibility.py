@@ -31,9 +31,9 @@ CRAFTED = {
         {"id": "inside_user", "pose": {"position": [-0.11, 0.0, 0.79], "rpy": TOOL_DOWN}, "frame": "wheelchair"},
         {"id": "beyond_limit", "joints": [0.0, 0.0, 0.5, 0.0, 0.0, 0.0]},
         {"id": "too_heavy", "adl": "table_pick", "payload_kg": 6.0},
-        {"id": "stretched_heavy", "joints": STRETCHED, "payload_kg": 4.9},
+        {"id": "stretched_heavy", "joints": STRETCHED, "payload_kg": 4.1},  # 4.92 kg at the flange with the gripper
         {"id": "free", "joints": [0.2, -0.4, -1.1, 0.0, 1.5, 0.0]},
-        {"id": "r_stretched_heavy", "joints": STRETCHED, "payload_kg": 4.9, "mode": "reach"},
+        {"id": "r_stretched_heavy", "joints": STRETCHED, "payload_kg": 4.1, "mode": "reach"},
         {"id": "r_stretched_light", "joints": STRETCHED, "mode": "reach"},
         {"id": "r_inside_user", "pose": {"position": [-0.11, 0.0, 0.79], "rpy": TOOL_DOWN}, "frame": "wheelchair", "mode": "reach"},
     ],
@@ -87,7 +87,9 @@ def test_beyond_a_joint_limit_names_the_joint(crafted):
 def test_payload_over_rating(crafted):
     r = crafted[0]["too_heavy"]
     assert r["reason"] == "payload_limit"
-    assert r["excess_kg"] == pytest.approx(1.0) and r["rated_kg"] == pytest.approx(5.0)
+    # 6 kg object + 0.82 kg gripper at the flange against the 5 kg rating
+    assert r["excess_kg"] == pytest.approx(6.0 + r["tool_kg"] - 5.0) and r["rated_kg"] == pytest.approx(5.0)
+    assert r["tool_kg"] == pytest.approx(0.82)
 
 
 def test_torque_at_full_stretch_with_heavy_payload(crafted):
