@@ -339,6 +339,7 @@ def write_report(out_dir: Path, outcomes: list[AdlOutcome], trajectories: dict[s
 def render_demo(doc: dict, console) -> None:
     from rich.table import Table
 
+    console.width = max(console.width, 150)  # the table is the demo's result: never truncate it
     t = Table(title="adl-motion demo: every Table 1 ADL through the service, executed on the simulated arm")
     for c in ("no.", "ADL", "ours", "reason", "paper", "plan ms", "duration s", "peak torque N·m", "execution", "final error mm"):
         t.add_column(c)
@@ -349,7 +350,7 @@ def render_demo(doc: dict, console) -> None:
                   f"{o['duration_s']:.1f}", peak, o["executed"] or "-",
                   "" if o["final_error_mm"] is None else f"{o['final_error_mm']:.2f}")
     console.print(t)
-    console.print(f"report: {doc['report']}  (the assistive UI: `adl-motion ui`, then open http://127.0.0.1:8765/)")
+    console.print(f"report: {doc['report']}  (the assistive UI: `adl-motion ui --with-sim`, then open http://127.0.0.1:8765/)")
     if doc["failed_feasible"]:
         console.print(f"[bold red]failed:[/] {', '.join(doc['failed_feasible'])}")
 
