@@ -36,8 +36,8 @@ def test_stream_rate_tracking_and_done(rig):
     c, rec = rig
     for _ in range(3):  # a stall over 100 ms re-anchors the schedule by design (an overrun): the rate is then not 250 Hz
         plan, ex, done, tries = execute_until_done(c, LONG if np.abs(np.array(c.status()["arm"]["q"]) - LONG).max() > 0.5 else HOME)
-        if done["timing"]["overruns"] == 0:
-            break
+        if done["timing"]["overruns"] == 0 and len(rec.setpoints(ex.execution_id)) >= 0.995 * plan["n_setpoints"]:
+            break  # (a stall can also drop express samples: DROP congestion control)
     sp = rec.setpoints(ex.execution_id)
     seqs = [s[1] for s in sp]
     assert seqs == sorted(seqs) and seqs[-1] - seqs[0] + 1 == plan["n_setpoints"]
