@@ -52,6 +52,8 @@ def _export_urdf(args) -> dict:
     if args.out:
         Path(args.out).write_text(text)
         return {"ok": True, "path": str(args.out), "bytes": len(text)}
+    if args.json:  # exactly one JSON object: the URDF as a string
+        return {"ok": True, "urdf": text}
     print(text, end="")
     return None
 

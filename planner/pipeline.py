@@ -116,7 +116,10 @@ class PlanResult:
         if not self.ok or self.stream is None:
             raise Infeasible("this plan failed; it has no trajectory", code=self.reason)
         s = self.stream
-        pl = s.payload_kg if s.payload_kg is not None else np.zeros(len(s))
+        if s.payload_kg is not None:
+            pl = s.payload_kg
+        else:  # one segment: its payload on every setpoint
+            pl = np.full(len(s), self.segments[0].goal.payload_kg if self.segments else 0.0)
         seg_bounds, t0 = [], 0.0
         for seg in self.segments:
             seg_bounds.append({"label": seg.goal.label, "t_start": t0, "t_end": t0 + float(seg.stream.duration),

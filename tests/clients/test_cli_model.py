@@ -71,3 +71,11 @@ def test_model_summary_lists_corrected_table(capsys):
     code, doc = run(capsys, "model", "--json")
     assert code == 0 and len(doc["dh_modified"]) == 6
     assert doc["dh_modified"][3]["alpha_rad"] == pytest.approx(-np.pi / 2)
+
+
+def test_export_urdf_json_is_one_object(capsys, tmp_path):
+    code, doc = run(capsys, "export-urdf", "--json")
+    assert code == 0 and doc["urdf"].startswith("<?xml")
+    out = tmp_path / "x.urdf"
+    code, doc = run(capsys, "export-urdf", "--out", str(out), "--json")
+    assert code == 0 and doc["bytes"] == len(out.read_text())
