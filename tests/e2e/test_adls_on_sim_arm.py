@@ -22,7 +22,7 @@ import pytest
 from planner.adl_catalog import FEASIBLE_IN_PAPER
 from planner.api import HOME
 from planner.kinematics import Kinematics
-from tests.service.e2e_helpers import Recorder
+from tests.service.e2e_helpers import Recorder, rate_hz
 from clients.client import ServiceError
 from tests.service.procs import free_port, ready_client, spawn, terminate
 
@@ -108,13 +108,7 @@ def test_feasible_adl_executes_on_the_simulated_arm(rig, adl):
     assert n >= len(traj["q"]) * 0.95, (n, len(traj["q"]))
     seqs = [s[1] for s in sp]
     assert seqs == sorted(seqs)
-    # The long-run rate, robust to a late burst: median over 1 s windows (250 sequence numbers) of
-    # receive-time per sequence number. A stall delays some setpoints (then the executor catches
-    # up), it does not change the schedule; a re-anchored schedule is not a 250 Hz measurement.
-    t_by_seq = np.array([(x[1], x[0]) for x in sp])
-    period = [(t_by_seq[k + 250, 1] - t_by_seq[k, 1]) / (t_by_seq[k + 250, 0] - t_by_seq[k, 0])
-              for k in range(0, len(sp) - 250, 25)]
-    rate = 1.0 / float(np.median(period))
+    rate = rate_hz(sp)  # long-run rate, robust to a late burst after a stall
     if ev.get("timing", {}).get("overruns", 0) == 0:
         assert abs(rate - 250.0) <= 2.5, (adl, rate, tries)
     # tracking: the arm's reported joints against the setpoint it had applied (state.seq)

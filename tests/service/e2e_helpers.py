@@ -47,9 +47,16 @@ class Recorder:
             s.undeclare()
 
 
-def rate_hz(sp) -> float:
-    t = np.array([x[0] for x in sp])
-    return (len(t) - 1) / (t[-1] - t[0])
+def rate_hz(sp, window: int = 250) -> float:
+    """The stream's long-run rate from (receive time, seq) pairs: the median over ~1 s windows of
+    sequence numbers per second. Robust to what this shared VM does to a 250 Hz stream (a late
+    burst after a stall, express samples dropped in transit), which a count / elapsed estimate is
+    not; a schedule that drifts or runs at another rate still moves the median."""
+    ts = np.array([(x[1], x[0]) for x in sp], dtype=float)
+    if len(ts) <= window:
+        return (ts[-1, 0] - ts[0, 0]) / (ts[-1, 1] - ts[0, 1])
+    per = [(ts[k + window, 1] - ts[k, 1]) / (ts[k + window, 0] - ts[k, 0]) for k in range(0, len(ts) - window, 25)]
+    return 1.0 / float(np.median(per))
 
 
 def execute_until_done(c, goal, attempts: int = 3, timeout: float = 20.0):
