@@ -27,6 +27,24 @@ from tests.service.e2e_helpers import Recorder  # noqa: E402
 from tests.service.procs import FAKE, free_port, plan_from_arm, ready_client, service, sim_arm  # noqa: E402
 
 
+def _throughput(tmp: Path, factory: str, workers: int, n: int = 12) -> dict:
+    """n distinct plan requests sent at once from n threads (queue large enough: no busy)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    port = free_port()
+    with service(tmp, port, workers=workers, queue=n + 4, factory=factory, heartbeat_ms=250):
+        c = ready_client(port, workers=workers, arm=False, timeout=120)
+        reqs = [{"joints": [0.3 + 0.04 * i, -0.1, -0.6, 0.2, 0.6, 0.1 * i], "start": [0.0, -0.5, -1.0, 0.0, 1.5, 0.0], "seed": 1}
+                for i in range(n)]
+        c.plan(dict(reqs[0], seed=99), timeout=120)  # warm every worker's first-plan costs a little
+        t0 = time.perf_counter()
+        with ThreadPoolExecutor(n) as pool:
+            done = list(pool.map(lambda r: c.plan(r, timeout=300), reqs))
+        wall = time.perf_counter() - t0
+        c.close()
+    return {"requests": n, "ok": sum(1 for d in done if d.get("ok")), "wall_s": wall, "plans_per_s": n / wall}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=4.0)
@@ -64,6 +82,9 @@ def main(argv=None) -> int:
         }
         rec.close()
         c.close()
+    out["concurrent_plans"] = {f"{w}_workers": _throughput(tmp, factory, w) for w in (1, 2)}
+    one, two = out["concurrent_plans"]["1_workers"], out["concurrent_plans"]["2_workers"]
+    out["concurrent_plans"]["speedup_2_vs_1"] = two["plans_per_s"] / one["plans_per_s"]
     res = ROOT / "bench" / "results"
     res.mkdir(parents=True, exist_ok=True)
     (res / "service.json").write_text(json.dumps(out, indent=2) + "\n")
@@ -74,6 +95,9 @@ def main(argv=None) -> int:
     print(f"stream ({s['event']}): {s['received']}/{s['n_setpoints']} received at {s['receive_rate_hz']:.2f} Hz; "
           f"publish lateness {s['publish_lateness_ms']}; receive jitter p50 {s['receive_interarrival_dev_ms']['p50']:.3f} "
           f"p99 {s['receive_interarrival_dev_ms']['p99']:.3f} ms")
+    cp = out["concurrent_plans"]
+    print(f"concurrent plans: 1 worker {cp['1_workers']['plans_per_s']:.2f}/s, 2 workers {cp['2_workers']['plans_per_s']:.2f}/s "
+          f"(x{cp['speedup_2_vs_1']:.2f})")
     return 0
 
 

@@ -53,10 +53,14 @@ def _arm_q(c) -> list[float]:
 
 def _execute(c, request: dict, attempts: int = 3):
     """Plan from the arm's joints and execute until a run is done without a schedule stall (the
-    executor re-anchors its clock after a stall over 100 ms and counts it in ``overruns``); the last
-    done run is returned if every attempt stalled."""
-    tries, last_done = [], None
-    for _ in range(attempts):
+    executor re-anchors its clock after a stall over 100 ms and counts it in ``overruns``). Before a
+    retry the arm goes back to the task's start; if every attempt stalled, the last run (the arm is
+    where it left it) is returned."""
+    tries = []
+    for attempt in range(attempts):
+        if attempt:
+            time.sleep(0.5)
+            _go(c, request)
         plan = c.plan(dict(request, start=_arm_q(c)), timeout=120)
         try:
             ex = c.execute(plan["plan_id"], timeout=10)
@@ -64,21 +68,12 @@ def _execute(c, request: dict, attempts: int = 3):
             # a stall made the arm's state stale, or the arm still settles: a refusal, not a motion
             assert e.code in ("arm_state_stale", "arm_moving", "start_mismatch"), e.doc
             tries.append(e.doc)
-            time.sleep(0.5)
             continue
         ev = ex.wait(timeout=plan["duration_s"] + 30)
         tries.append(ev)
-        if ev["event"] == "done":
-            last_done = (plan, ex, ev, tries)
-            if ev.get("timing", {}).get("overruns", 0) == 0:
-                return last_done
-            _go(c, request)
-            continue
-        assert ev["event"] == "aborted" and ev.get("reason") in ("arm_heartbeat_lost", "arm_fault"), tries
-        time.sleep(1.0)
-        _go(c, request)
-    if last_done is not None:
-        return last_done
+        if ev["event"] == "done" and (ev.get("timing", {}).get("overruns", 0) == 0 or attempt == attempts - 1):
+            return plan, ex, ev, tries
+        assert ev["event"] in ("done", "aborted") and ev.get("reason") in (None, "arm_heartbeat_lost", "arm_fault"), tries
     raise AssertionError(f"no attempt finished: {tries}")
 
 
