@@ -27,6 +27,14 @@ from tests.service.e2e_helpers import Recorder  # noqa: E402
 from tests.service.procs import FAKE, free_port, plan_from_arm, ready_client, service, sim_arm  # noqa: E402
 
 
+HOME_Q = (0.0, -0.5, -1.0, 0.0, 1.5, 0.0)  # planner.api.HOME, where the simulated arm starts
+
+
+def _goal(i: int) -> dict:
+    """Distinct collision-free joint goals in the default scene (a fan of J1 angles in front of the chair)."""
+    return {"joints": [0.9 - 0.04 * i, 0.2, -1.4, 0.4, 1.1, -0.3], "seed": 1}
+
+
 def _throughput(tmp: Path, factory: str, workers: int, n: int = 12) -> dict:
     """n distinct plan requests sent at once from n threads (queue large enough: no busy)."""
     from concurrent.futures import ThreadPoolExecutor
@@ -34,8 +42,7 @@ def _throughput(tmp: Path, factory: str, workers: int, n: int = 12) -> dict:
     port = free_port()
     with service(tmp, port, workers=workers, queue=n + 4, factory=factory, heartbeat_ms=250):
         c = ready_client(port, workers=workers, arm=False, timeout=120)
-        reqs = [{"joints": [0.3 + 0.04 * i, -0.1, -0.6, 0.2, 0.6, 0.1 * i], "start": [0.0, -0.5, -1.0, 0.0, 1.5, 0.0], "seed": 1}
-                for i in range(n)]
+        reqs = [dict(_goal(i), start=list(HOME_Q)) for i in range(n)]
         c.plan(dict(reqs[0], seed=99), timeout=120)  # warm every worker's first-plan costs a little
         t0 = time.perf_counter()
         with ThreadPoolExecutor(n) as pool:
@@ -60,13 +67,14 @@ def main(argv=None) -> int:
         # plan round trips: new (distinct goals) and repeated (served from the store)
         new, rep = [], []
         for i in range(5):
-            req = {"joints": [0.2 + 0.05 * i, -0.2, -0.4, 0.3, 0.4, 0.5], "start": [0.0] * 6, "seed": 1}
+            req = dict(_goal(i), start=list(HOME_Q)) if real else {"joints": [0.2 + 0.05 * i, -0.2, -0.4, 0.3, 0.4, 0.5],
+                                                                     "start": [0.0] * 6, "seed": 1}
             t0 = time.perf_counter(); c.plan(req, timeout=120); new.append(time.perf_counter() - t0)
             t0 = time.perf_counter(); c.plan(req, timeout=120); rep.append(time.perf_counter() - t0)
         out["plan_round_trip_ms"] = {"new_median": 1e3 * float(np.median(new)), "repeated_median": 1e3 * float(np.median(rep))}
         # streaming: a motion of about --seconds from the arm's joints
-        d = args.seconds * 0.6 / 1.875 if not real else 1.0
-        plan = plan_from_arm(c, [d, -0.2, -0.4, 0.3, 0.4, 0.5])
+        d = args.seconds * 0.6 / 1.875
+        plan = plan_from_arm(c, _goal(0)["joints"] if real else [d, -0.2, -0.4, 0.3, 0.4, 0.5])
         ex = c.execute(plan["plan_id"])
         ev = ex.wait(60)
         sp = rec.setpoints(ex.execution_id)
