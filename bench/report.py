@@ -29,16 +29,22 @@ def _fmt(v) -> str:
     return str(v)
 
 
-def _section(doc: dict) -> list[str]:
-    name = doc.get("name", "?")
-    out = [f"## {name}", "", f"Run {doc.get('date', '?')} on {doc.get('machine', {}).get('cpu', '?')} "
-           f"({doc.get('machine', {}).get('cores', '?')} cores, {doc.get('machine', {}).get('memory', '')}).", ""]
+def _section(doc: dict, path: Path) -> list[str]:
+    import datetime as dt
+
+    name = doc.get("name") or path.stem
+    date = doc.get("date") or dt.datetime.fromtimestamp(path.stat().st_mtime, dt.timezone.utc).isoformat(timespec="seconds")
+    m = doc.get("machine") or machine()
+    if not isinstance(m, dict) or "cpu" not in m:  # a bench that wrote its own description
+        m = dict(machine(), cpu=str(m.get("cpu_model", m) if isinstance(m, dict) else m))
+    out = [f"## {name}", "", f"Run {date} on {m.get('cpu', '?')} ({m.get('cores', '?')} cores, {m.get('memory', '')}); "
+           f"`bench/results/{path.name}`.", ""]
     if "summary_md" in doc:
         out += [doc["summary_md"], ""]
         return out
     out += ["| metric | value |", "| --- | --- |"]
     for k, v in doc.items():
-        if k in ("name", "date", "machine") or isinstance(v, list) and len(v) > 8:
+        if k in ("name", "date", "machine", "summary_md") or isinstance(v, list) and len(v) > 8:
             continue
         if isinstance(v, dict) and any(isinstance(x, (dict, list)) for x in v.values()):
             for k2, v2 in v.items():
@@ -48,15 +54,57 @@ def _section(doc: dict) -> list[str]:
     return out + [""]
 
 
+# (what, target, result file, path in it, how to show it, higher is better?)
+TARGETS = (
+    ("IK, all solutions per s (one core)", ">= 300", "ik", ("all_solutions_per_s",), "{:,.0f}", True, 300),
+    ("IK, nearest-to-seed per s (local continuation)", ">= 5,000", "ik", ("local_nearest_per_s",), "{:,.0f}", True, 5000),
+    ("IK, exact nearest (all solutions enumerated) per s", ">= 5,000", "ik", ("exact_nearest_per_s",), "{:,.0f}", True, 5000),
+    ("IK success on random reachable poses", ">= 99.9 %", "ik", ("all_solutions_success",), "{:.2%}", True, 0.999),
+    ("state checks per s, batched, default scene incl. FK", ">= 50,000", "collision", ("states_per_s_batch1000",), "{:,.0f}", True, 50000),
+    ("state checks per s, one state per call", ">= 50,000", "collision", ("states_per_s_single_is_valid",), "{:,.0f}", True, 50000),
+    ("typical edges per s", ">= 5,000", "collision", ("edges_per_s",), "{:,.0f}", True, 5000),
+    ("free-space segment, request to verified setpoints, median ms", "<= 50", "pipeline", ("free_segment_median_ms",), "{:.0f}", False, 50),
+    ("free-space segment, p95 ms", "<= 250", "pipeline", ("free_segment_p95_ms",), "{:.0f}", False, 250),
+    ("250 Hz publish lateness p99 ms", "<= 1", "service", ("stream", "publish_lateness_ms", "lateness_p99_ms"), "{:.2f}", False, 1.0),
+)
+
+
+def _dig(doc, path):
+    for k in path:
+        doc = doc[k]
+    return doc
+
+
+def _targets(docs: dict) -> list[str]:
+    out = ["## Targets at a glance", "", "| metric | target | measured | met |", "| --- | --- | --- | --- |"]
+    for what, target, name, path, fmt, higher, bar in TARGETS:
+        try:
+            v = float(_dig(docs[name], path))
+        except (KeyError, TypeError, ValueError):
+            out.append(f"| {what} | {target} | not measured | |")
+            continue
+        met = v >= bar if higher else v <= bar
+        out.append(f"| {what} | {target} | {fmt.format(v)} | {'yes' if met else '**no**'} |")
+    if "pipeline" in docs:
+        ok = all(a["success"] == 1.0 for a in docs["pipeline"]["per_adl"].values())
+        out.append(f"| the six feasible ADLs, success over {docs['pipeline']['seeds']} seeds | 100 % | "
+                   f"{'100 %' if ok else 'below 100 %'} | {'yes' if ok else '**no**'} |")
+    return out + [""]
+
+
 def write_report() -> Path:
     lines = [INTRO]
     m = machine()
     lines += [f"Machine of the last report: {m['cpu']}, {m['cores']} cores, {m['memory']}, Python {m['python']}.", ""]
+    docs = {}
     for p in sorted(RESULTS.glob("*.json")):
         try:
-            lines += _section(json.loads(p.read_text()))
+            docs[p.stem] = json.loads(p.read_text())
         except (ValueError, OSError):
             continue
+    lines += _targets(docs)
+    for name, doc in docs.items():
+        lines += _section(doc, RESULTS / f"{name}.json")
     DOC.parent.mkdir(exist_ok=True)
     DOC.write_text("\n".join(lines))
     return DOC
