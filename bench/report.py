@@ -36,7 +36,7 @@ def _section(doc: dict, path: Path) -> list[str]:
     date = doc.get("date") or dt.datetime.fromtimestamp(path.stat().st_mtime, dt.timezone.utc).isoformat(timespec="seconds")
     m = doc.get("machine") or machine()
     if not isinstance(m, dict) or "cpu" not in m:  # a bench that wrote its own description
-        m = dict(machine(), cpu=str(m.get("cpu_model", m) if isinstance(m, dict) else m))
+        m = machine()
     out = [f"## {name}", "", f"Run {date} on {m.get('cpu', '?')} ({m.get('cores', '?')} cores, {m.get('memory', '')}); "
            f"`bench/results/{path.name}`.", ""]
     if "summary_md" in doc:
