@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import importlib
 import json
-import math
 import multiprocessing as mp
 import os
 import signal
@@ -25,7 +24,9 @@ from typing import Any, Callable
 
 import numpy as np
 
+
 from planner.errors import AdlMotionError
+from planner.wire import jsonable
 
 DEFAULT_FACTORY = "planner.api:Planner"
 Callback = Callable[[dict[str, Any]], None]
@@ -37,20 +38,6 @@ class Busy(AdlMotionError):
 
 # -- worker side ------------------------------------------------------------------------------
 
-def _jsonable(x):
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.generic):
-        return _jsonable(x.item())
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    return x
-
-
 def _load_factory(path: str):
     mod, _, attr = path.partition(":")
     return getattr(importlib.import_module(mod), attr or "Planner")
@@ -58,13 +45,13 @@ def _load_factory(path: str):
 
 def _plan_result(planner, doc: dict) -> dict[str, Any]:
     res = planner.plan(doc)
-    summary = _jsonable(res.to_dict())
+    summary = jsonable(res.to_dict())
     if not res.ok:
         return {"summary": summary}
     traj = res.trajectory()
     arrays = {k: np.ascontiguousarray(np.asarray(traj[k], dtype=float)) for k in ("t", "q", "qd", "qdd")}
     # Serialized here, in the worker, so the service process never spends GIL time on it.
-    blob = json.dumps(_jsonable(traj), allow_nan=False, separators=(",", ":")).encode()
+    blob = json.dumps(jsonable(traj), allow_nan=False, separators=(",", ":")).encode()
     meta = {"scene": traj.get("scene") or doc.get("scene") or "default",
             "payload_kg": max(float(doc.get("payload_kg") or 0.0), float(traj.get("payload_kg") or 0.0)),
             "goal": next((k for k in ("adl", "pose", "joints") if k in doc), None)}
@@ -103,7 +90,7 @@ def _worker_main(conn: Connection, factory_path: str, parent: int) -> None:
             if kind == "plan":
                 out = _plan_result(planner, doc)
             elif kind == "feasibility":
-                out = {"summary": _jsonable(planner.feasibility(doc))}
+                out = {"summary": jsonable(planner.feasibility(doc))}
             else:
                 out = {"summary": {"ok": False, "error": {"code": "internal_error", "message": f"unknown task {kind}"}}}
         except AdlMotionError as e:

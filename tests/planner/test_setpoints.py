@@ -8,14 +8,8 @@ from planner.parameterization import parameterize
 from planner.robot_model import JOINT_NAMES, RobotModel
 from planner.setpoints import ArmState, chain, connect, follow, stop_from
 
-WAYPOINTS = np.array(
-    [
-        [0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-        [0.8, -0.3, -0.5, 0.4, 0.6, 0.2],
-        [1.2, 0.2, -1.0, -0.3, 1.0, -0.5],
-        [0.5, 0.3, -0.4, 0.0, 0.5, 0.0],
-    ]
-)
+from tests.planner.sample_paths import WAYPOINTS
+
 ROBOT = RobotModel.default()
 LIM = ROBOT.limits.arrays()
 TOL = 1e-6

@@ -11,14 +11,8 @@ from planner.robot_model import JointLimits, RobotModel
 from planner.setpoints import follow, stop_from, ArmState
 from planner.verification import verify
 
-WAYPOINTS = np.array(
-    [
-        [0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-        [0.8, -0.3, -0.5, 0.4, 0.6, 0.2],
-        [1.2, 0.2, -1.0, -0.3, 1.0, -0.5],
-        [0.5, 0.3, -0.4, 0.0, 0.5, 0.0],
-    ]
-)
+from tests.planner.sample_paths import WAYPOINTS
+
 ROBOT = RobotModel.default()
 KIN = Kinematics(ROBOT)
 
