@@ -61,13 +61,21 @@ def rate_hz(sp, window: int = 250) -> float:
 
 def execute_until_done(c, goal, attempts: int = 3, timeout: float = 20.0):
     """Plan from the arm's joints and execute; a run aborted by a scheduling stall of this shared
-    VM (heartbeat/watchdog) is retried, and every attempt is returned for the report."""
+    VM (heartbeat/watchdog), or refused because a stall left the arm's state stale or the arm still
+    settling from a stop, is retried; every attempt is returned for the report."""
+    from clients.client import ServiceError
     from tests.service.procs import plan_from_arm
 
     tries = []
     for _ in range(attempts):
         plan = plan_from_arm(c, goal)
-        ex = c.execute(plan["plan_id"])
+        try:
+            ex = c.execute(plan["plan_id"])
+        except ServiceError as e:
+            assert e.code in ("arm_moving", "arm_state_stale", "start_mismatch"), e.doc
+            tries.append(e.doc)
+            time.sleep(0.5)
+            continue
         ev = ex.wait(timeout)
         tries.append(ev)
         if ev["event"] == "done":
