@@ -105,7 +105,7 @@ def _service_runs(counts) -> dict:
         eps = [f"tcp/127.0.0.1:{p}" for p in ports]
         with contextlib.ExitStack() as st:
             for p in ports:
-                st.enter_context(service(tmp, p, factory="clients.feasibility_fanout:FeasibilityPlanner"))
+                st.enter_context(service(tmp, p, factory="planner.api:Planner"))
             for ep in eps:
                 c = wait_for(lambda: Client(connect=ep, timeout_s=5), 60, ep, interval=0.3)
                 try:

@@ -17,22 +17,11 @@ import threading
 import time
 from typing import Callable
 
-from planner.api import Planner
 from planner.errors import InvalidInput
 
 RETRYABLE = {"service_unavailable", "timeout", "worker_crashed", "worker_timeout", "busy", "shutting_down",
              "reply_error", "invalid_reply", "planner_unavailable", "internal_error"}
 _GOAL_KEYS = ("id", "adl", "pose", "frame", "joints", "payload_kg", "scene", "start")
-
-
-class FeasibilityPlanner(Planner):
-    """``Planner`` with ``feasibility`` (until planner/api.py has it): the service's worker factory
-    ``--planner-factory clients.feasibility_fanout:FeasibilityPlanner``."""
-
-    def feasibility(self, request: dict) -> dict:
-        from planner.feasibility import run_feasibility
-
-        return run_feasibility(request, planner=self)
 
 
 def wire_goal(job) -> dict:
@@ -213,4 +202,4 @@ def _meta(job) -> dict:
     return out
 
 
-__all__ = ["fan_out", "FeasibilityPlanner", "wire_goal"]
+__all__ = ["fan_out", "wire_goal"]

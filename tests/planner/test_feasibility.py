@@ -242,7 +242,7 @@ def test_invalid_workers():
 
 # -- fan-out over service instances ------------------------------------------------------------
 
-FANOUT_FACTORY = "clients.feasibility_fanout:FeasibilityPlanner"
+FANOUT_FACTORY = "planner.api:Planner"
 
 
 @pytest.mark.e2e
