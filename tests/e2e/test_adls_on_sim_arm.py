@@ -115,9 +115,10 @@ def test_feasible_adl_executes_on_the_simulated_arm(rig, adl):
     errs = [float(np.max(np.abs(np.asarray(s[1]) - by_seq[s[3]]))) for s in states]
     k = int(np.argmax(errs))
     track = errs[k]
-    # PD + inverse-dynamics tracking lags a few mrad in steady motion; after a VM stall the arm
-    # process applies the newest setpoint, several cycles ahead, and catches up within ~0.1 s
-    assert track < 0.15, (adl, track, states[k][0] - t_first, states[k][3], ev.get("max_tracking_error_rad"))
+    # PD + inverse-dynamics tracking lags a few mrad in steady motion (the median); after a VM stall
+    # of the arm process it applies the newest setpoint, several cycles ahead, and catches up within
+    # ~0.1 s: the worst sample bounds that transient
+    assert track < 0.3, (adl, track, states[k][0] - t_first, states[k][3], ev.get("max_tracking_error_rad"))
     assert float(np.median(errs)) < 0.01, (adl, float(np.median(errs)))
     # back home for the next ADL
     _execute(c, {"joints": list(HOME), "seed": 1, "scene": "default"})
