@@ -330,12 +330,7 @@ class CollisionChecker:
         Pe = ek.size
         lb_e = np.full((N, Pe), np.inf); ub_e = np.full((N, Pe), np.inf)
         if Pe:
-            diff = C[:, ek] - self._wc_e
-            d2 = np.einsum("npi,npi->np", diff, diff)
-            if values:
-                lb_e[:] = np.sqrt(d2) - self._e_sum
-            cand = np.ones(d2.shape, bool) if full else d2 < self._e_thr2
-            n_i, p_i = np.nonzero(cand)
+            n_i, p_i = _sphere_stage(C[:, ek] - self._wc_e, self._e_sum, self._e_thr2, full, values, lb_e)
             if n_i.size:
                 k = ek[p_i]; m = em[p_i]
                 a, b, r = A[n_i, k], B[n_i, k], self._mr[k]
@@ -361,12 +356,7 @@ class CollisionChecker:
         lb_s = np.full((N, Ps), np.inf); ub_s = np.full((N, Ps), np.inf)
         if Ps:
             sa, sb = self._sa, self._sb
-            diff = C[:, sa] - C[:, sb]
-            d2 = np.einsum("npi,npi->np", diff, diff)
-            if values:
-                lb_s[:] = np.sqrt(d2) - self._s_sum
-            cand = np.ones(d2.shape, bool) if full else d2 < self._s_thr2
-            n_i, p_i = np.nonzero(cand)
+            n_i, p_i = _sphere_stage(C[:, sa] - C[:, sb], self._s_sum, self._s_thr2, full, values, lb_s)
             if n_i.size:
                 ia, ib = sa[p_i], sb[p_i]
                 sd = _segseg(A[n_i, ia], B[n_i, ia], A[n_i, ib], B[n_i, ib])
@@ -568,6 +558,15 @@ def _states(Q) -> np.ndarray:
     if Q.shape[-1] != 6:
         raise InvalidInput(f"joint states need 6 values each, got shape {Q.shape}", field="joints")
     return Q
+
+
+def _sphere_stage(diff, radii_sum, thr2, full: bool, values: bool, lb) -> tuple[np.ndarray, np.ndarray]:
+    """Stage 1 for env or self pairs: bounding-sphere lower bounds into ``lb`` (when ``values``) and
+    the (state, pair) indices that need stage 2 (all of them with ``full``)."""
+    d2 = np.einsum("npi,npi->np", diff, diff)
+    if values:
+        lb[:] = np.sqrt(d2) - radii_sum
+    return np.nonzero(np.ones(d2.shape, bool) if full else d2 < thr2)
 
 
 def _bounding_segment(shape: str, size, T: np.ndarray):
