@@ -16,6 +16,18 @@ from pathlib import Path
 import zenoh
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+INSTANCE_ID_RE = r"[A-Za-z0-9_.-]{1,64}"  # one key chunk: no '/', '*', '$', '?', '#'
+
+
+def new_instance_id() -> str:
+    """A fresh instance id: host and pid (readable in logs) plus 4 random hex digits (unique across restarts)."""
+    import os
+    import re
+    import socket
+    import uuid
+
+    host = re.sub(r"[^A-Za-z0-9_.-]", "-", socket.gethostname())[:40] or "host"
+    return f"{host}-{os.getpid()}-{uuid.uuid4().hex[:4]}"
 DEFAULT_ARM = "xarm6"
 LEASE_MS = 1000
 KEEP_ALIVE = 4  # keep-alives per lease
@@ -76,6 +88,14 @@ class Keys:
     @property
     def alive_service(self) -> str:
         return self._k("alive/service")
+
+    def alive_instance(self, instance_id: str = "*") -> str:
+        """``adl/<arm>/alive/service/<id>``: one service instance (discovered by liveliness get)."""
+        return self._k(f"alive/service/{instance_id}")
+
+    def instance(self, instance_id: str, suffix: str) -> str:
+        """``adl/<arm>/instances/<id>/<suffix>``: a queryable of exactly one instance (routed fan-out)."""
+        return self._k(f"instances/{instance_id}/{suffix}")
 
     @property
     def alive_arm(self) -> str:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 import signal
 import sys
 import threading
@@ -22,7 +23,7 @@ import zenoh
 from planner.errors import AdlMotionError, InvalidInput
 
 from . import protocol as P
-from .config import DEFAULT_ARM, Keys, boost_priority, service_config
+from .config import DEFAULT_ARM, INSTANCE_ID_RE, Keys, boost_priority, new_instance_id, service_config
 from .executor import Executor, ExecutorConfig
 from .plan_store import PlanStore, StoredPlan
 from .workers import DEFAULT_FACTORY, Busy, WorkerPool
@@ -41,6 +42,7 @@ class ServerOptions:
     planner_factory: str = DEFAULT_FACTORY
     max_plans: int = 64
     executor: ExecutorConfig = ExecutorConfig()
+    instance_id: str | None = None  # default: new_instance_id()
 
 
 def _dumps(doc: dict) -> str:
@@ -51,6 +53,10 @@ class Server:
     def __init__(self, opts: ServerOptions | None = None):
         self.opts = opts or ServerOptions()
         self.keys = Keys(self.opts.arm)
+        self.instance_id = self.opts.instance_id or new_instance_id()
+        if not re.fullmatch(INSTANCE_ID_RE, self.instance_id):
+            raise InvalidInput(f"instance id {self.instance_id!r} must match {INSTANCE_ID_RE} (one key chunk)",
+                               code="invalid_arguments", field="instance_id")
         self.store = PlanStore(max_plans=self.opts.max_plans)
         self.started = time.time()
         self.requests = 0
@@ -65,10 +71,17 @@ class Server:
                                  code="zenoh_open_failed") from None
         self.executor = Executor(self.session, self.keys, config=self.opts.executor, on_event=self._log_event)
         k = self.keys
-        for key, handler in ((k.plan, self._plan), (k.plans, self._fetch), (k.feasibility, self._feasibility),
-                             (k.execute, self._execute), (k.stop, self._stop), (k.service_status, self._status)):
+        iid = self.instance_id
+        routes = [(k.plan, self._plan), (k.plans, self._fetch), (k.feasibility, self._feasibility),
+                  (k.execute, self._execute), (k.stop, self._stop), (k.service_status, self._status),
+                  # the same planning queryables under this instance's own keys: through a router, where every
+                  # instance shares the keys above, a fan-out client addresses one instance by these
+                  (k.instance(iid, "plan"), self._plan), (k.instance(iid, "feasibility"), self._feasibility),
+                  (k.instance(iid, "service/status"), self._status)]
+        for key, handler in routes:
             self._entities.append(self.session.declare_queryable(key, self._guard(key, handler)))
-        self._token = self.session.liveliness().declare_token(k.alive_service)
+        ll = self.session.liveliness()
+        self._tokens = [ll.declare_token(k.alive_service), ll.declare_token(k.alive_instance(iid))]
 
     # -- plumbing ----------------------------------------------------------------------------
     def _guard(self, key: str, handler: Callable[[zenoh.Query, str], Any]):
@@ -192,7 +205,7 @@ class Server:
         self._reply(query, rid, self.keys.stop, reply, t0, execution_id=reply.get("execution_id"))
 
     def status(self) -> dict[str, Any]:
-        return {"ok": True, "service": "adl-motion", "version": VERSION, "arm": self.opts.arm,
+        return {"ok": True, "service": "adl-motion", "version": VERSION, "arm": self.opts.arm, "instance_id": self.instance_id,
                 "uptime_s": round(time.time() - self.started, 3), "requests": self.requests,
                 "plans_stored": len(self.store), "workers": self.pool.stats(), **self.executor.status()}
 
@@ -211,10 +224,11 @@ class Server:
                     ent.undeclare()
                 except Exception:  # noqa: BLE001
                     pass
-            try:
-                self._token.undeclare()
-            except Exception:  # noqa: BLE001
-                pass
+            for tok in self._tokens:
+                try:
+                    tok.undeclare()
+                except Exception:  # noqa: BLE001
+                    pass
             self.pool.close()
             self.session.close()
 
@@ -240,7 +254,7 @@ def serve(opts: ServerOptions, ready: Callable[[Server], None] | None = None, st
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stop_event.set())
     server = Server(opts)
-    log.info(_dumps({"event": "serving", "arm": opts.arm, "listen": opts.listen or "config/default",
+    log.info(_dumps({"event": "serving", "arm": opts.arm, "instance_id": server.instance_id, "listen": opts.listen or "config/default",
                      "workers": opts.workers, "queue_max": opts.queue_max, "planner": opts.planner_factory}))
     if ready:
         ready(server)
