@@ -208,10 +208,44 @@ def _load_process(args) -> dict:
     return {"stats": dict(stats), "kinds": dict(kinds), "lat": lat}
 
 
+def _pct(a) -> dict:
+    a = np.asarray(a if len(a) else [0.0], float)
+    return {"p50": round(float(np.percentile(a, 50)), 3), "p99": round(float(np.percentile(a, 99)), 3),
+            "max": round(float(a.max()), 2), "n": int(a.size)}
+
+
+def _stream_stats(executions, rec, states, lo: float, hi: float) -> dict:
+    """Executions that started in [lo, hi) and what streamed meanwhile: outcomes, setpoint receive
+    jitter, the streamer's own lateness, the arm's state send intervals and send-to-receive delay."""
+    runs, jit, timing, aborts = Counter(), [], [], []
+    for eid, n, ev, t_start in executions:
+        if not lo <= t_start < hi:
+            continue
+        runs[ev["event"] if ev["event"] != "aborted" else f"aborted:{ev.get('reason')}"] += 1
+        if ev["event"] == "aborted":
+            aborts.append({k: ev.get(k) for k in ("reason", "last_state_age_ms", "max_lateness_ms", "overruns")})
+        if eid is None:
+            continue
+        sp = rec.setpoints(eid)
+        if len(sp) > 10:
+            jit.extend((np.abs(np.diff([x[0] for x in sp]) - 0.004) * 1e3).tolist())
+        if ev.get("timing"):
+            timing.append(ev["timing"])
+    st = np.asarray([x for x in states if lo <= x[0] < hi] or [(0.0, 0.0)], float)
+    return {"executions": dict(runs), "aborts": aborts, "receive_interval_jitter_ms": _pct(jit),
+            "streamer_lateness_ms": {"p99_max": max((t["lateness_p99_ms"] for t in timing), default=None),
+                                     "max": max((t["lateness_max_ms"] for t in timing), default=None),
+                                     "overruns": sum(t["overruns"] for t in timing)},
+            "arm_state_send_interval_ms": _pct(np.diff(st[:, 1]) * 1e3),
+            "arm_state_transit_ms": _pct((st[:, 0] - st[:, 1]) * 1e3)}
+
+
 def bench_load(clients: int = 16, per_client: int = 100, workers: int = 2, queue: int = 8,
-               heartbeat_ms: float = 40.0) -> dict:
-    from clients.client import Client, ServiceError
-    from tests.reliability.fuzzlib import bad_request, is_structured
+               heartbeat_ms: float = 40.0, idle_s: float = 20.0, rounds: int = 2) -> dict:
+    """``rounds`` bursts of ``clients`` x ``per_client`` mixed requests while one more client executes
+    motions back to back; an idle phase of ``idle_s`` first, with the same executions and no load, is
+    the control (this VM stalls on its own: the question is what the load adds)."""
+    from clients.client import Client, ServiceError  # noqa: F401
     from tests.service.e2e_helpers import Recorder
     from tests.service.procs import free_port, plan_from_arm, ready_client, service, sim_arm
 
@@ -228,67 +262,56 @@ def bench_load(clients: int = 16, per_client: int = 100, workers: int = 2, queue
             kinds = Counter()
             lat: list[float] = []
             stop = threading.Event()
-            executions = []
+            executions = []  # (execution_id, n_setpoints, final event, t_start)
 
             def executor_loop():
                 while not stop.is_set():
                     q = np.array(exec_c.status()["arm"]["q"])
                     goal = HOME if np.abs(q - np.array(HOME)).max() > 0.5 else LONG
+                    t_start = time.monotonic()
                     try:
                         plan = plan_from_arm(exec_c, goal)
+                        t_start = time.monotonic()
                         ex = exec_c.execute(plan["plan_id"])
                         ev = ex.wait(30)
-                        executions.append((ex.execution_id, plan["n_setpoints"], ev))
+                        executions.append((ex.execution_id, plan["n_setpoints"], ev, t_start))
                     except ServiceError as e:
-                        executions.append((None, 0, {"event": "refused", "code": e.code}))
+                        executions.append((None, 0, {"event": "refused", "code": e.code}, t_start))
                         time.sleep(0.5)
 
             ex_t = threading.Thread(target=executor_loop)
+            t_idle = time.monotonic()
             ex_t.start()
-            time.sleep(1.0)
+            time.sleep(idle_s)
             t0 = time.monotonic()
             procs = 4
             per_proc = clients // procs
             with mp.get_context("spawn").Pool(procs) as pool:
-                parts = pool.map(_load_process, [(i * per_proc, per_proc, port, per_client) for i in range(procs)])
-            wall = time.monotonic() - t0
-            for part in parts:
-                for k, v in part["stats"].items():
-                    stats[k] = stats.get(k, 0) + v
-                kinds.update(part["kinds"])
-                lat.extend(part["lat"])
+                for _ in range(rounds):
+                    parts = pool.map(_load_process, [(i * per_proc, per_proc, port, per_client) for i in range(procs)])
+                    for part in parts:
+                        for k, v in part["stats"].items():
+                            stats[k] = stats.get(k, 0) + v
+                        kinds.update(part["kinds"])
+                        lat.extend(part["lat"])
+            t1 = time.monotonic()
             stop.set()
             ex_t.join(60)
             requests_after = exec_c.status()["requests"]
-            # jitter of executions that streamed while the load ran, receive side and service side
-            jit = []
-            runs = Counter()
-            service_timing = []
-            for eid, n, ev in executions:
-                runs[ev["event"] if ev["event"] != "aborted" else f"aborted:{ev.get('reason')}"] += 1
-                if eid is None:
-                    continue
-                sp = rec.setpoints(eid)
-                if len(sp) > 10:
-                    t = np.array([x[0] for x in sp])
-                    jit.extend((np.diff(t) - 0.004).tolist())
-                if ev.get("timing"):
-                    service_timing.append(ev["timing"])
+            with rec.lock:
+                states = [x for x in rec.state_times if x[1] is not None]
+            idle = _stream_stats(executions, rec, states, t_idle, t0)
+            load = _stream_stats(executions, rec, states, t0, t1)
             rec.close()
             exec_c.close()
-    jit = np.abs(np.asarray(jit or [0.0])) * 1e3
     latency = np.asarray(lat or [0.0]) * 1e3
-    doc = {"clients": clients, "per_client": per_client, "workers": workers, "queue_max": queue, "heartbeat_ms": heartbeat_ms,
-           "logical_requests": clients * per_client, "wall_s": round(wall, 1), **stats, "kinds": dict(kinds),
+    doc = {"clients": clients, "per_client": per_client, "rounds": rounds, "workers": workers, "queue_max": queue,
+           "heartbeat_ms": heartbeat_ms, "logical_requests": clients * per_client * rounds, "load_wall_s": round(t1 - t0, 1),
+           "idle_wall_s": round(t0 - t_idle, 1), **stats, "kinds": dict(kinds),
            "service_request_counter_delta": requests_after - requests_before,
            "latency_ms": {"p50": round(float(np.percentile(latency, 50)), 2), "p99": round(float(np.percentile(latency, 99)), 2),
                           "max": round(float(latency.max()), 1)},
-           "executions_during_load": dict(runs),
-           "receive_interval_jitter_ms": {"p50": round(float(np.percentile(jit, 50)), 3), "p99": round(float(np.percentile(jit, 99)), 3),
-                                          "max": round(float(jit.max()), 2), "intervals": int(jit.size)},
-           "service_lateness_ms": {"p99_max": max((t["lateness_p99_ms"] for t in service_timing), default=None),
-                                   "max": max((t["lateness_max_ms"] for t in service_timing), default=None),
-                                   "overruns": sum(t["overruns"] for t in service_timing)}}
+           "streaming_idle": idle, "streaming_under_load": load}
     print(json.dumps(doc, indent=1), flush=True)
     _save("load" if heartbeat_ms == 40.0 else f"load_heartbeat_{heartbeat_ms:g}ms", doc)
     return doc
@@ -305,6 +328,8 @@ def main(argv=None) -> int:
     ap.add_argument("--requests", type=int, default=10_000)
     ap.add_argument("--clients", type=int, default=16)
     ap.add_argument("--per-client", type=int, default=100)
+    ap.add_argument("--rounds", type=int, default=2, help="load bursts of clients x per-client requests (default 2)")
+    ap.add_argument("--idle-s", type=float, default=20.0, help="the no-load control phase before the load (default 20 s)")
     ap.add_argument("--heartbeat-ms", type=float, default=40.0, help="the service's heartbeat for the load run (default: the product's 40)")
     a = ap.parse_args(argv)
     every = not (a.invariants or a.flood or a.load)
@@ -313,7 +338,7 @@ def main(argv=None) -> int:
     if a.flood or every:
         bench_flood(a.requests)
     if a.load or every:
-        bench_load(a.clients, a.per_client, heartbeat_ms=a.heartbeat_ms)
+        bench_load(a.clients, a.per_client, heartbeat_ms=a.heartbeat_ms, idle_s=a.idle_s, rounds=a.rounds)
     return 0
 
 

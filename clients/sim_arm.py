@@ -393,7 +393,8 @@ class SimArmNode:
                 self._pub_events.put(json.dumps(ev))
             q, qd = self.ctl.backend.read()
             self.cycles += 1
-            st = {"t": round(self.cycles * dt, 6), "q": q.tolist(), "qd": qd.tolist(), "seq": self.ctl.applied_seq,
+            # t_mono: the arm's CLOCK_MONOTONIC at send (same-host diagnostics: arm stall vs transport delay)
+            st = {"t": round(self.cycles * dt, 6), "t_mono": round(time.monotonic(), 6), "q": q.tolist(), "qd": qd.tolist(), "seq": self.ctl.applied_seq,
                   "mode": self.ctl.mode, "tracking_error_rad": round(self.ctl.tracking_error, 7),
                   "accepted": self.ctl.stats.accepted, "rejected": self.ctl.stats.rejected,
                   "monitored": self.ctl.stats.monitored, "invariant_violations": self.ctl.stats.invariant_violations}
@@ -451,6 +452,9 @@ def run_sim_arm(connect: str | None = None, config_file: str | None = None, arm:
         raise InvalidInput(f"--scene {scene_file}: not a usable export-scene document ({type(e).__name__}: {e}); "
                            "write one with `adl-motion export-scene --frame base --out FILE`", code="invalid_scene") from None
     ctl = ArmController(backend, watchdog_cycles=watchdog_cycles)
+    # Real time for the whole process, set before zenoh starts its threads so they inherit it: a zenoh
+    # thread holding the GIL at normal priority, preempted by a busy CPU, would stall the 250 Hz loop.
+    realtime_thread(5)
     try:
         session = open_session_with_retry(client_config(config_file, connect), wait_s)
     except Exception as e:  # noqa: BLE001 - zenoh.ZError: nobody listens there, or a bad config
@@ -460,7 +464,7 @@ def run_sim_arm(connect: str | None = None, config_file: str | None = None, arm:
                              f"({str(e).splitlines()[0][:200]}); start `adl-motion serve` first or fix --connect/--config",
                              code="service_unavailable") from None
     node = SimArmNode(session, Keys(arm), ctl, monitor=monitor, monitor_scene=monitor_scene)
-    realtime_thread()  # the main thread runs the 250 Hz loop
+    realtime_thread()  # the main thread runs the 250 Hz loop: above the zenoh threads
     log.info(json.dumps({"event": "sim_arm_ready", "arm": arm, "q0": backend.read()[0].tolist()}))
     try:
         node.run(stop_event, duration_s)

@@ -103,7 +103,7 @@ def _main(opts: StreamerOptions, rpc: Connection) -> None:
     from planner.robot_model import RobotModel
 
     from . import protocol as P
-    from .config import Keys, boost_priority
+    from .config import Keys, boost_priority, realtime_thread
     from .executor import Executor
     from .plan_store import StoredPlan
     from .queries import configure_logging, guarded, log_line, payload, reply
@@ -111,6 +111,9 @@ def _main(opts: StreamerOptions, rpc: Connection) -> None:
     configure_logging()
     sys.setswitchinterval(0.0005)
     boost_priority(-15)  # above the server process and its planning workers (-10 / default)
+    # Real time for every thread of this process (zenoh's inherit it from here; the stream thread goes
+    # higher): a normal-priority thread holding the GIL and preempted by the load would stall the stream.
+    realtime_thread(5)
     keys = Keys(opts.arm)
     try:
         session = zenoh.open(front_config(opts))

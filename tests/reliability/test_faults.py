@@ -212,3 +212,78 @@ def test_service_restart_serves_again_without_manual_steps(tmp_path):
                 assert done["event"] == "done"
             finally:
                 c.close()
+
+
+def test_sigkill_of_the_streamer_mid_execution_arm_stops_and_the_service_restarts_it(tmp_path):
+    """The streamer process (stream + zenoh front end) dies alone: the arm's watchdog stops it; the server
+    process sees the death, starts a new streamer on the same endpoint, and executions work again."""
+    port = free_port()
+    with sim_arm(tmp_path, port, name="arm", watchdog_cycles=3), service(tmp_path, port, heartbeat_ms=250) as svc:
+        log = tmp_path / f"arm-{port}.log"
+        for attempt in range(ATTEMPTS):
+            c = ready_client(port)
+            try:
+                st = c.status()
+                pid, restarts = st["streamer"]["pid"], st["streamer"]["restarts"]
+                assert pid not in (None, svc.pid)
+                plan = plan_from_arm(c, _goal(c))
+                ex = c.execute(plan["plan_id"])
+                time.sleep(0.7)
+                st = c.status()
+                if st["state"] != "following" or st["arm"]["mode"] != "tracking":
+                    ex.wait(5)
+                    continue
+                n_before = len(arm_events(log, "watchdog_stop"))
+                t_kill = time.monotonic()
+                os.kill(pid, signal.SIGKILL)
+            finally:
+                c.close()
+            wait_for(lambda: any(e["t_mono"] > t_kill for e in arm_events(log, "at_rest")), 10, "arm at rest")
+            wd = [e for e in arm_events(log, "watchdog_stop")[n_before:] if e["t_mono"] >= t_kill]
+            if not wd:
+                continue
+            assert wd[0]["missed_cycles"] == 3
+            assert svc.poll() is None  # the server process lives on
+            c = ready_client(port, timeout=60)
+            try:
+                st = c.status()
+                assert st["streamer"]["up"] and st["streamer"]["restarts"] == restarts + 1 and st["streamer"]["pid"] != pid
+                _, _, done, tries = execute_until_done(c, _goal(c), attempts=4)
+                print(f"\nstreamer killed -> arm watchdog after {wd[0]['missed_cycles']} cycles; new streamer pid "
+                      f"{st['streamer']['pid']}; execution {done['event']} (attempts {len(tries)})")
+                assert done["event"] == "done"
+            finally:
+                c.close()
+            return
+    pytest.fail("no attempt had the arm tracking when the streamer was killed")
+
+
+def test_sigkill_of_the_server_process_alone_streamer_stops_the_arm_and_exits(tmp_path):
+    """Only the server process dies (not its process group): the streamer sees its pipe close, streams a
+    jerk-limited stop itself (no watchdog needed) and exits, so no orphan keeps the endpoint."""
+    port = free_port()
+    early = []
+    with sim_arm(tmp_path, port, name="arm", watchdog_cycles=60):
+        for attempt in range(ATTEMPTS):
+            with service(tmp_path, port, heartbeat_ms=250) as svc:
+                c = ready_client(port)
+                try:
+                    pid = c.status()["streamer"]["pid"]
+                    plan = plan_from_arm(c, _goal(c))
+                    ex = c.execute(plan["plan_id"])
+                    if not _following(c) or (time.sleep(0.4) or c.status()["state"] != "following"):
+                        early.append(ex.wait(10))
+                        continue
+                    os.kill(svc.pid, signal.SIGKILL)
+                    ev = ex.wait(10)
+                finally:
+                    c.close()
+                if ev["event"] == "aborted" and ev.get("reason") != "client_lost":  # a stall got there first
+                    early.append(ev)
+                    continue
+                assert ev["event"] == "stopped", ev
+                wait_for(lambda: not os.path.exists(f"/proc/{pid}") or open(f"/proc/{pid}/stat").read().split()[2] == "Z",
+                         10, "the orphaned streamer exits")
+                print(f"\nserver killed -> {ev['event']} ({ev.get('reason')}); streamer {pid} exited; early {len(early)}")
+                return
+    pytest.fail(f"no attempt was following when the server was killed: {early}")

@@ -16,6 +16,7 @@ class Recorder:
     def __init__(self, client):
         self.sp = defaultdict(list)  # execution_id -> [(recv, seq, q, qd, qdd)]
         self.states = []  # (recv, q, qd, seq, mode)
+        self.state_times = []  # (recv, arm send time t_mono or None), the last 100k
         self.lock = threading.Lock()
         s = client.session
         self._subs = [s.declare_subscriber(client.keys.setpoints, self._on_sp),
@@ -33,6 +34,9 @@ class Recorder:
         with self.lock:
             self.states.append((now, d["q"], d["qd"], d["seq"], d.get("mode")))
             del self.states[:-5000]
+            self.state_times.append((now, d.get("t_mono")))
+            if len(self.state_times) > 200_000:
+                del self.state_times[:-100_000]
 
     def setpoints(self, eid):
         with self.lock:
