@@ -77,6 +77,13 @@ def test_authorized_ui_plans_fetches_executes_and_stops(secure):
     ev = _execute_done(ui, _goal(ui))
     assert ev["event"] == "done"
     assert ui.stop()["ok"]
+    # routed fan-out: the UI discovers the instance by its token and reaches its own queryables
+    toks = [str(r.ok.key_expr) for r in ui.session.liveliness().get("adl/xarm6/alive/service/*", timeout=3) if r.ok]
+    iid = ui.status()["instance_id"]
+    assert toks == [f"adl/xarm6/alive/service/{iid}"]
+    replies = [json.loads(r.ok.payload.to_bytes()) for r in
+               ui.session.get(f"adl/xarm6/instances/{iid}/service/status", timeout=5) if r.ok is not None]
+    assert len(replies) == 1 and replies[0]["instance_id"] == iid
     assert secure["arm_state"]["accepted"] > 0 and secure["arm_state"]["invariant_violations"] >= 0
 
 
@@ -98,12 +105,17 @@ def test_intruder_with_a_valid_certificate_can_do_nothing(secure):
     s = zenoh.open(zenoh.Config.from_file(str(secure["cfg"]["intruder"])))
     try:
         pid = ui.plan({"joints": GOAL_A, "start": [0.0] * 6})["plan_id"]
+        iid = ui.status()["instance_id"]
+        assert [r for r in s.liveliness().get("adl/xarm6/alive/service/*", timeout=1.5) if r.ok is not None] == []
         log = secure["tmp"] / "serve.log"
         n_logged = len(_requests(log))
         # 1. no query reaches the service: plan, read a plan, execute, stop, status
         for key, payload in (("adl/xarm6/plan", json.dumps({"joints": GOAL_A})), (f"adl/xarm6/plans/{pid}", None),
                              ("adl/xarm6/plans/**", None), ("adl/xarm6/execute", json.dumps({"plan_id": pid})),
-                             ("adl/xarm6/stop", "{}"), ("adl/xarm6/service/status", None)):
+                             ("adl/xarm6/stop", "{}"), ("adl/xarm6/service/status", None),
+                             ("adl/xarm6/feasibility", json.dumps({"goals": [{"id": "a", "joints": GOAL_A}]})),
+                             ("adl/xarm6/instances/*/service/status", None),
+                             (f"adl/xarm6/instances/{iid}/plan", json.dumps({"joints": GOAL_A}))):
             replies = [r for r in s.get(key, payload=payload, timeout=1.5) if r.ok is not None]
             assert replies == [], (key, replies)
         assert len(_requests(log)) == n_logged  # the service never saw them
