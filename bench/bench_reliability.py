@@ -241,7 +241,7 @@ def _stream_stats(executions, rec, states, lo: float, hi: float) -> dict:
 
 
 def bench_load(clients: int = 16, per_client: int = 100, workers: int = 2, queue: int = 8,
-               heartbeat_ms: float = 40.0, idle_s: float = 20.0, rounds: int = 2) -> dict:
+               heartbeat_ms: float = 40.0, idle_s: float = 20.0, rounds: int = 2, save: bool = True) -> dict:
     """``rounds`` bursts of ``clients`` x ``per_client`` mixed requests while one more client executes
     motions back to back; an idle phase of ``idle_s`` first, with the same executions and no load, is
     the control (this VM stalls on its own: the question is what the load adds)."""
@@ -312,8 +312,11 @@ def bench_load(clients: int = 16, per_client: int = 100, workers: int = 2, queue
            "latency_ms": {"p50": round(float(np.percentile(latency, 50)), 2), "p99": round(float(np.percentile(latency, 99)), 2),
                           "max": round(float(latency.max()), 1)},
            "streaming_idle": idle, "streaming_under_load": load}
-    print(json.dumps(doc, indent=1), flush=True)
-    _save("load" if heartbeat_ms == 40.0 else f"load_heartbeat_{heartbeat_ms:g}ms", doc)
+    doc["_executions"] = [(eid, n, ev.get("event"), ev.get("reason") or ev.get("code")) for eid, n, ev, _ in executions]
+    if save:
+        print(json.dumps({k: v for k, v in doc.items() if k != "_executions"}, indent=1), flush=True)
+        _save("load" if heartbeat_ms == 40.0 else f"load_heartbeat_{heartbeat_ms:g}ms",
+              {k: v for k, v in doc.items() if k != "_executions"})
     return doc
 
 
