@@ -527,9 +527,11 @@ def _evaluate_plan(planner, job: Job) -> dict:
     if not res.ok:
         err = res.error or {"code": "error", "message": "planning failed"}
         out = {"feasible": False, "reason": err["code"], "detail": err.get("message", ""), **explain(err)}
-        if err["code"] == "payload_limit":
-            payload = float(job.request.get("payload_kg") or 0.0)
-            out.update(_payload_detail(payload, planner.robot.rated_payload_kg))
+        if err["code"] == "payload_limit":  # e.g. an ADL's own object (hold_heavy): the planner's figures
+            d = err.get("detail") or {}
+            out.update(_payload_detail(float(d.get("payload_kg", job.request.get("payload_kg") or 0.0)),
+                                       float(d.get("tool_kg", planner.robot.tool.mass)),
+                                       float(d.get("rated_kg", planner.robot.rated_payload_kg))))
         return out
     s = res.summary()
     lim = np.asarray(planner.robot.limits.torque)

@@ -92,6 +92,12 @@ def test_payload_over_rating(crafted):
     assert r["tool_kg"] == pytest.approx(0.82)
 
 
+def test_an_adls_own_object_over_the_rating(planner):
+    r = run_feasibility({"goals": [{"adl": "hold_heavy"}]}, planner=planner)["results"][0]
+    assert r["reason"] == "payload_limit" and r["payload_kg"] == pytest.approx(4.54), r
+    assert r["excess_kg"] == pytest.approx(4.54 + 0.82 - 5.0) and r["agrees_with_paper"] is True
+
+
 def test_torque_at_full_stretch_with_heavy_payload(crafted):
     r = crafted[0]["stretched_heavy"]
     assert r["reason"] == "torque_limit", r
