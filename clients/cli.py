@@ -30,6 +30,7 @@ COMMAND_MODULES = (
     "clients.commands_analysis",
     "clients.demo",
     "clients.commands_ui",
+    "clients.zenoh_router",
 )
 
 

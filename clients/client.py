@@ -100,12 +100,15 @@ class Client:
         self._token = session.liveliness().declare_token(self.keys.alive_client(self.client_id))
 
     # -- requests ----------------------------------------------------------------------------
-    def request(self, key: str, doc: dict | None = None, timeout: float | None = None, raw: bool = False):
-        """One query; the reply document (or bytes with ``raw``)."""
+    def request(self, key: str, doc: dict | None = None, timeout: float | None = None, raw: bool = False,
+                cancel: zenoh.CancellationToken | None = None):
+        """One query; the reply document (or bytes with ``raw``). ``cancel.cancel()`` ends it early
+        (it then raises ``ServiceUnavailable``)."""
         timeout = self.timeout_s if timeout is None else timeout
         payload = None if doc is None else json.dumps(doc, allow_nan=False)
         t0 = time.monotonic()
-        replies = list(self.session.get(key, payload=payload, timeout=timeout))
+        extra = {} if cancel is None else {"cancellation_token": cancel}
+        replies = list(self.session.get(key, payload=payload, timeout=timeout, **extra))
         if not replies:
             raise ServiceUnavailable(f"nobody serves {key}; is `adl-motion serve` running (arm {self.keys.arm!r})?")
         r = replies[0]

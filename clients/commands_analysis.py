@@ -41,9 +41,21 @@ def _feasibility(args) -> dict:
     out_path = _writable(args.out, "out") if args.out else None
     journal = str(_writable(args.journal, "journal")) if args.journal else None
     goals = args.goals
-    opts = {}
+    opts: dict = {}
     if args.service_timeout is not None:
+        if not args.service_timeout > 0:
+            raise InvalidInput(f"--service-timeout must be > 0 s, got {args.service_timeout}", code="invalid_arguments",
+                               field="service_timeout")
         opts["timeout_s"] = args.service_timeout
+    if args.service_slots is not None:
+        opts["slots"] = _positive("service-slots", args.service_slots)
+    if args.router:
+        opts["routers"] = args.router
+    if args.config:
+        opts["config_file"] = args.config
+    if opts and not (args.service or args.router or args.config):
+        raise InvalidInput("--service-timeout / --service-slots apply to a fan-out: add --service E, --router E or "
+                           "--config FILE.json5", code="invalid_arguments", field="service")
     doc = run_feasibility(goals, workers=args.workers, seed=args.seed, mode=args.mode, journal=journal, progress=_progress(args),
                           service=args.service or None, service_options=opts or None)
     if csv_path:
@@ -136,8 +148,15 @@ def register(sub, common) -> None:
     p.add_argument("--out", metavar="FILE", help="also write the JSON reply to FILE")
     p.add_argument("--journal", metavar="FILE", help="JSONL journal: finished goals are appended; a rerun skips them (resume)")
     p.add_argument("--service", metavar="ENDPOINT", action="append",
-                   help="fan the goals out to `adl-motion serve` instances reachable at this zenoh endpoint (repeatable)")
+                   help="fan the goals out to the `adl-motion serve` instances reachable at this zenoh endpoint (repeatable)")
+    p.add_argument("--router", metavar="ENDPOINT", action="append",
+                   help="connect to this zenoh router and fan the goals out to every instance connected to it, "
+                        "e.g. tcp/HOST:7447 (repeatable; instances joining later are used too)")
+    p.add_argument("--config", metavar="FILE.json5",
+                   help="zenoh config of the client session to discover instances through (a router with TLS, ...)")
     p.add_argument("--service-timeout", type=float, metavar="S", help="seconds to wait for one goal's answer before retrying elsewhere")
+    p.add_argument("--service-slots", type=int, metavar="N",
+                   help="goals in flight per instance (default: the instance's number of planning workers)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     p = command(sub, common, "workspace", "reachability maps, ADL paths and extents, torque plots, door passage (PNG + HTML + extents.json)",

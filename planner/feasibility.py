@@ -276,6 +276,8 @@ def _expand_goal(where, entry, index, g, mounts, seed, top_mode) -> list[Job]:
             if mount_doc:
                 meta["mount_pose"] = {"position": [float(x) for x in mount_doc["position"]],
                                       "rpy": [float(x) for x in mount_doc.get("rpy", [0, 0, 0])]}
+                if mount_doc.get("side"):  # part of the variant scene (so a service instance can rebuild it)
+                    meta["mount_pose"]["side"] = mount_doc["side"]
         req: dict = {}
         for k in _PLAN_KEYS:
             if k in g and k != "payload_kg":
@@ -709,7 +711,9 @@ def run_feasibility(goals_doc: "dict | str | Path | None" = None, workers: int =
     path, or None for the eleven Table 1 ADLs. ``workers`` > 1 uses a process pool (one Planner per
     worker, built once). ``journal``: JSONL file; finished goals found there are not redone.
     ``planner``: reuse this Planner in-process (``Planner.feasibility``). ``service``: zenoh
-    endpoints of ``adl-motion serve`` instances to fan the goals out to (clients/feasibility_fanout.py).
+    endpoints of ``adl-motion serve`` instances to fan the goals out to (clients/feasibility_fanout.py);
+    ``service_options``: ``fan_out``'s options, e.g. ``routers=[endpoint]`` / ``config_file=path``
+    (discover the instances through a zenoh router or session instead), ``timeout_s``, ``slots``.
     ``on_result(result)`` is called as each goal finishes (in completion order).
     """
     if not isinstance(workers, int) or workers < 1:
@@ -738,11 +742,15 @@ def run_feasibility(goals_doc: "dict | str | Path | None" = None, workers: int =
             on_result(res)
 
     fanout_stats = None
+    service = list(service or [])
+    service_options = dict(service_options or {})
+    sources = service + list(service_options.get("routers") or []) + (
+        [str(service_options["config_file"])] if service_options.get("config_file") else [])
     try:
-        if service:
+        if sources:
             from clients.feasibility_fanout import fan_out
 
-            fanout_stats = fan_out(list(service), todo, finish, **(service_options or {}))
+            fanout_stats = fan_out(service, todo, finish, **service_options)
         elif pool is not None and todo:
             _run_pool(todo, pool.workers, finish, pool)
             workers = pool.workers
@@ -765,8 +773,8 @@ def run_feasibility(goals_doc: "dict | str | Path | None" = None, workers: int =
     summary.update(name=gs.name, source=gs.source, seed=gs.seed, workers=workers, resumed=resumed,
                    computed=len(todo), elapsed_s=round(elapsed, 3),
                    goals_per_s=round(len(todo) / elapsed, 3) if elapsed > 0 and todo else None)
-    if service:
-        summary["service"] = list(service)
+    if sources:
+        summary["service"] = sources
         if fanout_stats:
             summary["fanout"] = fanout_stats
     if journal:
@@ -922,6 +930,13 @@ def render_table(doc: dict, console) -> None:
         line += f"; agrees with the paper on {s['adl']['agree_with_paper']}/{s['adl']['n']} ADLs"
     line += f"; {s['computed']} computed, {s['resumed']} from the journal, {s['elapsed_s']:.1f} s"
     console.print(line)
+    fo = s.get("fanout")
+    if fo:
+        line = f"answered by {fo.get('answered_by', {})} via {fo.get('sources', [])}; {fo.get('retried', 0)} retried"
+        for k in ("dead", "joined_late", "unreachable"):
+            if fo.get(k):
+                line += f"; {k.replace('_', ' ')} {fo[k]}"
+        console.print(escape(line))
 
 
 __all__ = ["FeasibilityPool", "Job", "GoalSet", "load_goal_set", "default_goal_document", "evaluate", "explain", "run_feasibility",

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import json
 import math
-from typing import Annotated, Any, Literal, TypeVar
+from typing import Annotated, Any, Literal, TypeVar, Union
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, PrivateAttr, Tag, ValidationError, model_validator
 
 from planner.errors import InvalidInput
 
@@ -74,8 +74,73 @@ class PlanRequest(GoalDoc):
     time_budget_s: Annotated[Finite, Field(gt=0.0, le=120.0)] | None = None
 
 
+Seed = Annotated[int, Field(ge=0, le=2**32 - 1)]
+Mode = Literal["plan", "reach"]
+# Body sizes of collision_models/bodies/anthropometry.yaml, aliases first (tests check the two agree).
+USER_SIZES = ("p05", "p50", "p95", "p05_female", "p50_female", "p50_male", "p95_male")
+UserSize = Literal[USER_SIZES]
+
+
+class MountDoc(_Doc):
+    """The xArm base in the wheelchair frame (m, rad), as in a goal-set file's ``mount``."""
+
+    id: Name | None = None
+    position: Vec3
+    rpy: Vec3 | None = None
+    side: Literal["left", "right"] | None = None
+
+
+# A mount is a name or a pose document; the discriminator keeps errors to the branch that was meant.
+MountSpec = Annotated[Union[Annotated[Annotated[str, Field(min_length=1, max_length=200)], Tag("mount-name")],
+                            Annotated[MountDoc, Tag("mount-pose")]],
+                      Discriminator(lambda v: "mount-name" if isinstance(v, str) else "mount-pose")]
+_UNION_TAGS = {"mount-name", "mount-pose"}
+
+
+class FeasibilityGoalDoc(PlanRequest):
+    """A plan request plus the goal-set options of a local feasibility run (docs/FEASIBILITY.md).
+
+    ``mode``: ``plan`` (full pipeline, default) or ``reach`` (IK + collision + static torque);
+    ``user_size``: a body size; ``mount``: ``"default"``, a name from the request's ``mounts``, or
+    ``{id?, position, rpy?, side?}``. ``seed`` (default: the request's, else 1), ``planner`` and
+    ``time_budget_s`` as in a plan request. Variants are built by the service itself (a generated
+    scene that extends ``scene``), so nothing needs to be shared between machines.
+    """
+
+    mode: Mode | None = None
+    user_size: UserSize | None = None
+    mount: MountSpec | None = None
+
+
 class FeasibilityRequest(_Doc):
-    goals: Annotated[list[GoalDoc], Field(min_length=1, max_length=MAX_GOALS)]
+    goals: Annotated[list[FeasibilityGoalDoc], Field(min_length=1, max_length=MAX_GOALS)]
+    seed: Seed | None = None  # for every goal without its own (default 1)
+    mode: Mode | None = None  # for every goal without its own (default plan)
+    mounts: dict[Annotated[str, Field(min_length=1, max_length=200)], MountDoc] | None = None  # named mounts
+    _raw: Any = PrivateAttr(default=None)
+
+    @model_validator(mode="wrap")
+    @classmethod
+    def _keep_document(cls, data, handler):
+        # The planner gets the document as sent (validated, nulls dropped), not the model's dump:
+        # pydantic turns 0 into 0.0, which would change the content-addressed plan_id of a goal, so a
+        # goal judged through the service would not equal the same goal judged locally.
+        req = handler(data)
+        req._raw = data
+        return req
+
+    @model_validator(mode="after")
+    def _known_mounts(self) -> "FeasibilityRequest":
+        names = sorted(self.mounts or {})
+        for i, g in enumerate(self.goals):
+            if isinstance(g.mount, str) and g.mount != "default" and g.mount not in names:
+                fld = f"goals[{i}].mount"
+                problem = f"unknown mount {g.mount!r}"
+                fix = (f"name one of {['default'] + names} (the request's 'mounts') or give "
+                       "{position: [x, y, z], rpy: [r, p, y]} (xArm base in the wheelchair frame, m, rad)")
+                raise InvalidInput(f"{fld}: {problem}; {fix}", code="invalid_request",
+                                   errors=[{"field": fld, "problem": problem, "fix": fix}])
+        return self
 
 
 class ExecuteRequest(_Doc):
@@ -121,7 +186,7 @@ def _field(loc: tuple) -> str:
     for p in loc:
         if isinstance(p, int):
             out += f"[{p}]"
-        elif not p.startswith("function-"):
+        elif not p.startswith("function-") and p not in _UNION_TAGS:
             out += ("." if out else "") + p
     return out or "(document)"
 
@@ -168,6 +233,21 @@ def parse(model: type[M], payload: bytes | str | None) -> M:
     return validate(model, parse_json(payload, allow_empty=model in (StopRequest, StatusRequest)))
 
 
+def _drop_nulls(v):
+    if isinstance(v, dict):
+        return {k: _drop_nulls(x) for k, x in v.items() if x is not None}
+    if isinstance(v, list):
+        return [_drop_nulls(x) for x in v]
+    return v
+
+
 def planner_document(req: BaseModel) -> dict[str, Any]:
-    """The validated request as the planner's dict (only the keys the client gave)."""
+    """The validated request as the planner's dict (only the keys the client gave).
+
+    A feasibility request goes as sent (it has been validated; numbers keep their JSON type so a
+    goal's plan_id equals the local run's); every other request as the model's dump.
+    """
+    raw = getattr(req, "_raw", None)
+    if isinstance(raw, dict):
+        return _drop_nulls(raw)
     return req.model_dump(exclude_none=True)

@@ -263,21 +263,23 @@ def test_fanout_exactly_once_when_an_instance_is_killed(tmp_path):
     import contextlib
 
     with contextlib.ExitStack() as stack:
-        procs = [stack.enter_context(service(tmp_path, p, factory=FANOUT_FACTORY)) for p in ports]
+        # each instance is reached through its own endpoint; the fan-out finds its id by its liveliness token
+        procs = [stack.enter_context(service(tmp_path, p, factory=FANOUT_FACTORY, instance_id=f"i{k}"))
+                 for k, p in enumerate(ports)]
         for ep in eps:
             c = wait_for(lambda: Client(connect=ep, timeout_s=5), 60, ep, interval=0.3)
             try:
                 wait_for(lambda: c.status()["workers"]["ready"] == 1, 90, f"{ep} worker")
             finally:
                 c.close()
-        victim = eps[0]
+        victim = "i0"
         dispatched: dict[str, list[str]] = {}
         killed = threading.Event()
 
-        def on_dispatch(ep, job):
-            dispatched.setdefault(ep, []).append(job.id)
+        def on_dispatch(iid, job):
+            dispatched.setdefault(iid, []).append(job.id)
             # kill the first instance half a second after it took its first goal (mid-query, mid-batch)
-            if ep == victim and not killed.is_set():
+            if iid == victim and not killed.is_set():
                 killed.set()
                 threading.Timer(0.5, os.killpg, (procs[0].pid, signal.SIGKILL)).start()
 
@@ -291,6 +293,7 @@ def test_fanout_exactly_once_when_an_instance_is_killed(tmp_path):
     assert ids == [g["id"] for g in goals["goals"]]  # each goal exactly once, in goal order
     fo = doc["summary"]["fanout"]
     assert victim in fo["dead"] and fo["retried"] >= 1 and fo["duplicates"] == 0
+    assert fo["via"] == {f"i{k}": ep for k, ep in enumerate(eps)}
     by_id = {r["id"]: r for r in doc["results"]}
     lost = [g for g in dispatched[victim] if by_id[g]["served_by"] != victim]
     assert lost, "the goal in flight at the kill was answered elsewhere"

@@ -78,6 +78,17 @@ class FakePlanner:
         return FakeResult(True, summary, traj)
 
     def feasibility(self, doc: dict) -> dict:
-        return {"ok": True, "results": [{"id": g.get("id", str(i)), "feasible": "joints" in g,
-                                         "reason": "ok" if "joints" in g else "unreachable", "detail": ""}
-                                        for i, g in enumerate(doc["goals"])], "summary": {"n": len(doc["goals"])}}
+        """Joint goals are feasible, others not; echoes the goal-set options (mode, seed, variant) it was given.
+
+        A goal's ``"planner": "sleep:S"`` takes S seconds (fan-out tests: goals in flight when an instance dies).
+        """
+        results = []
+        for i, g in enumerate(doc["goals"]):
+            hook = g.get("planner", "")
+            if hook.startswith("sleep:"):
+                time.sleep(float(hook.split(":")[1]))
+            r = {"id": g.get("id", str(i)), "feasible": "joints" in g, "reason": "ok" if "joints" in g else "unreachable",
+                 "detail": "", "mode": g.get("mode", doc.get("mode", "plan")), "seed": g.get("seed", doc.get("seed", 1))}
+            r.update({k: g[k] for k in ("user_size", "mount") if k in g})
+            results.append(r)
+        return {"ok": True, "results": results, "summary": {"n": len(doc["goals"])}}

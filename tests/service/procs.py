@@ -63,13 +63,46 @@ def wait_for(pred, timeout: float, what: str, interval: float = 0.05):
 
 
 @contextlib.contextmanager
-def service(tmp: Path, port: int, workers: int = 1, queue: int = 8, factory: str = FAKE, heartbeat_ms: float = 40):
+def service(tmp: Path, port: int, workers: int = 1, queue: int = 8, factory: str = FAKE, heartbeat_ms: float = 40,
+            instance_id: str | None = None, config: Path | None = None):
+    """``adl-motion serve`` listening on loopback ``port`` (with ``config``: that zenoh config, e.g. ``peer_to_router``)."""
+    extra = (["--instance-id", instance_id] if instance_id else []) + (["--config", str(config)] if config else [])
     proc = spawn(["serve", "--listen", f"tcp/127.0.0.1:{port}", "--workers", str(workers), "--queue", str(queue),
-                  "--planner-factory", factory, "--heartbeat-ms", str(heartbeat_ms)], tmp / f"serve-{port}.log")
+                  "--planner-factory", factory, "--heartbeat-ms", str(heartbeat_ms), *extra],
+                 tmp / f"serve-{instance_id or port}.log")
     try:
         yield proc
     finally:
         terminate(proc)
+
+
+@contextlib.contextmanager
+def zenoh_router(tmp: Path, port: int):
+    """``adl-motion router`` (clients/zenoh_router.py) listening on loopback ``port``; yields its endpoint."""
+    proc = spawn(["router", "--listen", f"tcp/127.0.0.1:{port}"], tmp / f"router-{port}.log")
+    try:
+        def up():
+            if proc.poll() is not None:
+                raise RuntimeError(f"router exited with {proc.returncode}: {(tmp / f'router-{port}.log').read_text()[-500:]}")
+            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                return True
+        wait_for(up, 20, f"zenoh router on {port}", interval=0.1)
+        yield f"tcp/127.0.0.1:{port}"
+    finally:
+        terminate(proc)
+
+
+def peer_to_router(tmp: Path, router: str, name: str = "peer") -> Path:
+    """A zenoh json5 config: a peer that connects to ``router`` (docs/FEASIBILITY.md; serve's --listen adds its own endpoint)."""
+    path = tmp / f"{name}.json5"
+    path.write_text(
+        "{\n"
+        '  mode: "peer",\n'
+        f'  connect: {{ endpoints: ["{router}"] }},\n'
+        "  scouting: { multicast: { enabled: false } },\n"
+        "  transport: { link: { tx: { lease: 1000, keep_alive: 4, queue: { size: { real_time: 16, data: 16 } } } } },\n"
+        "}\n")
+    return path
 
 
 @contextlib.contextmanager

@@ -1,3 +1,4 @@
+import json
 import math
 
 import pytest
@@ -64,3 +65,56 @@ def test_pose_quaternion_not_zero():
     e = err(P.PlanRequest, b'{"pose": {"position": [0.3, 0, 0.2], "quaternion_wxyz": [0, 0, 0, 0]}}')
     assert "zero quaternion" in e["message"]
     assert not math.isnan(P.parse(P.PlanRequest, b'{"pose": {"position": [0.3, 0, 0.2], "rpy": [0, 3, 0]}}').pose.rpy[1])
+
+
+# -- feasibility goal-set options (issue 6 §2: fan-out carries what a local run takes) -------------------
+
+def test_feasibility_request_takes_the_goal_set_options():
+    req = P.parse(P.FeasibilityRequest, b'{"seed": 4, "mode": "reach", "mounts": {"high": {"position": [0.18, -0.41, 0.7]}},'
+                                        b' "goals": [{"id": "a", "adl": "table_pick", "mode": "plan", "seed": 2, "user_size": "p95",'
+                                        b' "mount": "high", "time_budget_s": 2}, {"joints": [0, 0, 0, 0, 0, 0], "mount":'
+                                        b' {"id": "low", "position": [0.18, -0.41, 0.5], "rpy": [0, 0, 0], "side": "left"}},'
+                                        b' {"joints": [0, 0, 0, 0, 0, 0], "mount": "default", "user_size": "p05_female"}]}')
+    g = req.goals
+    assert (g[0].mode, g[0].seed, g[0].user_size, g[0].mount) == ("plan", 2, "p95", "high")
+    assert g[1].mount.side == "left" and g[2].mount == "default" and req.seed == 4 and req.mode == "reach"
+    # the planner gets the document as sent (ints stay ints: a goal's plan_id equals the local run's)
+    doc = P.planner_document(req)
+    assert doc["goals"][1]["joints"] == [0, 0, 0, 0, 0, 0] and doc["goals"][0]["time_budget_s"] == 2
+    assert P.planner_document(P.parse(P.FeasibilityRequest, b'{"goals": [{"adl": "feed", "seed": null}]}')) == {"goals": [{"adl": "feed"}]}
+
+
+@pytest.mark.parametrize("goal, field, says", [
+    ({"adl": "feed", "mode": "fast"}, "goals[0].mode", "'plan' or 'reach'"),
+    ({"adl": "feed", "seed": "1"}, "goals[0].seed", "integer"),
+    ({"adl": "feed", "seed": 1.5}, "goals[0].seed", "integer"),
+    ({"adl": "feed", "seed": -1}, "goals[0].seed", "greater than or equal"),
+    ({"adl": "feed", "user_size": "p42"}, "goals[0].user_size", "'p05'"),
+    ({"adl": "feed", "mount": "nowhere"}, "goals[0].mount", "unknown mount 'nowhere'"),
+    ({"adl": "feed", "mount": 5}, "goals[0].mount", "dictionary"),
+    ({"adl": "feed", "mount": {"position": [0.1, 0.2]}}, "goals[0].mount.position", "at least 3"),
+    ({"adl": "feed", "mount": {"position": [0.1, 0.2, 0.3], "side": "up"}}, "goals[0].mount.side", "'left' or 'right'"),
+    ({"adl": "feed", "mount": {"position": [0.1, 0.2, 0.3], "height": 1}}, "goals[0].mount.height", "Extra inputs"),
+])
+def test_feasibility_options_are_validated_naming_the_field(goal, field, says):
+    e = err(P.FeasibilityRequest, json.dumps({"goals": [goal]}).encode())
+    assert e["code"] == "invalid_request"
+    first = e["detail"]["errors"][0]
+    assert first["field"] == field and says in first["problem"] and first["fix"], e
+    assert e["message"].startswith(field)
+
+
+def test_feasibility_top_level_options_are_validated():
+    assert err(P.FeasibilityRequest, b'{"goals": [{"adl": "feed"}], "mode": "x"}')["detail"]["errors"][0]["field"] == "mode"
+    assert err(P.FeasibilityRequest, b'{"goals": [{"adl": "feed"}], "seed": true}')["detail"]["errors"][0]["field"] == "seed"
+    e = err(P.FeasibilityRequest, b'{"goals": [{"adl": "feed"}], "mounts": {"m": {"rpy": [0, 0, 0]}}}')
+    assert e["detail"]["errors"][0]["field"] == "mounts.m.position"
+
+
+def test_user_sizes_match_the_anthropometry_file():
+    import yaml
+
+    from collision_models.builders import ANTHRO_FILE
+
+    doc = yaml.safe_load(open(ANTHRO_FILE))
+    assert set(P.USER_SIZES) == set(doc["sizes"]) | set(doc["aliases"])
