@@ -3,10 +3,13 @@
 grid), with 1 and 2 local workers and 1-3 `adl-motion serve` instances on loopback -- every ratio
 measured in this one run, on this machine. Writes bench/results/feasibility.json.
 
-Run: .venv/bin/python -m bench.bench_feasibility [--quick]
+Run: .venv/bin/python -m bench.bench_feasibility [--quick] [--service-only]
 Two-worker figures use a warm pool (workers and their Planners built beforehand); the cold figure
 (spawning included) is reported too. Service times are measured after the instances are up and
-their workers ready.
+their workers ready: ``service_table1_plan`` with one client session per instance endpoint,
+``service_router_table1_plan`` through a zenoh router (``adl-motion router``) with the instances
+discovered by their liveliness tokens. ``--service-only`` measures just those two and updates them in
+the existing results file (the local figures stay as they were).
 """
 
 from __future__ import annotations
@@ -82,38 +85,59 @@ def run(quick: bool = False) -> dict:
     out["grid_plan_sample"] = {"workers_1": p1, "reach_over_plan_speed": round(g1["goals_per_s"] / p1["goals_per_s"], 1)}
 
     # -- service instances (fan-out) ------------------------------------------------------------
-    try:
-        out["service_table1_plan"] = _service_runs([1, 2] if quick else [1, 2, 3])
-        base = out["service_table1_plan"].get("instances_1", {}).get("goals_per_s")
-        for k, v in out["service_table1_plan"].items():
-            if base and isinstance(v, dict) and "goals_per_s" in v:
-                v["speedup_over_1"] = round(v["goals_per_s"] / base, 3)
-    except Exception as e:  # noqa: BLE001 - the local figures stand on their own
-        out["service_table1_plan"] = {"error": f"{type(e).__name__}: {e}"}
+    out.update(service_figures(quick))
     return out
 
 
-def _service_runs(counts) -> dict:
+def service_figures(quick: bool = False) -> dict:
+    out = {}
+    counts = [1, 2] if quick else [1, 2, 3]
+    for key, via_router in (("service_table1_plan", False), ("service_router_table1_plan", True)):
+        try:
+            out[key] = _service_runs(counts, via_router)
+            base = out[key].get("instances_1", {}).get("goals_per_s")
+            for v in out[key].values():
+                if base and isinstance(v, dict) and "goals_per_s" in v:
+                    v["speedup_over_1"] = round(v["goals_per_s"] / base, 3)
+        except Exception as e:  # noqa: BLE001 - the local figures stand on their own
+            out[key] = {"error": f"{type(e).__name__}: {e}"}
+    return out
+
+
+def _service_runs(counts, via_router: bool = False) -> dict:
+    """Table 1 through n instances: each reached at its own endpoint, or all discovered through a zenoh router."""
     from clients.client import Client
     from planner.feasibility import run_feasibility
-    from tests.service.procs import free_port, service, wait_for
+    from service.config import Keys
+    from tests.service.procs import free_port, peer_to_router, service, wait_for, zenoh_router
 
     res = {}
     tmp = Path(tempfile.mkdtemp(prefix="bench-feas-"))
     for n in counts:
-        ports = [free_port() for _ in range(n)]
-        eps = [f"tcp/127.0.0.1:{p}" for p in ports]
+        ids = [f"bench{k}" for k in range(n)]
         with contextlib.ExitStack() as st:
-            for p in ports:
-                st.enter_context(service(tmp, p, factory="planner.api:Planner"))
-            for ep in eps:
-                c = wait_for(lambda: Client(connect=ep, timeout_s=5), 60, ep, interval=0.3)
+            if via_router:
+                router = st.enter_context(zenoh_router(tmp, free_port()))
+                cfg = peer_to_router(tmp, router)
+                opts = {"routers": [router]}
+                eps: list[str] = []
+            else:
+                router, cfg, opts = None, None, {}
+                eps = []
+            for iid in ids:
+                port = free_port()
+                st.enter_context(service(tmp, port, factory="planner.api:Planner", instance_id=iid, config=cfg))
+                eps.append(f"tcp/127.0.0.1:{port}")
+            for iid, ep in zip(ids, eps):
+                c = wait_for(lambda: Client(connect=router if via_router else ep, timeout_s=5), 60, ep, interval=0.3)
                 try:
-                    wait_for(lambda: c.status()["workers"]["ready"] == 1, 120, ep)
+                    wait_for(lambda: c.request(Keys().instance(iid, "service/status"), None, 2.0)["workers"]["ready"] == 1,
+                             120, iid, interval=0.3)
                 finally:
                     c.close()
-            cold, doc0 = _timed(lambda: run_feasibility(None, service=eps))  # instances build their scenes
-            r, doc = _timed(lambda: run_feasibility(None, service=eps))
+            service_eps = None if via_router else eps
+            cold, doc0 = _timed(lambda: run_feasibility(None, service=service_eps, service_options=opts))  # scenes built
+            r, doc = _timed(lambda: run_feasibility(None, service=service_eps, service_options=opts))
             r["answered_by"] = doc["summary"]["fanout"]["answered_by"]
             r["first_batch"] = {k: cold[k] for k in ("seconds", "goals_per_s")}
             res[f"instances_{n}"] = r
@@ -122,6 +146,22 @@ def _service_runs(counts) -> dict:
 
 def main(argv=None) -> None:
     argv = sys.argv[1:] if argv is None else argv
+    if "--service-only" in argv:
+        import json
+
+        from bench.common import RESULTS
+
+        path = RESULTS / "feasibility.json"
+        doc = json.loads(path.read_text()) if path.exists() else {}
+        local_date = doc.get("local_figures_date") or doc.get("date")
+        doc = {k: v for k, v in doc.items() if k not in ("name", "date", "machine", "local_figures_date")}
+        if local_date:
+            doc["local_figures_date"] = local_date  # the figures above the service ones are from that run
+        doc.update(service_figures(quick="--quick" in argv))
+        print("wrote", write_result("feasibility", doc))
+        for k in ("service_table1_plan", "service_router_table1_plan"):
+            print(k, {n: v.get("goals_per_s", v) for n, v in doc[k].items()} if "error" not in doc[k] else doc[k])
+        return
     doc = run(quick="--quick" in argv)
     path = write_result("feasibility", doc)
     t, g = doc["table1_plan"], doc["grid_reach"]
@@ -129,6 +169,7 @@ def main(argv=None) -> None:
           f"(x{t['speedup_2_over_1']:.2f}); grid (reach): {g['workers_1']['goals_per_s']:.0f} goals/s on 1, "
           f"{g['workers_2']['goals_per_s']:.0f} on 2 (x{g['speedup_2_over_1']:.2f}); wrote {path}")
     print("service:", doc["service_table1_plan"])
+    print("service via router:", doc["service_router_table1_plan"])
 
 
 if __name__ == "__main__":
