@@ -240,6 +240,28 @@ def _stream_stats(executions, rec, states, lo: float, hi: float) -> dict:
             "arm_state_transit_ms": _pct((st[:, 0] - st[:, 1]) * 1e3)}
 
 
+def _probe(conn, stop) -> None:
+    """The machine's floor: a bare 4 ms SCHED_FIFO loop (no zenoh, no work); (deadline, lateness) per cycle."""
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+    except (OSError, AttributeError):
+        pass
+    out, t0, k = [], time.monotonic(), 0
+    while not stop.is_set():
+        k += 1
+        deadline = t0 + k * 0.004
+        rem = deadline - time.monotonic()
+        if rem > 0:
+            time.sleep(rem)
+        now = time.monotonic()
+        if now - deadline > 0.1:  # re-anchor after a long stall, like the streamer
+            t0, k = now, 0
+        out.append((deadline, now - deadline))
+    conn.send(out)
+
+
 def bench_load(clients: int = 16, per_client: int = 100, workers: int = 2, queue: int = 8,
                heartbeat_ms: float = 40.0, idle_s: float = 20.0, rounds: int = 2, save: bool = True) -> dict:
     """``rounds`` bursts of ``clients`` x ``per_client`` mixed requests while one more client executes
@@ -280,6 +302,12 @@ def bench_load(clients: int = 16, per_client: int = 100, workers: int = 2, queue
                         time.sleep(0.5)
 
             ex_t = threading.Thread(target=executor_loop)
+            ctx = mp.get_context("spawn")
+            probe_stop = ctx.Event()
+            probe_rx, probe_tx = ctx.Pipe(duplex=False)
+            probe = ctx.Process(target=_probe, args=(probe_tx, probe_stop), daemon=True)
+            probe.start()
+            time.sleep(1.0)
             t_idle = time.monotonic()
             ex_t.start()
             time.sleep(idle_s)
@@ -295,6 +323,9 @@ def bench_load(clients: int = 16, per_client: int = 100, workers: int = 2, queue
                         kinds.update(part["kinds"])
                         lat.extend(part["lat"])
             t1 = time.monotonic()
+            probe_stop.set()
+            floor = np.asarray(probe_rx.recv() or [(0.0, 0.0)], float)
+            probe.join(5)
             stop.set()
             ex_t.join(60)
             requests_after = exec_c.status()["requests"]
@@ -311,7 +342,10 @@ def bench_load(clients: int = 16, per_client: int = 100, workers: int = 2, queue
            "service_request_counter_delta": requests_after - requests_before,
            "latency_ms": {"p50": round(float(np.percentile(latency, 50)), 2), "p99": round(float(np.percentile(latency, 99)), 2),
                           "max": round(float(latency.max()), 1)},
-           "streaming_idle": idle, "streaming_under_load": load}
+           "streaming_idle": idle, "streaming_under_load": load,
+           "machine_floor_fifo_4ms_loop_lateness_ms": {
+               "idle": _pct(floor[(floor[:, 0] >= t_idle) & (floor[:, 0] < t0), 1] * 1e3),
+               "under_load": _pct(floor[(floor[:, 0] >= t0) & (floor[:, 0] < t1), 1] * 1e3)}}
     doc["_executions"] = [(eid, n, ev.get("event"), ev.get("reason") or ev.get("code")) for eid, n, ev, _ in executions]
     if save:
         print(json.dumps({k: v for k, v in doc.items() if k != "_executions"}, indent=1), flush=True)
