@@ -32,6 +32,13 @@ def _goal(c):
     return HOME if np.abs(q - np.array(HOME)).max() > 0.5 else LONG
 
 
+def _executes_to_done(c) -> int:
+    """After a fault: a new execution finishes (VM stalls may abort a few); the attempts it took."""
+    _, _, done, tries = execute_until_done(c, _goal(c), attempts=4)
+    assert done["event"] == "done", done
+    return len(tries)
+
+
 def _following(c, timeout=1.0) -> bool:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
@@ -206,10 +213,8 @@ def test_service_restart_serves_again_without_manual_steps(tmp_path):
             try:
                 back = time.monotonic() - t0
                 assert c.status()["uptime_s"] < back + 1 and first >= 0
-                _, _, done, tries = execute_until_done(c, _goal(c), attempts=4)
-                print(f"\nrestarted service serving with the arm after {back:.1f} s; execution {done['event']} "
-                      f"(attempts {len(tries)})")
-                assert done["event"] == "done"
+                print(f"\nrestarted service serving with the arm after {back:.1f} s; execution done "
+                      f"(attempts {_executes_to_done(c)})")
             finally:
                 c.close()
 
@@ -248,10 +253,8 @@ def test_sigkill_of_the_streamer_mid_execution_arm_stops_and_the_service_restart
             try:
                 st = c.status()
                 assert st["streamer"]["up"] and st["streamer"]["restarts"] == restarts + 1 and st["streamer"]["pid"] != pid
-                _, _, done, tries = execute_until_done(c, _goal(c), attempts=4)
                 print(f"\nstreamer killed -> arm watchdog after {wd[0]['missed_cycles']} cycles; new streamer pid "
-                      f"{st['streamer']['pid']}; execution {done['event']} (attempts {len(tries)})")
-                assert done["event"] == "done"
+                      f"{st['streamer']['pid']}; execution done (attempts {_executes_to_done(c)})")
             finally:
                 c.close()
             return
