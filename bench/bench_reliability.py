@@ -267,7 +267,7 @@ def bench_load(clients: int = 16, per_client: int = 100, workers: int = 2, queue
     """``rounds`` bursts of ``clients`` x ``per_client`` mixed requests while one more client executes
     motions back to back; an idle phase of ``idle_s`` first, with the same executions and no load, is
     the control (this VM stalls on its own: the question is what the load adds)."""
-    from clients.client import Client, ServiceError  # noqa: F401
+    from clients.client import ServiceError
     from tests.service.e2e_helpers import Recorder
     from tests.service.procs import free_port, plan_from_arm, ready_client, service, sim_arm
 

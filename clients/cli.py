@@ -41,6 +41,13 @@ class _Parser(argparse.ArgumentParser):
         raise InvalidInput(f"{message}; run `{self.prog} --help` for usage", code="invalid_arguments")
 
 
+def angles(values, deg: bool) -> list[float] | None:
+    """Angle arguments in radians (``--deg``: given in degrees); None stays None."""
+    import math
+
+    return None if values is None else ([math.radians(v) for v in values] if deg else list(values))
+
+
 def command(sub, common, name: str, help: str, handler: Handler, render: Renderer | None = None) -> argparse.ArgumentParser:
     p = sub.add_parser(name, help=help, description=help, parents=[common])
     p.set_defaults(_handler=handler, _render=render)

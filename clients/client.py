@@ -27,6 +27,11 @@ from service.config import DEFAULT_ARM, DEFAULT_ENDPOINT, Keys, client_config
 TERMINAL_EVENTS = frozenset({"done", "stopped", "aborted"})
 
 
+def terminal_event(events) -> dict | None:
+    """The first ``done``/``stopped``/``aborted`` among an execution's status events, or None."""
+    return next((e for e in events if e.get("event") in TERMINAL_EVENTS), None)
+
+
 class ServiceError(Exception):
     """The service answered with a structured error."""
 
@@ -194,7 +199,7 @@ class Client:
         end = time.monotonic() + timeout
 
         def terminal():
-            return next((e for e in self._events.get(execution_id, []) if e["event"] in TERMINAL_EVENTS), None)
+            return terminal_event(self._events.get(execution_id, []))
 
         with self._cond:
             while (ev := terminal()) is None:

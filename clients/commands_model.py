@@ -7,7 +7,7 @@ from pathlib import Path
 
 from planner.errors import InvalidInput
 
-from .cli import command
+from .cli import angles, command
 
 
 def _planner():
@@ -16,13 +16,9 @@ def _planner():
     return Planner()
 
 
-def _angles(values, deg: bool) -> list[float]:
-    return [math.radians(v) for v in values] if deg else list(values)
-
-
 def _fk(args) -> dict:
     link = "tcp" if args.tcp else "flange"
-    doc = _planner().fk(_angles(args.joints, args.deg), link=link)
+    doc = _planner().fk(angles(args.joints, args.deg), link=link)
     if args.mm:
         doc["pose"]["position_mm"] = [v * 1000.0 for v in doc["pose"]["position"]]
     return doc
@@ -34,11 +30,11 @@ def _ik(args) -> dict:
     pos = [v / 1000.0 for v in args.position] if args.mm else list(args.position)
     req: dict = {"position": pos, "all": args.all, "link": "tcp" if args.tcp else "flange"}
     if args.rpy is not None:
-        req["rpy"] = _angles(args.rpy, args.deg)
+        req["rpy"] = angles(args.rpy, args.deg)
     else:
         req["quaternion_wxyz"] = list(args.quaternion)
     if args.seed is not None:
-        req["seed"] = _angles(args.seed, args.deg)
+        req["seed"] = angles(args.seed, args.deg)
     doc = _planner().ik(req)
     if doc.get("ok") and args.deg:
         doc["solutions_deg"] = [[math.degrees(v) for v in s] for s in doc["solutions"]]

@@ -8,11 +8,7 @@ from pathlib import Path
 
 from planner.errors import InvalidInput
 
-from .cli import command
-
-
-def _angles(values, deg: bool):
-    return None if values is None else ([math.radians(v) for v in values] if deg else list(values))
+from .cli import angles, command
 
 
 def plan_request_from_args(args) -> dict:
@@ -24,18 +20,18 @@ def plan_request_from_args(args) -> dict:
     if args.adl is not None:
         req["adl"] = args.adl
     elif args.goal_joints is not None:
-        req["joints"] = _angles(args.goal_joints, args.deg)
+        req["joints"] = angles(args.goal_joints, args.deg)
     else:
         pos = [v / 1000.0 for v in args.goal_position] if args.mm else list(args.goal_position)
         pose = {"position": pos}
         if args.goal_quaternion is not None:
             pose["quaternion_wxyz"] = list(args.goal_quaternion)
         else:
-            pose["rpy"] = _angles(args.goal_rpy, args.deg) if args.goal_rpy is not None else [math.pi, 0.0, 0.0]
+            pose["rpy"] = angles(args.goal_rpy, args.deg) if args.goal_rpy is not None else [math.pi, 0.0, 0.0]
         req["pose"] = pose
         req["frame"] = args.frame
     if args.start_joints is not None:
-        req["start"] = _angles(args.start_joints, args.deg)
+        req["start"] = angles(args.start_joints, args.deg)
     for key in ("payload_kg", "scene", "seed", "planner", "time_budget_s"):
         v = getattr(args, key)
         if v is not None:

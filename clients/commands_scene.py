@@ -8,16 +8,15 @@ from pathlib import Path
 
 import numpy as np
 
-from collision_models.geometry import outline
 from planner.errors import InvalidInput, SceneError
 
-from .cli import command
+from .cli import angles, command
 
 
 def _joints(args) -> np.ndarray | None:
     if args.joints is None:
         return None
-    q = [math.radians(v) for v in args.joints] if args.deg else list(args.joints)
+    q = angles(args.joints, args.deg)
     from planner.poses import parse_joints
     from planner.robot_model import JOINT_NAMES, RobotModel
 
@@ -98,6 +97,7 @@ _COLORS = {"wheelchair": "#7f7f7f", "user": "#e3a06b", "environment": "#5b8fd6",
 
 def draw_scene(scene, path: str, q=None, checker=None, title: str = "") -> None:
     """Top and lateral views (wheelchair frame) of every body as its outline, plus the arm at ``q``."""
+    from collision_models.geometry import outline  # here: it loads fcl and pinocchio, which other commands skip
     import matplotlib
 
     matplotlib.use("Agg")

@@ -11,8 +11,6 @@ from planner.errors import InvalidInput
 def _parse_joints(values):
     if values is None:
         return None
-    if len(values) != 6:
-        raise InvalidInput("--q0 takes 6 joint angles (rad)", code="invalid_arguments")
     import math
 
     from planner.robot_model import RobotModel

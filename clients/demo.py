@@ -127,7 +127,7 @@ def run_demo(out_dir: Path = ROOT_OUT, seed: int = 1, progress=None) -> dict:
     from planner.api import HOME
     from planner.kinematics import Kinematics
 
-    from .client import Client, ServiceError
+    from .client import ServiceError
 
     out_dir.mkdir(parents=True, exist_ok=True)
     ep = free_endpoint()
@@ -145,9 +145,7 @@ def run_demo(out_dir: Path = ROOT_OUT, seed: int = 1, progress=None) -> dict:
         listener = ArmStateListener(client)
         try:
             for task in ADL_TASKS:
-                say(f"planning {task.id}")
                 o = AdlOutcome(task.id, task.table1_no, task.title, task.paper_verdict, False, "")
-                t0 = time.perf_counter()
                 say(f"planning {task.id}")
                 plan = _plan_adl(client, listener, task.id, seed, o)
                 outcomes.append(o)

@@ -79,8 +79,6 @@ class _Instance:
         self.alive = True
         self.gone = threading.Event()
         self.inflight: dict[int, "_Attempt"] = {}
-        self.answered = 0
-        self.failures = 0
 
 
 class _Attempt:
@@ -156,7 +154,6 @@ class _FanOut:
         self.work: queue.Queue = queue.Queue()
         self.events: queue.Queue = queue.Queue()  # (source, "put" | "delete", id) from zenoh's threads
         self.instances: dict[str, _Instance] = {}  # the current instance of each id (alive or dropped)
-        self.order: list[str] = []
         self.done: set[str] = set()
         self.attempts: dict[str, int] = {}
         self.answered_by: dict[str, int] = {}
@@ -203,8 +200,7 @@ class _FanOut:
         inst = _Instance(iid, src, late=self.started)
         with self.lock:
             self.instances[iid] = inst
-        if iid not in self.order:
-            self.order.append(iid)
+        if iid not in self.stats["instances"]:
             self.stats["instances"].append(iid)
             if inst.late:
                 self.stats["joined_late"].append(iid)
@@ -241,7 +237,7 @@ class _FanOut:
         return True
 
     def _fail(self, job, detail: str) -> None:
-        if self._record(job, {**_meta(job), "feasible": False, "reason": "service_unavailable", "detail": detail}):
+        if self._record(job, {**job.result_meta(), "feasible": False, "reason": "service_unavailable", "detail": detail}):
             with self.lock:
                 self.stats["failed"] += 1
 
@@ -310,16 +306,14 @@ class _FanOut:
                 abandoned = att.abandoned
             if res is not None:
                 backoff = 0.25
-                if self._record(job, {**res, **_meta(job), "served_by": inst.id}):
+                if self._record(job, {**res, **job.result_meta(), "served_by": inst.id}):
                     with self.lock:
-                        inst.answered += 1
                         self.answered_by[inst.id] = self.answered_by.get(inst.id, 0) + 1
                 continue
             if abandoned:
                 continue  # the drop already put the goal back
-            inst.failures += 1
             if err.code not in RETRYABLE:  # the service judged the request itself: that is this goal's answer
-                self._record(job, {**_meta(job), "feasible": False, "reason": err.code, "detail": err.message,
+                self._record(job, {**job.result_meta(), "feasible": False, "reason": err.code, "detail": err.message,
                                    "served_by": inst.id})
                 continue
             self._retry(job, f"{inst.id}: {err.code}")
@@ -391,14 +385,8 @@ class _FanOut:
 
     def _finish_stats(self) -> dict:
         s = self.stats
-        s["answered_by"] = {i: self.answered_by.get(i, 0) for i in self.order}
+        s["answered_by"] = {i: self.answered_by.get(i, 0) for i in s["instances"]}
         return s
-
-
-def _meta(job) -> dict:
-    out = {"id": job.id, "kind": job.kind, "mode": job.mode}
-    out.update({k: v for k, v in job.meta.items() if k not in ("entry",)})
-    return out
 
 
 __all__ = ["fan_out", "wire_goal"]

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 
@@ -81,14 +81,13 @@ class _World:
         for g in list(spec.geoms):  # our own capsules instead of the URDF's cylinder+spheres
             spec.delete(g)
         tcp = np.asarray(robot.tcp_offset, float)
-        link6 = spec.body("link6")
         # The payload is a point mass at the TCP, added to the torques explicitly (J^T m (a_tcp - g)):
         # a massive child body is fused into link6 by MuJoCo's compiler and did not reproduce that.
         self.payload_kg = float(payload_kg)
-        del link6
         self.arm_geoms: list[str] = []
+        no_base_body = _missing(spec, "link_base")  # the URDF's base link may be merged into the world
         for i, s in enumerate(load_arm_shapes()):
-            body = spec.worldbody if s.parent == "link_base" and _missing(spec, "link_base") else spec.body(s.parent)
+            body = spec.worldbody if s.parent == "link_base" and no_base_body else spec.body(s.parent)
             a, b = np.asarray(s.a), np.asarray(s.b)
             name = f"arm:{s.link}:{i}"
             if np.linalg.norm(b - a) < 1e-9:
@@ -147,7 +146,7 @@ class _World:
         d.qpos[:] = q
         mj.mj_kinematics(m, d)
         mj.mj_comPos(m, d)
-        p = d.xpos[self.link6] + d.xmat[self.link6].reshape(3, 3) @ self.tcp[:3, 3]
+        p = self._tcp_of(d)
         jacp = np.zeros((3, m.nv))
         mj.mj_jac(m, d, jacp, None, p, self.link6)
         return jacp
@@ -160,9 +159,11 @@ class _World:
         a = J @ qdd + jdot_qd - self.model.opt.gravity
         return J.T @ (self.payload_kg * a)
 
-    def tcp_position(self) -> np.ndarray:
-        d = self.data
+    def _tcp_of(self, d) -> np.ndarray:
         return d.xpos[self.link6] + d.xmat[self.link6].reshape(3, 3) @ self.tcp[:3, 3]
+
+    def tcp_position(self) -> np.ndarray:
+        return self._tcp_of(self.data)
 
     def evaluate(self, q, qd, qdd) -> tuple[np.ndarray, dict[str, float], dict[str, float], np.ndarray]:
         """Torques, clearance per checked body, distance of the gripper per user region, TCP position."""
@@ -337,10 +338,3 @@ def scene_document(scene: str | None) -> dict | None:
     from planner.scene import Scene
 
     return Scene.load(scene).export("base")
-
-
-def summarize(violations: Iterable[dict]) -> dict[str, int]:
-    out: dict[str, int] = {}
-    for v in violations:
-        out[v["check"]] = out.get(v["check"], 0) + 1
-    return out

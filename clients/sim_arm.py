@@ -274,7 +274,7 @@ class ArmController:
                 self._stop_jerk = max(self._stop_jerk, float(np.max(np.abs(qdd - self._stop_prev_qdd))) / self.dt)
                 self._stop_acc = max(self._stop_acc, float(np.max(np.abs(qdd))))
                 self._stop_prev_qdd = np.asarray(qdd, float)
-                self.ref = [np.clip(q, self.lo, self.hi), qd, qdd]
+                self.ref = [q, qd, qdd]  # the stopper holds q at the joint limits
                 if finished:
                     self._stopper = None
                     self.ref = [self.ref[0], np.zeros(6), np.zeros(6)]
@@ -303,12 +303,12 @@ class SimArmNode:
         # execution, configured from the service's ``started`` event (scene, payload), built off the 250 Hz loop.
         self._monitor_on = monitor
         self._monitor_scene = monitor_scene
-        self._monitors: dict[str, Any] = {}
-        self._monitor_default = self._build_monitor(monitor_scene, 0.0, None) if monitor else None
+        self._monitors: dict[str, Any] = {}  # execution id -> monitor
+        self._monitor_cache: dict[tuple, Any] = {}  # (scene, payload, adl?) -> monitor: built once, reset per stream
+        self._monitor_default = self._monitor_for(monitor_scene, 0.0, None) if monitor else None
         self._monitor_eid: str | None = None
         self.last_setpoint_recv = -1.0
         self._lock = threading.Lock()
-        self._bad_payloads = 0
         import zenoh
 
         self._pub_state = session.declare_publisher(keys.state, express=True, priority=zenoh.Priority.REAL_TIME)
@@ -318,8 +318,19 @@ class SimArmNode:
         self._token = session.liveliness().declare_token(keys.alive_arm)
         self.cycles = 0
 
+    def _monitor_for(self, scene: str | None, payload_kg: float, goal: str | None):
+        """A monitor for this configuration; rebuilding one (URDF export, MuJoCo compile) costs ms right as
+        streaming starts, so each configuration is built once (``_monitor`` resets it per execution)."""
+        key = (scene, round(float(payload_kg or 0.0), 6), goal == "adl")
+        mon = self._monitor_cache.get(key)
+        if mon is None:
+            mon = self._monitor_cache[key] = self._build_monitor(*key)
+            while len(self._monitor_cache) > 8:
+                self._monitor_cache.pop(next(iter(self._monitor_cache)))
+        return mon
+
     @staticmethod
-    def _build_monitor(scene: str | None, payload_kg: float, goal: str | None):
+    def _build_monitor(scene: str | None, payload_kg: float, adl: bool):
         from clients.invariants import InvariantMonitor, scene_document
 
         try:
@@ -328,7 +339,7 @@ class SimArmNode:
             doc = None
         # ADL plans grasp and touch their environment (the planner's per-segment allowances): the
         # monitor then checks the bodies nothing may touch, the user and the wheelchair.
-        groups = ("user", "wheelchair") if goal == "adl" else None
+        groups = ("user", "wheelchair") if adl else None
         return InvariantMonitor(scene_doc=doc, payload_kg=float(payload_kg or 0.0), check_groups=groups)
 
     def _on_status(self, sample) -> None:
@@ -337,7 +348,7 @@ class SimArmNode:
             if ev.get("event") != "started":
                 return
             eid = str(ev["execution_id"])
-            mon = self._build_monitor(ev.get("scene", self._monitor_scene), ev.get("payload_kg", 0.0), ev.get("goal"))
+            mon = self._monitor_for(ev.get("scene", self._monitor_scene), ev.get("payload_kg", 0.0), ev.get("goal"))
         except Exception:  # noqa: BLE001
             return
         with self._lock:
@@ -359,7 +370,6 @@ class SimArmNode:
         try:
             sp = Setpoint.parse(json.loads(sample.payload.to_bytes()))
         except Exception as e:  # noqa: BLE001 - malformed: reported, never applied
-            self._bad_payloads += 1
             self._pub_events.put(json.dumps({"event": "setpoint_rejected", "reason": f"malformed setpoint: {e}"}))
             return
         with self._lock:

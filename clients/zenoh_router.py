@@ -22,8 +22,9 @@ import sys
 import threading
 
 from planner.errors import AdlMotionError, InvalidInput
+from service.config import DEFAULT_ENDPOINT
 
-DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+DEFAULT_LISTEN = DEFAULT_ENDPOINT  # a loopback router replaces the service's embedded peer
 
 
 def router_config(config_file: str | None = None, listen: list[str] | None = None):

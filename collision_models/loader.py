@@ -18,10 +18,10 @@ import yaml
 from planner.errors import SceneError
 from planner.poses import Pose
 
-from .arm import LINK_ORDER, load_arm_acm
+from .arm import LINK_ORDER
 from .builders import anthropometry, build_user, build_wheelchair, transform_body, wheelchair_params
 from .geometry import fcl_object, signed_distance
-from .spec import BodySpec, SceneSpec, TargetSpec, err, make_body
+from .spec import SceneSpec, TargetSpec, err, make_body
 
 SCENES_DIR = Path(__file__).parent / "scenes"
 OBJECTS_FILE = Path(__file__).parent / "bodies" / "objects.yaml"
@@ -195,8 +195,14 @@ def _targets(path: str, docs, landmarks: dict) -> tuple[TargetSpec, ...]:
     return tuple(out)
 
 
+@lru_cache(maxsize=1)
+def objects_table() -> dict[str, dict]:
+    """objects.yaml's ``objects`` mapping, parsed once per process (shared; do not modify)."""
+    return yaml.safe_load(OBJECTS_FILE.read_text())["objects"]
+
+
 def known_objects() -> dict[str, dict]:
-    return dict(yaml.safe_load(OBJECTS_FILE.read_text())["objects"])
+    return dict(objects_table())
 
 
 def _finish(spec: SceneSpec, path: str) -> SceneSpec:
@@ -232,6 +238,5 @@ def _finish(spec: SceneSpec, path: str) -> SceneSpec:
                 if d < -INSIDE_USER_TOL_M:
                     raise err(path, f"bodies({b.name}).pose", f"body {b.name!r} is inside the user's {u.name!r} ({-d * 1000:.0f} mm deep)",
                               "move it out of the user (poses are in the wheelchair frame: x forward, y left, z up from the floor)")
-    _ = load_arm_acm  # imported for callers; the arm ACM itself is validated in arm.py
     assert all(math.isfinite(v) for b in spec.bodies for v in b.size)
     return spec

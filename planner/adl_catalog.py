@@ -13,7 +13,7 @@ ranges in cm of the end-effector motion for each).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -302,4 +302,3 @@ def compile_task(task: AdlTask, scene, start_tcp_base: np.ndarray, payload_overr
 
 
 __all__ = ["ADL_CATALOG", "ADL_TASKS", "FEASIBLE_IN_PAPER", "AdlTask", "Step", "catalog_document", "compile_task", "get_task", "HANDOVER"]
-_unused = field  # dataclasses.field kept for future per-step defaults

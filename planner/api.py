@@ -7,7 +7,6 @@ Planner on first use (a worker keeps one Planner).
 from __future__ import annotations
 
 import math
-from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -129,7 +128,7 @@ class Planner:
             sols = [s.to_list() for s in res.solutions]
             turns = [[[float(v) for v in e] for e in s.equivalents[1:]] for s in res.solutions]
             return {"ok": True, "solutions": sols, "equivalent_turns": turns, "link": link}
-        q = self.iksolver.solve_nearest(T, seed)
+        q = self.iksolver.nearest_of(res.solutions, seed)  # = solve_nearest(T, seed), without re-solving
         return {"ok": True, "solutions": [[float(v) for v in q]], "link": link}
 
     def feasibility(self, request: dict | None = None) -> dict[str, Any]:

@@ -26,15 +26,13 @@ interval free; intervals they do not cover are checked at ``max_step_m`` of Cart
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
-from functools import lru_cache
+from dataclasses import dataclass, field
 
 import fcl
 import numpy as np
-import yaml
 
 from collision_models.geometry import fcl_geometry, fcl_transform
-from collision_models.loader import OBJECTS_FILE
+from collision_models.loader import objects_table
 from collision_models.spec import rotation_z_to
 
 from .errors import InvalidInput
@@ -63,17 +61,12 @@ class AttachedObject:
 
     @staticmethod
     def named(name: str) -> "AttachedObject":
-        objs = _objects()
+        objs = objects_table()
         if name not in objs:
             raise InvalidInput(f"unknown object {name!r}; use one of {sorted(objs)} (collision_models/bodies/objects.yaml)",
                                field="object")
         o = objs[name]
         return AttachedObject(name, o["shape"], tuple(float(v) for v in o["size"]), Pose.from_dict(o["pose"]), float(o.get("margin_m", 0.01)))
-
-
-@lru_cache(maxsize=1)
-def _objects() -> dict:
-    return yaml.safe_load(OBJECTS_FILE.read_text())["objects"]
 
 
 @dataclass(frozen=True)
@@ -191,7 +184,6 @@ class CollisionChecker:
         reach_c, reach_r = self._reach()
         # env pairs: moving (non-static) x world, not allowed, and within reach
         ek, em = [], []
-        self._static_report = None
         static_pairs = []
         for k, m in enumerate(mov):
             for i, bd in enumerate(sc.bodies):
@@ -296,11 +288,13 @@ class CollisionChecker:
         out[:, 1:] = F
         return out
 
-    def _segments(self, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        Fk = F[:, self._mf]  # (N, K, 4, 4)
+    def _segments(self, F: np.ndarray, ks: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(N, K, 3) ends of the bounding segments of every moving body (or only of bodies ``ks``)."""
+        mf, ma, mb = (self._mf, self._ma, self._mb) if ks is None else (self._mf[ks], self._ma[ks], self._mb[ks])
+        Fk = F[:, mf]  # (N, K, 4, 4)
         R, t = Fk[..., :3, :3], Fk[..., :3, 3]
-        A = np.einsum("nkij,kj->nki", R, self._ma) + t
-        B = np.einsum("nkij,kj->nki", R, self._mb) + t
+        A = np.einsum("nkij,kj->nki", R, ma) + t
+        B = np.einsum("nkij,kj->nki", R, mb) + t
         return A, B
 
     def _fcl_pair_distance(self, k: int, i: int | None, Fn: np.ndarray, k2: int | None = None) -> float:
@@ -365,7 +359,7 @@ class CollisionChecker:
                 ub_s[n_i, p_i] = np.where(self._sexact[p_i], dd, np.inf)
         return lb_e, ub_e, lb_s, ub_s
 
-    def _resolve(self, F, lb_e, ub_e, lb_s, ub_s, rows=None):
+    def _resolve(self, F, lb_e, ub_e, lb_s, ub_s):
         """Stage 3: collision flag per state; python-fcl for pairs the bounds leave undecided.
 
         Updates the bound arrays in place with the FCL values it computed (both bounds = exact).
@@ -394,22 +388,18 @@ class CollisionChecker:
                 hit[n] = True
         return hit
 
-    def _evaluate(self, Q: np.ndarray, values: bool = True):
-        """(collision (N,), env clearance lower bound (N,), self clearance lower bound (N,))."""
+    def _evaluate(self, Q: np.ndarray) -> np.ndarray:
+        """(N,) bool: True where some pair is inside its margin (verdict only, no clearance values)."""
         F = self._frames(Q)
         A, B = self._segments(F)
-        lb_e, ub_e, lb_s, ub_s = self._pair_bounds(A, B, full=False, values=values)
-        hit = self._resolve(F, lb_e, ub_e, lb_s, ub_s)
-        ce = lb_e.min(axis=1) if lb_e.shape[1] else np.full(len(Q), np.inf)
-        cs = lb_s.min(axis=1) if lb_s.shape[1] else np.full(len(Q), np.inf)
-        # static pairs (base, link 1 vs the world) cannot change along an edge: not part of coverage
-        return hit, ce, cs
+        lb_e, ub_e, lb_s, ub_s = self._pair_bounds(A, B, full=False, values=False)
+        return self._resolve(F, lb_e, ub_e, lb_s, ub_s)
 
     # -- public API ------------------------------------------------------------------------------
     def states_valid(self, Q) -> np.ndarray:
         """(N,) bool: True where the state keeps every margin (self + world)."""
         Q = _states(Q)
-        return ~self._evaluate(Q, values=False)[0]
+        return ~self._evaluate(Q)
 
     def is_valid(self, q) -> bool:
         return bool(self.states_valid(np.asarray(q, float)[None])[0])
@@ -419,8 +409,12 @@ class CollisionChecker:
         return np.array([r[0] for r in self._clearances(_states(Q))])
 
     def check(self, q) -> ContactReport:
-        (c, pair, dist), = self._clearances(_states(np.asarray(q, float)[None]))
-        return ContactReport(bool(c < 0), float(c), pair, float(dist))
+        rep, = self.check_many(np.asarray(q, float)[None])
+        return rep
+
+    def check_many(self, Q) -> list[ContactReport]:
+        """``check`` of every state of Q (N, 6), with one batched FK and bounds pass."""
+        return [ContactReport(bool(c < 0), float(c), pair, float(dist)) for c, pair, dist in self._clearances(_states(Q))]
 
     def _clearances(self, Q: np.ndarray):
         F = self._frames(Q)
@@ -518,24 +512,21 @@ class CollisionChecker:
         sub = max(2, math.ceil((D / m) / self.max_step_m))
         s = np.arange(1, sub) / sub
         Qf = (Q[bad][:, None, :] + s[None, :, None] * (Q[bad + 1] - Q[bad])[:, None, :]).reshape(-1, 6)
-        return bool(not self._evaluate(Qf, values=False)[0].any())
-
-    def motions_valid(self, Q0, Q1) -> np.ndarray:
-        return np.array([self.motion_valid(a, b) for a, b in zip(_states(Q0), _states(Q1))])
+        return bool(not self._evaluate(Qf).any())
 
     def region_distances(self, Q) -> dict[str, np.ndarray]:
         """Per user region, a lower bound (exact for capsule/sphere bodies) on the signed distance
         from the gripper and any attached object to that region's bodies, (N,) each, metres."""
         Q = _states(Q)
         F = self._frames(Q)
-        A, B = self._segments(F)
+        tk = self._tool_k
+        A, B = self._segments(F, tk)  # (N, len(tk), 3): only the tool bodies are read
         w = self._w
         out = {}
-        tk = self._tool_k
         for region, idx in self._region_bodies.items():
             best = np.full(Q.shape[0], np.inf)
-            for k in tk:
-                a, b, r = A[:, k], B[:, k], self._mr[k]
+            for t, k in enumerate(tk):
+                a, b, r = A[:, t], B[:, t], self._mr[k]
                 for i in idx:
                     if w["box"][i]:
                         n = a.shape[0]

@@ -79,6 +79,10 @@ class Job:
     def to_dict(self) -> dict:
         return {"id": self.id, "kind": self.kind, "mode": self.mode, "request": self.request, "meta": self.meta}
 
+    def result_meta(self) -> dict:
+        """The fields every result row of this job starts with (whoever answers it)."""
+        return {"id": self.id, "kind": self.kind, "mode": self.mode, **{k: v for k, v in self.meta.items() if k != "entry"}}
+
     @staticmethod
     def from_dict(d: dict) -> "Job":
         return Job(d["id"], d["kind"], d["mode"], d["request"], d.get("meta", {}))
@@ -494,7 +498,7 @@ def _payload_detail(payload: float, tool: float, rated: float) -> dict:
 def evaluate(planner, job: Job) -> dict:
     """The verdict of one job with this process's ``Planner`` (never raises for a goal's content)."""
     t0 = time.perf_counter()
-    base = {"id": job.id, "kind": job.kind, "mode": job.mode, **{k: v for k, v in job.meta.items() if k != "entry"}}
+    base = job.result_meta()
     if job.kind == "adl":
         from .adl_catalog import get_task
 

@@ -54,8 +54,11 @@ def resolve_pose(ik: InverseKinematics, checker, T_tcp: np.ndarray, start: np.nd
 
 def rank_configurations(checker, qs, start: np.ndarray, what: str = "goal", n_ik: int = 0) -> GoalCandidates:
     kept, costs, rejected, worst = [], [], [], None
-    for q in qs:
-        rep = checker.check(q)
+    if hasattr(checker, "check_many") and len(qs):
+        reps = checker.check_many(np.asarray(qs, dtype=float))  # one batched pass for all candidates
+    else:
+        reps = [checker.check(q) for q in qs]
+    for q, rep in zip(qs, reps):
         if rep.collision:
             rejected.append(f"{' - '.join(rep.closest)} ({rep.min_clearance_m * 1000:.0f} mm clearance)")
             if worst is None or rep.min_clearance_m > worst.min_clearance_m:

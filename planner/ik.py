@@ -27,7 +27,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import Infeasible
 from .kinematics import Kinematics
 from .poses import pose_error
 from .robot_model import L1, L2, L3, L4, L5, L6, THETA2_OFFSET, THETA3_OFFSET, RobotModel
@@ -168,9 +167,6 @@ class InverseKinematics:
         roots = self._bracketed_roots(T, bb, np.concatenate(lo_x), np.concatenate(hi_x))
         return self._collect(T, np.mod(roots + math.pi, _TWO_PI) - math.pi, bb)
 
-    def _eval_b(self, T, th, b):
-        return self._f(T, th, b)
-
     @staticmethod
     def _shoulder_distance_range(T) -> tuple[float, float, float, float]:
         """|W - O1|^2 = K + A cos(theta6) + B sin(theta6): (K, A, B, M = hypot(A, B))."""
@@ -214,7 +210,7 @@ class InverseKinematics:
             u = u * u
         X = a[:, None] + (z - a)[:, None] * u[None, :]
         B = np.repeat(b, k)
-        f, _, c = self._eval_b(T, X.ravel(), B)
+        f, _, c = self._f(T, X.ravel(), B)
         f = f.reshape(X.shape)
         v = (np.abs(c) <= 1.0 + 1e-9).reshape(X.shape)  # the edge point itself counts as reachable
         r, j = np.nonzero(v[:, :-1] & v[:, 1:] & (np.sign(f[:, :-1]) != np.sign(f[:, 1:])))
@@ -224,13 +220,13 @@ class InverseKinematics:
 
     def _bracketed_roots(self, T, b, x0, x1, iters: int = 60):
         """Vectorized Illinois (regula falsi) on sign-change brackets; converges to ~1e-15 rad."""
-        f0, *_ = self._eval_b(T, x0, b)
-        f1, *_ = self._eval_b(T, x1, b)
+        f0, *_ = self._f(T, x0, b)
+        f1, *_ = self._f(T, x1, b)
         side = np.zeros(b.size)
         for _ in range(iters):
             denom = f1 - f0
             x = np.where(denom != 0, x1 - f1 * (x1 - x0) / np.where(denom == 0, 1.0, denom), 0.5 * (x0 + x1))
-            fx, *_ = self._eval_b(T, x, b)
+            fx, *_ = self._f(T, x, b)
             same = np.sign(fx) == np.sign(f1)
             # replace the endpoint on fx's side; halve the stale one (Illinois) to avoid stalling
             f0 = np.where(same, np.where(side > 0, 0.5 * f0, f0), f1)
@@ -240,18 +236,6 @@ class InverseKinematics:
             if np.all((np.abs(fx) < 1e-14) | (np.abs(x1 - x0) < 1e-13)):
                 break
         return x1
-
-    def _newton(self, T, th, b, iters: int = 8):
-        h = 1e-7
-        for _ in range(iters):
-            f0, v0, *_ = self._eval_b(T, th, b)
-            f1, v1, *_ = self._eval_b(T, th + h, b)
-            d = (f1 - f0) / h
-            step = np.where(np.abs(d) > 1e-12, f0 / np.where(d == 0, 1.0, d), 0.0)
-            th = th - np.clip(step, -0.2, 0.2)
-        f0, v0, *_ = self._eval_b(T, th, b)
-        keep = v0 & (np.abs(f0) < 1e-9)
-        return np.mod(th[keep] + math.pi, _TWO_PI) - math.pi, b[keep]
 
     def _collect(self, T: np.ndarray, th6: np.ndarray, b: np.ndarray) -> IKResult:
         if th6.size == 0:
@@ -334,11 +318,13 @@ class InverseKinematics:
     def solve_nearest(self, T_flange: np.ndarray, seed) -> np.ndarray | None:
         """The solution closest to ``seed`` in max-norm over joints (best turn per joint), exactly:
         all solutions are enumerated. None when the pose has no solution within limits."""
-        T = np.asarray(T_flange, dtype=float)
+        return self.nearest_of(self.solve_all(np.asarray(T_flange, dtype=float)).solutions, seed)
+
+    def nearest_of(self, solutions, seed) -> np.ndarray | None:
+        """Of already enumerated ``solutions`` (IKSolution), the one ``solve_nearest`` picks for ``seed``."""
         seed = np.asarray(seed, dtype=float)
-        res = self.solve_all(T)
         best, best_d = None, math.inf
-        for s in res.solutions:
+        for s in solutions:
             q = self.nearest_turns(s.q, seed)
             if q is None:
                 continue
@@ -371,13 +357,6 @@ class InverseKinematics:
         shoulder = 0 if abs(math.remainder(q[0] - th1_direct, _TWO_PI)) < math.pi / 2 else 1
         gamma = math.remainder(q[2] + THETA3_OFFSET + _BETA, _TWO_PI)
         return shoulder, (1 if gamma >= 0 else -1)
-
-    def require(self, T_flange: np.ndarray) -> IKResult:
-        """solve_all, raising Infeasible with the reason when there is no solution."""
-        res = self.solve_all(T_flange)
-        if not res.ok:
-            raise Infeasible(res.detail, code=res.reason)
-        return res
 
 
 _B4 = {n: np.repeat(np.arange(4), n) for n in (90, 180, 360, 720)}

@@ -13,7 +13,7 @@ import pinocchio as pin
 
 from .robot_model import N_JOINTS, RobotModel
 
-# Link frames reported by link_frames(): the six MDH link frames, then the TCP.
+# Link frames reported by link_frames_batch(): the six MDH link frames, then the TCP.
 FRAME_NAMES: tuple[str, ...] = ("link1", "link2", "link3", "link4", "link5", "link6", "tcp")
 
 
@@ -72,9 +72,6 @@ class Kinematics:
             out[:, i] = T
         out[:, N_JOINTS] = T @ self._tcp
         return out
-
-    def link_frames(self, q) -> np.ndarray:
-        return self.link_frames_batch(np.asarray(q, dtype=float)[None])[0]
 
     def tcp_batch(self, Q) -> np.ndarray:
         return self.link_frames_batch(Q)[:, N_JOINTS]

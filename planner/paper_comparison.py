@@ -16,7 +16,7 @@ from .dynamics import Dynamics
 from .robot_model import Tool
 
 PAPER_PEAK_TORQUE = {"joint": 2, "value_nm": 24.35, "adl": "ground_pick"}
-PAPER_COMBINED_REACH_CM = (60.10, 43.96, 86.63)
+PAPER_COMBINED_REACH_CM = (60.10, 43.96, 86.63)  # seed section 4 (its list gives 87.63 cm for the oven door)
 
 
 @dataclass(frozen=True)

@@ -572,7 +572,7 @@ def parameterize(
     for it in range(options.max_refinements + 1):
         law, data = _solve(constraints + [ExtraSpeedCap(caps)], path, grid)
         traj = TimedTrajectory(path, law, w, float(payload_kg), limits, k, data, it)
-        ratios, factor_t, t_check = _reference_ratios(traj, lim, dyn if options.torque else None, kin, vfn, options, margins)
+        ratios, factor_t, t_check = _reference_ratios(traj, lim, dyn if options.torque else None, cart, vfn, options, margins)
         if np.all(factor_t >= 1.0) or it == options.max_refinements:
             break
         caps = _tighten(caps, law, traj, t_check, factor_t, w)
@@ -593,7 +593,7 @@ def _solve(constraints, path, grid) -> tuple[TimeLaw, object]:
     return TimeLaw.from_velocities(grid, sd), data
 
 
-def _reference_ratios(traj: TimedTrajectory, lim, dyn, kin, vfn, options, margins):
+def _reference_ratios(traj: TimedTrajectory, lim, dyn, cart: CartesianSpeedConstraint, vfn, options, margins):
     """Peak ratios value/limit of the sampled reference, and per sample the factor (<1: slow down) on s-dot^2."""
     dt = options.check_dt
     t = np.arange(0.0, traj.duration + dt, dt)
@@ -608,11 +608,11 @@ def _reference_ratios(traj: TimedTrajectory, lim, dyn, kin, vfn, options, margin
     if dyn is not None:
         tau = dyn.inverse_dynamics_batch(q, qd, qdd)
         r["torque"] = np.max(np.abs(tau) / lim["torque"], axis=1)
-    cart = CartesianSpeedConstraint(vfn, kin, options.speed_points_tcp)
-    P = cart.points_at(q)
+    P = cart.points_at(q)  # the points of the Cartesian constraint (same kinematics and TCP points)
     v = np.zeros(len(t))
     v[:-1] = np.linalg.norm(np.diff(P, axis=0), axis=2).max(axis=1) / dt
-    vlim = np.minimum(vfn(q), np.r_[vfn(q[1:]), np.inf])  # the strictest of each step's two ends
+    vq = vfn(q)  # per state
+    vlim = np.minimum(vq, np.r_[vq[1:], np.inf])  # the strictest of each step's two ends
     r["speed"] = v / vlim
     # s-dot^2 scales velocity^2, acceleration^1 (roughly), jerk^(3/2), torque's dynamic part ^1.
     power = {"velocity": 2.0, "acceleration": 1.0, "jerk": 2.0 / 3.0, "torque": 1.0, "speed": 2.0}

@@ -125,14 +125,12 @@ def plan_free(
         s[j] = float(start[j])
     ss.setStartState(s)
     goal_states = ob.GoalStates(si)
-    valid_goals = []
-    for i, g in enumerate(goals):
+    for g in goals:
         gs = space.allocState()
         for j in range(6):
             gs[j] = float(g[j])
         if np.all(g >= lo - 1e-9) and np.all(g <= hi + 1e-9):
             goal_states.addState(gs)
-            valid_goals.append(i)
     ss.setGoal(goal_states)
     planner = getattr(og, settings.planner)(si)
     if hasattr(planner, "setRange") and settings.planner in ("RRTConnect", "RRTstar", "InformedRRTstar"):
@@ -254,7 +252,6 @@ def plan_cartesian(
     t0 = time.perf_counter()
     q = np.asarray(start, dtype=float)
     path = [q]
-    prev_T = None
     for k, T in enumerate(tcp_poses[1:], start=1):
         prev_T = tcp_poses[k - 1]
         for qn in _continue(ik, q, prev_T, T, k, len(tcp_poses) - 1, what):

@@ -13,7 +13,7 @@ import hashlib
 import json
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -29,9 +29,6 @@ from .poses import Pose, pose_error
 from .robot_model import JOINT_NAMES, RobotModel
 from .setpoints import DT, SetpointStream, chain, follow
 from .verification import VerificationReport, verify
-
-GOAL_TOL_M = 1e-3
-GOAL_TOL_RAD = math.radians(0.5)
 
 
 @dataclass(frozen=True)
@@ -173,8 +170,6 @@ class PlanningPipeline:
     def speed_limits_for(self, payload_kg: float) -> RegionSpeedLimits:
         """The configured limits, with head/face tightened when a heavy payload raises the effective
         mass above what keeps a face contact under ISO/TS 15066's 65 N (docs/SAFETY.md)."""
-        from dataclasses import replace
-
         face = face_speed_limit(self.robot, payload_kg)
         regions = tuple((r, min(v, face) if r in ("head", "face") else v) for r, v in self.speed_limits.per_region_mps)
         return replace(self.speed_limits, per_region_mps=regions)
@@ -222,7 +217,7 @@ class PlanningPipeline:
             try:
                 for i in block:
                     g = goals[i]
-                    s = PlannerSettings(settings.planner, settings.time_budget_s, settings.seed + i, settings.simplify, settings.range_rad)
+                    s = replace(settings, seed=settings.seed + i)
                     res = self._segment(g, q, s, timing, candidate=attempt if i == block.start else 0)
                     out.append(res)
                     q = res.stream.q[-1]
@@ -231,7 +226,7 @@ class PlanningPipeline:
                 e.segment = goals[block.start + len(out)].label
                 if first_err is None:
                     first_err = e
-                if not out or e.code in ("no_path", "start_in_collision") and len(out) == 0:
+                if not out:
                     break  # the free move itself failed: other candidates were already its goal region
                 if attempt + 1 >= out[0].n_goal_candidates:
                     break
@@ -342,8 +337,6 @@ class PlanningPipeline:
         return JointPath(_densify(path.waypoints, math.radians(2.0)), "carry", path.planner, path.planning_time_s, path.goal_index)
 
     def _check_level(self, stream: SetpointStream, g: SegmentGoal, report: VerificationReport) -> VerificationReport:
-        from dataclasses import replace
-
         z0 = self.kin.tcp(stream.q[0])[:3, 2]
         tilts = np.array([_tilt(self.kin, q, z0) for q in stream.q])
         worst = float(tilts.max())

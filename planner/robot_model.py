@@ -1,7 +1,7 @@
 """The xArm6 robot model: parameters, limits, tool, and the pinocchio model built from them.
 
 Built once (``RobotModel.default()``) and shared by every stage; each worker makes its own
-``pinocchio.Data`` with ``new_data()`` (pinocchio's model/data split). Every number here is
+``pinocchio.Data`` with ``createData()`` (pinocchio's model/data split). Every number here is
 listed with its source in docs/MODEL.md.
 """
 
@@ -166,7 +166,7 @@ RATED_PAYLOAD_KG = 5.0
 
 def _mdh_placement(row: DHRow) -> pin.SE3:
     """Joint placement in its parent: RotX(alpha) TransX(a) TransZ(d) RotZ(offset) (z-ops commute)."""
-    T = DHRow(row.a, row.alpha, row.d, row.theta_offset).transform(0.0)
+    T = row.transform(0.0)
     return pin.SE3(T[:3, :3].copy(), T[:3, 3].copy())
 
 
@@ -244,9 +244,6 @@ class RobotModel:
         Ttcp = self.tool.tcp_transform()
         m.addFrame(pin.Frame("tcp", parent, pin.SE3(Ttcp[:3, :3], Ttcp[:3, 3]), pin.FrameType.OP_FRAME))
         return m
-
-    def new_data(self, model: pin.Model | None = None) -> pin.Data:
-        return (model or self.pin_model).createData()
 
     @cached_property
     def tcp_offset(self) -> np.ndarray:

@@ -15,9 +15,9 @@ import fcl
 import numpy as np
 
 from collision_models.arm import LINK_ORDER, load_arm_acm, load_arm_shapes
-from collision_models.geometry import fcl_object
+from collision_models.geometry import fcl_geometry, fcl_transform
 from collision_models.loader import load_scene_spec
-from collision_models.spec import BodySpec, SceneSpec
+from collision_models.spec import SceneSpec
 
 from .errors import SceneError
 from .poses import Pose
@@ -54,8 +54,7 @@ class Scene:
         self.bodies: tuple[SceneBody, ...] = tuple(bodies)
         self.index = {b.name: i for i, b in enumerate(self.bodies)}
         self.fcl_objects: tuple[fcl.CollisionObject, ...] = tuple(
-            fcl_object(BodySpec(b.name, b.shape, b.size, Pose.from_matrix(b.T), b.margin_m, b.group, b.region), b.T)
-            for b in self.bodies
+            fcl.CollisionObject(fcl_geometry(b.shape, b.size), fcl_transform(b.T)) for b in self.bodies
         )
         pairs = set(load_arm_acm()) | set(spec.allowed)
         self.acm: frozenset[frozenset[str]] = frozenset(frozenset(p) for p in pairs)

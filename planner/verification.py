@@ -24,12 +24,13 @@ A report with ``ok`` False is never a success: the caller rejects the plan with 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
 import pinocchio as pin
 
+from .collision import FCL_BAND_M
 from .dynamics import mechanical_energy
 from .kinematics import Kinematics
 from .parameterization import RegionSpeedLimits
@@ -150,9 +151,15 @@ def verify(
                       {"joint": j + 1, "needed_nm": float(peak_tau[j]), "limit_nm": float(lim["torque"][j]),
                        "excess_nm": float(peak_tau[j] - lim["torque"][j]), "setpoint": k}))
 
-    # Collision.
+    # Collision. min_clearance is the exact minimum over all states from genuine bounds, so a
+    # minimum above the FCL band proves every state valid and states_valid can be skipped.
     min_clear = None
-    if checker is not None and hasattr(checker, "states_valid"):
+    exact_min = checker is not None and hasattr(checker, "min_clearance")
+    if exact_min:
+        min_clear = checker.min_clearance(Q)[0]
+    elif checker is not None and hasattr(checker, "clearances"):
+        min_clear = float(np.min(np.asarray(checker.clearances(Q), dtype=float)))
+    if checker is not None and hasattr(checker, "states_valid") and (not exact_min or min_clear is None or min_clear <= FCL_BAND_M):
         valid = np.asarray(checker.states_valid(Q), dtype=bool)
         if not valid.all():
             k = int(np.argmin(valid))
@@ -162,10 +169,6 @@ def verify(
                 who = f": {' - '.join(rep.closest)} ({rep.min_clearance_m * 1000:.0f} mm clearance)"
                 facts.update(bodies=list(rep.closest), clearance_mm=round(rep.min_clearance_m * 1000, 1))
             fails.append(("collision", f"setpoint {k} (t = {k * dt:.3f} s) is in collision or inside a safety margin{who}", facts))
-    if checker is not None and hasattr(checker, "min_clearance"):
-        min_clear = checker.min_clearance(Q)[0]
-    elif checker is not None and hasattr(checker, "clearances"):
-        min_clear = float(np.min(np.asarray(checker.clearances(Q), dtype=float)))
 
     # Near-user speed.
     kin = Kinematics(robot)
@@ -233,15 +236,9 @@ def _peak(*arrays: np.ndarray) -> np.ndarray:
 
 
 def _torques_per_setpoint(stream: SetpointStream, robot: RobotModel, payload: np.ndarray) -> np.ndarray:
-    from .dynamics import Dynamics
-
     if payload.shape != (len(stream),):
         raise ValueError(f"payload_kg per setpoint must have shape ({len(stream)},), got {payload.shape}")
-    tau = np.empty_like(stream.q)
-    for m in np.unique(payload):
-        idx = np.flatnonzero(payload == m)
-        tau[idx] = Dynamics(robot, float(m)).inverse_dynamics_batch(stream.q[idx], stream.qd[idx], stream.qdd[idx])
-    return tau
+    return stream_torques(replace(stream, payload_kg=payload), robot)
 
 
 def _consistency(stream: SetpointStream, jmax: np.ndarray) -> str | None:

@@ -24,7 +24,7 @@ import html
 import json
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -32,9 +32,9 @@ import numpy as np
 
 from .wire import jsonable
 from collision_models.geometry import outline
+from collision_models.spec import rotation_z_to
 
 DOOR_CLEAR_M = 0.813  # 32 in clear opening (ADA)
-PAPER_COMBINED_CM = (60.10, 43.96, 86.63)  # seed section 4 (its list gives 87.63 cm for the oven door)
 _COLORS = {"wheelchair": "#7f7f7f", "user": "#e3a06b", "environment": "#5b8fd6", "arm": "#c0392b"}
 JOINT_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b")
 
@@ -109,14 +109,6 @@ def fibonacci_directions(k: int) -> np.ndarray:
     return np.stack([np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)], axis=1)
 
 
-def frame_with_z(z: np.ndarray) -> np.ndarray:
-    z = z / np.linalg.norm(z)
-    ref = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    x = np.cross(ref, z)
-    x /= np.linalg.norm(x)
-    return np.stack([x, np.cross(z, x), z], axis=1)
-
-
 # ---------------------------------------------------------------------------------------------
 # analyses
 # ---------------------------------------------------------------------------------------------
@@ -144,7 +136,7 @@ def reachability_map(planner, checker, voxel: float, k: int, bounds_w, reach_poi
         rmax = 1.0
     keep = np.linalg.norm(C - shoulder_w, axis=1) <= rmax
     dirs = fibonacci_directions(k)
-    Rs = [frame_with_z(d) for d in dirs]
+    Rs = [rotation_z_to(d) for d in dirs]
     dex = np.zeros(len(C))
     ik = planner.iksolver
     for vi in np.flatnonzero(keep):
@@ -283,7 +275,7 @@ def _draw_bodies(ax, scene, i: int, j: int, q=None, kin=None, alpha=0.3):
             T = np.eye(4)
             T[:3, 3] = (A[0, c] + B[0, c]) / 2
             if L > 1e-9:
-                T[:3, :3] = frame_with_z(B[0, c] - A[0, c])
+                T[:3, :3] = rotation_z_to(B[0, c] - A[0, c])
             items.append(("arm", outline("capsule", (r[c], L), T)))
     for g, P in items:
         P2 = P[:, [i, j]]
@@ -491,6 +483,8 @@ def fig_door(path, scene, kin, stow: dict, door_clear_m: float) -> None:
 # ---------------------------------------------------------------------------------------------
 
 def combined_extents(adls: list[dict]) -> dict:
+    from .paper_comparison import PAPER_COMBINED_REACH_CM as PAPER_COMBINED_CM
+
     ok = [a for a in adls if a["feasible"]]
     if not ok:
         return {"extent_cm": None, "paper_cm": list(PAPER_COMBINED_CM), "adls": []}

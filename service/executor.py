@@ -23,6 +23,7 @@ against the same limits; further away the request is refused with ``start_mismat
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import logging
@@ -74,7 +75,6 @@ class ArmView:
     qd: np.ndarray | None = None
     seq: int = -1
     mode: str | None = None
-    samples: int = 0
 
     def age(self, now: float | None = None) -> float:
         return float("inf") if self.recv < 0 else (now or time.monotonic()) - self.recv
@@ -134,16 +134,9 @@ def check_limits(limits: JointLimits, q: np.ndarray, qd: np.ndarray, dt: float, 
 
 
 def ruckig_stop(limits: JointLimits, q, qd, qdd, dt: float = DT, max_steps: int = 5000):
-    """Jerk-limited stop samples (after the current state) to rest, via ruckig's velocity interface."""
-    otg = Ruckig(6, dt)
-    inp, out = InputParameter(6), OutputParameter(6)
-    inp.control_interface = ControlInterface.Velocity
-    inp.current_position, inp.current_velocity, inp.current_acceleration = list(q), list(qd), list(qdd)
-    inp.target_velocity, inp.target_acceleration = [0.0] * 6, [0.0] * 6
-    inp.max_velocity = list(limits.velocity)
-    inp.max_acceleration = list(limits.acceleration)
-    inp.max_jerk = list(limits.jerk)
-    return _roll(otg, inp, out, max_steps)
+    """Jerk-limited stop samples (after the current state) to rest: the executor's own stop, offline."""
+    s = _Stopper(limits, q, qd, qdd, dt)
+    return _roll(s.otg, s.inp, s.out, max_steps)
 
 
 def ruckig_connect(limits: JointLimits, q_from, q_to, scale=(0.25, 0.5, 0.5), dt: float = DT, max_steps: int = 20000):
@@ -189,11 +182,21 @@ class _Stopper:
         self.inp.max_acceleration = list(limits.acceleration)
         self.inp.max_jerk = list(limits.jerk)
         self.limits, self.dt = limits, dt
+        self._lo, self._hi = np.asarray(limits.lower, float), np.asarray(limits.upper, float)
+        self._amax_dt = np.asarray(limits.acceleration, float) * dt
         self.fallback = False
         self._q, self._qd = np.asarray(q, float), np.asarray(qd, float)
         self.duration_s = 0.0
 
     def step(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        """The next stop sample (q held at the joint limits if braking would cross one), and finished."""
+        q, qd, qdd, finished = self._next()
+        if np.any(q < self._lo) or np.any(q > self._hi):  # braking across a limit: hold at it
+            log.error("stop profile crosses a joint limit; clamping")
+            q = np.clip(q, self._lo, self._hi)
+        return q, qd, qdd, finished
+
+    def _next(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
         if not self.fallback:
             res = self.otg.update(self.inp, self.out)
             if res in (Result.Working, Result.Finished):
@@ -205,8 +208,7 @@ class _Stopper:
                 return q, qd, qdd, res == Result.Finished
             self.fallback = True  # should not happen; still brake, at the acceleration limit
             log.error("ruckig stop failed (%s); braking at the acceleration limit", res)
-        amax = np.asarray(self.limits.acceleration) * self.dt
-        qd = np.sign(self._qd) * np.maximum(np.abs(self._qd) - amax, 0.0)
+        qd = np.sign(self._qd) * np.maximum(np.abs(self._qd) - self._amax_dt, 0.0)
         qdd = (qd - self._qd) / self.dt
         self._q = self._q + 0.5 * (qd + self._qd) * self.dt
         self._qd = qd
@@ -214,7 +216,8 @@ class _Stopper:
 
 
 class Executor:
-    """One execution at a time. ``execute``/``stop``/``status`` are called from zenoh callbacks."""
+    """One execution at a time, inside the streamer process: ``execute``/``status`` come from the server
+    over the streamer's pipe, ``stop`` from there and from the ``adl/<arm>/stop`` queryable."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, limits: JointLimits | None = None,
                  config: ExecutorConfig | None = None, on_event: Callable[[dict], None] | None = None):
@@ -225,8 +228,8 @@ class Executor:
         self.arm = ArmView()
         self._arm_lock = threading.Lock()
         self._seq = itertools.count(1)  # setpoint seq: monotonic over the service's lifetime
-        self._sent: deque[tuple[int, np.ndarray]] = deque(maxlen=512)  # (seq, q) for tracking error
-        self._sent_lock = threading.Lock()
+        # (seq, q) for tracking error; only the stream thread touches it (no lock)
+        self._sent: deque[tuple[int, np.ndarray]] = deque(maxlen=512)
         self._lock = threading.Lock()
         self._run: _Run | None = None
         self._jobs: queue.Queue[_Job] = queue.Queue(maxsize=1)
@@ -261,7 +264,6 @@ class Executor:
         with self._arm_lock:
             a = self.arm
             a.recv, a.q, a.qd, a.seq, a.mode = time.monotonic(), q, qd, seq, doc.get("mode")
-            a.samples += 1
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         with self._arm_lock:
@@ -286,8 +288,8 @@ class Executor:
     def arm_snapshot(self) -> ArmView:
         with self._arm_lock:
             a = self.arm
-            return ArmView(a.alive, a.recv, None if a.q is None else a.q.copy(),
-                           None if a.qd is None else a.qd.copy(), a.seq, a.mode, a.samples)
+            # _on_state assigns fresh arrays and nobody mutates them: a shallow copy is a consistent snapshot
+            return dataclasses.replace(a)
 
     # -- requests ----------------------------------------------------------------------------
     def execute(self, plan: StoredPlan, connect: bool = True, client_id: str | None = None,
@@ -426,17 +428,15 @@ class Executor:
         seq = next(self._seq)
         self._pub_sp.put(json.dumps({"execution_id": run.job.execution_id, "seq": seq, "t": round(run.k * self.cfg.dt, 6),
                                      "q": q.tolist(), "qd": qd.tolist(), "qdd": qdd.tolist()}))
-        with self._sent_lock:
-            self._sent.append((seq, q))
+        self._sent.append((seq, q))
         return seq
 
     def _tracking_error(self, arm: ArmView) -> float | None:
         if arm.q is None:
             return None
-        with self._sent_lock:
-            for seq, q in reversed(self._sent):
-                if seq == arm.seq:
-                    return float(np.max(np.abs(arm.q - q)))
+        for seq, q in reversed(self._sent):
+            if seq == arm.seq:
+                return float(np.max(np.abs(arm.q - q)))
         return None
 
     def _sleep_until(self, deadline: float) -> None:
@@ -476,7 +476,6 @@ class Executor:
         terminal: tuple[str, dict] | None = None
         t0 = time.monotonic() + cfg.dt
         i = 0  # index into the schedule since the last anchor
-        errs: list[float] = []
         run.phase = "following"
         job.started = time.monotonic()
         self._emit(run, "started", n_setpoints=n, duration_s=round(n * cfg.dt, 6),
@@ -516,10 +515,6 @@ class Executor:
                 finished = False
             else:
                 q, qd, qdd, finished = stopper.step()
-                lo, hi = np.asarray(self.limits.lower), np.asarray(self.limits.upper)
-                if np.any(q < lo) or np.any(q > hi):  # braking across a limit: hold at it
-                    log.error("stop profile crosses a joint limit; clamping")
-                    q = np.clip(q, lo, hi)
             self._publish(run, q, qd, qdd)
             cur = (q, qd, qdd)
             run.k += 1
@@ -531,7 +526,6 @@ class Executor:
             if run.k % cfg.progress_every == 0 and stopper is None:
                 err = self._tracking_error(self.arm_snapshot())
                 if err is not None:
-                    errs.append(err)
                     run.max_err = max(run.max_err, err)
                 self._emit(run, "progress", fraction=round(run.k / n, 4),
                            tracking_error_rad=None if err is None else round(err, 6))
@@ -550,8 +544,7 @@ class Executor:
 
     def _settle(self, run: _Run) -> float | None:
         """Wait briefly for the arm to acknowledge the last setpoint; the final joint error."""
-        with self._sent_lock:
-            last_seq, last_q = self._sent[-1]
+        last_seq, last_q = self._sent[-1]
         for _ in range(self.cfg.settle_cycles):
             arm = self.arm_snapshot()
             if arm.seq >= last_seq and arm.q is not None:
@@ -567,10 +560,9 @@ class Executor:
 
     def _emergency_stop(self, job: _Job) -> None:
         """Last resort after an internal error: stream a stop from the last published setpoint."""
-        with self._sent_lock:
-            if not self._sent:
-                return
-            _, q = self._sent[-1]
+        if not self._sent:
+            return
+        _, q = self._sent[-1]
         try:
             run = self._run or _Run(job)
             idx = min(max(run.k - 1, 0), len(job.q) - 1)

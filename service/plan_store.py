@@ -1,8 +1,8 @@
 """Bounded LRU store of planned trajectories, by ``plan_id``.
 
 The trajectory file is kept as the JSON bytes the worker produced, so serving ``plans/<id>`` never
-re-serializes in the service process (which also runs the 250 Hz streamer and must not hold the GIL
-for milliseconds); the executor uses the numpy arrays.
+re-serializes in the server process (whose query handlers must stay quick under load); the
+streamer process receives only the numpy arrays, at ``execute``.
 """
 
 from __future__ import annotations

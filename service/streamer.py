@@ -21,6 +21,7 @@ and exits; the streamer dying is seen by the server, which starts a new one on t
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import multiprocessing as mp
@@ -191,7 +192,7 @@ class Streamer:
     def __init__(self, opts: StreamerOptions, restart_backoff_s: float = 1.0):
         self._dir = tempfile.mkdtemp(prefix="adl-motion-")  # 0700: only this user reaches the core socket
         self.endpoint = f"unixsock-stream/{os.path.join(self._dir, 'core.sock')}"
-        self.opts = StreamerOptions(**{**opts.__dict__, "core_endpoint": self.endpoint})
+        self.opts = dataclasses.replace(opts, core_endpoint=self.endpoint)
         self.restart_backoff_s = restart_backoff_s
         self._ctx = mp.get_context("spawn")  # no inherited zenoh state, and the pipe's EOF reaches the child
         self._lock = threading.Lock()  # one call on the pipe at a time

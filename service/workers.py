@@ -1,7 +1,7 @@
 """A pool of planning worker *processes* with a bounded queue.
 
 Why processes: planning is CPU-bound Python (OMPL, TOPPRA, FCL callbacks); in threads it would hold
-the GIL that the 250 Hz streamer and the query handlers need. Each worker builds its ``Planner``
+the GIL that the query handlers need (the 250 Hz streamer is a process of its own). Each worker builds its ``Planner``
 (robot model and scene) once at start. Why not ``concurrent.futures.ProcessPoolExecutor``: one dead
 worker breaks that whole pool; here a dead or hung worker fails only its own request (with a
 structured error) and is replaced. Workers are spawned, never forked: the service process runs
@@ -24,8 +24,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-
-from planner.errors import AdlMotionError
+from planner.errors import AdlMotionError, error_dict
 from planner.wire import jsonable
 
 DEFAULT_FACTORY = "planner.api:Planner"
@@ -128,7 +127,7 @@ class _Slot:
 
 
 def _error(code: str, message: str, **detail) -> dict[str, Any]:
-    return {"summary": AdlMotionError(message, code=code, **detail).to_dict()}
+    return {"summary": error_dict(code, message, **detail)}
 
 
 class WorkerPool:
@@ -246,18 +245,18 @@ class WorkerPool:
             if self._wake_r in ready:
                 while self._wake_r.poll():
                     self._wake_r.recv_bytes()
-            for i, slot in enumerate(list(self._slots)):
+            for slot in list(self._slots):
                 if slot.dead:
                     continue
                 if slot.conn in ready:
-                    self._on_message(i, slot)
+                    self._on_message(slot)
                 if slot.proc.sentinel in ready or not slot.proc.is_alive():
-                    self._on_death(i, slot)
+                    self._on_death(slot)
             self._respawn_dead()
             self._check_timeouts()
             self._dispatch()
 
-    def _on_message(self, i: int, slot: _Slot) -> None:
+    def _on_message(self, slot: _Slot) -> None:
         try:
             msg = slot.conn.recv()
         except (EOFError, OSError):
@@ -272,11 +271,10 @@ class WorkerPool:
             task, slot.task = slot.task, None
             if task is not None and task.id == msg[1]:
                 out = msg[2]
-                out.setdefault("worker_ms", (time.monotonic() - task.started) * 1e3)
                 out.setdefault("queue_ms", (task.started - task.submitted) * 1e3)
                 self._finish(task, out)
 
-    def _on_death(self, i: int, slot: _Slot) -> None:
+    def _on_death(self, slot: _Slot) -> None:
         slot.proc.join(0.1)
         if slot.proc.is_alive():
             return

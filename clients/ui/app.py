@@ -32,7 +32,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from clients.client import Client, ServiceError, ServiceTimeout, ServiceUnavailable
+from clients.client import TERMINAL_EVENTS, Client, ServiceError, ServiceTimeout, ServiceUnavailable, terminal_event
+from service.config import DEFAULT_ENDPOINT
 
 from . import preview as PV
 from .words import outcome_text, reason_text
@@ -85,7 +86,6 @@ class Backend:
         self.live: dict | None = None
         self.pages = 0
         self.last_hb = 0.0
-        self.safety_stops: list[dict] = []
         self._gen = 0
         self._status_fails = 0
         self._svc_lost_at: float | None = None
@@ -158,7 +158,7 @@ class Backend:
             ex = self.execution
             if ex is None or eid != ex["execution_id"]:
                 return
-            if ev.get("event") in ("done", "stopped", "aborted"):
+            if ev.get("event") in TERMINAL_EVENTS:
                 self._finish_locked(ev)
             elif ev.get("event") == "progress":
                 ex["fraction"] = float(ev.get("fraction", ex["fraction"]))
@@ -235,7 +235,7 @@ class Backend:
             self._safety_stop("ui safety stop: arm connection lost")
         # 3. the terminal event, if its publication was missed
         if c is not None:
-            term = next((e for e in c.events(ex["execution_id"]) if e.get("event") in ("done", "stopped", "aborted")), None)
+            term = terminal_event(c.events(ex["execution_id"]))
             if term is not None:
                 with self.lock:
                     self._finish_locked(term)
@@ -257,7 +257,6 @@ class Backend:
             if self.phase != "executing":
                 return
             self.phase = "stopping"
-            self.safety_stops.append({"reason": reason, "t": time.time()})
         log.warning("safety stop: %s", reason)
         self._stop_pool.submit(self._stop_call, reason)
 
@@ -410,7 +409,7 @@ class Backend:
             self.last_hb = max(self.last_hb, time.monotonic())
             self.phase, self.result = "executing", None
             self.last_scene = pv.get("scene", self.last_scene)
-            term = next((e for e in c.events(ex.execution_id) if e.get("event") in ("done", "stopped", "aborted")), None)
+            term = terminal_event(c.events(ex.execution_id))
             if term:
                 self._finish_locked(term)
         self.changed()
@@ -650,7 +649,7 @@ def run_ui(port: int = 8765, host: str = "127.0.0.1", connect: str | None = None
         children = _spawn_sim(connect)
     backend = Backend(connect=connect, arm=arm, heartbeat_s=heartbeat_s, seed=seed)
     app = create_app(backend)
-    print(f"adl-motion ui: open http://{host}:{port}/ (service {connect or 'tcp/127.0.0.1:7447'}); Ctrl+C to quit", flush=True)
+    print(f"adl-motion ui: open http://{host}:{port}/ (service {connect or DEFAULT_ENDPOINT}); Ctrl+C to quit", flush=True)
     try:
         uvicorn.run(app, host=host, port=port, log_level="warning", ws="websockets-sansio", lifespan="on")
     finally:
@@ -665,7 +664,7 @@ def _spawn_sim(connect: str | None) -> list:
     import subprocess
     import sys
 
-    ep = connect or "tcp/127.0.0.1:7447"
+    ep = connect or DEFAULT_ENDPOINT
     py = sys.executable
     kw = dict(stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     svc = subprocess.Popen([py, "-m", "clients.cli", "serve", "--listen", ep], env=dict(os.environ), **kw)

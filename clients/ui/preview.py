@@ -98,11 +98,10 @@ def _kind(body: dict) -> str:
     return "environment"
 
 
-@lru_cache(maxsize=16)
 def _scene(name: str):
     from planner.scene import Scene
 
-    return Scene.load(name)
+    return Scene.load(name)  # cached by the loader (and refreshed when the scene file changes)
 
 
 @lru_cache(maxsize=1)
@@ -131,8 +130,7 @@ def scene_shapes(scene_name: str) -> dict:
 
 
 def to_wheelchair(scene_name: str, T_base: np.ndarray) -> np.ndarray:
-    sc = _scene(scene_name)
-    return np.einsum("ij,...jk->...ik", sc.mount, T_base)
+    return _scene(scene_name).to_wheelchair(T_base)
 
 
 def tcp_points(scene_name: str, Q) -> np.ndarray:

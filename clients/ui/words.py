@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import re
 
-_SIDE = {"left": "left", "right": "right"}
-
 _USER_PARTS = {
     "face": "your face", "head": "your head", "neck": "your neck", "torso": "your body", "chest": "your body",
     "upper_arm": "your upper arm", "forearm": "your forearm", "hand": "your hand", "thigh": "your lap",
