@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-long bench bench-peers clean
+.PHONY: demo test test-long bench bench-peers clean warm
 
 $(STAMP): requirements.lock pyproject.toml
 	@command -v $(PY) >/dev/null 2>&1 || { echo "need $(PY) on PATH"; exit 2; }
@@ -14,10 +14,15 @@ $(STAMP): requirements.lock pyproject.toml
 	$(BIN)/pip install -q --no-deps -e .
 	touch $(STAMP)
 
-demo: $(STAMP)
+# The numba kernels compile once into their on-disk cache (planner/kernels/__init__.py), so no
+# user and no test pays the JIT; with the cache warm this takes about a second.
+warm: $(STAMP)
+	$(BIN)/python -m planner.kernels
+
+demo: warm
 	$(BIN)/adl-motion demo
 
-test: $(STAMP)
+test: warm
 	$(BIN)/python -m pytest -m "not slow"
 
 # Long suites (issue 8): the `slow` pytest marker (10,000 ruckig stop/connection streams, 200 random
@@ -28,7 +33,7 @@ test-long: $(STAMP)
 	$(BIN)/python -m pytest -m slow
 	OMP_NUM_THREADS=1 PYTHONPATH=. $(BIN)/python -m bench.bench_reliability
 
-bench: $(STAMP)
+bench: warm
 	$(BIN)/python -m bench.run_all
 
 clean:
