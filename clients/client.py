@@ -134,6 +134,8 @@ class Client:
         return data if raw else reply
 
     def plan(self, request: dict[str, Any], timeout: float | None = None) -> dict[str, Any]:
+        """A plan; without ``start`` it begins where the connected arm is (reply ``start_source``: ``arm``,
+        ``home`` when no arm is connected, ``request``), docs/PROTOCOL.md."""
         return self.request(self.keys.plan, request, timeout)
 
     def fetch(self, plan_id: str, timeout: float | None = None) -> dict[str, Any]:
@@ -144,10 +146,13 @@ class Client:
         return self.request(self.keys.feasibility, {"goals": goals}, timeout)
 
     def execute(self, plan_id: str, connect: bool = True, timeout: float = 5.0,
-                on_client_loss: str = "stop") -> Execution:
-        """Start streaming; by default the execution stops if this client disappears (``on_client_loss``)."""
-        reply = self.request(self.keys.execute, {"plan_id": plan_id, "connect": connect, "client_id": self.client_id,
-                                                 "on_client_loss": on_client_loss}, timeout)
+                on_client_loss: str = "stop", arm_id: str | None = None) -> Execution:
+        """Start streaming (on ``arm_id``: needed when several arm controllers are present); by default the
+        execution stops if this client disappears (``on_client_loss``)."""
+        doc = {"plan_id": plan_id, "connect": connect, "client_id": self.client_id, "on_client_loss": on_client_loss}
+        if arm_id is not None:
+            doc["arm_id"] = arm_id
+        reply = self.request(self.keys.execute, doc, timeout)
         return Execution(reply["execution_id"], plan_id, reply, self)
 
     def stop(self, reason: str | None = None, timeout: float = 2.0) -> dict[str, Any]:
@@ -160,7 +165,7 @@ class Client:
         return any(r.ok is not None for r in self.session.liveliness().get(self.keys.alive_service, timeout=timeout))
 
     def arm_alive(self, timeout: float = 1.0) -> bool:
-        return any(r.ok is not None for r in self.session.liveliness().get(self.keys.alive_arm, timeout=timeout))
+        return any(r.ok is not None for r in self.session.liveliness().get(self.keys.alive_arm("*"), timeout=timeout))
 
     # -- status events -----------------------------------------------------------------------
     def _on_status(self, sample: zenoh.Sample) -> None:

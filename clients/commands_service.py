@@ -52,11 +52,17 @@ def _sim_arm(args: argparse.Namespace) -> dict:
     if args.watchdog_cycles < 1 or not math.isfinite(args.wait) or args.wait < 0 or (
             args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0)):
         raise InvalidInput("--watchdog-cycles must be >= 1, --wait >= 0 and --duration > 0 (finite)", code="invalid_arguments")
+    import re
+
+    from service.config import ARM_ID_RE
+
+    if not re.fullmatch(ARM_ID_RE, args.arm_id):
+        raise InvalidInput(f"--arm-id must match {ARM_ID_RE} (one key chunk)", code="invalid_arguments", field="arm_id")
 
     return run_sim_arm(connect=args.connect, config_file=args.config, arm=args.arm, q0=_parse_joints(args.q0),
                        scene_file=args.scene, wait_s=args.wait, duration_s=args.duration,
                        watchdog_cycles=args.watchdog_cycles, monitor=not args.no_monitor,
-                       monitor_scene=args.monitor_scene)
+                       monitor_scene=args.monitor_scene, arm_id=args.arm_id)
 
 
 def register(sub, common) -> None:
@@ -77,6 +83,8 @@ def register(sub, common) -> None:
     p.add_argument("--config", metavar="FILE.json5", help="any zenoh config file")
     p.add_argument("--connect", metavar="ENDPOINT", help="the service's endpoint (default tcp/127.0.0.1:7447)")
     p.add_argument("--arm", default="xarm6", help="key prefix adl/<arm> (default xarm6)")
+    p.add_argument("--arm-id", default="arm0", help="this controller's id: token adl/<arm>/alive/arm/<id>, state on "
+                   "adl/<arm>/state/<id>; applies only setpoints carrying it (default arm0)")
     p.add_argument("--q0", nargs=6, metavar="Q", help="initial joints, rad (default all zero)")
     p.add_argument("--scene", metavar="SCENE.json", help="export-scene document (base frame) for contact reporting")
     p.add_argument("--watchdog-cycles", type=int, default=3,

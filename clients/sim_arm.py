@@ -10,8 +10,9 @@ Three layers:
 * ``ArmController`` – backend-agnostic safety logic: setpoint checks (finite, joint position and
   velocity limits, continuity: no jump larger than the velocity limit allows), a watchdog (no
   setpoint for 3 cycles while moving -> ruckig jerk-limited stop of the reference), tracking error.
-* ``SimArmNode`` – zenoh glue: subscribes ``adl/<arm>/setpoints``, publishes ``adl/<arm>/state`` at
-  250 Hz on absolute deadlines and ``adl/<arm>/arm/events``, holds the ``alive/arm`` token.
+* ``SimArmNode`` – zenoh glue: subscribes ``adl/<arm>/setpoints`` (applies only those carrying its
+  ``arm_id``), publishes ``adl/<arm>/state/<arm_id>`` at 250 Hz on absolute deadlines and
+  ``adl/<arm>/arm/events``, holds the ``alive/arm/<arm_id>`` token.
 
 Where a real arm plugs in: an ``XArmBackend`` implementing ``ArmBackend`` with the vendor's
 xArm-Python-SDK in servo mode -- ``XArmAPI(ip)``, ``motion_enable(True)``, ``set_mode(1)``,
@@ -35,6 +36,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from planner.robot_model import JOINT_NAMES, JointLimits, RobotModel
+from service.config import DEFAULT_ARM_ID
 
 log = logging.getLogger("adl_motion.sim_arm")
 DT = 0.004
@@ -296,8 +298,10 @@ class SimArmNode:
     """The zenoh side of the simulated arm. ``run()`` until ``stop_event`` (or ``duration_s``)."""
 
     def __init__(self, session, keys, controller: ArmController, t_start: float | None = None,
-                 monitor: bool = True, monitor_scene: str | None = "default"):
+                 monitor: bool = True, monitor_scene: str | None = "default", arm_id: str = DEFAULT_ARM_ID):
         self.session, self.keys, self.ctl = session, keys, controller
+        self.arm_id = arm_id
+        self.ignored = 0  # setpoints for another arm id (or none): not this arm's
         self._latest: Setpoint | None = None
         # Independent invariant monitor (clients/invariants.py) of every setpoint this arm applies; one per
         # execution, configured from the service's ``started`` event (scene, payload), built off the 250 Hz loop.
@@ -311,11 +315,11 @@ class SimArmNode:
         self._lock = threading.Lock()
         import zenoh
 
-        self._pub_state = session.declare_publisher(keys.state, express=True, priority=zenoh.Priority.REAL_TIME)
+        self._pub_state = session.declare_publisher(keys.arm_state(arm_id), express=True, priority=zenoh.Priority.REAL_TIME)
         self._pub_events = session.declare_publisher(keys.arm_events)
         self._sub = session.declare_subscriber(keys.setpoints, self._on_setpoint)
         self._sub_status = session.declare_subscriber(keys.status, self._on_status) if monitor else None
-        self._token = session.liveliness().declare_token(keys.alive_arm)
+        self._token = session.liveliness().declare_token(keys.alive_arm(arm_id))
         self.cycles = 0
 
     def _monitor_for(self, scene: str | None, payload_kg: float, goal: str | None):
@@ -368,7 +372,11 @@ class SimArmNode:
 
     def _on_setpoint(self, sample) -> None:
         try:
-            sp = Setpoint.parse(json.loads(sample.payload.to_bytes()))
+            doc = json.loads(sample.payload.to_bytes())
+            if not isinstance(doc, dict) or doc.get("arm_id") != self.arm_id:
+                self.ignored += 1  # bound to another arm (docs/PROTOCOL.md): never applied here
+                return
+            sp = Setpoint.parse(doc)
         except Exception as e:  # noqa: BLE001 - malformed: reported, never applied
             self._pub_events.put(json.dumps({"event": "setpoint_rejected", "reason": f"malformed setpoint: {e}"}))
             return
@@ -404,8 +412,9 @@ class SimArmNode:
             q, qd = self.ctl.backend.read()
             self.cycles += 1
             # t_mono: the arm's CLOCK_MONOTONIC at send (same-host diagnostics: arm stall vs transport delay)
-            st = {"t": round(self.cycles * dt, 6), "t_mono": round(time.monotonic(), 6), "q": q.tolist(), "qd": qd.tolist(), "seq": self.ctl.applied_seq,
-                  "mode": self.ctl.mode, "tracking_error_rad": round(self.ctl.tracking_error, 7),
+            st = {"arm_id": self.arm_id, "seq": self.cycles, "t": round(self.cycles * dt, 6),
+                  "t_mono": round(time.monotonic(), 6), "q": q.tolist(), "qd": qd.tolist(),
+                  "setpoint_seq": self.ctl.applied_seq, "mode": self.ctl.mode, "ignored": self.ignored, "tracking_error_rad": round(self.ctl.tracking_error, 7),
                   "accepted": self.ctl.stats.accepted, "rejected": self.ctl.stats.rejected,
                   "monitored": self.ctl.stats.monitored, "invariant_violations": self.ctl.stats.invariant_violations}
             contacts = getattr(self.ctl.backend, "contacts", None)
@@ -440,7 +449,7 @@ def open_session_with_retry(config, wait_s: float):
 def run_sim_arm(connect: str | None = None, config_file: str | None = None, arm: str = "xarm6", q0=None,
                 scene_file: str | None = None, wait_s: float = 30.0, duration_s: float | None = None,
                 stop_event: threading.Event | None = None, watchdog_cycles: int = 3, monitor: bool = True,
-                monitor_scene: str | None = "default") -> dict[str, Any]:
+                monitor_scene: str | None = "default", arm_id: str = DEFAULT_ARM_ID) -> dict[str, Any]:
     import signal
 
     from service.config import Keys, boost_priority, client_config, realtime_thread
@@ -473,9 +482,9 @@ def run_sim_arm(connect: str | None = None, config_file: str | None = None, arm:
         raise AdlMotionError(f"cannot reach the service at {connect or 'the configured endpoint'} within {wait_s} s "
                              f"({str(e).splitlines()[0][:200]}); start `adl-motion serve` first or fix --connect/--config",
                              code="service_unavailable") from None
-    node = SimArmNode(session, Keys(arm), ctl, monitor=monitor, monitor_scene=monitor_scene)
+    node = SimArmNode(session, Keys(arm), ctl, monitor=monitor, monitor_scene=monitor_scene, arm_id=arm_id)
     realtime_thread()  # the main thread runs the 250 Hz loop: above the zenoh threads
-    log.info(json.dumps({"event": "sim_arm_ready", "arm": arm, "q0": backend.read()[0].tolist()}))
+    log.info(json.dumps({"event": "sim_arm_ready", "arm": arm, "arm_id": arm_id, "q0": backend.read()[0].tolist()}))
     try:
         node.run(stop_event, duration_s)
     finally:

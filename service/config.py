@@ -29,6 +29,8 @@ def new_instance_id() -> str:
     host = re.sub(r"[^A-Za-z0-9_.-]", "-", socket.gethostname())[:40] or "host"
     return f"{host}-{os.getpid()}-{uuid.uuid4().hex[:4]}"
 DEFAULT_ARM = "xarm6"
+DEFAULT_ARM_ID = "arm0"  # an arm controller's id when none is configured (sim-arm --arm-id)
+ARM_ID_RE = r"[A-Za-z0-9_.-]{1,64}"  # one key chunk, as instance ids
 LEASE_MS = 1000
 KEEP_ALIVE = 4  # keep-alives per lease
 
@@ -75,7 +77,13 @@ class Keys:
 
     @property
     def state(self) -> str:
-        return self._k("state")
+        """Every arm's state stream (subscribers): ``adl/<arm>/state/<arm_id>``."""
+        return self._k("state/**")
+
+    def arm_state(self, arm_id: str) -> str:
+        """``adl/<arm>/state/<arm_id>``: one arm controller's 250 Hz state (the id in the key lets an ACL bind
+        it to that arm's certificate)."""
+        return self._k(f"state/{arm_id}")
 
     @property
     def status(self) -> str:
@@ -97,9 +105,9 @@ class Keys:
         """``adl/<arm>/instances/<id>/<suffix>``: a queryable of exactly one instance (routed fan-out)."""
         return self._k(f"instances/{instance_id}/{suffix}")
 
-    @property
-    def alive_arm(self) -> str:
-        return self._k("alive/arm")
+    def alive_arm(self, arm_id: str = "*") -> str:
+        """``adl/<arm>/alive/arm/<arm_id>``: one arm controller's presence."""
+        return self._k(f"alive/arm/{arm_id}")
 
     def alive_client(self, client_id: str = "*") -> str:
         """``adl/<arm>/alive/client/<id>``: a UI client's presence; an execution it started stops when it goes."""

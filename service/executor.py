@@ -28,6 +28,7 @@ import itertools
 import json
 import logging
 import queue
+import re
 import threading
 import time
 import uuid
@@ -40,8 +41,11 @@ import zenoh
 from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig
 
 from planner.robot_model import JointLimits, RobotModel
+from planner.setpoints import ArmState, connect
+from planner.verification import verify
+from planner.wire import jsonable
 
-from .config import Keys, realtime_thread
+from .config import ARM_ID_RE, Keys, realtime_thread
 from .plan_store import StoredPlan
 
 log = logging.getLogger("adl_motion.executor")
@@ -51,11 +55,15 @@ DT = 0.004
 @dataclass(frozen=True)
 class ExecutorConfig:
     dt: float = DT
-    heartbeat_timeout_s: float = 0.040
-    start_tolerance_rad: float = 0.01
+    heartbeat_timeout_s: float = 0.040  # also the freshness an arm state needs for a start check or a plan start
     start_velocity_tolerance: float = 0.05  # rad/s: "at rest" for the start check
+    # The measured arm joints may differ from the verified connection's first setpoint by this much
+    # when streaming begins (the arm at rest between the check and the start: measurement noise).
+    junction_tolerance_rad: float = 1e-3
     connect_max_rad: float = 0.10
     connect_scale: tuple[float, float, float] = (0.25, 0.5, 0.5)  # of velocity, acceleration, jerk limits
+    connect_slowdowns: int = 3  # a connection over the near-user speed limit is re-made at half speed, this often
+    invalid_hold_s: float = 1.0  # an arm that sent an invalid state is not started for this long
     progress_every: int = 25  # cycles (10 Hz)
     spin_s: float = 0.0002  # busy-wait the last 0.2 ms before a deadline (sleep overshoot)
     settle_cycles: int = 25  # wait for the arm to acknowledge the last setpoint before ``done``
@@ -65,25 +73,80 @@ class ExecutorConfig:
     client_grace_s: float = 1.0
 
 
+ARM_MODES = ("idle", "tracking", "stopping", "fault")
+MAX_ARMS = 64  # arm views kept (ids of arms gone are forgotten first)
+
+
+class StateInvalid(ValueError):
+    def __init__(self, field: str, problem: str):
+        super().__init__(f"{field}: {problem}")
+        self.field, self.problem = field, problem
+
+
+def _joints(doc: dict, name: str) -> np.ndarray:
+    v = doc.get(name)
+    if not isinstance(v, list) or len(v) != 6:
+        raise StateInvalid(name, f"must be a list of 6 numbers (got {type(v).__name__}"
+                                 f"{' of ' + str(len(v)) if isinstance(v, list) else ''})")
+    if not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+        raise StateInvalid(name, "must hold numbers only")
+    a = np.asarray(v, dtype=float)
+    if not np.all(np.isfinite(a)):
+        raise StateInvalid(name, "holds NaN or infinity")
+    return a
+
+
+def parse_state(doc: Any, key_arm_id: str) -> dict[str, Any]:
+    """An arm state document (docs/PROTOCOL.md), validated like a request; raises ``StateInvalid`` naming the field."""
+    if not isinstance(doc, dict):
+        raise StateInvalid("(document)", "must be a JSON object")
+    arm_id = doc.get("arm_id")
+    if arm_id != key_arm_id:
+        raise StateInvalid("arm_id", f"must equal the key's arm id {key_arm_id!r}")
+    q, qd = _joints(doc, "q"), _joints(doc, "qd")
+    mode = doc.get("mode")
+    if mode not in ARM_MODES:
+        raise StateInvalid("mode", f"must be one of {list(ARM_MODES)}")
+    seq = doc.get("seq")
+    if not isinstance(seq, int) or isinstance(seq, bool):
+        raise StateInvalid("seq", "must be an integer (the state's own sequence number)")
+    sp_seq = doc.get("setpoint_seq", -1)
+    if not isinstance(sp_seq, int) or isinstance(sp_seq, bool):
+        raise StateInvalid("setpoint_seq", "must be an integer (the last setpoint applied)")
+    return {"q": q, "qd": qd, "mode": mode, "seq": seq, "setpoint_seq": sp_seq}
+
+
 @dataclass
 class ArmView:
-    """What the service knows about the arm: the latest state sample and the liveliness token."""
+    """What the service knows about one arm controller: its liveliness token and latest valid state."""
 
+    arm_id: str = ""
     alive: bool = False
-    recv: float = -1.0  # time.monotonic() of the last state sample
+    recv: float = -1.0  # time.monotonic() of the last valid state sample
     q: np.ndarray | None = None
     qd: np.ndarray | None = None
-    seq: int = -1
+    seq: int = -1  # the state's own sequence number (increasing)
+    setpoint_seq: int = -1  # the last setpoint the arm applied
     mode: str | None = None
+    invalid_recv: float = -1.0  # time.monotonic() of the last invalid state
+    invalid: dict | None = None  # {"field", "problem"} of the last invalid state
 
     def age(self, now: float | None = None) -> float:
         return float("inf") if self.recv < 0 else (now or time.monotonic()) - self.recv
+
+    def to_dict(self) -> dict[str, Any]:
+        age = self.age()
+        return {"arm_id": self.arm_id, "alive": self.alive,
+                "state_age_ms": None if age == float("inf") else round(age * 1e3, 2),
+                "q": None if self.q is None else self.q.round(6).tolist(), "seq": self.seq,
+                "setpoint_seq": self.setpoint_seq, "mode": self.mode, "last_invalid": self.invalid}
 
 
 @dataclass
 class _Job:
     execution_id: str
     plan_id: str
+    arm_id: str
     q: np.ndarray
     qd: np.ndarray
     qdd: np.ndarray
@@ -139,17 +202,46 @@ def ruckig_stop(limits: JointLimits, q, qd, qdd, dt: float = DT, max_steps: int 
     return _roll(s.otg, s.inp, s.out, max_steps)
 
 
-def ruckig_connect(limits: JointLimits, q_from, q_to, scale=(0.25, 0.5, 0.5), dt: float = DT, max_steps: int = 20000):
-    otg = Ruckig(6, dt)
-    inp, out = InputParameter(6), OutputParameter(6)
-    inp.current_position = list(map(float, q_from))
-    inp.current_velocity, inp.current_acceleration = [0.0] * 6, [0.0] * 6
-    inp.target_position = list(map(float, q_to))
-    inp.target_velocity, inp.target_acceleration = [0.0] * 6, [0.0] * 6
-    inp.max_velocity = [v * scale[0] for v in limits.velocity]
-    inp.max_acceleration = [v * scale[1] for v in limits.acceleration]
-    inp.max_jerk = [v * scale[2] for v in limits.jerk]
-    return _roll(otg, inp, out, max_steps)
+def scaled_limits(limits: JointLimits, scale: tuple[float, float, float]) -> JointLimits:
+    """``limits`` with velocity, acceleration and jerk scaled (positions and torques unchanged)."""
+    return dataclasses.replace(limits, velocity=tuple(v * scale[0] for v in limits.velocity),
+                               acceleration=tuple(v * scale[1] for v in limits.acceleration),
+                               jerk=tuple(v * scale[2] for v in limits.jerk))
+
+
+def ruckig_connect(limits: JointLimits, q_from, q_to, scale=(0.25, 0.5, 0.5), dt: float = DT):
+    """Samples (after ``q_from``) of ``planner.setpoints.connect`` from rest at ``q_from`` to rest at ``q_to``."""
+    s = connect(ArmState.at_rest(q_from), q_to, scaled_limits(limits, scale), dt=dt)
+    return s.q[1:], s.qd[1:], s.qdd[1:]
+
+
+def verified_connection(arm_q, arm_qd, start, pipeline, payload_kg: float, cfg: ExecutorConfig):
+    """The jerk-limited connection from the arm's measured state to the plan's ``start`` (at rest), verified by
+    ``planner.verification.verify`` against the full limits, the payload's torques, the scene's clearances and the
+    near-user speed limits (``pipeline``: the plan's ``PlanningPipeline``; None for a plan without a scene).
+
+    Made with ``cfg.connect_scale`` of the limits; over the near-user speed limit, again at half the speed (up to
+    ``cfg.connect_slowdowns`` times). Returns ``(stream, report)``; raises ``StartRefused`` (``connection_unverified``,
+    the verifier's reason and facts) when no connection passes.
+    """
+    robot = pipeline.robot if pipeline is not None else RobotModel.default()
+    checker = pipeline.checker if pipeline is not None else None
+    speed = pipeline.speed_limits_for(payload_kg) if pipeline is not None else None
+    state = ArmState.of(arm_q, arm_qd)
+    scale = tuple(cfg.connect_scale)
+    for attempt in range(cfg.connect_slowdowns + 1):
+        stream = connect(state, start, scaled_limits(robot.limits, scale), dt=cfg.dt)
+        report = verify(stream, robot, robot.limits, payload_kg, checker, None, speed)
+        if report.ok or report.reason != "speed_limit":
+            break
+        scale = (scale[0] / 2, scale[1] / 2, scale[2] / 2)
+    if not report.ok:
+        raise StartRefused("connection_unverified",
+                           f"the connection from the arm's joints to the plan's start fails verification "
+                           f"({report.reason}: {report.detail}); move the arm closer to the start or re-plan "
+                           "from the arm's joints", check=report.reason, failures=list(report.failures),
+                           facts=jsonable(report.facts), n_setpoints=report.n_setpoints)
+    return stream, report
 
 
 def _roll(otg, inp, out, max_steps):
@@ -225,7 +317,9 @@ class Executor:
         self.limits = limits or RobotModel.default().limits
         self.cfg = config or ExecutorConfig()
         self.on_event = on_event
-        self.arm = ArmView()
+        self.arms: dict[str, ArmView] = {}  # arm id -> view
+        self.states_invalid = 0  # arm states dropped by validation
+        self.last_invalid: dict | None = None  # {"arm_id", "field", "problem"} of the last one
         self._arm_lock = threading.Lock()
         self._seq = itertools.count(1)  # setpoint seq: monotonic over the service's lifetime
         # (seq, q) for tracking error; only the stream thread touches it (no lock)
@@ -242,7 +336,7 @@ class Executor:
         self._pub_sp = session.declare_publisher(keys.setpoints, **rt)
         self._pub_status = session.declare_publisher(keys.status, express=True)
         self._sub_state = session.declare_subscriber(keys.state, self._on_state)
-        self._sub_alive = session.liveliness().declare_subscriber(keys.alive_arm, self._on_alive, history=True)
+        self._sub_alive = session.liveliness().declare_subscriber(keys.alive_arm("*"), self._on_alive, history=True)
         self._clients: set[str] = set()  # client ids whose liveliness token is present
         self._clients_seen: set[str] = set()
         self._sub_clients = session.liveliness().declare_subscriber(keys.alive_client("*"), self._on_client,
@@ -250,24 +344,56 @@ class Executor:
         self._thread = threading.Thread(target=self._loop, name="executor", daemon=True)
         self._thread.start()
 
-    # -- arm view (zenoh threads) ------------------------------------------------------------
+    # -- arm views (zenoh threads) -----------------------------------------------------------
+    def _view(self, arm_id: str) -> ArmView:
+        """The view of ``arm_id`` (caller holds ``_arm_lock``); the registry is bounded, absent arms go first."""
+        v = self.arms.get(arm_id)
+        if v is None:
+            if len(self.arms) >= MAX_ARMS:
+                gone = sorted(self.arms.values(), key=lambda a: (a.alive, max(a.recv, a.invalid_recv)))[0]
+                del self.arms[gone.arm_id]
+            v = self.arms[arm_id] = ArmView(arm_id)
+        return v
+
     def _on_state(self, sample: zenoh.Sample) -> None:
+        # An arm state is input: validated like a request, dropped and counted when it fails (never a
+        # heartbeat, never a start state). Nothing of its content is echoed but the field's name.
+        now = time.monotonic()
+        key_id = str(sample.key_expr).rsplit("/", 1)[-1][:64]
         try:
-            doc = json.loads(sample.payload.to_bytes())
-            q = np.asarray(doc["q"], dtype=float)
-            qd = np.asarray(doc.get("qd", [0.0] * 6), dtype=float)
-            if q.shape != (6,) or qd.shape != (6,):
-                return
-            seq = int(doc.get("seq", -1))
-        except Exception:  # noqa: BLE001 - a malformed state is ignored (and so ages out)
+            if not re.fullmatch(ARM_ID_RE, key_id) or str(sample.key_expr) != self.keys.arm_state(key_id):
+                raise StateInvalid("key", f"publish on {self.keys.arm_state('<arm_id>')}")
+            try:
+                doc = json.loads(sample.payload.to_bytes())
+            except (ValueError, UnicodeDecodeError, RecursionError):
+                raise StateInvalid("(document)", "is not UTF-8 JSON") from None
+            st = parse_state(doc, key_id)
+        except StateInvalid as e:
+            with self._arm_lock:
+                self.states_invalid += 1
+                self.last_invalid = {"arm_id": key_id, "field": e.field, "problem": e.problem}
+                if e.field != "key":
+                    a = self._view(key_id)
+                    a.invalid_recv, a.invalid = now, {"field": e.field, "problem": e.problem}
             return
         with self._arm_lock:
-            a = self.arm
-            a.recv, a.q, a.qd, a.seq, a.mode = time.monotonic(), q, qd, seq, doc.get("mode")
+            a = self._view(key_id)
+            if st["seq"] <= a.seq:  # a replay or a second controller under the same id
+                self.states_invalid += 1
+                problem = f"must increase (last {a.seq})"
+                self.last_invalid = {"arm_id": key_id, "field": "seq", "problem": problem}
+                a.invalid_recv, a.invalid = now, {"field": "seq", "problem": problem}
+                return
+            a.recv, a.q, a.qd, a.seq, a.setpoint_seq, a.mode = (now, st["q"], st["qd"], st["seq"],
+                                                                st["setpoint_seq"], st["mode"])
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
+        arm_id = str(sample.key_expr).rsplit("/", 1)[-1]
         with self._arm_lock:
-            self.arm.alive = sample.kind == zenoh.SampleKind.PUT
+            a = self._view(arm_id)
+            a.alive = sample.kind == zenoh.SampleKind.PUT
+            if not a.alive:
+                a.seq = -1  # a restarted controller counts its states from the start again
 
     def _on_client(self, sample: zenoh.Sample) -> None:
         cid = str(sample.key_expr).rsplit("/", 1)[-1]
@@ -285,17 +411,74 @@ class Executor:
         with self._arm_lock:
             return client_id in self._clients, client_id in self._clients_seen
 
-    def arm_snapshot(self) -> ArmView:
+    def arm_snapshot(self, arm_id: str) -> ArmView:
         with self._arm_lock:
-            a = self.arm
+            a = self.arms.get(arm_id)
             # _on_state assigns fresh arrays and nobody mutates them: a shallow copy is a consistent snapshot
-            return dataclasses.replace(a)
+            return dataclasses.replace(a) if a is not None else ArmView(arm_id)
+
+    def arms_present(self) -> list[str]:
+        with self._arm_lock:
+            return sorted(a.arm_id for a in self.arms.values() if a.alive)
+
+    def check_arm(self, arm_id: str | None = None, for_execute: bool = True) -> ArmView:
+        """The arm an execution (or a plan's start) binds to, at rest with a fresh valid state; else
+        ``StartRefused``. With ``for_execute`` the one-execution-at-a-time check comes first."""
+        if for_execute:
+            with self._lock:
+                r = self._run
+            if r is not None:
+                raise StartRefused("executing", f"execution {r.job.execution_id} is {r.phase}; send stop or wait "
+                                   "for its done/stopped/aborted status", execution_id=r.job.execution_id)
+        cfg = self.cfg
+        present = self.arms_present()
+        if arm_id is None:
+            if not present:
+                raise StartRefused("arm_absent", f"no arm liveliness token on {self.keys.alive_arm('<arm_id>')}; "
+                                   "start the arm controller (`adl-motion sim-arm` or the xArm driver) and retry",
+                                   arm_ids=[])
+            if len(present) > 1:
+                raise StartRefused("arm_ambiguous", f"{len(present)} arm controllers are present ({', '.join(present)}); "
+                                   "name one with \"arm_id\" in the request", arm_ids=present)
+            arm_id = present[0]
+        elif arm_id not in present:
+            raise StartRefused("arm_absent", f"arm {arm_id!r} holds no liveliness token "
+                               f"({self.keys.alive_arm(arm_id)}); present: {present or 'none'}", arm_ids=present)
+        arm = self.arm_snapshot(arm_id)
+        now = time.monotonic()
+        if arm.invalid is not None and (arm.invalid_recv > arm.recv or now - arm.invalid_recv < cfg.invalid_hold_s):
+            raise StartRefused("arm_state_invalid", f"arm {arm_id!r} sent an invalid state ({arm.invalid['field']}: "
+                               f"{arm.invalid['problem']}); fix the arm controller's state documents "
+                               "(docs/PROTOCOL.md) and retry", arm_id=arm_id, **arm.invalid)
+        age = arm.age(now)
+        if age > cfg.heartbeat_timeout_s or arm.q is None:
+            raise StartRefused("arm_state_stale", f"arm {arm_id!r}'s last state on {self.keys.arm_state(arm_id)} is "
+                               f"{'never received' if arm.q is None else f'{age * 1e3:.0f} ms old'} (limit "
+                               f"{cfg.heartbeat_timeout_s * 1e3:.0f} ms); check the arm's link and retry",
+                               arm_id=arm_id, state_age_ms=None if arm.q is None else round(age * 1e3, 2),
+                               limit_ms=round(cfg.heartbeat_timeout_s * 1e3, 3))
+        if arm.mode == "fault":
+            raise StartRefused("arm_fault", "the arm reports a fault; clear it on the arm and retry", arm_id=arm_id)
+        if float(np.max(np.abs(arm.qd))) > cfg.start_velocity_tolerance:
+            raise StartRefused("arm_moving", "the arm is moving; wait until it is at rest and retry", arm_id=arm_id,
+                               arm_qd=arm.qd.round(6).tolist(), tolerance_rad_s=cfg.start_velocity_tolerance)
+        return arm
+
+    def arm_start(self, arm_id: str | None = None, for_execute: bool = True) -> dict[str, Any]:
+        """``check_arm`` as a document: ``{"ok": true, "arm_id", "q", "qd"}`` or the refusal."""
+        try:
+            arm = self.check_arm(arm_id, for_execute)
+        except StartRefused as e:
+            return e.to_dict()
+        return {"ok": True, "arm_id": arm.arm_id, "q": arm.q.tolist(), "qd": arm.qd.tolist()}
 
     # -- requests ----------------------------------------------------------------------------
-    def execute(self, plan: StoredPlan, connect: bool = True, client_id: str | None = None,
+    def execute(self, plan: StoredPlan, connection=None, arm_id: str | None = None, client_id: str | None = None,
                 on_client_loss: str = "stop") -> dict[str, Any]:
+        """Start ``plan`` on the arm, prefixed by ``connection`` ((q, qd, qdd) arrays ending at the plan's start,
+        verified by the caller from this arm's state; None: the arm must be at the start)."""
         try:
-            job = self._prepare(plan, connect)
+            job = self._prepare(plan, connection, arm_id)
         except StartRefused as e:
             return e.to_dict()
         job.client_id, job.on_client_loss, job.meta = client_id, on_client_loss, dict(plan.meta)
@@ -308,50 +491,38 @@ class Executor:
             self._stop_req = None
         self._jobs.put(job)
         n = len(job.q)
-        return {"ok": True, "execution_id": job.execution_id, "plan_id": plan.plan_id, "n_setpoints": n,
-                "duration_s": round(n * self.cfg.dt, 6), "connection_s": round(job.connection_n * self.cfg.dt, 6)}
+        return {"ok": True, "execution_id": job.execution_id, "plan_id": plan.plan_id, "arm_id": job.arm_id,
+                "n_setpoints": n, "duration_s": round(n * self.cfg.dt, 6),
+                "connection_s": round(job.connection_n * self.cfg.dt, 6)}
 
-    def _prepare(self, plan: StoredPlan, connect: bool) -> _Job:
+    def _prepare(self, plan: StoredPlan, connection, arm_id: str | None) -> _Job:
         cfg = self.cfg
         if abs(plan.dt - cfg.dt) > 1e-9:
             raise StartRefused("invalid_plan", f"plan dt is {plan.dt} s; the arm runs at {cfg.dt} s")
         bad = check_limits(self.limits, plan.q, plan.qd, cfg.dt)
         if bad:
             raise StartRefused("invalid_plan", f"plan {plan.plan_id} fails the stream checks: {bad}; re-plan it")
-        arm = self.arm_snapshot()
-        if not arm.alive:
-            raise StartRefused("arm_absent", f"no arm liveliness token on {self.keys.alive_arm}; start the arm "
-                               "controller (`adl-motion sim-arm` or the xArm driver) and retry")
-        age = arm.age()
-        if age > cfg.heartbeat_timeout_s or arm.q is None:
-            raise StartRefused("arm_state_stale", f"the arm's last state on {self.keys.state} is "
-                               f"{age * 1e3:.0f} ms old (limit {cfg.heartbeat_timeout_s * 1e3:.0f} ms); "
-                               "check the arm's link and retry")
-        if arm.mode == "fault":
-            raise StartRefused("arm_fault", "the arm reports a fault; clear it on the arm and retry")
-        start = plan.q[0]
-        dev = np.abs(arm.q - start)
-        at_rest = float(np.max(np.abs(arm.qd))) <= cfg.start_velocity_tolerance
-        detail = {"arm_q": arm.q.round(6).tolist(), "plan_start": start.round(6).tolist(),
-                  "max_deviation_rad": round(float(dev.max()), 6), "tolerance_rad": cfg.start_tolerance_rad}
-        if not at_rest:
-            raise StartRefused("arm_moving", "the arm is moving; wait until it is at rest and retry", **detail)
-        q, qd, qdd, n_conn = plan.q, plan.qd, plan.qdd, 0
-        if float(dev.max()) > cfg.start_tolerance_rad:
-            if not connect or float(dev.max()) > cfg.connect_max_rad:
-                raise StartRefused(
-                    "start_mismatch",
-                    f"the arm is {float(dev.max()):.4f} rad from the plan's start (tolerance "
-                    f"{cfg.start_tolerance_rad} rad{', connection up to ' + str(cfg.connect_max_rad) + ' rad' if connect else ''}); "
-                    "re-plan with \"start\" set to the arm's joints (detail.arm_q)", **detail)
-            cq, cqd, cqdd = ruckig_connect(self.limits, arm.q, start, cfg.connect_scale, cfg.dt)
-            bad = check_limits(self.limits, np.vstack([arm.q, cq]), cqd, cfg.dt)
-            if bad:
-                raise StartRefused("start_mismatch", f"no safe connection to the plan's start ({bad}); re-plan from "
-                                   "the arm's joints", **detail)
-            n_conn = len(cq)
+        arm = self.check_arm(arm_id)
+        q, qd, qdd = plan.q, plan.qd, plan.qdd
+        if connection is not None:
+            cq, cqd, cqdd = (np.asarray(a, float) for a in connection)
+            if np.max(np.abs(cq[-1] - plan.q[0])) > 1e-9:
+                raise StartRefused("invalid_plan", "the connection does not end at the plan's start")
             q, qd, qdd = np.vstack([cq, plan.q[1:]]), np.vstack([cqd, plan.qd[1:]]), np.vstack([cqdd, plan.qdd[1:]])
-        return _Job(uuid.uuid4().hex[:12], plan.plan_id, q, qd, qdd, n_conn)
+        # The first setpoint is where the arm is: the connection was verified from the arm's state, so
+        # what remains is the arm's measurement at rest since then (junction_tolerance_rad).
+        dev = float(np.max(np.abs(arm.q - q[0])))
+        if dev > cfg.junction_tolerance_rad:
+            code = "arm_moving" if connection is not None else "start_mismatch"
+            raise StartRefused(code, f"the arm is {dev:.4f} rad from the first setpoint (tolerance "
+                               f"{cfg.junction_tolerance_rad} rad); " + (
+                                   "it moved since the connection was verified; retry" if connection is not None else
+                                   "execute with \"connect\": true or re-plan with \"start\" set to the arm's joints "
+                                   "(detail.arm_q)"), arm_id=arm.arm_id, arm_q=arm.q.round(6).tolist(),
+                               plan_start=plan.q[0].round(6).tolist(), max_deviation_rad=round(dev, 6),
+                               tolerance_rad=cfg.junction_tolerance_rad)
+        n_conn = 0 if connection is None else len(connection[0])
+        return _Job(uuid.uuid4().hex[:12], plan.plan_id, arm.arm_id, q, qd, qdd, n_conn)
 
     def stop(self, reason: str | None = None, timeout: float = 0.1) -> dict[str, Any]:
         """Returns once the stream thread has switched to the jerk-limited stop (<= one cycle)."""
@@ -373,17 +544,21 @@ class Executor:
         return {"ok": True, "state": "stopping", **info, "honoured_after_ms": round((time.monotonic() - t0) * 1e3, 3)}
 
     def status(self) -> dict[str, Any]:
-        arm = self.arm_snapshot()
         with self._lock:
             run = self._run
             ex = None
             if run is not None:
-                ex = {"execution_id": run.job.execution_id, "plan_id": run.job.plan_id, "phase": run.phase,
-                      "k": run.k, "n_setpoints": len(run.job.q), "stop_reason": run.stop_reason}
-        age = arm.age()
-        return {"state": "idle" if run is None else run.phase, "execution": ex,
-                "arm": {"alive": arm.alive, "state_age_ms": None if age == float("inf") else round(age * 1e3, 2),
-                        "q": None if arm.q is None else arm.q.round(6).tolist(), "seq": arm.seq, "mode": arm.mode},
+                ex = {"execution_id": run.job.execution_id, "plan_id": run.job.plan_id, "arm_id": run.job.arm_id,
+                      "phase": run.phase, "k": run.k, "n_setpoints": len(run.job.q), "stop_reason": run.stop_reason}
+        with self._arm_lock:
+            views = {i: dataclasses.replace(a) for i, a in self.arms.items()}
+            invalid = {"count": self.states_invalid, "last": self.last_invalid}
+        present = sorted(i for i, a in views.items() if a.alive)
+        # "arm": the bound arm while executing, else the one present (the first of several, see "arms")
+        main = run.job.arm_id if run is not None else (present[0] if present else None)
+        arm = views.get(main, ArmView(main or "")).to_dict() if main else {**ArmView().to_dict(), "arm_id": None}
+        return {"state": "idle" if run is None else run.phase, "execution": ex, "arm": arm,
+                "arms": [views[i].to_dict() for i in present], "arm_states_invalid": invalid,
                 "last_timing": self.last_timing}
 
     def close(self) -> None:
@@ -426,7 +601,7 @@ class Executor:
 
     def _publish(self, run: _Run, q, qd, qdd) -> int:
         seq = next(self._seq)
-        self._pub_sp.put(json.dumps({"execution_id": run.job.execution_id, "seq": seq, "t": round(run.k * self.cfg.dt, 6),
+        self._pub_sp.put(json.dumps({"execution_id": run.job.execution_id, "arm_id": run.job.arm_id, "seq": seq, "t": round(run.k * self.cfg.dt, 6),
                                      "q": q.tolist(), "qd": qd.tolist(), "qdd": qdd.tolist()}))
         self._sent.append((seq, q))
         return seq
@@ -435,7 +610,7 @@ class Executor:
         if arm.q is None:
             return None
         for seq, q in reversed(self._sent):
-            if seq == arm.seq:
+            if seq == arm.setpoint_seq:
                 return float(np.max(np.abs(arm.q - q)))
         return None
 
@@ -447,15 +622,15 @@ class Executor:
             if rem > self.cfg.spin_s:
                 time.sleep(rem - self.cfg.spin_s)
 
-    def _heartbeat_fault(self, now: float, job: _Job | None = None) -> tuple[str, str, dict] | None:
-        if job is not None and job.client_id and job.on_client_loss == "stop":
+    def _heartbeat_fault(self, now: float, job: _Job) -> tuple[str, str, dict] | None:
+        if job.client_id and job.on_client_loss == "stop":
             present, seen = self.client_alive(job.client_id)
             if not present and (seen or now - job.started > self.cfg.client_grace_s):
                 return "client_lost", (f"the client {job.client_id}'s liveliness token "
                                        f"({self.keys.alive_client(job.client_id)}) "
                                        f"{'disappeared' if seen else 'never appeared'}: the user may have lost "
                                        "their STOP button, so the arm stops"), {"client_id": job.client_id}
-        arm = self.arm_snapshot()
+        arm = self.arm_snapshot(job.arm_id)  # only the bound arm's valid states are its heartbeat
         age = arm.age(now)
         if not arm.alive:
             return "arm_absent", "the arm's liveliness token disappeared", {"last_state_age_ms": round(age * 1e3, 2)}
@@ -479,7 +654,7 @@ class Executor:
         run.phase = "following"
         job.started = time.monotonic()
         self._emit(run, "started", n_setpoints=n, duration_s=round(n * cfg.dt, 6),
-                   connection_s=round(job.connection_n * cfg.dt, 6), client_id=job.client_id,
+                   connection_s=round(job.connection_n * cfg.dt, 6), arm_id=job.arm_id, client_id=job.client_id,
                    on_client_loss=job.on_client_loss, **{k: job.meta[k] for k in ("scene", "payload_kg", "goal")
                                                          if k in job.meta})
         while True:
@@ -524,7 +699,7 @@ class Executor:
                                        "stop_duration_s": round(stopper.duration_s, 4)}
                     self._stop_ack.notify_all()
             if run.k % cfg.progress_every == 0 and stopper is None:
-                err = self._tracking_error(self.arm_snapshot())
+                err = self._tracking_error(self.arm_snapshot(job.arm_id))
                 if err is not None:
                     run.max_err = max(run.max_err, err)
                 self._emit(run, "progress", fraction=round(run.k / n, 4),
@@ -546,8 +721,8 @@ class Executor:
         """Wait briefly for the arm to acknowledge the last setpoint; the final joint error."""
         last_seq, last_q = self._sent[-1]
         for _ in range(self.cfg.settle_cycles):
-            arm = self.arm_snapshot()
-            if arm.seq >= last_seq and arm.q is not None:
+            arm = self.arm_snapshot(run.job.arm_id)
+            if arm.setpoint_seq >= last_seq and arm.q is not None:
                 return round(float(np.max(np.abs(arm.q - last_q))), 6)
             time.sleep(self.cfg.dt)
         return None

@@ -74,6 +74,26 @@ class PlanRequest(GoalDoc):
     time_budget_s: Annotated[Finite, Field(gt=0.0, le=120.0)] | None = None
 
 
+ArmId = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
+SERVICE_PLAN_KEYS = frozenset({"arm_id", "allow_home_start"})
+
+
+class ServicePlanRequest(PlanRequest):
+    """A plan request to the service. Without ``start`` the plan begins at the connected arm's state
+    (``arm_id`` names the arm when several are present); at HOME when no arm is connected, or, with
+    ``allow_home_start``, when the arm's state is stale (docs/PROTOCOL.md)."""
+
+    arm_id: ArmId | None = None
+    allow_home_start: bool = False
+
+    def planner_request(self, start: list[float] | None) -> dict[str, Any]:
+        """The planner's document: the service-only keys dropped, ``start`` as resolved."""
+        doc = self.model_dump(exclude_none=True, exclude=set(SERVICE_PLAN_KEYS))
+        if start is not None:
+            doc["start"] = [float(v) for v in start]
+        return doc
+
+
 Seed = Annotated[int, Field(ge=0, le=2**32 - 1)]
 Mode = Literal["plan", "reach"]
 # Body sizes of collision_models/bodies/anthropometry.yaml, aliases first (tests check the two agree).
@@ -152,6 +172,8 @@ class ExecuteRequest(_Doc):
     # ``on_client_loss`` decides: "stop" (default) or "continue".
     client_id: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")] | None = None
     on_client_loss: Literal["stop", "continue"] = "stop"
+    # The arm controller to bind to (its token adl/<arm>/alive/arm/<arm_id>); required when several are present.
+    arm_id: ArmId | None = None
 
 
 class StopRequest(_Doc):
@@ -177,7 +199,7 @@ _FIXES = {
     "too_short": "send the required number of items",
     "too_long": "send the required number of items",
     "literal_error": "use one of the allowed values",
-    "string_pattern_mismatch": "use the plan_id returned by adl/<arm>/plan",
+    "string_pattern_mismatch": "use the id the service gave (plan_id from adl/<arm>/plan, arm_id from service/status)",
 }
 
 

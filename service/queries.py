@@ -68,22 +68,27 @@ def reply(query: zenoh.Query, rid: str, key: str, doc: dict | bytes, t0: float, 
               "ms": round((time.perf_counter() - t0) * 1e3, 3), **log_extra})
 
 
+def answer(query: zenoh.Query, rid: str, key: str, handler: Callable[[zenoh.Query, str], Any]) -> None:
+    """Run ``handler(query, rid)``; whatever it raises becomes the structured reply."""
+    t0 = time.perf_counter()
+    try:
+        handler(query, rid)
+    except AdlMotionError as e:
+        reply(query, rid, key, e.to_dict(), t0)
+    except Exception as e:  # noqa: BLE001 - a request never takes the service down
+        log.exception("handler %s failed", key)
+        reply(query, rid, key, {"ok": False, "error": {
+            "code": "internal_error", "message": f"{type(e).__name__}: {e}; report it with request_id {rid}"}}, t0)
+
+
 def guarded(key: str, handler: Callable[[zenoh.Query, str], Any], on_request: Callable[[], None] | None = None):
     """A zenoh query callback running ``handler(query, request_id)`` that always replies."""
     def on_query(query: zenoh.Query) -> None:
         rid = uuid.uuid4().hex[:10]
         if on_request is not None:
             on_request()
-        t0 = time.perf_counter()
-        try:
-            handler(query, rid)
-        except AdlMotionError as e:
-            reply(query, rid, key, e.to_dict(), t0)
-        except Exception as e:  # noqa: BLE001 - a request never takes the service down
-            log.exception("handler %s failed", key)
-            reply(query, rid, key, {"ok": False, "error": {
-                "code": "internal_error", "message": f"{type(e).__name__}: {e}; report it with request_id {rid}"}}, t0)
+        answer(query, rid, key, handler)
     return on_query
 
 
-__all__ = ["configure_logging", "dumps", "guarded", "log_line", "payload", "reply"]
+__all__ = ["answer", "configure_logging", "dumps", "guarded", "log_line", "payload", "reply"]

@@ -15,18 +15,20 @@ import re
 import signal
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any, Callable
 
+import numpy as np
 import zenoh
 
 from planner.errors import AdlMotionError, InvalidInput
 
 from . import protocol as P
 from .config import DEFAULT_ARM, INSTANCE_ID_RE, Keys, boost_priority, new_instance_id
-from .executor import ExecutorConfig
+from .executor import ExecutorConfig, StartRefused, verified_connection
 from .plan_store import PlanStore, StoredPlan
-from .queries import configure_logging, dumps, guarded, payload, reply
+from .queries import answer, configure_logging, dumps, guarded, payload, reply
 from .streamer import Streamer, StreamerOptions, core_client_config
 from .workers import DEFAULT_FACTORY, WorkerPool
 
@@ -59,6 +61,8 @@ class Server:
         self.started = time.time()
         self.requests = 0
         self._entities: list[Any] = []
+        self._connections = ThreadPoolExecutor(1, thread_name_prefix="connection")
+        self._verifier = None  # planner.api.Planner, for the verification of connections (built on first use)
         self.pool = WorkerPool(self.opts.workers, self.opts.queue_max, self.opts.planner_factory)
         # The streamer process owns the configured zenoh session (the arm and clients connect to it) and
         # the 250 Hz stream; this process reaches zenoh through it, as a client on a private unix socket.
@@ -93,14 +97,34 @@ class Server:
         self.requests += 1
 
     # -- handlers ----------------------------------------------------------------------------
+    def _plan_start(self, req: P.ServicePlanRequest) -> tuple[list[float] | None, str, dict | None]:
+        """(start, start_source, refusal): the request's start, else the arm's (fresh and at rest), else HOME."""
+        if req.start is not None:
+            return list(req.start), "request", None
+        out = self.streamer.arm_start(req.arm_id, for_execute=False)
+        if out.get("ok"):
+            return out["q"], "arm", None
+        code = out["error"]["code"]
+        if (code == "arm_absent" and req.arm_id is None) or (code == "arm_state_stale" and req.allow_home_start):
+            return None, "home", None
+        if code == "arm_state_stale":
+            out["error"]["message"] += ("; or plan from HOME when the arm's state is stale with "
+                                        "\"allow_home_start\": true, or give \"start\"")
+        return None, "", out
+
     def _plan(self, query: zenoh.Query, rid: str) -> None:
         t0 = time.perf_counter()
-        req = P.parse(P.PlanRequest, payload(query))
-        doc = P.planner_document(req)
+        req = P.parse(P.ServicePlanRequest, payload(query))
+        start, source, refusal = self._plan_start(req)
+        if refusal is not None:
+            reply(query, rid, self.keys.plan, refusal, t0)
+            return
+        doc = req.planner_request(start)
         req_key = json.dumps(doc, sort_keys=True)
         hit = self.store.lookup_request(req_key)
         if hit is not None:  # a repeated request: the same plan (planning is seeded, deterministic)
-            reply(query, rid, self.keys.plan, {**hit.summary, "cached": True}, t0, plan_id=hit.plan_id)
+            reply(query, rid, self.keys.plan, {**hit.summary, "cached": True, "start_source": source}, t0,
+                  plan_id=hit.plan_id)
             return
 
         def done(out: dict) -> None:
@@ -110,8 +134,8 @@ class Server:
                                   t=out["t"], q=out["q"], qd=out["qd"], qdd=out["qdd"], dt=out.get("dt", 0.004),
                                   meta=out.get("meta", {}))
                 self.store.put(plan, req_key)
-            reply(query, rid, self.keys.plan, summary, t0, plan_id=summary.get("plan_id"),
-                  queue_ms=round(out.get("queue_ms", 0.0), 2))
+            reply(query, rid, self.keys.plan, {**summary, "start_source": source} if summary.get("ok") else summary,
+                  t0, plan_id=summary.get("plan_id"), queue_ms=round(out.get("queue_ms", 0.0), 2))
 
         self.pool.submit("plan", doc, done)
 
@@ -141,9 +165,43 @@ class Server:
         if plan is None:
             raise InvalidInput(f"no plan {req.plan_id!r} in the store; plan it first (adl/{self.opts.arm}/plan)",
                                code="unknown_plan")
-        out = self.streamer.execute(plan, connect=req.connect, client_id=req.client_id,
-                                    on_client_loss=req.on_client_loss)
+        # The connection is made and verified here, on a thread of its own (never in the streamer's 250 Hz loop).
+        self._connections.submit(answer, query, rid, self.keys.execute, lambda q, r: self._start(q, r, req, plan, t0))
+
+    def _start(self, query: zenoh.Query, rid: str, req: P.ExecuteRequest, plan: StoredPlan, t0: float) -> None:
+        arm = self.streamer.arm_start(req.arm_id)
+        connection = None
+        if arm.get("ok"):
+            dev = float(np.max(np.abs(np.asarray(arm["q"]) - plan.q[0])))
+            limit = self.opts.executor.connect_max_rad
+            if req.connect and dev > limit:
+                arm = StartRefused("start_mismatch", f"the arm is {dev:.4f} rad from the plan's start (a connection "
+                                   f"is made up to {limit} rad); re-plan without \"start\" (it then begins at the "
+                                   "arm's joints) or with \"start\": detail.arm_q", arm_id=arm["arm_id"],
+                                   arm_q=np.round(arm["q"], 6).tolist(), plan_start=plan.q[0].round(6).tolist(),
+                                   max_deviation_rad=round(dev, 6), connect_max_rad=limit).to_dict()
+            elif req.connect:
+                try:
+                    stream, _ = verified_connection(arm["q"], arm["qd"], plan.q[0], self._pipeline(plan.meta),
+                                                    float(plan.meta.get("payload_kg") or 0.0), self.opts.executor)
+                    connection = (stream.q, stream.qd, stream.qdd)
+                except StartRefused as e:
+                    arm = e.to_dict()
+        out = arm if not arm.get("ok") else self.streamer.execute(
+            plan, connection=connection, arm_id=arm["arm_id"], client_id=req.client_id,
+            on_client_loss=req.on_client_loss)
         reply(query, rid, self.keys.execute, out, t0, plan_id=req.plan_id, execution_id=out.get("execution_id"))
+
+    def _pipeline(self, meta: dict):
+        """The verifier's context for a plan's scene (built once per scene); None for a plan naming no scene."""
+        scene = meta.get("scene") or "default"
+        if scene == "none":
+            return None
+        if self._verifier is None:
+            from planner.api import Planner
+
+            self._verifier = Planner()
+        return self._verifier.pipeline(scene)
 
     def status(self) -> dict[str, Any]:
         return {"ok": True, "service": "adl-motion", "version": VERSION, "arm": self.opts.arm, "instance_id": self.instance_id,
@@ -166,6 +224,7 @@ class Server:
             self.session.close()
         except Exception:  # noqa: BLE001
             pass
+        self._connections.shutdown(wait=True, cancel_futures=True)
         try:
             self.streamer.close()  # the streamer stops any motion first, then exits
         finally:

@@ -155,8 +155,10 @@ def _main(opts: StreamerOptions, rpc: Connection) -> None:
                 if op == "execute":
                     plan = StoredPlan(plan_id=args["plan_id"], summary={}, trajectory_json=b"", t=np.zeros(0),
                                       q=args["q"], qd=args["qd"], qdd=args["qdd"], dt=args["dt"], meta=args["meta"])
-                    out = executor.execute(plan, connect=args["connect"], client_id=args["client_id"],
-                                           on_client_loss=args["on_client_loss"])
+                    out = executor.execute(plan, connection=args["connection"], arm_id=args["arm_id"],
+                                           client_id=args["client_id"], on_client_loss=args["on_client_loss"])
+                elif op == "arm_start":
+                    out = executor.arm_start(args["arm_id"], for_execute=args["for_execute"])
                 elif op == "status":
                     out = executor.status()
                 elif op == "stop":
@@ -267,10 +269,15 @@ class Streamer:
                 raise StreamerUnavailable("the service's streamer process went away; retry in a second",
                                           code="streamer_unavailable", retry_after_s=self.restart_backoff_s + 1) from None
 
-    def execute(self, plan, connect: bool = True, client_id: str | None = None, on_client_loss: str = "stop") -> dict:
+    def execute(self, plan, connection=None, arm_id: str | None = None, client_id: str | None = None,
+                on_client_loss: str = "stop") -> dict:
         return self._call("execute", {"plan_id": plan.plan_id, "q": plan.q, "qd": plan.qd, "qdd": plan.qdd,
-                                      "dt": plan.dt, "meta": dict(plan.meta), "connect": connect,
-                                      "client_id": client_id, "on_client_loss": on_client_loss})
+                                      "dt": plan.dt, "meta": dict(plan.meta), "connection": connection,
+                                      "arm_id": arm_id, "client_id": client_id, "on_client_loss": on_client_loss})
+
+    def arm_start(self, arm_id: str | None = None, for_execute: bool = True) -> dict:
+        """The arm a plan or an execution starts from (``Executor.arm_start``)."""
+        return self._call("arm_start", {"arm_id": arm_id, "for_execute": for_execute}, timeout=5.0)
 
     def stop(self, reason: str | None = None) -> dict:
         return self._call("stop", reason)
@@ -279,8 +286,9 @@ class Streamer:
         try:
             out = self._call("status", timeout=5.0)
         except StreamerUnavailable as e:
-            return {"state": "unknown", "execution": None, "arm": {"alive": None, "state_age_ms": None, "q": None,
-                                                                   "seq": None, "mode": None},
+            return {"state": "unknown", "execution": None, "arm": {"arm_id": None, "alive": None, "state_age_ms": None,
+                                                                   "q": None, "seq": None, "mode": None},
+                    "arms": [], "arm_states_invalid": None,
                     "streamer": {"up": False, "message": e.message, "restarts": self.restarts}}
         return {**out, "streamer": {"up": True, "pid": self.pid, "restarts": self.restarts}}
 

@@ -32,7 +32,8 @@ class Recorder:
         now = time.monotonic()
         d = json.loads(sample.payload.to_bytes())
         with self.lock:
-            self.states.append((now, d["q"], d["qd"], d["seq"], d.get("mode")))
+            # (recv, q, qd, the setpoint seq the arm had applied, mode, the arm's own state seq)
+            self.states.append((now, d["q"], d["qd"], d.get("setpoint_seq", -1), d.get("mode"), d.get("seq")))
             del self.states[:-5000]
             self.state_times.append((now, d.get("t_mono")))
             if len(self.state_times) > 200_000:

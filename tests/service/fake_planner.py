@@ -33,10 +33,11 @@ def quintic(q0, q1, duration: float, dt: float = DT):
     return t, q0 + np.outer(p, d), np.outer(v, d), np.outer(a, d)
 
 
-def trajectory_doc(q0, q1, duration: float, goal: dict | None = None) -> dict:
+def trajectory_doc(q0, q1, duration: float, goal: dict | None = None, scene: str = "none",
+                   payload_kg: float = 0.0) -> dict:
     t, q, qd, qdd = quintic(q0, q1, duration)
     return {"joint_names": list(JOINT_NAMES), "dt": DT, "t": t.tolist(), "q": q.tolist(), "qd": qd.tolist(),
-            "qdd": qdd.tolist(), "tau": np.zeros_like(q).tolist(), "scene": "none", "payload_kg": 0.0,
+            "qdd": qdd.tolist(), "tau": np.zeros_like(q).tolist(), "scene": scene, "payload_kg": payload_kg,
             "goal": goal or {"joints": list(map(float, q1))}}
 
 
@@ -69,7 +70,9 @@ class FakePlanner:
         q0 = np.asarray(doc.get("start", [0.0] * 6), float)
         # 0.6 rad/s peak joint speed: quintic peak velocity is 1.875 d / T
         duration = max(0.4, float(np.max(np.abs(q1 - q0))) * 1.875 / 0.6)
-        traj = trajectory_doc(q0, q1, duration, {k: doc[k] for k in ("joints",)})
+        # the request's scene and payload are carried (the service verifies connections against them), not checked
+        traj = trajectory_doc(q0, q1, duration, {k: doc[k] for k in ("joints",)}, doc.get("scene", "none"),
+                              float(doc.get("payload_kg", 0.0)))
         pid = hashlib.sha1(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:12]
         n = len(traj["t"])
         summary = {"ok": True, "plan_id": pid, "duration_s": traj["t"][-1], "dt": DT, "n_setpoints": n,

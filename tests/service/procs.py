@@ -106,9 +106,11 @@ def peer_to_router(tmp: Path, router: str, name: str = "peer") -> Path:
 
 
 @contextlib.contextmanager
-def sim_arm(tmp: Path, port: int, name: str = "arm", watchdog_cycles: int = 3):
+def sim_arm(tmp: Path, port: int, name: str = "arm", watchdog_cycles: int = 3, arm_id: str | None = None,
+            q0=None):
+    extra = (["--arm-id", arm_id] if arm_id else []) + (["--q0", *map(str, q0)] if q0 is not None else [])
     proc = spawn(["sim-arm", "--connect", f"tcp/127.0.0.1:{port}", "--wait", "20", "--watchdog-cycles",
-                  str(watchdog_cycles)], tmp / f"{name}-{port}.log")
+                  str(watchdog_cycles), *extra], tmp / f"{name}-{port}.log")
     try:
         yield proc
     finally:
