@@ -15,7 +15,8 @@ class Recorder:
 
     def __init__(self, client):
         self.sp = defaultdict(list)  # execution_id -> [(recv, seq, q, qd, qdd)]
-        self.states = []  # (recv, q, qd, seq, mode)
+        self.states = []  # (recv, q, qd, setpoint seq applied, mode, state seq)
+        self.last_doc = {}  # arm id -> its latest state document
         self.state_times = []  # (recv, arm send time t_mono or None), the last 100k
         self.lock = threading.Lock()
         s = client.session
@@ -35,6 +36,7 @@ class Recorder:
             # (recv, q, qd, the setpoint seq the arm had applied, mode, the arm's own state seq)
             self.states.append((now, d["q"], d["qd"], d.get("setpoint_seq", -1), d.get("mode"), d.get("seq")))
             del self.states[:-5000]
+            self.last_doc[d.get("arm_id")] = {**d, "_recv": now}
             self.state_times.append((now, d.get("t_mono")))
             if len(self.state_times) > 200_000:
                 del self.state_times[:-100_000]
@@ -64,27 +66,85 @@ def rate_hz(sp, window: int = 250) -> float:
     return 1.0 / float(np.median(per))
 
 
-def execute_until_done(c, goal, attempts: int = 3, timeout: float = 20.0):
-    """Plan from the arm's joints and execute; a run aborted by a scheduling stall of this shared
-    VM (heartbeat/watchdog), or refused because a stall left the arm's state stale or the arm still
-    settling from a stop, is retried; every attempt is returned for the report."""
+STALL_S = 0.040  # a gap this long in a 4 ms stream is a stall of this machine, not of the code under test
+
+
+def stall_evidence(rec: Recorder, t_from: float, t_to: float, ev: dict | None = None) -> str | None:
+    """Measured evidence that this machine stalled in [t_from, t_to] (receive clock): the streamer's recorded
+    cycle lateness (``max_lateness_ms`` of an aborted event, ``timing.lateness_max_ms``), or a gap in the arm's
+    state stream by the arm's own clock (``t_mono``) or by its arrival here. None when there is none."""
+    ev = ev or {}
+    late = ev.get("max_lateness_ms", (ev.get("timing") or {}).get("lateness_max_ms"))
+    if late is not None and late > STALL_S * 1e3:
+        return f"streamer cycle {late} ms late"
+    with rec.lock:
+        times = [(r, m) for r, m in rec.state_times if t_from <= r <= t_to]
+    if len(times) < 2:
+        return None
+    recv = np.diff([r for r, _ in times])
+    mono = np.diff([m for _, m in times if m is not None]) if all(m is not None for _, m in times) else np.zeros(1)
+    gap = max(float(recv.max()), float(mono.max()) if len(mono) else 0.0)
+    return f"arm state gap {gap * 1e3:.0f} ms" if gap > STALL_S else None
+
+
+def monitor_clean(rec: Recorder, after: float, arm_id: str = "arm0", timeout: float = 2.0) -> dict:
+    """The arm's independent invariant monitor (clients/invariants.py, counters in its state) after ``after``:
+    asserts zero violations over every setpoint it applied."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        with rec.lock:
+            d = rec.last_doc.get(arm_id)
+        if d is not None and d["_recv"] > after + 0.05:
+            assert d["invariant_violations"] == 0, d
+            assert d["monitored"] > 0, d
+            return d
+        time.sleep(0.02)
+    raise AssertionError(f"no state of arm {arm_id} after the execution")
+
+
+def wait_at_rest(rec: Recorder, arm_id: str = "arm0", timeout: float = 5.0) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        with rec.lock:
+            d = rec.last_doc.get(arm_id)
+        if d is not None and max(abs(v) for v in d["qd"]) < 0.01 and d["mode"] != "stopping":
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"arm {arm_id} not at rest within {timeout} s")
+
+
+def execute_until_done(c, rec: Recorder, goal, timeout: float = 20.0, arm_id: str = "arm0", **extra):
+    """Plan from the arm (no ``start``: the service begins at the arm's state) and execute to ``done``.
+
+    One retry at most, and only on measured evidence of a machine stall (``stall_evidence``): an execution
+    aborted by ``arm_heartbeat_lost`` or a start refused as ``arm_state_stale``. ``arm_fault`` is never retried.
+    Every execution's monitor count is asserted zero. Returns (plan, execution, done event, attempts)."""
     from clients.client import ServiceError
-    from tests.service.procs import plan_from_arm
 
     tries = []
-    for _ in range(attempts):
-        plan = plan_from_arm(c, goal)
+    for attempt in range(2):
+        wait_at_rest(rec, arm_id)
+        t_from = time.monotonic()
+        plan = c.plan({"joints": list(goal), **extra})
+        assert plan["start_source"] == "arm", plan
         try:
             ex = c.execute(plan["plan_id"])
         except ServiceError as e:
-            assert e.code in ("arm_moving", "arm_state_stale", "start_mismatch"), e.doc
             tries.append(e.doc)
-            time.sleep(0.5)
-            continue
+            stall = stall_evidence(rec, t_from - 0.5, time.monotonic()) if e.code == "arm_state_stale" else None
+            if attempt == 0 and stall:
+                continue
+            raise
         ev = ex.wait(timeout)
-        tries.append(ev)
+        tries.append({**ev, "stall": None})
+        monitor_clean(rec, ev["_recv"], arm_id)
         if ev["event"] == "done":
             return plan, ex, ev, tries
-        assert ev["event"] == "aborted" and ev["reason"] in ("arm_heartbeat_lost", "arm_fault"), ev
-        time.sleep(1.0)
-    raise AssertionError(f"no attempt finished: {tries}")
+        stall = (stall_evidence(rec, t_from, ev["_recv"], ev)
+                 if ev["event"] == "aborted" and ev.get("reason") == "arm_heartbeat_lost" else None)
+        tries[-1]["stall"] = stall
+        if attempt == 0 and stall:
+            time.sleep(0.5)
+            continue
+        break
+    raise AssertionError(f"the execution did not finish (a retry needs a measured stall): {tries}")

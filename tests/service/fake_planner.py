@@ -7,6 +7,7 @@ Test hooks in the request's ``"planner"`` field: ``"sleep:S"`` plans slowly (bus
 from __future__ import annotations
 
 import hashlib
+import math
 import json
 import time
 from dataclasses import dataclass
@@ -69,7 +70,11 @@ class FakePlanner:
             raise InvalidInput("joints outside the joint limits", code="joint_limits")
         q0 = np.asarray(doc.get("start", [0.0] * 6), float)
         # 0.6 rad/s peak joint speed: quintic peak velocity is 1.875 d / T
-        duration = max(0.4, float(np.max(np.abs(q1 - q0))) * 1.875 / 0.6)
+        # quintic peaks: jerk 60 d / T^3, acceleration 5.78 d / T^2 (kept at 90 % of the limits)
+        d = float(np.max(np.abs(q1 - q0)))
+        jmax, amax = min(self.limits.jerk), min(self.limits.acceleration)
+        duration = max(0.4, d * 1.875 / 0.6, (60 * d / (0.9 * jmax)) ** (1 / 3), (5.78 * d / (0.9 * amax)) ** 0.5)
+        duration = math.ceil(duration / DT) * DT
         # the request's scene and payload are carried (the service verifies connections against them), not checked
         traj = trajectory_doc(q0, q1, duration, {k: doc[k] for k in ("joints",)}, doc.get("scene", "none"),
                               float(doc.get("payload_kg", 0.0)))
