@@ -391,9 +391,10 @@ class Executor:
         arm_id = str(sample.key_expr).rsplit("/", 1)[-1]
         with self._arm_lock:
             a = self._view(arm_id)
-            a.alive = sample.kind == zenoh.SampleKind.PUT
-            if not a.alive:
-                a.seq = -1  # a restarted controller counts its states from the start again
+            alive = sample.kind == zenoh.SampleKind.PUT
+            if alive and not a.alive:  # a (re)started controller: its states count from the start again
+                self.arms[arm_id] = a = ArmView(arm_id)
+            a.alive = alive
 
     def _on_client(self, sample: zenoh.Sample) -> None:
         cid = str(sample.key_expr).rsplit("/", 1)[-1]
