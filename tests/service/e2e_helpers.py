@@ -14,7 +14,7 @@ class Recorder:
     """Setpoints (by execution) and arm states as received by a subscriber, with receive times."""
 
     def __init__(self, client):
-        self.sp = defaultdict(list)  # execution_id -> [(recv, seq, q, qd, qdd)]
+        self.sp = defaultdict(list)  # execution_id -> [(recv, seq, q, qd, qdd, arm_id)]
         self.states = []  # (recv, q, qd, setpoint seq applied, mode, state seq)
         self.last_doc = {}  # arm id -> its latest state document
         self.state_times = []  # (recv, arm send time t_mono or None), the last 100k
@@ -27,7 +27,7 @@ class Recorder:
         now = time.monotonic()
         d = json.loads(sample.payload.to_bytes())
         with self.lock:
-            self.sp[d["execution_id"]].append((now, d["seq"], d["q"], d["qd"], d["qdd"]))
+            self.sp[d["execution_id"]].append((now, d["seq"], d["q"], d["qd"], d["qdd"], d.get("arm_id")))
 
     def _on_state(self, sample):
         now = time.monotonic()
@@ -89,7 +89,7 @@ def stall_evidence(rec: Recorder, t_from: float, t_to: float, ev: dict | None = 
 
 def monitor_clean(rec: Recorder, after: float, arm_id: str = "arm0", timeout: float = 2.0) -> dict:
     """The arm's independent invariant monitor (clients/invariants.py, counters in its state) after ``after``:
-    asserts zero violations over every setpoint it applied."""
+    asserts it checked setpoints and counted zero violations over every setpoint the arm applied."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         with rec.lock:
