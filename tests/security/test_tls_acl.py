@@ -18,9 +18,11 @@ import zenoh
 from clients.client import Client, ServiceError
 from service.deploy.certs import make_ca, make_cert
 from service.deploy.render import render
+from tests.service.e2e_helpers import execute_until_done
 from tests.service.procs import FAKE, free_port, spawn, terminate, wait_for
 
-pytestmark = [pytest.mark.e2e, pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl")]
+pytestmark = [pytest.mark.e2e, pytest.mark.flaky(reruns=0),
+              pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl")]
 GOAL_A, GOAL_B = [0.6, -0.2, -0.4, 0.3, 0.3, 0.4], [0.0, 0.0, -0.2, 0.0, 0.3, 0.0]
 
 
@@ -55,14 +57,9 @@ def secure(tmp_path_factory):
         terminate(svc)
 
 
-def _execute_done(ui: Client, goal, attempts: int = 3) -> dict:
-    for _ in range(attempts):
-        plan = ui.plan({"joints": goal, "start": ui.status()["arm"]["q"]})
-        ev = ui.execute(plan["plan_id"]).wait(30)
-        if ev["event"] == "done":
-            return ev
-        time.sleep(1.0)  # a VM stall aborted it; retry
-    raise AssertionError(f"no execution finished: {ev}")
+def _execute_done(ui: Client, goal) -> dict:
+    """Plan from the arm and execute to ``done``; one retry only on a measured stall (tests/service/e2e_helpers)."""
+    return execute_until_done(ui, goal, timeout=30)[2]
 
 
 def _goal(ui):
@@ -84,7 +81,8 @@ def test_authorized_ui_plans_fetches_executes_and_stops(secure):
     replies = [json.loads(r.ok.payload.to_bytes()) for r in
                ui.session.get(f"adl/xarm6/instances/{iid}/service/status", timeout=5) if r.ok is not None]
     assert len(replies) == 1 and replies[0]["instance_id"] == iid
-    assert secure["arm_state"]["accepted"] > 0 and secure["arm_state"]["invariant_violations"] >= 0
+    st = secure["arm_state"]
+    assert st["accepted"] > 0 and st["monitored"] > 0 and st["invariant_violations"] == 0
 
 
 def _requests(svc_log: Path) -> list[dict]:
@@ -132,18 +130,21 @@ def test_intruder_with_a_valid_certificate_can_do_nothing(secure):
         for k in range(100):
             s.put("adl/xarm6/setpoints", json.dumps({"execution_id": "evil", "seq": 10**9 + k, "t": k * 0.004,
                                                      "q": [v + 0.0001 * k for v in q], "qd": [0.025] * 6, "qdd": [0.0] * 6}))
-            s.put("adl/xarm6/state", json.dumps({"t": 0, "q": [0.0] * 6, "qd": [0.0] * 6, "seq": 0, "mode": "fault"}))
+            s.put("adl/xarm6/state/arm0", json.dumps({"arm_id": "arm0", "t": 0, "q": [0.0] * 6, "qd": [0.0] * 6,
+                                                      "seq": 10**9 + k, "mode": "fault"}))
             time.sleep(0.004)
         time.sleep(0.3)
         after = dict(st)
         assert after["accepted"] == before["accepted"] and after["rejected"] == before["rejected"]
-        assert after["seq"] == before["seq"]
+        assert after["setpoint_seq"] == before["setpoint_seq"]
+        assert ui.status()["arm_states_invalid"]["count"] == 0  # its states never reached the service
         # 3. while an authorized execution streams, the intruder reads nothing and its fake 'fault' states do not count
         stop_fake = threading.Event()
 
         def fake_arm():
             while not stop_fake.is_set():
-                s.put("adl/xarm6/state", json.dumps({"t": 0, "q": [3.0] * 6, "qd": [0.0] * 6, "seq": 0, "mode": "fault"}))
+                s.put("adl/xarm6/state/arm0", json.dumps({"arm_id": "arm0", "t": 0, "q": [3.0] * 6, "qd": [0.0] * 6,
+                                                          "seq": 2 * 10**9, "mode": "fault"}))
                 time.sleep(0.004)
         t = threading.Thread(target=fake_arm)
         t.start()
@@ -156,6 +157,29 @@ def test_intruder_with_a_valid_certificate_can_do_nothing(secure):
         assert got == {"sp": 0, "status": 0}
         for x in spy:
             x.undeclare()
+    finally:
+        s.close()
+
+
+def test_an_arm_certificate_may_only_be_its_own_arm(secure):
+    """The arm certificate (CN adl-arm) is bound to arm id arm0: as another id it can neither hold the token
+    nor publish a state, so the service never sees a second arm (and no ambiguity)."""
+    ui = secure["ui"]
+    before = ui.status()["arm_states_invalid"]["count"]
+    s = zenoh.open(zenoh.Config.from_file(str(secure["cfg"]["arm"])))
+    try:
+        tok = s.liveliness().declare_token("adl/xarm6/alive/arm/evil")
+        for k in range(50):
+            s.put("adl/xarm6/state/evil", json.dumps({"arm_id": "evil", "seq": k, "t": 0, "q": [0.0] * 6,
+                                                      "qd": [0.0] * 6, "mode": "idle"}))
+            s.put("adl/xarm6/state", json.dumps({"arm_id": "arm0", "seq": k}))  # nor on a key outside its own
+            time.sleep(0.004)
+        time.sleep(0.5)
+        st = ui.status()
+        assert [a["arm_id"] for a in st["arms"]] == ["arm0"]
+        assert st["arm_states_invalid"]["count"] == before
+        assert _execute_done(ui, _goal(ui))["event"] == "done"  # not ambiguous
+        tok.undeclare()
     finally:
         s.close()
 
@@ -201,5 +225,9 @@ def test_default_embedded_mode_stays_on_loopback():
     assert DEFAULT_ENDPOINT.startswith("tcp/127.0.0.1:")
     svc = json.loads(service_config().get_json("listen/endpoints"))
     assert all("127.0.0.1" in e for e in svc)
-    assert json.loads(client_config().get_json("listen/endpoints") or "[]") in ([], {}) or True
+    # a client opens no listener: zenoh's per-mode listen defaults name router and peer, never client
+    cc = client_config()
+    assert json.loads(cc.get_json("mode")) == "client"
+    eps = json.loads(cc.get_json("listen/endpoints"))
+    assert (eps.get("client") or []) == [] if isinstance(eps, dict) else eps == []
     assert service_config().get_json("scouting/multicast/enabled") == "false"

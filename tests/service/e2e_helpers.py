@@ -113,16 +113,25 @@ def wait_at_rest(rec: Recorder, arm_id: str = "arm0", timeout: float = 5.0) -> N
     raise AssertionError(f"arm {arm_id} not at rest within {timeout} s")
 
 
-def execute_until_done(c, rec: Recorder, goal, timeout: float = 20.0, arm_id: str = "arm0", **extra):
+def execute_until_done(c, goal, attempts: int = 2, timeout: float = 20.0, rec: Recorder | None = None,
+                       arm_id: str = "arm0", **extra):
     """Plan from the arm (no ``start``: the service begins at the arm's state) and execute to ``done``.
 
-    One retry at most, and only on measured evidence of a machine stall (``stall_evidence``): an execution
-    aborted by ``arm_heartbeat_lost`` or a start refused as ``arm_state_stale``. ``arm_fault`` is never retried.
-    Every execution's monitor count is asserted zero. Returns (plan, execution, done event, attempts)."""
+    One retry at most (``attempts`` above 2 is not honoured), and only on measured evidence of a machine
+    stall (``stall_evidence``): an execution aborted by ``arm_heartbeat_lost`` or a start refused as
+    ``arm_state_stale``. ``arm_fault`` is never retried. Every execution's monitor count is asserted zero.
+    Returns (plan, execution, done event, attempts)."""
+    if rec is None:
+        own = Recorder(c)
+        try:
+            time.sleep(0.1)
+            return execute_until_done(c, goal, attempts, timeout, own, arm_id, **extra)
+        finally:
+            own.close()
     from clients.client import ServiceError
 
     tries = []
-    for attempt in range(2):
+    for attempt in range(min(attempts, 2)):
         wait_at_rest(rec, arm_id)
         t_from = time.monotonic()
         plan = c.plan({"joints": list(goal), **extra})

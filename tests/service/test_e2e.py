@@ -52,7 +52,7 @@ def test_plan_without_start_begins_at_the_arm_and_executes(rig):
     wait_at_rest(rec)
     q = _arm_q(c)
     assert np.abs(q - REST).max() < 0.01  # the arm rests where it was started, not at HOME
-    plan, ex, done, tries = execute_until_done(c, rec, (np.array(REST) + [0.2, 0, 0, 0, 0, 0]).tolist())
+    plan, ex, done, tries = execute_until_done(c, (np.array(REST) + [0.2, 0, 0, 0, 0, 0]).tolist(), rec=rec)
     assert plan["start_source"] == "arm" and done["event"] == "done"
     traj = c.fetch(plan["plan_id"])
     assert np.abs(np.array(traj["q"][0]) - q).max() < 2e-3  # the plan begins at the arm's joints
@@ -62,7 +62,7 @@ def test_plan_without_start_begins_at_the_arm_and_executes(rig):
 def test_stream_rate_tracking_and_done(rig):
     c, rec = rig
     for attempt in range(2):  # a retry only after a measured stall (an overrun is a stall over 100 ms)
-        plan, ex, done, tries = execute_until_done(c, rec, _other(c, LONG, HOME))
+        plan, ex, done, tries = execute_until_done(c, _other(c, LONG, HOME), rec=rec)
         sp = rec.setpoints(ex.execution_id)
         n = ex.reply["n_setpoints"]
         stall = stall_evidence(rec, sp[0][0], sp[-1][0], done) if done["timing"]["overruns"] or len(sp) < n else None
@@ -193,7 +193,7 @@ def test_offset_start_gets_a_verified_connection_within_the_near_user_speed(rig,
     """The arm ``offset`` rad from the plan's start on every joint: a connection is prepended (none is streamed
     unverified, however small), and its tool speed stays within the near-user limit of every state it passes."""
     c, rec = rig
-    execute_until_done(c, rec, REST)  # a pose known collision-free in "default"
+    execute_until_done(c, REST, rec=rec)  # a pose known collision-free in "default"
     q = _arm_q(c)
     start = (q + offset).tolist()
     plan = c.plan({"joints": (np.array(start) + [0.1, 0, 0, 0, 0, 0]).tolist(), "start": start, "scene": "default"})

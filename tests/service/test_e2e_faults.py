@@ -8,10 +8,10 @@ import time
 import pytest
 
 from clients.client import ServiceError
-from tests.service.e2e_helpers import Recorder
-from tests.service.procs import free_port, plan_from_arm, ready_client, service, sim_arm, wait_for
+from tests.service.e2e_helpers import Recorder, stall_evidence, wait_at_rest
+from tests.service.procs import free_port, ready_client, service, sim_arm, wait_for
 
-pytestmark = pytest.mark.e2e
+pytestmark = [pytest.mark.e2e, pytest.mark.flaky(reruns=0)]
 
 
 @pytest.fixture(scope="module")
@@ -23,29 +23,36 @@ def svc(tmp_path_factory):
 
 
 def test_sigkill_of_the_arm_mid_stream_aborts_within_100ms(svc):
-    """Default 40 ms heartbeat. A run that this VM's stalls abort before the kill is retried."""
+    """Default 40 ms heartbeat. One retry, only when this VM's measured stall aborted the run before the kill."""
     tmp, port = svc
     early = []
-    for attempt in range(4):
+    for attempt in range(2):
         with sim_arm(tmp, port, name=f"victim{attempt}") as arm:
             c = ready_client(port)
             rec = Recorder(c)
             try:
-                plan = plan_from_arm(c, [1.0, -0.3, -0.5, 0.6, 0.5, 0.8])
+                wait_at_rest(rec)
+                plan = c.plan({"joints": [1.0, -0.3, -0.5, 0.6, 0.5, 0.8]})
+                assert plan["start_source"] == "arm"
+                t_from = time.monotonic()
                 ex = c.execute(plan["plan_id"])
                 time.sleep(0.6)
                 if c.status()["state"] != "following":
-                    early.append(ex.wait(5))
+                    ev = ex.wait(5)
+                    stall = stall_evidence(rec, t_from, ev["_recv"], ev)
+                    early.append((ev, stall))
+                    assert stall and ev.get("reason") == "arm_heartbeat_lost", early
                     wait_for(lambda: c.status()["state"] == "idle", 5, "executor idle")
                     continue
+                t_kill = time.monotonic()
                 os.kill(arm.pid, signal.SIGKILL)
                 ev = ex.wait(5)
-                last_state = rec.last_state()[0]
                 assert ev["event"] == "aborted" and ev["reason"] in ("arm_heartbeat_lost", "arm_absent")
-                latency = ev["_recv"] - last_state
-                print(f"\naborted ({ev['reason']}) {latency * 1e3:.1f} ms after the arm's last state; "
-                      f"early aborts {len(early)}")
+                latency = ev["_recv"] - t_kill
+                print(f"\naborted ({ev['reason']}) {latency * 1e3:.1f} ms after the kill; early aborts {len(early)}")
                 assert latency < 0.100
+                last = rec.last_doc["arm0"]
+                assert last["monitored"] > 0 and last["invariant_violations"] == 0, last
                 # streaming ends with the stop profile: the last setpoint is at rest
                 wait_for(lambda: c.status()["state"] == "idle", 5, "executor idle")
                 assert max(abs(v) for v in rec.setpoints(ex.execution_id)[-1][3]) < 1e-6
@@ -53,7 +60,22 @@ def test_sigkill_of_the_arm_mid_stream_aborts_within_100ms(svc):
             finally:
                 rec.close()
                 c.close()
-    pytest.fail(f"every attempt aborted before the kill (VM stalls): {early}")
+    pytest.fail(f"every attempt aborted before the kill (measured stalls): {early}")
+
+
+def test_plan_without_start_and_without_an_arm_begins_at_home(svc):
+    _, port = svc
+    c = ready_client(port, arm=False)
+    try:
+        wait_for(lambda: c.status()["arms"] == [], 10, "no arm present")
+        plan = c.plan({"joints": [0.3, 0, 0, 0, 0, 0]})
+        assert plan["start_source"] == "home"
+        assert c.fetch(plan["plan_id"])["q"][0] == [0.0] * 6  # the fake planner's HOME
+        with pytest.raises(ServiceError) as e:
+            c.execute(plan["plan_id"])
+        assert e.value.code == "arm_absent"
+    finally:
+        c.close()
 
 
 def test_busy_when_the_queue_is_full(svc):
