@@ -1,9 +1,15 @@
-"""The executor: streams a stored plan's verified setpoints to the arm at 250 Hz.
+"""The executor: streams a stored plan's verified setpoints to one arm at 250 Hz.
+
+Arms: every arm controller has an id (token ``alive/arm/<id>``, states on ``state/<id>``). Each state
+is validated like a request (``parse_state``: six finite joints and velocities, a known mode, an
+increasing seq, its key's arm id); one that fails is dropped and counted, never a heartbeat nor a
+start. An execution binds to one arm (named, or the only one present; several and none named:
+``arm_ambiguous``); its setpoints carry that id and only that arm's states are its heartbeat.
 
 Safety rules, in the order the stream thread applies them every cycle:
 
-1. Setpoints go out only while the arm's liveliness token ``alive/arm`` is present and its 250 Hz
-   state stream (the heartbeat) is fresh. No state for ``heartbeat_timeout_s`` (40 ms) -> status
+1. Setpoints go out only while the bound arm's liveliness token is present and its 250 Hz state
+   stream (the heartbeat) is fresh. No valid state for ``heartbeat_timeout_s`` (40 ms) -> status
    ``aborted`` at once and a jerk-limited stop is streamed to the end (the vendor's servo mode has
    no watchdog of its own, so this is the only one between a dead link and a moving arm).
 2. ``stop`` is taken at the next cycle boundary (<= one 4 ms cycle): ruckig's velocity interface
@@ -14,11 +20,12 @@ Safety rules, in the order the stream thread applies them every cycle:
    than ``max_catchup_cycles`` (100 ms) re-anchors the schedule (counted as an overrun) instead of
    bursting a long backlog; by then the arm's own 3-cycle watchdog has stopped it anyway.
 
-Before streaming, the arm's reported joints must match the plan's start within
-``start_tolerance_rad`` (0.01 rad per joint, MoveIt's ``allowed_start_tolerance``) with the arm at
-rest. Up to ``connect_max_rad`` (0.1 rad) away, a slow ruckig connection (25 % of the velocity
-limit, 50 % of acceleration and jerk) from the reported state to the start is prepended and checked
-against the same limits; further away the request is refused with ``start_mismatch``.
+Before streaming (``check_arm``): one execution at a time first, then the arm's state valid, fresh
+and at rest. What joins the arm to the plan's start is a connection from the arm's measured state,
+made with ``planner.setpoints.connect`` and verified with ``planner.verification.verify``
+(``verified_connection``, run by the server process, outside the 250 Hz loop) for any offset up to
+``connect_max_rad`` (0.1 rad); the first setpoint must then be within ``junction_tolerance_rad``
+(1 mrad: measurement at rest) of the arm's joints. No unverified jump is streamed.
 """
 
 from __future__ import annotations
