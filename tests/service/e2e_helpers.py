@@ -113,6 +113,22 @@ def wait_at_rest(rec: Recorder, arm_id: str = "arm0", timeout: float = 5.0) -> N
     raise AssertionError(f"arm {arm_id} not at rest within {timeout} s")
 
 
+def following_after(c, rec: Recorder, ex, t_from: float, attempts: list, after_s: float = 0.6) -> bool:
+    """True if the execution still follows its plan ``after_s`` after the start. Otherwise it ended early,
+    which only a measured machine stall may explain (asserted, recorded in ``attempts``; the caller may retry)."""
+    time.sleep(after_s)
+    if c.status()["state"] == "following":
+        return True
+    ev = ex.wait(5)
+    stall = stall_evidence(rec, t_from, ev["_recv"], ev)
+    attempts.append((ev, stall))
+    assert stall and ev.get("reason") == "arm_heartbeat_lost", attempts
+    end = time.monotonic() + 5
+    while c.status()["state"] != "idle" and time.monotonic() < end:
+        time.sleep(0.05)
+    return False
+
+
 def execute_until_done(c, goal, attempts: int = 2, timeout: float = 20.0, rec: Recorder | None = None,
                        arm_id: str = "arm0", **extra):
     """Plan from the arm (no ``start``: the service begins at the arm's state) and execute to ``done``.

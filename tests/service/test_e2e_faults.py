@@ -8,7 +8,7 @@ import time
 import pytest
 
 from clients.client import ServiceError
-from tests.service.e2e_helpers import Recorder, stall_evidence, wait_at_rest
+from tests.service.e2e_helpers import Recorder, following_after, wait_at_rest
 from tests.service.procs import free_port, ready_client, service, sim_arm, wait_for
 
 pytestmark = [pytest.mark.e2e, pytest.mark.flaky(reruns=0)]
@@ -36,13 +36,7 @@ def test_sigkill_of_the_arm_mid_stream_aborts_within_100ms(svc):
                 assert plan["start_source"] == "arm"
                 t_from = time.monotonic()
                 ex = c.execute(plan["plan_id"])
-                time.sleep(0.6)
-                if c.status()["state"] != "following":
-                    ev = ex.wait(5)
-                    stall = stall_evidence(rec, t_from, ev["_recv"], ev)
-                    early.append((ev, stall))
-                    assert stall and ev.get("reason") == "arm_heartbeat_lost", early
-                    wait_for(lambda: c.status()["state"] == "idle", 5, "executor idle")
+                if not following_after(c, rec, ex, t_from, early):
                     continue
                 t_kill = time.monotonic()
                 os.kill(arm.pid, signal.SIGKILL)

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from clients.client import ServiceError
-from tests.service.e2e_helpers import Recorder, stall_evidence, wait_at_rest
+from tests.service.e2e_helpers import Recorder, following_after, wait_at_rest
 from tests.service.procs import free_port, ready_client, service, sim_arm, wait_for
 
 pytestmark = [pytest.mark.e2e, pytest.mark.flaky(reruns=0)]
@@ -73,12 +73,7 @@ def test_bound_execution_only_moves_its_arm_and_dies_with_it(two):
             t_from = time.monotonic()
             ex = c.execute(plan["plan_id"], arm_id="left")
             assert ex.reply["arm_id"] == "left"
-            time.sleep(0.6)
-            if c.status()["state"] != "following":
-                ev = ex.wait(5)
-                stall = stall_evidence(rec, t_from, ev["_recv"], ev)
-                attempts.append((ev, stall))
-                assert stall and ev.get("reason") == "arm_heartbeat_lost", attempts
+            if not following_after(c, rec, ex, t_from, attempts):
                 continue
             sp = rec.setpoints(ex.execution_id)
             t_kill = time.monotonic()
