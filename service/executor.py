@@ -227,8 +227,8 @@ def verified_connection(arm_q, arm_qd, start, pipeline, payload_kg: float, cfg: 
     ``planner.verification.verify`` against the full limits, the payload's torques, the scene's clearances and the
     near-user speed limits (``pipeline``: the plan's ``PlanningPipeline``; None for a plan without a scene).
 
-    Made with ``cfg.connect_scale`` of the limits; over the near-user speed limit, again at half the speed (up to
-    ``cfg.connect_slowdowns`` times). Returns ``(stream, report)``; raises ``StartRefused`` (``connection_unverified``,
+    Made with ``cfg.connect_scale`` of the limits; over the near-user speed limit, again twice as slow in time
+    (velocity, acceleration and jerk limits / 2, 4, 8; up to ``cfg.connect_slowdowns`` times). Returns ``(stream, report)``; raises ``StartRefused`` (``connection_unverified``,
     the verifier's reason and facts) when no connection passes.
     """
     robot = pipeline.robot if pipeline is not None else RobotModel.default()
@@ -241,7 +241,8 @@ def verified_connection(arm_q, arm_qd, start, pipeline, payload_kg: float, cfg: 
         report = verify(stream, robot, robot.limits, payload_kg, checker, None, speed)
         if report.ok or report.reason != "speed_limit":
             break
-        scale = (scale[0] / 2, scale[1] / 2, scale[2] / 2)
+        # twice as slow in time: the same profile shape, every speed halved (v/2, a/4, j/8)
+        scale = (scale[0] / 2, scale[1] / 4, scale[2] / 8)
     if not report.ok:
         raise StartRefused("connection_unverified",
                            f"the connection from the arm's joints to the plan's start fails verification "

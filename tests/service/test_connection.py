@@ -1,0 +1,110 @@
+"""The connection from the arm's state to a plan's start (service.executor.verified_connection), in process.
+
+Oracles: the independent FK of tests/independent.py for the tool speed; python-fcl through the scene's
+checker for the states passed; the model's torque limits for the verifier's torque facts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from planner.api import Planner
+from planner.parameterization import RegionSpeedLimits
+from planner.robot_model import RobotModel
+from service.executor import ExecutorConfig, StartRefused, StateInvalid, parse_state, verified_connection
+from tests.independent import fk_frames
+
+ROBOT = RobotModel.default()
+REST = np.array([0.3, -0.4, -1.1, 0.0, 1.5, 0.2])
+CFG = ExecutorConfig()
+
+
+@pytest.fixture(scope="module")
+def pipe():
+    return Planner().pipeline("default")
+
+
+def _tcp_speed(Q, dt=0.004):
+    off = np.append(np.asarray(ROBOT.tool.tcp_xyz, float), 1.0)
+    P = np.array([(fk_frames(q)[5] @ off)[:3] for q in Q])
+    return np.linalg.norm(np.diff(P, axis=0), axis=1) / dt
+
+
+@pytest.mark.parametrize("offset", [0.09, 0.01, 1e-4, 0.0])
+def test_a_connection_of_any_size_starts_at_the_arm_ends_at_rest_at_the_start_and_is_verified(pipe, offset):
+    start = REST + offset
+    stream, report = verified_connection(REST, np.zeros(6), start, pipe, 0.0, CFG)
+    assert report.ok and report.n_setpoints == len(stream) >= 2
+    assert np.array_equal(stream.q[0], REST) and np.array_equal(stream.q[-1], start)
+    assert not stream.qd[-1].any() and not stream.qdd[-1].any()
+    lim = pipe.speed_limits_for(0.0).speed_limit(pipe.checker.region_distances(stream.q))
+    assert np.all(_tcp_speed(stream.q) <= np.minimum(lim[1:], lim[:-1]) * (1 + 1e-3))
+    assert np.all(pipe.checker.states_valid(stream.q))
+
+
+def test_the_arm_s_measured_velocity_is_the_connection_s_first_state(pipe):
+    qd = np.array([0.02, -0.01, 0.0, 0.03, 0.0, -0.02])
+    stream, report = verified_connection(REST, qd, REST + 0.02, pipe, 0.0, CFG)
+    assert report.ok and np.allclose(stream.qd[0], qd)
+
+
+def test_a_connection_over_the_torque_limit_is_refused_with_the_verifier_s_facts(pipe):
+    with pytest.raises(StartRefused) as e:
+        verified_connection(REST, np.zeros(6), REST + [0.05, 0, 0, 0, 0, 0], pipe, 20.0, CFG)
+    d = e.value.to_dict()["error"]
+    assert d["code"] == "connection_unverified" and d["detail"]["check"] == "torque_limit"
+    f = d["detail"]["facts"]
+    assert f["needed_nm"] > f["limit_nm"] == ROBOT.limits.torque[f["joint"] - 1]
+    assert isinstance(f["joint"], int) and isinstance(f["setpoint"], int)  # plain JSON numbers
+
+
+def test_a_connection_through_a_body_is_refused_as_a_collision(pipe):
+    # a joint-space straight line from REST across J2/J3 to a pose folded into the base
+    into = REST + [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    into[1], into[2] = 1.6, -3.0  # within the joint limits, far inside the arm's own envelope / the chair
+    assert not pipe.checker.states_valid(into[None])[0]
+    with pytest.raises(StartRefused) as e:
+        verified_connection(REST, np.zeros(6), into, pipe, 0.0, CFG)
+    assert e.value.detail["check"] == "collision"
+
+
+@dataclass
+class _Strict:
+    """A stand-in pipeline with no scene and a 0.1 m/s cap everywhere: forces the slow-down."""
+
+    robot = ROBOT
+    checker = None
+
+    def speed_limits_for(self, payload_kg):
+        return RegionSpeedLimits(elsewhere_mps=0.1)
+
+
+def test_over_the_speed_limit_the_connection_is_made_again_slower():
+    fast, rep_fast = verified_connection(REST, np.zeros(6), REST + 0.09, None, 0.0, CFG)
+    assert rep_fast.max_tcp_speed_mps > 0.1
+    slow, rep = verified_connection(REST, np.zeros(6), REST + 0.09, _Strict(), 0.0, CFG)
+    assert rep.ok and _tcp_speed(slow.q).max() <= 0.1 * (1 + 1e-3) and len(slow) > len(fast)
+    with pytest.raises(StartRefused) as e:  # no slow-downs allowed: the verifier's speed_limit
+        verified_connection(REST, np.zeros(6), REST + 0.09, _Strict(), 0.0, ExecutorConfig(connect_slowdowns=0))
+    assert e.value.detail["check"] == "speed_limit"
+
+
+GOOD = {"arm_id": "a", "seq": 3, "q": [0.0] * 6, "qd": [0.0] * 6, "mode": "idle", "setpoint_seq": 7}
+
+
+@pytest.mark.parametrize("change,field", [
+    ({"q": [float("nan")] + [0.0] * 5}, "q"), ({"q": [float("inf")] * 6}, "q"), ({"q": [0.0] * 3}, "q"),
+    ({"q": [True] * 6}, "q"), ({"q": "000000"}, "q"), ({"qd": None}, "qd"), ({"qd": [0.0] * 7}, "qd"),
+    ({"mode": "run"}, "mode"), ({"mode": None}, "mode"), ({"seq": 1.0}, "seq"), ({"seq": True}, "seq"),
+    ({"arm_id": "b"}, "arm_id"), ({"setpoint_seq": "7"}, "setpoint_seq"),
+])
+def test_parse_state_names_the_bad_field(change, field):
+    with pytest.raises(StateInvalid) as e:
+        parse_state({**GOOD, **change}, "a")
+    assert e.value.field == field
+    assert parse_state(GOOD, "a")["setpoint_seq"] == 7
+    with pytest.raises(StateInvalid):
+        parse_state([GOOD], "a")
