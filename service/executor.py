@@ -643,6 +643,10 @@ class Executor:
         age = arm.age(now)
         if not arm.alive:
             return "arm_absent", "the arm's liveliness token disappeared", {"last_state_age_ms": round(age * 1e3, 2)}
+        if age > self.cfg.heartbeat_timeout_s and arm.invalid is not None and arm.invalid_recv > arm.recv:
+            return "arm_state_invalid", (f"the arm's states are invalid ({arm.invalid['field']}: "
+                                         f"{arm.invalid['problem']}); none valid for {age * 1e3:.1f} ms"), {
+                "last_state_age_ms": round(age * 1e3, 2), **arm.invalid}
         if age > self.cfg.heartbeat_timeout_s:
             return "arm_heartbeat_lost", (f"no arm state for {age * 1e3:.1f} ms (limit "
                                           f"{self.cfg.heartbeat_timeout_s * 1e3:.0f} ms)"), {"last_state_age_ms": round(age * 1e3, 2)}

@@ -123,6 +123,27 @@ def test_a_bad_arm_state_is_dropped_counted_and_refused_by_name(svc, case):
     _wait_arm(c, "fake", present=False)
 
 
+def test_invalid_states_during_an_execution_abort_it_and_never_keep_it_alive(svc):
+    c, port = svc
+    mode = {"bad": False}
+    arm = FakeArm(port, lambda k: state(k, q=[float("nan")] * 6) if mode["bad"] else state(k))
+    try:
+        _wait_arm(c, "fake")
+        time.sleep(0.1)
+        plan = c.plan({"joints": [1.0, -0.2, -0.3, 0.0, 0.4, 0.0]})  # from the fake arm's joints, ~3 s
+        ex = c.execute(plan["plan_id"])
+        time.sleep(0.3)
+        mode["bad"] = True
+        t_bad = time.monotonic()
+        ev = ex.wait(5)
+        assert ev["event"] == "aborted" and ev["reason"] == "arm_state_invalid" and ev["field"] == "q", ev
+        print(f"\naborted {(ev['_recv'] - t_bad) * 1e3:.0f} ms after the arm's states turned invalid")
+        assert ev["t"] < plan["duration_s"]  # cut short by the heartbeat, not run to the plan's end
+    finally:
+        arm.close()
+    _wait_arm(c, "fake", present=False)
+
+
 def test_a_state_on_the_legacy_key_or_under_a_wrong_key_counts_as_invalid(svc):
     c, port = svc
     before = c.status()["arm_states_invalid"]["count"]
