@@ -169,35 +169,45 @@ class Server:
         self._connections.submit(answer, query, rid, self.keys.execute, lambda q, r: self._start(q, r, req, plan, t0))
 
     def _start(self, query: zenoh.Query, rid: str, req: P.ExecuteRequest, plan: StoredPlan, t0: float) -> None:
-        arm = self.streamer.arm_start(req.arm_id)
-        connection = None
-        if arm.get("ok"):
-            dev = float(np.max(np.abs(np.asarray(arm["q"]) - plan.q[0])))
-            limit = self.opts.executor.connect_max_rad
-            if req.connect and dev > limit:
-                arm = StartRefused("start_mismatch", f"the arm is {dev:.4f} rad from the plan's start (a connection "
-                                   f"is made up to {limit} rad); re-plan without \"start\" (it then begins at the "
-                                   "arm's joints) or with \"start\": detail.arm_q", arm_id=arm["arm_id"],
-                                   arm_q=np.round(arm["q"], 6).tolist(), plan_start=plan.q[0].round(6).tolist(),
-                                   max_deviation_rad=round(dev, 6), connect_max_rad=limit).to_dict()
-            elif req.connect:
-                try:
-                    stream, _ = verified_connection(arm["q"], arm["qd"], plan.q[0], self._pipeline(plan.meta),
-                                                    float(plan.meta.get("payload_kg") or 0.0), self.opts.executor)
-                    connection = (stream.q, stream.qd, stream.qdd)
-                except StartRefused as e:
-                    arm = e.to_dict()
-        out = arm if not arm.get("ok") else self.streamer.execute(
-            plan, connection=connection, arm_id=arm["arm_id"], client_id=req.client_id,
-            on_client_loss=req.on_client_loss)
+        out = self._started(req, plan)
         reply(query, rid, self.keys.execute, out, t0, plan_id=req.plan_id, execution_id=out.get("execution_id"))
+
+    def _started(self, req: P.ExecuteRequest, plan: StoredPlan) -> dict[str, Any]:
+        """The arm checked (the streamer's ``check_arm``), the connection verified, the execution started."""
+        arm = self.streamer.arm_start(req.arm_id)
+        if not arm.get("ok"):
+            return arm
+        connection = None
+        if req.connect:
+            try:
+                stream = self._connection(arm, plan)
+            except StartRefused as e:
+                return e.to_dict()
+            connection = (stream.q, stream.qd, stream.qdd)
+        return self.streamer.execute(plan, connection=connection, arm_id=arm["arm_id"], client_id=req.client_id,
+                                     on_client_loss=req.on_client_loss)
+
+    def _connection(self, arm: dict, plan: StoredPlan):
+        """The verified connection from the arm's state to the plan's start (``StartRefused`` beyond reach)."""
+        q = np.asarray(arm["q"])
+        dev = float(np.max(np.abs(q - plan.q[0])))
+        limit = self.opts.executor.connect_max_rad
+        if dev > limit:
+            raise StartRefused("start_mismatch", f"the arm is {dev:.4f} rad from the plan's start (a connection is "
+                               f"made up to {limit} rad); re-plan without \"start\" (it then begins at the arm's "
+                               "joints) or with \"start\": detail.arm_q", arm_id=arm["arm_id"],
+                               arm_q=q.round(6).tolist(), plan_start=plan.q[0].round(6).tolist(),
+                               max_deviation_rad=round(dev, 6), connect_max_rad=limit)
+        stream, _ = verified_connection(q, np.asarray(arm["qd"]), plan.q[0], self._pipeline(plan.meta),
+                                        float(plan.meta.get("payload_kg") or 0.0), self.opts.executor)
+        return stream
 
     def _pipeline(self, meta: dict):
         """The verifier's context for a plan's scene (built once per scene); None for a plan naming no scene."""
         scene = meta.get("scene") or "default"
         if scene == "none":
             return None
-        if self._verifier is None:
+        if self._verifier is None:  # imported on first use: the server process starts without the planner stack
             from planner.api import Planner
 
             self._verifier = Planner()
