@@ -1,7 +1,10 @@
 """Rigid-body dynamics of the arm with tool and payload (seed eq. 6), via pinocchio.
 
 tau = M(q) qdd + C(q, qd) qd + G(q). One ``Dynamics`` per worker and payload: the pinocchio
-model (shared, cached per payload by RobotModel) plus this worker's Data.
+model (shared, cached per payload by RobotModel) plus this worker's Data. The batched calls
+(``inverse_dynamics_batch``, ``gravity_batch``, ``torque_rows``) run the compiled Newton-Euler of
+``planner.kernels.dynamics`` on the same model's numbers; ``compiled=False`` selects pinocchio,
+one call per state (the reference the tests compare against).
 """
 
 from __future__ import annotations
@@ -11,21 +14,26 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from .kernels import dynamics as kd
 from .robot_model import RobotModel
 
 
 class Dynamics:
-    def __init__(self, robot: RobotModel | None = None, payload_kg: float = 0.0):
+    def __init__(self, robot: RobotModel | None = None, payload_kg: float = 0.0, compiled: bool = True):
         self.robot = robot or RobotModel.default()
         self.payload_kg = float(payload_kg)
         self.model = self.robot.pin_model_with_payload(self.payload_kg)
         self.data = self.model.createData()
+        self.compiled = bool(compiled)
+        self._chain = kd.chain_arrays(self.model) if self.compiled else None
 
     def inverse_dynamics(self, q, qd, qdd) -> np.ndarray:
         return pin.rnea(self.model, self.data, _v(q), _v(qd), _v(qdd)).copy()
 
     def inverse_dynamics_batch(self, Q, QD, QDD) -> np.ndarray:
-        Q, QD, QDD = (np.asarray(a, dtype=float) for a in (Q, QD, QDD))
+        Q, QD, QDD = (np.ascontiguousarray(a, dtype=float) for a in (Q, QD, QDD))
+        if self._chain is not None:
+            return kd.rnea_batch(*self._chain, Q, QD, QDD)
         out = np.empty_like(Q)
         for k in range(Q.shape[0]):
             out[k] = pin.rnea(self.model, self.data, Q[k], QD[k], QDD[k])
@@ -37,6 +45,25 @@ class Dynamics:
 
     def gravity(self, q) -> np.ndarray:
         return pin.computeGeneralizedGravity(self.model, self.data, _v(q)).copy()
+
+    def gravity_batch(self, Q) -> np.ndarray:
+        """G(q) for N states (N, 6)."""
+        Q = np.ascontiguousarray(Q, dtype=float)
+        if self._chain is not None:
+            return kd.gravity_batch(*self._chain, Q)
+        return np.array([self.gravity(q) for q in Q]).reshape(Q.shape)
+
+    def torque_rows(self, P, Ps, Pss) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """TOPP-RA's torque rows (a, b, c), each (G, 6): tau = a s'' + b s'^2 + c at the path points
+        q = P, dq/ds = Ps, d2q/ds2 = Pss (formed as toppra's JointTorqueConstraint forms them)."""
+        P, Ps, Pss = (np.ascontiguousarray(a, dtype=float) for a in (P, Ps, Pss))
+        if self._chain is not None:
+            return kd.torque_rows(*self._chain, P, Ps, Pss)
+        z = np.zeros(P.shape[1])
+        c = np.array([self.inverse_dynamics(p, z, z) for p in P]).reshape(P.shape)
+        a = np.array([self.inverse_dynamics(p, z, ps) for p, ps in zip(P, Ps)]).reshape(P.shape) - c
+        b = np.array([self.inverse_dynamics(p, ps, pss) for p, ps, pss in zip(P, Ps, Pss)]).reshape(P.shape) - c
+        return a, b, c
 
     def coriolis_times_qd(self, q, qd) -> np.ndarray:
         """C(q, qd) qd: the velocity-product terms (V in the seed's eq. 6)."""
