@@ -38,9 +38,11 @@ import numpy as np
 import toppra
 import toppra.algorithm as ta
 import toppra.constraint as tc
+from toppra.constraint.linear_constraint import canlinear_colloc_to_interpolate
 from scipy.interpolate import CubicSpline, PPoly
 
 from .dynamics import Dynamics
+from .kernels import topp
 from .errors import Infeasible, InvalidInput
 from .kinematics import Kinematics
 from .robot_model import N_JOINTS, JointLimits, RobotModel
@@ -359,6 +361,7 @@ def _strictest_per_gridpoint(xf: np.ndarray) -> np.ndarray:
 
 
 def torque_constraint(dynamics: Dynamics, torque_limit) -> tc.JointTorqueConstraint:
+    """toppra's own torque constraint: three inverse-dynamics callbacks per gridpoint (the reference)."""
     tau = np.asarray(torque_limit, dtype=float)
     return tc.JointTorqueConstraint(
         dynamics.inverse_dynamics,
@@ -366,6 +369,29 @@ def torque_constraint(dynamics: Dynamics, torque_limit) -> tc.JointTorqueConstra
         np.zeros(N_JOINTS),
         discretization_scheme=tc.DiscretizationType.Interpolation,
     )
+
+
+class BatchedTorqueConstraint(tc.LinearConstraint):
+    """toppra's ``JointTorqueConstraint`` (no dry friction, interpolation discretization) with its
+    rows a, b, c from one batched inverse-dynamics call (``Dynamics.torque_rows``)."""
+
+    def __init__(self, dynamics: Dynamics, torque_limit):
+        super().__init__()
+        tau = np.asarray(torque_limit, dtype=float)
+        self.dyn = dynamics
+        self.tau_lim = np.stack([-tau, tau], axis=1)
+        self.dof = N_JOINTS
+        self.identical = True
+        self.set_discretization_type(tc.DiscretizationType.Interpolation)
+        self._format_string = "    Torque limit (batched rows)\n"
+
+    def compute_constraint_params(self, path, gridpoints, *args, **kwargs):
+        g = np.asarray(gridpoints, dtype=float)
+        a, b, c = self.dyn.torque_rows(path(g), path(g, 1), path(g, 2))
+        eye = np.eye(self.dof)
+        F = np.vstack([eye, -eye])
+        h = np.r_[self.tau_lim[:, 1], -self.tau_lim[:, 0]]
+        return canlinear_colloc_to_interpolate(a, b, c, F, h, None, None, g, identical=True)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -502,6 +528,10 @@ class ParameterizationOptions:
         ("velocity", 0.98), ("acceleration", 0.98), ("jerk", 0.9), ("torque", 0.98), ("speed", 0.95),
     )
     speed_points_tcp: tuple[tuple[float, float, float], ...] = ((0.0, 0.0, 0.0),)  # TCP, carried object
+    # True: torque rows from the compiled Newton-Euler, constraint parameters built once per
+    # segment, TOPP-RA's passes compiled (planner.kernels.topp). False: toppra's own solver with
+    # its per-gridpoint pinocchio callbacks on every re-solve (the reference; same profile).
+    compiled: bool = True
 
 
 class ExtraSpeedCap(tc.LinearConstraint):
@@ -544,7 +574,7 @@ def parameterize(
     grid = make_gridpoints(path, options.path) if gridpoints is None else np.asarray(gridpoints, dtype=float)
     lim = limits.arrays()
     kin = Kinematics(robot)
-    dyn = Dynamics(robot, payload_kg)
+    dyn = Dynamics(robot, payload_kg, compiled=options.compiled)
     w = options.smoothing_s if options.smoothing_s is not None else 2.0 * float(np.max(lim["acceleration"] / lim["jerk"]))
 
     if region_distances is not None:
@@ -553,24 +583,23 @@ def parameterize(
         vfn = lambda Q: np.full(len(np.atleast_2d(Q)), speed_limits.elsewhere_mps)
     ks = options.speed_safety_factor
     cart = CartesianSpeedConstraint(lambda Q: ks * vfn(Q), kin, options.speed_points_tcp)
+    # The Cartesian bound is evaluated once: the distance function is the expensive part.
     constraints: list = [
         tc.JointVelocityConstraint(k * lim["velocity"]),
         tc.JointAccelerationConstraint(k * lim["acceleration"], discretization_scheme=tc.DiscretizationType.Interpolation),
-        cart,
+        ExtraSpeedCap(cart.compute_constraint_params(path, grid)[-1][:, 1]),
     ]
     if options.torque:
         _check_static_torque(dyn, path, grid, k * lim["torque"], payload_kg)
-        constraints.append(torque_constraint(dyn, k * lim["torque"]))
+        constraints.append(BatchedTorqueConstraint(dyn, k * lim["torque"]) if options.compiled else torque_constraint(dyn, k * lim["torque"]))
     if options.jerk_aware:
         constraints.append(CurvatureJerkConstraint(k * lim["acceleration"], lim["jerk"]))
-    # The Cartesian bound is evaluated once: the distance function is the expensive part.
-    cart_x = cart.compute_constraint_params(path, grid)[-1][:, 1]
-    constraints[2] = ExtraSpeedCap(cart_x)
+    solver = _CompiledSolver(constraints, path, grid) if options.compiled else _ToppraSolver(constraints, path, grid)
     caps = np.full(len(grid), _X_UNBOUNDED)
     margins = dict(options.reference_margin)
 
     for it in range(options.max_refinements + 1):
-        law, data = _solve(constraints + [ExtraSpeedCap(caps)], path, grid)
+        law, data = solver.solve(caps)
         traj = TimedTrajectory(path, law, w, float(payload_kg), limits, k, data, it)
         ratios, factor_t, t_check = _reference_ratios(traj, lim, dyn if options.torque else None, cart, vfn, options, margins)
         if np.all(factor_t >= 1.0) or it == options.max_refinements:
@@ -579,18 +608,61 @@ def parameterize(
     return TimedTrajectory(path, law, w, float(payload_kg), limits, k, data, it, ratios)
 
 
-def _solve(constraints, path, grid) -> tuple[TimeLaw, object]:
-    algo = ta.TOPPRA(constraints, path, gridpoints=grid, solver_wrapper="seidel")
-    _sdd, sd_vec, _v, _K = algo.compute_parameterization(0.0, 0.0, return_data=True)
-    data = algo.problem_data
-    if sd_vec is None or data.return_code != ta.ParameterizationReturnCode.Ok:
-        raise Infeasible(
-            f"time parameterization failed ({data.return_code}); the path is not traversable under the limits",
-            code="parameterization_failed",
-        )
+def _parameterization_failed(code) -> Infeasible:
+    return Infeasible(
+        f"time parameterization failed ({code}); the path is not traversable under the limits",
+        code="parameterization_failed",
+    )
+
+
+def _law(grid, sd_vec) -> TimeLaw:
     sd = np.asarray(sd_vec, dtype=float).copy()
     sd[0] = sd[-1] = 0.0
-    return TimeLaw.from_velocities(grid, sd), data
+    return TimeLaw.from_velocities(grid, sd)
+
+
+class _ToppraSolver:
+    """toppra's TOPPRA with the seidel wrapper: every constraint re-evaluated on every solve."""
+
+    def __init__(self, constraints: list, path: JointPath, grid: np.ndarray):
+        self.constraints, self.path, self.grid = constraints, path, grid
+
+    def solve(self, caps: np.ndarray) -> tuple[TimeLaw, object]:
+        algo = ta.TOPPRA(self.constraints + [ExtraSpeedCap(caps)], self.path, gridpoints=self.grid, solver_wrapper="seidel")
+        _sdd, sd_vec, _v, _K = algo.compute_parameterization(0.0, 0.0, return_data=True)
+        data = algo.problem_data
+        if sd_vec is None or data.return_code != ta.ParameterizationReturnCode.Ok:
+            raise _parameterization_failed(data.return_code)
+        return _law(self.grid, sd_vec), data
+
+
+class _CompiledSolver:
+    """The same problem: constraint parameters evaluated once (toppra's ``compute_constraint_params``),
+    stacked into stage LPs once, and each solve (only the refinement caps change) one compiled pass."""
+
+    def __init__(self, constraints: list, path: JointPath, grid: np.ndarray):
+        self.grid = grid
+        params = [c.compute_constraint_params(path, grid) for c in constraints]
+        self.a, self.b, self.c, self.low, self.high = topp.stack_params(params, len(grid))
+        self.deltas = np.diff(grid)
+
+    def solve(self, caps: np.ndarray) -> tuple[TimeLaw, object]:
+        low, high = self.low.copy(), self.high.copy()
+        low[:, 1] = np.maximum(low[:, 1], 0.0)  # ExtraSpeedCap(caps): 0 <= x <= caps
+        high[:, 1] = np.minimum(high[:, 1], caps)
+        K, xs, us, code = topp.toppra_pass(self.a, self.b, self.c, low, high, self.deltas, 0.0, 0.0)
+        data = ta.ParameterizationData()
+        data.gridpoints, data.K = self.grid, K
+        if code == topp.OK:
+            data.return_code = ta.ParameterizationReturnCode.Ok
+        elif code == topp.FAIL_UNCONTROLLABLE:
+            data.return_code = ta.ParameterizationReturnCode.FailUncontrollable
+        else:
+            data.return_code = ta.ParameterizationReturnCode.ErrUnknown
+        if code != topp.OK:
+            raise _parameterization_failed(data.return_code)
+        data.sd_vec, data.sdd_vec = np.sqrt(xs), us
+        return _law(self.grid, data.sd_vec), data
 
 
 def _reference_ratios(traj: TimedTrajectory, lim, dyn, cart: CartesianSpeedConstraint, vfn, options, margins):

@@ -187,3 +187,89 @@ def test_random_paths_parameterize_inside_limits():
         assert np.all(np.abs(qdd) <= lim["acceleration"])
         assert np.all(np.abs(np.diff(qdd, axis=0) / DT) <= lim["jerk"])
         assert tr.path.deviation_rad <= ParameterizationOptions().path.max_deviation_rad * (1 + 1e-6)
+
+
+def _fixed_segments():
+    rng = np.random.default_rng(21)
+    lim = ROBOT.limits.arrays()
+    out = [WAYPOINTS]
+    for n in (2, 3, 6, 9):
+        W = np.cumsum(rng.uniform(-0.6, 0.6, size=(n, 6)), axis=0) * np.array([1, 0.3, 0.3, 1, 0.5, 1])
+        out.append(np.clip(W, lim["lower"] + 0.1, lim["upper"] - 0.1))
+    # a dense, Cartesian-like path: many short steps
+    s = np.linspace(0.0, 1.0, 120)[:, None]
+    out.append(np.hstack([0.6 * s, -0.2 + 0.3 * s**2, -0.8 + 0.4 * s, 0.1 * np.sin(6 * s), 0.9 - 0.5 * s, s]))
+    return out
+
+
+def _tight_torque_limits(W, payload):
+    """Limits with every joint's torque halfway between its static need and its free-motion peak."""
+    from planner.dynamics import Dynamics
+
+    lim = ROBOT.limits
+    t, q, qd, qdd = _reference(parameterize(W, payload_kg=payload))
+    peak = np.abs(_rnea(q, qd, qdd, payload)).max(axis=0)
+    static = np.abs(Dynamics(ROBOT, payload).gravity_batch(q)).max(axis=0)
+    tau = np.maximum(static + 0.5 * (peak - static), static / 0.95 + 0.2)
+    return JointLimits(lim.lower, lim.upper, lim.velocity, lim.acceleration, lim.jerk, tuple(np.minimum(tau, lim.torque)))
+
+
+@pytest.mark.parametrize("case", ["free", "tight_torque", "near_face"])
+def test_compiled_toppra_gives_toppras_own_profile(case):
+    """The compiled path (batched torque rows, parameters built once, compiled passes) against
+    toppra's own TOPPRA/seidel with its pinocchio callbacks: same velocity profile (1e-9), same
+    controllable sets, same refinement count, on fixed segments."""
+    n_compared = 0
+    for W in _fixed_segments():
+        limits = _tight_torque_limits(W, 2.0) if case == "tight_torque" else ROBOT.limits
+        fn = None
+        if case == "near_face":
+            path = build_path(W)
+            a, b = path.path_interval
+            fn = _fake_face(_tcp_positions(path(np.array([0.5 * (a + b)])))[0])
+        kw = dict(payload_kg=2.0, region_distances=fn)
+        try:
+            ref = parameterize(W, limits, options=ParameterizationOptions(compiled=False), **kw)
+        except Infeasible as e:  # both implementations must refuse alike
+            with pytest.raises(Infeasible) as got:
+                parameterize(W, limits, **kw)
+            assert got.value.code == e.code
+            continue
+        got = parameterize(W, limits, **kw)
+        assert got.refinements == ref.refinements
+        np.testing.assert_allclose(got.law.sd, ref.law.sd, atol=1e-9, rtol=0)
+        np.testing.assert_allclose(got.toppra_data.K, ref.toppra_data.K, atol=1e-9, rtol=0)
+        assert got.duration == pytest.approx(ref.duration, abs=1e-9)
+        if case == "tight_torque":
+            assert got.duration > parameterize(W, payload_kg=2.0).duration * 1.01  # the torque rows bind
+        n_compared += 1
+    assert n_compared >= 5
+
+
+def test_compiled_stage_solver_matches_toppra_under_refinement_caps():
+    """One solve at a time, with the caps the refinement loop adds (including caps that bind)."""
+    from planner.dynamics import Dynamics
+    from planner.parameterization import (
+        BatchedTorqueConstraint, CurvatureJerkConstraint, _CompiledSolver, _ToppraSolver, make_gridpoints, torque_constraint,
+    )
+    import toppra.constraint as tc
+
+    rng = np.random.default_rng(4)
+    for W in _fixed_segments()[:4]:
+        lim = _tight_torque_limits(W, 2.0).arrays()
+        path = build_path(W)
+        grid = make_gridpoints(path)
+        dyn_ref, dyn = Dynamics(ROBOT, 2.0, compiled=False), Dynamics(ROBOT, 2.0)
+        common = [tc.JointVelocityConstraint(0.95 * lim["velocity"]),
+                  tc.JointAccelerationConstraint(0.95 * lim["acceleration"], discretization_scheme=tc.DiscretizationType.Interpolation)]
+        jerk = CurvatureJerkConstraint(0.95 * lim["acceleration"], lim["jerk"])
+        ref = _ToppraSolver(common + [torque_constraint(dyn_ref, 0.95 * lim["torque"]), jerk], path, grid)
+        got = _CompiledSolver(common + [BatchedTorqueConstraint(dyn, 0.95 * lim["torque"]), jerk], path, grid)
+        caps = np.full(len(grid), 1e4)
+        for _ in range(3):
+            law_ref, _d = ref.solve(caps)
+            law, _d = got.solve(caps)
+            np.testing.assert_allclose(law.sd, law_ref.sd, atol=1e-9, rtol=0)
+            np.testing.assert_allclose(law.sdd, law_ref.sdd, atol=1e-9, rtol=0)
+            caps = np.minimum(caps, law_ref.sd**2 * rng.uniform(0.3, 1.2, len(grid)))
+            caps[0] = caps[-1] = 1e4
