@@ -126,7 +126,8 @@ class PathOptions:
 class JointPath(toppra.interpolator.AbstractGeometricPath):
     """A C2 joint-space path q(s), s = path length (rad, 2-norm), as a piecewise polynomial.
 
-    ``deviation_rad`` is the measured max distance from the input polyline; ``breakpoints`` holds
+    ``deviation_rad`` is the measured max distance from the input polyline (for blends: from the
+    two legs of their corner, which bounds it); ``breakpoints`` holds
     the ends of every blend (where the gridpoints are refined).
     """
 
@@ -192,14 +193,29 @@ def _quintic_blend(A, u1, B, u2, length):
     return np.stack([c345[2], c345[1], c345[0], np.zeros_like(A), u1, A])
 
 
-def _unit_blend_deviation(theta: float) -> float:
-    """Max distance from the corner's two legs of the blend with leg length d = 1 (it scales with d)."""
-    u1 = np.array([1.0, 0.0])
-    u2 = np.array([math.cos(theta), math.sin(theta)])
-    c = _quintic_blend(-u1, u1, u2, u2, 2.0)
+def _unit_blend_deviations(theta: np.ndarray) -> np.ndarray:
+    """Max distance from the corner's two legs of the blend with leg length d = 1 (it scales with
+    d), for each corner angle in ``theta`` (all corners in one pass)."""
+    n = len(theta)
+    u1 = np.tile([1.0, 0.0], (n, 1))
+    u2 = np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    c = _quintic_blend((-u1).ravel(), u1.ravel(), u2.ravel(), u2.ravel(), 2.0)  # (6, 2n)
     x = np.linspace(0.0, 2.0, 201)
-    P = np.stack([np.polyval(c[:, j], x) for j in range(2)], axis=1)
-    return _polyline_deviation(P, np.stack([-u1, np.zeros(2), u2]))
+    P = np.polyval(c[:, None, :], x[:, None]).reshape(len(x), n, 2).transpose(1, 0, 2)  # (n, 201, 2)
+    return _leg_distances(P, -u1, np.zeros((n, 2)), u2).max(axis=1)
+
+
+def _segment_distance(P: np.ndarray, A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Distances (n, M) of points P (n, M, k) from the segments A[i]-B[i] (n, k)."""
+    AB = (B - A)[:, None, :]
+    AP = P - A[:, None, :]
+    t = np.clip((AP * AB).sum(axis=2) / np.maximum((AB * AB).sum(axis=2), 1e-300), 0.0, 1.0)
+    return np.linalg.norm(AP - t[..., None] * AB, axis=2)
+
+
+def _leg_distances(P: np.ndarray, A: np.ndarray, C: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Distances (n, M) of points P (n, M, k) from the corners' legs A-C and C-B (the nearer leg)."""
+    return np.minimum(_segment_distance(P, A, C), _segment_distance(P, C, B))
 
 
 def _blended_path(W: np.ndarray, max_dev: float) -> JointPath:
@@ -208,14 +224,15 @@ def _blended_path(W: np.ndarray, max_dev: float) -> JointPath:
     U = seg / seg_len[:, None]
     n_corner = len(W) - 2
     d = np.zeros(max(n_corner, 0))
+    theta = np.arccos(np.clip(np.sum(U[:-1] * U[1:], axis=1), -1.0, 1.0))
+    f_all = _unit_blend_deviations(theta) if n_corner > 0 else np.zeros(0)
     for i in range(n_corner):
-        theta = math.acos(float(np.clip(U[i] @ U[i + 1], -1.0, 1.0)))
         room = 0.5 * min(seg_len[i], seg_len[i + 1])  # blends of adjacent corners never overlap
-        f = _unit_blend_deviation(theta) if theta > 1e-9 else 0.0
+        f = f_all[i] if theta[i] > 1e-9 else 0.0
         d[i] = room if f * room <= 0.98 * max_dev else 0.98 * max_dev / f
     # Pieces along s: line, blend, line, blend, ..., line. Lines are degree-5 polynomials with
     # zero high coefficients so that one PPoly holds the whole path.
-    breaks, coefs, blends = [0.0], [], []
+    breaks, coefs, blends, corners = [0.0], [], [], []
     s = 0.0
     start = W[0]
     for i in range(len(seg)):
@@ -234,24 +251,24 @@ def _blended_path(W: np.ndarray, max_dev: float) -> JointPath:
             L = 2.0 * d_out
             coefs.append(_quintic_blend(A, U[i], B, U[i + 1], L))
             blends.append((s, s + L))
+            corners.append(i + 1)
             s += L
             breaks.append(s)
             start = B
         else:
             start = W[i + 1]
     pp = PPoly(np.stack(coefs, axis=1), np.asarray(breaks))
-    samples = pp(_dense_s(pp.x, np.asarray(blends).reshape(-1, 2), 41))
-    dev = _polyline_deviation(samples, W)
+    # The lines lie on the polyline; each blend is measured against the two legs of its corner
+    # (the distance from the whole polyline is at most that).
+    dev = 0.0
+    if blends:
+        b = np.asarray(blends)
+        k = np.asarray(corners)
+        S = b[:, :1] + (b[:, 1:] - b[:, :1]) * np.linspace(0.0, 1.0, 41)[None]
+        dev = float(_leg_distances(pp(S.ravel()).reshape(len(b), 41, -1), W[k - 1], W[k], W[k + 1]).max())
     if dev > max_dev * (1 + 1e-6):  # by construction this cannot happen; keep the promise checked
         raise AssertionError(f"blend deviation {dev:.3g} rad exceeds the bound {max_dev:.3g} rad")
     return JointPath(pp, W, np.asarray(blends).reshape(-1, 2), dev)
-
-
-def _dense_s(breaks: np.ndarray, blends: np.ndarray, per_blend: int) -> np.ndarray:
-    parts = [breaks]
-    for a, b in blends:
-        parts.append(np.linspace(a, b, per_blend))
-    return np.unique(np.concatenate(parts))
 
 
 def _polyline_deviation(P: np.ndarray, W: np.ndarray) -> float:
