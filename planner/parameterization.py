@@ -74,8 +74,13 @@ class RegionSpeedLimits:
     def limit_for_region(self, region: str) -> float:
         return dict(self.per_region_mps).get(region, self.body_mps)
 
-    def speed_limit(self, distances: Mapping[str, np.ndarray]) -> np.ndarray:
-        """(N,) allowed speed for N states given each region's (N,) distance: the strictest that is near."""
+    def speed_limit(self, distances: Mapping[str, np.ndarray], n: int | None = None) -> np.ndarray:
+        """(N,) allowed speed for N states given each region's (N,) distance: the strictest that is near.
+
+        With no region (a scene without a modelled user) every state gets ``elsewhere_mps``; then
+        ``n``, the number of states, must be given."""
+        if not distances and n is not None:
+            return np.full(int(n), float(self.elsewhere_mps))
         n = _common_length(distances)
         out = np.full(n, float(self.elsewhere_mps))
         for region, d in distances.items():
@@ -108,7 +113,11 @@ def _common_length(distances: Mapping[str, np.ndarray]) -> int:
 
 def speed_limit_fn(region_distances: RegionDistanceFn, limits: RegionSpeedLimits) -> SpeedLimitFn:
     """Compose the caller's distance function with the per-region limits: Q (N,6) -> (N,) m/s."""
-    return lambda Q: limits.speed_limit(region_distances(np.atleast_2d(Q)))
+    def fn(Q):
+        Q = np.atleast_2d(Q)
+        return limits.speed_limit(region_distances(Q), len(Q))
+
+    return fn
 
 
 # ---------------------------------------------------------------------------------------------
@@ -729,8 +738,7 @@ def _tighten(caps, law: TimeLaw, traj: TimedTrajectory, t, factor, w) -> np.ndar
 
 
 def _check_static_torque(dyn: Dynamics, path: JointPath, grid: np.ndarray, tau_lim: np.ndarray, payload_kg: float) -> None:
-    Q = path(grid)
-    G = np.array([dyn.gravity(q) for q in Q])
+    G = dyn.gravity_batch(path(grid))
     over = np.abs(G) > tau_lim
     if over.any():
         k, j = np.argwhere(over)[0]

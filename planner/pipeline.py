@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from .collision import AttachedObject, CollisionChecker
-from .errors import AdlMotionError, Infeasible
+from .errors import AdlMotionError, Infeasible, InvalidInput
 from .goals import GoalCandidates, rank_configurations, resolve_pose
 from .ik import InverseKinematics
 from .kinematics import Kinematics
@@ -58,6 +58,7 @@ class SegmentResult:
     report: VerificationReport
     n_goal_candidates: int
     timing_ms: dict[str, float] = field(default_factory=dict)  # this segment's stage times
+    repairs: tuple[str, ...] = ()  # what was redone after a verification failure (see _segment_stages)
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,7 @@ class PlanResult:
     tau: np.ndarray | None = None
     goal_error_m: float | None = None
     goal_error_rad: float | None = None
+    warnings: tuple[str, ...] = ()  # conditions the caller must know (e.g. NO_USER_REGIONS)
 
     @property
     def reason(self) -> str:
@@ -99,15 +101,17 @@ class PlanResult:
                  "n_waypoints": int(len(s.path.waypoints)), "payload_kg": s.goal.payload_kg, "attached": s.goal.attached.name if s.goal.attached else None,
                  "peak_torque_nm": [float(v) for v in s.report.peak_torque_nm],
                  "timing_ms": {k: round(v, 3) for k, v in s.timing_ms.items()},
-                 "min_clearance_m": s.report.min_clearance_m, "max_tcp_speed_mps": s.report.max_tcp_speed_mps}
+                 "min_clearance_m": s.report.min_clearance_m, "max_tcp_speed_mps": s.report.max_tcp_speed_mps,
+                 "repairs": list(s.repairs)}
                 for s in self.segments
             ],
         }
 
     def to_dict(self) -> dict[str, Any]:
         if not self.ok:
-            return {"ok": False, "plan_id": self.plan_id, "error": self.error, "timing_ms": self.timing_ms}
-        return {"ok": True, "plan_id": self.plan_id, "scene": self.scene, **self.summary()}
+            return {"ok": False, "plan_id": self.plan_id, "error": self.error, "timing_ms": self.timing_ms,
+                    "warnings": list(self.warnings)}
+        return {"ok": True, "plan_id": self.plan_id, "scene": self.scene, "warnings": list(self.warnings), **self.summary()}
 
     def trajectory(self) -> dict[str, Any]:
         if not self.ok or self.stream is None:
@@ -181,6 +185,7 @@ class PlanningPipeline:
         pid = plan_id or plan_id_for(request)
         results: list[SegmentResult] = []
         q = np.asarray(start, dtype=float)
+        warnings = () if self.checker.scene.regions else (NO_USER_REGIONS,)
         try:
             for block in _blocks(goals):
                 block_results = self._block(goals, block, q, settings, timing)
@@ -190,7 +195,7 @@ class PlanningPipeline:
             timing["total"] = (time.perf_counter() - t_all) * 1000
             err = e.to_dict()["error"]
             err.setdefault("segment", getattr(e, "segment", goals[min(len(results), len(goals) - 1)].label))
-            return PlanResult(False, pid, request, scene_name, timing_ms=timing, error=err)
+            return PlanResult(False, pid, request, scene_name, timing_ms=timing, error=err, warnings=warnings)
         t0 = time.perf_counter()
         stream = chain([r.stream for r in results], [r.goal.payload_kg for r in results]) if len(results) > 1 else results[0].stream
         tau = np.concatenate([r.report.tau[(1 if k else 0):] for k, r in enumerate(results)]) if results else None
@@ -198,7 +203,7 @@ class PlanningPipeline:
         gerr = self._goal_error(last, stream.q[-1])
         timing["verify"] += (time.perf_counter() - t0) * 1000
         timing["total"] = (time.perf_counter() - t_all) * 1000
-        return PlanResult(True, pid, request, scene_name, stream, tuple(results), timing, None, tau, *gerr)
+        return PlanResult(True, pid, request, scene_name, stream, tuple(results), timing, None, tau, *gerr, warnings=warnings)
 
     def _block(self, goals, block: range, q0: np.ndarray, settings: PlannerSettings, timing: dict) -> list[SegmentResult]:
         """A free move and the Cartesian moves that follow it (approach, lift, arc...).
@@ -211,6 +216,7 @@ class PlanningPipeline:
         first_err: AdlMotionError | None = None
         head = goals[block.start]
         n_try = MAX_BLOCK_RETRIES if head.kind == "free" and len(block) > 1 else 1
+        head_candidates: dict = {}  # the free move's goal candidates, resolved once for every attempt
         for attempt in range(n_try):
             out: list[SegmentResult] = []
             q = q0
@@ -218,7 +224,8 @@ class PlanningPipeline:
                 for i in block:
                     g = goals[i]
                     s = replace(settings, seed=settings.seed + i)
-                    res = self._segment(g, q, s, timing, candidate=attempt if i == block.start else 0)
+                    res = self._segment(g, q, s, timing, candidate=attempt if i == block.start else 0,
+                                        cache=head_candidates if i == block.start else None)
                     out.append(res)
                     q = res.stream.q[-1]
                 return out
@@ -234,50 +241,100 @@ class PlanningPipeline:
 
     # -- one segment -------------------------------------------------------------------------------
     def _segment(self, g: SegmentGoal, q0: np.ndarray, settings: PlannerSettings, timing: dict,
-                 candidate: int = 0) -> SegmentResult:
+                 candidate: int = 0, cache: dict | None = None) -> SegmentResult:
         own = {k: 0.0 for k in ("ik", "path", "parameterize", "setpoints", "verify")}
         try:
-            res = self._segment_stages(g, q0, settings, own, candidate)
+            res = self._segment_stages(g, q0, settings, own, candidate, cache)
         finally:
             for k, v in own.items():
                 timing[k] += v
-        return SegmentResult(res.goal, res.path, res.stream, res.report, res.n_goal_candidates, own)
+        return replace(res, timing_ms=own)
 
     def _segment_stages(self, g: SegmentGoal, q0: np.ndarray, settings: PlannerSettings, timing: dict,
-                        candidate: int) -> SegmentResult:
+                        candidate: int, cache: dict | None = None) -> SegmentResult:
+        """Plan, time, follow and verify one segment, repairing a stream that fails verification.
+
+        The path was validated as a polyline; what the arm gets is the blended, timed and smoothed
+        stream, which can leave the polyline by the blend deviation and the follower's lag. When
+        the stream fails verification (a repairable reason), the segment is redone, each step once,
+        in this order, until a stream verifies or the segment's time budget
+        (``settings.time_budget_s``) is spent: (1) retime along a tighter path (blend deviation
+        / 4, limits x 0.85: the follower lags less), (2) for a free move, re-plan with the next
+        seed, (3) both. What was redone is reported in ``SegmentResult.repairs``; the error of the
+        first failure is raised if none verifies.
+        """
+        t_seg = time.perf_counter()
         checker = self.checker_for(g.attached, g.allow)
-        lim = self.robot.limits
+        cands, n_cand = self._goal_candidates(g, checker, q0, candidate, cache, timing)
+        path = self._path(g, checker, q0, cands, settings, timing)
+        repairs: list[str] = []
+        first: VerificationReport | None = None
+        for step in REPAIR_STEPS:
+            if step.replan:
+                if g.kind != "free":
+                    continue  # a Cartesian path is the IK chain of its poses: no other to plan
+                path = self._path(g, checker, q0, cands, replace(settings, seed=settings.seed + step.seed_offset), timing)
+            stream, report = self._time_follow_verify(g, checker, path, step.tight, timing)
+            if report.ok:
+                return SegmentResult(g, path, stream, report, n_cand, repairs=tuple(repairs))
+            first = first or report
+            if report.reason not in REPAIRABLE or time.perf_counter() - t_seg > settings.time_budget_s:
+                break
+            repairs.append(f"{report.reason}: {report.detail}")
+        raise Infeasible(f"{g.label}: verification failed: {first.detail}", code=first.reason, **first.facts)
+
+    def _goal_candidates(self, g: SegmentGoal, checker, q0, candidate: int, cache: dict | None,
+                         timing: dict) -> tuple[GoalCandidates | None, int]:
+        if g.kind != "free":
+            return None, 0
         t0 = time.perf_counter()
-        n_cand = 0
-        if g.kind == "free":
+        if cache is not None and "all" in cache:
+            cands = cache["all"]
+        else:
             if g.joints is not None:
                 cands = rank_configurations(checker, [np.asarray(g.joints, float)], q0, g.label)
             else:
                 cands = resolve_pose(self.ik, checker, g.tcp_pose, q0, g.label)
-            n_cand = len(cands.configurations)
-            if candidate:
-                if candidate >= n_cand:
-                    raise Infeasible(f"{g.label}: no further goal candidate", code="no_path")
-                cands = GoalCandidates(cands.configurations[candidate:candidate + 1], cands.costs[candidate:candidate + 1],
-                                       cands.rejected, cands.n_ik_solutions)
-            timing["ik"] += (time.perf_counter() - t0) * 1000
-            t0 = time.perf_counter()
+            if cache is not None:
+                cache["all"] = cands
+        n_cand = len(cands.configurations)
+        if candidate:
+            if candidate >= n_cand:
+                raise Infeasible(f"{g.label}: no further goal candidate", code="no_path")
+            cands = GoalCandidates(cands.configurations[candidate:candidate + 1], cands.costs[candidate:candidate + 1],
+                                   cands.rejected, cands.n_ik_solutions)
+        timing["ik"] += (time.perf_counter() - t0) * 1000
+        return cands, n_cand
+
+    def _path(self, g: SegmentGoal, checker, q0, cands: GoalCandidates | None, settings: PlannerSettings,
+              timing: dict) -> JointPath:
+        lim = self.robot.limits
+        t0 = time.perf_counter()
+        if g.kind == "free":
             if g.level_tolerance_rad is not None:
                 path = self._plan_level(checker, q0, cands, g, settings)
             else:
                 path = plan_free(checker, q0, cands.configurations, np.asarray(lim.lower), np.asarray(lim.upper), settings)
         else:
             poses = g.poses if g.kind == "poses" else tuple(interpolate_poses(self.kin.tcp(q0), g.tcp_pose))
-            timing["ik"] += (time.perf_counter() - t0) * 1000
-            t0 = time.perf_counter()
             path = plan_cartesian(checker, self.ik, q0, poses, g.label)
         timing["path"] += (time.perf_counter() - t0) * 1000
+        return path
 
+    def _time_follow_verify(self, g: SegmentGoal, checker, path: JointPath, tight: bool,
+                            timing: dict) -> tuple[SetpointStream, VerificationReport]:
+        lim = self.robot.limits
+        points = speed_points(g.attached)
+        options = replace(self.options, speed_points_tcp=points)
+        if tight:
+            options = replace(options, safety_factor=REPAIR_LIMIT_FACTOR * options.safety_factor,
+                              path=replace(options.path, max_deviation_rad=options.path.max_deviation_rad / REPAIR_DEVIATION_DIVISOR))
         t0 = time.perf_counter()
         speed_limits = self.speed_limits_for(g.payload_kg)
+        # Without user regions there is no near-user limit (the plan's warnings say so).
+        regions = checker.region_distances if checker.scene.regions else None
         traj = parameterize(path.waypoints, lim, robot=self.robot, payload_kg=g.payload_kg,
-                            region_distances=checker.region_distances, speed_limits=speed_limits,
-                            options=self.options)
+                            region_distances=regions, speed_limits=speed_limits, options=options)
         timing["parameterize"] += (time.perf_counter() - t0) * 1000
         t0 = time.perf_counter()
         stream = follow(traj, lim, robot=self.robot)
@@ -286,13 +343,11 @@ class PlanningPipeline:
         goal = g.tcp_pose if g.tcp_pose is not None else (g.joints if g.joints is not None else self.kin.tcp(path.waypoints[-1]))
         if g.kind == "poses":
             goal = g.poses[-1]
-        report = verify(stream, self.robot, lim, g.payload_kg, checker, goal, speed_limits)
+        report = verify(stream, self.robot, lim, g.payload_kg, checker, goal, speed_limits, speed_points_tcp=points)
         if report.ok and g.level_tolerance_rad is not None:
             report = self._check_level(stream, g, report)
         timing["verify"] += (time.perf_counter() - t0) * 1000
-        if not report.ok:
-            raise Infeasible(f"{g.label}: verification failed: {report.detail}", code=report.reason, **report.facts)
-        return SegmentResult(g, path, stream, report, n_cand)
+        return stream, report
 
     def _goal_error(self, g: SegmentGoal, q: np.ndarray) -> tuple[float, float]:
         if g.joints is not None and g.tcp_pose is None:
@@ -350,6 +405,49 @@ class PlanningPipeline:
 
 
 MAX_BLOCK_RETRIES = 6
+
+NO_USER_REGIONS = "no user regions: near-user speed limits off"
+
+
+@dataclass(frozen=True)
+class RepairStep:
+    tight: bool  # retime along a tighter path, slower
+    replan: bool  # plan the free move again with another seed
+    seed_offset: int = 0
+
+
+# The first entry is the plan itself; the rest are the repairs, in order (_segment_stages).
+REPAIR_STEPS = (RepairStep(False, False), RepairStep(True, False), RepairStep(False, True, 1000), RepairStep(True, True, 2000))
+REPAIR_DEVIATION_DIVISOR = 4.0
+REPAIR_LIMIT_FACTOR = 0.85
+# A stream that breaks these can come from the blend, the time law or the follower; the others
+# (an inconsistent stream, a goal not reached) are not the smoothing's doing.
+REPAIRABLE = frozenset({"collision", "speed_limit", "torque_limit", "velocity_limit", "acceleration_limit", "jerk_limit",
+                        "joint_limits", "orientation_constraint"})
+
+
+def speed_points(attached: AttachedObject | None) -> tuple[tuple[float, float, float], ...]:
+    """TCP-frame points whose speed the near-user limit bounds: the tool's tip (the TCP) and, for a
+    carried object, the corners of its bounding box (the object's points are inside it, and the
+    speed of a point of a rigid body is convex in the point, so no point of the object is faster)."""
+    points = [(0.0, 0.0, 0.0)]
+    if attached is not None:
+        s = [float(v) for v in attached.size]
+        if attached.shape == "box":
+            half = (s[0] / 2, s[1] / 2, s[2] / 2)
+        elif attached.shape == "sphere":
+            half = (s[0],) * 3
+        elif attached.shape == "capsule":
+            half = (s[0], s[0], s[1] / 2 + s[0])
+        elif attached.shape == "cylinder":
+            half = (s[0], s[0], s[1] / 2)
+        else:
+            raise InvalidInput(f"carried object {attached.name!r} has shape {attached.shape!r}; use box, sphere, capsule or cylinder",
+                               field="object")
+        T = attached.pose.matrix()
+        corners = np.array([[sx * half[0], sy * half[1], sz * half[2]] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+        points += [tuple(float(v) for v in T[:3, :3] @ c + T[:3, 3]) for c in corners]
+    return tuple(points)
 
 
 def _blocks(goals: list[SegmentGoal]) -> list[range]:

@@ -157,3 +157,111 @@ def test_bad_requests_raise_structured_errors(planner, bad, field):
     with pytest.raises(InvalidInput) as e:
         planner.plan(bad)
     assert field in json.dumps(e.value.to_dict())
+
+
+# -- scenes without a modelled user (issue 15) -------------------------------------------------------
+@pytest.fixture(scope="module")
+def no_regions_scene(tmp_path_factory, planner):
+    """The default scene with the user's groups and regions stripped: no body is a user region."""
+    base = planner.pipeline().checker.scene.export("base")
+    bodies = [{k: v for k, v in b.items() if k not in ("group", "region")} for b in base["bodies"]]
+    path = tmp_path_factory.mktemp("scenes") / "no_regions.json"
+    path.write_text(json.dumps(dict(base, bodies=bodies)))
+    return str(path)
+
+
+def test_scene_without_user_regions_plans_joint_and_pose_goals_with_a_warning(no_regions_scene):
+    from planner.pipeline import NO_USER_REGIONS
+
+    p = Planner()
+    assert not p.pipeline(no_regions_scene).checker.scene.regions
+    joint = p.plan({"joints": GOAL_JOINTS, "scene": no_regions_scene, "seed": 3})
+    pose = p.plan({"pose": {"position": [0.35, -0.1, 0.2], "rpy": [math.pi, 0, 0]}, "scene": no_regions_scene, "seed": 2})
+    for res in (joint, pose):
+        assert res.ok, res.error
+        assert res.warnings == (NO_USER_REGIONS,)
+        assert res.to_dict()["warnings"] == ["no user regions: near-user speed limits off"]
+        # the bodies are still obstacles, and the TCP still keeps the arm's 1 m/s cap
+        assert CollisionChecker(no_regions_scene).states_valid(res.stream.q).all()
+        P = np.array([Kinematics().tcp(q)[:3, 3] for q in res.stream.q])
+        assert (np.linalg.norm(np.diff(P, axis=0), axis=1) / res.stream.dt).max() <= 1.0 + 1e-6
+    np.testing.assert_allclose(pose.stream.q[-1], pose.segments[0].path.waypoints[-1], atol=1e-6)
+
+
+def test_scene_with_user_regions_has_no_warning(joint_plan):
+    assert joint_plan.warnings == () and joint_plan.to_dict()["warnings"] == []
+
+
+# -- compiled stages give the reference's setpoints -------------------------------------------------
+@pytest.mark.parametrize("request_doc", [
+    {"joints": GOAL_JOINTS, "seed": 3},
+    {"pose": {"position": [0.35, -0.1, 0.2], "rpy": [math.pi, 0, 0]}, "seed": 2},
+    {"adl": "shelf_pick", "seed": 1},
+])
+def test_compiled_pipeline_gives_the_reference_setpoints(request_doc):
+    """Compiled dynamics and TOPP-RA against toppra's own solver with pinocchio callbacks, on fixed
+    seeds: the same number of setpoints and the same joints to 1e-8 rad."""
+    from planner.parameterization import ParameterizationOptions
+
+    got = Planner().plan(dict(request_doc))
+    ref_planner = Planner()
+    scene = ref_planner.plan(dict(request_doc)).scene  # builds the pipeline of the request's scene
+    ref_planner.pipeline(scene).options = ParameterizationOptions(compiled=False)
+    ref = ref_planner.plan(dict(request_doc))
+    assert got.ok and ref.ok, (got.error, ref.error)
+    assert len(got.stream) == len(ref.stream)
+    np.testing.assert_allclose(got.stream.q, ref.stream.q, atol=1e-8, rtol=0)
+    np.testing.assert_allclose(got.tau, ref.tau, atol=1e-6, rtol=0)
+
+
+# -- carried-object speed near the user (issue 14) ---------------------------------------------------
+def _object_corner_speeds(seg):
+    """Per 4 ms step, the fastest corner of the carried box, by the independent FK (tests/independent.py)."""
+    from tests.independent import fk_frames
+
+    o = seg.goal.attached
+    T = o.pose.matrix()
+    h = np.array(o.size) / 2
+    corners = np.array([[sx * h[0], sy * h[1], sz * h[2]] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    P_tcp = corners @ T[:3, :3].T + T[:3, 3]
+    tool = RobotModel.default().tool.tcp_xyz
+    P = []
+    for q in seg.stream.q:
+        F = fk_frames(q)[5]
+        R, p = F[:3, :3], F[:3, 3] + F[:3, :3] @ np.array(tool)
+        P.append(P_tcp @ R.T + p)
+    return np.linalg.norm(np.diff(np.array(P), axis=0), axis=2).max(axis=1) / seg.stream.dt
+
+
+def _carry_ratio(planner, res):
+    """Peak of (fastest corner speed / the near-user limit at that step) over the carried segments."""
+    pipe = planner.pipeline(res.scene)
+    worst, near_steps = 0.0, 0
+    for seg in res.segments:
+        if seg.goal.attached is None or seg.goal.attached.shape != "box":
+            continue
+        q = seg.stream.q
+        lim = pipe.speed_limits_for(seg.goal.payload_kg).speed_limit(
+            pipe.checker_for(seg.goal.attached, seg.goal.allow).region_distances(q), len(q))
+        step_lim = np.minimum(lim[1:], lim[:-1])
+        near_steps += int((step_lim < 1.0).sum())
+        worst = max(worst, float((_object_corner_speeds(seg) / step_lim).max()))
+    return worst, near_steps
+
+
+def test_carried_object_farthest_point_keeps_the_near_user_speed_limit(monkeypatch):
+    """The hanger (a 0.42 m wide box) brought to the user's hand: each corner's speed stays within
+    the region's limit near the user. Limiting the TCP alone lets the corners go 2x faster."""
+    import planner.pipeline as pipeline_module
+
+    p = Planner()
+    res = p.plan({"adl": "closet_hanger", "seed": 0})
+    assert res.ok, res.error
+    ratio, near = _carry_ratio(p, res)
+    assert near > 100  # the carry really passes near the user
+    assert ratio <= 1.0 + 1e-6
+    monkeypatch.setattr(pipeline_module, "speed_points", lambda attached: ((0.0, 0.0, 0.0),))
+    tcp_only = Planner()
+    res_tcp = tcp_only.plan({"adl": "closet_hanger", "seed": 0})
+    assert res_tcp.ok
+    assert _carry_ratio(tcp_only, res_tcp)[0] > 1.2
