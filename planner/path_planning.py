@@ -143,9 +143,9 @@ def plan_free(
             f"({str(status)}); the goal may be enclosed by obstacles, or allow more time",
             code="no_path",
         )
-    if settings.simplify:
-        ss.simplifySolution(min(0.25, settings.time_budget_s))
     path = ss.getSolutionPath()
+    if settings.simplify:
+        simplify_bounded(og.PathSimplifier(si), path)
     W = np.array([[path.getState(k)[j] for j in range(6)] for k in range(path.getStateCount())])
     W = shortcut(checker, W)
     end = W[-1]
@@ -153,6 +153,20 @@ def plan_free(
     # keep ss/mv alive until here: OMPL holds raw pointers to the Python validator
     del ss, mv
     return JointPath(W, "free", settings.planner, time.perf_counter() - t0, gi)
+
+
+# OMPL's simplifySolution(t) loops its simplifiers until none improves or t has passed, checking
+# the clock only between passes: with a Python motion validator one pass over a long detour took
+# 340-470 ms (about 200 edge checks), and a time-bounded result depends on the machine's speed.
+# A fixed number of steps bounds the edge checks and keeps a seed's path the same everywhere.
+SIMPLIFY_STEPS = 20
+
+
+def simplify_bounded(ps, path) -> None:
+    """Shorten an OMPL path in place with at most ~2 x SIMPLIFY_STEPS edge checks: random vertex
+    shortcuts (reduceVertices), then per-joint partial shortcuts, each with a fixed step count."""
+    ps.reduceVertices(path, SIMPLIFY_STEPS, SIMPLIFY_STEPS // 2, 0.33)
+    ps.partialShortcutPath(path, SIMPLIFY_STEPS, SIMPLIFY_STEPS // 2, 0.33, 0.005)
 
 
 def shortcut(checker: ValidityChecker, W: np.ndarray) -> np.ndarray:
@@ -231,13 +245,11 @@ def interpolate_poses(T0: np.ndarray, T1: np.ndarray) -> list[np.ndarray]:
     dp, dr = pose_error(T0, T1)
     n = max(1, int(math.ceil(max(dp / CARTESIAN_STEP_M, dr / CARTESIAN_STEP_RAD))))
     slerp = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([T0[:3, :3], T1[:3, :3]])))
-    out = []
-    for s in np.linspace(0.0, 1.0, n + 1):
-        T = np.eye(4)
-        T[:3, :3] = slerp([s]).as_matrix()[0]
-        T[:3, 3] = (1 - s) * T0[:3, 3] + s * T1[:3, 3]
-        out.append(T)
-    return out
+    s = np.linspace(0.0, 1.0, n + 1)
+    T = np.tile(np.eye(4), (n + 1, 1, 1))
+    T[:, :3, :3] = slerp(s).as_matrix()  # every sample in one call
+    T[:, :3, 3] = (1 - s)[:, None] * T0[:3, 3] + s[:, None] * T1[:3, 3]
+    return list(T)
 
 
 def plan_cartesian(

@@ -257,13 +257,12 @@ class PlanningPipeline:
         The path was validated as a polyline; what the arm gets is the blended, timed and smoothed
         stream, which can leave the polyline by the blend deviation and the follower's lag. When
         the stream fails verification (a repairable reason), the segment is redone, each step once,
-        in this order, until a stream verifies or the segment's time budget
-        (``settings.time_budget_s``) is spent: (1) retime along a tighter path (blend deviation
+        in this order, until a stream verifies or the repair budget (``settings.time_budget_s``
+        from the first failure) is spent: (1) retime along a tighter path (blend deviation
         / 4, limits x 0.85: the follower lags less), (2) for a free move, re-plan with the next
         seed, (3) both. What was redone is reported in ``SegmentResult.repairs``; the error of the
         first failure is raised if none verifies.
         """
-        t_seg = time.perf_counter()
         checker = self.checker_for(g.attached, g.allow)
         cands, n_cand = self._goal_candidates(g, checker, q0, candidate, cache, timing)
         path = self._path(g, checker, q0, cands, settings, timing)
@@ -277,8 +276,9 @@ class PlanningPipeline:
             stream, report = self._time_follow_verify(g, checker, path, step.tight, timing)
             if report.ok:
                 return SegmentResult(g, path, stream, report, n_cand, repairs=tuple(repairs))
-            first = first or report
-            if report.reason not in REPAIRABLE or time.perf_counter() - t_seg > settings.time_budget_s:
+            if first is None:
+                first, t_fail = report, time.perf_counter()
+            if report.reason not in REPAIRABLE or time.perf_counter() - t_fail > settings.time_budget_s:
                 break
             repairs.append(f"{report.reason}: {report.detail}")
         raise Infeasible(f"{g.label}: verification failed: {first.detail}", code=first.reason, **first.facts)

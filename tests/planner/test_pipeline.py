@@ -265,3 +265,62 @@ def test_carried_object_farthest_point_keeps_the_near_user_speed_limit(monkeypat
     res_tcp = tcp_only.plan({"adl": "closet_hanger", "seed": 0})
     assert res_tcp.ok
     assert _carry_ratio(tcp_only, res_tcp)[0] > 1.2
+
+
+# -- repair of a stream that fails verification -------------------------------------------------------
+def _verify_failing_first(monkeypatch, reason, n_fail=1):
+    """The real verifier, except that its first ``n_fail`` verdicts are turned into ``reason``
+    failures (as the smoothed stream of a free path can fail where the polyline did not)."""
+    import planner.pipeline as pipeline_module
+
+    real = pipeline_module.verify
+    calls = []
+
+    def verify(stream, *args, **kwargs):
+        rep = real(stream, *args, **kwargs)
+        calls.append(stream)
+        if len(calls) <= n_fail:
+            return replace(rep, ok=False, reason=reason, detail=f"setpoint 9: injected {reason}", facts={"setpoint": 9})
+        return rep
+
+    monkeypatch.setattr(pipeline_module, "verify", verify)
+    return real, calls
+
+
+def test_a_stream_failing_verification_is_repaired_by_a_tighter_retime(monkeypatch):
+    from planner.verification import verify
+
+    plain = Planner().plan({"joints": GOAL_JOINTS, "seed": 3})
+    _real, calls = _verify_failing_first(monkeypatch, "collision")
+    res = Planner().plan({"joints": GOAL_JOINTS, "seed": 3})
+    assert res.ok, res.error
+    assert len(calls) == 2 and res.segments[0].repairs == ("collision: setpoint 9: injected collision",)
+    assert res.to_dict()["segments"][0]["repairs"] == ["collision: setpoint 9: injected collision"]
+    # the repaired stream is the tighter, slower retime of the same path, and it verifies for real
+    assert res.stream.duration > plain.stream.duration
+    np.testing.assert_allclose(res.stream.q[-1], GOAL_JOINTS, atol=1e-6)
+    lim = RobotModel.default().limits
+    assert verify(res.stream, RobotModel.default(), lim, 0.0, CollisionChecker("default"), np.array(GOAL_JOINTS)).ok
+
+
+def test_repair_replans_a_free_move_when_retiming_is_not_enough(monkeypatch, blocked_scene):
+    _real, calls = _verify_failing_first(monkeypatch, "collision", n_fail=2)
+    res = Planner().plan({"joints": GOAL_JOINTS, "scene": blocked_scene, "seed": 11, "time_budget_s": 3.0})
+    assert res.ok, res.error
+    assert len(calls) == 3 and len(res.segments[0].repairs) == 2
+    assert CollisionChecker(blocked_scene).states_valid(res.stream.q).all()
+
+
+def test_a_failure_repair_cannot_fix_is_reported_at_once(monkeypatch):
+    _real, calls = _verify_failing_first(monkeypatch, "goal_not_reached", n_fail=10)
+    res = Planner().plan({"joints": GOAL_JOINTS, "seed": 3})
+    assert not res.ok and res.reason == "goal_not_reached" and len(calls) == 1
+    assert res.error["detail"]["setpoint"] == 9
+
+
+def test_repairs_stop_with_the_first_failure_when_none_verifies(monkeypatch):
+    _real, calls = _verify_failing_first(monkeypatch, "collision", n_fail=10)
+    res = Planner().plan({"joints": GOAL_JOINTS, "seed": 3})
+    assert not res.ok and res.reason == "collision"
+    assert 2 <= len(calls) <= 4  # the plan and its repairs, each once
+    assert "injected collision" in res.error["message"]
