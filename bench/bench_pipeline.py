@@ -1,7 +1,8 @@
 """End-to-end planning time (request -> verified 250 Hz setpoints) per ADL and per stage.
 
-Issue 4 targets: per free-space segment median <= 50 ms, p95 <= 250 ms over 50 seeds, 100 % success
-on the six ADLs the paper found feasible. Also: how stage times grow with path length.
+Targets (issue 13), warm process, the six ADLs the paper found feasible x the seeds: whole-ADL plan
+median <= 100 ms, p95 <= 200 ms; free-space segment median <= 25 ms, p95 <= 100 ms; 100 % success.
+Also: how stage times grow with path length. ``python -m bench.bench_pipeline [seeds]``.
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ def run(seeds: int = 50) -> dict:
     per_adl = {}
     free_seg_ms, free_stage = [], []
     growth = []
+    all_totals, all_stage = [], {k: [] for k in STAGES}
     for adl in FEASIBLE_IN_PAPER:
         totals, fails, stage = [], 0, {k: [] for k in STAGES}
         for seed in range(seeds):
@@ -52,8 +54,10 @@ def run(seeds: int = 50) -> dict:
                 fails += 1
                 continue
             totals.append(wall)
+            all_totals.append(wall)
             for k in STAGES:
                 stage[k].append(res.timing_ms.get(k, 0.0))
+                all_stage[k].append(res.timing_ms.get(k, 0.0))
             for s in res.segments:
                 seg_ms = sum(s.timing_ms.values())
                 if s.goal.kind == "free":
@@ -70,11 +74,14 @@ def run(seeds: int = 50) -> dict:
     return {
         "seeds": seeds,
         "per_adl": per_adl,
+        "plan_median_ms": _pct(all_totals, 50),
+        "plan_p95_ms": _pct(all_totals, 95),
+        "stage_median_ms": {k: _pct(v, 50) for k, v in all_stage.items()},
         "free_segment_median_ms": _pct(free_seg_ms, 50),
         "free_segment_p95_ms": _pct(free_seg_ms, 95),
         "free_segment_stage_median_ms": {k: _pct([d[k] for d in free_stage], 50) for k in STAGES[:-1]},
         "growth_by_setpoints": _growth(growth),
-        "targets": {"segment_median_ms": 50, "segment_p95_ms": 250, "success": 1.0},
+        "targets": {"plan_median_ms": 100, "plan_p95_ms": 200, "segment_median_ms": 25, "segment_p95_ms": 100, "success": 1.0},
 
     }
 

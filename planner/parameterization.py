@@ -605,8 +605,11 @@ def parameterize(
 
     if region_distances is not None:
         vfn = speed_limit_fn(region_distances, speed_limits)
+        lowest = min([speed_limits.elsewhere_mps, speed_limits.body_mps] + [v for _, v in speed_limits.per_region_mps])
     else:
         vfn = lambda Q: np.full(len(np.atleast_2d(Q)), speed_limits.elsewhere_mps)
+        lowest = speed_limits.elsewhere_mps
+    v_range = (float(lowest), float(speed_limits.elsewhere_mps))  # every value vfn can take
     ks = options.speed_safety_factor
     cart = CartesianSpeedConstraint(lambda Q: ks * vfn(Q), kin, options.speed_points_tcp)
     # The Cartesian bound is evaluated once: the distance function is the expensive part.
@@ -627,7 +630,7 @@ def parameterize(
     for it in range(options.max_refinements + 1):
         law, data = solver.solve(caps)
         traj = TimedTrajectory(path, law, w, float(payload_kg), limits, k, data, it)
-        ratios, factor_t, t_check = _reference_ratios(traj, lim, dyn if options.torque else None, cart, vfn, options, margins)
+        ratios, factor_t, t_check = _reference_ratios(traj, lim, dyn if options.torque else None, cart, vfn, v_range, options, margins)
         if np.all(factor_t >= 1.0) or it == options.max_refinements:
             break
         caps = _tighten(caps, law, traj, t_check, factor_t, w)
@@ -691,7 +694,37 @@ class _CompiledSolver:
         return _law(self.grid, data.sd_vec), data
 
 
-def _reference_ratios(traj: TimedTrajectory, lim, dyn, cart: CartesianSpeedConstraint, vfn, options, margins):
+def _speed_ratios(v: np.ndarray, q: np.ndarray, vfn: SpeedLimitFn, v_range: tuple[float, float], margin: float) -> np.ndarray:
+    """Per 4 ms step, its point speed over its limit (the strictest of its two ends' ``vfn``).
+
+    The limit (a distance query per state: the expensive part) is evaluated only on the steps
+    whose ratio could exceed ``margin`` or be the peak: with every limit in ``v_range`` = (lowest,
+    highest), a step's ratio lies in [v / highest, v / lowest]. Elsewhere the lower end is
+    returned, which changes neither the peak nor any ratio above the margin.
+    """
+    lo_ratio, hi_ratio = v / v_range[1], v / max(v_range[0], 1e-12)
+    ratio = lo_ratio.copy()
+    done = np.zeros(len(v), bool)
+
+    def evaluate(steps: np.ndarray) -> None:
+        steps = steps[~done[steps]]
+        if steps.size == 0:
+            return
+        states = np.unique(np.r_[steps, np.minimum(steps + 1, len(v) - 1)])
+        vq = np.full(len(v), np.inf)
+        vq[states] = vfn(q[states])
+        last = steps == len(v) - 1
+        ends = np.minimum(vq[steps], np.where(last, np.inf, vq[np.minimum(steps + 1, len(v) - 1)]))
+        ratio[steps] = v[steps] / ends
+        done[steps] = True
+
+    evaluate(np.nonzero(hi_ratio > margin)[0])
+    evaluate(np.argsort(hi_ratio)[-8:])
+    evaluate(np.nonzero(hi_ratio > ratio.max())[0])
+    return ratio
+
+
+def _reference_ratios(traj: TimedTrajectory, lim, dyn, cart: CartesianSpeedConstraint, vfn, v_range, options, margins):
     """Peak ratios value/limit of the sampled reference, and per sample the factor (<1: slow down) on s-dot^2."""
     dt = options.check_dt
     t = np.arange(0.0, traj.duration + dt, dt)
@@ -709,9 +742,7 @@ def _reference_ratios(traj: TimedTrajectory, lim, dyn, cart: CartesianSpeedConst
     P = cart.points_at(q)  # the points of the Cartesian constraint (same kinematics and TCP points)
     v = np.zeros(len(t))
     v[:-1] = np.linalg.norm(np.diff(P, axis=0), axis=2).max(axis=1) / dt
-    vq = vfn(q)  # per state
-    vlim = np.minimum(vq, np.r_[vq[1:], np.inf])  # the strictest of each step's two ends
-    r["speed"] = v / vlim
+    r["speed"] = _speed_ratios(v, q, vfn, v_range, margins.get("speed", 1.0))
     # s-dot^2 scales velocity^2, acceleration^1 (roughly), jerk^(3/2), torque's dynamic part ^1.
     power = {"velocity": 2.0, "acceleration": 1.0, "jerk": 2.0 / 3.0, "torque": 1.0, "speed": 2.0}
     factor = np.ones(len(t))
