@@ -35,95 +35,102 @@ def chain_arrays(model) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
     return R0, p0, mass, com, inertia, gravity
 
 
-@nb.njit(cache=True, fastmath=False)
-def _cross(a, b, out):
-    out[0] = a[1] * b[2] - a[2] * b[1]
-    out[1] = a[2] * b[0] - a[0] * b[2]
-    out[2] = a[0] * b[1] - a[1] * b[0]
+@nb.njit(cache=True, inline="always")
+def _cross(ax, ay, az, bx, by, bz):
+    return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
 
 
-@nb.njit(cache=True, fastmath=False)
-def _rnea_one(R0, p0, mass, com, inertia, gravity, q, qd, qdd, tau):
-    """Classical Newton-Euler (outward velocities/accelerations, inward forces) for one state."""
+@nb.njit(cache=True)
+def _rnea_one(R0, p0, mass, com, inertia, gravity, q, qd, qdd, tau, R, F, N):
+    """Classical Newton-Euler (outward velocities/accelerations, inward forces) for one state.
+
+    R (n,3,3), F, N (n,3): scratch, overwritten (the links' rotations, forces and moments)."""
     n = q.shape[0]
-    R = np.empty((n, 3, 3))
-    w = np.zeros(3)
-    wd = np.zeros(3)
-    vd = -gravity.copy()  # gravity as an upward acceleration of the base
-    F = np.empty((n, 3))
-    N = np.empty((n, 3))
-    t1 = np.empty(3)
-    t2 = np.empty(3)
-    t3 = np.empty(3)
-    Iw = np.empty(3)
+    wx = wy = wz = 0.0
+    ax = ay = az = 0.0  # angular acceleration
+    lx, ly, lz = -gravity[0], -gravity[1], -gravity[2]  # linear acceleration: gravity as the base's upward one
     for i in range(n):
         c, s = np.cos(q[i]), np.sin(q[i])
         for r in range(3):  # R = R0 @ RotZ(q)
             R[i, r, 0] = R0[i, r, 0] * c + R0[i, r, 1] * s
             R[i, r, 1] = -R0[i, r, 0] * s + R0[i, r, 1] * c
             R[i, r, 2] = R0[i, r, 2]
-        # parent-frame quantities at this joint's origin
-        _cross(w, p0[i], t1)
-        _cross(w, t1, t2)
-        _cross(wd, p0[i], t3)
-        a_par = t3 + t2 + vd
-        w_new = np.empty(3)
-        wd_new = np.empty(3)
-        vd_new = np.empty(3)
-        for r in range(3):  # rotate into the child frame: R^T x
-            w_new[r] = R[i, 0, r] * w[0] + R[i, 1, r] * w[1] + R[i, 2, r] * w[2]
-            wd_new[r] = R[i, 0, r] * wd[0] + R[i, 1, r] * wd[1] + R[i, 2, r] * wd[2]
-            vd_new[r] = R[i, 0, r] * a_par[0] + R[i, 1, r] * a_par[1] + R[i, 2, r] * a_par[2]
+        px, py, pz = p0[i, 0], p0[i, 1], p0[i, 2]
+        # the parent's acceleration at this joint's origin: wd x p + w x (w x p) + a
+        t1x, t1y, t1z = _cross(wx, wy, wz, px, py, pz)
+        t2x, t2y, t2z = _cross(wx, wy, wz, t1x, t1y, t1z)
+        t3x, t3y, t3z = _cross(ax, ay, az, px, py, pz)
+        apx, apy, apz = t3x + t2x + lx, t3y + t2y + ly, t3z + t2z + lz
+        # rotate into the child frame (R^T x)
+        nwx = R[i, 0, 0] * wx + R[i, 1, 0] * wy + R[i, 2, 0] * wz
+        nwy = R[i, 0, 1] * wx + R[i, 1, 1] * wy + R[i, 2, 1] * wz
+        nwz = R[i, 0, 2] * wx + R[i, 1, 2] * wy + R[i, 2, 2] * wz
+        nax = R[i, 0, 0] * ax + R[i, 1, 0] * ay + R[i, 2, 0] * az
+        nay = R[i, 0, 1] * ax + R[i, 1, 1] * ay + R[i, 2, 1] * az
+        naz = R[i, 0, 2] * ax + R[i, 1, 2] * ay + R[i, 2, 2] * az
+        lx = R[i, 0, 0] * apx + R[i, 1, 0] * apy + R[i, 2, 0] * apz
+        ly = R[i, 0, 1] * apx + R[i, 1, 1] * apy + R[i, 2, 1] * apz
+        lz = R[i, 0, 2] * apx + R[i, 1, 2] * apy + R[i, 2, 2] * apz
         # wd += (R^T w) x (qd z) + qdd z ; w += qd z
-        wd_new[0] += w_new[1] * qd[i]
-        wd_new[1] -= w_new[0] * qd[i]
-        wd_new[2] += qdd[i]
-        w_new[2] += qd[i]
+        nax += nwy * qd[i]
+        nay -= nwx * qd[i]
+        naz += qdd[i]
+        nwz += qd[i]
+        wx, wy, wz, ax, ay, az = nwx, nwy, nwz, nax, nay, naz
         # Newton and Euler at the CoM, moment taken about the joint origin
-        _cross(w_new, com[i], t1)
-        _cross(w_new, t1, t2)
-        _cross(wd_new, com[i], t3)
-        f = mass[i] * (t3 + t2 + vd_new)
-        for r in range(3):
-            Iw[r] = inertia[i, r, 0] * w_new[0] + inertia[i, r, 1] * w_new[1] + inertia[i, r, 2] * w_new[2]
-        _cross(w_new, Iw, t1)
-        _cross(com[i], f, t2)
-        for r in range(3):
-            N[i, r] = inertia[i, r, 0] * wd_new[0] + inertia[i, r, 1] * wd_new[1] + inertia[i, r, 2] * wd_new[2] + t1[r] + t2[r]
-            F[i, r] = f[r]
-        w, wd, vd = w_new, wd_new, vd_new
-    fo = np.zeros(3)
-    no = np.zeros(3)
-    fr = np.empty(3)
+        cx, cy, cz = com[i, 0], com[i, 1], com[i, 2]
+        t1x, t1y, t1z = _cross(wx, wy, wz, cx, cy, cz)
+        t2x, t2y, t2z = _cross(wx, wy, wz, t1x, t1y, t1z)
+        t3x, t3y, t3z = _cross(ax, ay, az, cx, cy, cz)
+        m = mass[i]
+        fx, fy, fz = m * (t3x + t2x + lx), m * (t3y + t2y + ly), m * (t3z + t2z + lz)
+        I = inertia[i]
+        iwx = I[0, 0] * wx + I[0, 1] * wy + I[0, 2] * wz
+        iwy = I[1, 0] * wx + I[1, 1] * wy + I[1, 2] * wz
+        iwz = I[2, 0] * wx + I[2, 1] * wy + I[2, 2] * wz
+        t1x, t1y, t1z = _cross(wx, wy, wz, iwx, iwy, iwz)
+        t2x, t2y, t2z = _cross(cx, cy, cz, fx, fy, fz)
+        N[i, 0] = I[0, 0] * ax + I[0, 1] * ay + I[0, 2] * az + t1x + t2x
+        N[i, 1] = I[1, 0] * ax + I[1, 1] * ay + I[1, 2] * az + t1y + t2y
+        N[i, 2] = I[2, 0] * ax + I[2, 1] * ay + I[2, 2] * az + t1z + t2z
+        F[i, 0], F[i, 1], F[i, 2] = fx, fy, fz
+    fox = foy = foz = 0.0
+    nox = noy = noz = 0.0
     for i in range(n - 1, -1, -1):
-        fi = F[i] + fo
-        ni = N[i] + no
-        tau[i] = ni[2]
+        fix, fiy, fiz = F[i, 0] + fox, F[i, 1] + foy, F[i, 2] + foz
+        nix, niy, niz = N[i, 0] + nox, N[i, 1] + noy, N[i, 2] + noz
+        tau[i] = niz
         if i > 0:  # this link's wrench, seen in the parent frame at the parent's origin
-            for r in range(3):
-                fr[r] = R[i, r, 0] * fi[0] + R[i, r, 1] * fi[1] + R[i, r, 2] * fi[2]
-            _cross(p0[i], fr, t1)
-            for r in range(3):
-                no[r] = R[i, r, 0] * ni[0] + R[i, r, 1] * ni[1] + R[i, r, 2] * ni[2] + t1[r]
-                fo[r] = fr[r]
+            frx = R[i, 0, 0] * fix + R[i, 0, 1] * fiy + R[i, 0, 2] * fiz
+            fry = R[i, 1, 0] * fix + R[i, 1, 1] * fiy + R[i, 1, 2] * fiz
+            frz = R[i, 2, 0] * fix + R[i, 2, 1] * fiy + R[i, 2, 2] * fiz
+            t1x, t1y, t1z = _cross(p0[i, 0], p0[i, 1], p0[i, 2], frx, fry, frz)
+            nox = R[i, 0, 0] * nix + R[i, 0, 1] * niy + R[i, 0, 2] * niz + t1x
+            noy = R[i, 1, 0] * nix + R[i, 1, 1] * niy + R[i, 1, 2] * niz + t1y
+            noz = R[i, 2, 0] * nix + R[i, 2, 1] * niy + R[i, 2, 2] * niz + t1z
+            fox, foy, foz = frx, fry, frz
 
 
 @nb.njit(cache=True)
 def rnea_batch(R0, p0, mass, com, inertia, gravity, Q, QD, QDD):
     """tau (N, n) for N states (Q, QD, QDD each (N, n))."""
+    n = Q.shape[1]
     out = np.empty_like(Q)
+    R, F, N = np.empty((n, 3, 3)), np.empty((n, 3)), np.empty((n, 3))
     for k in range(Q.shape[0]):
-        _rnea_one(R0, p0, mass, com, inertia, gravity, Q[k], QD[k], QDD[k], out[k])
+        _rnea_one(R0, p0, mass, com, inertia, gravity, Q[k], QD[k], QDD[k], out[k], R, F, N)
     return out
 
 
 @nb.njit(cache=True)
 def gravity_batch(R0, p0, mass, com, inertia, gravity, Q):
     """G(q) (N, n): the torques that hold each state at rest."""
+    n = Q.shape[1]
     out = np.empty_like(Q)
-    z = np.zeros(Q.shape[1])
+    z = np.zeros(n)
+    R, F, N = np.empty((n, 3, 3)), np.empty((n, 3)), np.empty((n, 3))
     for k in range(Q.shape[0]):
-        _rnea_one(R0, p0, mass, com, inertia, gravity, Q[k], z, z, out[k])
+        _rnea_one(R0, p0, mass, com, inertia, gravity, Q[k], z, z, out[k], R, F, N)
     return out
 
 
@@ -135,10 +142,11 @@ def torque_rows(R0, p0, mass, com, inertia, gravity, P, Ps, Pss):
     b = np.empty((G, n))
     c = np.empty((G, n))
     z = np.zeros(n)
+    R, F, N = np.empty((n, 3, 3)), np.empty((n, 3)), np.empty((n, 3))
     for k in range(G):
-        _rnea_one(R0, p0, mass, com, inertia, gravity, P[k], z, z, c[k])
-        _rnea_one(R0, p0, mass, com, inertia, gravity, P[k], z, Ps[k], a[k])
-        _rnea_one(R0, p0, mass, com, inertia, gravity, P[k], Ps[k], Pss[k], b[k])
+        _rnea_one(R0, p0, mass, com, inertia, gravity, P[k], z, z, c[k], R, F, N)
+        _rnea_one(R0, p0, mass, com, inertia, gravity, P[k], z, Ps[k], a[k], R, F, N)
+        _rnea_one(R0, p0, mass, com, inertia, gravity, P[k], Ps[k], Pss[k], b[k], R, F, N)
         for j in range(n):
             a[k, j] -= c[k, j]
             b[k, j] -= c[k, j]
