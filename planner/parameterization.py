@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Callable, Mapping
 
 import numpy as np
@@ -614,8 +615,7 @@ def parameterize(
     cart = CartesianSpeedConstraint(lambda Q: ks * vfn(Q), kin, options.speed_points_tcp)
     # The Cartesian bound is evaluated once: the distance function is the expensive part.
     constraints: list = [
-        tc.JointVelocityConstraint(k * lim["velocity"]),
-        tc.JointAccelerationConstraint(k * lim["acceleration"], discretization_scheme=tc.DiscretizationType.Interpolation),
+        *_joint_constraints(tuple(k * lim["velocity"]), tuple(k * lim["acceleration"])),
         ExtraSpeedCap(cart.compute_constraint_params(path, grid)[-1][:, 1]),
     ]
     if options.torque:
@@ -635,6 +635,16 @@ def parameterize(
             break
         caps = _tighten(caps, law, traj, t_check, factor_t, w)
     return TimedTrajectory(path, law, w, float(payload_kg), limits, k, data, it, ratios)
+
+
+@lru_cache(maxsize=32)
+def _joint_constraints(velocity: tuple, acceleration: tuple) -> tuple:
+    """toppra's joint velocity and acceleration constraints (stateless; built once per limits:
+    their constructors format the limits into a description, which costs more than a solve)."""
+    return (
+        tc.JointVelocityConstraint(np.asarray(velocity)),
+        tc.JointAccelerationConstraint(np.asarray(acceleration), discretization_scheme=tc.DiscretizationType.Interpolation),
+    )
 
 
 def _parameterization_failed(code) -> Infeasible:
