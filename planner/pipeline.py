@@ -259,8 +259,8 @@ class PlanningPipeline:
         the stream fails verification (a repairable reason), the segment is redone, each step once,
         in this order, until a stream verifies or the repair budget (``settings.time_budget_s``
         from the first failure) is spent: (1) retime along a tighter path (blend deviation
-        / 4, limits x 0.85: the follower lags less), (2) for a free move, re-plan with the next
-        seed, (3) both. What was redone is reported in ``SegmentResult.repairs``; the error of the
+        / 4, limits x 0.85: the follower lags less), (2) for a move OMPL planned, re-plan with
+        the next seed, (3) both. What was redone is reported in ``SegmentResult.repairs``; the error of the
         first failure is raised if none verifies.
         """
         checker = self.checker_for(g.attached, g.allow)
@@ -270,8 +270,8 @@ class PlanningPipeline:
         first: VerificationReport | None = None
         for step in REPAIR_STEPS:
             if step.replan:
-                if g.kind != "free":
-                    continue  # a Cartesian path is the IK chain of its poses: no other to plan
+                if path.kind in ("cartesian", "direct"):
+                    continue  # an IK chain of poses or the free straight move: another seed gives the same
                 path = self._path(g, checker, q0, cands, replace(settings, seed=settings.seed + step.seed_offset), timing)
             stream, report = self._time_follow_verify(g, checker, path, step.tight, timing)
             if report.ok:
