@@ -272,7 +272,11 @@ class PlanningPipeline:
             if step.replan:
                 if path.kind in ("cartesian", "direct"):
                     continue  # an IK chain of poses or the free straight move: another seed gives the same
-                path = self._path(g, checker, q0, cands, replace(settings, seed=settings.seed + step.seed_offset), timing)
+                try:
+                    path = self._path(g, checker, q0, cands, replace(settings, seed=settings.seed + step.seed_offset), timing)
+                except Infeasible as e:  # the verification failure stays the segment's error
+                    repairs.append(f"re-plan failed: {e.code}")
+                    continue
             stream, report = self._time_follow_verify(g, checker, path, step.tight, timing)
             if report.ok:
                 return SegmentResult(g, path, stream, report, n_cand, repairs=tuple(repairs))
