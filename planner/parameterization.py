@@ -32,15 +32,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Callable, Mapping
 
 import numpy as np
 import toppra
 import toppra.algorithm as ta
 import toppra.constraint as tc
+from toppra.constraint.linear_constraint import canlinear_colloc_to_interpolate
 from scipy.interpolate import CubicSpline, PPoly
 
 from .dynamics import Dynamics
+from .kernels import topp
 from .errors import Infeasible, InvalidInput
 from .kinematics import Kinematics
 from .robot_model import N_JOINTS, JointLimits, RobotModel
@@ -72,8 +75,13 @@ class RegionSpeedLimits:
     def limit_for_region(self, region: str) -> float:
         return dict(self.per_region_mps).get(region, self.body_mps)
 
-    def speed_limit(self, distances: Mapping[str, np.ndarray]) -> np.ndarray:
-        """(N,) allowed speed for N states given each region's (N,) distance: the strictest that is near."""
+    def speed_limit(self, distances: Mapping[str, np.ndarray], n: int | None = None) -> np.ndarray:
+        """(N,) allowed speed for N states given each region's (N,) distance: the strictest that is near.
+
+        With no region (a scene without a modelled user) every state gets ``elsewhere_mps``; then
+        ``n``, the number of states, must be given."""
+        if not distances and n is not None:
+            return np.full(int(n), float(self.elsewhere_mps))
         n = _common_length(distances)
         out = np.full(n, float(self.elsewhere_mps))
         for region, d in distances.items():
@@ -106,7 +114,11 @@ def _common_length(distances: Mapping[str, np.ndarray]) -> int:
 
 def speed_limit_fn(region_distances: RegionDistanceFn, limits: RegionSpeedLimits) -> SpeedLimitFn:
     """Compose the caller's distance function with the per-region limits: Q (N,6) -> (N,) m/s."""
-    return lambda Q: limits.speed_limit(region_distances(np.atleast_2d(Q)))
+    def fn(Q):
+        Q = np.atleast_2d(Q)
+        return limits.speed_limit(region_distances(Q), len(Q))
+
+    return fn
 
 
 # ---------------------------------------------------------------------------------------------
@@ -124,7 +136,8 @@ class PathOptions:
 class JointPath(toppra.interpolator.AbstractGeometricPath):
     """A C2 joint-space path q(s), s = path length (rad, 2-norm), as a piecewise polynomial.
 
-    ``deviation_rad`` is the measured max distance from the input polyline; ``breakpoints`` holds
+    ``deviation_rad`` is the measured max distance from the input polyline (for blends: from the
+    two legs of their corner, which bounds it); ``breakpoints`` holds
     the ends of every blend (where the gridpoints are refined).
     """
 
@@ -190,14 +203,29 @@ def _quintic_blend(A, u1, B, u2, length):
     return np.stack([c345[2], c345[1], c345[0], np.zeros_like(A), u1, A])
 
 
-def _unit_blend_deviation(theta: float) -> float:
-    """Max distance from the corner's two legs of the blend with leg length d = 1 (it scales with d)."""
-    u1 = np.array([1.0, 0.0])
-    u2 = np.array([math.cos(theta), math.sin(theta)])
-    c = _quintic_blend(-u1, u1, u2, u2, 2.0)
+def _unit_blend_deviations(theta: np.ndarray) -> np.ndarray:
+    """Max distance from the corner's two legs of the blend with leg length d = 1 (it scales with
+    d), for each corner angle in ``theta`` (all corners in one pass)."""
+    n = len(theta)
+    u1 = np.tile([1.0, 0.0], (n, 1))
+    u2 = np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    c = _quintic_blend((-u1).ravel(), u1.ravel(), u2.ravel(), u2.ravel(), 2.0)  # (6, 2n)
     x = np.linspace(0.0, 2.0, 201)
-    P = np.stack([np.polyval(c[:, j], x) for j in range(2)], axis=1)
-    return _polyline_deviation(P, np.stack([-u1, np.zeros(2), u2]))
+    P = np.polyval(c[:, None, :], x[:, None]).reshape(len(x), n, 2).transpose(1, 0, 2)  # (n, 201, 2)
+    return _leg_distances(P, -u1, np.zeros((n, 2)), u2).max(axis=1)
+
+
+def _segment_distance(P: np.ndarray, A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Distances (n, M) of points P (n, M, k) from the segments A[i]-B[i] (n, k)."""
+    AB = (B - A)[:, None, :]
+    AP = P - A[:, None, :]
+    t = np.clip((AP * AB).sum(axis=2) / np.maximum((AB * AB).sum(axis=2), 1e-300), 0.0, 1.0)
+    return np.linalg.norm(AP - t[..., None] * AB, axis=2)
+
+
+def _leg_distances(P: np.ndarray, A: np.ndarray, C: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Distances (n, M) of points P (n, M, k) from the corners' legs A-C and C-B (the nearer leg)."""
+    return np.minimum(_segment_distance(P, A, C), _segment_distance(P, C, B))
 
 
 def _blended_path(W: np.ndarray, max_dev: float) -> JointPath:
@@ -206,14 +234,15 @@ def _blended_path(W: np.ndarray, max_dev: float) -> JointPath:
     U = seg / seg_len[:, None]
     n_corner = len(W) - 2
     d = np.zeros(max(n_corner, 0))
+    theta = np.arccos(np.clip(np.sum(U[:-1] * U[1:], axis=1), -1.0, 1.0))
+    f_all = _unit_blend_deviations(theta) if n_corner > 0 else np.zeros(0)
     for i in range(n_corner):
-        theta = math.acos(float(np.clip(U[i] @ U[i + 1], -1.0, 1.0)))
         room = 0.5 * min(seg_len[i], seg_len[i + 1])  # blends of adjacent corners never overlap
-        f = _unit_blend_deviation(theta) if theta > 1e-9 else 0.0
+        f = f_all[i] if theta[i] > 1e-9 else 0.0
         d[i] = room if f * room <= 0.98 * max_dev else 0.98 * max_dev / f
     # Pieces along s: line, blend, line, blend, ..., line. Lines are degree-5 polynomials with
     # zero high coefficients so that one PPoly holds the whole path.
-    breaks, coefs, blends = [0.0], [], []
+    breaks, coefs, blends, corners = [0.0], [], [], []
     s = 0.0
     start = W[0]
     for i in range(len(seg)):
@@ -232,24 +261,24 @@ def _blended_path(W: np.ndarray, max_dev: float) -> JointPath:
             L = 2.0 * d_out
             coefs.append(_quintic_blend(A, U[i], B, U[i + 1], L))
             blends.append((s, s + L))
+            corners.append(i + 1)
             s += L
             breaks.append(s)
             start = B
         else:
             start = W[i + 1]
     pp = PPoly(np.stack(coefs, axis=1), np.asarray(breaks))
-    samples = pp(_dense_s(pp.x, np.asarray(blends).reshape(-1, 2), 41))
-    dev = _polyline_deviation(samples, W)
+    # The lines lie on the polyline; each blend is measured against the two legs of its corner
+    # (the distance from the whole polyline is at most that).
+    dev = 0.0
+    if blends:
+        b = np.asarray(blends)
+        k = np.asarray(corners)
+        S = b[:, :1] + (b[:, 1:] - b[:, :1]) * np.linspace(0.0, 1.0, 41)[None]
+        dev = float(_leg_distances(pp(S.ravel()).reshape(len(b), 41, -1), W[k - 1], W[k], W[k + 1]).max())
     if dev > max_dev * (1 + 1e-6):  # by construction this cannot happen; keep the promise checked
         raise AssertionError(f"blend deviation {dev:.3g} rad exceeds the bound {max_dev:.3g} rad")
     return JointPath(pp, W, np.asarray(blends).reshape(-1, 2), dev)
-
-
-def _dense_s(breaks: np.ndarray, blends: np.ndarray, per_blend: int) -> np.ndarray:
-    parts = [breaks]
-    for a, b in blends:
-        parts.append(np.linspace(a, b, per_blend))
-    return np.unique(np.concatenate(parts))
 
 
 def _polyline_deviation(P: np.ndarray, W: np.ndarray) -> float:
@@ -359,6 +388,7 @@ def _strictest_per_gridpoint(xf: np.ndarray) -> np.ndarray:
 
 
 def torque_constraint(dynamics: Dynamics, torque_limit) -> tc.JointTorqueConstraint:
+    """toppra's own torque constraint: three inverse-dynamics callbacks per gridpoint (the reference)."""
     tau = np.asarray(torque_limit, dtype=float)
     return tc.JointTorqueConstraint(
         dynamics.inverse_dynamics,
@@ -366,6 +396,29 @@ def torque_constraint(dynamics: Dynamics, torque_limit) -> tc.JointTorqueConstra
         np.zeros(N_JOINTS),
         discretization_scheme=tc.DiscretizationType.Interpolation,
     )
+
+
+class BatchedTorqueConstraint(tc.LinearConstraint):
+    """toppra's ``JointTorqueConstraint`` (no dry friction, interpolation discretization) with its
+    rows a, b, c from one batched inverse-dynamics call (``Dynamics.torque_rows``)."""
+
+    def __init__(self, dynamics: Dynamics, torque_limit):
+        super().__init__()
+        tau = np.asarray(torque_limit, dtype=float)
+        self.dyn = dynamics
+        self.tau_lim = np.stack([-tau, tau], axis=1)
+        self.dof = N_JOINTS
+        self.identical = True
+        self.set_discretization_type(tc.DiscretizationType.Interpolation)
+        self._format_string = "    Torque limit (batched rows)\n"
+
+    def compute_constraint_params(self, path, gridpoints, *args, **kwargs):
+        g = np.asarray(gridpoints, dtype=float)
+        a, b, c = self.dyn.torque_rows(path(g), path(g, 1), path(g, 2))
+        eye = np.eye(self.dof)
+        F = np.vstack([eye, -eye])
+        h = np.r_[self.tau_lim[:, 1], -self.tau_lim[:, 0]]
+        return canlinear_colloc_to_interpolate(a, b, c, F, h, None, None, g, identical=True)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -502,6 +555,10 @@ class ParameterizationOptions:
         ("velocity", 0.98), ("acceleration", 0.98), ("jerk", 0.9), ("torque", 0.98), ("speed", 0.95),
     )
     speed_points_tcp: tuple[tuple[float, float, float], ...] = ((0.0, 0.0, 0.0),)  # TCP, carried object
+    # True: torque rows from the compiled Newton-Euler, constraint parameters built once per
+    # segment, TOPP-RA's passes compiled (planner.kernels.topp). False: toppra's own solver with
+    # its per-gridpoint pinocchio callbacks on every re-solve (the reference; same profile).
+    compiled: bool = True
 
 
 class ExtraSpeedCap(tc.LinearConstraint):
@@ -544,56 +601,140 @@ def parameterize(
     grid = make_gridpoints(path, options.path) if gridpoints is None else np.asarray(gridpoints, dtype=float)
     lim = limits.arrays()
     kin = Kinematics(robot)
-    dyn = Dynamics(robot, payload_kg)
+    dyn = Dynamics(robot, payload_kg, compiled=options.compiled)
     w = options.smoothing_s if options.smoothing_s is not None else 2.0 * float(np.max(lim["acceleration"] / lim["jerk"]))
 
     if region_distances is not None:
         vfn = speed_limit_fn(region_distances, speed_limits)
+        lowest = min([speed_limits.elsewhere_mps, speed_limits.body_mps] + [v for _, v in speed_limits.per_region_mps])
     else:
         vfn = lambda Q: np.full(len(np.atleast_2d(Q)), speed_limits.elsewhere_mps)
+        lowest = speed_limits.elsewhere_mps
+    v_range = (float(lowest), float(speed_limits.elsewhere_mps))  # every value vfn can take
     ks = options.speed_safety_factor
     cart = CartesianSpeedConstraint(lambda Q: ks * vfn(Q), kin, options.speed_points_tcp)
+    # The Cartesian bound is evaluated once: the distance function is the expensive part.
     constraints: list = [
-        tc.JointVelocityConstraint(k * lim["velocity"]),
-        tc.JointAccelerationConstraint(k * lim["acceleration"], discretization_scheme=tc.DiscretizationType.Interpolation),
-        cart,
+        *_joint_constraints(tuple(k * lim["velocity"]), tuple(k * lim["acceleration"])),
+        ExtraSpeedCap(cart.compute_constraint_params(path, grid)[-1][:, 1]),
     ]
     if options.torque:
         _check_static_torque(dyn, path, grid, k * lim["torque"], payload_kg)
-        constraints.append(torque_constraint(dyn, k * lim["torque"]))
+        constraints.append(BatchedTorqueConstraint(dyn, k * lim["torque"]) if options.compiled else torque_constraint(dyn, k * lim["torque"]))
     if options.jerk_aware:
         constraints.append(CurvatureJerkConstraint(k * lim["acceleration"], lim["jerk"]))
-    # The Cartesian bound is evaluated once: the distance function is the expensive part.
-    cart_x = cart.compute_constraint_params(path, grid)[-1][:, 1]
-    constraints[2] = ExtraSpeedCap(cart_x)
+    solver = _CompiledSolver(constraints, path, grid) if options.compiled else _ToppraSolver(constraints, path, grid)
     caps = np.full(len(grid), _X_UNBOUNDED)
     margins = dict(options.reference_margin)
 
     for it in range(options.max_refinements + 1):
-        law, data = _solve(constraints + [ExtraSpeedCap(caps)], path, grid)
+        law, data = solver.solve(caps)
         traj = TimedTrajectory(path, law, w, float(payload_kg), limits, k, data, it)
-        ratios, factor_t, t_check = _reference_ratios(traj, lim, dyn if options.torque else None, cart, vfn, options, margins)
+        ratios, factor_t, t_check = _reference_ratios(traj, lim, dyn if options.torque else None, cart, vfn, v_range, options, margins)
         if np.all(factor_t >= 1.0) or it == options.max_refinements:
             break
         caps = _tighten(caps, law, traj, t_check, factor_t, w)
     return TimedTrajectory(path, law, w, float(payload_kg), limits, k, data, it, ratios)
 
 
-def _solve(constraints, path, grid) -> tuple[TimeLaw, object]:
-    algo = ta.TOPPRA(constraints, path, gridpoints=grid, solver_wrapper="seidel")
-    _sdd, sd_vec, _v, _K = algo.compute_parameterization(0.0, 0.0, return_data=True)
-    data = algo.problem_data
-    if sd_vec is None or data.return_code != ta.ParameterizationReturnCode.Ok:
-        raise Infeasible(
-            f"time parameterization failed ({data.return_code}); the path is not traversable under the limits",
-            code="parameterization_failed",
-        )
+@lru_cache(maxsize=32)
+def _joint_constraints(velocity: tuple, acceleration: tuple) -> tuple:
+    """toppra's joint velocity and acceleration constraints (stateless; built once per limits:
+    their constructors format the limits into a description, which costs more than a solve)."""
+    return (
+        tc.JointVelocityConstraint(np.asarray(velocity)),
+        tc.JointAccelerationConstraint(np.asarray(acceleration), discretization_scheme=tc.DiscretizationType.Interpolation),
+    )
+
+
+def _parameterization_failed(code) -> Infeasible:
+    return Infeasible(
+        f"time parameterization failed ({code}); the path is not traversable under the limits",
+        code="parameterization_failed",
+    )
+
+
+def _law(grid, sd_vec) -> TimeLaw:
     sd = np.asarray(sd_vec, dtype=float).copy()
     sd[0] = sd[-1] = 0.0
-    return TimeLaw.from_velocities(grid, sd), data
+    return TimeLaw.from_velocities(grid, sd)
 
 
-def _reference_ratios(traj: TimedTrajectory, lim, dyn, cart: CartesianSpeedConstraint, vfn, options, margins):
+class _ToppraSolver:
+    """toppra's TOPPRA with the seidel wrapper: every constraint re-evaluated on every solve."""
+
+    def __init__(self, constraints: list, path: JointPath, grid: np.ndarray):
+        self.constraints, self.path, self.grid = constraints, path, grid
+
+    def solve(self, caps: np.ndarray) -> tuple[TimeLaw, object]:
+        algo = ta.TOPPRA(self.constraints + [ExtraSpeedCap(caps)], self.path, gridpoints=self.grid, solver_wrapper="seidel")
+        _sdd, sd_vec, _v, _K = algo.compute_parameterization(0.0, 0.0, return_data=True)
+        data = algo.problem_data
+        if sd_vec is None or data.return_code != ta.ParameterizationReturnCode.Ok:
+            raise _parameterization_failed(data.return_code)
+        return _law(self.grid, sd_vec), data
+
+
+class _CompiledSolver:
+    """The same problem: constraint parameters evaluated once (toppra's ``compute_constraint_params``),
+    stacked into stage LPs once, and each solve (only the refinement caps change) one compiled pass."""
+
+    def __init__(self, constraints: list, path: JointPath, grid: np.ndarray):
+        self.grid = grid
+        params = [c.compute_constraint_params(path, grid) for c in constraints]
+        self.a, self.b, self.c, self.low, self.high = topp.stack_params(params, len(grid))
+        self.deltas = np.diff(grid)
+
+    def solve(self, caps: np.ndarray) -> tuple[TimeLaw, object]:
+        low, high = self.low.copy(), self.high.copy()
+        low[:, 1] = np.maximum(low[:, 1], 0.0)  # ExtraSpeedCap(caps): 0 <= x <= caps
+        high[:, 1] = np.minimum(high[:, 1], caps)
+        K, xs, us, code = topp.toppra_pass(self.a, self.b, self.c, low, high, self.deltas, 0.0, 0.0)
+        data = ta.ParameterizationData()
+        data.gridpoints, data.K = self.grid, K
+        if code == topp.OK:
+            data.return_code = ta.ParameterizationReturnCode.Ok
+        elif code == topp.FAIL_UNCONTROLLABLE:
+            data.return_code = ta.ParameterizationReturnCode.FailUncontrollable
+        else:
+            data.return_code = ta.ParameterizationReturnCode.ErrUnknown
+        if code != topp.OK:
+            raise _parameterization_failed(data.return_code)
+        data.sd_vec, data.sdd_vec = np.sqrt(xs), us
+        return _law(self.grid, data.sd_vec), data
+
+
+def _speed_ratios(v: np.ndarray, q: np.ndarray, vfn: SpeedLimitFn, v_range: tuple[float, float], margin: float) -> np.ndarray:
+    """Per 4 ms step, its point speed over its limit (the strictest of its two ends' ``vfn``).
+
+    The limit (a distance query per state: the expensive part) is evaluated only on the steps
+    whose ratio could exceed ``margin`` or be the peak: with every limit in ``v_range`` = (lowest,
+    highest), a step's ratio lies in [v / highest, v / lowest]. Elsewhere the lower end is
+    returned, which changes neither the peak nor any ratio above the margin.
+    """
+    lo_ratio, hi_ratio = v / v_range[1], v / max(v_range[0], 1e-12)
+    ratio = lo_ratio.copy()
+    done = np.zeros(len(v), bool)
+
+    def evaluate(steps: np.ndarray) -> None:
+        steps = steps[~done[steps]]
+        if steps.size == 0:
+            return
+        states = np.unique(np.r_[steps, np.minimum(steps + 1, len(v) - 1)])
+        vq = np.full(len(v), np.inf)
+        vq[states] = vfn(q[states])
+        last = steps == len(v) - 1
+        ends = np.minimum(vq[steps], np.where(last, np.inf, vq[np.minimum(steps + 1, len(v) - 1)]))
+        ratio[steps] = v[steps] / ends
+        done[steps] = True
+
+    evaluate(np.nonzero(hi_ratio > margin)[0])
+    evaluate(np.argsort(hi_ratio)[-8:])
+    evaluate(np.nonzero(hi_ratio > ratio.max())[0])
+    return ratio
+
+
+def _reference_ratios(traj: TimedTrajectory, lim, dyn, cart: CartesianSpeedConstraint, vfn, v_range, options, margins):
     """Peak ratios value/limit of the sampled reference, and per sample the factor (<1: slow down) on s-dot^2."""
     dt = options.check_dt
     t = np.arange(0.0, traj.duration + dt, dt)
@@ -611,9 +752,7 @@ def _reference_ratios(traj: TimedTrajectory, lim, dyn, cart: CartesianSpeedConst
     P = cart.points_at(q)  # the points of the Cartesian constraint (same kinematics and TCP points)
     v = np.zeros(len(t))
     v[:-1] = np.linalg.norm(np.diff(P, axis=0), axis=2).max(axis=1) / dt
-    vq = vfn(q)  # per state
-    vlim = np.minimum(vq, np.r_[vq[1:], np.inf])  # the strictest of each step's two ends
-    r["speed"] = v / vlim
+    r["speed"] = _speed_ratios(v, q, vfn, v_range, margins.get("speed", 1.0))
     # s-dot^2 scales velocity^2, acceleration^1 (roughly), jerk^(3/2), torque's dynamic part ^1.
     power = {"velocity": 2.0, "acceleration": 1.0, "jerk": 2.0 / 3.0, "torque": 1.0, "speed": 2.0}
     factor = np.ones(len(t))
@@ -640,8 +779,7 @@ def _tighten(caps, law: TimeLaw, traj: TimedTrajectory, t, factor, w) -> np.ndar
 
 
 def _check_static_torque(dyn: Dynamics, path: JointPath, grid: np.ndarray, tau_lim: np.ndarray, payload_kg: float) -> None:
-    Q = path(grid)
-    G = np.array([dyn.gravity(q) for q in Q])
+    G = dyn.gravity_batch(path(grid))
     over = np.abs(G) > tau_lim
     if over.any():
         k, j = np.argwhere(over)[0]
