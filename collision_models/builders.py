@@ -17,7 +17,7 @@ import yaml
 
 from planner.poses import Pose
 
-from .spec import BodySpec, box, capsule_between, cylinder_between, err, rotation_z_to, sphere
+from .spec import BodySpec, Where, as_where, box, capsule_between, cylinder_between, rotation_z_to, sphere
 
 HERE = Path(__file__).parent
 WHEELCHAIR_FILE = HERE / "bodies" / "wheelchair.yaml"
@@ -45,43 +45,48 @@ def _yaml(path: str) -> dict:
     return yaml.safe_load(Path(path).read_text())
 
 
-def wheelchair_params(overrides: dict | None = None, source: str = str(WHEELCHAIR_FILE)) -> dict:
+def wheelchair_params(overrides: dict | None = None, source: "str | Where" = str(WHEELCHAIR_FILE)) -> dict:
     """Defaults from wheelchair.yaml with a scene's overrides applied; validated."""
+    where = as_where(source)
     p = dict(_yaml(str(WHEELCHAIR_FILE)))
     p["margins"] = dict(p["margins"])
+    if not isinstance(overrides or {}, dict):
+        raise where.err(("wheelchair",), "expected a mapping", "give wheelchair parameters as key: value pairs")
     for k, v in (overrides or {}).items():
         if k not in p:
-            raise err(source, f"wheelchair.{k}", "unknown wheelchair parameter", f"use one of {sorted(p)}")
+            raise where.unknown_key(("wheelchair",), k, f"use only the wheelchair parameters {sorted(p)}")
         if k == "margins":
             if not isinstance(v, dict) or set(v) - set(p["margins"]):
-                raise err(source, "wheelchair.margins", f"bad margins {v!r}", f"give a mapping with keys {sorted(p['margins'])}")
+                raise where.err(("wheelchair", "margins"), "not a mapping of known margins",
+                                f"give a mapping with keys {sorted(p['margins'])} (m)")
             p["margins"].update(v)
         else:
             p[k] = v
     for k in _WC_REQUIRED_NUM:
         v = p[k]
         if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
-            raise err(source, f"wheelchair.{k}", f"must be a number, got {v!r}", "give metres")
+            raise where.err(("wheelchair", k), "must be a finite number", "give metres")
         if not k.endswith("_x") and v <= 0:
-            raise err(source, f"wheelchair.{k}", f"must be positive, got {v!r}", "give a positive length in metres")
+            raise where.err(("wheelchair", k), "must be positive", "give a positive length in metres")
     if p["footplate_top"] != "auto" and not (isinstance(p["footplate_top"], (int, float)) and p["footplate_top"] > 0):
-        raise err(source, "wheelchair.footplate_top", f"got {p['footplate_top']!r}", "give 'auto' or a height in metres")
-    if p["joystick_side"] not in ("left", "right") or p["mount_side"] not in ("left", "right"):
-        raise err(source, "wheelchair.joystick_side", "side must be 'left' or 'right'", "write left or right")
+        raise where.err(("wheelchair", "footplate_top"), "neither 'auto' nor a positive height", "give 'auto' or a height in metres")
+    for k in ("joystick_side", "mount_side"):
+        if p[k] not in ("left", "right"):
+            raise where.err(("wheelchair", k), "side must be 'left' or 'right'", "write left or right")
     return p
 
 
-def anthropometry(size: str, source: str = str(ANTHRO_FILE)) -> tuple[str, dict, dict]:
+def anthropometry(size: str, source: "str | Where" = str(ANTHRO_FILE)) -> tuple[str, dict, dict]:
     """(canonical size name, dimensions, region margins) for a body size such as p50."""
     doc = _yaml(str(ANTHRO_FILE))
-    name = doc["aliases"].get(size, size)
+    name = doc["aliases"].get(size, size) if isinstance(size, str) else None
     if name not in doc["sizes"]:
-        raise err(source, "user.size", f"unknown body size {size!r}",
-                  f"use one of {sorted(doc['sizes']) + sorted(doc['aliases'])}")
+        raise as_where(source).err(("user", "size"), "an unknown body size",
+                                   f"use one of {sorted(doc['sizes']) + sorted(doc['aliases'])}")
     dims = doc["sizes"][name]
     missing = [k for k in _ANTHRO_KEYS if k not in dims]
     if missing:
-        raise err(str(ANTHRO_FILE), f"sizes.{name}.{missing[0]}", "missing dimension", "add it (metres)")
+        raise Where(str(ANTHRO_FILE)).err(("sizes", name, missing[0]), "missing dimension", "add it (metres)")
     return name, dict(dims), dict(doc["margins"])
 
 

@@ -92,71 +92,57 @@ class SceneSpec:
         return np.asarray(dict(self.landmarks)[name], dtype=float)
 
 
-def err(source: str, fld: str, problem: str, fix: str) -> SceneError:
-    """The one error shape for bad scene data: file, field, what is wrong, how to fix it."""
-    return SceneError(f"{source}: {fld}: {problem}; {fix}", file=source, field=fld)
+@dataclass(frozen=True)
+class Where:
+    """Where scene data came from: its source (a path, or a label such as ``request scene``), the
+    frame of its poses (None until known) and the line of every field path (empty unless it was read
+    from a file)."""
+
+    source: str
+    frame: str | None = None
+    lines: dict = field(default_factory=dict, compare=False, hash=False)
+
+    def line(self, path: tuple) -> int | None:
+        while path:
+            if path in self.lines:
+                return self.lines[path]
+            path = path[:-1]
+        return self.lines.get(())
+
+    def err(self, path: tuple | str, problem: str, fix: str, line: int | None = None) -> SceneError:
+        """The one error shape for bad scene data: source, frame, field, line, what is wrong, the fix.
+        Never the value found: a service may have been asked to read someone else's file."""
+        fld = path if isinstance(path, str) else field_name(path)
+        line = line or (None if isinstance(path, str) else self.line(path))
+        detail = {"file": self.source, "field": fld}
+        where = self.source
+        if self.frame:
+            detail["frame"] = self.frame
+            where += f" ({self.frame} frame)"
+        if line:
+            detail["line"] = line
+            fld += f" (line {line})"
+        return SceneError(f"{where}: {fld}: {problem}; {fix}", **detail)
+
+    def unknown_key(self, parent: tuple, key, fix: str) -> SceneError:
+        """An unknown key, reported at its parent: the key's name is the file's content too."""
+        line = self.lines.get(parent + (key,)) if isinstance(key, (str, int)) else None
+        return self.err(parent, "an unknown field" + (f" on line {line}" if line else ""), fix, line=line)
 
 
-def make_body(source: str, fld: str, doc: dict, group_default: str | None = None) -> BodySpec:
-    """Validate one body document (a YAML/JSON mapping) into a BodySpec."""
-    if not isinstance(doc, dict):
-        raise err(source, fld, f"expected a mapping, got {type(doc).__name__}",
-                  "write the body as {name, shape, size, pose, margin_m}")
-    allowed_keys = {"name", "shape", "size", "pose", "margin_m", "group", "region", "articulation"}
-    unknown = sorted(set(doc) - allowed_keys)
-    if unknown:
-        raise err(source, f"{fld}.{unknown[0]}", f"unknown field {unknown[0]!r}", f"use only {sorted(allowed_keys)}")
-    for key in ("name", "shape", "size", "pose"):
-        if key not in doc:
-            raise err(source, f"{fld}.{key}", "missing field", f"add '{key}' (a body needs name, shape, size, pose)")
-    name = doc["name"]
-    if not isinstance(name, str) or not name or not name.replace("_", "").replace("-", "").isalnum():
-        raise err(source, f"{fld}.name", f"bad name {name!r}", "use a non-empty name of letters, digits, '_' or '-'")
-    fld = f"{fld}({name})"
-    shape = doc["shape"]
-    if shape not in SHAPES:
-        raise err(source, f"{fld}.shape", f"unknown shape {shape!r}", f"use one of {sorted(SHAPES)}")
-    n, meaning = SHAPES[shape]
-    size = doc["size"]
-    if not isinstance(size, (list, tuple)) or len(size) != n or not all(_is_num(v) for v in size):
-        raise err(source, f"{fld}.size", f"{shape} needs {n} numbers, got {size!r}", f"give size as {meaning}")
-    size = tuple(float(v) for v in size)
-    if shape == "capsule":
-        bad = size[0] <= 0 or size[1] < 0
-    else:
-        bad = any(v <= 0 for v in size)
-    if bad or not all(math.isfinite(v) for v in size):
-        raise err(source, f"{fld}.size", f"sizes must be positive and finite, got {list(size)}",
-                  f"give size as {meaning} in metres, each > 0")
-    try:
-        pose = Pose.from_dict(doc["pose"], field=f"{fld}.pose")
-    except SceneError:
-        raise
-    except Exception as e:  # InvalidInput from poses: re-say it with the file
-        raise err(source, f"{fld}.pose", getattr(e, "message", str(e)),
-                  "give {position: [x, y, z], rpy: [r, p, y]} or quaternion_wxyz") from None
-    margin = doc.get("margin_m", 0.0)
-    if not _is_num(margin) or not (0.0 <= float(margin) < 1.0):
-        raise err(source, f"{fld}.margin_m", f"margin must be a number in [0, 1) m, got {margin!r}",
-                  "give the safety clearance in metres, e.g. 0.02")
-    group = doc.get("group", group_default)
-    if group not in ("wheelchair", "user", "environment"):
-        raise err(source, f"{fld}.group", f"unknown group {group!r}", "use wheelchair, user or environment")
-    region = doc.get("region")
-    if group == "user" and region not in USER_REGIONS:
-        raise err(source, f"{fld}.region", f"user body needs a region, got {region!r}", f"use one of {list(USER_REGIONS)}")
-    art = doc.get("articulation") or {}
-    if not isinstance(art, dict):
-        raise err(source, f"{fld}.articulation", "expected a mapping", "give {type: revolute|prismatic, axis, point, range}")
-    return BodySpec(name, shape, size, pose, float(margin), group, region, tuple(sorted((k, _freeze(v)) for k, v in art.items())))
+def field_name(path: tuple) -> str:
+    out = ""
+    for p in path:
+        out += f"[{p}]" if isinstance(p, int) else ("." if out else "") + str(p)
+    return out or "(document)"
+
+
+def as_where(source: "str | Where") -> Where:
+    return source if isinstance(source, Where) else Where(str(source))
 
 
 def _freeze(v):
     return tuple(_freeze(x) for x in v) if isinstance(v, list) else v
-
-
-def _is_num(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
 def box(name, size, center, margin, group, region=None, rpy=(0.0, 0.0, 0.0), **art) -> BodySpec:

@@ -16,10 +16,10 @@ import numpy as np
 
 from collision_models.arm import LINK_ORDER, load_arm_acm, load_arm_shapes
 from collision_models.geometry import fcl_geometry, fcl_transform
-from collision_models.loader import load_scene_spec
+from collision_models.document import export_document
+from collision_models.loader import load_scene_spec, objects_table
 from collision_models.spec import SceneSpec
 
-from .errors import SceneError
 from .poses import Pose
 
 FRAMES = ("base", "wheelchair")
@@ -67,7 +67,7 @@ class Scene:
 
     # -- construction ------------------------------------------------------------------------
     @staticmethod
-    def load(scene: "str | Path | Scene | None" = "default", user_size: str | None = None, mount: Pose | None = None) -> "Scene":
+    def load(scene: "str | Path | dict | Scene | None" = "default", user_size: str | None = None, mount: Pose | None = None) -> "Scene":
         if isinstance(scene, Scene):
             return scene
         spec = load_scene_spec(scene or "default", user_size=user_size, mount=mount)
@@ -94,20 +94,9 @@ class Scene:
         return {t.name: self.to_base(t.pose.matrix()) for t in self.spec.targets}
 
     def export(self, frame: str = "base") -> dict:
-        """DESIGN.md's export document; loadable again as a scene (``Scene.load(path)``)."""
-        if frame not in FRAMES:
-            raise SceneError(f"unknown frame {frame!r}; use 'base' or 'wheelchair'", code="invalid_input", field="frame")
-        out = []
-        for b in self.bodies:
-            T = b.T if frame == "base" else self.mount @ b.T
-            doc = {"name": b.name, "shape": b.shape, "size": [float(v) for v in b.size],
-                   "pose": Pose.from_matrix(T).to_dict(), "margin_m": float(b.margin_m), "group": b.group}
-            if b.region:
-                doc["region"] = b.region
-            out.append(doc)
-        acm = sorted(sorted(p) for p in (frozenset(x) for x in self.spec.allowed))
-        return {"frame": frame, "name": self.name, "mount": Pose.from_matrix(self.mount).to_dict(), "bodies": out,
-                "allowed_collisions": [list(p) for p in acm]}
+        """The export document (docs/API.md, "Scene document"): bodies, mount, allowed pairs, ADL
+        targets and carried objects; loadable again as a scene, from a file or inline."""
+        return export_document(self.spec, frame, objects_table())
 
     def __repr__(self) -> str:
         return f"Scene({self.name!r}, {len(self.bodies)} bodies, user={self.spec.user_size})"

@@ -97,30 +97,38 @@ def _write(tmp_path, text, name="bad.yaml"):
     return str(p)
 
 
+# case -> (text after "extends: default", field, line, words of the fix, file content that must not come back)
 BAD = {
     "unknown_shape": ("bodies:\n  - {name: x, shape: cone, size: [0.1], pose: {position: [1, 0, 0.5], rpy: [0, 0, 0]}}\n",
-                      "bodies[0](x).shape", "use one of"),
+                      "bodies[0].shape", 3, "allowed values", "cone"),
     "negative_size": ("bodies:\n  - {name: x, shape: box, size: [0.1, -0.2, 0.1], pose: {position: [1, 0, 0.5], rpy: [0, 0, 0]}}\n",
-                      "bodies[0](x).size", "each > 0"),
-    "missing_field": ("bodies:\n  - {name: x, shape: box, size: [0.1, 0.2, 0.1]}\n", "bodies[0].pose", "add 'pose'"),
-    "unknown_matrix_body": ("allowed_collisions:\n  - [gripper, nothing_here]\n", "allowed_collisions[0]", "name bodies"),
+                      "bodies[0].size", 3, "each > 0", "-0.2"),
+    "missing_field": ("bodies:\n  - {name: x, shape: box, size: [0.1, 0.2, 0.1]}\n", "bodies[0].pose", 3, "add it", None),
+    "unknown_matrix_body": ("allowed_collisions:\n  - [gripper, nothing_here]\n", "allowed_collisions[0][1]", 3, "name bodies",
+                            "nothing_here"),
     "inside_user": ("bodies:\n  - {name: box_in_lap, shape: box, size: [0.1, 0.1, 0.1], pose: {position: [0.1, 0.0, 0.6], rpy: [0, 0, 0]}}\n",
-                    "bodies(box_in_lap).pose", "move it out of the user"),
-    "bad_mount": ("mount: {position: [0.1, 0.2]}\n", "mount", "position"),
-    "unknown_key": ("bodys: []\n", "bodys", "use only"),
-    "bad_wheelchair": ("wheelchair: {seat_height: -0.5}\n", "wheelchair.seat_height", "positive"),
-    "bad_user_size": ("user: {size: p99}\n", "user.size", "use one of"),
+                    "bodies[0].pose", 3, "move it out of the user", "box_in_lap"),
+    "bad_mount": ("mount: {position: [0.1, 0.2]}\n", "mount.position", 2, "", None),
+    "unknown_key": ("bodys: []\n", "(document)", 2, "use only", "bodys"),
+    "bad_wheelchair": ("wheelchair: {seat_height: -0.5}\n", "wheelchair.seat_height", 2, "positive", "-0.5"),
+    "bad_user_size": ("user: {size: p99}\n", "user.size", 2, "use one of", "p99"),
+    "secret_key": ("api_key: hunter2-s3cret\n", "(document)", 2, "use only", "hunter2"),
 }
 
 
 @pytest.mark.parametrize("case", sorted(BAD))
-def test_bad_scene_files_name_file_field_and_fix(tmp_path, case):
-    text, fld, fix = BAD[case]
+def test_bad_scene_files_name_file_field_line_and_fix(tmp_path, case):
+    text, fld, line, fix, content = BAD[case]
     path = _write(tmp_path, "extends: default\n" + text)
     with pytest.raises(SceneError) as e:
         load_scene_spec(path)
     msg = e.value.message
-    assert path in msg and fld in msg and fix in msg, msg
+    assert path in msg and fld in msg and fix in msg and "wheelchair frame" in msg, msg
+    assert e.value.detail["field"] == fld and e.value.detail.get("line") == line, e.value.detail
+    if content is not None:  # what the file says never comes back
+        assert content not in msg and content not in json.dumps(e.value.to_dict()), msg
+    if case in ("unknown_key", "secret_key"):  # the unknown key's own line is said instead
+        assert "on line 2" in msg, msg
 
 
 def test_bad_json_export_files(tmp_path):
@@ -128,11 +136,11 @@ def test_bad_json_export_files(tmp_path):
     with pytest.raises(SceneError, match="frame"):
         load_scene_spec(p)
     p = _write(tmp_path, "{not json", "b.json")
-    with pytest.raises(SceneError, match="not valid JSON"):
+    with pytest.raises(SceneError, match="not valid JSON at line 1, column 2"):
         load_scene_spec(p)
     p = _write(tmp_path, json.dumps({"frame": "base", "bodies": [{"name": "b", "shape": "box", "size": [1, 1], "pose": {
         "position": [0, 0, 0], "rpy": [0, 0, 0]}}]}), "c.json")
-    with pytest.raises(SceneError, match=r"bodies\[0\]\(b\)\.size"):
+    with pytest.raises(SceneError, match=r"base frame\): bodies\[0\]\.size"):
         load_scene_spec(p)
     with pytest.raises(SceneError, match="unknown scene"):
         load_scene_spec("no_such_scene")
