@@ -39,10 +39,23 @@ def plan_request_from_args(args) -> dict:
     return req
 
 
+def _inline_scene(scene: str) -> dict:
+    """A local scene file as the document a service takes (a service opens no file a client names)."""
+    from collision_models.document import export_document
+    from collision_models.loader import load_scene_spec, objects_table
+
+    return export_document(load_scene_spec(scene), "base", objects_table())
+
+
 def _plan(args) -> dict:
     req = plan_request_from_args(args)
     if args.service:
+        from collision_models.loader import is_scene_path
+
         from .client import Client, ServiceError
+
+        if isinstance(req.get("scene"), str) and is_scene_path(req["scene"]):
+            req["scene"] = _inline_scene(req["scene"])
 
         with Client(connect=args.service) as c:
             try:
@@ -117,7 +130,8 @@ def register(sub, common) -> None:
     p.add_argument("--frame", choices=("base", "wheelchair"), default="base", help="frame of --goal-position")
     p.add_argument("--start-joints", nargs=6, type=float, metavar="J", help="start configuration (default: the home pose)")
     p.add_argument("--payload-kg", type=float)
-    p.add_argument("--scene", help="scene name or path to an exported scene JSON")
+    p.add_argument("--scene", help="scene name or path to a scene file (.json export format or .yaml); with "
+                   "--service a file is sent as the scene document itself")
     p.add_argument("--seed", type=int)
     p.add_argument("--planner", help="RRTConnect (default), RRTstar, BITstar, PRM, AORRTC, ...")
     p.add_argument("--time-budget-s", type=float)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from clients.cli import command
 from planner.errors import InvalidInput
@@ -36,9 +37,12 @@ def _serve(args: argparse.Namespace) -> dict:
         raise InvalidInput("--workers must be >= 1 and --queue >= 0", code="invalid_arguments")
     if not (math.isfinite(args.heartbeat_ms) and 4.0 <= args.heartbeat_ms <= 10_000):
         raise InvalidInput("--heartbeat-ms must be a number of milliseconds in [4, 10000]", code="invalid_arguments")
+    if args.scenes_dir is not None and not Path(args.scenes_dir).is_dir():
+        raise InvalidInput("--scenes-dir must be an existing directory", code="invalid_arguments", field="scenes_dir")
     opts = ServerOptions(config_file=args.config, listen=args.listen, workers=args.workers, queue_max=args.queue,
                          arm=args.arm, planner_factory=args.planner_factory, max_plans=args.max_plans,
                          instance_id=args.instance_id,
+                         scenes_dir=None if args.scenes_dir is None else str(Path(args.scenes_dir).resolve()),
                          executor=ExecutorConfig(heartbeat_timeout_s=args.heartbeat_ms / 1e3))
     serve(opts)
     return None
@@ -71,6 +75,9 @@ def register(sub, common) -> None:
                    help="abort execution after this long without arm state (default 40 ms)")
     p.add_argument("--instance-id", metavar="ID", help="this instance's id in adl/<arm>/alive/service/<id> and "
                    "adl/<arm>/instances/<id>/... (default: host-pid-random)")
+    p.add_argument("--scenes-dir", metavar="DIR", help="let plan and feasibility requests name scene files inside "
+                   "DIR (resolved, symlinks too; nothing outside it). Default: no paths, only shipped scene names and "
+                   "inline scene documents (docs/SECURITY.md)")
     p.add_argument("--planner-factory", default="planner.api:Planner", help=argparse.SUPPRESS)  # tests
 
     p = command(sub, common, "sim-arm", "Run the simulated xArm6 controller (MuJoCo) on zenoh.", _sim_arm)

@@ -10,7 +10,6 @@ else's business (docs/SECURITY.md, "Scenes over the wire").
 
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -198,11 +197,11 @@ def _compose(text: str, where: Where):
         return node, (loader.construct_document(node) if node is not None else None)
     except _AliasFound as a:  # the bomb's expansion never starts
         raise where.err((), f"YAML anchors and aliases are not accepted (an alias on line {a.mark.line + 1})",
-                        "write the values out") from None
+                        "write the values out", line=a.mark.line + 1) from None
     except yaml.MarkedYAMLError as e:  # its text quotes the file: give the position only
         mark = e.problem_mark or e.context_mark
         at = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "an unknown position"
-        raise where.err((), f"not valid YAML at {at}", "fix the syntax there") from None
+        raise where.err((), f"not valid YAML at {at}", "fix the syntax there", line=mark.line + 1 if mark else None) from None
     except (yaml.YAMLError, RecursionError):
         raise where.err((), "not valid YAML (or nested too deeply)", "fix the syntax") from None
     finally:
@@ -228,7 +227,8 @@ def read_scene_file(path: Path | str) -> tuple[Any, Where]:
         try:
             data = json.loads(text)
         except json.JSONDecodeError as e:  # e.msg is the decoder's own words ("Expecting ',' delimiter")
-            raise where.err((), f"not valid JSON at line {e.lineno}, column {e.colno} ({e.msg})", "fix the syntax there") from None
+            raise where.err((), f"not valid JSON at line {e.lineno}, column {e.colno} ({e.msg})", "fix the syntax there",
+                            line=e.lineno) from None
         except RecursionError:
             raise where.err((), "not valid JSON (nested too deeply)", "flatten it") from None
         try:  # lines only: valid JSON has tabs outside strings alone, which YAML will not take
@@ -266,11 +266,6 @@ def body_spec(d: BodyDoc, group_default: str = "environment", to_wheelchair: np.
     art = tuple(sorted((k, _freeze(v)) for k, v in (d.articulation or {}).items()))
     return BodySpec(d.name, d.shape, tuple(float(v) for v in d.size), pose, float(d.margin_m), d.group or group_default,
                     d.region, art)
-
-
-def document_digest(doc: dict) -> str:
-    """A stable short digest of an inline document (cache key and label)."""
-    return hashlib.sha256(json.dumps(doc, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:12]
 
 
 # -- export -------------------------------------------------------------------------------------

@@ -6,7 +6,10 @@ Planner on first use (a worker keeps one Planner).
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
+from collections import OrderedDict
 from typing import Any
 
 import numpy as np
@@ -21,28 +24,53 @@ from .robot_model import JOINT_NAMES, RobotModel
 # Where every plan starts unless the request gives "start": the arm folded beside the armrest,
 # clear of the user and the chair (checked collision-free in every shipped scene by the tests).
 HOME = (0.0, -0.5, -1.0, 0.0, 1.5, 0.0)
+# Inline scene documents whose pipelines a Planner keeps (a service worker sees any number of them).
+MAX_DOCUMENT_PIPELINES = 4
+
+
+def scene_label(scene: "str | dict") -> str:
+    """How a plan names its scene: the name or path given, or ``document:<name>@<digest>`` for an
+    inline scene document (docs/API.md)."""
+    if isinstance(scene, str):
+        return scene
+    digest = hashlib.sha256(json.dumps(scene, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:12]
+    return f"document:{scene.get('name') or 'unnamed'}@{digest}"
 
 
 class Planner:
-    def __init__(self, scene: str = "default", robot: RobotModel | None = None):
+    """Plans for one robot; ``scene`` (the default of every request): a shipped scene's name, a scene
+    file's path or a scene document (docs/API.md)."""
+
+    def __init__(self, scene: "str | dict" = "default", robot: RobotModel | None = None):
         self.robot = robot or RobotModel.default()
         self.scene_name = scene
         self.kin = Kinematics(self.robot)
         self.iksolver = InverseKinematics(self.robot)
         self._pipelines: dict[str, object] = {}
+        self._document_pipelines: OrderedDict[str, object] = OrderedDict()  # the most recent inline scenes
 
     # -- scene and checking ------------------------------------------------------------------------
-    def pipeline(self, scene: str | None = None):
-        """The PlanningPipeline of a scene (built once per scene name or file)."""
+    def pipeline(self, scene: "str | dict | None" = None):
+        """The PlanningPipeline of a scene (built once per scene name, file or document)."""
         from .collision import CollisionChecker
         from .pipeline import PlanningPipeline
 
-        name = scene or self.scene_name
-        if name not in self._pipelines:
-            self._pipelines[name] = PlanningPipeline(self.robot, CollisionChecker(name, self.robot))
-        return self._pipelines[name]
+        ref = scene or self.scene_name
+        if hasattr(ref, "model_dump"):  # a validated request's scene document
+            ref = ref.model_dump(exclude_none=True)
+        if isinstance(ref, dict):
+            key = scene_label(ref)
+            if key not in self._document_pipelines:
+                self._document_pipelines[key] = PlanningPipeline(self.robot, CollisionChecker(ref, self.robot))
+                while len(self._document_pipelines) > MAX_DOCUMENT_PIPELINES:
+                    self._document_pipelines.popitem(last=False)
+            self._document_pipelines.move_to_end(key)
+            return self._document_pipelines[key]
+        if ref not in self._pipelines:
+            self._pipelines[ref] = PlanningPipeline(self.robot, CollisionChecker(ref, self.robot))
+        return self._pipelines[ref]
 
-    def check(self, joints, scene: str | None = None) -> dict[str, Any]:
+    def check(self, joints, scene: "str | dict | None" = None) -> dict[str, Any]:
         q = self.joints_within_limits(joints)
         return self.pipeline(scene).checker.check(q).to_dict()
 
@@ -59,7 +87,7 @@ class Planner:
             raise InvalidInput("a plan request must be a JSON object (a goal document plus options)")
         req = validate(PlanRequest, request)
         doc = planner_document(req)
-        scene = req.scene or self.scene_name
+        scene = doc.get("scene") or self.scene_name  # the validated document, not the model
         pipe = self.pipeline(scene)
         start = self.joints_within_limits(req.start, "start") if req.start is not None else np.array(HOME)
         payload = float(req.payload_kg or 0.0)
@@ -69,7 +97,7 @@ class Planner:
             from .adl_catalog import compile_task, get_task
 
             task = get_task(req.adl)
-            scene = req.scene or task.scene
+            scene = doc.get("scene") or task.scene
             pipe = self.pipeline(scene)
             goals = compile_task(task, pipe.checker.scene, self.kin.tcp(start), payload_override=req.payload_kg)
         elif req.joints is not None:
@@ -83,8 +111,8 @@ class Planner:
         if refusal is not None:
             from .pipeline import PlanResult, plan_id_for
 
-            return PlanResult(False, plan_id_for(doc), doc, scene, error=refusal)
-        return pipe.run(doc, start, goals, settings, scene)
+            return PlanResult(False, plan_id_for(doc), doc, scene_label(scene), error=refusal)
+        return pipe.run(doc, start, goals, settings, scene_label(scene))
 
     def _payload_refusal(self, goals) -> dict | None:
         """The xArm6's 5 kg rating is the load at the flange: the tool counts (docs/MODEL.md)."""

@@ -14,7 +14,9 @@ from typing import Annotated, Any, Literal, TypeVar, Union
 
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, PrivateAttr, Tag, ValidationError, model_validator
 
-from planner.errors import InvalidInput
+from collision_models.document import SceneDocument
+from collision_models.loader import contained_scene_path, is_scene_path, list_scenes
+from planner.errors import InvalidInput, SceneError
 
 MAX_PAYLOAD_BYTES = 1 << 20  # a request is a small document; trajectories only flow out
 MAX_GOALS = 256
@@ -24,6 +26,11 @@ Joints = Annotated[list[Finite], Field(min_length=6, max_length=6)]
 Vec3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
 Quat = Annotated[list[Finite], Field(min_length=4, max_length=4)]
 Name = Annotated[str, Field(min_length=1, max_length=200)]
+# A scene is a shipped scene's name, or the scene document itself (docs/API.md, "Scene document"); a
+# path only where the operator allows it (``serve --scenes-dir``, see check_scene_refs) or in the CLI.
+SceneRef = Annotated[Union[Annotated[Annotated[str, Field(min_length=1, max_length=4096)], Tag("scene-name")],
+                           Annotated[SceneDocument, Tag("scene-document")]],
+                     Discriminator(lambda v: "scene-name" if isinstance(v, str) else "scene-document")]
 
 
 class _Doc(BaseModel):
@@ -53,7 +60,7 @@ class GoalDoc(_Doc):
     frame: Literal["base", "wheelchair"] | None = None
     joints: Joints | None = None
     payload_kg: Annotated[Finite, Field(ge=0.0, le=20.0)] | None = None
-    scene: Annotated[str, Field(min_length=1, max_length=4096)] | None = None
+    scene: SceneRef | None = None
     start: Joints | None = None
 
     @model_validator(mode="after")
@@ -94,7 +101,7 @@ class MountDoc(_Doc):
 MountSpec = Annotated[Union[Annotated[Annotated[str, Field(min_length=1, max_length=200)], Tag("mount-name")],
                             Annotated[MountDoc, Tag("mount-pose")]],
                       Discriminator(lambda v: "mount-name" if isinstance(v, str) else "mount-pose")]
-_UNION_TAGS = {"mount-name", "mount-pose"}
+_UNION_TAGS = {"mount-name", "mount-pose", "scene-name", "scene-document"}
 
 
 class FeasibilityGoalDoc(PlanRequest):
@@ -239,6 +246,36 @@ def _drop_nulls(v):
     if isinstance(v, list):
         return [_drop_nulls(x) for x in v]
     return v
+
+
+def check_scene_refs(doc: dict[str, Any], scenes_dir: str | None) -> dict[str, Any]:
+    """A validated plan or feasibility document whose scene paths the service may open: a shipped
+    scene name or an inline document as sent; a path only inside the operator's ``scenes_dir``
+    (resolved, symlinks too), replaced by its real path. Without ``scenes_dir`` no path is looked at,
+    so a client can neither read nor probe the service's files (docs/SECURITY.md)."""
+    def check(scene, fld: str):
+        if not isinstance(scene, str) or scene in list_scenes():
+            return scene
+        if not is_scene_path(scene):
+            raise SceneError(f"{fld}: unknown scene; use one of {list(list_scenes())} or send the scene document "
+                             "itself (docs/API.md, 'Scene document')", code="unknown_scene", field=fld)
+        if scenes_dir is None:
+            raise SceneError(f"{fld}: this service reads no scene file a client names; send a shipped scene name "
+                             f"({list(list_scenes())}) or the scene document itself (docs/API.md, 'Scene document')",
+                             code="scene_path_refused", field=fld, reason="paths_not_allowed")
+        try:
+            return str(contained_scene_path(scene, scenes_dir))
+        except SceneError as e:
+            e.detail["field"] = fld
+            raise
+
+    out = dict(doc)
+    if "scene" in out:
+        out["scene"] = check(out["scene"], "scene")
+    if isinstance(out.get("goals"), list):
+        out["goals"] = [{**g, "scene": check(g["scene"], f"goals[{i}].scene")} if isinstance(g, dict) and "scene" in g else g
+                        for i, g in enumerate(out["goals"])]
+    return out
 
 
 def planner_document(req: BaseModel) -> dict[str, Any]:

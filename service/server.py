@@ -45,6 +45,7 @@ class ServerOptions:
     max_plans: int = 64
     executor: ExecutorConfig = ExecutorConfig()
     instance_id: str | None = None  # default: new_instance_id()
+    scenes_dir: str | None = None  # scene files a request may name (inside it only); None: no paths at all
 
 
 class Server:
@@ -96,7 +97,7 @@ class Server:
     def _plan(self, query: zenoh.Query, rid: str) -> None:
         t0 = time.perf_counter()
         req = P.parse(P.PlanRequest, payload(query))
-        doc = P.planner_document(req)
+        doc = P.check_scene_refs(P.planner_document(req), self.opts.scenes_dir)
         req_key = json.dumps(doc, sort_keys=True)
         hit = self.store.lookup_request(req_key)
         if hit is not None:  # a repeated request: the same plan (planning is seeded, deterministic)
@@ -131,7 +132,7 @@ class Server:
     def _feasibility(self, query: zenoh.Query, rid: str) -> None:
         t0 = time.perf_counter()
         req = P.parse(P.FeasibilityRequest, payload(query))
-        self.pool.submit("feasibility", P.planner_document(req),
+        self.pool.submit("feasibility", P.check_scene_refs(P.planner_document(req), self.opts.scenes_dir),
                          lambda out: reply(query, rid, self.keys.feasibility, out["summary"], t0))
 
     def _execute(self, query: zenoh.Query, rid: str) -> None:

@@ -57,6 +57,21 @@ def _plan_result(planner, doc: dict) -> dict[str, Any]:
     return {"summary": summary, "trajectory_json": blob, "dt": float(traj.get("dt", 0.004)), "meta": meta, **arrays}
 
 
+def run_task(planner, kind: str, doc: dict) -> dict[str, Any]:
+    """One task as a worker runs it: its result, or the structured error (nothing escapes)."""
+    try:
+        if kind == "plan":
+            return _plan_result(planner, doc)
+        if kind == "feasibility":
+            return {"summary": jsonable(planner.feasibility(doc))}
+        return {"summary": {"ok": False, "error": {"code": "internal_error", "message": f"unknown task {kind}"}}}
+    except AdlMotionError as e:
+        return {"summary": e.to_dict()}
+    except Exception as e:  # noqa: BLE001 - one bad request must not kill the worker
+        return {"summary": {"ok": False, "error": {"code": "internal_error",
+                                                   "message": f"planner failed: {type(e).__name__}: {e}; report it"}}}
+
+
 def _orphan_guard(parent: int) -> None:
     while True:  # a worker never outlives the service
         if os.getppid() != parent:
@@ -85,18 +100,7 @@ def _worker_main(conn: Connection, factory_path: str, parent: int) -> None:
         if msg is None:
             return
         task_id, kind, doc = msg
-        try:
-            if kind == "plan":
-                out = _plan_result(planner, doc)
-            elif kind == "feasibility":
-                out = {"summary": jsonable(planner.feasibility(doc))}
-            else:
-                out = {"summary": {"ok": False, "error": {"code": "internal_error", "message": f"unknown task {kind}"}}}
-        except AdlMotionError as e:
-            out = {"summary": e.to_dict()}
-        except Exception as e:  # noqa: BLE001 - one bad request must not kill the worker
-            out = {"summary": {"ok": False, "error": {"code": "internal_error",
-                                                       "message": f"planner failed: {type(e).__name__}: {e}; report it"}}}
+        out = run_task(planner, kind, doc)
         try:
             conn.send(("done", task_id, out))
         except (BrokenPipeError, OSError):
