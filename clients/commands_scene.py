@@ -59,7 +59,8 @@ def _export(args) -> dict:
             Path(args.out).write_text(text + "\n")
         except OSError as e:
             raise InvalidInput(f"cannot write {args.out}: {e.strerror}; choose a writable path", field="out") from None
-        return {"ok": True, "path": str(args.out), "frame": args.frame, "bodies": len(doc["bodies"])}
+        return {"ok": True, "path": str(args.out), "frame": args.frame, "bodies": len(doc["bodies"]),
+                "targets": len(doc["targets"])}
     return {"ok": True, **doc}
 
 
@@ -163,8 +164,10 @@ def register(sub, common) -> None:
     p.add_argument("--attached", default=None, help="an object carried by the gripper (collision_models/bodies/objects.yaml)")
     scene_arg(p)
 
-    p = command(sub, common, "export-scene", "Export the scene's bodies as primitives (DESIGN.md format; loadable with --scene FILE.json).", _export)
-    p.add_argument("--frame", choices=("base", "wheelchair"), default="base")
+    p = command(sub, common, "export-scene", "Export the scene as its scene document: bodies as primitives, mount, allowed pairs, ADL targets, carried objects "
+                "(docs/API.md, 'Scene document'; loadable with --scene FILE.json, or inline in a service request).", _export)
+    p.add_argument("--frame", choices=("base", "wheelchair"), default="base",
+                   help="the frame of every pose in the document (default base: the xArm6 base)")
     p.add_argument("--out", default=None, help="write the JSON document to this file")
     scene_arg(p)
 

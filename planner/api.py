@@ -76,7 +76,7 @@ class Planner:
 
     # -- planning ------------------------------------------------------------------------------------
     def plan(self, request: dict):
-        """A plan request (DESIGN.md goal document + options) -> PlanResult. Raises InvalidInput
+        """A plan request (docs/API.md, "Plan request") -> PlanResult. Raises InvalidInput
         for a malformed request; an infeasible one returns a PlanResult with ok False and a reason."""
         from service.protocol import PlanRequest, planner_document, validate
 

@@ -52,7 +52,7 @@ class PoseDoc(_Doc):
 
 
 class GoalDoc(_Doc):
-    """DESIGN.md goal document: exactly one of ``adl``, ``pose``, ``joints``."""
+    """A goal document (docs/API.md, "Plan request"): exactly one of ``adl``, ``pose``, ``joints``."""
 
     id: Name | None = None
     adl: Name | None = None

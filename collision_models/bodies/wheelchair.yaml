@@ -47,7 +47,7 @@ margins:
   joystick: 0.08           # control panel: must never be touched
   mount: 0.01
 # The arm's mount: right side, beside the front of the armrest. `base` is the wheelchair->base
-# transform of the xArm6 base frame (DESIGN.md: configuration); the column carries it from the chassis.
+# transform of the xArm6 base frame (configuration: docs/SCENE.md, "Frames and files"); the column carries it from the chassis.
 mount_side: right
 mount_base_position: [0.18, -0.41, 0.60]
 mount_base_rpy: [0.0, 0.0, 0.0]

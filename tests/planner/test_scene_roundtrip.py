@@ -9,6 +9,7 @@ frames) and, for one ADL, inline (the document a service request carries).
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -90,18 +91,24 @@ def _world(*bodies) -> dict:
     return {"frame": "base", "name": "workbench", "bodies": list(bodies)}
 
 
+EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "scenes" / "workbench.json"
 WALL = {"name": "wall", "shape": "box", "size": [0.05, 1.2, 1.0], "pose": {"position": [-0.40, 0.0, 0.40], "rpy": [0, 0, 0]}}
-# a bench top whose upper face is 6 cm below the base's bottom (z = 0 at the base's mounting face)
-BENCH = {"name": "bench_top", "shape": "box", "size": [0.9, 0.9, 0.04], "pose": {"position": [0.15, 0.0, -0.08], "rpy": [0, 0, 0]}}
 JOINT_GOAL = [0.6, -0.2, -0.9, 0.0, 1.1, 0.0]
 POSE_GOAL = {"position": [0.35, 0.15, 0.30], "rpy": [3.141592653589793, 0.0, 0.0]}
 
 
 def test_a_hand_written_world_loads_where_it_was_written():
-    sc = Scene.load(_world(WALL, BENCH))
+    """examples/scenes/workbench.json: base frame, no user, no groups, margins mostly left out."""
+    doc = json.loads(EXAMPLE.read_text())
+    sc = Scene.load(str(EXAMPLE))
     assert {b.group for b in sc.bodies} == {"environment"} and sc.regions == {}
-    assert np.allclose(sc.body("bench_top").T[:3, 3], [0.15, 0.0, -0.08], atol=1e-12)
-    assert sc.body("wall").margin_m == 0.01  # the documented default (docs/API.md)
+    for b in doc["bodies"]:
+        assert np.allclose(sc.body(b["name"]).T[:3, 3], b["pose"]["position"], atol=1e-12)
+        assert sc.body(b["name"]).margin_m == b.get("margin_m", 0.01)  # the documented default (docs/API.md)
+    assert np.allclose(sc.targets_base()["above_crate"][:3, 3], doc["targets"][0]["pose"]["position"], atol=1e-12)
+    # the bench top's upper face is 9 cm under the base's mounting face, the base's envelope 6.5 cm
+    bench = sc.body("bench_top")
+    assert bench.T[2, 3] + bench.size[2] / 2 == pytest.approx(-0.09)
 
 
 @pytest.mark.xfail(strict=True, reason="the no-user crash in parameterization is fixed on branch dyn")
@@ -114,5 +121,5 @@ def test_a_world_without_a_user_plans_joint_and_pose_goals(planner):
 
 @pytest.mark.xfail(strict=True, reason="static-body fix on branch geom (and the no-user fix on branch dyn)")
 def test_a_bench_top_just_under_the_base_plans_joint_goals(planner):
-    res = planner.plan({"joints": JOINT_GOAL, "scene": _world(WALL, BENCH), "seed": SEED})
+    res = planner.plan({"joints": JOINT_GOAL, "scene": str(EXAMPLE), "seed": SEED})
     assert res.ok, res.to_dict()

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from clients.cli import main
 from collision_models.document import MAX_BODIES, MAX_SCENE_BYTES
 from planner.api import HOME, Planner
 from planner.scene import Scene
@@ -209,7 +210,7 @@ def test_feasibility_goals_get_the_same_gate(pool, scenes):
     _no_leak(r)
 
 
-def test_one_real_zenoh_query(tmp_path, scenes):
+def test_one_real_zenoh_query(tmp_path, scenes, capsys):
     """``serve --scenes-dir`` on loopback: the refusals come back over zenoh and the service keeps answering."""
     from clients.client import ServiceError
     from tests.service.procs import FAKE, free_port, ready_client, spawn, terminate
@@ -225,6 +226,13 @@ def test_one_real_zenoh_query(tmp_path, scenes):
                 assert e.value.code == "scene_path_refused"
                 _no_leak(e.value.doc)
             assert c.plan({**JOINTS, "scene": "clinic.json"})["ok"]
+        # the CLI, run by the local user, sends their own file (outside the scenes dir) as the document
+        mine = tmp_path / "mine.yaml"
+        mine.write_text("extends: table\nname: my_table\n")
+        code = main(["plan", "--service", f"tcp/127.0.0.1:{port}", "--goal-joints", *map(str, JOINTS["joints"]),
+                     "--scene", str(mine), "--json"])
+        doc = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        assert code == 0 and doc["ok"], doc
         assert proc.poll() is None
     finally:
         terminate(proc)
