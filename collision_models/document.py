@@ -91,12 +91,22 @@ class ShapeDoc(_Doc):
         return v
 
 
+class ArticulationDoc(_Doc):
+    """A door's hinge (``revolute``: ``axis`` through ``point``, ``range`` in rad) or a drawer's slide
+    (``prismatic``: along ``axis``, ``range`` in m); recorded, the checker uses the closed pose."""
+
+    type: Literal["revolute", "prismatic"]
+    axis: Vec3
+    point: Vec3
+    range: Annotated[list[Finite], Field(min_length=2, max_length=2)]
+
+
 class BodyDoc(ShapeDoc):
     """A scene body; without ``group`` it is ``environment``; a ``user`` body names its ``region``."""
 
     group: Literal["wheelchair", "user", "environment"] | None = None
     region: Annotated[Literal[USER_REGIONS] | None, Field(validate_default=True)] = None
-    articulation: dict[Annotated[str, Field(max_length=64)], Any] | None = None
+    articulation: ArticulationDoc | None = None
 
     @field_validator("region")
     @classmethod
@@ -263,7 +273,7 @@ def validate_body(data: Any, where: Where, path: tuple) -> BodyDoc:
 def body_spec(d: BodyDoc, group_default: str = "environment", to_wheelchair: np.ndarray | None = None) -> BodySpec:
     """A validated body as a BodySpec (``to_wheelchair``: the document frame -> wheelchair, if not identity)."""
     pose = d.pose.pose if to_wheelchair is None else Pose.from_matrix(to_wheelchair @ d.pose.pose.matrix())
-    art = tuple(sorted((k, _freeze(v)) for k, v in (d.articulation or {}).items()))
+    art = () if d.articulation is None else tuple(sorted((k, _freeze(v)) for k, v in d.articulation.model_dump().items()))
     return BodySpec(d.name, d.shape, tuple(float(v) for v in d.size), pose, float(d.margin_m), d.group or group_default,
                     d.region, art)
 
