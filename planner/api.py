@@ -54,6 +54,7 @@ class Planner:
         """The PlanningPipeline of a scene (built once per scene name, file or document)."""
         from .collision import CollisionChecker
         from .pipeline import PlanningPipeline
+        from .scene import Scene
 
         ref = scene or self.scene_name
         if hasattr(ref, "model_dump"):  # a validated request's scene document
@@ -66,9 +67,11 @@ class Planner:
                     self._document_pipelines.popitem(last=False)
             self._document_pipelines.move_to_end(key)
             return self._document_pipelines[key]
-        if ref not in self._pipelines:
-            self._pipelines[ref] = PlanningPipeline(self.robot, CollisionChecker(ref, self.robot))
-        return self._pipelines[ref]
+        world = Scene.load(ref)  # cached per file version: an edited scene file is a new world
+        pipe = self._pipelines.get(ref)
+        if pipe is None or pipe.checker.scene is not world:
+            pipe = self._pipelines[ref] = PlanningPipeline(self.robot, CollisionChecker(world, self.robot))
+        return pipe
 
     def check(self, joints, scene: "str | dict | None" = None) -> dict[str, Any]:
         q = self.joints_within_limits(joints)

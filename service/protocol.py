@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from typing import Annotated, Any, Literal, TypeVar, Union
 
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, PrivateAttr, Tag, ValidationError, model_validator
@@ -276,6 +277,19 @@ def check_scene_refs(doc: dict[str, Any], scenes_dir: str | None) -> dict[str, A
         out["goals"] = [{**g, "scene": check(g["scene"], f"goals[{i}].scene")} if isinstance(g, dict) and "scene" in g else g
                         for i, g in enumerate(out["goals"])]
     return out
+
+
+def request_key(doc: dict[str, Any]) -> str:
+    """The plan store's key of a checked plan request: the document, and for a scene file its
+    modification time (an edited file is another world, never answered from the store)."""
+    scene = doc.get("scene")
+    version = None
+    if isinstance(scene, str) and is_scene_path(scene):
+        try:
+            version = os.stat(scene).st_mtime_ns
+        except OSError:
+            version = "missing"
+    return json.dumps({"request": doc, "scene_version": version}, sort_keys=True)
 
 
 def planner_document(req: BaseModel) -> dict[str, Any]:

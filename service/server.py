@@ -9,7 +9,6 @@ line per request on stderr: ``{"request_id", "key", "outcome", "ms", ...}``.
 
 from __future__ import annotations
 
-import json
 import logging
 import re
 import signal
@@ -98,7 +97,7 @@ class Server:
         t0 = time.perf_counter()
         req = P.parse(P.PlanRequest, payload(query))
         doc = P.check_scene_refs(P.planner_document(req), self.opts.scenes_dir)
-        req_key = json.dumps(doc, sort_keys=True)
+        req_key = P.request_key(doc)
         hit = self.store.lookup_request(req_key)
         if hit is not None:  # a repeated request: the same plan (planning is seeded, deterministic)
             reply(query, rid, self.keys.plan, {**hit.summary, "cached": True}, t0, plan_id=hit.plan_id)

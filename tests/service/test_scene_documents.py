@@ -9,6 +9,7 @@ same whether or not a path exists, and the service answers the next request.
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -236,3 +237,20 @@ def test_one_real_zenoh_query(tmp_path, scenes, capsys):
         assert proc.poll() is None
     finally:
         terminate(proc)
+
+
+def test_an_edited_scene_file_is_a_new_world(pool, scenes):
+    """Neither the plan store nor the worker's planner answers for the file as it was."""
+    srv = _server(pool, scenes)
+    assert _ask(srv, {**JOINTS, "scene": "clinic.json"})["ok"]
+    path = scenes / "clinic.json"
+    doc = json.loads(path.read_text())
+    tcp = pool.planner.fk(JOINTS["joints"], link="tcp")["pose"]["position"]  # base frame, as the file
+    doc["bodies"].append({"name": "new_box", "shape": "sphere", "size": [0.08],
+                          "pose": {"position": tcp, "rpy": [0, 0, 0]}})
+    st = path.stat()
+    path.write_text(json.dumps(doc))
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000_000))
+    r = _ask(srv, {**JOINTS, "scene": "clinic.json"})
+    assert r["ok"] is False and not r.get("cached"), r
+    assert "new_box" in json.dumps(r), r  # refused for the new body
