@@ -200,11 +200,12 @@ def _line_map(node, path: tuple = (), out: dict | None = None) -> dict:
     return out
 
 
-def _compose(text: str, where: Where):
+def _compose(text: str, where: Where, construct: bool = True):
+    """(the node tree, the data) of a YAML text; the data only when ``construct``."""
     loader = _NoAliasLoader(text)
     try:
         node = loader.get_single_node()
-        return node, (loader.construct_document(node) if node is not None else None)
+        return node, (loader.construct_document(node) if node is not None and construct else None)
     except _AliasFound as a:  # the bomb's expansion never starts
         raise where.err((), f"YAML anchors and aliases are not accepted (an alias on line {a.mark.line + 1})",
                         "write the values out", line=a.mark.line + 1) from None
@@ -242,13 +243,17 @@ def read_scene_file(path: Path | str) -> tuple[Any, Where]:
         except RecursionError:
             raise where.err((), "not valid JSON (nested too deeply)", "flatten it") from None
         try:  # lines only: valid JSON has tabs outside strings alone, which YAML will not take
-            node, _ = _compose(text.replace("\t", " "), where)
+            node, _ = _compose(text.replace("\t", " "), where, construct=False)
             lines = _line_map(node) if node is not None else {}
-        except SceneError:
+        except (SceneError, RecursionError):
             lines = {}
         return data, Where(str(path), lines=lines)
     node, data = _compose(text, where)
-    return data, Where(str(path), lines=_line_map(node) if node is not None else {})
+    try:
+        lines = _line_map(node) if node is not None else {}
+    except RecursionError:
+        raise where.err((), "nested too deeply", "flatten it") from None
+    return data, Where(str(path), lines=lines)
 
 
 def validate_document(data: Any, where: Where) -> tuple[SceneDocument, Where]:

@@ -155,3 +155,12 @@ def test_every_entry_point_imports(tmp_path):
         r = subprocess.run([sys.executable, "-c", f"import {mod}; from planner import Planner"], cwd=root,
                            capture_output=True, text=True, timeout=120)
         assert r.returncode == 0, (mod, r.stderr[-2000:])
+
+
+@pytest.mark.parametrize("name, text", [("deep.json", "[" * 5000 + "]" * 5000), ("deep.yaml", "a: " + "[" * 5000 + "]" * 5000),
+                                        ("deepish.json", '{"frame": "base", "bodies": ' + "[" * 900 + "]" * 900 + "}")])
+def test_deep_nesting_is_a_scene_error(tmp_path, name, text):
+    path = tmp_path / name
+    path.write_text(text)
+    e = _load_error(path)
+    assert e.code == "invalid_scene" and "[[" not in e.message
