@@ -85,7 +85,7 @@ def register(sub, common) -> None:
     p.add_argument("--connect", metavar="ENDPOINT", help="the service's endpoint (default tcp/127.0.0.1:7447)")
     p.add_argument("--arm", default="xarm6", help="key prefix adl/<arm> (default xarm6)")
     p.add_argument("--q0", nargs=6, metavar="Q", help="initial joints, rad (default all zero)")
-    p.add_argument("--scene", metavar="SCENE.json", help="export-scene document (base frame) for contact reporting")
+    p.add_argument("--scene", metavar="SCENE", help="scene file (.json scene document in either frame, or .yaml) for contact reporting")
     p.add_argument("--watchdog-cycles", type=int, default=3,
                    help="stop after this many 4 ms cycles without a setpoint while moving (default 3)")
     p.add_argument("--wait", type=float, default=30.0, help="seconds to wait for the service at start (default 30)")

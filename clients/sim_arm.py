@@ -34,6 +34,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from collision_models.document import export_document
+from collision_models.loader import load_scene_spec
 from planner.robot_model import JOINT_NAMES, JointLimits, RobotModel
 
 log = logging.getLogger("adl_motion.sim_arm")
@@ -456,7 +458,8 @@ def run_sim_arm(connect: str | None = None, config_file: str | None = None, arm:
     from planner.errors import InvalidInput
 
     try:
-        scene = json.loads(open(scene_file).read()) if scene_file else None
+        # any scene file, read by the one loader (errors name field and line, never the content), as base-frame primitives
+        scene = export_document(load_scene_spec(scene_file), "base") if scene_file else None
         backend = MujocoBackend(q0=None if q0 is None else np.asarray(q0, float), scene=scene)
     except (OSError, ValueError, KeyError, TypeError, IndexError, AttributeError) as e:
         raise InvalidInput(f"--scene {scene_file}: not a usable export-scene document ({type(e).__name__}: {e}); "

@@ -164,3 +164,18 @@ def test_deep_nesting_is_a_scene_error(tmp_path, name, text):
     path.write_text(text)
     e = _load_error(path)
     assert e.code == "invalid_scene" and "[[" not in e.message
+
+
+def test_the_simulated_arm_reads_scene_files_through_the_loader(tmp_path):
+    """sim-arm --scene: the same errors (field and line, no content) before anything starts."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from clients.sim_arm import run_sim_arm
+
+    path = tmp_path / "arm_scene.json"
+    path.write_text(json.dumps({"frame": "base", "bodies": [{**_body("b", (1, 0, 0)), "size": [SECRET, 1, 1]}]}))
+    with ThreadPoolExecutor(1) as ex:  # off the main thread: run_sim_arm installs no signal handlers there
+        fut = ex.submit(run_sim_arm, connect="tcp/127.0.0.1:1", scene_file=str(path), wait_s=0.1, duration_s=0.1)
+        with pytest.raises(SceneError) as e:
+            fut.result(timeout=120)
+    assert e.value.detail["field"] == "bodies[0].size[0]" and SECRET not in e.value.message
