@@ -23,7 +23,7 @@ from planner.poses import Pose
 
 from .spec import SHAPES, USER_REGIONS, BodySpec, Where, _freeze
 
-MAX_SCENE_BYTES = 1 << 20  # a scene file or inline document; the largest shipped export is ~60 kB
+MAX_SCENE_BYTES = 1 << 20  # a scene file (an inline one is bounded by the request's 1 MiB); shipped exports are ~16 kB
 MAX_BODIES = 2000
 MAX_TARGETS = 1000
 DEFAULT_MARGIN_M = 0.01  # a body without margin_m keeps this clearance (m)
