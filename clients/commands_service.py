@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from clients.cli import command
 from planner.errors import InvalidInput
@@ -36,9 +37,12 @@ def _serve(args: argparse.Namespace) -> dict:
         raise InvalidInput("--workers must be >= 1 and --queue >= 0", code="invalid_arguments")
     if not (math.isfinite(args.heartbeat_ms) and 4.0 <= args.heartbeat_ms <= 10_000):
         raise InvalidInput("--heartbeat-ms must be a number of milliseconds in [4, 10000]", code="invalid_arguments")
+    if args.scenes_dir is not None and not Path(args.scenes_dir).is_dir():
+        raise InvalidInput("--scenes-dir must be an existing directory", code="invalid_arguments", field="scenes_dir")
     opts = ServerOptions(config_file=args.config, listen=args.listen, workers=args.workers, queue_max=args.queue,
                          arm=args.arm, planner_factory=args.planner_factory, max_plans=args.max_plans,
                          instance_id=args.instance_id,
+                         scenes_dir=None if args.scenes_dir is None else str(Path(args.scenes_dir).resolve()),
                          executor=ExecutorConfig(heartbeat_timeout_s=args.heartbeat_ms / 1e3))
     serve(opts)
     return None
@@ -77,6 +81,9 @@ def register(sub, common) -> None:
                    help="abort execution after this long without arm state (default 40 ms)")
     p.add_argument("--instance-id", metavar="ID", help="this instance's id in adl/<arm>/alive/service/<id> and "
                    "adl/<arm>/instances/<id>/... (default: host-pid-random)")
+    p.add_argument("--scenes-dir", metavar="DIR", help="let plan and feasibility requests name scene files inside "
+                   "DIR (resolved, symlinks too; nothing outside it). Default: no paths, only shipped scene names and "
+                   "inline scene documents (docs/SECURITY.md)")
     p.add_argument("--planner-factory", default="planner.api:Planner", help=argparse.SUPPRESS)  # tests
 
     p = command(sub, common, "sim-arm", "Run the simulated xArm6 controller (MuJoCo) on zenoh.", _sim_arm)
@@ -86,7 +93,7 @@ def register(sub, common) -> None:
     p.add_argument("--arm-id", default="arm0", help="this controller's id: token adl/<arm>/alive/arm/<id>, state on "
                    "adl/<arm>/state/<id>; applies only setpoints carrying it (default arm0)")
     p.add_argument("--q0", nargs=6, metavar="Q", help="initial joints, rad (default all zero)")
-    p.add_argument("--scene", metavar="SCENE.json", help="export-scene document (base frame) for contact reporting")
+    p.add_argument("--scene", metavar="SCENE", help="scene file (.json scene document in either frame, or .yaml) for contact reporting")
     p.add_argument("--watchdog-cycles", type=int, default=3,
                    help="stop after this many 4 ms cycles without a setpoint while moving (default 3)")
     p.add_argument("--wait", type=float, default=30.0, help="seconds to wait for the service at start (default 30)")

@@ -9,7 +9,6 @@ line per request on stderr: ``{"request_id", "key", "outcome", "ms", ...}``.
 
 from __future__ import annotations
 
-import json
 import logging
 import re
 import signal
@@ -47,6 +46,7 @@ class ServerOptions:
     max_plans: int = 64
     executor: ExecutorConfig = ExecutorConfig()
     instance_id: str | None = None  # default: new_instance_id()
+    scenes_dir: str | None = None  # scene files a request may name (inside it only); None: no paths at all
 
 
 class Server:
@@ -119,8 +119,8 @@ class Server:
         if refusal is not None:
             reply(query, rid, self.keys.plan, refusal, t0)
             return
-        doc = req.planner_request(start)
-        req_key = json.dumps(doc, sort_keys=True)
+        doc = P.check_scene_refs(req.planner_request(start), self.opts.scenes_dir)
+        req_key = P.request_key(doc)
         hit = self.store.lookup_request(req_key)
         if hit is not None:  # a repeated request: the same plan (planning is seeded, deterministic)
             reply(query, rid, self.keys.plan, {**hit.summary, "cached": True, "start_source": source}, t0,
@@ -155,7 +155,7 @@ class Server:
     def _feasibility(self, query: zenoh.Query, rid: str) -> None:
         t0 = time.perf_counter()
         req = P.parse(P.FeasibilityRequest, payload(query))
-        self.pool.submit("feasibility", P.planner_document(req),
+        self.pool.submit("feasibility", P.check_scene_refs(P.planner_document(req), self.opts.scenes_dir),
                          lambda out: reply(query, rid, self.keys.feasibility, out["summary"], t0))
 
     def _execute(self, query: zenoh.Query, rid: str) -> None:
