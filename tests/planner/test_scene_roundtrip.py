@@ -111,12 +111,12 @@ def test_a_hand_written_world_loads_where_it_was_written():
     assert bench.T[2, 3] + bench.size[2] / 2 == pytest.approx(-0.09)
 
 
-@pytest.mark.xfail(strict=True, reason="the no-user crash in parameterization is fixed on branch dyn")
 def test_a_world_without_a_user_plans_joint_and_pose_goals(planner):
     world = _world(WALL)
     for goal in ({"joints": JOINT_GOAL}, {"pose": POSE_GOAL}):
         res = planner.plan({**goal, "scene": world, "seed": SEED})
         assert res.ok, res.to_dict()
+        assert res.to_dict()["warnings"] == ["no user regions: near-user speed limits off"]
 
 
 @pytest.mark.xfail(strict=True, reason="static-body fix on branch geom (and the no-user fix on branch dyn)")

@@ -68,8 +68,16 @@ def pool():
     return InlinePool()
 
 
+class NoArm:
+    """The streamer's answer when no arm controller is connected: plans start at HOME."""
+
+    def arm_start(self, arm_id, for_execute: bool):
+        return {"ok": False, "error": {"code": "arm_absent", "message": "no arm controller is connected"}}
+
+
 def _server(pool, scenes_dir: Path | None = None) -> Server:
     srv = Server.__new__(Server)  # the handlers only: no streamer process, no zenoh session
+    srv.streamer = NoArm()
     srv.opts = ServerOptions(scenes_dir=None if scenes_dir is None else str(scenes_dir.resolve()))
     srv.keys = Keys(srv.opts.arm)
     srv.store = PlanStore(max_plans=8)
