@@ -17,16 +17,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .collision import AttachedObject
-from .errors import InvalidInput
+from .collision import AttachedObject, CollisionChecker
+from .errors import Infeasible, InvalidInput
+from .goals import resolve_pose
+from .ik import InverseKinematics
 from .pipeline import SegmentGoal
 from .poses import Pose
+from .robot_model import RobotModel
 
 # Hand-over pose in front of the user's right hand, tool pointing down (wheelchair frame): where
 # the user takes a fetched object; 30 cm above the hand (a 22 cm bottle hangs below the TCP),
 # inside the 0.3 m near-user speed zone.
 HANDOVER = ((0.50, -0.30, 1.08), (math.pi, 0.0, 0.0))
 PAPER_FEASIBLE = "achieved"
+KINEMATICS_ONLY = "kinematics only: the paper found this ADL unsuitable for a two-finger gripper; "
 PAPER_INFEASIBLE = "not achieved"
 
 
@@ -58,6 +62,14 @@ class Step:
 
 
 @dataclass(frozen=True)
+class Variant:
+    """One way of doing a task (``name`` goes to the reply: ``variant``). ``steps`` replace the task's."""
+
+    name: str
+    steps: tuple[Step, ...]
+
+
+@dataclass(frozen=True)
 class AdlTask:
     id: str
     table1_no: int
@@ -69,6 +81,10 @@ class AdlTask:
     paper_reach_cm: tuple[float, float, float] | None = None
     held_from_start: tuple[str, float] | None = None  # an object already in the gripper (name in objects.yaml, kg)
     notes: str = ""
+    # Tried in order: a variant is used when its first free move's goal has an IK solution clear of
+    # the user's margins; the last is used otherwise (its own failure is then the task's).
+    variants: tuple[Variant, ...] = ()
+    caveat: str = ""  # what is planned is not the whole task (shown in the reply and in feasibility)
 
     def to_dict(self) -> dict:
         return {
@@ -77,7 +93,7 @@ class AdlTask:
             "paper_reach_cm": list(self.paper_reach_cm) if self.paper_reach_cm else None,
             "segments": [s.label or s.kind for s in self.steps if s.kind not in ("grasp", "release")],
             "held_from_start": list(self.held_from_start) if self.held_from_start else None,
-            "notes": self.notes,
+            "notes": self.notes, "variants": [v.name for v in self.variants], "caveat": self.caveat or None,
         }
 
 
@@ -93,6 +109,10 @@ def _pick_and_hand_over(target: str, body: str, mass: float, approach: tuple, li
         steps.append(Step("relative", offset_m=retreat, label=f"back out with {body}"))
     steps.append(Step("free", "handover", label="bring to the user's hand"))
     return tuple(steps)
+
+
+# Table 1 no. 9's first variant (the second, speaker mode, is in the task).
+_PHONE_AT_EAR = (Step("free", "phone_at_ear", label="hold the phone at the ear"),)
 
 
 ADL_TASKS: tuple[AdlTask, ...] = (
@@ -115,7 +135,8 @@ ADL_TASKS: tuple[AdlTask, ...] = (
     AdlTask("hold_medicine", 4, "Holding medicine", "medicine",
             _pick_and_hand_over("pill_bottle_top", "pill_bottle_on_table", 0.1, (0, 0, 0.08), (0, 0, 0.08)),
             PAPER_INFEASIBLE, "kinematic constraints and the two-finger gripper (opening a pill bottle, dispensing)",
-            notes="we plan the fetch-and-hold motion; dispensing needs a dexterous gripper, which we do not model"),
+            notes="we plan the fetch-and-hold motion; dispensing needs a dexterous gripper, which we do not model",
+            caveat=KINEMATICS_ONLY + "opening the bottle and dispensing a pill are not planned"),
     AdlTask("pen_draw", 5, "Holding pen, maneuvering on paper or surfaces", "board",
             (Step("free", "draw_low_right", (-0.05, 0, 0), label="move in front of the board"),
              Step("linear", "draw_low_right", label="pen to the board"),
@@ -146,18 +167,28 @@ ADL_TASKS: tuple[AdlTask, ...] = (
             _pick_and_hand_over("hanger_neck", "hanger_on_rail", 0.2, (0, 0.10, 0), (0, 0, 0.08), (0, 0.15, 0)),
             PAPER_FEASIBLE, paper_reach_cm=(60.10, 43.97, 71.75)),
     AdlTask("phone_ear", 9, "Holding the phone near the ear or put in speaker mode", "phone",
-            (Step("free", "phone_at_ear", label="hold the phone at the ear"),),
-            PAPER_INFEASIBLE, "kinematic constraints near the head", held_from_start=("phone", 0.2)),
+            _PHONE_AT_EAR,
+            PAPER_INFEASIBLE, "kinematic constraints near the head", held_from_start=("phone", 0.2),
+            notes="the ear pose puts the phone inside the default user's 10 cm head margin, so speaker mode is planned: "
+                  "the phone 28 cm in front of the face, screen toward it, microphone toward the mouth (scene phone)",
+            variants=(Variant("ear", _PHONE_AT_EAR),
+                      Variant("speaker", (Step("free", "phone_speaker", label="hold the phone in front of the face (speaker mode)"),)))),
     AdlTask("hold_heavy", 10, "Holding objects (up to 10 lbs)", "holding",
             _pick_and_hand_over("block_side", "block_on_table", 4.54, (-0.10, 0, 0), (0, 0, 0.05)),
-            PAPER_INFEASIBLE, "payload: 10 lb (4.54 kg) with the gripper exceeds what the arm holds at reach"),
+            PAPER_INFEASIBLE, "payload: 10 lb (4.54 kg) with the gripper exceeds what the arm holds at reach",
+            notes="10 lb plus the 0.82 kg gripper is over the xArm6's 5 kg rating (payload_limit). Lighter loads "
+                  "(payload_kg) are planned up to about 2.5 kg (2.9 kg is refused); above that, and up to the rating's "
+                  "4.18 kg, joint3 needs more than the 95 % of its 32 N m allowed (torque_limit): at 4.17 kg already "
+                  "in the home pose. Geometry does not limit it: the block stands 11 cm right of the user's right hand "
+                  "(scene holding)."),
     AdlTask("jar_lid", 11, "Opening/closing lid of a jar", "jar",
             (Step("free", "jar_lid", (0, 0, 0.08), label="move above the jar"),
              Step("linear", "jar_lid", label="grasp the lid"),
              Step("twist", angle_rad=math.radians(-120), mass_kg=0.1, label="unscrew the lid (120 deg)"),
              Step("relative", offset_m=(0, 0, 0.06), label="lift the lid")),
             PAPER_INFEASIBLE, "the two-finger gripper (twisting a lid needs the jar held)",
-            notes="kinematics only: the jar must be held by the user or a fixture"),
+            notes="kinematics only: the jar must be held by the user or a fixture",
+            caveat=KINEMATICS_ONLY + "the jar must be held by the user or a fixture while the lid turns"),
 )
 
 ADL_CATALOG: dict[str, AdlTask] = {t.id: t for t in ADL_TASKS}
@@ -203,8 +234,45 @@ def _supports(scene, body: str, tol_m: float = 0.02) -> tuple[str, ...]:
     return tuple(out)
 
 
-def compile_task(task: AdlTask, scene, start_tcp_base: np.ndarray, payload_override: float | None = None) -> list[SegmentGoal]:
-    """SegmentGoals (base frame) for a task in ``scene``; ``start_tcp_base`` is the TCP at the start."""
+def choose_variant(task: AdlTask, scene, start_tcp_base: np.ndarray, robot: RobotModel | None = None) -> Variant | None:
+    """The first of the task's variants whose first free move has a goal configuration clear of
+    every margin (the planner's own goal rule, ``resolve_pose``); the last one if none has."""
+    if not task.variants:
+        return None
+    robot = robot or RobotModel.default()
+    for v in task.variants[:-1]:
+        goals = _compile(task, v.steps, scene, start_tcp_base, None)
+        g = next(g for g in goals if g.kind == "free")
+        checker = CollisionChecker(scene, robot, attached=(g.attached,) if g.attached else (), allow=g.allow)
+        try:
+            resolve_pose(InverseKinematics(robot), checker, g.tcp_pose, np.zeros(6), g.label)
+        except Infeasible:
+            continue
+        return v
+    return task.variants[-1]
+
+
+def task_facts(task: AdlTask, scene, start_tcp_base: np.ndarray, robot: RobotModel | None = None) -> dict:
+    """What a plan of this task says beside its figures: the ``variant`` planned, the ``caveat``."""
+    out: dict = {}
+    v = choose_variant(task, scene, start_tcp_base, robot)
+    if v is not None:
+        out["variant"] = v.name
+    if task.caveat:
+        out["caveat"] = task.caveat
+    return out
+
+
+def compile_task(task: AdlTask, scene, start_tcp_base: np.ndarray, payload_override: float | None = None,
+                 robot: RobotModel | None = None) -> list[SegmentGoal]:
+    """SegmentGoals (base frame) for a task in ``scene``; ``start_tcp_base`` is the TCP at the start.
+    A task with variants is compiled in the one ``choose_variant`` picks."""
+    v = choose_variant(task, scene, start_tcp_base, robot)
+    return _compile(task, v.steps if v is not None else task.steps, scene, start_tcp_base, payload_override)
+
+
+def _compile(task: AdlTask, steps: tuple[Step, ...], scene, start_tcp_base: np.ndarray,
+             payload_override: float | None) -> list[SegmentGoal]:
     targets_w = {t.name: t.pose.matrix() for t in scene.spec.targets}
     allowed_at = {t.name: t.allowed_bodies for t in scene.spec.targets}
     targets_w["handover"] = _pose_w(*HANDOVER)
@@ -221,7 +289,7 @@ def compile_task(task: AdlTask, scene, start_tcp_base: np.ndarray, payload_overr
         payload = task.held_from_start[1]
     if payload_override is not None:
         payload = payload_override
-    for st in task.steps:
+    for st in steps:
         if st.kind == "grasp":
             body = scene.body(st.body)
             T_obj_tcp = np.linalg.inv(to_base(T)) @ body.T  # the body in the TCP frame at the grasp
@@ -301,4 +369,5 @@ def compile_task(task: AdlTask, scene, start_tcp_base: np.ndarray, payload_overr
     return out
 
 
-__all__ = ["ADL_CATALOG", "ADL_TASKS", "FEASIBLE_IN_PAPER", "AdlTask", "Step", "catalog_document", "compile_task", "get_task", "HANDOVER"]
+__all__ = ["ADL_CATALOG", "ADL_TASKS", "FEASIBLE_IN_PAPER", "AdlTask", "Step", "Variant", "catalog_document", "choose_variant",
+           "compile_task", "get_task", "task_facts", "HANDOVER"]

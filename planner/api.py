@@ -7,6 +7,7 @@ Planner on first use (a worker keeps one Planner).
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -65,13 +66,15 @@ class Planner:
         payload = float(req.payload_kg or 0.0)
         settings = PlannerSettings(planner=req.planner or "RRTConnect", time_budget_s=req.time_budget_s or 2.0,
                                    seed=int(req.seed if req.seed is not None else 1))
+        facts: dict = {}
         if req.adl is not None:
-            from .adl_catalog import compile_task, get_task
+            from .adl_catalog import compile_task, get_task, task_facts
 
             task = get_task(req.adl)
             scene = req.scene or task.scene
             pipe = self.pipeline(scene)
-            goals = compile_task(task, pipe.checker.scene, self.kin.tcp(start), payload_override=req.payload_kg)
+            goals = compile_task(task, pipe.checker.scene, self.kin.tcp(start), payload_override=req.payload_kg, robot=self.robot)
+            facts = task_facts(task, pipe.checker.scene, self.kin.tcp(start), self.robot)
         elif req.joints is not None:
             q = self.joints_within_limits(req.joints, "joints")
             goals = [SegmentGoal("free", "joint goal", joints=q, payload_kg=payload)]
@@ -84,7 +87,8 @@ class Planner:
             from .pipeline import PlanResult, plan_id_for
 
             return PlanResult(False, plan_id_for(doc), doc, scene, error=refusal)
-        return pipe.run(doc, start, goals, settings, scene)
+        res = pipe.run(doc, start, goals, settings, scene)
+        return replace(res, task_facts=facts) if facts else res
 
     def _payload_refusal(self, goals) -> dict | None:
         """The xArm6's 5 kg rating is the load at the flange: the tool counts (docs/MODEL.md)."""

@@ -548,7 +548,7 @@ def _evaluate_plan(planner, job: Job) -> dict:
                       f"{peak[j]:.1f} of {lim[j]:.0f} N m; min clearance {1000 * (s['min_clearance_m'] or 0):.0f} mm",
             "plan_id": res.plan_id, "duration_s": s["duration_s"], "peak_torque_nm": s["peak_torque_nm"],
             "energy_j": s["energy_j"], "min_clearance_m": s["min_clearance_m"], "goal_error_m": s["goal_error_m"],
-            "planning_ms": s["timing_ms"].get("total")}
+            "planning_ms": s["timing_ms"].get("total"), **{k: s[k] for k in ("variant", "caveat") if k in s}}
 
 
 _DYN: dict = {}

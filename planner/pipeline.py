@@ -75,6 +75,7 @@ class PlanResult:
     tau: np.ndarray | None = None
     goal_error_m: float | None = None
     goal_error_rad: float | None = None
+    task_facts: dict = field(default_factory=dict)  # an ADL's "variant" / "caveat" (adl_catalog.task_facts), in summary()
 
     @property
     def reason(self) -> str:
@@ -102,6 +103,7 @@ class PlanResult:
                  "min_clearance_m": s.report.min_clearance_m, "max_tcp_speed_mps": s.report.max_tcp_speed_mps}
                 for s in self.segments
             ],
+            **self.task_facts,
         }
 
     def to_dict(self) -> dict[str, Any]:
@@ -136,6 +138,7 @@ class PlanResult:
             "payload_kg_per_setpoint": pl.tolist(),
             "segments": seg_bounds,
             "goal": self.request,
+            **self.task_facts,
             "summary": self.summary(),
         }
 
