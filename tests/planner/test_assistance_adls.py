@@ -206,3 +206,49 @@ def test_feasibility_reports_the_caveat_and_the_variant(planner):
     assert jar["feasible"] and jar["caveat"] == get_task("jar_lid").caveat
     assert phone["feasible"] and phone["variant"] == "speaker" and "caveat" not in phone
     assert ground["feasible"] and "caveat" not in ground and "variant" not in ground
+
+
+# -- paper comparison: the task part's extents -------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def comparison(planner):
+    from planner.paper_comparison import compare
+
+    return compare(planner)
+
+
+def test_task_part_extents_leave_out_the_transit_from_home(planner, comparison, fk):
+    """The task part's extents are the X/Y/Z ranges of the pinocchio TCP over every segment but the
+    first (the free move from HOME), recomputed here from the plan."""
+    by_id = {r.id: r for r in comparison}
+    for adl in ("table_pick", "door_open"):
+        res = planner.plan({"adl": adl, "seed": 1})
+        assert res.segments[0].goal.kind == "free"
+        P = fk(np.concatenate([s.stream.q for s in res.segments[1:]]))[:, :3, 3]
+        np.testing.assert_allclose(by_id[adl].task_extents_cm, (P.max(axis=0) - P.min(axis=0)) * 100, atol=1e-6)
+        assert [label for label, _ in by_id[adl].task_segments] == [s.goal.label for s in res.segments[1:]]
+
+
+def test_every_task_part_difference_over_5_cm_is_explained(comparison):
+    from planner.paper_comparison import DIFFERENCE_CM, extent_differences
+
+    assert all(r.ok for r in comparison)
+    for r in comparison:
+        diffs = {d.axis: d for d in extent_differences(r)}
+        for k, axis in enumerate("XYZ"):
+            big = abs(r.task_extents_cm[k] - r.paper_cm[k]) > DIFFERENCE_CM
+            assert (axis in diffs) == big, (r.id, axis)
+            if big:
+                assert diffs[axis].explanation, (r.id, axis, diffs[axis].direction)
+                assert all(cm >= 1.0 for _, cm in diffs[axis].set_by)
+
+
+def test_paper_comparison_markdown_names_each_difference(comparison, tmp_path):
+    from planner.paper_comparison import extent_differences, write_markdown
+
+    out = tmp_path / "cmp.md"
+    write_markdown(comparison, out)
+    text = out.read_text()
+    for d in (d for r in comparison for d in extent_differences(r)):
+        assert f"**{d.adl} {d.axis}: ours {d.ours_cm:.1f}, paper {d.paper_cm:.2f} cm**" in text
+    assert "not explained yet" not in text
