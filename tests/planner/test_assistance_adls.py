@@ -252,3 +252,28 @@ def test_paper_comparison_markdown_names_each_difference(comparison, tmp_path):
     for d in (d for r in comparison for d in extent_differences(r)):
         assert f"**{d.adl} {d.axis}: ours {d.ours_cm:.1f}, paper {d.paper_cm:.2f} cm**" in text
     assert "not explained yet" not in text
+
+
+# -- through the service ------------------------------------------------------------------------------
+
+@pytest.mark.e2e
+def test_service_reply_and_stored_trajectory_name_the_variant_and_the_caveat(tmp_path):
+    """The real service (its worker process, zenoh on loopback): the plan reply and the stored
+    trajectory file both carry the variant (phone) and the caveat (jar)."""
+    from tests.service.procs import free_port, ready_client, spawn, terminate
+
+    port = free_port()
+    svc = spawn(["serve", "--listen", f"tcp/127.0.0.1:{port}", "--workers", "1"], tmp_path / "serve.log")
+    try:
+        c = ready_client(port, arm=False, timeout=60)
+        try:
+            phone = c.plan({"adl": "phone_ear", "seed": 1}, timeout=60)
+            assert phone["ok"] and phone["variant"] == "speaker" and "caveat" not in phone
+            assert c.fetch(phone["plan_id"], timeout=30)["variant"] == "speaker"
+            jar = c.plan({"adl": "jar_lid", "seed": 1}, timeout=60)
+            assert jar["caveat"] == get_task("jar_lid").caveat and "variant" not in jar
+            assert c.fetch(jar["plan_id"], timeout=30)["caveat"] == jar["caveat"]
+        finally:
+            c.close()
+    finally:
+        terminate(svc)
