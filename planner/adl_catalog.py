@@ -81,7 +81,7 @@ class AdlTask:
     paper_reach_cm: tuple[float, float, float] | None = None
     held_from_start: tuple[str, float] | None = None  # an object already in the gripper (name in objects.yaml, kg)
     notes: str = ""
-    # Tried in order: a variant is used when its first free move's goal has an IK solution clear of
+    # Tried in order: a variant is used when its first move's goal pose has an IK solution clear of
     # the user's margins; the last is used otherwise (its own failure is then the task's).
     variants: tuple[Variant, ...] = ()
     caveat: str = ""  # what is planned is not the whole task (shown in the reply and in feasibility)
@@ -235,14 +235,14 @@ def _supports(scene, body: str, tol_m: float = 0.02) -> tuple[str, ...]:
 
 
 def choose_variant(task: AdlTask, scene, start_tcp_base: np.ndarray, robot: RobotModel | None = None) -> Variant | None:
-    """The first of the task's variants whose first free move has a goal configuration clear of
+    """The first of the task's variants whose first move's goal pose has a configuration clear of
     every margin (the planner's own goal rule, ``resolve_pose``); the last one if none has."""
     if not task.variants:
         return None
     robot = robot or RobotModel.default()
     for v in task.variants[:-1]:
         goals = _compile(task, v.steps, scene, start_tcp_base, None)
-        g = next(g for g in goals if g.kind == "free")
+        g = next(g for g in goals if g.tcp_pose is not None)  # every catalog task starts with a free move to a pose
         checker = CollisionChecker(scene, robot, attached=(g.attached,) if g.attached else (), allow=g.allow)
         try:
             resolve_pose(InverseKinematics(robot), checker, g.tcp_pose, np.zeros(6), g.label)
