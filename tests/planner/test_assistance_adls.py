@@ -122,6 +122,13 @@ def test_speaker_approach_keeps_the_heads_speed_limit(planner, phone_plan, fk):
         assert v[near[1:] & near[:-1]].max() <= HEAD_SPEED_MPS * 1.02
 
 
+def test_speaker_mode_plans_for_the_small_and_the_large_user(planner):
+    """The speaker target follows the user's mouth (p05 female, p95 male scene variants)."""
+    out = run_feasibility({"goals": [{"adl": "phone_ear", "user_size": ["p05", "p95"]}]}, planner=planner)
+    assert [(r["user_size"], r["feasible"], r.get("variant")) for r in out["results"]] == [("p05", True, "speaker"),
+                                                                                             ("p95", True, "speaker")]
+
+
 def test_a_variant_clear_of_the_margins_is_the_one_used(planner):
     """choose_variant takes the first variant whose goal is clear (here the speaker pose, listed first),
     and falls back on the last one otherwise."""
