@@ -77,6 +77,7 @@ class PlanResult:
     goal_error_m: float | None = None
     goal_error_rad: float | None = None
     warnings: tuple[str, ...] = ()  # conditions the caller must know (e.g. NO_USER_REGIONS)
+    task_facts: dict = field(default_factory=dict)  # an ADL's "variant" / "caveat" (adl_catalog.task_facts), in summary()
 
     @property
     def reason(self) -> str:
@@ -105,6 +106,7 @@ class PlanResult:
                  "repairs": list(s.repairs)}
                 for s in self.segments
             ],
+            **self.task_facts,
         }
 
     def to_dict(self) -> dict[str, Any]:
@@ -140,6 +142,7 @@ class PlanResult:
             "payload_kg_per_setpoint": pl.tolist(),
             "segments": seg_bounds,
             "goal": self.request,
+            **self.task_facts,
             "summary": self.summary(),
         }
 
