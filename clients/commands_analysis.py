@@ -40,24 +40,8 @@ def _feasibility(args) -> dict:
     csv_path = _writable(args.csv, "csv") if args.csv else None
     out_path = _writable(args.out, "out") if args.out else None
     journal = str(_writable(args.journal, "journal")) if args.journal else None
-    goals = args.goals
-    opts: dict = {}
-    if args.service_timeout is not None:
-        if not args.service_timeout > 0:
-            raise InvalidInput(f"--service-timeout must be > 0 s, got {args.service_timeout}", code="invalid_arguments",
-                               field="service_timeout")
-        opts["timeout_s"] = args.service_timeout
-    if args.service_slots is not None:
-        opts["slots"] = _positive("service-slots", args.service_slots)
-    if args.router:
-        opts["routers"] = args.router
-    if args.config:
-        opts["config_file"] = args.config
-    if opts and not (args.service or args.router or args.config):
-        raise InvalidInput("--service-timeout / --service-slots apply to a fan-out: add --service E, --router E or "
-                           "--config FILE.json5", code="invalid_arguments", field="service")
-    doc = run_feasibility(goals, workers=args.workers, seed=args.seed, mode=args.mode, journal=journal, progress=_progress(args),
-                          service=args.service or None, service_options=opts or None)
+    doc = run_feasibility(args.goals, workers=args.workers, seed=args.seed, mode=args.mode, journal=journal,
+                          progress=_progress(args), dask=args.dask)
     if csv_path:
         csv_path.write_text(to_csv(doc))
         doc["summary"]["csv"] = str(csv_path)
@@ -141,22 +125,15 @@ def register(sub, common) -> None:
     p = command(sub, common, "feasibility", "batch verdicts (feasible, reason, cause) for a goal set; default: the eleven Table 1 ADLs",
                 _feasibility, _render_feasibility)
     p.add_argument("goals", nargs="?", metavar="GOALS.yaml", help="goal-set file (docs/FEASIBILITY.md); default: the Table 1 ADLs")
-    p.add_argument("--workers", type=int, default=1, help="worker processes on this machine (default 1)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes on this machine, for the local pool or --dask local (default 1)")
     p.add_argument("--seed", type=int, help="planning seed for every goal (overrides the file's; default 1)")
     p.add_argument("--mode", choices=("plan", "reach"), help="override every goal's mode: full planning or IK+collision+torque only")
     p.add_argument("--csv", metavar="FILE", help="also write the results as CSV")
     p.add_argument("--out", metavar="FILE", help="also write the JSON reply to FILE")
     p.add_argument("--journal", metavar="FILE", help="JSONL journal: finished goals are appended; a rerun skips them (resume)")
-    p.add_argument("--service", metavar="ENDPOINT", action="append",
-                   help="fan the goals out to the `adl-motion serve` instances reachable at this zenoh endpoint (repeatable)")
-    p.add_argument("--router", metavar="ENDPOINT", action="append",
-                   help="connect to this zenoh router and fan the goals out to every instance connected to it, "
-                        "e.g. tcp/HOST:7447 (repeatable; instances joining later are used too)")
-    p.add_argument("--config", metavar="FILE.json5",
-                   help="zenoh config of the client session to discover instances through (a router with TLS, ...)")
-    p.add_argument("--service-timeout", type=float, metavar="S", help="seconds to wait for one goal's answer before retrying elsewhere")
-    p.add_argument("--service-slots", type=int, metavar="N",
-                   help="goals in flight per instance (default: the instance's number of planning workers)")
+    p.add_argument("--dask", metavar="SCHEDULER",
+                   help="run the goals on Dask: `local` (a cluster of --workers processes on this machine) or the address "
+                        "of a running scheduler, tcp://HOST:8786 (docs/FEASIBILITY.md)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     p = command(sub, common, "workspace", "reachability maps, ADL paths and extents, torque plots, door passage (PNG + HTML + extents.json)",

@@ -1,6 +1,6 @@
-"""Batch feasibility (planner/feasibility.py): verdicts of crafted goals of every reason code, goal-set
-files and their errors, determinism, workers, resume after an interruption, and the fan-out over
-service instances with one killed mid-batch (clients/feasibility_fanout.py)."""
+"""Batch feasibility (planner/feasibility/): verdicts of crafted goals of every reason code, goal-set
+files and their errors, determinism, workers, resume after an interruption, and no pool worker
+outliving a SIGKILLed CLI. The Dask engine: tests/planner/test_feasibility_dask.py."""
 
 from __future__ import annotations
 
@@ -246,56 +246,11 @@ def test_invalid_workers():
         run_feasibility(REACH_SET, workers=0)
 
 
-# -- fan-out over service instances ------------------------------------------------------------
+def test_sigkill_of_the_cli_leaves_no_pool_worker(tmp_path):
+    from tests.planner.feasibility_helpers import sigkill_leaves_no_worker
 
-FANOUT_FACTORY = "planner.api:Planner"
-
-
-@pytest.mark.e2e
-def test_fanout_exactly_once_when_an_instance_is_killed(tmp_path):
-    from clients.client import Client
-    from tests.service.procs import free_port, service, wait_for
-
-    goals = {"goals": [{"id": t.id, "adl": t.id} for t in ADL_TASKS[:6]]
-             + [{"id": f"j{k}", "joints": [0.1 * k, -0.4, -1.1, 0.0, 1.5, 0.0]} for k in range(4)]}
-    ports = [free_port() for _ in range(3)]
-    eps = [f"tcp/127.0.0.1:{p}" for p in ports]
-    import contextlib
-
-    with contextlib.ExitStack() as stack:
-        # each instance is reached through its own endpoint; the fan-out finds its id by its liveliness token
-        procs = [stack.enter_context(service(tmp_path, p, factory=FANOUT_FACTORY, instance_id=f"i{k}"))
-                 for k, p in enumerate(ports)]
-        for ep in eps:
-            c = wait_for(lambda: Client(connect=ep, timeout_s=5), 60, ep, interval=0.3)
-            try:
-                wait_for(lambda: c.status()["workers"]["ready"] == 1, 90, f"{ep} worker")
-            finally:
-                c.close()
-        victim = "i0"
-        dispatched: dict[str, list[str]] = {}
-        killed = threading.Event()
-
-        def on_dispatch(iid, job):
-            dispatched.setdefault(iid, []).append(job.id)
-            # kill the first instance half a second after it took its first goal (mid-query, mid-batch)
-            if iid == victim and not killed.is_set():
-                killed.set()
-                threading.Timer(0.5, os.killpg, (procs[0].pid, signal.SIGKILL)).start()
-
-        journal = tmp_path / "fanout.jsonl"
-        doc = run_feasibility(goals, service=eps, journal=journal,
-                              service_options={"timeout_s": 60, "on_dispatch": on_dispatch})
-    assert sorted(r["id"] for r in Journal(journal).done.values()) == sorted(g["id"] for g in goals["goals"])
-    assert len(journal.read_text().splitlines()) == 1 + len(goals["goals"])  # header + one line per goal
-    assert killed.is_set()
-    ids = [r["id"] for r in doc["results"]]
-    assert ids == [g["id"] for g in goals["goals"]]  # each goal exactly once, in goal order
-    fo = doc["summary"]["fanout"]
-    assert victim in fo["dead"] and fo["retried"] >= 1 and fo["duplicates"] == 0
-    assert fo["via"] == {f"i{k}": ep for k, ep in enumerate(eps)}
-    by_id = {r["id"]: r for r in doc["results"]}
-    lost = [g for g in dispatched[victim] if by_id[g]["served_by"] != victim]
-    assert lost, "the goal in flight at the kill was answered elsewhere"
-    assert all(r["reason"] != "service_unavailable" for r in doc["results"])
-    assert sum(fo["answered_by"].values()) == len(ids)
+    out = sigkill_leaves_no_worker(tmp_path, "--workers", "2")
+    assert len(out["descendants"]) >= 2, out  # the two spawned workers (and the resource tracker)
+    assert out["alive_after"] == [], out
+    # the journal is whole: a resume reads every line but the one the kill may have cut
+    assert len(Journal(tmp_path / "big.jsonl").done) >= out["journal_lines"] - 2

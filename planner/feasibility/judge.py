@@ -1,0 +1,209 @@
+"""Judging one job: the verdict, reason code and cause fields (docs/FEASIBILITY.md "Verdicts").
+
+- ``plan`` mode: the full pipeline (``Planner.plan``): IK, OMPL path, TOPP-RA under torque limits,
+  250 Hz setpoints, verification. ``reason`` is the planner's error code, ``detail`` its message,
+  with the cause pulled out into fields (``bodies``, ``joint``, ``torque_nm`` / ``limit_nm`` /
+  ``excess_nm``, ``out_of_reach_m``).
+- ``reach`` mode: IK + collision + static gravity torque at the goal only (no path), about 2 ms a
+  goal. A ``reach`` ok means "a collision-free, torque-feasible goal configuration exists", not "a
+  path exists".
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import time
+
+import numpy as np
+
+from ..errors import AdlMotionError
+from ..wire import jsonable
+from .goalset import Job
+
+_RE_TORQUE = (
+    re.compile(r"joint(\d) needs ([\d.]+) N m, limit ([\d.]+) N m"),
+    re.compile(r"needs ([\d.]+) N m at joint(\d) \(allowed ([\d.]+) N m"),
+)
+_RE_PAIR = re.compile(r"([A-Za-z0-9_]+) - ([A-Za-z0-9_]+) \((-?\d+) mm clearance\)")
+_RE_REACH = re.compile(r"([\d.]+) mm (beyond the arm's reach|too close to the shoulder)")
+
+
+def explain(error: dict) -> dict:
+    """Fields naming the cause, from a planner error document (``{"code", "message", "detail"?}``)."""
+    code, msg = error.get("code", "error"), error.get("message", "")
+    out: dict = {}
+    detail = error.get("detail") or {}
+    if code == "torque_limit":
+        m = _RE_TORQUE[0].search(msg)
+        if m:
+            j, need, lim = int(m.group(1)), float(m.group(2)), float(m.group(3))
+        else:
+            m = _RE_TORQUE[1].search(msg)
+            j, need, lim = (int(m.group(2)), float(m.group(1)), float(m.group(3))) if m else (detail.get("joint"), None, None)
+        if j is not None:
+            out["joint"] = f"joint{j}"
+        if need is not None:
+            out.update(torque_nm=need, limit_nm=lim, excess_nm=round(need - lim, 3), excess_pct=round(100 * (need - lim) / lim, 1))
+    elif code in ("collision", "start_in_collision"):
+        pairs = _RE_PAIR.findall(msg)
+        if pairs:
+            out["bodies"] = sorted({tuple(sorted((a, b))) for a, b, _ in pairs})
+            out["clearance_mm"] = min(int(c) for _, _, c in pairs)
+        elif detail.get("pairs"):
+            out["bodies"] = [p.split(" (")[0].split(" - ") for p in detail["pairs"]]
+    elif code == "unreachable":
+        m = _RE_REACH.search(msg)
+        if m:
+            out["out_of_reach_m"] = round(float(m.group(1)) / 1000.0, 4)
+            out["reach_side"] = "too far" if m.group(2).startswith("beyond") else "too close"
+    elif code == "payload_limit":
+        for k in ("payload_kg", "rated_kg", "excess_kg"):
+            if k in detail:
+                out[k] = detail[k]
+    if error.get("segment"):
+        out["segment"] = error["segment"]
+    return out
+
+
+def _payload_detail(payload: float, tool: float, rated: float) -> dict:
+    total = payload + tool
+    return {"feasible": False, "reason": "payload_limit",
+            "detail": f"payload {payload:g} kg plus the {tool:g} kg tool is {total:g} kg at the flange, over the xArm6's "
+                      f"rated {rated:g} kg by {total - rated:.3g} kg; lighten the object or use a stronger arm",
+            "payload_kg": payload, "tool_kg": tool, "rated_kg": rated, "excess_kg": round(total - rated, 4)}
+
+
+def evaluate(planner, job: Job) -> dict:
+    """The verdict of one job with this process's ``Planner`` (never raises for a goal's content)."""
+    t0 = time.perf_counter()
+    base = job.result_meta()
+    if job.kind == "adl":
+        from ..adl_catalog import get_task
+
+        task = get_task(job.meta["adl"])
+        base.update(table1_no=task.table1_no, paper_verdict=task.paper_verdict)
+    try:
+        payload = float(job.request.get("payload_kg") or 0.0)
+        rated, tool = planner.robot.rated_payload_kg, planner.robot.tool.mass
+        if payload + tool > rated + 1e-9:  # the rating is the load at the flange, tool included
+            out = _payload_detail(payload, tool, rated)
+        elif job.mode == "reach":
+            out = _evaluate_reach(planner, job)
+        else:
+            out = _evaluate_plan(planner, job)
+    except AdlMotionError as e:
+        err = e.to_dict()["error"]
+        # A goal beyond a joint limit is refused as input by the planner: that is this goal's verdict.
+        out = {"feasible": False, "reason": err["code"], "detail": err["message"], **explain(err)}
+        if err["code"] not in ("joint_limits",):
+            out["error"] = err
+    except Exception as e:  # noqa: BLE001 - a planner fault is reported for this goal, the batch goes on
+        out = {"feasible": False, "reason": "internal_error", "detail": f"{type(e).__name__}: {e} (a planner bug; report it)"}
+    res = {**base, **out}
+    if job.kind == "adl" and not job.request.get("payload_kg") and "user_size" not in job.meta and "mount" not in job.meta:
+        res["agrees_with_paper"] = res["feasible"] == (res["paper_verdict"] == "achieved")
+    res["ms"] = round((time.perf_counter() - t0) * 1000, 1)
+    return res
+
+
+def judge_docs(planner, job_docs: list[dict]) -> list[dict]:
+    """``evaluate`` for jobs sent as documents to a worker (a pool process or a Dask worker)."""
+    return [jsonable(evaluate(planner, Job.from_dict(d))) for d in job_docs]
+
+
+def _evaluate_plan(planner, job: Job) -> dict:
+    res = planner.plan(dict(job.request))
+    if not res.ok:
+        err = res.error or {"code": "error", "message": "planning failed"}
+        out = {"feasible": False, "reason": err["code"], "detail": err.get("message", ""), **explain(err)}
+        if err["code"] == "payload_limit":  # e.g. an ADL's own object (hold_heavy): the planner's figures
+            d = err.get("detail") or {}
+            out.update(_payload_detail(float(d.get("payload_kg", job.request.get("payload_kg") or 0.0)),
+                                       float(d.get("tool_kg", planner.robot.tool.mass)),
+                                       float(d.get("rated_kg", planner.robot.rated_payload_kg))))
+        return out
+    s = res.summary()
+    lim = np.asarray(planner.robot.limits.torque)
+    peak = np.asarray(s["peak_torque_nm"])
+    j = int(np.argmax(peak / lim))
+    return {"feasible": True, "reason": "ok",
+            "detail": f"planned and verified: {s['duration_s']:.2f} s, {s['n_setpoints']} setpoints; peak torque joint{j + 1} "
+                      f"{peak[j]:.1f} of {lim[j]:.0f} N m; min clearance {1000 * (s['min_clearance_m'] or 0):.0f} mm",
+            "plan_id": res.plan_id, "duration_s": s["duration_s"], "peak_torque_nm": s["peak_torque_nm"],
+            "energy_j": s["energy_j"], "min_clearance_m": s["min_clearance_m"], "goal_error_m": s["goal_error_m"],
+            "planning_ms": s["timing_ms"].get("total")}
+
+
+_DYN: dict = {}
+
+
+def _dynamics(robot, payload: float):
+    from ..dynamics import Dynamics
+
+    key = (id(robot), round(payload, 6))
+    if key not in _DYN:
+        _DYN[key] = Dynamics(robot, payload)
+    return _DYN[key]
+
+
+def _evaluate_reach(planner, job: Job) -> dict:
+    """IK + collision + static torque at the goal (no path)."""
+    from service.protocol import PlanRequest, validate
+
+    from ..api import HOME
+    from ..goals import rank_configurations, resolve_pose
+    from ..pipeline import pose_goal_base
+    from ..poses import Pose
+
+    req = validate(PlanRequest, dict(job.request))
+    payload = float(req.payload_kg or 0.0)
+    start = planner.joints_within_limits(req.start, "start") if req.start is not None else np.array(HOME)
+    if req.adl is not None:
+        from ..adl_catalog import compile_task, get_task
+
+        task = get_task(req.adl)
+        pipe = planner.pipeline(req.scene or task.scene)
+        goals = compile_task(task, pipe.checker.scene, planner.kin.tcp(start), payload_override=req.payload_kg)
+        checks = [(g.label, pipe.checker_for(g.attached, g.allow), g.tcp_pose, None, g.payload_kg) for g in goals if g.tcp_pose is not None]
+    else:
+        pipe = planner.pipeline(req.scene)
+        if req.joints is not None:
+            checks = [("joint goal", pipe.checker, None, planner.joints_within_limits(req.joints, "joints"), payload)]
+        else:
+            T = pose_goal_base(pipe.checker.scene, Pose.from_dict(req.pose.model_dump(exclude_none=True), "pose"), req.frame or "base")
+            checks = [("pose goal", pipe.checker, T, None, payload)]
+    lim = np.asarray(planner.robot.limits.torque)
+    worst_ratio, worst = 0.0, None
+    from ..errors import Infeasible
+
+    for label, checker, T, q, pl in checks:
+        try:
+            cands = resolve_pose(planner.iksolver, checker, T, start, label) if T is not None else rank_configurations(checker, [q], start, label)
+        except Infeasible as e:
+            err = e.to_dict()["error"]
+            err["segment"] = label
+            return {"feasible": False, "reason": err["code"], "detail": err["message"], **explain(err)}
+        dyn = _dynamics(planner.robot, pl)
+        best, best_ratio = None, math.inf
+        for c in cands.configurations:
+            g = np.abs(dyn.gravity(c))
+            r = float(np.max(g / lim))
+            if r < best_ratio:
+                best, best_ratio = (c, g), r
+        if best_ratio > 1.0:
+            c, g = best
+            j = int(np.argmax(g / lim))
+            return {"feasible": False, "reason": "torque_limit", "segment": label, "joint": f"joint{j + 1}",
+                    "torque_nm": round(float(g[j]), 3), "limit_nm": float(lim[j]), "excess_nm": round(float(g[j] - lim[j]), 3),
+                    "excess_pct": round(100 * float(g[j] - lim[j]) / lim[j], 1),
+                    "detail": f"{label}: holding {pl:g} kg still needs {g[j]:.1f} N m at joint{j + 1} in the best of "
+                              f"{len(cands.configurations)} collision-free goal configurations, {g[j] - lim[j]:.1f} N m over its {lim[j]:.0f} N m limit"}
+        if best_ratio > worst_ratio:
+            worst_ratio, worst = best_ratio, best
+        start = cands.best
+    return {"feasible": True, "reason": "ok",
+            "detail": f"{len(checks)} goal pose(s) reachable collision-free; static torque at most {100 * worst_ratio:.0f}% of a joint's limit "
+                      "(reach mode: no path planned)",
+            "goal_joints": [round(float(v), 5) for v in start], "static_torque_ratio": round(worst_ratio, 4)}
+

@@ -1,0 +1,330 @@
+"""Running a batch: resume journal, the local process pool, the progress bar, the reply.
+
+``run_feasibility`` judges every goal of a goal set on one engine: this process (``workers=1``), a
+pool of local worker processes (``workers=N``), or a Dask cluster (``dask="local"`` or a scheduler
+address, ``dask_runner.py``). Whatever the engine, results stream into the same journal, progress
+bar and ``on_result`` callback, each goal exactly once, and the reply lists them in goal order.
+
+Determinism: every job's seed is fixed by the goal set (default 1), independent of worker count and
+order. Resumable: each finished job is appended (flushed, fsynced) to a JSONL journal keyed by a
+hash of the job; a rerun with the same journal skips those jobs.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import itertools
+import json
+import multiprocessing as mp
+import os
+import signal
+import sys
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ..errors import InvalidInput
+from ..wire import jsonable
+from .goalset import Job, load_goal_set
+from .judge import evaluate, judge_docs
+
+JOURNAL_VERSION = 1
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+class Journal:
+    """Append-only JSONL of finished jobs: ``{"key", "id", "result"}`` per line, flushed and fsynced."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.done: dict[str, dict] = {}
+        if self.path.exists():
+            for line in self.path.read_text().splitlines():
+                try:
+                    rec = json.loads(line)
+                except ValueError:
+                    continue  # a line cut by the interruption: that job is redone
+                if isinstance(rec, dict) and "key" in rec and "result" in rec:
+                    self.done[rec["key"]] = rec["result"]
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        torn = self.path.exists() and self.path.stat().st_size > 0 and not self.path.read_bytes().endswith(b"\n")
+        self._f = open(self.path, "a", encoding="utf-8")
+        if torn:  # end the line an interruption cut off, so the next record starts clean
+            self._f.write("\n")
+        if self.path.stat().st_size == 0:
+            self._write({"journal": "adl-motion feasibility", "version": JOURNAL_VERSION})
+
+    def _write(self, rec: dict) -> None:
+        self._f.write(json.dumps(rec, allow_nan=False, separators=(",", ":"), default=_json_default) + "\n")
+        self._f.flush()
+        os.fsync(self._f.fileno())
+
+    def add(self, job: Job, result: dict) -> None:
+        self.done[job.key] = result
+        self._write({"key": job.key, "id": job.id, "result": result})
+
+    def close(self) -> None:
+        self._f.close()
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, tuple):
+        return list(o)
+    raise TypeError(type(o).__name__)
+
+
+
+def watch_parent(parent_pid: int) -> None:
+    """End this worker process when its parent dies, even by SIGKILL (no orphan keeps computing).
+
+    Linux: ``prctl(PR_SET_PDEATHSIG, SIGKILL)``; the kernel sends it when the thread that spawned
+    this process exits (here the thread that first submits to the pool, which owns the pool). Where
+    prctl is missing, a daemon thread polls the parent pid instead.
+    """
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        ok = sys.platform.startswith("linux") and libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        ok = False
+    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+        os._exit(0)
+    if not ok:
+        import threading
+
+        def poll() -> None:
+            while os.getppid() == parent_pid:
+                time.sleep(0.5)
+            os._exit(0)
+
+        threading.Thread(target=poll, daemon=True, name="watch-parent").start()
+
+
+_WORKER_PLANNER = None
+
+
+def _worker_init(parent_pid: int) -> None:
+    global _WORKER_PLANNER
+    from ..api import Planner
+
+    watch_parent(parent_pid)
+    _WORKER_PLANNER = Planner()
+
+
+def _worker_eval_many(job_docs: list[dict]) -> list[dict]:
+    return judge_docs(_WORKER_PLANNER, job_docs)
+
+
+def chunks(todo: list[Job], workers: int) -> list[list[Job]]:
+    """Plan-mode jobs one by one; runs of cheap reach-mode jobs in chunks sized to the workers
+    (about 8 chunks per worker, at most 64 jobs: per-task overhead would dominate 2 ms goals)."""
+    out: list[list[Job]] = []
+    n_reach = sum(j.mode == "reach" for j in todo)
+    size = max(1, min(64, n_reach // (8 * workers)))
+    for j in todo:
+        if j.mode == "reach" and out and out[-1][0].mode == "reach" and len(out[-1]) < size:
+            out[-1].append(j)
+        else:
+            out.append([j])
+    return out
+
+
+def run_feasibility(goals_doc: "dict | str | Path | None" = None, workers: int = 1, *, seed: int | None = None,
+                    mode: str | None = None, journal: "str | Path | None" = None, progress: bool = False, planner=None,
+                    on_result: Callable[[dict], None] | None = None, pool: "FeasibilityPool | None" = None,
+                    dask=None, dask_options: dict | None = None) -> dict:
+    """Judge every goal of a goal set; the reply ``{"ok", "results", "summary"}`` (docs/FEASIBILITY.md).
+
+    ``goals_doc``: a document (the goal-set schema, or the service's ``{"goals": [...]}``), a file
+    path, or None for the eleven Table 1 ADLs. ``workers`` > 1 uses a local process pool (one
+    Planner per worker, built once); ``pool``: a warm ``FeasibilityPool`` instead. ``dask``:
+    ``"local"`` (a LocalCluster of ``workers`` processes), a scheduler address
+    (``tcp://host:8786``) or an open ``DaskEngine``; ``dask_options``: ``DaskEngine``'s keyword
+    options. ``journal``: JSONL file; finished goals found there are not redone. ``planner``: reuse
+    this Planner in-process (``Planner.feasibility``). ``on_result(result)`` is called as each goal
+    finishes (in completion order). ``summary.engine`` says which engine ran the batch.
+    """
+    if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
+        raise InvalidInput(f"--workers must be an integer >= 1, got {workers!r}", code="invalid_arguments", field="workers")
+    gs = load_goal_set(goals_doc, seed, mode)
+    t0 = time.perf_counter()
+    results: dict[str, dict] = {}
+    with contextlib.ExitStack() as stack:
+        engine = None
+        if dask is not None:  # connect first: an unreachable scheduler fails before the journal is touched
+            from .dask_runner import DaskEngine
+
+            engine = dask if isinstance(dask, DaskEngine) else stack.enter_context(
+                DaskEngine(dask, workers=workers, **(dask_options or {})))
+        jr = Journal(journal) if journal else None
+        if jr is not None:
+            stack.callback(jr.close)
+        todo: list[Job] = []
+        for job in gs.jobs:
+            if jr is not None and job.key in jr.done:
+                results[job.key] = jr.done[job.key]
+            else:
+                todo.append(job)
+        resumed = len(results)
+        bar = stack.enter_context(_Progress(len(gs.jobs), resumed, progress))
+        if engine is not None:
+            bar.note(engine.banner())
+
+        def finish(job: Job, res: dict) -> None:
+            res = jsonable(res)
+            results[job.key] = res
+            if jr is not None:
+                jr.add(job, res)
+            bar.advance(res)
+            if on_result is not None:
+                on_result(res)
+
+        engine_info = None
+        if engine is not None:
+            engine_info = engine.run(todo, finish)
+            workers = engine_info["workers"]
+        elif pool is not None and todo:
+            _run_pool(todo, pool.workers, finish, pool)
+            workers = pool.workers
+        elif workers == 1 or len(todo) <= 1:
+            if todo and planner is None:
+                from ..api import Planner
+
+                planner = Planner()
+            for job in todo:
+                finish(job, evaluate(planner, job))
+        else:
+            _run_pool(todo, workers, finish)
+    ordered = [results[j.key] for j in gs.jobs]
+    elapsed = time.perf_counter() - t0
+    summary = summarize(ordered)
+    summary.update(name=gs.name, source=gs.source, seed=gs.seed, engine="dask" if engine_info else "local", workers=workers,
+                   resumed=resumed, computed=len(todo), elapsed_s=round(elapsed, 3),
+                   goals_per_s=round(len(todo) / elapsed, 3) if elapsed > 0 and todo else None)
+    if engine_info:
+        summary["dask"] = engine_info
+    if journal:
+        summary["journal"] = str(journal)
+    return {"ok": True, "results": ordered, "summary": summary}
+
+
+def _spawn_pool(workers: int) -> ProcessPoolExecutor:
+    # spawned, never forked (a caller may run zenoh or Dask threads); each worker dies with this process
+    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_worker_init,
+                               initargs=(os.getpid(),))
+
+
+class FeasibilityPool:
+    """A reusable pool of ``workers`` processes, each with its Planner built once (``with`` block).
+
+    ``run_feasibility(..., pool=p)`` uses it instead of starting workers per call (mount sweeps,
+    benchmarks); ``warm()`` starts every worker and builds its Planner before the first batch.
+    """
+
+    def __init__(self, workers: int):
+        self.workers = workers
+        self.executor = _spawn_pool(workers)
+
+    def warm(self) -> "FeasibilityPool":
+        job = Job("warm", "joints", "reach", {"joints": [0.0, -0.5, -1.0, 0.0, 1.5, 0.0], "seed": 1}).to_dict()
+        for f in [self.executor.submit(_worker_eval_many, [job]) for _ in range(2 * self.workers)]:
+            f.result()
+        return self
+
+    def close(self) -> None:
+        self.executor.shutdown(wait=True, cancel_futures=True)
+
+    def __enter__(self) -> "FeasibilityPool":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _run_pool(todo: list[Job], workers: int, finish, pool: FeasibilityPool | None = None) -> None:
+    by_key = {j.key: j for j in todo}
+    if pool is not None:
+        workers = pool.workers
+        ctx = contextlib.nullcontext(pool.executor)
+    else:
+        ctx = _spawn_pool(min(workers, len(todo)))
+    with ctx as ex:
+        pending = {}
+        it = iter(chunks(todo, workers))
+
+        def submit(chunk):
+            pending[ex.submit(_worker_eval_many, [j.to_dict() for j in chunk])] = [j.key for j in chunk]
+
+        # Keep a bounded window in flight so an interruption loses little queued work.
+        for chunk in itertools.islice(it, 2 * workers):
+            submit(chunk)
+        try:
+            while pending:
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for f in done:
+                    keys = pending.pop(f)
+                    for key, res in zip(keys, f.result()):
+                        finish(by_key[key], res)
+                    nxt = next(it, None)
+                    if nxt is not None:
+                        submit(nxt)
+        except BaseException:
+            for f in pending:
+                f.cancel()
+            raise
+
+
+def summarize(results: list[dict]) -> dict:
+    by_reason: dict[str, int] = {}
+    for r in results:
+        by_reason[r["reason"]] = by_reason.get(r["reason"], 0) + 1
+    adl = [r for r in results if r.get("kind") == "adl"]
+    out = {"n": len(results), "feasible": sum(r["feasible"] for r in results),
+           "infeasible": sum(not r["feasible"] for r in results), "by_reason": dict(sorted(by_reason.items()))}
+    if adl:
+        out["adl"] = {"n": len(adl), "feasible": sum(r["feasible"] for r in adl),
+                      "paper_achieved": sum(r.get("paper_verdict") == "achieved" for r in adl),
+                      "agree_with_paper": sum(bool(r.get("agrees_with_paper")) for r in adl),
+                      "feasible_ids": [r["id"] for r in adl if r["feasible"]]}
+    return out
+
+
+class _Progress:
+    """The rich progress bar on stderr (``enabled``), a context manager."""
+
+    def __init__(self, total: int, done: int, enabled: bool):
+        self.p = None
+        if not enabled:
+            return
+        from rich.console import Console
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+        self.p = Progress(TextColumn("feasibility"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[last]}"),
+                          TimeElapsedColumn(), TimeRemainingColumn(), console=Console(stderr=True), transient=False)
+        self.p.start()
+        self.task = self.p.add_task("goals", total=total, completed=done, last="")
+
+    def note(self, line: str) -> None:
+        if self.p is not None:
+            from rich.markup import escape
+
+            self.p.console.print(escape(line))
+
+    def advance(self, res: dict) -> None:
+        if self.p is not None:
+            mark = "ok" if res["feasible"] else res["reason"]
+            self.p.update(self.task, advance=1, last=f"{res['id'][:40]}: {mark}")
+
+    def __enter__(self) -> "_Progress":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.p is not None:
+            self.p.stop()
