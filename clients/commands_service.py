@@ -38,7 +38,7 @@ def _serve(args: argparse.Namespace) -> dict:
         raise InvalidInput("--heartbeat-ms must be a number of milliseconds in [4, 10000]", code="invalid_arguments")
     opts = ServerOptions(config_file=args.config, listen=args.listen, workers=args.workers, queue_max=args.queue,
                          arm=args.arm, planner_factory=args.planner_factory, max_plans=args.max_plans,
-                         instance_id=args.instance_id,
+                         instance_id=args.instance_id, dask=args.dask,
                          executor=ExecutorConfig(heartbeat_timeout_s=args.heartbeat_ms / 1e3))
     serve(opts)
     return None
@@ -71,6 +71,8 @@ def register(sub, common) -> None:
                    help="abort execution after this long without arm state (default 40 ms)")
     p.add_argument("--instance-id", metavar="ID", help="this instance's id in adl/<arm>/alive/service/<id> and "
                    "adl/<arm>/instances/<id>/... (default: host-pid-random)")
+    p.add_argument("--dask", metavar="SCHEDULER", help="answer feasibility queries on this Dask cluster: tcp://HOST:8786, "
+                   "or `local` (--workers processes on this machine) (docs/FEASIBILITY.md)")
     p.add_argument("--planner-factory", default="planner.api:Planner", help=argparse.SUPPRESS)  # tests
 
     p = command(sub, common, "sim-arm", "Run the simulated xArm6 controller (MuJoCo) on zenoh.", _sim_arm)

@@ -28,7 +28,7 @@ from .executor import ExecutorConfig
 from .plan_store import PlanStore, StoredPlan
 from .queries import configure_logging, dumps, guarded, payload, reply
 from .streamer import Streamer, StreamerOptions, core_client_config
-from .workers import DEFAULT_FACTORY, WorkerPool
+from .workers import DEFAULT_FACTORY, DaskFeasibility, WorkerPool
 
 log = logging.getLogger("adl_motion.service")
 VERSION = "0.1.0"
@@ -45,6 +45,7 @@ class ServerOptions:
     max_plans: int = 64
     executor: ExecutorConfig = ExecutorConfig()
     instance_id: str | None = None  # default: new_instance_id()
+    dask: str | None = None  # feasibility queries on this Dask cluster ("local" or tcp://host:8786) instead of the pool
 
 
 class Server:
@@ -60,19 +61,26 @@ class Server:
         self.requests = 0
         self._entities: list[Any] = []
         self.pool = WorkerPool(self.opts.workers, self.opts.queue_max, self.opts.planner_factory)
+        self.dask = None
+        if self.opts.dask:
+            try:
+                self.dask = DaskFeasibility(self.opts.dask, self.opts.workers, self.opts.queue_max)
+            except BaseException:
+                self.pool.close()
+                raise
         # The streamer process owns the configured zenoh session (the arm and clients connect to it) and
         # the 250 Hz stream; this process reaches zenoh through it, as a client on a private unix socket.
         try:
             self.streamer = Streamer(StreamerOptions(arm=self.opts.arm, config_file=self.opts.config_file,
                                                      listen=self.opts.listen, executor=self.opts.executor))
         except Exception:
-            self.pool.close()
+            self._close_engines()
             raise
         try:
             self.session = zenoh.open(core_client_config(self.streamer.endpoint))
         except Exception as e:
             self.streamer.close()
-            self.pool.close()
+            self._close_engines()
             raise AdlMotionError(f"cannot reach the streamer's core socket ({str(e).splitlines()[0][:300]})",
                                  code="zenoh_open_failed") from None
         k = self.keys
@@ -131,8 +139,8 @@ class Server:
     def _feasibility(self, query: zenoh.Query, rid: str) -> None:
         t0 = time.perf_counter()
         req = P.parse(P.FeasibilityRequest, payload(query))
-        self.pool.submit("feasibility", P.planner_document(req),
-                         lambda out: reply(query, rid, self.keys.feasibility, out["summary"], t0))
+        done = lambda out: reply(query, rid, self.keys.feasibility, out["summary"], t0)  # noqa: E731
+        (self.dask or self.pool).submit("feasibility", P.planner_document(req), done)
 
     def _execute(self, query: zenoh.Query, rid: str) -> None:
         t0 = time.perf_counter()
@@ -148,7 +156,8 @@ class Server:
     def status(self) -> dict[str, Any]:
         return {"ok": True, "service": "adl-motion", "version": VERSION, "arm": self.opts.arm, "instance_id": self.instance_id,
                 "uptime_s": round(time.time() - self.started, 3), "requests": self.requests,
-                "plans_stored": len(self.store), "workers": self.pool.stats(), **self.streamer.status()}
+                "plans_stored": len(self.store), "workers": self.pool.stats(),
+                **({"dask": self.dask.stats()} if self.dask else {}), **self.streamer.status()}
 
     def _status(self, query: zenoh.Query, rid: str) -> None:
         t0 = time.perf_counter()
@@ -169,6 +178,13 @@ class Server:
         try:
             self.streamer.close()  # the streamer stops any motion first, then exits
         finally:
+            self._close_engines()
+
+    def _close_engines(self) -> None:
+        try:
+            if self.dask is not None:
+                self.dask.close()
+        finally:
             self.pool.close()
 
 
@@ -183,7 +199,8 @@ def serve(opts: ServerOptions, ready: Callable[[Server], None] | None = None, st
     server = Server(opts)
     log.info(dumps({"event": "serving", "arm": opts.arm, "instance_id": server.instance_id,
                     "listen": opts.listen or "config/default", "workers": opts.workers, "queue_max": opts.queue_max,
-                    "planner": opts.planner_factory, "streamer_pid": server.streamer.pid}))
+                    "planner": opts.planner_factory, "streamer_pid": server.streamer.pid,
+                    **({"dask": server.dask.stats()} if server.dask else {})}))
     if ready:
         ready(server)
     try:

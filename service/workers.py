@@ -25,6 +25,7 @@ from typing import Any, Callable
 import numpy as np
 
 from planner.errors import AdlMotionError, error_dict
+from planner.feasibility import run_feasibility
 from planner.wire import jsonable
 
 DEFAULT_FACTORY = "planner.api:Planner"
@@ -331,3 +332,56 @@ class WorkerPool:
                 slot.task = None
                 with self._lock:
                     self._pending.appendleft(task)
+
+
+class DaskFeasibility:
+    """Feasibility requests run on a Dask cluster (``serve --dask``): ``submit`` as ``WorkerPool``'s.
+
+    ``submit`` never blocks: up to ``queue_max`` requests are accepted (two run at a time, each a
+    ``run_feasibility`` batch on the cluster, from a thread of this process), past that ``Busy``. The
+    planning of ``plan`` requests stays on the service's own worker pool.
+    """
+
+    def __init__(self, scheduler: str, workers: int = 1, queue_max: int = 8):
+        from concurrent.futures import ThreadPoolExecutor
+
+        from planner.feasibility.dask_runner import DaskEngine  # distributed is imported only for serve --dask
+
+        self.engine = DaskEngine(scheduler, workers=workers)
+        self.queue_max = max(1, queue_max)
+        self._lock = threading.Lock()
+        self._active = 0
+        self._closed = False
+        self._threads = ThreadPoolExecutor(max_workers=2, thread_name_prefix="dask-feasibility")
+
+    def submit(self, kind: str, doc: dict, callback: Callback) -> None:
+        with self._lock:
+            if self._closed:
+                raise Busy("the service is shutting down; retry against a running service", code="shutting_down")
+            if self._active >= self.queue_max:
+                raise Busy(f"{self._active} feasibility batches are running or waiting on the Dask cluster; retry later",
+                           retry_after_s=5.0, queued=self._active)
+            self._active += 1
+        self._threads.submit(self._run, doc, callback)
+
+    def _run(self, doc: dict, callback: Callback) -> None:
+        try:
+            out = {"summary": jsonable(run_feasibility(doc, dask=self.engine))}
+        except AdlMotionError as e:
+            out = {"summary": e.to_dict()}
+        except Exception as e:  # noqa: BLE001 - e.g. the scheduler went away: this request fails, the service runs on
+            out = _error("internal_error", f"feasibility on the Dask cluster failed: {type(e).__name__}: {e}")
+        finally:
+            with self._lock:
+                self._active -= 1
+        callback(out)
+
+    def stats(self) -> dict[str, Any]:
+        return {"scheduler": self.engine.scheduler, "dashboard": self.engine.dashboard(), "workers": self.engine.n_workers(),
+                "batches": self._active, "queue_max": self.queue_max}
+
+    def close(self) -> None:
+        with self._lock:
+            self._closed = True
+        self._threads.shutdown(wait=False, cancel_futures=True)
+        self.engine.close()
