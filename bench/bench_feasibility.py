@@ -1,25 +1,20 @@
 """Feasibility throughput: goals/s for the Table 1 set (full planning) and a 1,000-goal position grid
 (reach mode: IK + collision + static torque, no path; plus a 100-goal plan-mode sample of the same
-grid), with 1 and 2 local workers and 1-3 `adl-motion serve` instances on loopback -- every ratio
-measured in this one run, on this machine. Writes bench/results/feasibility.json.
+grid) on each engine -- this process, the local pool with 2 workers, and Dask (``--dask local``)
+with 1 and 2 workers -- every ratio measured in this one run, on this machine. Writes
+bench/results/feasibility.json.
 
-Run: .venv/bin/python -m bench.bench_feasibility [--quick] [--service-only]
-Two-worker figures use a warm pool (workers and their Planners built beforehand); the cold figure
-(spawning included) is reported too. Service times are measured after the instances are up and
-their workers ready: ``service_table1_plan`` with one client session per instance endpoint,
-``service_router_table1_plan`` through a zenoh router (``adl-motion router``) with the instances
-discovered by their liveliness tokens. ``--service-only`` measures just those two and updates them in
-the existing results file (the local figures stay as they were).
+Run: .venv/bin/python -m bench.bench_feasibility [--quick]
+Pool and Dask figures are warm (workers and their Planners built beforehand; the cold start is
+reported apart). ``dask_overhead_ms_per_goal`` = (Dask time - local time at the same worker count) /
+goals: what Dask's scheduling costs per goal against the local pool (1 worker: against this process).
 """
 
 from __future__ import annotations
 
-import contextlib
 import os
 import sys
-import tempfile
 import time
-from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
@@ -47,129 +42,80 @@ def _verdicts(doc):
     return [(r["id"], r["feasible"], r["reason"]) for r in doc["results"]]
 
 
+def _overhead_ms(dask_row: dict, local_row: dict) -> float:
+    return round(1000 * (dask_row["seconds"] - local_row["seconds"]) / dask_row["goals"], 3)
+
+
 def run(quick: bool = False) -> dict:
     from planner.api import Planner
     from planner.feasibility import FeasibilityPool, run_feasibility
+    from planner.feasibility.dask_runner import DaskEngine
 
     out: dict = {"notes": [
         "plan mode = full pipeline per goal (IK, OMPL, TOPP-RA, 250 Hz setpoints, verification)",
         "reach mode = IK + collision + static gravity torque at the goal only (no path); used for the 1,000-goal grid",
-        "2 cores shared with other engineers' test runs: ratios are noisy",
-        "workers_2 = a warm FeasibilityPool (workers and their Planners already built); workers_2_cold includes spawning them (~3-5 s)",
+        "2 cores shared with six other engineers' test runs while this ran: absolute times and 2-worker scaling are noisy",
+        "workers_2 = a warm FeasibilityPool; dask_N = a warm `--dask local` cluster of N worker processes (Planners built); "
+        "dask_cold_start_s = starting that cluster and its Planners; every engine judged Table 1 once before the timed runs "
+        "(scene collision worlds built)",
     ]}
     planner = Planner()
+    grid = {**(GRID_1000 if not quick else _grid(5, "reach")), "mode": "reach"}
     run_feasibility({"goals": [{"id": "warm", "joints": [0.2, -0.4, -1.1, 0, 1.5, 0]}]}, planner=planner)  # warm caches
 
-    # -- Table 1, full planning -------------------------------------------------------------
+    # every engine judges Table 1 once before the timed run: the scenes' collision worlds are built
+    # lazily in each worker, and that one-off cost is not what is compared here
+    run_feasibility(None, planner=planner)
     t1_1, d1 = _timed(lambda: run_feasibility(None, planner=planner))
-    t1_2c, d2 = _timed(lambda: run_feasibility(None, workers=2))  # cold: includes spawning the workers
+    g1, dg1 = _timed(lambda: run_feasibility(grid, planner=planner))
     with FeasibilityPool(2) as pool:
         pool.warm()
-        t1_2, d2w = _timed(lambda: run_feasibility(None, pool=pool))
-        grid = GRID_1000 if not quick else _grid(5, "reach")
-        g2, dg2 = _timed(lambda: run_feasibility({**grid, "mode": "reach"}, pool=pool))
-    out["table1_plan"] = {"workers_1": t1_1, "workers_2": t1_2, "workers_2_cold": t1_2c,
-                          "speedup_2_over_1": round(t1_2["goals_per_s"] / t1_1["goals_per_s"], 3),
-                          "speedup_2_cold_over_1": round(t1_2c["goals_per_s"] / t1_1["goals_per_s"], 3),
-                          "same_verdicts": _verdicts(d1) == _verdicts(d2) == _verdicts(d2w),
-                          "verdicts": {r["id"]: r["reason"] for r in d1["results"]}}
+        run_feasibility(None, pool=pool)
+        t1_2, d2 = _timed(lambda: run_feasibility(None, pool=pool))
+        g2, dg2 = _timed(lambda: run_feasibility(grid, pool=pool))
+    dask_rows: dict = {}
+    for n in (1, 2):
+        t0 = time.perf_counter()
+        with DaskEngine("local", workers=n) as engine:
+            run_feasibility({"goals": [{"id": "warm", "joints": [0.2, -0.4, -1.1, 0, 1.5, 0]}], "mode": "reach"}, dask=engine)
+            cold = round(time.perf_counter() - t0, 3)
+            run_feasibility(None, dask=engine)
+            t, dt = _timed(lambda: run_feasibility(None, dask=engine))
+            g, dg = _timed(lambda: run_feasibility(grid, dask=engine))
+            t["tasks"], g["tasks"] = dt["summary"]["dask"]["tasks"], dg["summary"]["dask"]["tasks"]
+        dask_rows[n] = {"table1": (t, dt), "grid": (g, dg), "cold_start_s": cold}
 
-    # -- 1,000-goal grid, reach mode ----------------------------------------------------------
-    g1, dg1 = _timed(lambda: run_feasibility({**grid, "mode": "reach"}, planner=planner))
-    out["grid_reach"] = {"workers_1": g1, "workers_2": g2, "speedup_2_over_1": round(g2["goals_per_s"] / g1["goals_per_s"], 3),
-                         "same_verdicts": _verdicts(dg1) == _verdicts(dg2)}
+    def engines(kind, local1, local2, d_local1, d_local2):
+        dk1, dd1 = dask_rows[1][kind]
+        dk2, dd2 = dask_rows[2][kind]
+        return {"workers_1": local1, "workers_2": local2, "dask_1": dk1, "dask_2": dk2,
+                "speedup_2_over_1": round(local2["goals_per_s"] / local1["goals_per_s"], 3),
+                "dask_speedup_2_over_1": round(dk2["goals_per_s"] / dk1["goals_per_s"], 3),
+                "dask_overhead_ms_per_goal": {"1_worker": _overhead_ms(dk1, local1), "2_workers": _overhead_ms(dk2, local2)},
+                "same_verdicts": _verdicts(d_local1) == _verdicts(d_local2) == _verdicts(dd1) == _verdicts(dd2)}
+
+    out["table1_plan"] = engines("table1", t1_1, t1_2, d1, d2)
+    out["table1_plan"]["verdicts"] = {r["id"]: r["reason"] for r in d1["results"]}
+    out["grid_reach"] = engines("grid", g1, g2, dg1, dg2)
+    out["dask_cold_start_s"] = {"workers_1": dask_rows[1]["cold_start_s"], "workers_2": dask_rows[2]["cold_start_s"]}
     # the same kind of grid with full planning, on a 100-goal sample (5x5x4)
     sample = {"name": "grid100", "mode": "plan", "goals": [{"id": "g", "grid": {
         "frame": "wheelchair", "x": [0.0, 0.9, 5], "y": [-1.0, 0.0, 5], "z": [0.2, 1.3, 4 if not quick else 1]}}]}
     p1, _ = _timed(lambda: run_feasibility(sample, planner=planner))
     out["grid_plan_sample"] = {"workers_1": p1, "reach_over_plan_speed": round(g1["goals_per_s"] / p1["goals_per_s"], 1)}
-
-    # -- service instances (fan-out) ------------------------------------------------------------
-    out.update(service_figures(quick))
     return out
-
-
-def service_figures(quick: bool = False) -> dict:
-    out = {}
-    counts = [1, 2] if quick else [1, 2, 3]
-    for key, via_router in (("service_table1_plan", False), ("service_router_table1_plan", True)):
-        try:
-            out[key] = _service_runs(counts, via_router)
-            base = out[key].get("instances_1", {}).get("goals_per_s")
-            for v in out[key].values():
-                if base and isinstance(v, dict) and "goals_per_s" in v:
-                    v["speedup_over_1"] = round(v["goals_per_s"] / base, 3)
-        except Exception as e:  # noqa: BLE001 - the local figures stand on their own
-            out[key] = {"error": f"{type(e).__name__}: {e}"}
-    return out
-
-
-def _service_runs(counts, via_router: bool = False) -> dict:
-    """Table 1 through n instances: each reached at its own endpoint, or all discovered through a zenoh router."""
-    from clients.client import Client
-    from planner.feasibility import run_feasibility
-    from service.config import Keys
-    from tests.service.procs import free_port, peer_to_router, service, wait_for, zenoh_router
-
-    res = {}
-    tmp = Path(tempfile.mkdtemp(prefix="bench-feas-"))
-    for n in counts:
-        ids = [f"bench{k}" for k in range(n)]
-        with contextlib.ExitStack() as st:
-            if via_router:
-                router = st.enter_context(zenoh_router(tmp, free_port()))
-                cfg = peer_to_router(tmp, router)
-                opts = {"routers": [router]}
-                eps: list[str] = []
-            else:
-                router, cfg, opts = None, None, {}
-                eps = []
-            for iid in ids:
-                port = free_port()
-                st.enter_context(service(tmp, port, factory="planner.api:Planner", instance_id=iid, config=cfg))
-                eps.append(f"tcp/127.0.0.1:{port}")
-            for iid, ep in zip(ids, eps):
-                c = wait_for(lambda: Client(connect=router if via_router else ep, timeout_s=5), 60, ep, interval=0.3)
-                try:
-                    wait_for(lambda: c.request(Keys().instance(iid, "service/status"), None, 2.0)["workers"]["ready"] == 1,
-                             120, iid, interval=0.3)
-                finally:
-                    c.close()
-            service_eps = None if via_router else eps
-            cold, doc0 = _timed(lambda: run_feasibility(None, service=service_eps, service_options=opts))  # scenes built
-            r, doc = _timed(lambda: run_feasibility(None, service=service_eps, service_options=opts))
-            r["answered_by"] = doc["summary"]["fanout"]["answered_by"]
-            r["first_batch"] = {k: cold[k] for k in ("seconds", "goals_per_s")}
-            res[f"instances_{n}"] = r
-    return res
 
 
 def main(argv=None) -> None:
     argv = sys.argv[1:] if argv is None else argv
-    if "--service-only" in argv:
-        import json
-
-        from bench.common import RESULTS
-
-        path = RESULTS / "feasibility.json"
-        doc = json.loads(path.read_text()) if path.exists() else {}
-        local_date = doc.get("local_figures_date") or doc.get("date")
-        doc = {k: v for k, v in doc.items() if k not in ("name", "date", "machine", "local_figures_date")}
-        if local_date:
-            doc["local_figures_date"] = local_date  # the figures above the service ones are from that run
-        doc.update(service_figures(quick="--quick" in argv))
-        print("wrote", write_result("feasibility", doc))
-        for k in ("service_table1_plan", "service_router_table1_plan"):
-            print(k, {n: v.get("goals_per_s", v) for n, v in doc[k].items()} if "error" not in doc[k] else doc[k])
-        return
     doc = run(quick="--quick" in argv)
     path = write_result("feasibility", doc)
-    t, g = doc["table1_plan"], doc["grid_reach"]
-    print(f"Table 1 (plan): {t['workers_1']['goals_per_s']:.2f} goals/s on 1 worker, {t['workers_2']['goals_per_s']:.2f} on 2 "
-          f"(x{t['speedup_2_over_1']:.2f}); grid (reach): {g['workers_1']['goals_per_s']:.0f} goals/s on 1, "
-          f"{g['workers_2']['goals_per_s']:.0f} on 2 (x{g['speedup_2_over_1']:.2f}); wrote {path}")
-    print("service:", doc["service_table1_plan"])
-    print("service via router:", doc["service_router_table1_plan"])
+    for k in ("table1_plan", "grid_reach"):
+        r = doc[k]
+        print(f"{k}: local {r['workers_1']['goals_per_s']:.1f} / pool-2 {r['workers_2']['goals_per_s']:.1f} / "
+              f"dask-1 {r['dask_1']['goals_per_s']:.1f} / dask-2 {r['dask_2']['goals_per_s']:.1f} goals/s; "
+              f"dask overhead {r['dask_overhead_ms_per_goal']} ms/goal; same verdicts {r['same_verdicts']}")
+    print("wrote", path)
 
 
 if __name__ == "__main__":
