@@ -6,8 +6,8 @@ bench/results/feasibility.json.
 
 Run: .venv/bin/python -m bench.bench_feasibility [--quick]
 Pool and Dask figures are warm (workers and their Planners built beforehand; the cold start is
-reported apart). ``dask_overhead_ms_per_goal`` = (Dask time - local time at the same worker count) /
-goals: what Dask's scheduling costs per goal against the local pool (1 worker: against this process).
+reported apart). ``overhead_ms_per_goal`` = (wall time - the goals' own judging time / workers) /
+goals, per engine: what the engine costs per goal, measured within each batch.
 """
 
 from __future__ import annotations
@@ -29,21 +29,22 @@ def _grid(n_side: int, mode: str) -> dict:
         "frame": "wheelchair", "x": [0.2, 0.8, n_side], "y": [-0.8, -0.2, n_side], "z": [0.3, 1.1, n_side]}}]}
 
 
-def _timed(fn):
+def _timed(fn, workers: int = 1):
+    """One timed batch; ``overhead_ms_per_goal`` = (wall time - the goals' own judging time spread
+    over the workers) / goals: the engine's cost per goal (transport, scheduling, journal-free
+    bookkeeping), measured within the batch, so load from other processes mostly cancels."""
     t0 = time.perf_counter()
     doc = fn()
     dt = time.perf_counter() - t0
     s = doc["summary"]
+    judge_s = sum(r["ms"] for r in doc["results"]) / 1000.0
     return {"goals": s["n"], "seconds": round(dt, 3), "goals_per_s": round(s["n"] / dt, 3), "feasible": s["feasible"],
-            "by_reason": s["by_reason"]}, doc
+            "by_reason": s["by_reason"], "judge_s": round(judge_s, 3),
+            "overhead_ms_per_goal": round(1000 * (dt - judge_s / workers) / s["n"], 3)}, doc
 
 
 def _verdicts(doc):
     return [(r["id"], r["feasible"], r["reason"]) for r in doc["results"]]
-
-
-def _overhead_ms(dask_row: dict, local_row: dict) -> float:
-    return round(1000 * (dask_row["seconds"] - local_row["seconds"]) / dask_row["goals"], 3)
 
 
 def run(quick: bool = False) -> dict:
@@ -71,8 +72,8 @@ def run(quick: bool = False) -> dict:
     with FeasibilityPool(2) as pool:
         pool.warm()
         run_feasibility(None, pool=pool)
-        t1_2, d2 = _timed(lambda: run_feasibility(None, pool=pool))
-        g2, dg2 = _timed(lambda: run_feasibility(grid, pool=pool))
+        t1_2, d2 = _timed(lambda: run_feasibility(None, pool=pool), 2)
+        g2, dg2 = _timed(lambda: run_feasibility(grid, pool=pool), 2)
     dask_rows: dict = {}
     for n in (1, 2):
         t0 = time.perf_counter()
@@ -80,8 +81,8 @@ def run(quick: bool = False) -> dict:
             run_feasibility({"goals": [{"id": "warm", "joints": [0.2, -0.4, -1.1, 0, 1.5, 0]}], "mode": "reach"}, dask=engine)
             cold = round(time.perf_counter() - t0, 3)
             run_feasibility(None, dask=engine)
-            t, dt = _timed(lambda: run_feasibility(None, dask=engine))
-            g, dg = _timed(lambda: run_feasibility(grid, dask=engine))
+            t, dt = _timed(lambda: run_feasibility(None, dask=engine), n)
+            g, dg = _timed(lambda: run_feasibility(grid, dask=engine), n)
             t["tasks"], g["tasks"] = dt["summary"]["dask"]["tasks"], dg["summary"]["dask"]["tasks"]
         dask_rows[n] = {"table1": (t, dt), "grid": (g, dg), "cold_start_s": cold}
 
@@ -91,7 +92,8 @@ def run(quick: bool = False) -> dict:
         return {"workers_1": local1, "workers_2": local2, "dask_1": dk1, "dask_2": dk2,
                 "speedup_2_over_1": round(local2["goals_per_s"] / local1["goals_per_s"], 3),
                 "dask_speedup_2_over_1": round(dk2["goals_per_s"] / dk1["goals_per_s"], 3),
-                "dask_overhead_ms_per_goal": {"1_worker": _overhead_ms(dk1, local1), "2_workers": _overhead_ms(dk2, local2)},
+                "overhead_ms_per_goal": {"local_1": local1["overhead_ms_per_goal"], "pool_2": local2["overhead_ms_per_goal"],
+                                         "dask_1": dk1["overhead_ms_per_goal"], "dask_2": dk2["overhead_ms_per_goal"]},
                 "same_verdicts": _verdicts(d_local1) == _verdicts(d_local2) == _verdicts(dd1) == _verdicts(dd2)}
 
     out["table1_plan"] = engines("table1", t1_1, t1_2, d1, d2)
@@ -114,7 +116,7 @@ def main(argv=None) -> None:
         r = doc[k]
         print(f"{k}: local {r['workers_1']['goals_per_s']:.1f} / pool-2 {r['workers_2']['goals_per_s']:.1f} / "
               f"dask-1 {r['dask_1']['goals_per_s']:.1f} / dask-2 {r['dask_2']['goals_per_s']:.1f} goals/s; "
-              f"dask overhead {r['dask_overhead_ms_per_goal']} ms/goal; same verdicts {r['same_verdicts']}")
+              f"overhead {r['overhead_ms_per_goal']} ms/goal; same verdicts {r['same_verdicts']}")
     print("wrote", path)
 
 

@@ -2,7 +2,7 @@
 
 The same role as ``zenohd`` for machines where only this project is installed: service instances
 on several machines connect to it as peers (``adl-motion serve --config peer-to-router.json5``) and
-a batch host connects to it as a client (``adl-motion feasibility goals.yaml --router tcp/HOST:7447``).
+clients (the UI, ``adl-motion plan --service``) connect to it (examples/zenoh/client-to-router.json5).
 
     adl-motion router --listen tcp/0.0.0.0:7447        # or: python -m clients.zenoh_router ...
 

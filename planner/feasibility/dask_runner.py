@@ -5,7 +5,7 @@ The scheduling is Dask's: this module only cuts the goals into tasks and folds t
 - Each Dask worker holds one warm ``Planner``, built once by a worker plugin (``PlannerPlugin``,
   registered idempotently, so a second batch on the same cluster reuses it, and workers that join
   or are restarted later build their own).
-- Goals go as tasks of chunks sized to the cluster (``runner.chunks``: plan-mode goals one by
+- Goals go as tasks of chunks sized to the cluster (``judge.chunks``: plan-mode goals one by
   one, reach-mode goals in runs), with a bounded window in flight, so that a 10^6-goal sweep does
   not sit in the scheduler's memory and an interruption loses little.
 - A worker that dies (OOM, SIGKILL, a crash in native code): the scheduler recomputes its tasks
@@ -32,8 +32,7 @@ from distributed.scheduler import KilledWorker
 
 from ..errors import AdlMotionError, InvalidInput
 from .goalset import Job
-from .judge import judge_docs
-from .runner import chunks
+from .judge import chunks, judge_docs
 
 LOCAL = "local"
 _ADDRESS = re.compile(r"(tcp|tls)://(\[[0-9a-fA-F:]+\]|[A-Za-z0-9.\-]+):\d{1,5}")

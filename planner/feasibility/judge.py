@@ -7,6 +7,9 @@
 - ``reach`` mode: IK + collision + static gravity torque at the goal only (no path), about 2 ms a
   goal. A ``reach`` ok means "a collision-free, torque-feasible goal configuration exists", not "a
   path exists".
+
+Workers (a local pool process, a Dask worker) get jobs as documents, in ``chunks``, and answer them
+with ``judge_docs``.
 """
 
 from __future__ import annotations
@@ -110,6 +113,20 @@ def evaluate(planner, job: Job) -> dict:
 def judge_docs(planner, job_docs: list[dict]) -> list[dict]:
     """``evaluate`` for jobs sent as documents to a worker (a pool process or a Dask worker)."""
     return [jsonable(evaluate(planner, Job.from_dict(d))) for d in job_docs]
+
+
+def chunks(todo: list[Job], workers: int) -> list[list[Job]]:
+    """Plan-mode jobs one by one; runs of cheap reach-mode jobs in chunks sized to the workers
+    (about 8 chunks per worker, at most 64 jobs: per-task overhead would dominate 2 ms goals)."""
+    out: list[list[Job]] = []
+    n_reach = sum(j.mode == "reach" for j in todo)
+    size = max(1, min(64, n_reach // (8 * workers)))
+    for j in todo:
+        if j.mode == "reach" and out and out[-1][0].mode == "reach" and len(out[-1]) < size:
+            out[-1].append(j)
+        else:
+            out.append([j])
+    return out
 
 
 def _evaluate_plan(planner, job: Job) -> dict:

@@ -30,7 +30,7 @@ import numpy as np
 from ..errors import InvalidInput
 from ..wire import jsonable
 from .goalset import Job, load_goal_set
-from .judge import evaluate, judge_docs
+from .judge import chunks, evaluate, judge_docs
 
 JOURNAL_VERSION = 1
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
@@ -120,20 +120,6 @@ def _worker_init(parent_pid: int) -> None:
 
 def _worker_eval_many(job_docs: list[dict]) -> list[dict]:
     return judge_docs(_WORKER_PLANNER, job_docs)
-
-
-def chunks(todo: list[Job], workers: int) -> list[list[Job]]:
-    """Plan-mode jobs one by one; runs of cheap reach-mode jobs in chunks sized to the workers
-    (about 8 chunks per worker, at most 64 jobs: per-task overhead would dominate 2 ms goals)."""
-    out: list[list[Job]] = []
-    n_reach = sum(j.mode == "reach" for j in todo)
-    size = max(1, min(64, n_reach // (8 * workers)))
-    for j in todo:
-        if j.mode == "reach" and out and out[-1][0].mode == "reach" and len(out[-1]) < size:
-            out[-1].append(j)
-        else:
-            out.append([j])
-    return out
 
 
 def run_feasibility(goals_doc: "dict | str | Path | None" = None, workers: int = 1, *, seed: int | None = None,
