@@ -147,8 +147,9 @@ class DaskEngine:
                 + (f"dashboard {dash}" if dash else "no dashboard (bokeh is not installed)"))
 
     # -- a batch -----------------------------------------------------------------------------------
-    def run(self, todo: list[Job], finish: Callable[[Job, dict], None]) -> dict:
-        """Answer every job once through ``finish(job, result)``; the reply's ``summary.dask``."""
+    def run(self, todo: list[Job], finish: Callable[[list[tuple[Job, dict]]], None]) -> dict:
+        """Answer every job once through ``finish([(job, result), ...])`` (one call per task); the
+        reply's ``summary.dask``."""
         n = self.n_workers()
         info = {"scheduler": self.scheduler if self.scheduler != LOCAL else f"local ({self.address()})",
                 "dashboard": self.dashboard(), "workers": n, "tasks": 0, "resubmitted": 0, "killed_goals": []}
@@ -172,10 +173,11 @@ class DaskEngine:
             while normal and len(pending) < window:
                 submit(normal.popleft(), "normal")
 
-        def answer(job: Job, res: dict) -> None:
-            if job.key not in done:  # exactly once, whatever the scheduler did
-                done.add(job.key)
-                finish(job, res)
+        def answer(answered: list[tuple[Job, dict]]) -> None:
+            fresh = [(job, res) for job, res in answered if job.key not in done]  # once, whatever the scheduler did
+            done.update(job.key for job, _ in fresh)
+            if fresh:
+                finish(fresh)
 
         try:
             refill()
@@ -187,16 +189,14 @@ class DaskEngine:
                 except Exception as e:  # noqa: BLE001 - KilledWorker, or the task raised TASK_RETRIES + 1 times
                     out, exc = None, e
                 if exc is None:
-                    for job, res in zip(jobs, out):
-                        answer(job, res)
+                    answer(list(zip(jobs, out)))
                 elif isinstance(exc, KilledWorker) and lane == "normal":
                     suspects.extend(jobs)
                     info["resubmitted"] += len(jobs)
                 else:
-                    for job in jobs:
-                        answer(job, _task_failed(job, exc))
-                        if isinstance(exc, KilledWorker):
-                            info["killed_goals"].append(job.id)
+                    answer([(job, _task_failed(job, exc)) for job in jobs])
+                    if isinstance(exc, KilledWorker):
+                        info["killed_goals"].extend(job.id for job in jobs)
                 fut.release()
                 refill()
         except BaseException:

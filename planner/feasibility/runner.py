@@ -37,7 +37,8 @@ _PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
 class Journal:
-    """Append-only JSONL of finished jobs: ``{"key", "id", "result"}`` per line, flushed and fsynced."""
+    """Append-only JSONL of finished jobs: ``{"key", "id", "result"}`` per line, flushed and fsynced
+    (once per ``add_many``: a chunk of reach-mode goals costs one fsync, not one per goal)."""
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
@@ -58,14 +59,19 @@ class Journal:
         if self.path.stat().st_size == 0:
             self._write({"journal": "adl-motion feasibility", "version": JOURNAL_VERSION})
 
-    def _write(self, rec: dict) -> None:
-        self._f.write(json.dumps(rec, allow_nan=False, separators=(",", ":"), default=_json_default) + "\n")
+    def _write(self, *recs: dict) -> None:
+        self._f.write("".join(json.dumps(r, allow_nan=False, separators=(",", ":"), default=_json_default) + "\n"
+                              for r in recs))
         self._f.flush()
         os.fsync(self._f.fileno())
 
     def add(self, job: Job, result: dict) -> None:
-        self.done[job.key] = result
-        self._write({"key": job.key, "id": job.id, "result": result})
+        self.add_many([(job, result)])
+
+    def add_many(self, answered: list[tuple[Job, dict]]) -> None:
+        for job, result in answered:
+            self.done[job.key] = result
+        self._write(*({"key": job.key, "id": job.id, "result": result} for job, result in answered))
 
     def close(self) -> None:
         self._f.close()
@@ -163,14 +169,17 @@ def run_feasibility(goals_doc: "dict | str | Path | None" = None, workers: int =
         if engine is not None:
             bar.note(engine.banner())
 
-        def finish(job: Job, res: dict) -> None:
-            res = jsonable(res)
-            results[job.key] = res
+        def finish(answered: list[tuple[Job, dict]]) -> None:
+            """Record the answers of one task: journal (one fsync), then progress and ``on_result``."""
+            answered = [(job, jsonable(res)) for job, res in answered]
+            for job, res in answered:
+                results[job.key] = res
             if jr is not None:
-                jr.add(job, res)
-            bar.advance(res)
-            if on_result is not None:
-                on_result(res)
+                jr.add_many(answered)
+            for _, res in answered:
+                bar.advance(res)
+                if on_result is not None:
+                    on_result(res)
 
         engine_info = None
         if engine is not None:
@@ -185,7 +194,7 @@ def run_feasibility(goals_doc: "dict | str | Path | None" = None, workers: int =
 
                 planner = Planner()
             for job in todo:
-                finish(job, evaluate(planner, job))
+                finish([(job, evaluate(planner, job))])
         else:
             _run_pool(todo, workers, finish)
     ordered = [results[j.key] for j in gs.jobs]
@@ -256,8 +265,7 @@ def _run_pool(todo: list[Job], workers: int, finish, pool: FeasibilityPool | Non
                 done, _ = wait(pending, return_when=FIRST_COMPLETED)
                 for f in done:
                     keys = pending.pop(f)
-                    for key, res in zip(keys, f.result()):
-                        finish(by_key[key], res)
+                    finish([(by_key[key], res) for key, res in zip(keys, f.result())])
                     nxt = next(it, None)
                     if nxt is not None:
                         submit(nxt)
