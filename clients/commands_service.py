@@ -41,7 +41,7 @@ def _serve(args: argparse.Namespace) -> dict:
         raise InvalidInput("--scenes-dir must be an existing directory", code="invalid_arguments", field="scenes_dir")
     opts = ServerOptions(config_file=args.config, listen=args.listen, workers=args.workers, queue_max=args.queue,
                          arm=args.arm, planner_factory=args.planner_factory, max_plans=args.max_plans,
-                         instance_id=args.instance_id,
+                         instance_id=args.instance_id, dask=args.dask,
                          scenes_dir=None if args.scenes_dir is None else str(Path(args.scenes_dir).resolve()),
                          executor=ExecutorConfig(heartbeat_timeout_s=args.heartbeat_ms / 1e3))
     serve(opts)
@@ -84,6 +84,8 @@ def register(sub, common) -> None:
     p.add_argument("--scenes-dir", metavar="DIR", help="let plan and feasibility requests name scene files inside "
                    "DIR (resolved, symlinks too; nothing outside it). Default: no paths, only shipped scene names and "
                    "inline scene documents (docs/SECURITY.md)")
+    p.add_argument("--dask", metavar="SCHEDULER", help="answer feasibility queries on this Dask cluster: tcp://HOST:8786, "
+                   "or `local` (--workers processes on this machine) (docs/FEASIBILITY.md)")
     p.add_argument("--planner-factory", default="planner.api:Planner", help=argparse.SUPPRESS)  # tests
 
     p = command(sub, common, "sim-arm", "Run the simulated xArm6 controller (MuJoCo) on zenoh.", _sim_arm)
