@@ -78,6 +78,7 @@ class NoArm:
 def _server(pool, scenes_dir: Path | None = None) -> Server:
     srv = Server.__new__(Server)  # the handlers only: no streamer process, no zenoh session
     srv.streamer = NoArm()
+    srv.dask = None
     srv.opts = ServerOptions(scenes_dir=None if scenes_dir is None else str(scenes_dir.resolve()))
     srv.keys = Keys(srv.opts.arm)
     srv.store = PlanStore(max_plans=8)
