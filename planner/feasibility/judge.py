@@ -177,13 +177,15 @@ def _evaluate_reach(planner, job: Job) -> dict:
     payload = float(req.payload_kg or 0.0)
     start = planner.joints_within_limits(req.start, "start") if req.start is not None else np.array(HOME)
     if req.adl is not None:
-        from ..adl_catalog import compile_task, get_task
+        from ..adl_catalog import compile_task, get_task, task_facts
 
         task = get_task(req.adl)
         pipe = planner.pipeline(req.scene or task.scene)
-        goals = compile_task(task, pipe.checker.scene, planner.kin.tcp(start), payload_override=req.payload_kg)
+        goals = compile_task(task, pipe.checker.scene, planner.kin.tcp(start), payload_override=req.payload_kg, robot=planner.robot)
+        facts = task_facts(task, pipe.checker.scene, planner.kin.tcp(start), planner.robot)
         checks = [(g.label, pipe.checker_for(g.attached, g.allow), g.tcp_pose, None, g.payload_kg) for g in goals if g.tcp_pose is not None]
     else:
+        facts = {}
         pipe = planner.pipeline(req.scene)
         if req.joints is not None:
             checks = [("joint goal", pipe.checker, None, planner.joints_within_limits(req.joints, "joints"), payload)]
@@ -222,5 +224,5 @@ def _evaluate_reach(planner, job: Job) -> dict:
     return {"feasible": True, "reason": "ok",
             "detail": f"{len(checks)} goal pose(s) reachable collision-free; static torque at most {100 * worst_ratio:.0f}% of a joint's limit "
                       "(reach mode: no path planned)",
-            "goal_joints": [round(float(v), 5) for v in start], "static_torque_ratio": round(worst_ratio, 4)}
+            "goal_joints": [round(float(v), 5) for v in start], "static_torque_ratio": round(worst_ratio, 4), **facts}
 
