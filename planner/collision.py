@@ -1,17 +1,26 @@
 """State and motion validity against the collision world; clearances and per-region distances.
 
-One ``CollisionChecker`` per worker (it owns the FCL objects it moves). The hot path is batched:
-one vectorized FK for all states of a call, then three stages per (state, body pair):
+One ``CollisionChecker`` per worker (it owns the FCL objects it moves, one per moving body, moved
+in place). The hot path is batched: one FK for all states of a call, then three stages per
+(state, body pair):
 
-1. bounding spheres in numpy (every pair the allowed-collision matrix leaves);
-2. exact numpy segment distances for capsule/sphere pairs, and for pairs with a box a lower bound
-   (separating-axis gaps on the box's axes) and an upper bound (point-to-box distances);
-   cylinders are bounded by their enclosing capsules;
-3. python-fcl decides every pair the numpy bounds leave within ``FCL_BAND_M`` of its margin.
+1. bounding spheres (every pair the allowed-collision matrix leaves);
+2. exact segment distances for capsule/sphere pairs; for pairs with a box the exact segment-box
+   distance (compiled path) or the separating-axis lower bound and a point-to-box upper bound
+   (reference path); cylinders are bounded by their enclosing capsules;
+3. python-fcl decides every pair the bounds leave within ``FCL_BAND_M`` of its margin.
+
+Stages 1-2 and the FK run compiled (``planner.kernels.geometry``, one pass per batch) unless the
+checker is built with ``compiled=False``, which selects the numpy reference (tests compare them).
 
 So python-fcl is the authority for every close call: a pair is declared free without it only when
 a conservative bound already clears its margin by more than the band, and declared in collision
-without it only when an upper bound is already inside the margin.
+without it only when an upper bound is already inside the margin. A pair whose value is exact and
+outside the band (capsules, spheres; boxes when compiled) takes that value without python-fcl.
+
+Static arm bodies (the base, and link 1's capsule, which lies on the joint-1 axis and so is the
+same solid at every joint-1 angle) are checked against the world once, at their true pose; their
+clearance takes part in every state's minimum. A world body inside their margin is a scene error.
 
 "Collision" means margin violation: a state collides when some pair is closer than its margin
 (the sum of both bodies' ``margin_m``; arm self pairs use ``SELF_MARGIN_M``). Clearance is signed:
@@ -31,11 +40,12 @@ from dataclasses import dataclass, field
 import fcl
 import numpy as np
 
-from collision_models.geometry import fcl_geometry, fcl_transform
+from collision_models.geometry import fcl_geometry
 from collision_models.loader import objects_table
 from collision_models.spec import rotation_z_to
 
-from .errors import InvalidInput
+from .errors import InvalidInput, SceneError
+from .kernels import geometry as kernels
 from .kinematics import Kinematics
 from .poses import Pose
 from .robot_model import RobotModel
@@ -47,6 +57,7 @@ MAX_STEP_M = 0.008  # Cartesian resolution of the fallback discrete motion check
 COARSE_STEP_M = 0.05  # spacing of the first, coverage-proving samples of an edge
 _FRAME_INDEX = {"link_base": 0, **{f"link{i}": i for i in range(1, 7)}, "tcp": 7}
 _DREQ = fcl.DistanceRequest(enable_signed_distance=True)
+_ON_AXIS_M = 1e-12  # a link-1 segment this close to the joint-1 axis is the same solid at every angle
 
 
 @dataclass(frozen=True)
@@ -102,7 +113,8 @@ class CollisionChecker:
 
     def __init__(self, scene: Scene | str | None = None, robot: RobotModel | None = None, *,
                  attached: tuple[AttachedObject, ...] = (), allow: tuple[tuple[str, str], ...] = (),
-                 max_step_m: float = MAX_STEP_M):
+                 max_step_m: float = MAX_STEP_M, compiled: bool = True):
+        self.compiled = bool(compiled)
         self.scene = Scene.load(scene) if not isinstance(scene, Scene) else scene
         self.robot = robot or RobotModel.default()
         self.kin = Kinematics(self.robot)
@@ -116,7 +128,8 @@ class CollisionChecker:
     def with_attached(self, obj: AttachedObject | str) -> "CollisionChecker":
         """A new checker carrying ``obj`` too (this one is unchanged)."""
         obj = AttachedObject.named(obj) if isinstance(obj, str) else obj
-        return CollisionChecker(self.scene, self.robot, attached=self.attached + (obj,), allow=self.allow, max_step_m=self.max_step_m)
+        return CollisionChecker(self.scene, self.robot, attached=self.attached + (obj,), allow=self.allow,
+                                max_step_m=self.max_step_m, compiled=self.compiled)
 
     def attach(self, obj: AttachedObject | str) -> None:
         obj = AttachedObject.named(obj) if isinstance(obj, str) else obj
@@ -152,12 +165,14 @@ class CollisionChecker:
         self._mov = mov
         self._fcl_mov = [fcl.CollisionObject(m.geometry, fcl.Transform()) for m in mov]
         K = len(mov)
-        self._mf = np.array([m.frame for m in mov])
+        self._mf = np.array([m.frame for m in mov], np.int64)
         self._ma = np.stack([m.a for m in mov])
         self._mb = np.stack([m.b for m in mov])
         self._mr = np.array([m.radius for m in mov])
-        # a body is static when it rides on the base, or on link1 with its segment on the joint-1 axis
-        static = np.array([m.frame == 0 or (m.frame == 1 and np.allclose(m.a[:2], 0) and np.allclose(m.b[:2], 0)) for m in mov])
+        # static: rides on the base, or on link1 with its segment on the joint-1 axis (a solid of
+        # revolution about the axis joint 1 turns it about, so the same solid at every angle)
+        static = np.array([m.frame == 0 or (m.frame == 1 and bool(np.all(np.abs(np.r_[m.a[:2], m.b[:2]]) <= _ON_AXIS_M)))
+                           for m in mov])
         self._static = static
 
         # world bodies: 'cap' (segment + radius; exact for sphere/capsule) or 'box'
@@ -195,7 +210,7 @@ class CollisionChecker:
                 if np.linalg.norm(wc[i] - reach_c[k]) - wrad[i] > reach_r[k] + wmargin[i] + m.margin + 0.05:
                     continue
                 ek.append(k); em.append(i)
-        self._ek = np.array(ek, int); self._em = np.array(em, int)
+        self._ek = np.array(ek, np.int64); self._em = np.array(em, np.int64)
         self._emargin = wmargin[self._em] + np.array([mov[k].margin for k in ek], float).reshape(-1)
         self._ebox = wbox[self._em]
         # bounding-sphere radius of each moving body (rigid: constant) and the stage-1 sum per pair
@@ -219,29 +234,58 @@ class CollisionChecker:
                 if ai or aj or self.scene.allowed(mov[i].name, mov[j].name):
                     continue
                 sa.append(i); sb.append(j)
-        self._sa = np.array(sa, int); self._sb = np.array(sb, int)
+        self._sa = np.array(sa, np.int64); self._sb = np.array(sb, np.int64)
         self._smargin = np.array([SELF_MARGIN_M + mov[i].margin + mov[j].margin for i, j in zip(sa, sb)])
         self._sexact = np.array([mov[i].exact and mov[j].exact for i, j in zip(sa, sb)], bool)
         self._s_sum = self._mhalf[self._sa] + self._mhalf[self._sb] + self._smargin
         self._s_thr2 = (self._s_sum + FCL_BAND_M) ** 2
-        # static arm bodies vs the world: constant; checked once (a bad mount is a scene error)
-        self._static_clear, self._static_pair, self._static_dist = math.inf, ("", ""), math.inf
-        I = np.eye(4)[None].repeat(8, axis=0)
-        for k, i in static_pairs:
-            d = self._fcl_pair_distance(k, i, I)
-            c = d - (wmargin[i] + mov[k].margin)
-            if c < self._static_clear:
-                self._static_clear, self._static_pair, self._static_dist = c, (mov[k].name, sc.bodies[i].name), d
-        if self._static_clear < 0:
-            from .errors import SceneError
-
-            raise SceneError(
-                f"scene {sc.name!r}: the arm's {self._static_pair[0]} is within the margin of {self._static_pair[1]!r} "
-                f"(clearance {self._static_clear * 1000:.0f} mm) whatever the joints; move the mount or that body",
-                field="mount")
+        # every column of the bound arrays: env pairs, then self pairs
+        self._n_e = int(self._ek.size)
+        self._margin = np.concatenate([self._emargin, self._smargin])
+        self._col_k = np.concatenate([self._ek, self._sa])
+        self._col_k2 = np.concatenate([np.full(self._n_e, K, np.int64), self._sb])  # K: no second moving body
+        ekind = np.where(self._ebox, np.where(self._emov_exact, 2, 3), np.where(self._eexact, 0, 1)).astype(np.int64)
+        c = np.ascontiguousarray
+        self._kargs = tuple(c(x) for x in (
+            self._mf, self._ma, self._mb, self._mr, self._mhalf,
+            self._ek, self._em, ekind, self._emargin, wp0, wp1, wr, wc, wR, wh, wrad,
+            self._sa, self._sb, self._sexact, self._smargin))
+        self._static_clearance(static_pairs)
         # region bookkeeping: moving bodies near the tool (gripper, attached) vs each user region
-        self._tool_k = np.array([k for k, m in enumerate(mov) if m.name == "gripper" or m.attached], int)
+        self._tool_k = np.array([k for k, m in enumerate(mov) if m.name == "gripper" or m.attached], np.int64)
         self._region_bodies = {r: np.array([sc.index[n] for n in names], int) for r, names in sc.regions.items()}
+        self._region_names = tuple(self._region_bodies)
+        body_region = np.full(W, -1, np.int64)
+        for g, idx in enumerate(self._region_bodies.values()):
+            body_region[idx] = g
+        self._region_kargs = (self._tool_k, body_region, len(self._region_names), c(wbox), c(wp0), c(wp1), c(wr), c(wc), c(wR), c(wh))
+
+    def _static_clearance(self, static_pairs: list[tuple[int, int]]) -> None:
+        """Static arm bodies vs the world, once, at their true pose (the frames of any joint state: they
+        do not move). Their clearance enters every state's minimum; a body inside their margin is
+        refused (a bad mount or a misplaced body is a scene error, not a planning failure)."""
+        sc = self.scene
+        F0 = self._frames(np.zeros((1, 6)))
+        A, B = self._segments(F0)
+        w = self._w
+        self._static_clear, self._static_pair, self._static_dist = math.inf, ("", ""), math.inf
+        for k, i in static_pairs:
+            m = self._mov[k]
+            d = self._fcl_pair_distance(k, i, F0[0])
+            if m.exact and (w["box"][i] or w["exact"][i]):  # an exact value caps python-fcl's, as per state
+                kind = 2 if w["box"][i] else 0
+                _, hi = kernels._env_pair(A, B, 0, k, m.radius, kind, i, w["p0"], w["p1"], w["r"], w["c"], w["R"], w["h"],
+                                          np.empty(8), math.inf)
+                d = min(d, hi)
+            c = d - (w["margin"][i] + m.margin)
+            if c < self._static_clear:
+                self._static_clear, self._static_pair, self._static_dist = c, (m.name, sc.bodies[i].name), d
+        if self._static_clear < 0:
+            link, body = self._static_pair
+            raise SceneError(
+                f"scene {sc.name!r}: the arm's {link} is within the margin of {body!r} (clearance "
+                f"{self._static_clear * 1000:.0f} mm) at every joint state; move the mount or that body",
+                field="mount", arm_link=link, body=body, clearance_mm=round(self._static_clear * 1000, 1))
 
     def _rho_bounds(self) -> np.ndarray:
         """rho[k, j]: an upper bound on the distance of any point of moving body k from joint j's axis."""
@@ -280,13 +324,31 @@ class CollisionChecker:
         return np.array(centres), np.array(radii)
 
     # -- frames ------------------------------------------------------------------------------------
+    def frames(self, Q) -> np.ndarray:
+        """(N, 8, 4, 4) base-frame frames of N joint states: base (identity), link1..link6, TCP.
+
+        Every query below accepts them as ``frames=`` so that a caller computing several things about
+        the same states (verification) runs FK once."""
+        return self._frames(_states(Q))
+
     def _frames(self, Q: np.ndarray) -> np.ndarray:
-        """(N, 8, 4, 4): base (identity), link1..link6, tcp."""
+        if self.compiled:
+            return self.kin.frames_batch(Q)
         F = self.kin.link_frames_batch(Q)
         out = np.empty((F.shape[0], 8, 4, 4))
         out[:, 0] = np.eye(4)
         out[:, 1:] = F
         return out
+
+    def _given(self, Q, frames) -> tuple[np.ndarray, np.ndarray]:
+        Q = _states(Q)
+        if frames is None:
+            return Q, self._frames(Q)
+        F = np.asarray(frames, dtype=float)
+        if F.shape != (Q.shape[0], 8, 4, 4):
+            raise InvalidInput(f"frames must have shape ({Q.shape[0]}, 8, 4, 4), one set per state; got {F.shape}",
+                               field="frames")
+        return Q, F
 
     def _segments(self, F: np.ndarray, ks: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(N, K, 3) ends of the bounding segments of every moving body (or only of bodies ``ks``)."""
@@ -297,22 +359,37 @@ class CollisionChecker:
         B = np.einsum("nkij,kj->nki", R, mb) + t
         return A, B
 
+    def _place(self, k: int, Fn: np.ndarray) -> fcl.CollisionObject:
+        """Moving body k's FCL object, moved in place to frames Fn (no new fcl.Transform per call)."""
+        m = self._mov[k]
+        T = Fn[m.frame] @ m.local
+        o = self._fcl_mov[k]
+        o.setRotation(np.ascontiguousarray(T[:3, :3]))
+        o.setTranslation(np.ascontiguousarray(T[:3, 3]))
+        return o
+
     def _fcl_pair_distance(self, k: int, i: int | None, Fn: np.ndarray, k2: int | None = None) -> float:
         """python-fcl signed distance of moving body k (at frames Fn) to world body i, or to moving body k2."""
-        m = self._mov[k]
-        o = self._fcl_mov[k]
-        o.setTransform(fcl_transform(Fn[m.frame] @ m.local))
-        if k2 is None:
-            other = self.scene.fcl_objects[i]
-        else:
-            m2 = self._mov[k2]
-            other = self._fcl_mov[k2]
-            other.setTransform(fcl_transform(Fn[m2.frame] @ m2.local))
+        o = self._place(k, Fn)
+        other = self.scene.fcl_objects[i] if k2 is None else self._place(k2, Fn)
         return float(fcl.distance(o, other, _DREQ, fcl.DistanceResult()))
 
     # -- the three stages ------------------------------------------------------------------------
+    def _bounds(self, F: np.ndarray, full: bool, values: bool = True):
+        """Stages 1-2 for N states: (lb, ub, status) with (N, P) clearance bounds, env pairs in columns
+        ``< self._n_e`` then self pairs, and (N,) status 0 free, 1 collision, 2 python-fcl needed."""
+        if self.compiled:
+            return kernels.pair_bounds(F, *self._kargs, full, values, FCL_BAND_M)
+        A, B = self._segments(F)
+        lb_e, ub_e, lb_s, ub_s = self._pair_bounds(A, B, full=full, values=values)
+        lb = np.concatenate([lb_e, lb_s], axis=1)
+        ub = np.concatenate([ub_e, ub_s], axis=1)
+        status = np.where((ub < -FCL_BAND_M).any(axis=1), 1, np.where((lb <= FCL_BAND_M).any(axis=1), 2, 0))
+        return lb, ub, status
+
     def _pair_bounds(self, A, B, full: bool, values: bool = True):
-        """Lower/upper bounds of clearance (distance - margin) for env pairs (N, Pe) and self pairs (N, Ps).
+        """The numpy reference of stages 1-2: lower/upper bounds of clearance (distance - margin) for
+        env pairs (N, Pe) and self pairs (N, Ps).
 
         With ``full`` every pair gets stage-2 bounds. Otherwise pairs whose bounding spheres clear the
         band keep the sphere bound (``values``) or +inf (only the verdict is wanted); their ub is +inf.
@@ -359,129 +436,118 @@ class CollisionChecker:
                 ub_s[n_i, p_i] = np.where(self._sexact[p_i], dd, np.inf)
         return lb_e, ub_e, lb_s, ub_s
 
-    def _resolve(self, F, lb_e, ub_e, lb_s, ub_s):
-        """Stage 3: collision flag per state; python-fcl for pairs the bounds leave undecided.
-
-        Updates the bound arrays in place with the FCL values it computed (both bounds = exact).
-        """
-        N = lb_e.shape[0]
-        hit = np.zeros(N, bool)
-        if lb_e.size:
-            hit |= (ub_e < -FCL_BAND_M).any(axis=1)
-        if lb_s.size:
-            hit |= (ub_s < -FCL_BAND_M).any(axis=1)
-        amb_e = (lb_e <= FCL_BAND_M) & (ub_e >= -FCL_BAND_M) & ~hit[:, None]
-        amb_s = (lb_s <= FCL_BAND_M) & (ub_s >= -FCL_BAND_M) & ~hit[:, None]
-        for n, p in zip(*np.nonzero(amb_e)):
-            if hit[n]:
-                continue
-            v = min(self._fcl_pair_distance(self._ek[p], self._em[p], F[n]) - self._emargin[p], ub_e[n, p])
-            lb_e[n, p] = ub_e[n, p] = v
-            if v < 0:
-                hit[n] = True
-        for n, p in zip(*np.nonzero(amb_s)):
-            if hit[n]:
-                continue
-            v = min(self._fcl_pair_distance(self._sa[p], None, F[n], k2=self._sb[p]) - self._smargin[p], ub_s[n, p])
-            lb_s[n, p] = ub_s[n, p] = v
-            if v < 0:
-                hit[n] = True
+    def _resolve(self, F, lb, ub, status) -> np.ndarray:
+        """Stage 3: (N,) collision flags; python-fcl for the pairs the bounds leave undecided, in the
+        states that need it (status 2). Updates the bound arrays with the values it computed."""
+        hit = status == 1
+        for n in np.nonzero(status == 2)[0]:
+            for p in np.nonzero((lb[n] <= FCL_BAND_M) & (ub[n] >= -FCL_BAND_M))[0]:
+                v, _ = self._exact_pair(int(p), F[n], ub[n, p])
+                lb[n, p] = ub[n, p] = v
+                if v < 0:
+                    hit[n] = True
+                    break
         return hit
 
-    def _evaluate(self, Q: np.ndarray) -> np.ndarray:
+    def _evaluate(self, Q: np.ndarray, F: np.ndarray | None = None) -> np.ndarray:
         """(N,) bool: True where some pair is inside its margin (verdict only, no clearance values)."""
-        F = self._frames(Q)
-        A, B = self._segments(F)
-        lb_e, ub_e, lb_s, ub_s = self._pair_bounds(A, B, full=False, values=False)
-        return self._resolve(F, lb_e, ub_e, lb_s, ub_s)
+        F = self._frames(Q) if F is None else F
+        lb, ub, status = self._bounds(F, full=False, values=False)
+        if not status.any():
+            return np.zeros(len(Q), bool)
+        return self._resolve(F, lb, ub, status)
 
     # -- public API ------------------------------------------------------------------------------
-    def states_valid(self, Q) -> np.ndarray:
+    def states_valid(self, Q, frames=None) -> np.ndarray:
         """(N,) bool: True where the state keeps every margin (self + world)."""
-        Q = _states(Q)
-        return ~self._evaluate(Q)
+        Q, F = self._given(Q, frames)
+        return ~self._evaluate(Q, F)
 
     def is_valid(self, q) -> bool:
         return bool(self.states_valid(np.asarray(q, float)[None])[0])
 
-    def clearances(self, Q) -> np.ndarray:
+    def clearances(self, Q, frames=None) -> np.ndarray:
         """(N,) exact signed min clearance (distance - margin) over every checked pair."""
-        return np.array([r[0] for r in self._clearances(_states(Q))])
+        return np.array([r[0] for r in self._clearances(*self._given(Q, frames))])
 
     def check(self, q) -> ContactReport:
         rep, = self.check_many(np.asarray(q, float)[None])
         return rep
 
-    def check_many(self, Q) -> list[ContactReport]:
+    def check_many(self, Q, frames=None) -> list[ContactReport]:
         """``check`` of every state of Q (N, 6), with one batched FK and bounds pass."""
-        return [ContactReport(bool(c < 0), float(c), pair, float(dist)) for c, pair, dist in self._clearances(_states(Q))]
+        return [ContactReport(bool(c < 0), float(c), pair, float(dist)) for c, pair, dist in self._clearances(*self._given(Q, frames))]
 
-    def _clearances(self, Q: np.ndarray):
-        F = self._frames(Q)
-        A, B = self._segments(F)
-        lb_e, ub_e, lb_s, ub_s = self._pair_bounds(A, B, full=True)
-        n_e = lb_e.shape[1]
-        lb = np.concatenate([lb_e, lb_s], axis=1)
-        ub = np.concatenate([ub_e, ub_s], axis=1)
-        return [self._state_clearance(n, lb, ub, F, n_e) for n in range(Q.shape[0])]
+    def _clearances(self, Q: np.ndarray, F: np.ndarray):
+        lb, ub, _ = self._bounds(F, full=True)
+        best, arg, open_lb = self._decided(lb, ub)
+        return [self._state_clearance(n, lb, ub, F, best[n], arg[n], open_lb[n]) for n in range(Q.shape[0])]
 
-    def _state_clearance(self, n: int, lb, ub, F, n_e: int, best: float | None = None):
-        """Branch and bound over the pairs of state n: exact values (python-fcl) only while a lower
-        bound can still beat ``best``. Returns (clearance, pair names, distance)."""
-        order = np.argsort(lb[n])
-        start = self._static_clear if best is None else min(best, self._static_clear)
-        best_v, best_p, best_d = start, -1, self._static_dist
-        for p in order:
-            if lb[n, p] >= best_v:
-                break
-            v, d = self._exact_pair(int(p), n_e, F[n], ub[n, p])
-            if v < best_v:
-                best_v, best_p, best_d = v, int(p), d
+    def _decided(self, lb, ub):
+        """Per state: least decided value (exact, outside the band: python-fcl would not change it), its
+        column (-1 if none), least lower bound of the other pairs. The reference decides none."""
+        if self.compiled:
+            return kernels.decided_minimum(lb, ub, FCL_BAND_M)
+        n = lb.shape[0]
+        return np.full(n, np.inf), np.full(n, -1), (lb.min(axis=1) if lb.shape[1] else np.full(n, np.inf))
+
+    def _state_clearance(self, n: int, lb, ub, F, dec: float, dec_p: int, open_lb: float, best: float = math.inf):
+        """Branch and bound over the pairs of state n, starting from its decided minimum ``dec`` (pair
+        ``dec_p``): exact values (python-fcl) only while an undecided pair's lower bound can still beat
+        the minimum or ``best``. Returns (clearance, pair names, distance)."""
+        best_v, best_p = self._static_clear, -1
+        if dec < best_v:
+            best_v, best_p = dec, int(dec_p)
+        best_d = best_v + self._margin[best_p] if best_p >= 0 else self._static_dist
+        if open_lb < min(best_v, best):
+            for p in np.argsort(lb[n]):
+                if lb[n, p] >= min(best_v, best):
+                    break
+                if self.compiled and lb[n, p] == ub[n, p] and abs(lb[n, p]) > FCL_BAND_M:
+                    continue  # decided: already in dec
+                v, d = self._exact_pair(int(p), F[n], ub[n, p])
+                if v < best_v:
+                    best_v, best_p, best_d = v, int(p), d
         if best_p < 0:
             return best_v, self._static_pair, best_d
-        return best_v, self._pair_names(best_p, n_e), best_d
+        return best_v, self._pair_names(best_p), best_d
 
-    def min_clearance(self, Q) -> tuple[float, int, tuple[str, str]]:
+    def min_clearance(self, Q, frames=None) -> tuple[float, int, tuple[str, str]]:
         """Exact minimum clearance over all states of Q, (value, state index, pair), for the price of
         the few states whose lower bounds could hold it: states are visited in order of their best
         lower bound and the search stops when no remaining state can go below the minimum found."""
-        Q = _states(Q)
-        F = self._frames(Q)
-        A, B = self._segments(F)
-        lb_e, ub_e, lb_s, ub_s = self._pair_bounds(A, B, full=False)  # sphere bounds suffice far away
-        n_e = lb_e.shape[1]
-        lb = np.concatenate([lb_e, lb_s], axis=1)
-        ub = np.concatenate([ub_e, ub_s], axis=1)
-        state_lb = lb.min(axis=1) if lb.shape[1] else np.full(len(Q), np.inf)
+        Q, F = self._given(Q, frames)
+        lb, ub, _ = self._bounds(F, full=False)  # sphere bounds suffice far away
+        dec, dec_p, open_lb = self._decided(lb, ub)
+        state_lb = np.minimum(dec, open_lb)
         best, best_n, best_pair = self._static_clear, 0, self._static_pair
-        for n in np.argsort(state_lb):
+        for n in np.argsort(state_lb, kind="stable"):
             if state_lb[n] >= best:
                 break
-            v, pair, _ = self._state_clearance(int(n), lb, ub, F, n_e, best)
+            v, pair, _ = self._state_clearance(int(n), lb, ub, F, dec[n], dec_p[n], open_lb[n], best)
             if v < best:
                 best, best_n, best_pair = v, int(n), pair
         return float(best), best_n, best_pair
 
-    def _exact_pair(self, p: int, n_e: int, Fn: np.ndarray, ub: float = math.inf) -> tuple[float, float]:
-        """(clearance, distance) of pair p: python-fcl's value, capped by a numpy upper bound.
+    def _exact_pair(self, p: int, Fn: np.ndarray, ub: float = math.inf) -> tuple[float, float]:
+        """(clearance, distance) of pair column p: python-fcl's value, capped by an upper bound.
 
         The cap matters: python-fcl's GJK overestimates capsule distances by up to ~1.5e-3 relative
         (0.26 mm at 0.17 m, against an exact segment distance and brute-force surface sampling),
         so a free verdict needs python-fcl *and* the upper bound to clear the margin."""
-        if p < n_e:
-            mg = self._emargin[p]
-            d = self._fcl_pair_distance(self._ek[p], self._em[p], Fn)
+        mg = self._margin[p]
+        k2 = self._col_k2[p]
+        if p < self._n_e:
+            d = self._fcl_pair_distance(self._col_k[p], self._em[p], Fn)
         else:
-            mg = self._smargin[p - n_e]
-            d = self._fcl_pair_distance(self._sa[p - n_e], None, Fn, k2=self._sb[p - n_e])
+            d = self._fcl_pair_distance(self._col_k[p], None, Fn, k2=k2)
         d = min(d, ub + mg)
         return d - mg, d
 
-    def _pair_names(self, p: int, n_e: int) -> tuple[str, str]:
-        if p < n_e:
+    def _pair_names(self, p: int) -> tuple[str, str]:
+        if p < self._n_e:
             return self._mov[self._ek[p]].name, self.scene.bodies[self._em[p]].name
-        q = p - n_e
-        return self._mov[self._sa[q]].name, self._mov[self._sb[q]].name
+        return self._mov[self._col_k[p]].name, self._mov[self._col_k2[p]].name
 
     def displacement_bound(self, q0, q1) -> float:
         """Upper bound (m) on how far any point of any moving body travels on the straight joint path q0 -> q1."""
@@ -498,15 +564,12 @@ class CollisionChecker:
         t = np.linspace(0.0, 1.0, m + 1)
         Q = q0 + t[:, None] * (q1 - q0)
         F = self._frames(Q)
-        A, B = self._segments(F)
-        lb_e, ub_e, lb_s, ub_s = self._pair_bounds(A, B, full=False)
-        if self._resolve(F, lb_e, ub_e, lb_s, ub_s).any():
+        lb, ub, status = self._bounds(F, full=False)
+        if status.any() and self._resolve(F, lb, ub, status).any():
             return False
         # coverage per pair: the two ends' clearances must exceed what the pair can close in between
-        need_e = Dk[self._ek] / m
-        need_s = (Dk[self._sa] + Dk[self._sb]) / m
-        bad = ((lb_e[:-1] + lb_e[1:]) < need_e).any(axis=1) | ((lb_s[:-1] + lb_s[1:]) < need_s).any(axis=1)
-        bad = np.nonzero(bad)[0]
+        need = (Dk[self._col_k] + np.append(Dk, 0.0)[self._col_k2]) / m
+        bad = np.nonzero(((lb[:-1] + lb[1:]) < need).any(axis=1))[0]
         if bad.size == 0:
             return True
         sub = max(2, math.ceil((D / m) / self.max_step_m))
@@ -514,11 +577,13 @@ class CollisionChecker:
         Qf = (Q[bad][:, None, :] + s[None, :, None] * (Q[bad + 1] - Q[bad])[:, None, :]).reshape(-1, 6)
         return bool(not self._evaluate(Qf).any())
 
-    def region_distances(self, Q) -> dict[str, np.ndarray]:
+    def region_distances(self, Q, frames=None) -> dict[str, np.ndarray]:
         """Per user region, a lower bound (exact for capsule/sphere bodies) on the signed distance
         from the gripper and any attached object to that region's bodies, (N,) each, metres."""
-        Q = _states(Q)
-        F = self._frames(Q)
+        Q, F = self._given(Q, frames)
+        if self.compiled:
+            D = kernels.region_distances(F, self._mf, self._ma, self._mb, self._mr, *self._region_kargs)
+            return dict(zip(self._region_names, D))
         tk = self._tool_k
         A, B = self._segments(F, tk)  # (N, len(tk), 3): only the tool bodies are read
         w = self._w

@@ -1,9 +1,10 @@
 """Forward kinematics, Jacobians and manipulability of the xArm6.
 
-Two implementations on purpose: pinocchio (the reference, with Jacobians) and a vectorized
-numpy chain that computes every link frame for a batch of states in one call (the collision
-checker's hot loop checks whole edges at once). Tests hold them against a third, independent
-DH implementation.
+Two implementations on purpose: pinocchio (the reference, with Jacobians) and a chain that
+computes every link frame for a batch of states in one call (the collision checker's hot loop
+checks whole edges at once), compiled (``frames_batch``, planner.kernels.geometry) and in numpy
+(``link_frames_batch``). Tests hold them against pinocchio and a third, independent DH
+implementation.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from .kernels.geometry import fk_frames
 from .robot_model import N_JOINTS, RobotModel
 
 # Link frames reported by link_frames_batch(): the six MDH link frames, then the TCP.
@@ -24,8 +26,8 @@ class Kinematics:
         self.robot = robot or RobotModel.default()
         self.model = self.robot.pin_model
         self.data = self.model.createData()
-        self._fixed = np.stack([row.transform(0.0) for row in self.robot.dh])  # (6,4,4) placements
-        self._tcp = self.robot.tcp_offset
+        self._fixed = np.ascontiguousarray(np.stack([row.transform(0.0) for row in self.robot.dh]))  # (6,4,4) placements
+        self._tcp = np.ascontiguousarray(self.robot.tcp_offset, dtype=float)
         self._flange_id = self.robot.flange_frame_id
         self._tcp_id = self.robot.tcp_frame_id
 
@@ -72,6 +74,10 @@ class Kinematics:
             out[:, i] = T
         out[:, N_JOINTS] = T @ self._tcp
         return out
+
+    def frames_batch(self, Q) -> np.ndarray:
+        """(N, 8, 4, 4) compiled: the base (identity), link1..link6 and TCP frames in the base frame."""
+        return fk_frames(np.ascontiguousarray(np.atleast_2d(np.asarray(Q, dtype=float))), self._fixed, self._tcp)
 
     def tcp_batch(self, Q) -> np.ndarray:
         return self.link_frames_batch(Q)[:, N_JOINTS]

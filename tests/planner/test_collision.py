@@ -172,9 +172,9 @@ def test_numpy_bounds_bracket_python_fcl(table):
     n_e = lb_e.shape[1]
     for n in range(len(Q)):
         for p in range(lb.shape[1]):
-            v, _ = table._exact_pair(p, n_e, F[n])  # raw python-fcl (no cap)
+            v, _ = table._exact_pair(p, F[n])  # raw python-fcl (no cap)
             tol = 1e-5 + 2e-3 * (abs(v) + 0.15)  # python-fcl's GJK overestimates, relative to the distance
-            assert lb[n, p] <= v + tol and v <= ub[n, p] + tol, table._pair_names(p, n_e)
+            assert lb[n, p] <= v + tol and v <= ub[n, p] + tol, table._pair_names(p)
 
 
 # -- properties --------------------------------------------------------------------------------------

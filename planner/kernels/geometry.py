@@ -1,0 +1,410 @@
+"""Compiled geometry for the collision checker: batch FK, bounding-sphere culling, exact distances.
+
+The reference is the numpy path of ``planner.collision`` (``CollisionChecker(..., compiled=False)``)
+with ``planner.kinematics.Kinematics`` for the frames; python-fcl stays the authority for every
+pair the values here do not decide (tests hold both against python-fcl and brute force).
+
+Conventions (all metres, base frame):
+
+- frames ``F`` (N, 8, 4, 4): 0 the base (identity), 1..6 the MDH link frames, 7 the TCP;
+- a moving body k is the segment ``ma[k] -> mb[k]`` in frame ``mf[k]`` swept by radius ``mr[k]``;
+- world bodies are segments ``wp0 -> wp1`` with radius ``wr`` (spheres, capsules, and the enclosing
+  capsule of cylinders) or boxes (centre ``wc``, axes ``wR`` as columns, half extents ``wh``);
+- a pair's value is its clearance, signed distance minus the pair's margin. ``lb``/``ub`` are
+  lower/upper bounds of it; ``lb == ub`` where the value is exact.
+
+Pair kinds (``ekind``): 0 capsule-capsule exact (both bodies are their segment + radius),
+1 capsule-capsule where one side is only enclosed (a cylinder, an attached box), 2 a box against
+an exact moving capsule, 3 a box against an enclosing capsule (an attached box: a lower bound only).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+SEPARATED_M = 1e-9  # a segment distance above this is not a touch: distance - radii is exact
+
+
+@njit(cache=True)
+def fk_frames(Q, fixed, tcp):
+    """(N, 8, 4, 4) frames of N joint states: base, link1..link6 (placement @ RotZ(q_i)), TCP."""
+    n = Q.shape[0]
+    F = np.zeros((n, 8, 4, 4))
+    A = np.empty((4, 4))
+    for s in range(n):
+        for i in range(4):
+            F[s, 0, i, i] = 1.0
+        for j in range(6):
+            c = math.cos(Q[s, j])
+            sn = math.sin(Q[s, j])
+            P = fixed[j]
+            for r in range(4):
+                A[r, 0] = P[r, 0] * c + P[r, 1] * sn
+                A[r, 1] = -P[r, 0] * sn + P[r, 1] * c
+                A[r, 2] = P[r, 2]
+                A[r, 3] = P[r, 3]
+            _matmul_into(F[s, j], A, F[s, j + 1])
+        _matmul_into(F[s, 6], tcp, F[s, 7])
+    return F
+
+
+@njit(cache=True)
+def _matmul_into(X, Y, out):
+    for r in range(4):
+        for c in range(4):
+            out[r, c] = X[r, 0] * Y[0, c] + X[r, 1] * Y[1, c] + X[r, 2] * Y[2, c] + X[r, 3] * Y[3, c]
+
+
+@njit(cache=True)
+def segments(F, mf, ma, mb):
+    """(N, K, 3) ends A, B of every moving body's segment in the base frame."""
+    n = F.shape[0]
+    K = mf.shape[0]
+    A = np.empty((n, K, 3))
+    B = np.empty((n, K, 3))
+    for s in range(n):
+        for k in range(K):
+            T = F[s, mf[k]]
+            for i in range(3):
+                A[s, k, i] = T[i, 0] * ma[k, 0] + T[i, 1] * ma[k, 1] + T[i, 2] * ma[k, 2] + T[i, 3]
+                B[s, k, i] = T[i, 0] * mb[k, 0] + T[i, 1] * mb[k, 1] + T[i, 2] * mb[k, 2] + T[i, 3]
+    return A, B
+
+
+@njit(cache=True)
+def segseg(p1x, p1y, p1z, q1x, q1y, q1z, p2x, p2y, p2z, q2x, q2y, q2z):
+    """Exact distance between segments p1q1 and p2q2 (closest points by clamped parameters; handles
+    degenerate segments). Same case analysis as the numpy reference ``collision._segseg``."""
+    d1x, d1y, d1z = q1x - p1x, q1y - p1y, q1z - p1z
+    d2x, d2y, d2z = q2x - p2x, q2y - p2y, q2z - p2z
+    rx, ry, rz = p1x - p2x, p1y - p2y, p1z - p2z
+    a = d1x * d1x + d1y * d1y + d1z * d1z
+    e = d2x * d2x + d2y * d2y + d2z * d2z
+    f = d2x * rx + d2y * ry + d2z * rz
+    eps = 1e-14
+    if a <= eps and e <= eps:
+        s = 0.0
+        t = 0.0
+    elif a <= eps:
+        s = 0.0
+        t = min(max(f / e, 0.0), 1.0)
+    else:
+        c = d1x * rx + d1y * ry + d1z * rz
+        if e <= eps:
+            t = 0.0
+            s = min(max(-c / a, 0.0), 1.0)
+        else:
+            b = d1x * d2x + d1y * d2y + d1z * d2z
+            denom = a * e - b * b
+            if denom > eps * max(a * e, eps):
+                s = min(max((b * f - c * e) / denom, 0.0), 1.0)
+            else:
+                s = 0.0
+            t = (b * s + f) / e
+            if t < 0.0:
+                t = 0.0
+                s = min(max(-c / a, 0.0), 1.0)
+            elif t > 1.0:
+                t = 1.0
+                s = min(max((b - c) / a, 0.0), 1.0)
+    x = rx + d1x * s - d2x * t
+    y = ry + d1y * s - d2y * t
+    z = rz + d1z * s - d2z * t
+    return math.sqrt(x * x + y * y + z * z)
+
+
+@njit(cache=True)
+def _point_box_sq(px, py, pz, h):
+    """Squared distance of a point (box frame) to the box of half extents h (0 inside)."""
+    ex = max(abs(px) - h[0], 0.0)
+    ey = max(abs(py) - h[1], 0.0)
+    ez = max(abs(pz) - h[2], 0.0)
+    return ex * ex + ey * ey + ez * ez
+
+
+@njit(cache=True)
+def _point_box_signed(px, py, pz, h):
+    qx = abs(px) - h[0]
+    qy = abs(py) - h[1]
+    qz = abs(pz) - h[2]
+    out = math.sqrt(max(qx, 0.0) ** 2 + max(qy, 0.0) ** 2 + max(qz, 0.0) ** 2)
+    return out + min(max(qx, max(qy, qz)), 0.0)
+
+
+@njit(cache=True)
+def seg_box(ax, ay, az, bx, by, bz, wc, wR, wh, m, ts, lazy=np.inf):
+    """(exact distance, separating-axis lower bound, upper bound) of segment ab to a box.
+
+    Exact: the squared distance of a + t (b - a) to the box is a convex piecewise quadratic of t
+    whose pieces change where a coordinate crosses a face plane; its minimum lies at a breakpoint or
+    at a piece's vertex, so evaluating those candidates gives the distance (0 when they touch).
+    The two bounds are the reference's (signed, also valid when penetrating): the largest gap along
+    the box axes, and the signed point-to-box distance at both ends and nearest the box centre.
+    The box is number ``m`` of the arrays ``wc`` (centres), ``wR`` (axes), ``wh`` (half extents);
+    ``ts`` is scratch space for 8 values. When the gap exceeds ``lazy`` only the gap is computed
+    (the other two values are then +inf).
+    """
+    R = wR[m]
+    h = (wh[m, 0], wh[m, 1], wh[m, 2])
+    ax -= wc[m, 0]
+    ay -= wc[m, 1]
+    az -= wc[m, 2]
+    bx -= wc[m, 0]
+    by -= wc[m, 1]
+    bz -= wc[m, 2]
+    la = (R[0, 0] * ax + R[1, 0] * ay + R[2, 0] * az,
+          R[0, 1] * ax + R[1, 1] * ay + R[2, 1] * az,
+          R[0, 2] * ax + R[1, 2] * ay + R[2, 2] * az)
+    lb = (R[0, 0] * bx + R[1, 0] * by + R[2, 0] * bz,
+          R[0, 1] * bx + R[1, 1] * by + R[2, 1] * bz,
+          R[0, 2] * bx + R[1, 2] * by + R[2, 2] * bz)
+    gap = -np.inf
+    for i in range(3):
+        g = max(min(la[i], lb[i]) - h[i], -h[i] - max(la[i], lb[i]))
+        if g > gap:
+            gap = g
+    if gap > lazy:
+        return np.inf, gap, np.inf
+    d = (lb[0] - la[0], lb[1] - la[1], lb[2] - la[2])
+    # candidates: the ends, every face-plane crossing in (0, 1), every piece's vertex
+    ts[0] = 0.0
+    ts[1] = 1.0
+    nt = 2
+    for i in range(3):
+        if d[i] != 0.0:
+            t = (h[i] - la[i]) / d[i]
+            if 0.0 < t < 1.0:
+                ts[nt] = t
+                nt += 1
+            t = (-h[i] - la[i]) / d[i]
+            if 0.0 < t < 1.0:
+                ts[nt] = t
+                nt += 1
+    for u in range(1, nt):  # insertion sort of at most 8 values
+        v = ts[u]
+        j = u - 1
+        while j >= 0 and ts[j] > v:
+            ts[j + 1] = ts[j]
+            j -= 1
+        ts[j + 1] = v
+    best = np.inf
+    for u in range(nt):
+        t = ts[u]
+        v = _point_box_sq(la[0] + t * d[0], la[1] + t * d[1], la[2] + t * d[2], h)
+        if v < best:
+            best = v
+    for u in range(nt - 1):
+        t0 = ts[u]
+        t1 = ts[u + 1]
+        tm = 0.5 * (t0 + t1)
+        num = 0.0
+        den = 0.0
+        for i in range(3):
+            p = la[i] + tm * d[i]
+            if p > h[i]:
+                num += (la[i] - h[i]) * d[i]
+                den += d[i] * d[i]
+            elif p < -h[i]:
+                num += (la[i] + h[i]) * d[i]
+                den += d[i] * d[i]
+        if den > 0.0:
+            t = min(max(-num / den, t0), t1)
+            v = _point_box_sq(la[0] + t * d[0], la[1] + t * d[1], la[2] + t * d[2], h)
+            if v < best:
+                best = v
+    exact = math.sqrt(best)
+    dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+    tmid = 0.0
+    if dd > 0.0:
+        tmid = min(max(-(la[0] * d[0] + la[1] * d[1] + la[2] * d[2]) / dd, 0.0), 1.0)
+    ub = min(_point_box_signed(la[0], la[1], la[2], h), _point_box_signed(lb[0], lb[1], lb[2], h))
+    ub = min(ub, _point_box_signed(la[0] + tmid * d[0], la[1] + tmid * d[1], la[2] + tmid * d[2], h))
+    return exact, gap, ub
+
+
+@njit(cache=True)
+def _env_pair(A, B, s, k, r, kind, m, wp0, wp1, wr, wc, wR, wh, ts, lazy):
+    """(lb, ub) of the signed distance of capsule k of state s (ends A, B, radius r) to world body m
+    (no margin). A box whose separating-axis gap exceeds ``lazy`` gets only that lower bound."""
+    ax, ay, az = A[s, k, 0], A[s, k, 1], A[s, k, 2]
+    bx, by, bz = B[s, k, 0], B[s, k, 1], B[s, k, 2]
+    if kind <= 1:
+        sd = segseg(ax, ay, az, bx, by, bz, wp0[m, 0], wp0[m, 1], wp0[m, 2], wp1[m, 0], wp1[m, 1], wp1[m, 2])
+        dd = sd - r - wr[m]
+        lo = dd if sd > SEPARATED_M else -np.inf  # crossing axes: depth unknown, no finite bound
+        return lo, (dd if kind == 0 else np.inf)
+    exact, gap, ub = seg_box(ax, ay, az, bx, by, bz, wc, wR, wh, m, ts, lazy)
+    if gap > lazy:
+        return gap - r, np.inf
+    if exact > SEPARATED_M:
+        return exact - r, (exact - r if kind == 2 else np.inf)
+    # the segment touches the box: only the reference bounds (python-fcl decides)
+    return gap - r, (ub - r if kind == 2 else np.inf)
+
+
+@njit(cache=True)
+def pair_bounds(F, mf, ma, mb, mr, mhalf,
+                ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
+                sa, sb, sexact, smargin, full, values, band):
+    """Clearance bounds of every env pair (columns 0..Pe-1) and self pair (Pe..) for N states.
+
+    Returns (lb, ub, status): (N, P) bounds and (N,) int8 status, 0 every pair clears the band
+    (free), 1 some upper bound is inside the margin by more than the band (collision), 2 some pair
+    is left to python-fcl. With ``full`` every pair gets its stage-2 value. Otherwise a pair whose
+    stage-1 bound (bounding spheres; for a box, the body's centre to the box less the body's
+    half-size) clears the band keeps that bound (``values``) or +inf, and its ub is +inf. Verdict
+    only (not ``values``): a box pair whose separating-axis gap clears the band keeps the gap, and a
+    state's remaining pairs are +inf once it is known to collide.
+    """
+    n = F.shape[0]
+    Pe = ek.shape[0]
+    Ps = sa.shape[0]
+    lb = np.empty((n, Pe + Ps))
+    ub = np.empty((n, Pe + Ps))
+    status = np.zeros(n, np.int8)
+    ts = np.empty(8)
+    A, B = segments(F, mf, ma, mb)
+    for s in range(n):
+        hit = False
+        amb = False
+        for p in range(Pe + Ps):
+            if hit and not values:
+                lb[s, p] = np.inf
+                ub[s, p] = np.inf
+                continue
+            if p < Pe:
+                k = ek[p]
+                m = em[p]
+                mg = emargin[p]
+                kind = ekind[p]
+                cx = 0.5 * (A[s, k, 0] + B[s, k, 0]) - wc[m, 0]
+                cy = 0.5 * (A[s, k, 1] + B[s, k, 1]) - wc[m, 1]
+                cz = 0.5 * (A[s, k, 2] + B[s, k, 2]) - wc[m, 2]
+                if not full:
+                    if kind >= 2:
+                        R = wR[m]
+                        d2 = _point_box_sq(R[0, 0] * cx + R[1, 0] * cy + R[2, 0] * cz,
+                                           R[0, 1] * cx + R[1, 1] * cy + R[2, 1] * cz,
+                                           R[0, 2] * cx + R[1, 2] * cy + R[2, 2] * cz,
+                                           (wh[m, 0], wh[m, 1], wh[m, 2]))
+                        reach = mhalf[k] + mg
+                    else:
+                        d2 = cx * cx + cy * cy + cz * cz
+                        reach = mhalf[k] + wrad[m] + mg
+                    thr = reach + band
+                    if d2 > thr * thr:
+                        lb[s, p] = math.sqrt(d2) - reach if values else np.inf
+                        ub[s, p] = np.inf
+                        continue
+                lazy = np.inf if values else band + mg + mr[k]
+                lo, hi = _env_pair(A, B, s, k, mr[k], kind, m, wp0, wp1, wr, wc, wR, wh, ts, lazy)
+            else:
+                q = p - Pe
+                k = sa[q]
+                k2 = sb[q]
+                mg = smargin[q]
+                if not full:
+                    x = 0.5 * (A[s, k, 0] + B[s, k, 0] - A[s, k2, 0] - B[s, k2, 0])
+                    y = 0.5 * (A[s, k, 1] + B[s, k, 1] - A[s, k2, 1] - B[s, k2, 1])
+                    z = 0.5 * (A[s, k, 2] + B[s, k, 2] - A[s, k2, 2] - B[s, k2, 2])
+                    d2 = x * x + y * y + z * z
+                    reach = mhalf[k] + mhalf[k2] + mg
+                    thr = reach + band
+                    if d2 > thr * thr:
+                        lb[s, p] = math.sqrt(d2) - reach if values else np.inf
+                        ub[s, p] = np.inf
+                        continue
+                sd = segseg(A[s, k, 0], A[s, k, 1], A[s, k, 2], B[s, k, 0], B[s, k, 1], B[s, k, 2],
+                            A[s, k2, 0], A[s, k2, 1], A[s, k2, 2], B[s, k2, 0], B[s, k2, 1], B[s, k2, 2])
+                dd = sd - mr[k] - mr[k2]
+                lo = dd if sd > SEPARATED_M else -np.inf
+                hi = dd if sexact[q] else np.inf
+            lb[s, p] = lo - mg
+            ub[s, p] = hi - mg
+            if ub[s, p] < -band:
+                hit = True
+            elif lb[s, p] <= band:
+                amb = True
+        status[s] = 1 if hit else (2 if amb else 0)
+    return lb, ub, status
+
+
+@njit(cache=True)
+def decided_minimum(lb, ub, band):
+    """Per state: the least value among decided pairs (exact and outside the band, which python-fcl
+    would not change), its column (-1 if none), and the least lower bound of the undecided pairs
+    (python-fcl is needed only when it is below that minimum)."""
+    n, P = lb.shape
+    best = np.full(n, np.inf)
+    arg = np.full(n, -1, np.int64)
+    open_lb = np.full(n, np.inf)
+    for s in range(n):
+        for p in range(P):
+            lo = lb[s, p]
+            if lo == ub[s, p] and (lo > band or lo < -band):
+                if lo < best[s]:
+                    best[s] = lo
+                    arg[s] = p
+            elif lo < open_lb[s]:
+                open_lb[s] = lo
+    return best, arg, open_lb
+
+
+@njit(cache=True)
+def region_distances(F, mf, ma, mb, mr, tool_k, body_region, n_regions, isbox, wp0, wp1, wr, wc, wR, wh):
+    """(R, N) per user region: a lower bound of the signed distance from the tool bodies (``tool_k``)
+    to the region's bodies (``body_region[i]`` = region index of world body i, -1 for none); exact
+    for capsule/sphere bodies, the separating-axis bound for boxes (as the reference)."""
+    n = F.shape[0]
+    out = np.full((n_regions, n), np.inf)
+    ts = np.empty(8)
+    A, B = segments(F, mf[tool_k], ma[tool_k], mb[tool_k])
+    for s in range(n):
+        for t in range(tool_k.shape[0]):
+            r = mr[tool_k[t]]
+            for i in range(body_region.shape[0]):
+                g = body_region[i]
+                if g < 0:
+                    continue
+                if isbox[i]:
+                    _, gap, _ = seg_box(A[s, t, 0], A[s, t, 1], A[s, t, 2], B[s, t, 0], B[s, t, 1], B[s, t, 2],
+                                        wc, wR, wh, i, ts)
+                    d = gap - r
+                else:
+                    d = segseg(A[s, t, 0], A[s, t, 1], A[s, t, 2], B[s, t, 0], B[s, t, 1], B[s, t, 2],
+                               wp0[i, 0], wp0[i, 1], wp0[i, 2], wp1[i, 0], wp1[i, 1], wp1[i, 2]) - r - wr[i]
+                if d < out[g, s]:
+                    out[g, s] = d
+    return out
+
+
+def warm() -> None:
+    """Compile (or load from the disk cache) every kernel on small inputs of the planner's types."""
+    fixed = np.tile(np.eye(4), (6, 1, 1))
+    F = fk_frames(np.zeros((2, 6)), fixed, np.eye(4))
+    mf = np.array([1, 7], np.int64)
+    ma = np.zeros((2, 3))
+    mb = np.array([[0.0, 0.0, 0.1], [0.0, 0.0, 0.1]])
+    mr = np.full(2, 0.05)
+    mhalf = np.full(2, 0.1)
+    ek = np.array([0, 1], np.int64)
+    em = np.array([0, 1], np.int64)
+    ekind = np.array([0, 2], np.int64)
+    wp = np.array([[0.5, 0.0, 0.0], [0.0, 0.5, 0.0]])
+    wR = np.tile(np.eye(3), (2, 1, 1))
+    wh = np.full((2, 3), 0.1)
+    w1 = np.full(2, 0.1)
+    self_i = np.array([0], np.int64)
+    self_j = np.array([1], np.int64)
+    for full, values in ((True, True), (False, True), (False, False)):
+        lb, ub, _ = pair_bounds(F, mf, ma, mb, mr, mhalf, ek, em, ekind, w1, wp, wp, w1, wp, wR, wh, w1,
+                                self_i, self_j, np.array([True]), w1[:1], full, values, 1e-3)
+    decided_minimum(lb, ub, 1e-3)
+    region_distances(F, mf, ma, mb, mr, np.array([1], np.int64), np.array([0, -1], np.int64), 1,
+                     np.array([False, True]), wp, wp, w1, wp, wR, wh)
+
+
+__all__ = ["fk_frames", "segments", "segseg", "seg_box", "pair_bounds", "decided_minimum", "region_distances", "warm"]
