@@ -18,6 +18,9 @@ so a stream inside the limits passes these too):
   ``region_distances``; without it the ``elsewhere_mps`` cap);
 - ``goal_not_reached``: the final setpoint's TCP within 1 mm and 0.5 deg of the goal.
 
+FK runs once per verification: a checker with ``frames(Q)`` gives every setpoint's frames, which
+the clearance, validity, region-distance, speed and goal checks all read.
+
 A report with ``ok`` False is never a success: the caller rejects the plan with ``reason``.
 """
 
@@ -151,33 +154,38 @@ def verify(
                       {"joint": j + 1, "needed_nm": float(peak_tau[j]), "limit_nm": float(lim["torque"][j]),
                        "excess_nm": float(peak_tau[j] - lim["torque"][j]), "setpoint": k}))
 
+    # Frames of every setpoint, once (module docstring).
+    kin = Kinematics(robot)
+    shared = checker is not None and hasattr(checker, "frames")
+    frames = checker.frames(Q) if shared else None
+    on_frames = {"frames": frames} if shared else {}
+
     # Collision. min_clearance is the exact minimum over all states from genuine bounds, so a
     # minimum above the FCL band proves every state valid and states_valid can be skipped.
     min_clear = None
     exact_min = checker is not None and hasattr(checker, "min_clearance")
     if exact_min:
-        min_clear = checker.min_clearance(Q)[0]
+        min_clear = checker.min_clearance(Q, **on_frames)[0]
     elif checker is not None and hasattr(checker, "clearances"):
-        min_clear = float(np.min(np.asarray(checker.clearances(Q), dtype=float)))
+        min_clear = float(np.min(np.asarray(checker.clearances(Q, **on_frames), dtype=float)))
     if checker is not None and hasattr(checker, "states_valid") and (not exact_min or min_clear is None or min_clear <= FCL_BAND_M):
-        valid = np.asarray(checker.states_valid(Q), dtype=bool)
+        valid = np.asarray(checker.states_valid(Q, **on_frames), dtype=bool)
         if not valid.all():
             k = int(np.argmin(valid))
             who, facts = "", {"setpoint": k}
             if hasattr(checker, "check"):
-                rep = checker.check(Q[k])
+                rep = checker.check_many(Q[k:k + 1], frames=frames[k:k + 1])[0] if shared else checker.check(Q[k])
                 who = f": {' - '.join(rep.closest)} ({rep.min_clearance_m * 1000:.0f} mm clearance)"
                 facts.update(bodies=list(rep.closest), clearance_mm=round(rep.min_clearance_m * 1000, 1))
             fails.append(("collision", f"setpoint {k} (t = {k * dt:.3f} s) is in collision or inside a safety margin{who}", facts))
 
     # Near-user speed.
-    kin = Kinematics(robot)
     pts = np.atleast_2d(np.asarray(speed_points_tcp, dtype=float))
-    T = kin.tcp_batch(Q)
+    T = frames[:, 7] if shared else kin.tcp_batch(Q)
     P = np.einsum("nij,pj->npi", T[:, :3, :3], pts) + T[:, None, :3, 3]
     v_step = np.linalg.norm(np.diff(P, axis=0), axis=2).max(axis=1) / dt  # (N-1,)
     if checker is not None and hasattr(checker, "region_distances"):
-        dist = {r: np.asarray(d, dtype=float) for r, d in checker.region_distances(Q).items()}
+        dist = {r: np.asarray(d, dtype=float) for r, d in checker.region_distances(Q, **on_frames).items()}
     else:
         dist = {}
     vlim = speed_limits.speed_limit(dist) if dist else np.full(n, speed_limits.elsewhere_mps)

@@ -154,3 +154,25 @@ def test_stop_stream_verifies(stream):
     k = len(stream) // 2
     s = stop_from(ArmState.of(stream.q[k], stream.qd[k], stream.qdd[k]))
     assert verify(s, ROBOT, payload_kg=1.0).ok
+
+
+def test_frames_are_computed_once_and_reports_match_the_reference_checker(stream, monkeypatch):
+    """With a real checker, verification runs FK once for the whole stream (shared by clearance,
+    validity, region distances, speed and goal) and reports what the numpy reference checker gives."""
+    from planner.collision import CollisionChecker
+
+    compiled = CollisionChecker("default")
+    reference = CollisionChecker("default", compiled=False)
+    want = verify(stream, ROBOT, payload_kg=1.0, checker=reference, goal=WAYPOINTS[-1])
+    calls = []
+    real = Kinematics.frames_batch
+    monkeypatch.setattr(Kinematics, "frames_batch", lambda self, Q: calls.append(len(Q)) or real(self, Q))
+    monkeypatch.setattr(Kinematics, "tcp_batch", lambda self, Q: pytest.fail("TCP FK recomputed"))
+    got = verify(stream, ROBOT, payload_kg=1.0, checker=compiled, goal=WAYPOINTS[-1])
+    assert calls == [len(stream)]
+    assert (got.ok, got.reason, got.failures) == (want.ok, want.reason, want.failures)
+    assert got.min_clearance_m == pytest.approx(want.min_clearance_m, abs=1e-5)
+    assert got.min_clearance_m <= want.min_clearance_m + 1e-12
+    assert got.max_tcp_speed_mps == pytest.approx(want.max_tcp_speed_mps, rel=1e-12)
+    assert got.max_speed_by_region_mps == pytest.approx(want.max_speed_by_region_mps, rel=1e-12)
+    assert got.goal_error_m == pytest.approx(want.goal_error_m, abs=1e-12)
