@@ -119,7 +119,6 @@ def test_a_world_without_a_user_plans_joint_and_pose_goals(planner):
         assert res.to_dict()["warnings"] == ["no user regions: near-user speed limits off"]
 
 
-@pytest.mark.xfail(strict=True, reason="static-body fix on branch geom (and the no-user fix on branch dyn)")
 def test_a_bench_top_just_under_the_base_plans_joint_goals(planner):
     res = planner.plan({"joints": JOINT_GOAL, "scene": str(EXAMPLE), "seed": SEED})
     assert res.ok, res.to_dict()
