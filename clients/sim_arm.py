@@ -179,6 +179,44 @@ class ControllerStats:
     events: list[dict] = field(default_factory=list)
 
 
+class WatchdogStop:
+    """The arm's own jerk-limited stop of its reference (ruckig's velocity interface to rest), one ``step()``
+    per cycle. It is the arm's, independent of the service's path-keeping stop: it knows no path, only the
+    last accepted reference. Nothing is clamped: a reference that cannot stop within the joint limits
+    was never accepted (``ArmController.check``), and a real arm's own limit switches stay in force."""
+
+    def __init__(self, limits: JointLimits, q, qd, qdd, dt: float):
+        from ruckig import ControlInterface, InputParameter, OutputParameter, Ruckig
+
+        self.otg, self.inp, self.out = Ruckig(6, dt), InputParameter(6), OutputParameter(6)
+        self.inp.control_interface = ControlInterface.Velocity
+        self.inp.current_position, self.inp.current_velocity = list(map(float, q)), list(map(float, qd))
+        self.inp.current_acceleration = list(map(float, qdd))
+        self.inp.target_velocity, self.inp.target_acceleration = [0.0] * 6, [0.0] * 6
+        self.inp.max_velocity, self.inp.max_acceleration = list(limits.velocity), list(limits.acceleration)
+        self.inp.max_jerk = list(limits.jerk)
+        self.dt, self._amax_dt = dt, np.asarray(limits.acceleration, float) * dt
+        self._q, self._qd, self.failed = np.asarray(q, float), np.asarray(qd, float), False
+
+    def step(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        from ruckig import Result
+
+        if not self.failed:
+            res = self.otg.update(self.inp, self.out)
+            if res in (Result.Working, Result.Finished):
+                q, qd, qdd = (np.asarray(v) for v in (self.out.new_position, self.out.new_velocity,
+                                                      self.out.new_acceleration))
+                self.out.pass_to_input(self.inp)
+                self._q, self._qd = q, qd
+                return q, qd, qdd, res == Result.Finished
+            self.failed = True  # an inconsistent reference: still brake, at the acceleration limit
+            log.error("watchdog stop: ruckig failed (%s); braking at the acceleration limit", res)
+        qd = np.sign(self._qd) * np.maximum(np.abs(self._qd) - self._amax_dt, 0.0)
+        qdd = (qd - self._qd) / self.dt
+        self._q, self._qd = self._q + 0.5 * (qd + self._qd) * self.dt, qd
+        return self._q, qd, qdd, bool(np.all(qd == 0.0))
+
+
 class ArmController:
     """Checks setpoints, runs the watchdog and the stop, drives a backend one cycle at a time."""
 
@@ -230,9 +268,7 @@ class ArmController:
         return None
 
     def _start_stop(self) -> None:
-        from service.executor import _Stopper
-
-        self._stopper = _Stopper(self.limits, *self.ref, self.dt)
+        self._stopper = WatchdogStop(self.limits, *self.ref, self.dt)
         self._stop_t0, self._stop_jerk, self._stop_acc = time.monotonic(), 0.0, 0.0
         self._stop_prev_qdd = np.asarray(self.ref[2], float)
 
@@ -274,7 +310,7 @@ class ArmController:
                 self._stop_jerk = max(self._stop_jerk, float(np.max(np.abs(qdd - self._stop_prev_qdd))) / self.dt)
                 self._stop_acc = max(self._stop_acc, float(np.max(np.abs(qdd))))
                 self._stop_prev_qdd = np.asarray(qdd, float)
-                self.ref = [q, qd, qdd]  # the stopper holds q at the joint limits
+                self.ref = [q, qd, qdd]
                 if finished:
                     self._stopper = None
                     self.ref = [self.ref[0], np.zeros(6), np.zeros(6)]

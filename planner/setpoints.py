@@ -11,8 +11,9 @@ streamed):
   lookahead passes the end, the target becomes the goal at rest; the stream ends exactly there.
 - ``connect(state, q_start, limits)``: from any current state (q, qd, qdd) to ``q_start`` at rest.
 - ``stop_from(state, limits)``: velocity-control interface, target velocity 0 and acceleration
-  0 (the service's ``stop``).
+  0: the fallback of the path-keeping stop (``planner/stopping.py``), off the path.
 
+``follow`` and ``connect`` run at ``1 - STOP_JERK_RESERVE`` of the jerk limit (the stop's reserve).
 Every stream respects the velocity, acceleration and jerk limits given to ruckig, per cycle and
 therefore also in its finite differences (a difference quotient is an average of the derivative).
 Joint position limits are not known to community ruckig; verification checks them.
@@ -33,6 +34,10 @@ from .kinematics import Kinematics
 from .robot_model import JOINT_NAMES, N_JOINTS, JointLimits, RobotModel
 
 DT = 0.004  # the xArm controller's command cycle (250 Hz)
+# Streams that move (follow, connect) keep this fraction of the jerk limit in reserve: the path-keeping
+# stop (planner/stopping.py) brakes along the stream, which adds jerk to the stream's own; with no
+# reserve it could only start braking where the follower is not at its jerk limit.
+STOP_JERK_RESERVE = 0.1
 
 
 @dataclass(frozen=True)
@@ -194,12 +199,14 @@ def _make_stream(dt, q, qd, qdd, kind, **extra) -> SetpointStream:
 class _Ruckig:
     """One ruckig instance, its input and output parameters; records every new state."""
 
-    def __init__(self, limits: JointLimits, dt: float, factor: float = 1.0, start: ArmState | None = None):
+    def __init__(self, limits: JointLimits, dt: float, factor: float = 1.0, start: ArmState | None = None,
+                 jerk_reserve: float = 0.0):
         self.otg = ruckig.Ruckig(N_JOINTS, dt)
         self.inp = ruckig.InputParameter(N_JOINTS)
         self.out = ruckig.OutputParameter(N_JOINTS)
         lim = limits.arrays()
         self.vmax, self.amax, self.jmax = (factor * lim[k] for k in ("velocity", "acceleration", "jerk"))
+        self.jmax = self.jmax * (1.0 - jerk_reserve)
         self.inp.max_velocity = self.vmax.tolist()
         self.inp.max_acceleration = self.amax.tolist()
         self.inp.max_jerk = self.jmax.tolist()
@@ -253,7 +260,7 @@ def follow(traj, limits: JointLimits | None = None, *, robot: RobotModel | None 
     robot = robot or RobotModel.default()
     limits = limits or traj.limits
     dt, L, T = options.dt, options.lookahead_s, traj.duration
-    rk = _Ruckig(limits, dt, options.limit_factor, ArmState.at_rest(traj.start))
+    rk = _Ruckig(limits, dt, options.limit_factor, ArmState.at_rest(traj.start), jerk_reserve=STOP_JERK_RESERVE)
     goal = traj.goal
     if T > options.max_duration_s:
         raise Infeasible(f"trajectory of {T:.1f} s exceeds the {options.max_duration_s:.0f} s guard", code="setpoint_generation_failed")
@@ -282,7 +289,7 @@ def follow(traj, limits: JointLimits | None = None, *, robot: RobotModel | None 
 def connect(state: ArmState, q_target, limits: JointLimits | None = None, *, dt: float = DT, max_duration_s: float = 120.0) -> SetpointStream:
     """Jerk-limited motion from the arm's current state to ``q_target`` at rest (straight in joint space when starting at rest)."""
     limits = limits or RobotModel.default().limits
-    rk = _Ruckig(limits, dt, 1.0, state)
+    rk = _Ruckig(limits, dt, 1.0, state, jerk_reserve=STOP_JERK_RESERVE)
     rk.inp.target_position = [float(v) for v in q_target]
     rk.inp.target_velocity = [0.0] * N_JOINTS
     rk.inp.target_acceleration = [0.0] * N_JOINTS

@@ -6,9 +6,10 @@ Safety rules, in the order the stream thread applies them every cycle:
    state stream (the heartbeat) is fresh. No state for ``heartbeat_timeout_s`` (40 ms) -> status
    ``aborted`` at once and a jerk-limited stop is streamed to the end (the vendor's servo mode has
    no watchdog of its own, so this is the only one between a dead link and a moving arm).
-2. ``stop`` is taken at the next cycle boundary (<= one 4 ms cycle): ruckig's velocity interface
-   (target velocity and acceleration 0) from the last published setpoint state, streamed until
-   ruckig reports the arm at rest. Never an instantaneous halt.
+2. ``stop`` is taken at the next cycle boundary (<= one 4 ms cycle): the path-keeping stop of
+   ``planner/stopping.py`` from the last published setpoint (the rest of the stream re-timed to rest
+   within the joint velocity, acceleration, jerk and torque limits, on the verified path; computed
+   once, streamed to the end). Never an instantaneous halt, never a clamp.
 3. The schedule is drift-free: setpoint k is due at ``t0 + k * dt`` (absolute deadlines), so a late
    cycle is caught up by the following ones and the mean rate stays exactly 1/dt. A stall longer
    than ``max_catchup_cycles`` (100 ms) re-anchors the schedule (counted as an overrun) instead of
@@ -37,9 +38,10 @@ from typing import Any, Callable
 
 import numpy as np
 import zenoh
-from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig
 
 from planner.robot_model import JointLimits, RobotModel
+from planner.setpoints import ArmState, connect
+from planner.stopping import PathStopPlanner, StopStepper
 
 from .config import Keys, realtime_thread
 from .plan_store import StoredPlan
@@ -88,6 +90,7 @@ class _Job:
     qd: np.ndarray
     qdd: np.ndarray
     connection_n: int
+    stops: PathStopPlanner | None = None  # the path-keeping stops of q, qd, qdd (planner/stopping.py)
     client_id: str | None = None
     on_client_loss: str = "stop"
     meta: dict = field(default_factory=dict)
@@ -133,86 +136,14 @@ def check_limits(limits: JointLimits, q: np.ndarray, qd: np.ndarray, dt: float, 
     return None
 
 
-def ruckig_stop(limits: JointLimits, q, qd, qdd, dt: float = DT, max_steps: int = 5000):
-    """Jerk-limited stop samples (after the current state) to rest: the executor's own stop, offline."""
-    s = _Stopper(limits, q, qd, qdd, dt)
-    return _roll(s.otg, s.inp, s.out, max_steps)
-
-
-def ruckig_connect(limits: JointLimits, q_from, q_to, scale=(0.25, 0.5, 0.5), dt: float = DT, max_steps: int = 20000):
-    otg = Ruckig(6, dt)
-    inp, out = InputParameter(6), OutputParameter(6)
-    inp.current_position = list(map(float, q_from))
-    inp.current_velocity, inp.current_acceleration = [0.0] * 6, [0.0] * 6
-    inp.target_position = list(map(float, q_to))
-    inp.target_velocity, inp.target_acceleration = [0.0] * 6, [0.0] * 6
-    inp.max_velocity = [v * scale[0] for v in limits.velocity]
-    inp.max_acceleration = [v * scale[1] for v in limits.acceleration]
-    inp.max_jerk = [v * scale[2] for v in limits.jerk]
-    return _roll(otg, inp, out, max_steps)
-
-
-def _roll(otg, inp, out, max_steps):
-    Q, QD, QDD = [], [], []
-    for _ in range(max_steps):
-        res = otg.update(inp, out)
-        if res not in (Result.Working, Result.Finished):
-            raise RuntimeError(f"ruckig failed: {res}")
-        Q.append(list(out.new_position))
-        QD.append(list(out.new_velocity))
-        QDD.append(list(out.new_acceleration))
-        out.pass_to_input(inp)
-        if res == Result.Finished:
-            break
-    return np.asarray(Q), np.asarray(QD), np.asarray(QDD)
-
-
-class _Stopper:
-    """Online ruckig stop, one ``step()`` per cycle (the stop is computed from the live state)."""
-
-    def __init__(self, limits: JointLimits, q, qd, qdd, dt: float):
-        self.otg = Ruckig(6, dt)
-        self.inp, self.out = InputParameter(6), OutputParameter(6)
-        self.inp.control_interface = ControlInterface.Velocity
-        self.inp.current_position = list(map(float, q))
-        self.inp.current_velocity = list(map(float, qd))
-        self.inp.current_acceleration = list(map(float, qdd))
-        self.inp.target_velocity, self.inp.target_acceleration = [0.0] * 6, [0.0] * 6
-        self.inp.max_velocity = list(limits.velocity)
-        self.inp.max_acceleration = list(limits.acceleration)
-        self.inp.max_jerk = list(limits.jerk)
-        self.limits, self.dt = limits, dt
-        self._lo, self._hi = np.asarray(limits.lower, float), np.asarray(limits.upper, float)
-        self._amax_dt = np.asarray(limits.acceleration, float) * dt
-        self.fallback = False
-        self._q, self._qd = np.asarray(q, float), np.asarray(qd, float)
-        self.duration_s = 0.0
-
-    def step(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-        """The next stop sample (q held at the joint limits if braking would cross one), and finished."""
-        q, qd, qdd, finished = self._next()
-        if np.any(q < self._lo) or np.any(q > self._hi):  # braking across a limit: hold at it
-            log.error("stop profile crosses a joint limit; clamping")
-            q = np.clip(q, self._lo, self._hi)
-        return q, qd, qdd, finished
-
-    def _next(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-        if not self.fallback:
-            res = self.otg.update(self.inp, self.out)
-            if res in (Result.Working, Result.Finished):
-                if self.duration_s == 0.0:
-                    self.duration_s = float(self.out.trajectory.duration)
-                q, qd, qdd = (np.asarray(v) for v in (self.out.new_position, self.out.new_velocity, self.out.new_acceleration))
-                self.out.pass_to_input(self.inp)
-                self._q, self._qd = q, qd
-                return q, qd, qdd, res == Result.Finished
-            self.fallback = True  # should not happen; still brake, at the acceleration limit
-            log.error("ruckig stop failed (%s); braking at the acceleration limit", res)
-        qd = np.sign(self._qd) * np.maximum(np.abs(self._qd) - self._amax_dt, 0.0)
-        qdd = (qd - self._qd) / self.dt
-        self._q = self._q + 0.5 * (qd + self._qd) * self.dt
-        self._qd = qd
-        return self._q, qd, qdd, bool(np.all(qd == 0.0))
+def ruckig_connect(limits: JointLimits, q_from, q_to, scale=(0.25, 0.5, 0.5), dt: float = DT):
+    """The slow connection samples (after ``q_from``) to ``q_to`` at rest: ``planner.setpoints.connect``
+    at ``scale`` of the velocity, acceleration and jerk limits."""
+    slow = dataclasses.replace(limits, velocity=tuple(v * scale[0] for v in limits.velocity),
+                               acceleration=tuple(v * scale[1] for v in limits.acceleration),
+                               jerk=tuple(v * scale[2] for v in limits.jerk))
+    s = connect(ArmState.at_rest(q_from), q_to, slow, dt=dt)
+    return s.q[1:], s.qd[1:], s.qdd[1:]
 
 
 class Executor:
@@ -351,7 +282,8 @@ class Executor:
                                    "the arm's joints", **detail)
             n_conn = len(cq)
             q, qd, qdd = np.vstack([cq, plan.q[1:]]), np.vstack([cqd, plan.qd[1:]]), np.vstack([cqdd, plan.qdd[1:]])
-        return _Job(uuid.uuid4().hex[:12], plan.plan_id, q, qd, qdd, n_conn)
+        stops = PathStopPlanner(q, qd, qdd, cfg.dt, self.limits, payload_kg=float(plan.meta.get("payload_kg") or 0.0))
+        return _Job(uuid.uuid4().hex[:12], plan.plan_id, q, qd, qdd, n_conn, stops)
 
     def stop(self, reason: str | None = None, timeout: float = 0.1) -> dict[str, Any]:
         """Returns once the stream thread has switched to the jerk-limited stop (<= one cycle)."""
@@ -472,7 +404,7 @@ class Executor:
         assert run is not None and run.job is job
         n = len(job.q)
         cur = (job.q[0], job.qd[0], job.qdd[0])
-        stopper: _Stopper | None = None
+        stopper: StopStepper | None = None
         terminal: tuple[str, dict] | None = None
         t0 = time.monotonic() + cfg.dt
         i = 0  # index into the schedule since the last anchor
@@ -498,14 +430,14 @@ class Executor:
                 fault = self._heartbeat_fault(now, job)
                 if fault is not None:
                     code, msg, det = fault
-                    stopper = _Stopper(self.limits, *cur, cfg.dt)
+                    stopper = job.stops.stepper(max(run.k - 1, 0))  # from the last setpoint sent (cur)
                     run.phase, run.stop_reason = "stopping", code
                     log.warning("execution %s aborted: %s", job.execution_id, msg)
                     self._emit(run, "aborted", reason=code, message=msg, overruns=run.overruns,
                                max_lateness_ms=round(max(run.lateness) * 1e3, 3), **det)
                     terminal = ("aborted", {"reason": code})
                 elif req is not None:
-                    stopper = _Stopper(self.limits, *cur, cfg.dt)
+                    stopper = job.stops.stepper(max(run.k - 1, 0))
                     run.phase, run.stop_reason = "stopping", req
                     terminal = ("stopped", {"reason": req})
             if stopper is None:
@@ -521,7 +453,8 @@ class Executor:
             if stopper is not None and self._stop_info is None and terminal and terminal[0] == "stopped":
                 with self._lock:
                     self._stop_info = {"execution_id": job.execution_id, "reason": run.stop_reason,
-                                       "stop_duration_s": round(stopper.duration_s, 4)}
+                                       "stop_duration_s": round(stopper.duration_s, 4),
+                                       "stop_method": stopper.stop.method, "stop_delay_s": round(stopper.stop.delay_s, 4)}
                     self._stop_ack.notify_all()
             if run.k % cfg.progress_every == 0 and stopper is None:
                 err = self._tracking_error(self.arm_snapshot())
@@ -562,11 +495,10 @@ class Executor:
         """Last resort after an internal error: stream a stop from the last published setpoint."""
         if not self._sent:
             return
-        _, q = self._sent[-1]
         try:
             run = self._run or _Run(job)
             idx = min(max(run.k - 1, 0), len(job.q) - 1)
-            stopper = _Stopper(self.limits, q, job.qd[idx], job.qdd[idx], self.cfg.dt)
+            stopper = job.stops.stepper(idx)
             deadline = time.monotonic()
             for _ in range(5000):
                 deadline += self.cfg.dt

@@ -1,7 +1,9 @@
 """Randomized safety-invariant cases (issue 8 §1), shared by tests/reliability and bench/bench_reliability.py.
 
-* ruckig stop and connection streams from random (consistent) states, checked by
-  ``clients.invariants.check_joint_stream`` (limits and finite differences);
+* path-keeping stops (planner/stopping.py) from random setpoints of streams between random
+  configurations anywhere in the joint range, joints at their limits included, and the executor's
+  slow connection streams, checked by ``clients.invariants.check_joint_stream`` (limits and finite
+  differences);
 * full plans to random reachable goals with random payloads and scenes, each stream checked by the
   independent ``InvariantMonitor`` (MuJoCo dynamics and distances).
 """
@@ -12,7 +14,9 @@ import numpy as np
 
 from clients.invariants import InvariantMonitor, check_joint_stream, scene_document
 from planner.robot_model import RobotModel
-from service.executor import ruckig_connect, ruckig_stop
+from planner.setpoints import ArmState, connect
+from planner.stopping import ON_PATH, STREAM, PathStopPlanner
+from service.executor import ruckig_connect
 
 LIM = RobotModel.default().limits
 LO, HI = np.asarray(LIM.lower), np.asarray(LIM.upper)
@@ -20,26 +24,49 @@ V, A, J = (np.asarray(x) for x in (LIM.velocity, LIM.acceleration, LIM.jerk))
 SCENES = ("default", "table", "shelf", "ground", "closet", "board")
 
 
-def random_moving_state(rng: np.random.Generator):
-    """A state a jerk-limited stream can be in: within limits, and able to stop its acceleration
-    without passing the velocity limit (|qd + qdd|qdd|/2j| <= v), far enough from position limits."""
-    # > the longest stop: v^2/2a + v a/2j = 1.14 rad from full speed, more when still accelerating
-    # and when time-synchronized with a slower joint (measured max 1.4 rad)
-    margin = 1.6
-    q = rng.uniform(LO + margin, HI - margin)
-    qdd = rng.uniform(-A, A)
-    room = V - qdd**2 / (2 * J)
-    qd = rng.uniform(-1, 1, 6) * room * 0.999
-    qd = np.where(np.sign(qd) == np.sign(qdd), qd, qd)  # either direction is consistent within `room`
-    return q, qd, qdd
+def random_configuration(rng: np.random.Generator, at_limit: float = 0.3) -> np.ndarray:
+    """Anywhere within the joint limits; each joint exactly at one of its limits with probability ``at_limit``."""
+    q = rng.uniform(LO, HI)
+    pick = rng.random(6) < at_limit
+    return np.where(pick, np.where(rng.random(6) < 0.5, LO, HI), q)
 
 
 def stop_case(rng: np.random.Generator) -> dict[str, int]:
-    q, qd, qdd = random_moving_state(rng)
-    Q, QD, QDD = ruckig_stop(LIM, q, qd, qdd)
-    Q, QD, QDD = np.vstack([q, Q]), np.vstack([qd, QD]), np.vstack([qdd, QDD])
+    """The path-keeping stop from a random setpoint of a jerk-limited stream between random configurations
+    (anywhere, joints at their limits included, the stream running into a limit too); the stop is joined
+    to the two setpoints before it, so a clamp or a jump shows as a finite-difference violation."""
+    a = random_configuration(rng)
+    span = rng.choice([0.05, 0.5, 2.0, 12.6])
+    b = np.clip(a + rng.uniform(-span, span, 6), LO, HI)
+    b = np.where(rng.random(6) < 0.3, np.where(b - a >= 0, HI, LO), b)  # run into a limit
+    s = connect(ArmState.at_rest(a), b, LIM)
+    stops = PathStopPlanner(s.q, s.qd, s.qdd, s.dt, LIM)
+    speed = np.abs(s.qd).max(axis=1)
+    k = int(rng.choice([0, len(s) - 1, len(s) - 2, int(np.argmax(speed)), int(rng.integers(0, len(s)))]))
+    k = min(max(k, 0), len(s) - 1)
+    st = stops.stop(k)
+    head = s.q[max(k - 2, 0):k], s.qd[max(k - 2, 0):k], s.qdd[max(k - 2, 0):k]
+    Q, QD, QDD = (np.vstack([h, x]) for h, x in zip(head, (st.stream.q, st.stream.qd, st.stream.qdd)))
     out = check_joint_stream(LIM, Q, QD, QDD)
     out["not_at_rest"] = int(np.abs(QD[-1]).max() > 1e-9 or np.abs(QDD[-1]).max() > 1e-9)
+    out["not_from_setpoint"] = int(np.abs(st.stream.q[0] - s.q[k]).max() > 0)
+    if st.method in (ON_PATH, STREAM):  # on the path: brute-force distance to the stream's polyline (chord error ~1e-7 rad)
+        out["off_path"] = int(polyline_distance(s.q, st.stream.q).max() > 1e-5)
+    STOP_METHODS[st.method] = STOP_METHODS.get(st.method, 0) + 1
+    return out
+
+
+STOP_METHODS: dict[str, int] = {}
+
+
+def polyline_distance(P: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """Joint-space distance of each row of X to the polyline through the rows of P (every segment)."""
+    A, B = P[:-1], P[1:]
+    AB = B - A
+    out = np.empty(len(X))
+    for i, x in enumerate(X):
+        u = np.clip(((x - A) * AB).sum(1) / np.maximum((AB * AB).sum(1), 1e-300), 0.0, 1.0)
+        out[i] = np.linalg.norm(A + u[:, None] * AB - x, axis=1).min() if len(A) else np.linalg.norm(P[0] - x)
     return out
 
 

@@ -1,6 +1,6 @@
 """Safety invariants checked independently of the planner's verification (issue 8 §1).
 
-``make test`` runs a seeded subset; the >= 10,000 ruckig cases and >= 1,000 plans are
+``make test`` runs a seeded subset; the >= 10,000 stop and connection cases and >= 1,000 plans are
 ``bench/bench_reliability.py --invariants`` and the ``slow`` tests (``make test-long``).
 """
 
@@ -13,7 +13,8 @@ from hypothesis import strategies as st
 
 from clients.invariants import InvariantMonitor, check_joint_stream, scene_document
 from planner.api import Planner
-from tests.reliability.invariant_cases import LIM, SCENES, connect_case, monitor_for, plan_case, random_goal, stop_case
+from tests.reliability.invariant_cases import (LIM, SCENES, STOP_METHODS, connect_case, monitor_for, plan_case, random_goal,
+                                              stop_case)
 from tests.service.fake_planner import quintic
 
 _PLANNERS: dict[str, Planner] = {}
@@ -26,24 +27,37 @@ def planner_for(scene: str) -> Planner:
     return _PLANNERS[scene]
 
 
-def _run_ruckig(n: int, seed: int) -> dict[str, int]:
+def _run_cases(n: int, seed: int, case) -> dict[str, int]:
     rng = np.random.default_rng(seed)
     total: dict[str, int] = {}
     for _ in range(n):
-        for case in (stop_case, connect_case):
-            for k, v in case(rng).items():
-                total[k] = total.get(k, 0) + v
+        for k, v in case(rng).items():
+            total[k] = total.get(k, 0) + v
     return total
 
 
-def test_ruckig_stop_and_connection_streams_seeded_subset():
-    total = _run_ruckig(500, seed=8)  # 1,000 streams
+def test_path_stops_from_states_everywhere_seeded_subset():
+    """Stops from setpoints anywhere in the joint range, at and next to the limits included: no limit
+    violated (as sent and in finite differences, joined to the setpoints before), on the path, at rest."""
+    STOP_METHODS.clear()
+    total = _run_cases(300, 8, stop_case)
+    print(f"\nstop methods: {STOP_METHODS}")
+    assert sum(total.values()) == 0, total
+    # the path-keeping stop (re-timed, or the stream's own braking to rest), not the off-path fallback
+    assert STOP_METHODS.get("on_path", 0) + STOP_METHODS.get("stream_to_rest", 0) > 170, STOP_METHODS
+    assert STOP_METHODS.get("ruckig", 0) <= 3, STOP_METHODS
+
+
+def test_connection_streams_seeded_subset():
+    total = _run_cases(500, 9, connect_case)
     assert sum(total.values()) == 0, total
 
 
 @pytest.mark.slow
-def test_ruckig_stop_and_connection_streams_10k():
-    total = _run_ruckig(5000, seed=80)  # 10,000 streams
+def test_path_stops_and_connection_streams_10k():
+    total = _run_cases(5000, 80, stop_case)
+    for k, v in _run_cases(5000, 81, connect_case).items():
+        total[k] = total.get(k, 0) + v
     assert sum(total.values()) == 0, total
 
 

@@ -1,0 +1,368 @@
+"""The path-keeping stop (IEC 60204-1 category 2, "stop on path") of a verified setpoint stream.
+
+A stop requested at setpoint ``k`` keeps to the geometry that was verified: it re-times the rest
+of the stream itself. With ``tau`` the stream's own time (s) as the path parameter and ``P(tau)``
+the stream's joint positions (the quintic Hermite through every setpoint's q, qd, qdd: C2, exact
+at the setpoints), the stop is a jerk-limited time scaling ``tau(t)`` that starts at the stream's pace
+(``dtau/dt = 1``) and brakes to ``dtau/dt = 0``:
+
+    q(t)   = P(tau)
+    qd(t)  = P'(tau) v                      v = dtau/dt in [0, 1], a = d2tau/dt2 <= 0
+    qdd(t) = P''(tau) v^2 + P'(tau) a
+    torque = v^2 c(tau) + a m(tau) + g(tau)  c = M P'' + C(P') P', m = M P', g gravity (+ payload)
+
+``tau(t)`` is ruckig's 1-D jerk-limited velocity-interface profile (braking ``a`` and its jerk
+``j`` in 1/s and 1/s^2). Every candidate profile is checked before it is used: joint positions,
+velocity, acceleration and jerk as sent and as finite differences of q (joined to the two
+setpoints before ``k``), and torque from the per-setpoint ``c``, ``m``, ``g`` (pinocchio RNEA with
+the payload, computed once per stream). The search, fastest first: braking strengths
+``StopOptions.scales`` of the nominal one (the joint limits divided by the joints' path speed),
+each starting ``StopOptions.delay_cycles`` later on the stream (where the stream itself brakes at
+its acceleration limit, braking harder along the path is infeasible; the stream's own braking is
+then the stop, or the profile starts after it).
+
+Where no re-timing within ``max(delay_cycles)`` passes (where the stream brakes at its acceleration
+limit for longer, as a fast joint-space connection does; not seen on the seeded real plans, see
+tests/planner/test_stopping.py), the stop is the verified stream itself up to its next point at
+rest if that comes within ``max_stream_s``: on the path, and then the fastest stop on it. Only
+beyond that, ``planner.setpoints.stop_from`` (ruckig from the state at ``k``, off the path) if it
+stays within the joint position limits and the torque limits (RNEA per sample), else the stream. A setpoint at
+rest (the stream's start, a segment boundary, its end) needs no stop. Nothing is ever clamped.
+
+The stop is computed once, when requested (vectorized, one ruckig call per candidate), and then
+streamed one sample per 4 ms cycle (``StopStepper``); the per-stream preparation
+(``PathStopPlanner``) runs before streaming starts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import ruckig
+
+from .dynamics import Dynamics
+from .kinematics import Kinematics
+from .robot_model import JointLimits, RobotModel
+from .setpoints import DT, STOP_JERK_RESERVE, ArmState, SetpointStream, _make_stream, stop_from
+
+REL_TOL = 1e-9  # floating-point slack on the limits (relative)
+FD_REL_TOL = 1e-6  # finite differences of q: rounding of q at 1e-16 rad / dt^3
+ON_PATH = "on_path"  # re-timed along the remaining stream
+AT_REST = "at_rest"  # the setpoint is at rest: nothing to stop
+RUCKIG = "ruckig"  # planner.setpoints.stop_from: off the path (fallback)
+STREAM = "stream_to_rest"  # the verified stream itself to its next point at rest (last resort)
+
+
+@dataclass(frozen=True)
+class StopOptions:
+    scales: tuple[float, ...] = (1.0, 0.7, 0.5, 0.35, 0.25, 0.15, 0.1, 0.05)
+    # the stream's follower often runs at the jerk limit for a few cycles: braking then starts after them
+    delay_cycles: tuple[int, ...] = (0, 1, 2, 3, 4, 6, 8, 12, 18, 25, 37, 50, 75, 100, 150)
+    jerk_share: float = 2 * STOP_JERK_RESERVE  # nominal braking jerk, of the joints' jerk limit
+    window_cycles: int = 250  # the path speed that sets the nominal braking: over the next 1 s of the stream
+    max_stream_s: float = 1.5  # no re-timing passes: the stream itself to rest if it gets there this soon
+    max_rate_decel: float = 50.0  # 1/s: cap on the braking of dtau/dt (a stream barely moving)
+    max_rate_jerk: float = 1000.0  # 1/s^2
+
+
+@dataclass(frozen=True, eq=False)
+class Stop:
+    """One stop: ``stream`` starts with the setpoint it was requested at and ends at rest."""
+
+    stream: SetpointStream
+    from_setpoint: int
+    method: str  # ON_PATH | AT_REST | RUCKIG | STREAM
+    delay_s: float = 0.0  # time the stream ran on at its own pace before braking
+    scale: float = 0.0  # braking strength used, of the nominal one
+
+    @property
+    def duration_s(self) -> float:
+        return self.stream.duration
+
+
+@dataclass(frozen=True)
+class StopEnvelope:
+    """A plan's stopping envelope: the stop from its fastest setpoint (TCP speed) and the longest stop
+    over every ``stride``-th setpoint. Times in s, distances in m (TCP path length, base frame) and rad."""
+
+    fastest_setpoint: int
+    fastest_tcp_speed_mps: float
+    stop_duration_s: float
+    stop_tcp_distance_m: float
+    stop_joint_distance_rad: float  # largest joint travel during that stop
+    method: str
+    worst_stop_duration_s: float
+    worst_setpoint: int
+    worst_tcp_distance_m: float
+    off_path_stops: int  # sampled setpoints whose stop leaves the path (RUCKIG, the fallback)
+    sampled: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: (round(v, 6) if isinstance(v, float) else v) for k, v in self.__dict__.items()}
+
+
+class StopStepper:
+    """Streams a ``Stop`` one sample per cycle after its first row (the setpoint already sent)."""
+
+    def __init__(self, stop: Stop):
+        self.stop = stop
+        self.duration_s = stop.duration_s
+        self._i = 0
+        s = stop.stream
+        self._rows = (s.q, s.qd, s.qdd)
+
+    def step(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        q, qd, qdd = self._rows
+        n = len(q)
+        self._i = min(self._i + 1, n - 1)
+        i = self._i
+        return q[i], qd[i], qdd[i], i == n - 1
+
+
+class PathStopPlanner:
+    """The stops of one verified stream (arrays q, qd, qdd (N, 6) every ``dt``), prepared once."""
+
+    def __init__(self, q, qd, qdd, dt: float = DT, limits: JointLimits | None = None, *,
+                 robot: RobotModel | None = None, payload_kg: float = 0.0, options: StopOptions = StopOptions()):
+        self.robot = robot or RobotModel.default()
+        self.limits = limits or self.robot.limits
+        self.options, self.dt, self.payload_kg = options, float(dt), float(payload_kg)
+        self.q, self.qd, self.qdd = (np.ascontiguousarray(a, dtype=float) for a in (q, qd, qdd))
+        n = len(self.q)
+        lim = self.limits.arrays()
+        self.lo, self.hi = lim["lower"], lim["upper"]
+        self.vmax, self.amax, self.jmax, self.tmax = (lim[k] for k in ("velocity", "acceleration", "jerk", "torque"))
+        self.t = np.arange(n) * self.dt
+        self._C = quintic_hermite(self.q, self.qd, self.qdd, self.dt)
+        # torque = v^2 c + a m + g along the re-timed path, per setpoint (RNEA with tool and payload)
+        dyn = Dynamics(self.robot, self.payload_kg)
+        z = np.zeros_like(self.q)
+        self.g = dyn.inverse_dynamics_batch(self.q, z, z)
+        self.c = dyn.inverse_dynamics_batch(self.q, self.qd, self.qdd) - self.g
+        self.m = dyn.inverse_dynamics_batch(self.q, z, self.qd) - self.g
+        rest = np.flatnonzero(~np.any(self.qd != 0.0, axis=1) & ~np.any(self.qdd != 0.0, axis=1))
+        self._rest = rest if len(rest) and rest[-1] == n - 1 else np.append(rest, n - 1)
+        self._dyn = dyn
+
+    @classmethod
+    def for_stream(cls, stream: SetpointStream, limits: JointLimits | None = None, *, robot: RobotModel | None = None,
+                   payload_kg: float | None = None, options: StopOptions = StopOptions()) -> "PathStopPlanner":
+        pl = float(np.max(stream._payload(payload_kg))) if len(stream) else 0.0
+        return cls(stream.q, stream.qd, stream.qdd, stream.dt, limits, robot=robot, payload_kg=pl, options=options)
+
+    def __len__(self) -> int:
+        return len(self.q)
+
+    def next_rest(self, k: int) -> int:
+        """The first setpoint at rest after ``k`` (the stream's end at the latest)."""
+        return int(self._rest[np.searchsorted(self._rest, k, side="right")]) if k < len(self) - 1 else len(self) - 1
+
+    def at_rest(self, k: int) -> bool:
+        return not (np.any(self.qd[k] != 0.0) or np.any(self.qdd[k] != 0.0))
+
+    def jerk_at(self, k: int) -> np.ndarray:
+        return (self.qdd[k + 1] - self.qdd[k]) / self.dt if k + 1 < len(self) else np.zeros(len(self.qdd[k]))
+
+    def path(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """P, P', P'' (M, 6) at stream times ``tau`` (s), from the quintic pieces between setpoints."""
+        n = len(self)
+        if n < 2:
+            z = np.zeros((len(tau), self.q.shape[1]))
+            return z + self.q[0], z, z
+        i = np.clip((tau / self.dt).astype(int), 0, n - 2)
+        x = (tau - self.t[i])[:, None]
+        c = self._C[i]  # (M, 6 coefficients, 6 joints)
+        p = c[:, 5]
+        for m in range(4, -1, -1):
+            p = p * x + c[:, m]
+        d1 = c[:, 5] * 5
+        for m in range(4, 0, -1):
+            d1 = d1 * x + c[:, m] * m
+        d2 = c[:, 5] * 20
+        for m in range(4, 1, -1):
+            d2 = d2 * x + c[:, m] * (m * (m - 1))
+        return p, d1, d2
+
+    def stepper(self, k: int) -> StopStepper:
+        return StopStepper(self.stop(k))
+
+    # -- the stop ------------------------------------------------------------------------------
+    def stop(self, k: int) -> Stop:
+        """The stop from setpoint ``k`` (already sent): see the module docstring for the order tried."""
+        n = len(self)
+        if not 0 <= k < n:
+            raise IndexError(f"setpoint {k} outside the stream's 0..{n - 1}")
+        if self.at_rest(k):
+            return Stop(self._rows(np.array([k])), k, AT_REST)
+        r = self.next_rest(k)
+        on = Stop(self._rows(np.arange(k, r + 1)), k, STREAM, delay_s=(r - k) * self.dt)
+        for d in self.options.delay_cycles:
+            s = k + d
+            if s >= r:
+                break
+            if d and self.at_rest(s):
+                continue
+            for scale in self.options.scales:
+                rows = self._retimed(k, s, r, scale)
+                if rows is not None:  # the stream's own braking, when it is at rest sooner
+                    return Stop(rows, k, ON_PATH, delay_s=d * self.dt, scale=scale) if rows.duration < on.duration_s else on
+        if on.duration_s <= self.options.max_stream_s:  # e.g. the stream brakes at its limits itself
+            return on
+        fb = self._ruckig(k)
+        return Stop(fb, k, RUCKIG) if fb is not None else on
+
+    def _retimed(self, k: int, s: int, r: int, scale: float) -> SetpointStream | None:
+        """Stream rows k..s, then braking from s at ``scale`` of the nominal strength; None if a check fails."""
+        dt, o = self.dt, self.options
+        win = self.qd[s:min(r, s + o.window_cycles) + 1]
+        path_speed = np.max(np.abs(win), axis=0)  # rad/s per joint at dtau/dt = 1
+        with np.errstate(divide="ignore"):
+            # the braking's jerk comes out of the streams' jerk reserve (setpoints.STOP_JERK_RESERVE) at first
+            decel = min(o.max_rate_decel, float(np.min(self.amax / path_speed))) * scale
+            jerk = min(o.max_rate_jerk, float(np.min(o.jerk_share * self.jmax / path_speed))) * scale
+        # the first braking cycle adds -P' jerk to the stream's own jerk: skip what cannot pass
+        onset = self.jerk_at(s) - self.qd[s] * jerk
+        if np.any(np.abs(onset) > self.jmax):
+            return None
+        tau, v, a = _rate_profile(self.t[s], decel, jerk, dt)
+        t_rest = self.t[r]
+        over = np.flatnonzero(tau >= t_rest)
+        if len(over):  # the path reaches a point at rest first: the stop ends there, at rest
+            cut = int(over[0])
+            tau, v, a = tau[:cut + 1], v[:cut + 1], a[:cut + 1]
+            tau[-1], v[-1], a[-1] = t_rest, 0.0, 0.0
+        Q, P1, P2 = self.path(tau)
+        QD = P1 * v[:, None]
+        QDD = P2 * (v * v)[:, None] + P1 * a[:, None]
+        QD[-1], QDD[-1] = 0.0, 0.0
+        if len(over):
+            Q[-1] = self.q[r]
+        head = np.arange(k, s + 1)
+        Q = np.vstack([self.q[head], Q])
+        QD = np.vstack([self.qd[head], QD])
+        QDD = np.vstack([self.qdd[head], QDD])
+        tq = self._path_torque(tau, v, a)
+        if not self._within_limits(k, Q, QD, QDD, tq):
+            return None
+        return _make_stream(dt, Q, QD, QDD, "stop")
+
+    def _path_torque(self, tau: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
+        x = tau / self.dt
+        i = np.clip(np.floor(x).astype(int), 0, len(self) - 2) if len(self) > 1 else np.zeros(len(x), int)
+        w = (x - i)[:, None]
+        j = np.minimum(i + 1, len(self) - 1)
+
+        def lerp(arr):
+            return arr[i] * (1 - w) + arr[j] * w
+
+        return (v * v)[:, None] * lerp(self.c) + a[:, None] * lerp(self.m) + lerp(self.g)
+
+    def _within_limits(self, k: int, Q, QD, QDD, tau) -> bool:
+        """Positions, velocity/acceleration as sent and jerk (qdd differences), finite differences of q
+        joined to the setpoints before ``k``, and torque."""
+        dt, tol = self.dt, 1 + REL_TOL
+        if np.any(Q < self.lo - 1e-12) or np.any(Q > self.hi + 1e-12):
+            return False
+        if np.any(np.abs(QD) > self.vmax * tol) or np.any(np.abs(QDD) > self.amax * tol):
+            return False
+        if np.any(np.abs(tau) > self.tmax * tol):
+            return False
+        b = max(k - 2, 0)
+        Qf = np.vstack([self.q[b:k], Q])
+        QDDf = np.vstack([self.qdd[b:k], QDD])
+        if len(QDDf) > 1 and np.any(np.abs(np.diff(QDDf, axis=0)) / dt > self.jmax * tol):
+            return False
+        for order, lim in ((1, self.vmax), (2, self.amax), (3, self.jmax)):
+            if len(Qf) > order and np.any(np.abs(np.diff(Qf, n=order, axis=0)) / dt**order > lim * (1 + FD_REL_TOL)):
+                return False
+        return bool(np.all(np.isfinite(Q)))
+
+    def _ruckig(self, k: int) -> SetpointStream | None:
+        s = stop_from(ArmState.of(self.q[k], self.qd[k], self.qdd[k]), self.limits, dt=self.dt)
+        tau = self._dyn.inverse_dynamics_batch(s.q, s.qd, s.qdd)
+        return s if self._within_limits(k, s.q, s.qd, s.qdd, tau) else None
+
+    def _rows(self, idx: np.ndarray) -> SetpointStream:
+        q, qd, qdd = self.q[idx].copy(), self.qd[idx].copy(), self.qdd[idx].copy()
+        qd[-1], qdd[-1] = 0.0, 0.0
+        return _make_stream(self.dt, q, qd, qdd, "stop")
+
+
+def quintic_hermite(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, dt: float) -> np.ndarray:
+    """Coefficients (N-1, 6, joints) of the C2 quintic through each pair of consecutive setpoints' q, qd, qdd
+    (the piece of interval i is sum_m c[i, m] x^m, x in [0, dt])."""
+    if len(q) < 2:
+        return np.zeros((0, 6, q.shape[1]))
+    h = dt
+    y0, v0, a0, y1, v1, a1 = q[:-1], qd[:-1], qdd[:-1], q[1:], qd[1:], qdd[1:]
+    dy = y1 - y0
+    c3 = (20 * dy - (8 * v1 + 12 * v0) * h - (3 * a0 - a1) * h**2) / (2 * h**3)
+    c4 = (-30 * dy + (14 * v1 + 16 * v0) * h + (3 * a0 - 2 * a1) * h**2) / (2 * h**4)
+    c5 = (12 * dy - 6 * (v1 + v0) * h - (a0 - a1) * h**2) / (2 * h**5)
+    return np.stack([y0, v0, a0 / 2, c3, c4, c5], axis=1)
+
+
+def _rate_profile(tau0: float, decel: float, jerk: float, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """ruckig's jerk-limited braking of dtau/dt from 1 to 0 (1-D velocity interface), sampled every ``dt``
+    after its start: (tau, v, a), the last sample at rest."""
+    otg, inp, traj = ruckig.Ruckig(1, dt), ruckig.InputParameter(1), ruckig.Trajectory(1)
+    inp.control_interface = ruckig.ControlInterface.Velocity
+    inp.duration_discretization = ruckig.DurationDiscretization.Discrete
+    inp.current_position, inp.current_velocity, inp.current_acceleration = [tau0], [1.0], [0.0]
+    inp.target_velocity, inp.target_acceleration = [0.0], [0.0]
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [1.0], [decel], [jerk]
+    res = otg.calculate(inp, traj)
+    if res not in (ruckig.Result.Working, ruckig.Result.Finished):
+        raise RuntimeError(f"ruckig could not brake the path rate ({res})")
+    n = max(int(round(traj.duration / dt)), 1)
+    ts = np.arange(1, n + 1) * dt
+    prof = traj.profiles[0][0]
+    if prof.brake.duration > 0.0:  # not for this start (v = 1 = max, a = 0); sampled point by point then
+        out = np.array([[x[0] for x in traj.at_time(t)] for t in ts])
+        tau, v, a = out[:, 0], out[:, 1], out[:, 2]
+    else:  # ruckig's seven constant-jerk phases, sampled at once
+        dur = np.asarray(prof.t)
+        start = np.concatenate([[0.0], np.cumsum(dur)[:-1]])
+        i = np.clip(np.searchsorted(start, ts, side="right") - 1, 0, len(dur) - 1)
+        x = ts - start[i]
+        j, a0, v0, p0 = (np.asarray(arr)[i] for arr in (prof.j, prof.a[:-1], prof.v[:-1], prof.p[:-1]))
+        tau = p0 + x * (v0 + x * (a0 / 2 + x * j / 6))
+        v = v0 + x * (a0 + x * j / 2)
+        a = a0 + x * j
+    v, a = np.clip(v, 0.0, 1.0), np.minimum(a, 0.0)
+    return tau, v, a
+
+
+def stop_envelope(stream: SetpointStream, limits: JointLimits | None = None, *, robot: RobotModel | None = None,
+                  payload_kg: float | None = None, stride: int = 10,
+                  planner: PathStopPlanner | None = None) -> StopEnvelope:
+    """The plan's ``StopEnvelope`` (the stop from its fastest setpoint; the longest over every ``stride``-th)."""
+    robot = robot or RobotModel.default()
+    sp = planner or PathStopPlanner.for_stream(stream, limits, robot=robot, payload_kg=payload_kg)
+    kin = Kinematics(robot)
+    tcp = kin.tcp_batch(stream.q)[:, :3, 3]
+    speed = np.zeros(len(stream))
+    if len(stream) > 1:
+        speed[1:] = np.linalg.norm(np.diff(tcp, axis=0), axis=1) / stream.dt
+    fast = int(np.argmax(speed))
+
+    def tcp_length(st: Stop) -> float:
+        p = kin.tcp_batch(st.stream.q)[:, :3, 3]
+        return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
+
+    f = sp.stop(fast)
+    worst, worst_k, off = f, fast, 0
+    ks = list(range(0, len(stream), max(int(stride), 1)))
+    for k in ks:
+        st = sp.stop(k)
+        off += st.method == RUCKIG
+        if st.duration_s > worst.duration_s:
+            worst, worst_k = st, k
+    return StopEnvelope(
+        fastest_setpoint=fast, fastest_tcp_speed_mps=float(speed[fast]), stop_duration_s=f.duration_s,
+        stop_tcp_distance_m=tcp_length(f),
+        stop_joint_distance_rad=float(np.max(np.abs(f.stream.q[-1] - f.stream.q[0]))) if len(f.stream) else 0.0,
+        method=f.method, worst_stop_duration_s=worst.duration_s, worst_setpoint=worst_k,
+        worst_tcp_distance_m=tcp_length(worst), off_path_stops=off, sampled=len(ks))
