@@ -53,10 +53,21 @@ def _sim_arm(args: argparse.Namespace) -> dict:
             args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0)):
         raise InvalidInput("--watchdog-cycles must be >= 1, --wait >= 0 and --duration > 0 (finite)", code="invalid_arguments")
 
+    from clients.sim_plant import PlantMismatch
+
+    plant = None
+    if args.plant_seed is not None:
+        plant = PlantMismatch(seed=args.plant_seed, mass_rel=args.mass_error, com_rel=args.com_error,
+                              friction_nm=args.friction, damping_nms=args.damping, delay_cycles=args.actuation_delay)
+        try:
+            plant.validate()
+        except ValueError as e:
+            raise InvalidInput(f"{e}; fix --mass-error/--com-error/--friction/--damping/--actuation-delay",
+                               code="invalid_arguments") from None
     return run_sim_arm(connect=args.connect, config_file=args.config, arm=args.arm, q0=_parse_joints(args.q0),
                        scene_file=args.scene, wait_s=args.wait, duration_s=args.duration,
                        watchdog_cycles=args.watchdog_cycles, monitor=not args.no_monitor,
-                       monitor_scene=args.monitor_scene)
+                       monitor_scene=args.monitor_scene, plant=plant)
 
 
 def register(sub, common) -> None:
@@ -84,5 +95,15 @@ def register(sub, common) -> None:
     p.add_argument("--wait", type=float, default=30.0, help="seconds to wait for the service at start (default 30)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: run until signalled)")
     p.add_argument("--no-monitor", action="store_true", help="do not run the independent invariant monitor (clients/invariants.py)")
+    g = p.add_argument_group("plant mismatch (clients/sim_plant.py): the simulated arm differs from the model")
+    g.add_argument("--plant-seed", type=int, default=None, metavar="N",
+                   help="turn the mismatch on, drawn from this seed (default: off, the plant equals the model)")
+    g.add_argument("--mass-error", type=float, default=0.10, help="link masses off by up to this fraction (default 0.10)")
+    g.add_argument("--com-error", type=float, default=0.10, help="centres of mass off by up to this fraction (default 0.10)")
+    g.add_argument("--friction", type=float, default=0.05,
+                   help="Coulomb friction of joints 1-2, N m, less down the arm (default 0.05)")
+    g.add_argument("--damping", type=float, default=0.1,
+                   help="viscous damping of joints 1-2, N m s/rad, less down the arm (default 0.1)")
+    g.add_argument("--actuation-delay", type=int, default=1, help="torque applied this many 4 ms cycles late (default 1)")
     p.add_argument("--monitor-scene", default="default",
                    help="scene the monitor checks clearance against when a plan does not name one (default: default)")

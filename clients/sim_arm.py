@@ -36,6 +36,8 @@ import numpy as np
 
 from planner.robot_model import JOINT_NAMES, JointLimits, RobotModel
 
+from .sim_plant import ActuationDelay, PlantMismatch
+
 log = logging.getLogger("adl_motion.sim_arm")
 DT = 0.004
 
@@ -61,7 +63,7 @@ class Gains:
     wn: float = 25.0
     zeta: float = 1.0
     ki: float = 2000.0  # < kd * kp for stability
-    i_clamp: float = 0.02  # rad s, anti wind-up
+    i_clamp: float = 0.1  # rad s, anti wind-up; holds a 10 % gravity mismatch of the wrist (clients/sim_plant.py)
 
 
 class MujocoBackend:
@@ -71,7 +73,7 @@ class MujocoBackend:
     joint_names = JOINT_NAMES
 
     def __init__(self, robot: RobotModel | None = None, q0=None, gains: Gains = Gains(), scene: dict | None = None,
-                 substeps: int = 4, dt: float = DT):
+                 substeps: int = 4, dt: float = DT, plant: PlantMismatch | None = None):
         import mujoco
 
         from planner.dynamics import Dynamics
@@ -85,6 +87,9 @@ class MujocoBackend:
         self.scene_geoms = _add_scene(spec, scene) if scene else []
         spec.option.timestep = dt / substeps
         self.model = spec.compile()
+        # the plant differs from the controller's model (clients/sim_plant.py); None: identical
+        self.plant = (plant or PlantMismatch.ideal()).apply(self.model)
+        self._delay = ActuationDelay(self.plant["delay_cycles"])
         self.data = mujoco.MjData(self.model)
         self.substeps, self.dt = substeps, dt
         self.dyn = Dynamics(self.robot)
@@ -111,7 +116,7 @@ class MujocoBackend:
         tau = self.dyn.inverse_dynamics(q, qd, a)
         self.saturated = bool(np.any(np.abs(tau) > self.tau_max))
         self.tau = np.clip(tau, -self.tau_max, self.tau_max)
-        self.data.qfrc_applied[:] = self.tau  # held for the whole 4 ms cycle, as the controller's output
+        self.data.qfrc_applied[:] = self._delay(self.tau)  # held for the whole 4 ms cycle, as the controller's output
         for _ in range(self.substeps):
             self._mj.mj_step(self.model, self.data)
         self.contacts = self._scene_contacts()
@@ -476,7 +481,7 @@ def open_session_with_retry(config, wait_s: float):
 def run_sim_arm(connect: str | None = None, config_file: str | None = None, arm: str = "xarm6", q0=None,
                 scene_file: str | None = None, wait_s: float = 30.0, duration_s: float | None = None,
                 stop_event: threading.Event | None = None, watchdog_cycles: int = 3, monitor: bool = True,
-                monitor_scene: str | None = "default") -> dict[str, Any]:
+                monitor_scene: str | None = "default", plant: PlantMismatch | None = None) -> dict[str, Any]:
     import signal
 
     from service.config import Keys, boost_priority, client_config, realtime_thread
@@ -493,7 +498,7 @@ def run_sim_arm(connect: str | None = None, config_file: str | None = None, arm:
 
     try:
         scene = json.loads(open(scene_file).read()) if scene_file else None
-        backend = MujocoBackend(q0=None if q0 is None else np.asarray(q0, float), scene=scene)
+        backend = MujocoBackend(q0=None if q0 is None else np.asarray(q0, float), scene=scene, plant=plant)
     except (OSError, ValueError, KeyError, TypeError, IndexError, AttributeError) as e:
         raise InvalidInput(f"--scene {scene_file}: not a usable export-scene document ({type(e).__name__}: {e}); "
                            "write one with `adl-motion export-scene --frame base --out FILE`", code="invalid_scene") from None
@@ -511,7 +516,11 @@ def run_sim_arm(connect: str | None = None, config_file: str | None = None, arm:
                              code="service_unavailable") from None
     node = SimArmNode(session, Keys(arm), ctl, monitor=monitor, monitor_scene=monitor_scene)
     realtime_thread()  # the main thread runs the 250 Hz loop: above the zenoh threads
-    log.info(json.dumps({"event": "sim_arm_ready", "arm": arm, "q0": backend.read()[0].tolist()}))
+    pm = backend.plant
+    log.info(json.dumps({"event": "sim_arm_ready", "arm": arm, "q0": backend.read()[0].tolist(),
+                         "plant": {"seed": pm["seed"], "mass_factor": (pm["plant_mass_kg"] / pm["model_mass_kg"]).round(4).tolist(),
+                                   "friction_nm": pm["friction_nm"].tolist(), "damping_nms": pm["damping_nms"].tolist(),
+                                   "delay_cycles": pm["delay_cycles"]}}))
     try:
         node.run(stop_event, duration_s)
     finally:

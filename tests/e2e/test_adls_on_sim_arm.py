@@ -35,7 +35,7 @@ def rig(tmp_path_factory):
     port = free_port()
     svc = spawn(["serve", "--listen", f"tcp/127.0.0.1:{port}", "--workers", "1", "--heartbeat-ms", "250"], tmp / "serve.log")
     arm = spawn(["sim-arm", "--connect", f"tcp/127.0.0.1:{port}", "--wait", "30", "--watchdog-cycles", "60",
-                 "--q0", *map(str, HOME)], tmp / "arm.log")
+                 "--q0", *map(str, HOME), "--plant-seed", "0"], tmp / "arm.log")  # the plant is not the model
     try:
         c = ready_client(port, timeout=60)
         rec = Recorder(c)

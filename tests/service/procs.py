@@ -106,9 +106,11 @@ def peer_to_router(tmp: Path, router: str, name: str = "peer") -> Path:
 
 
 @contextlib.contextmanager
-def sim_arm(tmp: Path, port: int, name: str = "arm", watchdog_cycles: int = 3):
+def sim_arm(tmp: Path, port: int, name: str = "arm", watchdog_cycles: int = 3, plant_seed: int | None = 0):
+    """``adl-motion sim-arm``; by default its plant differs from the model (clients/sim_plant.py, seeded)."""
+    plant = [] if plant_seed is None else ["--plant-seed", str(plant_seed)]
     proc = spawn(["sim-arm", "--connect", f"tcp/127.0.0.1:{port}", "--wait", "20", "--watchdog-cycles",
-                  str(watchdog_cycles)], tmp / f"{name}-{port}.log")
+                  str(watchdog_cycles), *plant], tmp / f"{name}-{port}.log")
     try:
         yield proc
     finally:
