@@ -14,14 +14,16 @@ at the setpoints), the stop is a jerk-limited time scaling ``tau(t)`` that start
 ``tau(t)`` is ruckig's 1-D jerk-limited velocity-interface profile (braking ``a`` and its jerk
 ``j`` in 1/s and 1/s^2). Every candidate profile is checked before it is used: joint positions,
 velocity, acceleration and jerk as sent and as finite differences of q (joined to the two
-setpoints before ``k``), and torque from the per-setpoint ``c``, ``m``, ``g`` (pinocchio RNEA with
-the payload, computed once per stream). The search, fastest first: braking strengths
-``StopOptions.scales`` of the nominal one (the joint limits divided by the joints' path speed),
-each starting ``StopOptions.delay_cycles`` later on the stream (where the stream itself brakes at
-its acceleration limit, braking harder along the path is infeasible; the stream's own braking is
-then the stop, or the profile starts after it).
+setpoints sent before it), and torque from the per-setpoint ``c``, ``m``, ``g`` (pinocchio RNEA with
+the payload, computed once per stream). Candidates, strongest first: ``StopOptions.scales`` of the
+nominal braking (the joint limits divided by the joints' path speed; its jerk from the streams'
+jerk reserve). The search is incremental (``StopStepper``): one candidate evaluation per 4 ms
+cycle; while none has passed the stream's own next setpoint is sent (verified motion) and the next
+candidate starts from there. Where the stream itself brakes at its acceleration limit, braking
+harder along the path is infeasible: the stream's own braking is then the stop, or the re-timing
+starts after it.
 
-Where no re-timing within ``max(delay_cycles)`` passes (where the stream brakes at its acceleration
+Where no re-timing within ``max_delay_cycles`` passes (where the stream brakes at its acceleration
 limit for longer, as a fast joint-space connection does; not seen on the seeded real plans, see
 tests/planner/test_stopping.py), the stop is the verified stream itself up to its next point at
 rest if that comes within ``max_stream_s``: on the path, and then the fastest stop on it. Only
@@ -29,9 +31,8 @@ beyond that, ``planner.setpoints.stop_from`` (ruckig from the state at ``k``, of
 stays within the joint position limits and the torque limits (RNEA per sample), else the stream. A setpoint at
 rest (the stream's start, a segment boundary, its end) needs no stop. Nothing is ever clamped.
 
-The stop is computed once, when requested (vectorized, one ruckig call per candidate), and then
-streamed one sample per 4 ms cycle (``StopStepper``); the per-stream preparation
-(``PathStopPlanner``) runs before streaming starts.
+The per-stream preparation (``PathStopPlanner``: RNEA at every setpoint, the quintic pieces) runs
+once before streaming starts; ``PathStopPlanner.stop(k)`` is exactly what ``stepper(k)`` streams.
 """
 
 from __future__ import annotations
@@ -58,8 +59,8 @@ STREAM = "stream_to_rest"  # the verified stream itself to its next point at res
 @dataclass(frozen=True)
 class StopOptions:
     scales: tuple[float, ...] = (1.0, 0.7, 0.5, 0.35, 0.25, 0.15, 0.1, 0.05)
-    # the stream's follower often runs at the jerk limit for a few cycles: braking then starts after them
-    delay_cycles: tuple[int, ...] = (0, 1, 2, 3, 4, 6, 8, 12, 18, 25, 37, 50, 75, 100, 150)
+    # the search may let the stream run on this long before it gives up re-timing (0.6 s)
+    max_delay_cycles: int = 150
     jerk_share: float = 2 * STOP_JERK_RESERVE  # nominal braking jerk, of the joints' jerk limit
     window_cycles: int = 250  # the path speed that sets the nominal braking: over the next 1 s of the stream
     max_stream_s: float = 1.5  # no re-timing passes: the stream itself to rest if it gets there this soon
@@ -104,21 +105,80 @@ class StopEnvelope:
 
 
 class StopStepper:
-    """Streams a ``Stop`` one sample per cycle after its first row (the setpoint already sent)."""
+    """The stop from setpoint ``k`` (already sent), one sample per 4 ms cycle, searched incrementally.
 
-    def __init__(self, stop: Stop):
-        self.stop = stop
-        self.duration_s = stop.duration_s
-        self._i = 0
-        s = stop.stream
-        self._rows = (s.q, s.qd, s.qdd)
+    Each ``step()`` does at most one full candidate evaluation (a few tenths of a ms): while no
+    re-timing has passed, it sends the stream's own next setpoint (verified motion) and tries the
+    next candidate from there; once one passes, its samples follow. So the braking may start a few
+    cycles after ``k`` (``delay_s``), and no cycle carries the whole search.
+    """
+
+    def __init__(self, planner: "PathStopPlanner", k: int):
+        n = len(planner)
+        if not 0 <= k < n:
+            raise IndexError(f"setpoint {k} outside the stream's 0..{n - 1}")
+        self.p, self.k, self.cur = planner, k, k
+        self.rest = planner.next_rest(k)
+        self.method: str | None = AT_REST if planner.at_rest(k) else None
+        self.scale = 0.0
+        self.decided_at = k
+        self._j = 0  # next braking strength to evaluate
+        self._tail: SetpointStream | None = None
+        self._pos = 0
+        self.finished = self.method == AT_REST
+
+    @property
+    def duration_s(self) -> float | None:
+        """The whole stop's duration once decided (None while still searching)."""
+        if self.method is None:
+            return None
+        head = (self.decided_at - self.k) * self.p.dt
+        tail = self._tail.duration if self._tail is not None else (self.rest - self.decided_at) * self.p.dt
+        return head + (0.0 if self.method == AT_REST else tail)
+
+    @property
+    def delay_s(self) -> float:
+        return (self.decided_at - self.k) * self.p.dt
 
     def step(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-        q, qd, qdd = self._rows
-        n = len(q)
-        self._i = min(self._i + 1, n - 1)
-        i = self._i
-        return q[i], qd[i], qdd[i], i == n - 1
+        p = self.p
+        if self.finished:
+            return p.q[self.cur], np.zeros_like(p.qd[self.cur]), np.zeros_like(p.qdd[self.cur]), True
+        if self.method is None:
+            self._search()
+        if self._tail is not None:  # the decided re-timing (or ruckig's stop)
+            self._pos += 1
+            t = self._tail
+            i = self._pos
+            self.finished = i == len(t) - 1
+            return t.q[i], t.qd[i], t.qdd[i], self.finished
+        self.cur += 1  # the stream's own next setpoint: searching, or STREAM to its point at rest
+        self.finished = self.cur >= self.rest
+        if self.finished and self.method is None:  # reached rest on the stream while searching
+            self._decide(STREAM, None)
+        return p.q[self.cur], p.qd[self.cur], p.qdd[self.cur], self.finished
+
+    def _search(self) -> None:
+        p, o, cur = self.p, self.p.options, self.cur
+        left_s = (self.rest - cur) * p.dt  # the stream's own way to rest from here
+        if cur - self.k > o.max_delay_cycles:
+            fb = None if left_s <= o.max_stream_s else p._ruckig(cur)
+            self._decide(RUCKIG if fb is not None else STREAM, fb)
+            return
+        for j in range(self._j, len(o.scales)):
+            if p._onset(cur, self.rest, o.scales[j]) is None:
+                continue  # cheap: its first braking cycle already exceeds the jerk limit
+            self._j = j + 1
+            rows = p._retimed(cur, self.rest, o.scales[j])
+            if rows is not None:
+                self.scale = o.scales[j]
+                # the stream's own braking, when it is at rest sooner
+                self._decide(ON_PATH, rows) if rows.duration < left_s else self._decide(STREAM, None)
+            return
+        self._j = min(self._j, len(o.scales) - 1)  # all strengths tried: keep trying the weakest, later on
+
+    def _decide(self, method: str, tail: SetpointStream | None) -> None:
+        self.method, self._tail, self.decided_at = method, tail, self.cur
 
 
 class PathStopPlanner:
@@ -186,46 +246,40 @@ class PathStopPlanner:
         return p, d1, d2
 
     def stepper(self, k: int) -> StopStepper:
-        return StopStepper(self.stop(k))
+        return StopStepper(self, k)
 
     # -- the stop ------------------------------------------------------------------------------
     def stop(self, k: int) -> Stop:
-        """The stop from setpoint ``k`` (already sent): see the module docstring for the order tried."""
-        n = len(self)
-        if not 0 <= k < n:
-            raise IndexError(f"setpoint {k} outside the stream's 0..{n - 1}")
-        if self.at_rest(k):
-            return Stop(self._rows(np.array([k])), k, AT_REST)
-        r = self.next_rest(k)
-        on = Stop(self._rows(np.arange(k, r + 1)), k, STREAM, delay_s=(r - k) * self.dt)
-        for d in self.options.delay_cycles:
-            s = k + d
-            if s >= r:
-                break
-            if d and self.at_rest(s):
-                continue
-            for scale in self.options.scales:
-                rows = self._retimed(k, s, r, scale)
-                if rows is not None:  # the stream's own braking, when it is at rest sooner
-                    return Stop(rows, k, ON_PATH, delay_s=d * self.dt, scale=scale) if rows.duration < on.duration_s else on
-        if on.duration_s <= self.options.max_stream_s:  # e.g. the stream brakes at its limits itself
-            return on
-        fb = self._ruckig(k)
-        return Stop(fb, k, RUCKIG) if fb is not None else on
+        """The whole stop from setpoint ``k``: exactly what ``stepper(k)`` streams, after ``q[k]``."""
+        st = self.stepper(k)
+        Q, QD, QDD = [self.q[k]], [self.qd[k]], [self.qdd[k]]
+        while not st.finished:
+            q, qd, qdd, _ = st.step()
+            Q.append(q)
+            QD.append(qd)
+            QDD.append(qdd)
+        return Stop(_make_stream(self.dt, np.array(Q), np.array(QD), np.array(QDD), "stop"), k, st.method,
+                    delay_s=st.delay_s, scale=st.scale)
 
-    def _retimed(self, k: int, s: int, r: int, scale: float) -> SetpointStream | None:
-        """Stream rows k..s, then braking from s at ``scale`` of the nominal strength; None if a check fails."""
-        dt, o = self.dt, self.options
-        win = self.qd[s:min(r, s + o.window_cycles) + 1]
-        path_speed = np.max(np.abs(win), axis=0)  # rad/s per joint at dtau/dt = 1
+    def _onset(self, s: int, r: int, scale: float) -> tuple[float, float] | None:
+        """The braking (path-rate deceleration 1/s, its jerk 1/s^2) at ``scale`` from setpoint ``s``, or None
+        where its first cycle (-P' jerk added to the stream's own) cannot pass."""
+        o = self.options
+        path_speed = np.max(np.abs(self.qd[s:min(r, s + o.window_cycles) + 1]), axis=0)  # rad/s at dtau/dt = 1
         with np.errstate(divide="ignore"):
             # the braking's jerk comes out of the streams' jerk reserve (setpoints.STOP_JERK_RESERVE) at first
             decel = min(o.max_rate_decel, float(np.min(self.amax / path_speed))) * scale
             jerk = min(o.max_rate_jerk, float(np.min(o.jerk_share * self.jmax / path_speed))) * scale
-        # the first braking cycle adds -P' jerk to the stream's own jerk: skip what cannot pass
         onset = self.jerk_at(s) - self.qd[s] * jerk
-        if np.any(np.abs(onset) > self.jmax):
+        return None if np.any(np.abs(onset) > self.jmax) else (decel, jerk)
+
+    def _retimed(self, s: int, r: int, scale: float) -> SetpointStream | None:
+        """Braking from setpoint ``s`` (row 0) along the stream at ``scale``; None if a check fails."""
+        dt = self.dt
+        braking = self._onset(s, r, scale)
+        if braking is None:
             return None
+        decel, jerk = braking
         tau, v, a = _rate_profile(self.t[s], decel, jerk, dt)
         t_rest = self.t[r]
         over = np.flatnonzero(tau >= t_rest)
@@ -239,12 +293,11 @@ class PathStopPlanner:
         QD[-1], QDD[-1] = 0.0, 0.0
         if len(over):
             Q[-1] = self.q[r]
-        head = np.arange(k, s + 1)
-        Q = np.vstack([self.q[head], Q])
-        QD = np.vstack([self.qd[head], QD])
-        QDD = np.vstack([self.qdd[head], QDD])
+        Q = np.vstack([self.q[s], Q])
+        QD = np.vstack([self.qd[s], QD])
+        QDD = np.vstack([self.qdd[s], QDD])
         tq = self._path_torque(tau, v, a)
-        if not self._within_limits(k, Q, QD, QDD, tq):
+        if not self._within_limits(s, Q, QD, QDD, tq):
             return None
         return _make_stream(dt, Q, QD, QDD, "stop")
 
@@ -283,11 +336,6 @@ class PathStopPlanner:
         s = stop_from(ArmState.of(self.q[k], self.qd[k], self.qdd[k]), self.limits, dt=self.dt)
         tau = self._dyn.inverse_dynamics_batch(s.q, s.qd, s.qdd)
         return s if self._within_limits(k, s.q, s.qd, s.qdd, tau) else None
-
-    def _rows(self, idx: np.ndarray) -> SetpointStream:
-        q, qd, qdd = self.q[idx].copy(), self.qd[idx].copy(), self.qdd[idx].copy()
-        qd[-1], qdd[-1] = 0.0, 0.0
-        return _make_stream(self.dt, q, qd, qdd, "stop")
 
 
 def quintic_hermite(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, dt: float) -> np.ndarray:
