@@ -8,8 +8,9 @@ Safety rules, in the order the stream thread applies them every cycle:
    no watchdog of its own, so this is the only one between a dead link and a moving arm).
 2. ``stop`` is taken at the next cycle boundary (<= one 4 ms cycle): the path-keeping stop of
    ``planner/stopping.py`` from the last published setpoint (the rest of the stream re-timed to rest
-   within the joint velocity, acceleration, jerk and torque limits, on the verified path; computed
-   once, streamed to the end). Never an instantaneous halt, never a clamp.
+   within the joint velocity, acceleration, jerk and torque limits, on the verified path), searched
+   one candidate per cycle (the stream's own setpoints meanwhile) and streamed to rest. Never an
+   instantaneous halt, never a clamp.
 3. The schedule is drift-free: setpoint k is due at ``t0 + k * dt`` (absolute deadlines), so a late
    cycle is caught up by the following ones and the mean rate stays exactly 1/dt. A stall longer
    than ``max_catchup_cycles`` (100 ms) re-anchors the schedule (counted as an overrun) instead of
