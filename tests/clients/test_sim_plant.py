@@ -90,3 +90,15 @@ def test_mismatch_without_friction_or_delay_still_differs_from_the_model():
     plant = dataclasses.replace(PlantMismatch(seed=3), friction_nm=0.0, damping_nms=0.0, delay_cycles=0)
     be = MujocoBackend(plant=plant)
     assert not np.allclose(be.plant["plant_mass_kg"], be.plant["model_mass_kg"])
+
+
+@pytest.mark.parametrize("flag, value", [("--mass-error", "0.9"), ("--actuation-delay", "-1"), ("--friction", "nan")])
+def test_sim_arm_refuses_an_out_of_range_mismatch_before_it_starts(capsys, flag, value):
+    import json
+
+    from clients.cli import main
+
+    code = main(["sim-arm", "--plant-seed", "0", flag, value, "--wait", "0.2", "--json"])
+    doc = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert code == 2 and doc["ok"] is False and doc["error"]["code"] == "invalid_arguments"
+    assert flag.lstrip("-").split("-")[0] in doc["error"]["message"] or "plant mismatch" in doc["error"]["message"]
