@@ -38,6 +38,7 @@ once before streaming starts; ``PathStopPlanner.stop(k)`` is exactly what ``step
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import StrEnum
 from typing import Any
 
 import numpy as np
@@ -50,10 +51,16 @@ from .setpoints import DT, STOP_JERK_RESERVE, ArmState, SetpointStream, _make_st
 
 REL_TOL = 1e-9  # floating-point slack on the limits (relative)
 FD_REL_TOL = 1e-6  # finite differences of q: rounding of q at 1e-16 rad / dt^3
-ON_PATH = "on_path"  # re-timed along the remaining stream
-AT_REST = "at_rest"  # the setpoint is at rest: nothing to stop
-RUCKIG = "ruckig"  # planner.setpoints.stop_from: off the path (fallback)
-STREAM = "stream_to_rest"  # the verified stream itself to its next point at rest (last resort)
+
+
+class StopMethod(StrEnum):
+    ON_PATH = "on_path"  # re-timed along the remaining stream
+    AT_REST = "at_rest"  # the setpoint is at rest: nothing to stop
+    STREAM = "stream_to_rest"  # the verified stream itself to its next point at rest (its own braking)
+    RUCKIG = "ruckig"  # planner.setpoints.stop_from: off the path (the fallback)
+
+
+ON_PATH, AT_REST, STREAM, RUCKIG = StopMethod.ON_PATH, StopMethod.AT_REST, StopMethod.STREAM, StopMethod.RUCKIG
 
 
 @dataclass(frozen=True)
@@ -74,7 +81,7 @@ class Stop:
 
     stream: SetpointStream
     from_setpoint: int
-    method: str  # ON_PATH | AT_REST | RUCKIG | STREAM
+    method: StopMethod
     delay_s: float = 0.0  # time the stream ran on at its own pace before braking
     scale: float = 0.0  # braking strength used, of the nominal one
 
@@ -93,7 +100,7 @@ class StopEnvelope:
     stop_duration_s: float
     stop_tcp_distance_m: float
     stop_joint_distance_rad: float  # largest joint travel during that stop
-    method: str
+    method: str  # StopMethod's value
     worst_stop_duration_s: float
     worst_setpoint: int
     worst_tcp_distance_m: float
@@ -119,7 +126,7 @@ class StopStepper:
             raise IndexError(f"setpoint {k} outside the stream's 0..{n - 1}")
         self.p, self.k, self.cur = planner, k, k
         self.rest = planner.next_rest(k)
-        self.method: str | None = AT_REST if planner.at_rest(k) else None
+        self.method: StopMethod | None = AT_REST if planner.at_rest(k) else None
         self.scale = 0.0
         self.decided_at = k
         self._j = 0  # next braking strength to evaluate
@@ -177,7 +184,7 @@ class StopStepper:
             return
         self._j = min(self._j, len(o.scales) - 1)  # all strengths tried: keep trying the weakest, later on
 
-    def _decide(self, method: str, tail: SetpointStream | None) -> None:
+    def _decide(self, method: StopMethod, tail: SetpointStream | None) -> None:
         self.method, self._tail, self.decided_at = method, tail, self.cur
 
 
@@ -412,5 +419,5 @@ def stop_envelope(stream: SetpointStream, limits: JointLimits | None = None, *, 
         fastest_setpoint=fast, fastest_tcp_speed_mps=float(speed[fast]), stop_duration_s=f.duration_s,
         stop_tcp_distance_m=tcp_length(f),
         stop_joint_distance_rad=float(np.max(np.abs(f.stream.q[-1] - f.stream.q[0]))) if len(f.stream) else 0.0,
-        method=f.method, worst_stop_duration_s=worst.duration_s, worst_setpoint=worst_k,
+        method=f.method.value, worst_stop_duration_s=worst.duration_s, worst_setpoint=worst_k,
         worst_tcp_distance_m=tcp_length(worst), off_path_stops=off, sampled=len(ks))

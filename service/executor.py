@@ -456,7 +456,7 @@ class Executor:
                     self._stop_info = {"execution_id": job.execution_id, "reason": run.stop_reason,
                                        # None while the stop's search still runs on the stream (a few cycles at most)
                                        "stop_duration_s": None if stopper.duration_s is None else round(stopper.duration_s, 4),
-                                       "stop_method": stopper.method, "stop_delay_s": round(stopper.delay_s, 4)}
+                                       "stop_method": None if stopper.method is None else stopper.method.value, "stop_delay_s": round(stopper.delay_s, 4)}
                     self._stop_ack.notify_all()
             if run.k % cfg.progress_every == 0 and stopper is None:
                 err = self._tracking_error(self.arm_snapshot())

@@ -88,14 +88,14 @@ def test_stops_from_many_setpoints_keep_to_the_path_and_the_limits(plans, name):
     methods, worst = {}, 0.0
     for k in _setpoints(stream):
         st = stops.stop(k)
-        methods[st.method] = methods.get(st.method, 0) + 1
+        methods[st.method.value] = methods.get(st.method.value, 0) + 1
         d = _assert_stop_ok(st, stream, payload, model, data, fid, path_xyz)
         worst = max(worst, d or 0.0)
         if stops.at_rest(k):
             assert st.method == AT_REST and len(st.stream) == 1
     print(f"\n{name}: {len(stream)} setpoints, stop methods {methods}, max flange distance {worst * 1e3:.4f} mm")
-    assert methods.get(RUCKIG, 0) == 0  # on real plans the stop keeps to the path
-    assert methods.get(ON_PATH, 0) + methods.get(STREAM, 0) > 0.8 * sum(methods.values())
+    assert methods.get(RUCKIG.value, 0) == 0  # on real plans the stop keeps to the path
+    assert methods.get(ON_PATH.value, 0) + methods.get(STREAM.value, 0) > 0.8 * sum(methods.values())
 
 
 def test_fastest_setpoint_stops_on_path_promptly(plans):
@@ -155,7 +155,7 @@ def _check_stops(s, stops, lim, ks):
     seen = {}
     for k in ks:
         st = stops.stop(k)
-        seen[st.method] = seen.get(st.method, 0) + 1
+        seen[st.method.value] = seen.get(st.method.value, 0) + 1
         Q = np.vstack([s.q[max(k - 3, 0):k], st.stream.q])
         for order, key in ((1, "velocity"), (2, "acceleration"), (3, "jerk")):
             assert np.all(np.abs(np.diff(Q, n=order, axis=0)) / s.dt**order <= lim[key] * (1 + TOL)), (key, k, st.method)
@@ -171,7 +171,7 @@ def test_fast_joint_space_connection_stops_on_path():
     stops = PathStopPlanner(s.q, s.qd, s.qdd, s.dt, ROBOT.limits)
     seen = _check_stops(s, stops, LIM, range(1, len(s) - 1, 7))
     print(f"\nfast connection: stop methods {seen}")
-    assert seen.get(RUCKIG, 0) == 0 and seen.get(ON_PATH, 0) > 0
+    assert seen.get(RUCKIG.value, 0) == 0 and seen.get(ON_PATH.value, 0) > 0
 
 
 def test_ruckig_fallback_where_the_stream_brakes_at_its_limit_for_long():
@@ -186,7 +186,7 @@ def test_ruckig_fallback_where_the_stream_brakes_at_its_limit_for_long():
     stops = PathStopPlanner(s.q, s.qd, s.qdd, s.dt, slow)
     seen = _check_stops(s, stops, lim, range(1, len(s) - 1, 23))
     print(f"\nslow-braking connection: stop methods {seen}")
-    assert seen.get(RUCKIG, 0) > 0 and seen.get(ON_PATH, 0) > 0
+    assert seen.get(RUCKIG.value, 0) > 0 and seen.get(ON_PATH.value, 0) > 0
 
 
 def test_quintic_pieces_match_scipy_bpoly(plans):

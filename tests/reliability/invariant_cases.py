@@ -52,7 +52,7 @@ def stop_case(rng: np.random.Generator) -> dict[str, int]:
     out["not_from_setpoint"] = int(np.abs(st.stream.q[0] - s.q[k]).max() > 0)
     if st.method in (ON_PATH, STREAM):  # on the path: brute-force distance to the stream's polyline (chord error ~1e-7 rad)
         out["off_path"] = int(polyline_distance(s.q, st.stream.q).max() > 1e-5)
-    STOP_METHODS[st.method] = STOP_METHODS.get(st.method, 0) + 1
+    STOP_METHODS[st.method.value] = STOP_METHODS.get(st.method.value, 0) + 1
     return out
 
 
