@@ -176,6 +176,10 @@ def test_streamed_real_plans_and_stops_pass_the_arms_monitor(tmp_path):
     import json
     import time
 
+    import pinocchio as pin
+
+    from planner.robot_model import RobotModel
+    from tests.reliability.invariant_cases import polyline_distance
     from tests.service.e2e_helpers import execute_until_done
     from tests.service.procs import free_port, plan_from_arm, ready_client, service, sim_arm, wait_for
 
@@ -183,7 +187,9 @@ def test_streamed_real_plans_and_stops_pass_the_arms_monitor(tmp_path):
     with service(tmp_path, port, factory="planner.api:Planner", heartbeat_ms=250), sim_arm(tmp_path, port, watchdog_cycles=60):
         c = ready_client(port, timeout=90)
         last = {}
+        sent: list[dict] = []  # every setpoint on the wire, as an outside client sees them
         sub = c.session.declare_subscriber(c.keys.state, lambda s: last.update(json.loads(s.payload.to_bytes())))
+        sub_sp = c.session.declare_subscriber(c.keys.setpoints, lambda s: sent.append(json.loads(s.payload.to_bytes())))
         try:
             before = wait_for(lambda: dict(last) if last else None, 10, "arm state")
             plan, ex, done, tries = execute_until_done(c, [0.5, -0.3, -0.5, 0.4, 0.3, 0.6], attempts=3, timeout=60)
@@ -202,6 +208,31 @@ def test_streamed_real_plans_and_stops_pass_the_arms_monitor(tmp_path):
                   f"runs {done['event']}/{ev2['event']}")
             assert n >= 0.99 * plan["n_setpoints"]
             assert after["invariant_violations"] == 0
+            # the stop as received: every setpoint after the stop within 1 mm of the planned path at
+            # the flange (pinocchio FK, the plan's own setpoints as the polyline), then the arm at rest
+            assert ev2["event"] == "stopped", ev2
+            mine = [d for d in sent if d["execution_id"] == ex2.execution_id]
+            traj = np.asarray(c.fetch(plan2["plan_id"], timeout=30)["q"])
+            Q = np.asarray([d["q"] for d in mine])
+            model = RobotModel.default().pin_model
+            data = model.createData()
+            fid = model.getFrameId("flange")
+
+            def flange(qs):
+                out = []
+                for q in qs:
+                    pin.framesForwardKinematics(model, data, np.asarray(q, float))
+                    out.append(data.oMf[fid].translation.copy())
+                return np.asarray(out)
+
+            dist = polyline_distance(flange(traj), flange(Q))
+            print(f"stop on the wire: {len(mine)} of the plan's {len(traj)} setpoints sent, max flange distance "
+                  f"from the plan {dist.max() * 1e3:.4f} mm")
+            assert len(mine) < len(traj)  # it really stopped before the end
+            assert dist.max() <= 1e-3
+            assert np.all(np.asarray(mine[-1]["qd"]) == 0) and np.all(np.asarray(mine[-1]["qdd"]) == 0)
+            assert max(abs(v) for v in last["qd"]) < 0.05  # the arm at rest
         finally:
+            sub_sp.undeclare()
             sub.undeclare()
             c.close()
