@@ -41,7 +41,7 @@ import numpy as np
 import zenoh
 
 from planner.robot_model import JointLimits, RobotModel
-from planner.setpoints import ArmState, connect
+from planner.setpoints import ArmState, connect, stop_from
 from planner.stopping import PathStopPlanner, StopStepper
 
 from .config import Keys, realtime_thread
@@ -145,6 +145,18 @@ def ruckig_connect(limits: JointLimits, q_from, q_to, scale=(0.25, 0.5, 0.5), dt
                                jerk=tuple(v * scale[2] for v in limits.jerk))
     s = connect(ArmState.at_rest(q_from), q_to, slow, dt=dt)
     return s.q[1:], s.qd[1:], s.qdd[1:]
+
+
+class _RuckigStepper:
+    """Streams a precomputed stop (a ``SetpointStream``) after its first row, like ``StopStepper``."""
+
+    def __init__(self, stream):
+        self.stream, self._i = stream, 0
+
+    def step(self):
+        s = self.stream
+        self._i = min(self._i + 1, len(s) - 1)
+        return s.q[self._i], s.qd[self._i], s.qdd[self._i], self._i == len(s) - 1
 
 
 class Executor:
@@ -362,6 +374,7 @@ class Executor:
         self._pub_sp.put(json.dumps({"execution_id": run.job.execution_id, "seq": seq, "t": round(run.k * self.cfg.dt, 6),
                                      "q": q.tolist(), "qd": qd.tolist(), "qdd": qdd.tolist()}))
         self._sent.append((seq, q))
+        self._last_sent = (q, qd, qdd)
         return seq
 
     def _tracking_error(self, arm: ArmView) -> float | None:
@@ -499,8 +512,10 @@ class Executor:
             return
         try:
             run = self._run or _Run(job)
-            idx = min(max(run.k - 1, 0), len(job.q) - 1)
-            stopper = job.stops.stepper(idx)
+            if run.phase == "following" and 0 < run.k <= len(job.q):  # run.k counts plan setpoints only
+                stopper = job.stops.stepper(run.k - 1)
+            else:  # failed while stopping: ruckig from the last state sent (off the path, the last resort)
+                stopper = _RuckigStepper(stop_from(ArmState.of(*self._last_sent), self.limits, dt=self.cfg.dt))
             deadline = time.monotonic()
             for _ in range(5000):
                 deadline += self.cfg.dt
