@@ -40,6 +40,8 @@ from collision_models.loader import load_scene_spec
 from planner.robot_model import JOINT_NAMES, JointLimits, RobotModel
 from service.config import DEFAULT_ARM_ID
 
+from .sim_plant import ActuationDelay, PlantMismatch
+
 log = logging.getLogger("adl_motion.sim_arm")
 DT = 0.004
 
@@ -65,7 +67,7 @@ class Gains:
     wn: float = 25.0
     zeta: float = 1.0
     ki: float = 2000.0  # < kd * kp for stability
-    i_clamp: float = 0.02  # rad s, anti wind-up
+    i_clamp: float = 0.1  # rad s, anti wind-up; holds a 10 % gravity mismatch of the wrist (clients/sim_plant.py)
 
 
 class MujocoBackend:
@@ -75,7 +77,7 @@ class MujocoBackend:
     joint_names = JOINT_NAMES
 
     def __init__(self, robot: RobotModel | None = None, q0=None, gains: Gains = Gains(), scene: dict | None = None,
-                 substeps: int = 4, dt: float = DT):
+                 substeps: int = 4, dt: float = DT, plant: PlantMismatch | None = None):
         import mujoco
 
         from planner.dynamics import Dynamics
@@ -89,6 +91,9 @@ class MujocoBackend:
         self.scene_geoms = _add_scene(spec, scene) if scene else []
         spec.option.timestep = dt / substeps
         self.model = spec.compile()
+        # the plant differs from the controller's model (clients/sim_plant.py); None: identical
+        self.plant = (plant or PlantMismatch.ideal()).apply(self.model)
+        self._delay = ActuationDelay(self.plant["delay_cycles"])
         self.data = mujoco.MjData(self.model)
         self.substeps, self.dt = substeps, dt
         self.dyn = Dynamics(self.robot)
@@ -115,7 +120,7 @@ class MujocoBackend:
         tau = self.dyn.inverse_dynamics(q, qd, a)
         self.saturated = bool(np.any(np.abs(tau) > self.tau_max))
         self.tau = np.clip(tau, -self.tau_max, self.tau_max)
-        self.data.qfrc_applied[:] = self.tau  # held for the whole 4 ms cycle, as the controller's output
+        self.data.qfrc_applied[:] = self._delay(self.tau)  # held for the whole 4 ms cycle, as the controller's output
         for _ in range(self.substeps):
             self._mj.mj_step(self.model, self.data)
         self.contacts = self._scene_contacts()
@@ -183,6 +188,44 @@ class ControllerStats:
     events: list[dict] = field(default_factory=list)
 
 
+class WatchdogStop:
+    """The arm's own jerk-limited stop of its reference (ruckig's velocity interface to rest), one ``step()``
+    per cycle. It is the arm's, independent of the service's path-keeping stop: it knows no path, only the
+    last accepted reference. Nothing is clamped: a reference that cannot stop within the joint limits
+    was never accepted (``ArmController.check``), and a real arm's own limit switches stay in force."""
+
+    def __init__(self, limits: JointLimits, q, qd, qdd, dt: float):
+        from ruckig import ControlInterface, InputParameter, OutputParameter, Ruckig
+
+        self.otg, self.inp, self.out = Ruckig(6, dt), InputParameter(6), OutputParameter(6)
+        self.inp.control_interface = ControlInterface.Velocity
+        self.inp.current_position, self.inp.current_velocity = list(map(float, q)), list(map(float, qd))
+        self.inp.current_acceleration = list(map(float, qdd))
+        self.inp.target_velocity, self.inp.target_acceleration = [0.0] * 6, [0.0] * 6
+        self.inp.max_velocity, self.inp.max_acceleration = list(limits.velocity), list(limits.acceleration)
+        self.inp.max_jerk = list(limits.jerk)
+        self.dt, self._amax_dt = dt, np.asarray(limits.acceleration, float) * dt
+        self._q, self._qd, self.failed = np.asarray(q, float), np.asarray(qd, float), False
+
+    def step(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        from ruckig import Result
+
+        if not self.failed:
+            res = self.otg.update(self.inp, self.out)
+            if res in (Result.Working, Result.Finished):
+                q, qd, qdd = (np.asarray(v) for v in (self.out.new_position, self.out.new_velocity,
+                                                      self.out.new_acceleration))
+                self.out.pass_to_input(self.inp)
+                self._q, self._qd = q, qd
+                return q, qd, qdd, res == Result.Finished
+            self.failed = True  # an inconsistent reference: still brake, at the acceleration limit
+            log.error("watchdog stop: ruckig failed (%s); braking at the acceleration limit", res)
+        qd = np.sign(self._qd) * np.maximum(np.abs(self._qd) - self._amax_dt, 0.0)
+        qdd = (qd - self._qd) / self.dt
+        self._q, self._qd = self._q + 0.5 * (qd + self._qd) * self.dt, qd
+        return self._q, qd, qdd, bool(np.all(qd == 0.0))
+
+
 class ArmController:
     """Checks setpoints, runs the watchdog and the stop, drives a backend one cycle at a time."""
 
@@ -234,9 +277,7 @@ class ArmController:
         return None
 
     def _start_stop(self) -> None:
-        from service.executor import _Stopper
-
-        self._stopper = _Stopper(self.limits, *self.ref, self.dt)
+        self._stopper = WatchdogStop(self.limits, *self.ref, self.dt)
         self._stop_t0, self._stop_jerk, self._stop_acc = time.monotonic(), 0.0, 0.0
         self._stop_prev_qdd = np.asarray(self.ref[2], float)
 
@@ -278,7 +319,7 @@ class ArmController:
                 self._stop_jerk = max(self._stop_jerk, float(np.max(np.abs(qdd - self._stop_prev_qdd))) / self.dt)
                 self._stop_acc = max(self._stop_acc, float(np.max(np.abs(qdd))))
                 self._stop_prev_qdd = np.asarray(qdd, float)
-                self.ref = [q, qd, qdd]  # the stopper holds q at the joint limits
+                self.ref = [q, qd, qdd]
                 if finished:
                     self._stopper = None
                     self.ref = [self.ref[0], np.zeros(6), np.zeros(6)]
@@ -451,7 +492,8 @@ def open_session_with_retry(config, wait_s: float):
 def run_sim_arm(connect: str | None = None, config_file: str | None = None, arm: str = "xarm6", q0=None,
                 scene_file: str | None = None, wait_s: float = 30.0, duration_s: float | None = None,
                 stop_event: threading.Event | None = None, watchdog_cycles: int = 3, monitor: bool = True,
-                monitor_scene: str | None = "default", arm_id: str = DEFAULT_ARM_ID) -> dict[str, Any]:
+                monitor_scene: str | None = "default", arm_id: str = DEFAULT_ARM_ID,
+                plant: PlantMismatch | None = None) -> dict[str, Any]:
     import signal
 
     from service.config import Keys, boost_priority, client_config, realtime_thread
@@ -469,7 +511,7 @@ def run_sim_arm(connect: str | None = None, config_file: str | None = None, arm:
     try:
         # any scene file, read by the one loader (errors name field and line, never the content), as base-frame primitives
         scene = export_document(load_scene_spec(scene_file), "base") if scene_file else None
-        backend = MujocoBackend(q0=None if q0 is None else np.asarray(q0, float), scene=scene)
+        backend = MujocoBackend(q0=None if q0 is None else np.asarray(q0, float), scene=scene, plant=plant)
     except (OSError, ValueError, KeyError, TypeError, IndexError, AttributeError) as e:
         raise InvalidInput(f"--scene {scene_file}: not a usable export-scene document ({type(e).__name__}: {e}); "
                            "write one with `adl-motion export-scene --frame base --out FILE`", code="invalid_scene") from None
@@ -487,7 +529,11 @@ def run_sim_arm(connect: str | None = None, config_file: str | None = None, arm:
                              code="service_unavailable") from None
     node = SimArmNode(session, Keys(arm), ctl, monitor=monitor, monitor_scene=monitor_scene, arm_id=arm_id)
     realtime_thread()  # the main thread runs the 250 Hz loop: above the zenoh threads
-    log.info(json.dumps({"event": "sim_arm_ready", "arm": arm, "arm_id": arm_id, "q0": backend.read()[0].tolist()}))
+    pm = backend.plant
+    log.info(json.dumps({"event": "sim_arm_ready", "arm": arm, "arm_id": arm_id, "q0": backend.read()[0].tolist(),
+                         "plant": {"seed": pm["seed"], "mass_factor": (pm["plant_mass_kg"] / pm["model_mass_kg"]).round(4).tolist(),
+                                   "friction_nm": pm["friction_nm"].tolist(), "damping_nms": pm["damping_nms"].tolist(),
+                                   "delay_cycles": pm["delay_cycles"]}}))
     try:
         node.run(stop_event, duration_s)
     finally:

@@ -12,9 +12,11 @@ Safety rules, in the order the stream thread applies them every cycle:
    stream (the heartbeat) is fresh. No valid state for ``heartbeat_timeout_s`` (40 ms) -> status
    ``aborted`` at once and a jerk-limited stop is streamed to the end (the vendor's servo mode has
    no watchdog of its own, so this is the only one between a dead link and a moving arm).
-2. ``stop`` is taken at the next cycle boundary (<= one 4 ms cycle): ruckig's velocity interface
-   (target velocity and acceleration 0) from the last published setpoint state, streamed until
-   ruckig reports the arm at rest. Never an instantaneous halt.
+2. ``stop`` is taken at the next cycle boundary (<= one 4 ms cycle): the path-keeping stop of
+   ``planner/stopping.py`` from the last published setpoint (the rest of the stream re-timed to rest
+   within the joint velocity, acceleration, jerk and torque limits, on the verified path), searched
+   one candidate per cycle (the stream's own setpoints meanwhile) and streamed to rest. Never an
+   instantaneous halt, never a clamp.
 3. The schedule is drift-free: setpoint k is due at ``t0 + k * dt`` (absolute deadlines), so a late
    cycle is caught up by the following ones and the mean rate stays exactly 1/dt. A stall longer
    than ``max_catchup_cycles`` (100 ms) re-anchors the schedule (counted as an overrun) instead of
@@ -45,10 +47,10 @@ from typing import Any, Callable
 
 import numpy as np
 import zenoh
-from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig
 
 from planner.robot_model import JointLimits, RobotModel
-from planner.setpoints import ArmState, connect
+from planner.setpoints import ArmState, connect, stop_from
+from planner.stopping import PathStopPlanner, StopStepper
 from planner.verification import verify
 from planner.wire import jsonable
 
@@ -158,6 +160,7 @@ class _Job:
     qd: np.ndarray
     qdd: np.ndarray
     connection_n: int
+    stops: PathStopPlanner | None = None  # the path-keeping stops of q, qd, qdd (planner/stopping.py)
     client_id: str | None = None
     on_client_loss: str = "stop"
     meta: dict = field(default_factory=dict)
@@ -203,10 +206,14 @@ def check_limits(limits: JointLimits, q: np.ndarray, qd: np.ndarray, dt: float, 
     return None
 
 
-def ruckig_stop(limits: JointLimits, q, qd, qdd, dt: float = DT, max_steps: int = 5000):
-    """Jerk-limited stop samples (after the current state) to rest: the executor's own stop, offline."""
-    s = _Stopper(limits, q, qd, qdd, dt)
-    return _roll(s.otg, s.inp, s.out, max_steps)
+def ruckig_connect(limits: JointLimits, q_from, q_to, scale=(0.25, 0.5, 0.5), dt: float = DT):
+    """The slow connection samples (after ``q_from``) to ``q_to`` at rest: ``planner.setpoints.connect``
+    at ``scale`` of the velocity, acceleration and jerk limits."""
+    slow = dataclasses.replace(limits, velocity=tuple(v * scale[0] for v in limits.velocity),
+                               acceleration=tuple(v * scale[1] for v in limits.acceleration),
+                               jerk=tuple(v * scale[2] for v in limits.jerk))
+    s = connect(ArmState.at_rest(q_from), q_to, slow, dt=dt)
+    return s.q[1:], s.qd[1:], s.qdd[1:]
 
 
 def scaled_limits(limits: JointLimits, scale: tuple[float, float, float]) -> JointLimits:
@@ -252,67 +259,16 @@ def verified_connection(arm_q, arm_qd, start, pipeline, payload_kg: float, cfg: 
     return stream, report
 
 
-def _roll(otg, inp, out, max_steps):
-    Q, QD, QDD = [], [], []
-    for _ in range(max_steps):
-        res = otg.update(inp, out)
-        if res not in (Result.Working, Result.Finished):
-            raise RuntimeError(f"ruckig failed: {res}")
-        Q.append(list(out.new_position))
-        QD.append(list(out.new_velocity))
-        QDD.append(list(out.new_acceleration))
-        out.pass_to_input(inp)
-        if res == Result.Finished:
-            break
-    return np.asarray(Q), np.asarray(QD), np.asarray(QDD)
+class _RuckigStepper:
+    """Streams a precomputed stop (a ``SetpointStream``) after its first row, like ``StopStepper``."""
 
+    def __init__(self, stream):
+        self.stream, self._i = stream, 0
 
-class _Stopper:
-    """Online ruckig stop, one ``step()`` per cycle (the stop is computed from the live state)."""
-
-    def __init__(self, limits: JointLimits, q, qd, qdd, dt: float):
-        self.otg = Ruckig(6, dt)
-        self.inp, self.out = InputParameter(6), OutputParameter(6)
-        self.inp.control_interface = ControlInterface.Velocity
-        self.inp.current_position = list(map(float, q))
-        self.inp.current_velocity = list(map(float, qd))
-        self.inp.current_acceleration = list(map(float, qdd))
-        self.inp.target_velocity, self.inp.target_acceleration = [0.0] * 6, [0.0] * 6
-        self.inp.max_velocity = list(limits.velocity)
-        self.inp.max_acceleration = list(limits.acceleration)
-        self.inp.max_jerk = list(limits.jerk)
-        self.limits, self.dt = limits, dt
-        self._lo, self._hi = np.asarray(limits.lower, float), np.asarray(limits.upper, float)
-        self._amax_dt = np.asarray(limits.acceleration, float) * dt
-        self.fallback = False
-        self._q, self._qd = np.asarray(q, float), np.asarray(qd, float)
-        self.duration_s = 0.0
-
-    def step(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-        """The next stop sample (q held at the joint limits if braking would cross one), and finished."""
-        q, qd, qdd, finished = self._next()
-        if np.any(q < self._lo) or np.any(q > self._hi):  # braking across a limit: hold at it
-            log.error("stop profile crosses a joint limit; clamping")
-            q = np.clip(q, self._lo, self._hi)
-        return q, qd, qdd, finished
-
-    def _next(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-        if not self.fallback:
-            res = self.otg.update(self.inp, self.out)
-            if res in (Result.Working, Result.Finished):
-                if self.duration_s == 0.0:
-                    self.duration_s = float(self.out.trajectory.duration)
-                q, qd, qdd = (np.asarray(v) for v in (self.out.new_position, self.out.new_velocity, self.out.new_acceleration))
-                self.out.pass_to_input(self.inp)
-                self._q, self._qd = q, qd
-                return q, qd, qdd, res == Result.Finished
-            self.fallback = True  # should not happen; still brake, at the acceleration limit
-            log.error("ruckig stop failed (%s); braking at the acceleration limit", res)
-        qd = np.sign(self._qd) * np.maximum(np.abs(self._qd) - self._amax_dt, 0.0)
-        qdd = (qd - self._qd) / self.dt
-        self._q = self._q + 0.5 * (qd + self._qd) * self.dt
-        self._qd = qd
-        return self._q, qd, qdd, bool(np.all(qd == 0.0))
+    def step(self):
+        s = self.stream
+        self._i = min(self._i + 1, len(s) - 1)
+        return s.q[self._i], s.qd[self._i], s.qdd[self._i], self._i == len(s) - 1
 
 
 class Executor:
@@ -531,7 +487,9 @@ class Executor:
                                plan_start=plan.q[0].round(6).tolist(), max_deviation_rad=round(dev, 6),
                                tolerance_rad=cfg.junction_tolerance_rad)
         n_conn = 0 if connection is None else len(connection[0])
-        return _Job(uuid.uuid4().hex[:12], plan.plan_id, arm.arm_id, q, qd, qdd, n_conn)
+        # the path-keeping stops cover the verified connection too: a stop never leaves verified geometry
+        stops = PathStopPlanner(q, qd, qdd, cfg.dt, self.limits, payload_kg=float(plan.meta.get("payload_kg") or 0.0))
+        return _Job(uuid.uuid4().hex[:12], plan.plan_id, arm.arm_id, q, qd, qdd, n_conn, stops)
 
     def stop(self, reason: str | None = None, timeout: float = 0.1) -> dict[str, Any]:
         """Returns once the stream thread has switched to the jerk-limited stop (<= one cycle)."""
@@ -613,6 +571,7 @@ class Executor:
         self._pub_sp.put(json.dumps({"execution_id": run.job.execution_id, "arm_id": run.job.arm_id, "seq": seq, "t": round(run.k * self.cfg.dt, 6),
                                      "q": q.tolist(), "qd": qd.tolist(), "qdd": qdd.tolist()}))
         self._sent.append((seq, q))
+        self._last_sent = (q, qd, qdd)
         return seq
 
     def _tracking_error(self, arm: ArmView) -> float | None:
@@ -660,7 +619,7 @@ class Executor:
         assert run is not None and run.job is job
         n = len(job.q)
         cur = (job.q[0], job.qd[0], job.qdd[0])
-        stopper: _Stopper | None = None
+        stopper: StopStepper | None = None
         terminal: tuple[str, dict] | None = None
         t0 = time.monotonic() + cfg.dt
         i = 0  # index into the schedule since the last anchor
@@ -686,14 +645,14 @@ class Executor:
                 fault = self._heartbeat_fault(now, job)
                 if fault is not None:
                     code, msg, det = fault
-                    stopper = _Stopper(self.limits, *cur, cfg.dt)
+                    stopper = job.stops.stepper(max(run.k - 1, 0))  # from the last setpoint sent (cur)
                     run.phase, run.stop_reason = "stopping", code
                     log.warning("execution %s aborted: %s", job.execution_id, msg)
                     self._emit(run, "aborted", reason=code, message=msg, overruns=run.overruns,
                                max_lateness_ms=round(max(run.lateness) * 1e3, 3), **det)
                     terminal = ("aborted", {"reason": code})
                 elif req is not None:
-                    stopper = _Stopper(self.limits, *cur, cfg.dt)
+                    stopper = job.stops.stepper(max(run.k - 1, 0))
                     run.phase, run.stop_reason = "stopping", req
                     terminal = ("stopped", {"reason": req})
             if stopper is None:
@@ -709,7 +668,9 @@ class Executor:
             if stopper is not None and self._stop_info is None and terminal and terminal[0] == "stopped":
                 with self._lock:
                     self._stop_info = {"execution_id": job.execution_id, "reason": run.stop_reason,
-                                       "stop_duration_s": round(stopper.duration_s, 4)}
+                                       # None while the stop's search still runs on the stream (a few cycles at most)
+                                       "stop_duration_s": None if stopper.duration_s is None else round(stopper.duration_s, 4),
+                                       "stop_method": None if stopper.method is None else stopper.method.value, "stop_delay_s": round(stopper.delay_s, 4)}
                     self._stop_ack.notify_all()
             if run.k % cfg.progress_every == 0 and stopper is None:
                 err = self._tracking_error(self.arm_snapshot(job.arm_id))
@@ -750,11 +711,12 @@ class Executor:
         """Last resort after an internal error: stream a stop from the last published setpoint."""
         if not self._sent:
             return
-        _, q = self._sent[-1]
         try:
             run = self._run or _Run(job)
-            idx = min(max(run.k - 1, 0), len(job.q) - 1)
-            stopper = _Stopper(self.limits, q, job.qd[idx], job.qdd[idx], self.cfg.dt)
+            if run.phase == "following" and 0 < run.k <= len(job.q):  # run.k counts plan setpoints only
+                stopper = job.stops.stepper(run.k - 1)
+            else:  # failed while stopping: ruckig from the last state sent (off the path, the last resort)
+                stopper = _RuckigStepper(stop_from(ArmState.of(*self._last_sent), self.limits, dt=self.cfg.dt))
             deadline = time.monotonic()
             for _ in range(5000):
                 deadline += self.cfg.dt

@@ -1,6 +1,6 @@
 """Safety invariants checked independently of the planner's verification (issue 8 §1).
 
-``make test`` runs a seeded subset; the >= 10,000 ruckig cases and >= 1,000 plans are
+``make test`` runs a seeded subset; the >= 10,000 stop and connection cases and >= 1,000 plans are
 ``bench/bench_reliability.py --invariants`` and the ``slow`` tests (``make test-long``).
 """
 
@@ -13,7 +13,8 @@ from hypothesis import strategies as st
 
 from clients.invariants import InvariantMonitor, check_joint_stream, scene_document
 from planner.api import Planner
-from tests.reliability.invariant_cases import LIM, SCENES, connect_case, monitor_for, plan_case, random_goal, stop_case
+from tests.reliability.invariant_cases import (LIM, SCENES, STOP_METHODS, connect_case, monitor_for, plan_case, random_goal,
+                                              stop_case)
 from tests.service.fake_planner import quintic
 
 _PLANNERS: dict[str, Planner] = {}
@@ -26,24 +27,37 @@ def planner_for(scene: str) -> Planner:
     return _PLANNERS[scene]
 
 
-def _run_ruckig(n: int, seed: int) -> dict[str, int]:
+def _run_cases(n: int, seed: int, case) -> dict[str, int]:
     rng = np.random.default_rng(seed)
     total: dict[str, int] = {}
     for _ in range(n):
-        for case in (stop_case, connect_case):
-            for k, v in case(rng).items():
-                total[k] = total.get(k, 0) + v
+        for k, v in case(rng).items():
+            total[k] = total.get(k, 0) + v
     return total
 
 
-def test_ruckig_stop_and_connection_streams_seeded_subset():
-    total = _run_ruckig(500, seed=8)  # 1,000 streams
+def test_path_stops_from_states_everywhere_seeded_subset():
+    """Stops from setpoints anywhere in the joint range, at and next to the limits included: no limit
+    violated (as sent and in finite differences, joined to the setpoints before), on the path, at rest."""
+    STOP_METHODS.clear()
+    total = _run_cases(300, 8, stop_case)
+    print(f"\nstop methods: {STOP_METHODS}")
+    assert sum(total.values()) == 0, total
+    # the path-keeping stop (re-timed, or the stream's own braking to rest), not the off-path fallback
+    assert STOP_METHODS.get("on_path", 0) + STOP_METHODS.get("stream_to_rest", 0) > 170, STOP_METHODS
+    assert STOP_METHODS.get("ruckig", 0) <= 3, STOP_METHODS
+
+
+def test_connection_streams_seeded_subset():
+    total = _run_cases(500, 9, connect_case)
     assert sum(total.values()) == 0, total
 
 
 @pytest.mark.slow
-def test_ruckig_stop_and_connection_streams_10k():
-    total = _run_ruckig(5000, seed=80)  # 10,000 streams
+def test_path_stops_and_connection_streams_10k():
+    total = _run_cases(5000, 80, stop_case)
+    for k, v in _run_cases(5000, 81, connect_case).items():
+        total[k] = total.get(k, 0) + v
     assert sum(total.values()) == 0, total
 
 
@@ -162,6 +176,10 @@ def test_streamed_real_plans_and_stops_pass_the_arms_monitor(tmp_path):
     import json
     import time
 
+    import pinocchio as pin
+
+    from planner.robot_model import RobotModel
+    from tests.reliability.invariant_cases import polyline_distance
     from tests.service.e2e_helpers import execute_until_done
     from tests.service.procs import free_port, plan_from_arm, ready_client, service, sim_arm, wait_for
 
@@ -169,7 +187,9 @@ def test_streamed_real_plans_and_stops_pass_the_arms_monitor(tmp_path):
     with service(tmp_path, port, factory="planner.api:Planner", heartbeat_ms=250), sim_arm(tmp_path, port, watchdog_cycles=60):
         c = ready_client(port, timeout=90)
         last = {}
+        sent: list[dict] = []  # every setpoint on the wire, as an outside client sees them
         sub = c.session.declare_subscriber(c.keys.state, lambda s: last.update(json.loads(s.payload.to_bytes())))
+        sub_sp = c.session.declare_subscriber(c.keys.setpoints, lambda s: sent.append(json.loads(s.payload.to_bytes())))
         try:
             before = wait_for(lambda: dict(last) if last else None, 10, "arm state")
             plan, ex, done, tries = execute_until_done(c, [0.5, -0.3, -0.5, 0.4, 0.3, 0.6], attempts=3, timeout=60)
@@ -188,6 +208,31 @@ def test_streamed_real_plans_and_stops_pass_the_arms_monitor(tmp_path):
                   f"runs {done['event']}/{ev2['event']}")
             assert n >= 0.99 * plan["n_setpoints"]
             assert after["invariant_violations"] == 0
+            # the stop as received: every setpoint after the stop within 1 mm of the planned path at
+            # the flange (pinocchio FK, the plan's own setpoints as the polyline), then the arm at rest
+            assert ev2["event"] == "stopped", ev2
+            mine = [d for d in sent if d["execution_id"] == ex2.execution_id]
+            traj = np.asarray(c.fetch(plan2["plan_id"], timeout=30)["q"])
+            Q = np.asarray([d["q"] for d in mine])
+            model = RobotModel.default().pin_model
+            data = model.createData()
+            fid = model.getFrameId("flange")
+
+            def flange(qs):
+                out = []
+                for q in qs:
+                    pin.framesForwardKinematics(model, data, np.asarray(q, float))
+                    out.append(data.oMf[fid].translation.copy())
+                return np.asarray(out)
+
+            dist = polyline_distance(flange(traj), flange(Q))
+            print(f"stop on the wire: {len(mine)} of the plan's {len(traj)} setpoints sent, max flange distance "
+                  f"from the plan {dist.max() * 1e3:.4f} mm")
+            assert len(mine) < len(traj)  # it really stopped before the end
+            assert dist.max() <= 1e-3
+            assert np.all(np.asarray(mine[-1]["qd"]) == 0) and np.all(np.asarray(mine[-1]["qdd"]) == 0)
+            assert max(abs(v) for v in last["qd"]) < 0.05  # the arm at rest
         finally:
+            sub_sp.undeclare()
             sub.undeclare()
             c.close()

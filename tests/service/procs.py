@@ -107,8 +107,10 @@ def peer_to_router(tmp: Path, router: str, name: str = "peer") -> Path:
 
 @contextlib.contextmanager
 def sim_arm(tmp: Path, port: int, name: str = "arm", watchdog_cycles: int = 3, arm_id: str | None = None,
-            q0=None):
+            q0=None, plant_seed: int | None = 0):
+    """``adl-motion sim-arm``; by default its plant differs from the model (clients/sim_plant.py, seeded)."""
     extra = (["--arm-id", arm_id] if arm_id else []) + (["--q0", *map(str, q0)] if q0 is not None else [])
+    extra += [] if plant_seed is None else ["--plant-seed", str(plant_seed)]
     proc = spawn(["sim-arm", "--connect", f"tcp/127.0.0.1:{port}", "--wait", "20", "--watchdog-cycles",
                   str(watchdog_cycles), *extra], tmp / f"{name}-{port}.log")
     try:
