@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 from planner.errors import InvalidInput
 
-from .cli import command
+from .cli import command, esc
 
 
 def _positive(name: str, v) -> int:
@@ -30,7 +29,8 @@ def _writable(path: str, what: str) -> Path:
 
 
 def _progress(args) -> bool:
-    return not args.no_progress and sys.stderr.isatty()
+    """Progress on stderr: a live bar on a terminal, a line per step with elapsed time otherwise."""
+    return not args.no_progress
 
 
 def _feasibility(args) -> dict:
@@ -68,9 +68,36 @@ def _feasibility(args) -> dict:
 
 
 def _render_feasibility(doc: dict, console) -> None:
-    from planner.feasibility import render_table
+    from rich.table import Table
 
-    render_table(doc, console)
+    t = Table(title=esc(f"feasibility: {doc['summary'].get('name', '')}"))
+    for c in ("goal", "verdict", "reason", "paper"):
+        t.add_column(esc(c), overflow="fold")
+    for r in doc["results"]:
+        verdict = "[green]feasible[/]" if r["feasible"] else "[red]infeasible[/]"
+        paper = r.get("paper_verdict") or ""
+        if paper and r.get("agrees_with_paper") is False:
+            paper += " [yellow](differs)[/]"
+        t.add_row(esc(r["id"]), verdict, esc(r["reason"]), paper)
+    console.print(t)
+    s = doc["summary"]
+    reasons = ", ".join(f"{k} {v}" for k, v in s["by_reason"].items())
+    console.print(esc(f"{s['feasible']}/{s['n']} feasible ({reasons})"))
+    if "adl" in s:
+        console.print(f"agrees with the paper on {s['adl']['agree_with_paper']}/{s['adl']['n']} ADLs")
+    console.print(f"{s['computed']} computed, {s['resumed']} from the journal, {s['elapsed_s']:.1f} s; "
+                  "each infeasible goal's detail: --json or --csv FILE")
+    fo = s.get("fanout")
+    if fo:
+        by = ", ".join(f"{k} {v}" for k, v in fo.get("answered_by", {}).items())
+        line = f"answered by {by}; {fo.get('retried', 0)} retried"
+        for k in ("dead", "joined_late", "unreachable"):
+            if fo.get(k):
+                line += f"; {k.replace('_', ' ')} {', '.join(map(str, fo[k]))}"
+        console.print(esc(line))
+    for f in ("csv", "out"):
+        if s.get(f):
+            console.print(f"[bold green]wrote[/] {esc(s[f])}")
 
 
 def _workspace(args) -> dict:
@@ -94,14 +121,16 @@ def _workspace(args) -> dict:
 
 
 def _render_workspace(doc: dict, console) -> None:
-    console.print(f"[bold green]workspace report[/] {doc['report']}")
+    console.print(f"[bold green]wrote[/] the workspace report {esc(str(doc['report']))}")
     for f in doc["figures"]:
-        console.print(f"  {f}")
+        console.print(f"  {esc(str(f))}")
     d = doc["door"]
-    console.print(f"door passage: {d['total_width_m'] * 1000:.0f} mm wide in the best stow pose vs {d['door_clear_m'] * 1000:.0f} mm "
-                  f"opening ({'fits' if d['fits'] else 'protrudes by ' + format(-d['margin_m'] * 1000, '.0f') + ' mm'})")
+    fit = "fits" if d["fits"] else f"protrudes by {-d['margin_m'] * 1000:.0f} mm"
+    console.print(f"door passage: {d['total_width_m'] * 1000:.0f} mm wide in the best stow pose, "
+                  f"{d['door_clear_m'] * 1000:.0f} mm door: {fit}")
     c = doc["combined"]
-    console.print(f"combined ADL extents X/Y/Z: {c['extent_cm']} cm (paper {c['paper_cm']})")
+    console.print("combined ADL extents X/Y/Z: " + " / ".join(f"{v:.0f}" for v in c["extent_cm"]) + " cm (the paper's "
+                  + " / ".join(f"{v:.0f}" for v in c["paper_cm"]) + " cm)")
 
 
 def _mounts(args) -> dict:
@@ -124,17 +153,20 @@ def _mounts(args) -> dict:
 def _render_mounts(doc: dict, console) -> None:
     from rich.table import Table
 
-    t = Table(title="mount positions (xArm base in the wheelchair frame), best first")
-    for c in ("rank", "mount x, y, z [m]", "ADLs feasible", "stow width [mm]", "door margin [mm]", "feasible ADLs"):
-        t.add_column(c)
+    t = Table(title="mount positions (xArm base, wheelchair frame), best first")
+    for c in ("rank", "x, y, z [mm]", "ADLs", "stow width [mm]", "door margin [mm]"):
+        t.add_column(esc(c), justify="right")
     for i, m in enumerate(doc["mounts"][:15]):
-        t.add_row(str(i + 1), ", ".join(f"{v:.2f}" for v in m["position"]), f"{m['n_feasible']}/{m['n_adls']}",
+        t.add_row(str(i + 1), ", ".join(f"{v * 1000:.0f}" for v in m["position"]), f"{m['n_feasible']}/{m['n_adls']}",
                   f"{m['stow_width_m'] * 1000:.0f}" if m["stow_width_m"] is not None else "-",
-                  f"{m['door_margin_m'] * 1000:.0f}" if m["door_margin_m"] is not None else "-", ", ".join(m["feasible"]))
+                  f"{m['door_margin_m'] * 1000:+.0f}" if m["door_margin_m"] is not None else "-")
     console.print(t)
     for m in doc.get("invalid_mounts", []):
-        console.print(f"[yellow]skipped[/] {m['id']}: {m['error']['message']}")
-    console.print(f"best: {doc['best']['position']} ({doc['best']['n_feasible']} ADLs); figure {doc['figure']}")
+        console.print(f"[yellow]skipped[/] {esc(m['id'])}: {esc(m['error']['message'])}")
+    b = doc["best"]
+    console.print(f"best: {', '.join(f'{v * 1000:.0f}' for v in b['position'])} mm, {b['n_feasible']} ADLs feasible: "
+                  f"{esc(', '.join(b.get('feasible', [])))}")
+    console.print(f"[bold green]wrote[/] {esc(str(doc['figure']))}")
 
 
 def register(sub, common) -> None:

@@ -7,7 +7,48 @@ from pathlib import Path
 
 from planner.errors import InvalidInput
 
-from .cli import angles, command
+from .cli import angles, command, esc, num, render_written
+
+TOOL_DOWN_RPY = (math.pi, 0.0, 0.0)  # the default goal orientation of `plan` and `ik`: the tool pointing down
+
+
+def _pose_table(pose: dict, title: str):
+    from rich.table import Table
+
+    t = Table(title=title)
+    for c in ("", "x", "y", "z", ""):
+        t.add_column(esc(c), justify="right")
+    t.add_row("position [mm]", *(f"{v * 1000 + 0.0:.1f}" for v in pose["position"]), "")
+    t.add_row("roll, pitch, yaw [deg]", *(f"{math.degrees(v) + 0.0:.1f}" for v in pose["rpy"]), "fixed axes XYZ")
+    w, x, y, z = pose["quaternion_wxyz"]
+    t.add_row("quaternion x, y, z; w", *(num(v, 4) for v in (x, y, z)), f"w {num(w, 4)}")
+    return t
+
+
+def render_fk(doc: dict, console) -> None:
+    console.print(_pose_table(doc["pose"], f"{doc['link']} pose in the {doc['frame']} frame"))
+
+
+def _joint_row(q) -> list[str]:
+    return [f"{math.degrees(v) + 0.0:.1f}" for v in q]
+
+
+def render_ik(doc: dict, console) -> None:
+    from rich.table import Table
+
+    sols = doc["solutions"]
+    many = "equivalent_turns" in doc
+    t = Table(title=(f"{len(sols)} IK solutions" if many else "IK solution nearest to the seed") + f" ({doc['link']})")
+    t.add_column("#", justify="right")
+    for j in range(6):
+        t.add_column(esc(f"J{j + 1} [deg]"), justify="right")
+    for i, q in enumerate(sols):
+        t.add_row(str(i + 1), *_joint_row(q))
+    console.print(t)
+    if many:
+        n = sum(len(e) for e in doc["equivalent_turns"])
+        if n:
+            console.print(f"and {n} turn-equivalents (J1, J4 or J6 ± 360°, same pose); `--json` lists them")
 
 
 def _planner():
@@ -25,14 +66,14 @@ def _fk(args) -> dict:
 
 
 def _ik(args) -> dict:
-    if (args.rpy is None) == (args.quaternion is None):
-        raise InvalidInput("give exactly one of --rpy R P Y or --quaternion W X Y Z", code="invalid_arguments")
+    if args.rpy is not None and args.quaternion is not None:
+        raise InvalidInput("give one of --rpy R P Y or --quaternion W X Y Z, not both", code="invalid_arguments")
     pos = [v / 1000.0 for v in args.position] if args.mm else list(args.position)
     req: dict = {"position": pos, "all": args.all, "link": "tcp" if args.tcp else "flange"}
-    if args.rpy is not None:
-        req["rpy"] = angles(args.rpy, args.deg)
-    else:
+    if args.quaternion is not None:
         req["quaternion_wxyz"] = list(args.quaternion)
+    else:  # as `plan`: the tool pointing down unless told otherwise
+        req["rpy"] = angles(args.rpy, args.deg) if args.rpy is not None else list(TOOL_DOWN_RPY)
     if args.seed is not None:
         req["seed"] = angles(args.seed, args.deg)
     doc = _planner().ik(req)
@@ -77,21 +118,21 @@ def render_model(doc: dict, console) -> None:
 
     t = Table(title="xArm6 modified DH (corrected; see docs/MODEL.md)")
     for c in ("i", "a [mm]", "alpha [deg]", "d [mm]", "theta offset [deg]"):
-        t.add_column(c, justify="right")
+        t.add_column(esc(c), justify="right")
     for r in doc["dh_modified"]:
         t.add_row(str(r["i"]), f"{r['a_m'] * 1000:.2f}", f"{math.degrees(r['alpha_rad']):.1f}", f"{r['d_m'] * 1000:.1f}",
                   f"{math.degrees(r['theta_offset_rad']):.3f}")
     console.print(t)
     j = Table(title="Joint limits")
     for c in ("joint", "lower [deg]", "upper [deg]", "vel [deg/s]", "acc [rad/s²]", "jerk [rad/s³]", "torque [N·m]"):
-        j.add_column(c, justify="right")
+        j.add_column(esc(c), justify="right")
     for r in doc["joints"]:
         j.add_row(r["name"], f"{math.degrees(r['lower_rad']):.0f}", f"{math.degrees(r['upper_rad']):.0f}",
                   f"{math.degrees(r['velocity_rad_s']):.0f}", f"{r['acceleration_rad_s2']:g}", f"{r['jerk_rad_s3']:g}", f"{r['torque_nm']:g}")
     console.print(j)
     m = Table(title="Link masses and centres of mass (vendor URDF link frames)")
     for c in ("link", "mass [kg]", "CoM [mm]"):
-        m.add_column(c, justify="right")
+        m.add_column(esc(c), justify="right")
     for r in doc["links"]:
         m.add_row(r["name"], f"{r['mass_kg']:.3f}", ", ".join(f"{v * 1000:.2f}" for v in r["com_m"]))
     tool = doc["tool"]
@@ -104,15 +145,17 @@ def _model(args) -> dict:
 
 
 def register(sub, common) -> None:
-    p = command(sub, common, "fk", "Forward kinematics: the flange (or TCP) pose in the base frame.", _fk)
+    p = command(sub, common, "fk", "Forward kinematics: the flange (or TCP) pose in the base frame.", _fk, render_fk)
     p.add_argument("--joints", nargs=6, type=float, required=True, metavar="J", help="J1..J6 (rad, or deg with --deg)")
     p.add_argument("--deg", action="store_true", help="joint angles in degrees")
     p.add_argument("--mm", action="store_true", help="also report the position in millimetres")
     p.add_argument("--tcp", action="store_true", help="report the tool centre point instead of the flange")
 
-    p = command(sub, common, "ik", "Inverse kinematics of a flange (or TCP) pose: nearest solution, or all with --all.", _ik)
+    p = command(sub, common, "ik", "Inverse kinematics of a flange (or TCP) pose: nearest solution, or all with --all.", _ik,
+                render_ik)
     p.add_argument("--position", nargs=3, type=float, required=True, metavar=("X", "Y", "Z"), help="metres (mm with --mm)")
-    p.add_argument("--rpy", nargs=3, type=float, metavar=("R", "P", "Y"), help="fixed-axis XYZ angles (rad, deg with --deg)")
+    p.add_argument("--rpy", nargs=3, type=float, metavar=("R", "P", "Y"),
+                   help="fixed-axis XYZ angles (rad, deg with --deg; default: tool pointing down, as `plan`)")
     p.add_argument("--quaternion", nargs=4, type=float, metavar=("W", "X", "Y", "Z"))
     p.add_argument("--seed", nargs=6, type=float, metavar="J", help="return the solution nearest to this configuration")
     p.add_argument("--all", action="store_true", help="return every distinct solution")
@@ -122,6 +165,7 @@ def register(sub, common) -> None:
 
     command(sub, common, "model", "Show the robot model: DH rows, limits, masses.", _model, render_model)
 
-    p = command(sub, common, "export-urdf", "Write the robot as URDF with primitive collision shapes.", _export_urdf)
+    p = command(sub, common, "export-urdf", "Write the robot as URDF with primitive collision shapes.", _export_urdf,
+                render_written)
     p.add_argument("--out", help="file to write (default: stdout)")
     p.add_argument("--limit-wide-joints", action="store_true", help="narrow J1/J4/J6 to ±π (for tools that accept 2π-shifted goals)")

@@ -3,40 +3,27 @@
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 from planner.errors import InvalidInput
 
-from .cli import angles, command
+from .cli import angles, command, esc
 
 
 def plan_request_from_args(args) -> dict:
-    """The DESIGN.md plan request that the flags describe (the same document the service takes)."""
+    """The plan request (docs/PROTOCOL.md) that the flags describe: the same document the service takes."""
+    from planner.api import request_from_flags
+
     given = [k for k in ("adl", "goal_joints", "goal_position") if getattr(args, k) is not None]
     if len(given) != 1:
         raise InvalidInput("give exactly one goal: --adl ID, --goal-joints J1..J6 or --goal-position X Y Z", code="invalid_arguments")
-    req: dict = {}
-    if args.adl is not None:
-        req["adl"] = args.adl
-    elif args.goal_joints is not None:
-        req["joints"] = angles(args.goal_joints, args.deg)
-    else:
-        pos = [v / 1000.0 for v in args.goal_position] if args.mm else list(args.goal_position)
-        pose = {"position": pos}
-        if args.goal_quaternion is not None:
-            pose["quaternion_wxyz"] = list(args.goal_quaternion)
-        else:
-            pose["rpy"] = angles(args.goal_rpy, args.deg) if args.goal_rpy is not None else [math.pi, 0.0, 0.0]
-        req["pose"] = pose
-        req["frame"] = args.frame
-    if args.start_joints is not None:
-        req["start"] = angles(args.start_joints, args.deg)
-    for key in ("payload_kg", "scene", "seed", "planner", "time_budget_s"):
-        v = getattr(args, key)
-        if v is not None:
-            req[key] = v
-    return req
+    pose = args.goal_position is not None
+    return request_from_flags(
+        adl=args.adl, goal_joints=angles(args.goal_joints, args.deg), start_joints=angles(args.start_joints, args.deg),
+        goal_position=([v / 1000.0 for v in args.goal_position] if args.mm else list(args.goal_position)) if pose else None,
+        goal_rpy=angles(args.goal_rpy, args.deg) if pose else None, goal_quaternion=args.goal_quaternion if pose else None,
+        frame=args.frame if pose else None,
+        **{k: getattr(args, k) for k in ("payload_kg", "scene", "seed", "planner", "time_budget_s")})
 
 
 def _plan(args) -> dict:
@@ -58,28 +45,34 @@ def _plan(args) -> dict:
     res = Planner().plan(req)
     doc = res.to_dict()
     if args.out and res.ok:
-        Path(args.out).write_text(json.dumps(res.trajectory()))
-        doc["out"] = str(args.out)
+        doc["out"] = str(res.save(args.out))
     return doc
+
+
+def _peak(torques) -> str:
+    j = max(range(len(torques)), key=lambda i: abs(torques[i]))
+    return f"J{j + 1} {abs(torques[j]):.1f}"
 
 
 def render_plan(doc: dict, console) -> None:
     from rich.table import Table
 
-    if not doc.get("ok"):
-        console.print(f"[bold red]{doc['error']['code']}[/]: {doc['error']['message']}")
-        return
-    console.print(f"[bold green]plan {doc['plan_id']}[/]: {doc['duration_s']:.2f} s, {doc['n_setpoints']} setpoints at 250 Hz, "
-                  f"energy {doc['energy_j']:.1f} J, min clearance {doc['min_clearance_m'] * 1000:.0f} mm, "
-                  f"goal error {doc['goal_error_m'] * 1000:.3f} mm")
+    clear = doc["min_clearance_m"]
+    console.print(f"[bold green]plan {doc['plan_id']}[/]: {doc['duration_s']:.2f} s, {doc['n_setpoints']} setpoints "
+                  f"at 250 Hz, energy {doc['energy_j']:.1f} J")
+    console.print(f"min clearance {'-' if clear is None else f'{clear * 1000:.0f} mm'}, goal error "
+                  f"{(doc['goal_error_m'] or 0) * 1000:.2f} mm, peak torque {_peak(doc['peak_torque_nm'])} N·m")
     t = Table(title="segments")
-    for c in ("segment", "kind", "duration [s]", "payload [kg]", "peak torque [N·m] J1..J6", "clearance [mm]", "TCP speed [m/s]"):
-        t.add_column(c)
-    for s in doc["segments"]:
-        t.add_row(s["label"], s["kind"], f"{s['duration_s']:.2f}", f"{s['payload_kg']:g}", " ".join(f"{v:.1f}" for v in s["peak_torque_nm"]),
-                  f"{(s['min_clearance_m'] or 0) * 1000:.0f}", f"{s['max_tcp_speed_mps']:.2f}")
+    for c in ("segment", "kind", "time [s]", "load [kg]", "peak [N·m]", "clear. [mm]", "TCP [mm/s]"):
+        t.add_column(esc(c), justify="left" if c in ("segment", "kind") else "right")
+    for sg in doc["segments"]:
+        c = sg["min_clearance_m"]
+        t.add_row(sg["label"], sg["kind"], f"{sg['duration_s']:.2f}", f"{sg['payload_kg']:g}", _peak(sg["peak_torque_nm"]),
+                  "-" if c is None else f"{c * 1000:.0f}", f"{sg['max_tcp_speed_mps'] * 1000:.0f}")
     console.print(t)
-    console.print("timing [ms]: " + ", ".join(f"{k} {v:.1f}" for k, v in doc["timing_ms"].items()))
+    console.print(esc("planning time [ms]: ") + ", ".join(f"{k} {v:.0f}" for k, v in doc["timing_ms"].items()))
+    if doc.get("out"):
+        console.print(f"[bold green]wrote[/] the trajectory file to {doc['out']}")
 
 
 def _adls(args) -> dict:
@@ -93,7 +86,7 @@ def render_adls(doc: dict, console) -> None:
 
     t = Table(title="ADL catalog (seed Table 1)")
     for c in ("no.", "id", "title", "paper verdict", "scene", "segments"):
-        t.add_column(c)
+        t.add_column(esc(c))
     for a in doc["adls"]:
         t.add_row(str(a["table1_no"]), a["id"], a["title"], a["paper_verdict"], a["scene"], str(len(a["segments"])))
     console.print(t)
@@ -103,8 +96,31 @@ def _paper_comparison(args) -> dict:
     from planner.paper_comparison import compare, write_markdown
 
     rows = compare(seed=args.seed)
-    write_markdown(rows, args.out)
+    out = Path(args.out)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        write_markdown(rows, out)
+    except OSError as e:
+        raise InvalidInput(f"cannot write {args.out}: {e.strerror}", field="out", fix="choose a writable --out path") from None
     return {"ok": True, "out": args.out, "adls": [r.__dict__ for r in rows]}
+
+
+def render_paper_comparison(doc: dict, console) -> None:
+    from rich.table import Table
+
+    t = Table(title="the paper's six ADLs: ours / the paper's (taught by hand)")
+    for c in ("ADL", "X [cm]", "Y [cm]", "Z [cm]", "peak torque [N·m]", "energy [J]"):
+        t.add_column(esc(c), justify="left" if c == "ADL" else "right")
+    for r in doc["adls"]:
+        p = r["paper_cm"]
+        if not r["ok"]:
+            t.add_row(r["id"], *(f"[red]{r['reason']}[/] / {v:.1f}" if i == 0 else f"- / {v:.1f}" for i, v in enumerate(p)), "-", "-")
+            continue
+        e, tau = r["extents_cm"], r["peak_torque_nm"]
+        j = max(range(6), key=lambda i: tau[i])
+        t.add_row(r["id"], *(f"{a:.1f} / {b:.1f}" for a, b in zip(e, p)), f"J{j + 1} {tau[j]:.1f}", f"{r['energy_j']:.1f}")
+    console.print(t)
+    console.print(f"[bold green]wrote[/] {esc(doc['out'])} (the comparison and why the figures differ)")
 
 
 def register(sub, common) -> None:
@@ -123,13 +139,16 @@ def register(sub, common) -> None:
     p.add_argument("--time-budget-s", type=float)
     p.add_argument("--deg", action="store_true")
     p.add_argument("--mm", action="store_true")
-    p.add_argument("--out", help="write the trajectory file (DESIGN.md) here")
-    p.add_argument("--service", metavar="ENDPOINT", help="plan through a running service, e.g. tcp/127.0.0.1:7447")
+    p.add_argument("--out", help="write the trajectory file (docs/PROTOCOL.md) here")
+    p.add_argument("--service", "--connect", dest="service", metavar="ENDPOINT",
+                   help="plan through a running service, e.g. tcp/127.0.0.1:7447")
 
     command(sub, common, "adls", "List the eleven ADLs of the seed's Table 1.", _adls, render_adls)
 
-    p = command(sub, common, "paper-comparison", "Plan the paper's six ADLs and compare extents, torques, energy.", _paper_comparison)
-    p.add_argument("--out", default="docs/PAPER_COMPARISON.md")
+    p = command(sub, common, "paper-comparison", "Plan the paper's six ADLs and compare extents, torques, energy.", _paper_comparison,
+                render_paper_comparison)
+    p.add_argument("--out", default="paper-comparison/PAPER_COMPARISON.md",
+                   help="Markdown file to write (default paper-comparison/PAPER_COMPARISON.md)")
     p.add_argument("--seed", type=int, default=1)
 
 

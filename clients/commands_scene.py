@@ -10,7 +10,7 @@ import numpy as np
 
 from planner.errors import InvalidInput, SceneError
 
-from .cli import angles, command
+from .cli import angles, command, esc, render_written
 
 
 def _joints(args) -> np.ndarray | None:
@@ -78,6 +78,10 @@ def _picture(args) -> dict:
     if not args.out.lower().endswith(".png"):
         raise InvalidInput(f"--out {args.out!r} must end in .png", field="out")
     q = _joints(args)
+    if q is None:  # the arm is part of the picture: at its rest pose unless told otherwise
+        from planner.api import HOME
+
+        q = np.array(HOME)
     sc = _scene(args.scene)
     checker = _checker(args.scene, args.attached)
     report = checker.check(q) if q is not None else None
@@ -86,7 +90,7 @@ def _picture(args) -> dict:
             f" - {'COLLISION' if report.collision else 'free'}, clearance {report.min_clearance_m * 1000:.0f} mm" if report else ""))
     except OSError as e:
         raise InvalidInput(f"cannot write {args.out}: {e.strerror}; choose a writable path", field="out") from None
-    doc = {"ok": True, "path": args.out, "scene": sc.name}
+    doc = {"ok": True, "path": args.out, "scene": sc.name, "joints": [float(v) for v in q]}
     if report:
         doc.update(collision=report.collision, min_clearance_m=report.min_clearance_m, closest=list(report.closest))
     return doc
@@ -148,6 +152,42 @@ def draw_scene(scene, path: str, q=None, checker=None, title: str = "") -> None:
     plt.close(fig)
 
 
+def render_picture(doc: dict, console) -> None:
+    console.print(f"[bold green]wrote[/] {doc['path']}: scene {doc['scene']!r}, arm at "
+                  f"{', '.join(f'{math.degrees(v):.0f}' for v in doc['joints'])} deg")
+    render_check(doc, console)
+
+
+def render_export(doc: dict, console) -> None:
+    from rich.table import Table
+
+    if "path" in doc:
+        render_written(doc, console)
+        return
+    m = doc["mount"]["position"]
+    t = Table(title=f"scene {doc['name']!r}: bodies in the {doc['frame']} frame (mount at "
+              f"{', '.join(f'{v * 1000:.0f}' for v in m)} mm)")
+    for c, j in (("body", "left"), ("group", "left"), ("shape", "left"), ("size [mm]", "right"), ("centre [mm]", "right"),
+                 ("margin [mm]", "right")):
+        t.add_column(esc(c), justify=j)
+    for b in doc["bodies"]:
+        t.add_row(b["name"], b["group"], b["shape"], " ".join(f"{v * 1000:.0f}" for v in b["size"]),
+                  " ".join(f"{v * 1000:.0f}" for v in b["pose"]["position"]), f"{b.get('margin_m', 0) * 1000:.0f}")
+    console.print(t)
+    console.print("--json or --out FILE.json for the full document (orientations, targets)")
+
+
+def _render_scenes(doc: dict, console) -> None:
+    from rich.table import Table
+
+    t = Table(title="shipped scenes (use with --scene NAME)")
+    for c in ("scene", "ADLs", "bodies", "what it holds"):
+        t.add_column(esc(c), overflow="fold")
+    for sc in doc["scenes"]:
+        t.add_row(sc["name"], ", ".join(map(str, sc["adl"])) or "-", str(sc["bodies"]), sc["description"])
+    console.print(t)
+
+
 def render_check(doc: dict, console) -> None:
     verdict = "[bold red]COLLISION[/]" if doc["collision"] else "[bold green]free[/]"
     console.print(f"{verdict}  min clearance {doc['min_clearance_m'] * 1000:.1f} mm  closest: {doc['closest'][0]} - {doc['closest'][1]}")
@@ -163,19 +203,22 @@ def register(sub, common) -> None:
     p.add_argument("--attached", default=None, help="an object carried by the gripper (collision_models/bodies/objects.yaml)")
     scene_arg(p)
 
-    p = command(sub, common, "export-scene", "Export the scene's bodies as primitives (DESIGN.md format; loadable with --scene FILE.json).", _export)
+    p = command(sub, common, "export-scene", "Export the scene's bodies as primitives (loadable with --scene FILE.json).", _export,
+                render_export)
     p.add_argument("--frame", choices=("base", "wheelchair"), default="base")
     p.add_argument("--out", default=None, help="write the JSON document to this file")
     scene_arg(p)
 
-    p = command(sub, common, "scene", "Draw the wheelchair, user, environment and arm (top and lateral views) to a PNG.", _picture)
+    p = command(sub, common, "scene", "Draw the wheelchair, user, environment and arm (top and lateral views) to a PNG.", _picture,
+                render_picture)
     p.add_argument("--out", required=True, help="output .png")
-    p.add_argument("--joints", type=float, nargs=6, default=None, metavar=("J1", "J2", "J3", "J4", "J5", "J6"))
+    p.add_argument("--joints", type=float, nargs=6, default=None, metavar=("J1", "J2", "J3", "J4", "J5", "J6"),
+                   help="the arm's joints (rad, deg with --deg; default: the rest pose HOME)")
     p.add_argument("--deg", action="store_true", help="joints in degrees")
     p.add_argument("--attached", default=None, help="an object carried by the gripper")
     scene_arg(p)
 
-    command(sub, common, "scenes", "List the shipped scenes (ADL environments).", _scenes)
+    command(sub, common, "scenes", "List the shipped scenes (ADL environments).", _scenes, _render_scenes)
 
 
 __all__ = ["register", "draw_scene", "SceneError"]

@@ -36,6 +36,12 @@ def _serve(args: argparse.Namespace) -> dict:
         raise InvalidInput("--workers must be >= 1 and --queue >= 0", code="invalid_arguments")
     if not (math.isfinite(args.heartbeat_ms) and 4.0 <= args.heartbeat_ms <= 10_000):
         raise InvalidInput("--heartbeat-ms must be a number of milliseconds in [4, 10000]", code="invalid_arguments")
+    if not args.config:  # before any process starts: a taken port is the user's to fix, not a crash in zenoh
+        from clients.launcher import require_free, tcp_host_port
+        from service.config import DEFAULT_ENDPOINT
+
+        if (hp := tcp_host_port(args.listen or DEFAULT_ENDPOINT)) is not None:
+            require_free(*hp, "the service endpoint", "--listen ENDPOINT")
     opts = ServerOptions(config_file=args.config, listen=args.listen, workers=args.workers, queue_max=args.queue,
                          arm=args.arm, planner_factory=args.planner_factory, max_plans=args.max_plans,
                          instance_id=args.instance_id,

@@ -340,7 +340,7 @@ def render_demo(doc: dict, console) -> None:
     console.width = max(console.width, 150)  # the table is the demo's result: never truncate it
     t = Table(title="adl-motion demo: every Table 1 ADL through the service, executed on the simulated arm")
     for c in ("no.", "ADL", "ours", "reason", "paper", "plan ms", "duration s", "peak torque N·m", "execution", "final error mm"):
-        t.add_column(c)
+        t.add_column(esc(c))
     for o in doc["adls"]:
         peak = f"J{int(np.argmax(o['peak_torque_nm'])) + 1} {max(o['peak_torque_nm']):.1f}" if o["peak_torque_nm"] else ""
         ours = "[green]feasible[/]" if o["ok"] else "[red]infeasible[/]"

@@ -47,14 +47,22 @@ class Planner:
         return self.pipeline(scene).checker.check(q).to_dict()
 
     # -- planning ------------------------------------------------------------------------------------
-    def plan(self, request: dict):
-        """A plan request (DESIGN.md goal document + options) -> PlanResult. Raises InvalidInput
-        for a malformed request; an infeasible one returns a PlanResult with ok False and a reason."""
+    def plan(self, request: dict | None = None, **flags):
+        """A plan request (the goal document + options of docs/PROTOCOL.md) -> PlanResult. Raises
+        InvalidInput for a malformed request; an infeasible one returns a PlanResult with ok False and
+        a reason. Instead of the document, keyword arguments named as the CLI's flags:
+        ``plan(adl="table_pick")``, ``plan(goal_joints=[...], start_joints=[...])``,
+        ``plan(goal_position=[x, y, z], goal_rpy=[r, p, y], frame="wheelchair")`` (SI units), plus
+        ``payload_kg``, ``scene``, ``seed``, ``planner``, ``time_budget_s``."""
         from service.protocol import PlanRequest, planner_document, validate
 
         from .path_planning import PlannerSettings
         from .pipeline import SegmentGoal, pose_goal_base
 
+        if flags:
+            if request is not None:
+                raise InvalidInput("give either a request document or keyword arguments, not both")
+            request = request_from_flags(**flags)
         if not isinstance(request, dict):
             raise InvalidInput("a plan request must be a JSON object (a goal document plus options)")
         req = validate(PlanRequest, request)
@@ -148,6 +156,27 @@ class Planner:
                 code="joint_limits", field=field, joint=JOINT_NAMES[i],
             )
         return q
+
+
+_FLAG_KEYS = {"adl": "adl", "goal_joints": "joints", "start_joints": "start", "payload_kg": "payload_kg", "scene": "scene",
+              "seed": "seed", "planner": "planner", "time_budget_s": "time_budget_s", "frame": "frame"}
+_POSE_FLAGS = {"goal_position": "position", "goal_rpy": "rpy", "goal_quaternion": "quaternion_wxyz"}
+
+
+def request_from_flags(**flags) -> dict:
+    """The plan request document that the CLI's flag names describe (SI units; the tool pointing
+    down when a position has no orientation, as `adl-motion plan`)."""
+    unknown = sorted(set(flags) - set(_FLAG_KEYS) - set(_POSE_FLAGS))
+    if unknown:
+        raise InvalidInput(f"unknown plan arguments {unknown}; use {sorted([*_FLAG_KEYS, *_POSE_FLAGS])}",
+                           code="invalid_arguments")
+    req = {_FLAG_KEYS[k]: v for k, v in flags.items() if k in _FLAG_KEYS and v is not None}
+    pose = {_POSE_FLAGS[k]: v for k, v in flags.items() if k in _POSE_FLAGS and v is not None}
+    if pose:
+        if "quaternion_wxyz" not in pose and "rpy" not in pose:
+            pose["rpy"] = [math.pi, 0.0, 0.0]
+        req["pose"] = pose
+    return req
 
 
 _IK_FIX = {

@@ -869,18 +869,28 @@ def summarize(results: list[dict]) -> dict:
 
 class _Progress:
     def __init__(self, total: int, done: int, enabled: bool):
-        self.p = None
+        self.p = self.lines = None
         if not enabled:
             return
         from rich.console import Console
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+        console = Console(stderr=True)
+        if not console.is_terminal:  # piped or CI: a line per goal with elapsed time instead of a bar
+            self.lines = (console, time.monotonic(), done, total)
+            return
         self.p = Progress(TextColumn("feasibility"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[last]}"),
-                          TimeElapsedColumn(), TimeRemainingColumn(), console=Console(stderr=True), transient=False)
+                          TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=False)
         self.p.start()
         self.task = self.p.add_task("goals", total=total, completed=done, last="")
 
     def advance(self, res: dict) -> None:
+        if self.lines is not None:
+            console, t0, done, total = self.lines
+            self.lines = (console, t0, done + 1, total)
+            mark = "ok" if res["feasible"] else res["reason"]
+            console.print(f"feasibility {done + 1}/{total} {res['id'][:40]}: {mark} ({time.monotonic() - t0:.0f} s)",
+                          highlight=False, markup=False)
         if self.p is not None:
             mark = "ok" if res["feasible"] else res["reason"]
             self.p.update(self.task, advance=1, last=f"{res['id'][:40]}: {mark}")

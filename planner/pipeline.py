@@ -80,6 +80,22 @@ class PlanResult:
     def reason(self) -> str:
         return "ok" if self.ok else self.error["code"]
 
+    def __repr__(self) -> str:  # one line at the prompt, not the 4 ms stream
+        if not self.ok:
+            return f"<PlanResult {self.plan_id} failed: {self.error['code']}: {self.error['message'][:80]}>"
+        s = self.summary()
+        clear = "-" if s["min_clearance_m"] is None else f"{s['min_clearance_m'] * 1000:.0f} mm"
+        return (f"<PlanResult {self.plan_id} ok: {s['duration_s']:.2f} s, {s['n_setpoints']} setpoints, "
+                f"{len(self.segments)} segments, min clearance {clear}, scene {self.scene!r}>")
+
+    def save(self, path) -> "Path":
+        """Write the trajectory file (docs/PROTOCOL.md; what `plan --out` writes) to ``path``; returns the path."""
+        from pathlib import Path
+
+        out = Path(path)
+        out.write_text(json.dumps(self.trajectory(), allow_nan=False))
+        return out
+
     def summary(self) -> dict[str, Any]:
         reps = [s.report for s in self.segments]
         peak = np.max([r.peak_torque_nm for r in reps], axis=0) if reps else np.zeros(6)

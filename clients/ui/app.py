@@ -511,10 +511,55 @@ def _err(code: str, text: str) -> dict:
 
 # -- ASGI --------------------------------------------------------------------------------------
 
-def create_app(backend: Backend, allowed_origins: set[str] | None = None):
+LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "[::1]")
+TOKEN_COOKIE = "adl_ui_token"
+TOKEN_HEADER = "x-adl-ui-token"
+
+
+class _HostGuard:
+    """Starlette's TrustedHostMiddleware, answering 403 (not 400) to a foreign Host: a page of another
+    site that reaches this app through DNS rebinding (evil.example resolving to 127.0.0.1) is refused
+    before any route runs."""
+
+    def __init__(self, app, allowed_hosts):
+        from starlette.middleware.trustedhost import TrustedHostMiddleware
+
+        async def passed(scope, receive, send):
+            scope["adl_host_ok"] = True
+            await app(scope, receive, send)
+
+        self.inner = TrustedHostMiddleware(passed, allowed_hosts=list(allowed_hosts), www_redirect=False)
+
+    async def __call__(self, scope, receive, send):
+        async def send_403(msg):
+            if msg.get("type") in ("http.response.start", "websocket.http.response.start") and not scope.get("adl_host_ok"):
+                msg = {**msg, "status": 403}
+            await send(msg)
+
+        await self.inner(scope, receive, send_403)
+
+
+def allowed_hosts(host: str | None = None, extra=()) -> list[str]:
+    """The Host names the page may be reached by: loopback, the address it is served on, and any given."""
+    hosts = list(LOOPBACK_HOSTS)
+    for h in (host, *extra):
+        h = f"[{h}]" if h and ":" in h and not h.startswith("[") else h  # the Host header brackets IPv6
+        if h and h not in ("0.0.0.0", "[::]") and h not in hosts:
+            hosts.append(h)
+    return hosts
+
+
+def create_app(backend: Backend, allowed_origins: set[str] | None = None, token: str | None = None,
+               hosts: list[str] | None = None):
+    """The page's ASGI app. ``token``: the per-launch secret; state-changing calls and the websocket
+    need it (cookie set when the page is opened with ``?token=``, or the X-ADL-UI-Token header).
+    STOP needs no token: it is one press for the page, and stopping is refused to no page of this
+    host. ``hosts``: the Host names accepted (default: loopback only)."""
+    import hmac
+
     from starlette.applications import Starlette
     from starlette.requests import Request
-    from starlette.responses import FileResponse, JSONResponse, Response
+    from starlette.responses import FileResponse, JSONResponse, PlainTextResponse, Response
     from starlette.routing import Mount, Route, WebSocketRoute
     from starlette.staticfiles import StaticFiles
     from starlette.websockets import WebSocket, WebSocketDisconnect
@@ -527,6 +572,16 @@ def create_app(backend: Backend, allowed_origins: set[str] | None = None):
         host = headers.get("host", "")
         return origin in (f"http://{host}", f"https://{host}") or (allowed_origins is not None and origin in allowed_origins)
 
+    def token_ok(conn) -> bool:
+        if token is None:
+            return True
+        given = conn.headers.get(TOKEN_HEADER) or conn.cookies.get(TOKEN_COOKIE) or conn.query_params.get("token") or ""
+        return hmac.compare_digest(given.encode(), token.encode())
+
+    def refused(what: str):
+        return JSONResponse(_err("forbidden", f"{what}: open the page with the URL that `adl-motion ui` printed "
+                                 "(it carries this launch's token)"), status_code=403)
+
     async def body(request: Request) -> dict:
         try:
             doc = await request.json()
@@ -534,18 +589,26 @@ def create_app(backend: Backend, allowed_origins: set[str] | None = None):
             doc = {}
         return doc if isinstance(doc, dict) else {}
 
-    def guarded(fn):
+    def guarded(fn, need_token: bool = True):
         async def handler(request: Request):
             if not origin_ok(request.headers):
                 return JSONResponse(_err("forbidden_origin", "requests from other sites are refused"), status_code=403)
+            if need_token and not token_ok(request):
+                return refused("this request has no valid token")
             return await fn(request)
         return handler
 
     async def index(request: Request):
-        return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-store"})
+        if not token_ok(request):
+            return PlainTextResponse("This page needs the link that `adl-motion ui` printed when it started "
+                                     "(http://127.0.0.1:PORT/?token=...).", status_code=403)
+        resp = FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-store"})
+        if token is not None:  # the page's later calls and its websocket carry the token as a same-site cookie
+            resp.set_cookie(TOKEN_COOKIE, token, httponly=True, samesite="strict")
+        return resp
 
     async def state(request: Request):
-        if request.query_params.get("heartbeat"):
+        if request.query_params.get("heartbeat") and token_ok(request):
             backend.heartbeat()
         return JSONResponse(backend.snapshot())
 
@@ -575,7 +638,7 @@ def create_app(backend: Backend, allowed_origins: set[str] | None = None):
         return JSONResponse(pv)
 
     async def ws(websocket: WebSocket):
-        if not origin_ok(websocket.headers):
+        if not origin_ok(websocket.headers) or not token_ok(websocket):
             await websocket.close(code=1008)
             return
         await websocket.accept()
@@ -630,59 +693,46 @@ def create_app(backend: Backend, allowed_origins: set[str] | None = None):
         Route("/favicon.ico", favicon),
         Route("/api/state", state),
         Route("/api/preview/{plan_id}", get_preview),
-        Route("/api/stop", guarded(stop), methods=["POST"]),
+        Route("/api/stop", guarded(stop, need_token=False), methods=["POST"]),
         Route("/api/select", guarded(select), methods=["POST"]),
         Route("/api/execute", guarded(execute), methods=["POST"]),
         Route("/api/back", guarded(back), methods=["POST"]),
         WebSocketRoute("/ws", ws),
         Mount("/static", StaticFiles(directory=STATIC), name="static"),
     ]
-    return Starlette(routes=routes, lifespan=lifespan)
+    app = Starlette(routes=routes, lifespan=lifespan)
+    return _HostGuard(app, hosts or allowed_hosts())
 
 
 def run_ui(port: int = 8765, host: str = "127.0.0.1", connect: str | None = None, arm: str = "xarm6",
-           heartbeat_s: float = 2.0, seed: int = 1, with_sim: bool = False) -> dict:
+           heartbeat_s: float = 2.0, seed: int = 1, with_sim: bool = False, allow_hosts=(), log_dir: str | None = None) -> dict | None:
+    """Serve the page. ``with_sim``: also start the service and the simulated arm as children on
+    ``connect`` (default tcp/127.0.0.1:7447), which must be free: the UI never attaches to a service
+    it did not start unless it is run without ``--with-sim``."""
+    import secrets
+    import tempfile
+
     import uvicorn
 
-    children = []
-    if with_sim:
-        children = _spawn_sim(connect)
-    backend = Backend(connect=connect, arm=arm, heartbeat_s=heartbeat_s, seed=seed)
-    app = create_app(backend)
-    print(f"adl-motion ui: open http://{host}:{port}/ (service {connect or DEFAULT_ENDPOINT}); Ctrl+C to quit", flush=True)
-    try:
-        uvicorn.run(app, host=host, port=port, log_level="warning", ws="websockets-sansio", lifespan="on")
-    finally:
-        for p in children:
-            _terminate(p)
-    return None
+    from clients.launcher import Children, require_free, tcp_host_port
 
-
-def _spawn_sim(connect: str | None) -> list:
-    """``--with-sim``: the service and the simulated arm as child processes (like ``demo``)."""
-    import os
-    import subprocess
-    import sys
-
+    require_free(host if host not in ("0.0.0.0", "::") else "127.0.0.1", port, "the page's HTTP port", "--port")
     ep = connect or DEFAULT_ENDPOINT
-    py = sys.executable
-    kw = dict(stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    svc = subprocess.Popen([py, "-m", "clients.cli", "serve", "--listen", ep], env=dict(os.environ), **kw)
-    arm = subprocess.Popen([py, "-m", "clients.cli", "sim-arm", "--connect", ep, "--q0", *map(str, HOME)], **kw)
-    return [arm, svc]
-
-
-def _terminate(p) -> None:
-    import os
-    import signal
-    import subprocess
-
-    if p.poll() is None:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(p.pid, signal.SIGTERM)
-        try:
-            p.wait(10)
-        except subprocess.TimeoutExpired:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(p.pid, signal.SIGKILL)
-            p.wait()
+    if with_sim and (hp := tcp_host_port(ep)) is not None:
+        require_free(*hp, "the service endpoint", "--connect ENDPOINT (or drop --with-sim to use the running service)")
+    token = secrets.token_urlsafe(24)
+    logs = Path(log_dir or tempfile.mkdtemp(prefix="adl-ui-"))
+    with Children() as kids:
+        if with_sim:
+            kids.start("the service (adl-motion serve)", ["serve", "--listen", ep], logs / "serve.log")
+            kids.start("the simulated arm (adl-motion sim-arm)", ["sim-arm", "--connect", ep, "--q0", *map(str, HOME)],
+                       logs / "sim-arm.log")
+        backend = Backend(connect=connect, arm=arm, heartbeat_s=heartbeat_s, seed=seed)
+        app = create_app(backend, token=token, hosts=allowed_hosts(host, allow_hosts))
+        shown = "127.0.0.1" if host in ("0.0.0.0", "::") else (f"[{host}]" if ":" in host else host)
+        print(f"adl-motion ui: open http://{shown}:{port}/?token={token}", flush=True)
+        print(f"  service {ep}" + (f" (started here; logs in {logs})" if with_sim else "") + "; Ctrl+C to quit", flush=True)
+        server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning", ws="websockets-sansio",
+                                               lifespan="on"))
+        server.run()
+    return None

@@ -49,7 +49,7 @@ def test_ik_round_trip_through_cli(capsys):
         (["fk", "--joints", "0", "2.5", "0", "0", "0", "0"], "joint_limits"),
         (["fk", "--joints", "0", "0", "0", "0", "0", "0", "--bogus"], "invalid_arguments"),
         (["ik", "--position", "0.3", "0", "0.2", "--quaternion", "1", "1", "0", "0"], "invalid_input"),
-        (["ik", "--position", "0.3", "0", "0.2"], "invalid_arguments"),
+        (["ik", "--position", "0.3", "0", "0.2", "--rpy", "0", "0", "0", "--quaternion", "1", "0", "0", "0"], "invalid_arguments"),
         (["ik", "--position", "2.0", "0", "0.2", "--rpy", "3.1", "0", "0"], "unreachable"),
         (["nosuchcommand"], "invalid_arguments"),
     ],

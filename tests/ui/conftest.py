@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import shutil
 import subprocess
 import tempfile
@@ -62,9 +63,10 @@ def artifacts() -> Path:
 
 
 class Rig:
-    def __init__(self, url: str, client, recorder, tmp: Path):
-        self.url, self.client, self.rec, self.tmp = url, client, recorder, tmp
-        self.http = httpx.Client(base_url=url, timeout=30, headers={"Content-Type": "application/json"})
+    def __init__(self, url: str, client, recorder, tmp: Path, token: str):
+        self.url, self.client, self.rec, self.tmp, self.token = url, client, recorder, tmp, token
+        self.http = httpx.Client(base_url=url, timeout=30, headers={"Content-Type": "application/json",
+                                                                     "X-ADL-UI-Token": token})
         self.notes: list[str] = []
 
     def state(self) -> dict:
@@ -99,6 +101,14 @@ class Rig:
         assert np.abs(self.arm_q() - HOME).max() <= 0.01, "could not put the arm back at rest"
 
 
+def ui_token(log: Path, timeout: float = 60.0) -> str:
+    """The per-launch token from the URL that `adl-motion ui` prints (what a person copies)."""
+    def found():
+        m = re.search(r"open http://\S+/\?token=(\S+)", log.read_text(errors="replace")) if log.exists() else None
+        return m and m.group(1)
+    return wait_for(found, timeout, "the ui's printed URL")
+
+
 @pytest.fixture(scope="session")
 def rig(tmp_path_factory, chromium_path):
     from tests.service.e2e_helpers import Recorder
@@ -117,7 +127,8 @@ def rig(tmp_path_factory, chromium_path):
         client = ready_client(zport, workers=1, arm=True, timeout=90)
         rec = Recorder(client)
         url = f"http://127.0.0.1:{hport}"
-        r = Rig(url, client, rec, tmp)
+        token = ui_token(tmp / "ui.log")
+        r = Rig(url, client, rec, tmp, token)
         # the page lists ADLs once the UI has planned each through the service
         wait_for(lambda: r.state()["checking"] == 0, 180, "feasibility of every ADL", interval=0.5)
         yield r

@@ -3,6 +3,7 @@ STOP not queueing behind a plan, and the same-origin guard. A fake client stands
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 
@@ -11,7 +12,7 @@ import pytest
 
 from clients.client import ServiceError
 from clients.ui import preview as PV
-from clients.ui.app import HOME, Backend, create_app
+from clients.ui.app import HOME, Backend, allowed_hosts, create_app
 from clients.ui.words import reason_text, step_text, thing
 from tests.service.procs import wait_for
 
@@ -169,9 +170,9 @@ def test_stop_does_not_queue_behind_a_plan_and_other_origins_are_refused():
     gate = threading.Event()
     fake = FakeClient(plan_gate=gate)
     b = make(fake)
-    app = create_app(b)
+    app = create_app(b, token="secret-t0ken", hosts=allowed_hosts(extra=["testserver"]))
     try:
-        with TestClient(app) as http:
+        with TestClient(app, headers={"X-ADL-UI-Token": "secret-t0ken"}) as http:
             # a plan request is blocked inside the "service" (the feasibility pass and the select below)
             r = http.post("/api/select", json={"adl": "a"})
             assert r.status_code in (200, 409)
@@ -186,4 +187,44 @@ def test_stop_does_not_queue_behind_a_plan_and_other_origins_are_refused():
             assert http.get("/static/app.js").status_code == 200
     finally:
         gate.set()
+        b.close()
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+def test_foreign_host_and_missing_token_are_refused_stop_needs_no_token():
+    from starlette.testclient import TestClient
+    from starlette.websockets import WebSocketDisconnect
+
+    fake = FakeClient()
+    b = make(fake)
+    app = create_app(b, token="secret-t0ken", hosts=allowed_hosts(extra=["testserver"]))
+    try:
+        with TestClient(app) as http:
+            tok = {"X-ADL-UI-Token": "secret-t0ken"}
+            # DNS rebinding: evil.example resolving to 127.0.0.1 sends its own name as Host
+            for path in ("/", "/api/state", "/static/app.js"):
+                assert http.get(path, headers={**tok, "Host": "evil.example"}).status_code == 403
+            assert http.post("/api/stop", json={}, headers={"Host": "evil.example:8765"}).status_code == 403
+            assert http.post("/api/select", json={"adl": "a"}, headers={**tok, "Host": "evil.example"}).status_code == 403
+            # no token, or a wrong one: every state-changing call and the websocket are refused
+            for path, doc in (("/api/select", {"adl": "a"}), ("/api/execute", {"plan_id": "p"}), ("/api/back", {})):
+                assert http.post(path, json=doc).status_code == 403
+                assert http.post(path, json=doc, headers={"X-ADL-UI-Token": "guess"}).status_code == 403
+            assert http.get("/").status_code == 403
+            with pytest.raises(WebSocketDisconnect):
+                with http.websocket_connect("/ws") as ws:
+                    ws.receive_text()
+            # the loopback names work; opening the page with the token sets the cookie the page then uses
+            for host in ("127.0.0.1:8765", "localhost:8765", "[::1]:8765"):
+                assert http.get("/?token=secret-t0ken", headers={"Host": host}).status_code == 200
+            r = http.get("/?token=secret-t0ken")
+            assert r.status_code == 200 and "adl_ui_token" in r.headers["set-cookie"].lower()
+            assert "samesite=strict" in r.headers["set-cookie"].lower()
+            assert http.post("/api/back", json={}).status_code == 200  # the cookie
+            with http.websocket_connect("/ws") as ws:
+                assert json.loads(ws.receive_text())["type"] == "state"
+            # STOP: one press, no token needed, never refused to a page of this host
+            http.cookies.clear()
+            assert http.post("/api/stop", json={}).status_code == 200 and fake.stops
+    finally:
         b.close()

@@ -22,7 +22,7 @@ ENV_ABORTS = ("arm_fault", "arm_heartbeat_lost")
 
 
 def open_ui(page, rig, query: str = "reset=1"):
-    page.goto(f"{rig.url}/?{query}")
+    page.goto(f"{rig.url}/?token={rig.token}&{query}")
     page.wait_for_selector("#screen-choose:not([hidden]) [data-adl]")
 
 
@@ -282,7 +282,7 @@ def test_auto_scan_one_switch_and_settings(page, rig):
     rig.back_to_choose()
     wait_screen(page, "screen-choose")
     # the settings screen: every setting is a button (scannable, dwell-able)
-    page.goto(f"{rig.url}/?reset=1")
+    page.goto(f"{rig.url}/?token={rig.token}&reset=1")
     page.click("#settings-btn")
     wait_screen(page, "settings")
     page.click("[data-set=dwell][data-value=on]")
