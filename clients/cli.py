@@ -253,13 +253,13 @@ def main(argv: list[str] | None = None) -> int:
         return _fail(error_dict("internal_error", f"{type(e).__name__}: {e}"), want_json, 1)
     if doc is None:
         return 0
+    if not doc.get("ok", True) and "error" in doc:  # an infeasible plan and the like: the one error format
+        return _fail(doc, want_json, 2, unit_hint(args))
     if want_json:
         emit_json(doc)
         return 0 if doc.get("ok", True) else 2
-    if not doc.get("ok", True) and "error" in doc:  # an infeasible plan and the like: the one error format
-        return _fail(doc, False, 2, unit_hint(args))
     (args._render or render_fields)(doc, console())
-    return 0
+    return 0 if doc.get("ok", True) else 2
 
 
 class _Exit(KeyboardInterrupt):

@@ -18,8 +18,8 @@ def _pose_table(pose: dict, title: str):
     t = Table(title=title)
     for c in ("", "x", "y", "z", ""):
         t.add_column(esc(c), justify="right")
-    t.add_row("position [mm]", *(f"{v * 1000 + 0.0:.1f}" for v in pose["position"]), "")
-    t.add_row("roll, pitch, yaw [deg]", *(f"{math.degrees(v) + 0.0:.1f}" for v in pose["rpy"]), "fixed axes XYZ")
+    t.add_row(esc("position [mm]"), *(f"{v * 1000 + 0.0:.1f}" for v in pose["position"]), "")
+    t.add_row(esc("roll, pitch, yaw [deg]"), *(f"{math.degrees(v) + 0.0:.1f}" for v in pose["rpy"]), "fixed axes XYZ")
     w, x, y, z = pose["quaternion_wxyz"]
     t.add_row("quaternion x, y, z; w", *(num(v, 4) for v in (x, y, z)), f"w {num(w, 4)}")
     return t

@@ -165,14 +165,14 @@ def render_export(doc: dict, console) -> None:
         render_written(doc, console)
         return
     m = doc["mount"]["position"]
-    t = Table(title=f"scene {doc['name']!r}: bodies in the {doc['frame']} frame (mount at "
+    t = Table(title=f"scene {doc['name']}, bodies in the {doc['frame']} frame (mount at "
               f"{', '.join(f'{v * 1000:.0f}' for v in m)} mm)")
     for c, j in (("body", "left"), ("group", "left"), ("shape", "left"), ("size [mm]", "right"), ("centre [mm]", "right"),
                  ("margin [mm]", "right")):
-        t.add_column(esc(c), justify=j)
+        t.add_column(esc(c), justify=j, no_wrap=c in ("size [mm]", "centre [mm]"))
     for b in doc["bodies"]:
-        t.add_row(b["name"], b["group"], b["shape"], " ".join(f"{v * 1000:.0f}" for v in b["size"]),
-                  " ".join(f"{v * 1000:.0f}" for v in b["pose"]["position"]), f"{b.get('margin_m', 0) * 1000:.0f}")
+        t.add_row(b["name"], b["group"], b["shape"], ",".join(f"{v * 1000:.0f}" for v in b["size"]),
+                  ",".join(f"{v * 1000:.0f}" for v in b["pose"]["position"]), f"{b.get('margin_m', 0) * 1000:.0f}")
     console.print(t)
     console.print("--json or --out FILE.json for the full document (orientations, targets)")
 

@@ -16,18 +16,15 @@ tests (tests/service/test_e2e_faults.py).
 from __future__ import annotations
 
 import json
-import os
-import signal
 import socket
-import subprocess
-import sys
 import threading
 import time
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from .launcher import ChildExited, Children
 
 ROOT_OUT = Path("demo-out")
 DEMO_HEARTBEAT_MS = 250
@@ -56,7 +53,8 @@ class AdlOutcome:
 
 
 def free_endpoint(preferred: int = 7447) -> str:
-    """tcp/127.0.0.1:7447 unless it is taken (another service running): then a free port."""
+    """tcp/127.0.0.1:7447 unless it is taken (another service running): then a free port. The demo
+    starts its own service there and never talks to another one."""
     for port in (preferred, 0):
         with socket.socket() as s:
             try:
@@ -65,25 +63,6 @@ def free_endpoint(preferred: int = 7447) -> str:
             except OSError:
                 continue
     raise RuntimeError("no free loopback port")
-
-
-@contextmanager
-def running(cmd: list[str], log: Path):
-    """A child process (own process group) that is always terminated on exit."""
-    fh = open(log, "w")
-    proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True,
-                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
-    try:
-        yield proc
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGTERM)
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
-        fh.close()
 
 
 class ArmStateListener:
@@ -131,31 +110,30 @@ def run_demo(out_dir: Path = ROOT_OUT, seed: int = 1, progress=None) -> dict:
 
     out_dir.mkdir(parents=True, exist_ok=True)
     ep = free_endpoint()
-    py = sys.executable
     kin = Kinematics()
     outcomes: list[AdlOutcome] = []
     trajectories: dict[str, dict] = {}
     say = progress or (lambda msg: None)
-    serve = [py, "-m", "clients.cli", "serve", "--listen", ep, "--workers", "1", "--heartbeat-ms", str(DEMO_HEARTBEAT_MS)]
-    sim = [py, "-m", "clients.cli", "sim-arm", "--connect", ep, "--watchdog-cycles", str(DEMO_WATCHDOG_CYCLES),
-           "--q0", *map(str, HOME)]
-    with running(serve, out_dir / "service.log") as svc, running(sim, out_dir / "sim-arm.log") as arm:
-        say(f"service and simulated arm starting on {ep}")
-        client = _connect(ep, svc, arm)
+    serve = ["serve", "--listen", ep, "--workers", "1", "--heartbeat-ms", str(DEMO_HEARTBEAT_MS)]
+    sim = ["sim-arm", "--connect", ep, "--watchdog-cycles", str(DEMO_WATCHDOG_CYCLES), "--q0", *map(str, HOME)]
+    with Children() as kids:
+        kids.start("the service (adl-motion serve)", serve, out_dir / "service.log")
+        kids.start("the simulated arm (adl-motion sim-arm)", sim, out_dir / "sim-arm.log")
+        client = _connect(ep, kids)
+        say(f"service and simulated arm up on {ep} (logs in {out_dir})")
         listener = ArmStateListener(client)
         try:
             for task in ADL_TASKS:
                 o = AdlOutcome(task.id, task.table1_no, task.title, task.paper_verdict, False, "")
-                say(f"planning {task.id}")
                 plan = _plan_adl(client, listener, task.id, seed, o)
                 outcomes.append(o)
                 if plan is None:
+                    say(f"{task.id}: infeasible ({o.reason}), planned in {o.plan_ms / 1000:.1f} s")
                     continue
                 traj = client.fetch(o.plan_id, timeout=30)
                 trajectories[task.id] = traj
                 for attempt in range(3):
                     listener.wait_at_rest()
-                    say(f"executing {task.id} on the simulated arm ({o.duration_s:.1f} s)" + (f", retry {attempt}" if attempt else ""))
                     try:
                         final = client.execute(o.plan_id, connect=True, timeout=10).wait(timeout=o.duration_s + 30)
                     except ServiceError as e:
@@ -176,12 +154,13 @@ def run_demo(out_dir: Path = ROOT_OUT, seed: int = 1, progress=None) -> dict:
                 if q_arm is not None and o.executed == "done":
                     goal_q = np.asarray(traj["q"][-1])
                     o.final_error_mm = float(np.linalg.norm(kin.tcp(q_arm)[:3, 3] - kin.tcp(goal_q)[:3, 3]) * 1000)
+                say(f"{task.id}: planned in {o.plan_ms / 1000:.1f} s, executed {o.duration_s:.1f} s of motion: "
+                    f"{o.executed or 'not executed'}" + (f" after {o.attempts} attempts" if o.attempts > 1 else ""))
                 _go_home(client, listener, task.scene, seed, say)
         finally:
             listener.close()
             client.close()
-    say("workspace report (reachability, dexterity, extents, torques, door passage)")
-    workspace = _workspace(out_dir / "workspace", seed)
+    workspace = _workspace(out_dir / "workspace", seed, say)
     report = write_report(out_dir, outcomes, trajectories, workspace)
     failed = [o.id for o in outcomes if o.paper_verdict == PAPER_FEASIBLE and not (o.ok and o.executed == "done")]
     return {"ok": not failed, "endpoint": ep, "adls": [o.__dict__ for o in outcomes], "failed_feasible": failed,
@@ -233,25 +212,46 @@ def _go_home(client, listener, scene: str, seed: int, say) -> None:
             return
 
 
-def _workspace(out: Path, seed: int) -> dict | None:
-    """The issue-6 workspace report (figures, report.html, extents.json) at modest sample counts."""
+# The demo's workspace report: fewer samples than `adl-motion workspace` (its defaults take a minute
+# here); `adl-motion workspace --out DIR` makes the full one.
+DEMO_WORKSPACE = dict(samples=4000, orientations=6, stow_samples=3000, voxel_m=0.15)
+
+
+def _workspace(out: Path, seed: int, say) -> dict | None:
+    """The workspace report (figures, report.html, extents.json), reused when a previous demo wrote it
+    with the same options (delete the folder to recompute)."""
+    from dataclasses import asdict
+
+    from planner.wire import jsonable
     from planner.workspace import WorkspaceOptions, workspace_report
 
+    opts = WorkspaceOptions(seed=seed, **DEMO_WORKSPACE)
+    cached = out / "extents.json"
     try:
-        return workspace_report(out, WorkspaceOptions(seed=seed))
+        prev = json.loads(cached.read_text())
+        if prev.get("options") == jsonable(asdict(opts)) and (out / "report.html").exists():
+            say(f"workspace report reused from {time.strftime('%Y-%m-%d %H:%M', time.localtime(cached.stat().st_mtime))} "
+                f"({out}; delete it to recompute)")
+            return {"ok": True, "cached": True, "report": str(out / "report.html")}
+    except (OSError, ValueError):
+        pass
+    try:
+        doc = workspace_report(out, opts)
+        say(f"workspace report written ({out}, reduced sample counts)")
+        return doc
     except Exception as e:  # noqa: BLE001 - the demo's ADL results stand without it
+        say(f"workspace report failed: {type(e).__name__}: {e}")
         return {"ok": False, "error": f"{type(e).__name__}: {e}"}
 
 
-def _connect(ep: str, svc, arm, wait_s: float = 60.0):
+def _connect(ep: str, kids, wait_s: float = 60.0):
     from .client import Client, ServiceUnavailable
 
     t_end = time.monotonic() + wait_s
     last = None
     while time.monotonic() < t_end:
-        for p, name in ((svc, "service"), (arm, "simulated arm")):
-            if p.poll() is not None:
-                raise RuntimeError(f"the {name} exited with code {p.returncode}; see demo-out/*.log")
+        if kids.dead is not None:
+            raise kids.error()
         try:
             c = Client(connect=ep)
             if c.service_alive(timeout=1.0) and c.arm_alive(timeout=1.0):
@@ -260,7 +260,50 @@ def _connect(ep: str, svc, arm, wait_s: float = 60.0):
         except ServiceUnavailable as e:
             last = e
         time.sleep(0.3)
-    raise RuntimeError(f"service or simulated arm did not come up on {ep} within {wait_s:.0f} s ({last})")
+    raise ChildExited(f"the service or the simulated arm did not come up on {ep} within {wait_s:.0f} s ({last})",
+                      fix="read service.log and sim-arm.log in the output folder")
+
+
+def _tcp_paths_figure(plt, path: Path, trajectories: dict[str, dict], kin) -> None:
+    """The TCP paths in the wheelchair frame, over the wheelchair and its seated user; legend outside."""
+    from planner.scene import Scene
+    from planner.workspace import _draw_bodies
+
+    scene = Scene.load("default")  # every ADL scene shares the chair, the user and the mount
+    fig, (side, top) = plt.subplots(1, 2, figsize=(13, 6.5), layout="constrained")
+    for ax, (i, j) in ((side, (0, 2)), (top, (0, 1))):
+        _draw_bodies(ax, scene, i, j, alpha=0.25)
+    for adl, tr in trajectories.items():
+        P = kin.tcp_batch(np.asarray(tr["q"]))[:, :3, 3]
+        W = (scene.mount[:3, :3] @ P.T).T + scene.mount[:3, 3]  # base -> wheelchair frame
+        (line,) = side.plot(W[:, 0], W[:, 2], lw=1.6, label=adl)
+        top.plot(W[:, 0], W[:, 1], lw=1.6, color=line.get_color())
+        for ax, (i, j) in ((side, (0, 2)), (top, (0, 1))):
+            ax.plot(W[-1, i], W[-1, j], "o", ms=4, color=line.get_color())
+    side.set(title="lateral view from the right (x forward, z up)", xlabel="x [m]", ylabel="z [m]", aspect="equal")
+    top.set(title="top view (x forward, y left)", xlabel="x [m]", ylabel="y [m]", aspect="equal")
+    for ax in (side, top):
+        ax.grid(True, alpha=0.3)
+    fig.legend(loc="outside right center", fontsize=8, title="ADL (dot: end)")
+    fig.suptitle("TCP paths of the executed ADLs, wheelchair frame, with the wheelchair and its user")
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+COLUMNS = (
+    ("no.", "the ADL's number in the seed paper's Table 1"),
+    ("ADL", "our id of the activity (`adl-motion adls` lists them with their titles)"),
+    ("ours", "our verdict: feasible if a collision-free, torque-limited trajectory passed the check of every 4 ms setpoint"),
+    ("reason", "why not, as a reason code (details below the table); ok when feasible"),
+    ("paper", "the verdict the seed paper reports for the same ADL on its real wheelchair-mounted arm "
+              "(Table 1: achieved or not achieved); not a result of this run"),
+    ("plan [ms]", "wall time of the plan request through the service, retries over goal candidates included"),
+    ("duration [s]", "duration of the planned motion"),
+    ("peak torque [N·m]", "the largest joint torque over the motion and its joint, gripper and object included"),
+    ("energy [J]", "mechanical work at the joints, ∫ Σ|τ·q̇| dt"),
+    ("execution", "what the simulated arm did: done, stopped, aborted (a watchdog), refused, or - (not executed)"),
+    ("final error [mm]", "distance between the TCP where the simulated arm stopped and where the plan ends"),
+)
 
 
 def write_report(out_dir: Path, outcomes: list[AdlOutcome], trajectories: dict[str, dict], workspace: dict | None = None) -> Path:
@@ -294,17 +337,7 @@ def write_report(out_dir: Path, outcomes: list[AdlOutcome], trajectories: dict[s
         fig.savefig(out_dir / "torques.png", dpi=110)
         plt.close(fig)
         figs.append("torques.png")
-        fig, (top, side) = plt.subplots(1, 2, figsize=(11, 5))
-        for adl, tr in trajectories.items():
-            P = kin.tcp_batch(np.asarray(tr["q"]))[:, :3, 3]
-            top.plot(P[:, 0], P[:, 1], label=adl)
-            side.plot(P[:, 0], P[:, 2], label=adl)
-        top.set(title="TCP paths, top view (base frame)", xlabel="x [m]", ylabel="y [m]", aspect="equal")
-        side.set(title="TCP paths, lateral view (base frame)", xlabel="x [m]", ylabel="z [m]", aspect="equal")
-        top.legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(out_dir / "tcp_paths.png", dpi=110)
-        plt.close(fig)
+        _tcp_paths_figure(plt, out_dir / "tcp_paths.png", trajectories, kin)
         figs.append("tcp_paths.png")
     lines = ["# adl-motion demo report", "", f"Generated {time.strftime('%Y-%m-%d %H:%M:%S')}.", "",
              "| no. | ADL | ours | reason | paper | plan [ms] | duration [s] | peak torque [N·m] | energy [J] | execution | final error [mm] |",
@@ -314,6 +347,7 @@ def write_report(out_dir: Path, outcomes: list[AdlOutcome], trajectories: dict[s
         lines.append(f"| {o.table1_no} | {o.id} | {'feasible' if o.ok else 'infeasible'} | {o.reason} | {o.paper_verdict} | "
                      f"{o.plan_ms:.0f} | {o.duration_s:.1f} | {peak} | {o.energy_j:.1f} | {o.executed or '-'} | "
                      f"{'' if o.final_error_mm is None else f'{o.final_error_mm:.2f}'} |")
+    lines += ["", "Columns:", ""] + [f"- **{c}**: {what}." for c, what in COLUMNS]
     lines += ["", "Reasons for infeasible ADLs:", ""]
     lines += [f"- **{o.id}** ({o.reason}): {o.detail}" for o in outcomes if not o.ok]
     retried = [o for o in outcomes if o.attempts > 1]
@@ -337,28 +371,40 @@ def write_report(out_dir: Path, outcomes: list[AdlOutcome], trajectories: dict[s
 def render_demo(doc: dict, console) -> None:
     from rich.table import Table
 
-    console.width = max(console.width, 150)  # the table is the demo's result: never truncate it
-    t = Table(title="adl-motion demo: every Table 1 ADL through the service, executed on the simulated arm")
-    for c in ("no.", "ADL", "ours", "reason", "paper", "plan ms", "duration s", "peak torque N·m", "execution", "final error mm"):
-        t.add_column(esc(c))
+    from .cli import esc
+
+    t = Table(title="every Table 1 ADL through the service, run on the simulated arm")
+    for c in ("no.", "ADL", "ours", "paper", "plan [s]", "motion [s]", "peak [N·m]", "run", "error [mm]"):
+        t.add_column(esc(c), justify="left" if c in ("ADL", "ours", "paper", "run") else "right", no_wrap=c == "ADL")
     for o in doc["adls"]:
-        peak = f"J{int(np.argmax(o['peak_torque_nm'])) + 1} {max(o['peak_torque_nm']):.1f}" if o["peak_torque_nm"] else ""
-        ours = "[green]feasible[/]" if o["ok"] else "[red]infeasible[/]"
-        t.add_row(str(o["table1_no"]), o["id"], ours, o["reason"], o["paper_verdict"], f"{o['plan_ms']:.0f}",
-                  f"{o['duration_s']:.1f}", peak, o["executed"] or "-",
-                  "" if o["final_error_mm"] is None else f"{o['final_error_mm']:.2f}")
+        peak = f"J{int(np.argmax(o['peak_torque_nm'])) + 1} {max(o['peak_torque_nm']):.0f}" if o["peak_torque_nm"] else "-"
+        ours = "[green]yes[/]" if o["ok"] else "[red]no[/]"
+        t.add_row(str(o["table1_no"]), o["id"], ours, "yes" if o["paper_verdict"] == "achieved" else "no",
+                  f"{o['plan_ms'] / 1000:.1f}", f"{o['duration_s']:.1f}" if o["ok"] else "-", peak, o["executed"] or "-",
+                  "-" if o["final_error_mm"] is None else f"{o['final_error_mm']:.2f}")
     console.print(t)
-    console.print(f"report: {doc['report']}  (the assistive UI: `adl-motion ui --with-sim`, then open http://127.0.0.1:8765/)")
+    console.print("ours: feasible here; paper: achieved in the seed paper's Table 1 (its verdict, not this run's)")
+    for o in doc["adls"]:
+        if not o["ok"]:
+            console.print(esc(f"  {o['id']}: {o['reason']}"))
+    console.print(f"[bold green]wrote[/] {esc(doc['report'])} (figures, columns explained, workspace report)")
+    console.print("the assistive page: `adl-motion ui --with-sim`")
     if doc["failed_feasible"]:
         console.print(f"[bold red]failed:[/] {', '.join(doc['failed_feasible'])}")
 
 
 def _demo(args) -> dict:
-    from rich.console import Console
+    from .cli import console
 
-    console = Console(stderr=True)
-    with console.status("adl-motion demo") as status:
-        doc = run_demo(Path(args.out), seed=args.seed, progress=lambda m: status.update(m))
+    err = console(stderr=True)
+    t0 = time.monotonic()
+
+    def say(msg: str) -> None:  # one line per stage, also when piped (CI)
+        err.print(f"{time.monotonic() - t0:6.1f} s  {msg}", highlight=False, markup=False, soft_wrap=True)
+
+    say("demo: starting the service and the simulated arm")
+    doc = run_demo(Path(args.out), seed=args.seed, progress=say)
+    say(f"demo: done, {sum(o['executed'] == 'done' for o in doc['adls'])} of {len(doc['adls'])} ADLs executed")
     return doc
 
 

@@ -109,13 +109,17 @@ def _figure(path, rows, adls, opts) -> None:
     from matplotlib.colors import ListedColormap
 
     M = np.array([[1 if a in r["feasible"] else 0 for a in adls] for r in rows])
-    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(14, 0.45 * len(rows) + 3), gridspec_kw={"width_ratios": [3, 1]}, sharey=True)
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(14, 0.6 * len(rows) + 3), gridspec_kw={"width_ratios": [3, 1]}, sharey=True)
     ax.imshow(M, cmap=ListedColormap(["#f4c7c3", "#b7e1cd"]), vmin=0, vmax=1, aspect="auto")
     for i, r in enumerate(rows):
         for j, a in enumerate(adls):
-            ax.text(j, i, "ok" if M[i, j] else r["reasons"][a][:10], ha="center", va="center", fontsize=6)
+            # the whole reason code, a word per line, so that it fits its cell
+            ax.text(j, i, "ok" if M[i, j] else r["reasons"][a].replace("_", "\n"), ha="center", va="center",
+                    fontsize=8, linespacing=0.9)
     ax.set_xticks(range(len(adls)), adls, rotation=45, ha="right", fontsize=8)
-    ax.set_yticks(range(len(rows)), [f"{r['id']}  ({r['n_feasible']}/{r['n_adls']})" for r in rows], fontsize=8)
+    ax.set_yticks(range(len(rows)), [", ".join(f"{v * 1000:.0f}" for v in r["position"]) + f" mm  ({r['n_feasible']}/{r['n_adls']})"
+                                     for r in rows], fontsize=8)
+    ax.set_ylabel("mount x, y, z (wheelchair frame)  (ADLs feasible)", fontsize=8)
     ax.set_title(f"Table 1 ADLs feasible per mount ({opts.mode} mode), best first")
     w = [r["stow_width_m"] * 1000 if r["stow_width_m"] is not None else np.nan for r in rows]
     ax2.barh(range(len(rows)), w, color=["#2c7fb8" if r["fits_door"] else "#d95f02" for r in rows])
@@ -123,7 +127,7 @@ def _figure(path, rows, adls, opts) -> None:
     ax2.set_xlabel("width in the narrowest stow pose [mm]")
     lo = np.nanmin(w) if np.isfinite(w).any() else 600
     ax2.set_xlim(min(lo, opts.door_clear_m * 1000) - 80, max(np.nanmax(w) if np.isfinite(w).any() else 900, opts.door_clear_m * 1000) + 40)
-    ax2.legend(fontsize=8)
+    ax2.legend(fontsize=8, loc="lower center", bbox_to_anchor=(0.5, 1.0), frameon=False)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

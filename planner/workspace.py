@@ -291,18 +291,22 @@ _VIEWS = (("lateral view from the right (x forward, z up)", 0, 2), ("top view (x
 
 def fig_reachable(path, scene, ws: dict) -> None:
     plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(13, 6))
+    fig, axes = plt.subplots(1, 2, figsize=(13, 5.6), layout="constrained")
     P = ws["points_w"]
+    cell = 0.05
     for ax, (title, i, j) in zip(axes, _VIEWS):
-        _draw_bodies(ax, scene, i, j)
-        ax.scatter(P[:, i], P[:, j], s=1.5, c="#c0392b", alpha=0.15, linewidths=0)
+        # density of reachable TCP positions per 5 cm cell (projected): legible where single dots are not
+        ei = np.arange(P[:, i].min() - cell, P[:, i].max() + 2 * cell, cell)
+        ej = np.arange(P[:, j].min() - cell, P[:, j].max() + 2 * cell, cell)
+        *_, m = ax.hist2d(P[:, i], P[:, j], bins=(ei, ej), cmap="Reds", cmin=1, vmin=0)
+        _draw_bodies(ax, scene, i, j, alpha=0.35)
         ax.set_title(title)
         ax.set_xlabel("x [m]")
         ax.set_ylabel("z [m]" if j == 2 else "y [m]")
         ax.set_aspect("equal")
         ax.grid(True, alpha=0.3)
+    fig.colorbar(m, ax=axes, shrink=0.8, label="reachable TCP samples per 5 cm cell (projected)")
     fig.suptitle(f"reachable TCP workspace: {ws['n_valid']} collision-free of {ws['n_samples']} joint-space samples")
-    fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
 

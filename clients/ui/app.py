@@ -36,7 +36,7 @@ from clients.client import TERMINAL_EVENTS, Client, ServiceError, ServiceTimeout
 from service.config import DEFAULT_ENDPOINT
 
 from . import preview as PV
-from .words import outcome_text, reason_text
+from .words import detail_rows, outcome_text, plain_title, reason_text
 
 log = logging.getLogger("adl_motion.ui")
 STATIC = Path(__file__).with_name("static")
@@ -69,7 +69,7 @@ class Backend:
         self._feas_thread: threading.Thread | None = None
         self._previews: dict[str, dict] = {}
         # state
-        self.adls = [{"id": a["id"], "title": a["title"], "table1_no": a["table1_no"],
+        self.adls = [{"id": a["id"], "title": plain_title(a["id"], a["title"]), "paper_title": a["title"], "table1_no": a["table1_no"],
                       "paper_verdict": a.get("paper_verdict"), "status": "checking"} for a in (catalog or _catalog())]
         self.phase = "choose"  # choose | planning | preview | plan_failed | executing | stopping | finished
         self.task: dict | None = None
@@ -371,7 +371,8 @@ class Backend:
                 if gen != self._gen:
                     return
                 self.phase = "plan_failed"
-                self.message = {"heading": "Not possible right now", "text": text, "details": e.message, "code": e.code}
+                self.message = {"heading": "Not possible right now", "text": text, "details": e.message, "code": e.code,
+                                "facts": detail_rows(e.code, err.get("detail"))}
         except Exception as e:  # noqa: BLE001 - show it, do not hang on "planning"
             log.exception("planning failed")
             with self.lock:

@@ -17,7 +17,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from .words import step_text, thing
+from .words import clearance_lines, step_text, thing
 
 VIEWS = ("top", "side")
 MAX_PATH_POINTS = 400
@@ -160,6 +160,35 @@ def _describe(scene_name: str, P: np.ndarray) -> str:
            f"and its lowest {P[:, 2].min() * 100:.0f} cm above the floor."
 
 
+@lru_cache(maxsize=16)
+def _user_checker(scene_name: str, attached: str | None):
+    """A checker of the arm (and the object it carries) against the seated user's bodies only."""
+    from dataclasses import replace
+
+    from planner.collision import CollisionChecker
+    from planner.scene import Scene
+
+    sc = _scene(scene_name)
+    user = Scene(replace(sc.spec, bodies=tuple(b for b in sc.spec.bodies if b.group == "user")))
+    c = CollisionChecker(user)
+    return c.with_attached(attached) if attached else c
+
+
+def user_clearance_m(scene_name: str, traj: dict, idx: np.ndarray) -> float | None:
+    """The smallest clearance (distance less the safety margin, as the planner checks it) between the
+    arm, with what it carries in each segment, and the user, over the setpoints ``idx``."""
+    Q, t = np.asarray(traj["q"], float), np.asarray(traj.get("t") or [], float)
+    segs = [sg for sg in traj.get("segments") or [] if isinstance(sg, dict)]
+    if len(t) != len(Q) or not segs:
+        segs, t = [{"t_start": -1.0, "t_end": math.inf, "attached": None}], np.zeros(len(Q))
+    best = math.inf
+    for sg in segs:
+        sel = idx[(t[idx] >= sg["t_start"] - 1e-9) & (t[idx] <= sg["t_end"] + 1e-9)]
+        if len(sel):
+            best = min(best, float(_user_checker(scene_name, sg.get("attached")).clearances(Q[sel]).min()))
+    return None if not math.isfinite(best) else best
+
+
 def build_preview(traj: dict, summary: dict, title: str) -> dict:
     """Everything the page draws for one plan (small: a few tens of kB)."""
     scene_name = traj.get("scene") or summary.get("scene") or "default"
@@ -191,6 +220,7 @@ def build_preview(traj: dict, summary: dict, title: str) -> dict:
     steps = [step_text(s["label"]) for s in segs if isinstance(s, dict) and s.get("label")]
     duration = float(summary.get("duration_s") or len(Q) * float(traj.get("dt", 0.004)))
     clearance = summary.get("min_clearance_m")
+    to_user = user_clearance_m(scene_name, traj, np.arange(len(Q)))  # every setpoint, as the planner verifies
     return {
         "plan_id": summary.get("plan_id") or traj.get("plan_id"),
         "title": title,
@@ -198,6 +228,10 @@ def build_preview(traj: dict, summary: dict, title: str) -> dict:
         "duration_s": round(duration, 2),
         "steps": steps,
         "min_clearance_cm": None if clearance is None else round(float(clearance) * 100, 1),
+        # the user apart from everything else: "0.6 cm" is often the table the cup stands on, not the person
+        "user_clearance_cm": None if to_user is None else round(to_user * 100, 1),
+        "clearance_text": clearance_lines(None if to_user is None else to_user * 100,
+                                          None if clearance is None else float(clearance) * 100),
         "description": _describe(scene_name, P),
         "views": views,
     }

@@ -6,6 +6,7 @@ these sentences instead, with the original message kept under "Details".
 
 from __future__ import annotations
 
+import math
 import re
 
 _USER_PARTS = {
@@ -131,3 +132,66 @@ def step_text(label: str) -> str:
     s = re.sub(r"^bring to ", "bring it to ", s)
     s = re.sub(r"\b(above|approach|lift|with|to) (?!the |your |a )([a-z])", r"\1 the \2", s)
     return s[:1].upper() + s[1:]
+
+
+# What the arm will do, in the user's words; the seed paper's Table 1 title is the secondary line.
+PLAIN_TITLES = {
+    "ground_pick": "Pick up the bottle from the floor",
+    "table_pick": "Move the cup on the table",
+    "shelf_pick": "Fetch the item from the upper shelf",
+    "hold_medicine": "Bring me the pill bottle",
+    "pen_draw": "Draw on the board with the pen",
+    "door_open": "Open the drawer",
+    "feed": "Bring food from the plate to my mouth",
+    "closet_hanger": "Take the hanger out of the closet",
+    "phone_ear": "Hold the phone at my ear",
+    "hold_heavy": "Bring me the heavy block",
+    "jar_lid": "Open the jar",
+}
+
+
+def plain_title(adl_id: str, paper_title: str) -> str:
+    return PLAIN_TITLES.get(adl_id, paper_title)
+
+
+def clearance_lines(user_cm: float | None, any_cm: float | None) -> list[str]:
+    """The clearance to the person and to everything else, as two separate sentences."""
+    out = []
+    if user_cm is not None:
+        out.append(f"Closest the arm comes to you: {user_cm:.0f} cm." if user_cm >= 1 else
+                   f"Closest the arm comes to you: {user_cm * 10:.0f} mm.")
+    if any_cm is not None:
+        near = f"{any_cm:.0f} cm" if any_cm >= 1 else f"{any_cm * 10:.0f} mm"
+        out.append(f"Closest to the wheelchair and the things around you: at least {near}.")
+    return out
+
+
+def _fact_value(key: str, v) -> str:
+    if isinstance(v, bool) or v is None:
+        return {True: "yes", False: "no", None: "-"}[v]
+    if isinstance(v, (list, tuple)):
+        return ", ".join(_fact_value(key, x) for x in v)
+    if isinstance(v, dict):
+        return "; ".join(f"{k}: {_fact_value(k, x)}" for k, x in v.items())
+    if isinstance(v, float):
+        if key.endswith("_m"):
+            return f"{v * 1000:.0f} mm"
+        if key.endswith("_rad"):
+            return f"{math.degrees(v):.1f}°"
+        for suffix, unit in (("_kg", "kg"), ("_nm", "N·m"), ("_s", "s"), ("_mps", "m/s")):
+            if key.endswith(suffix):
+                return f"{v:.3g} {unit}"
+        return f"{v:.3g}"
+    return str(v)
+
+
+def detail_rows(code: str, detail: dict | None) -> list[list[str]]:
+    """The caregiver's detail of a refusal as a small table: the reason code, then the error's
+    structured facts with units (lengths in mm, angles in degrees)."""
+    rows = [["reason", code]]
+    for k, v in (detail or {}).items():
+        if k in ("fix",):
+            continue
+        name = re.sub(r"_(m|rad|kg|nm|s|mps)$", "", k).replace("_", " ")
+        rows.append([name, _fact_value(k, v)])
+    return rows[:10]

@@ -213,7 +213,8 @@
         b.type = "button"; b.className = "btn adl"; b.dataset.adl = a.id;
         const t = document.createElement("span"); t.className = "adl-title"; t.textContent = a.title;
         const m = document.createElement("span"); m.className = "adl-meta"; m.textContent = `Takes about ${Math.round(a.duration_s)} seconds`;
-        b.append(t, m);
+        const pt = document.createElement("span"); pt.className = "adl-paper"; pt.textContent = a.paper_title || "";
+        b.append(t, pt, m);
         li.append(b);
       } else {
         li.className = "checking";
@@ -226,8 +227,9 @@
       const li = document.createElement("li");
       li.dataset.adlInfeasible = a.id;
       const t = document.createElement("span"); t.className = "title"; t.textContent = a.title;
+      const pt = document.createElement("span"); pt.className = "adl-paper"; pt.textContent = a.paper_title || "";
       const w = document.createElement("span"); w.className = "why"; w.textContent = a.reason_text;
-      li.append(t, w);
+      li.append(t, pt, w);
       return li;
     }));
     if (keep) { const el = list.querySelector(`[data-adl="${keep}"]`); if (el) el.focus(); }
@@ -243,8 +245,9 @@
     if (drawnPreview === p.plan_id) return;
     drawnPreview = p.plan_id;
     $("preview-steps").replaceChildren(...pv.steps.map((s) => { const li = document.createElement("li"); li.textContent = s; return li; }));
-    $("preview-clearance").textContent = pv.min_clearance_cm == null ? "" :
-      `The arm keeps at least ${pv.min_clearance_cm.toFixed(1)} cm from you, the wheelchair and everything around.`;
+    $("preview-clearance").replaceChildren(...(pv.clearance_text || []).map((line) => {
+      const d = document.createElement("span"); d.className = "clearance-line"; d.textContent = line; return d;
+    }));
     $("preview-desc").textContent = pv.description;
     drawViews($("preview-views"), pv, "pv");
   }
@@ -260,6 +263,13 @@
     const m = state.message || {};
     $("h-failed").textContent = m.heading || "Not possible right now";
     $("failed-text").textContent = m.text || "";
+    $("failed-facts").replaceChildren(...(m.facts || []).map(([k, v]) => {
+      const tr = document.createElement("tr");
+      const th = document.createElement("th"); th.scope = "row"; th.textContent = k;
+      const td = document.createElement("td"); td.textContent = v;
+      tr.append(th, td);
+      return tr;
+    }));
     $("failed-details").textContent = m.details || "";
   }
 
