@@ -86,7 +86,7 @@ class PlanResult:
         s = self.summary()
         clear = "-" if s["min_clearance_m"] is None else f"{s['min_clearance_m'] * 1000:.0f} mm"
         return (f"<PlanResult {self.plan_id} ok: {s['duration_s']:.2f} s, {s['n_setpoints']} setpoints, "
-                f"{len(self.segments)} segments, min clearance {clear}, scene {self.scene!r}>")
+                f"{len(self.segments)} segment{'' if len(self.segments) == 1 else 's'}, min clearance {clear}, scene {self.scene!r}>")
 
     def save(self, path) -> "Path":
         """Write the trajectory file (docs/PROTOCOL.md; what `plan --out` writes) to ``path``; returns the path."""

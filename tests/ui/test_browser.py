@@ -332,3 +332,31 @@ def test_closing_the_page_during_motion_stops_the_arm(browser_ctx, rig):
     res = rig.state()["result"]
     assert res["event"] == "stopped" and res["heading"] == "Stopped for safety", res
     wait_for(lambda: rig.arm_speed() < 2e-3, 15, "simulated arm at rest")
+
+
+def test_foreign_host_and_missing_token_refused_page_works_at_127_and_localhost(page, rig, artifacts):
+    import httpx
+
+    # what a DNS-rebinding page would send: its own name as Host; and requests without the token
+    with httpx.Client(base_url=rig.url, timeout=30) as bare:
+        assert bare.get("/", headers={"Host": "evil.example"}).status_code == 403
+        assert bare.post("/api/select", content='{"adl": "table_pick"}',
+                         headers={"Host": "evil.example", "X-ADL-UI-Token": rig.token}).status_code == 403
+        assert bare.post("/api/select", content='{"adl": "table_pick"}').status_code == 403
+        assert bare.post("/api/execute", content='{"plan_id": "x"}').status_code == 403
+        assert bare.get("/").status_code == 403
+    assert rig.state()["phase"] == "choose", "a refused request changed the state"
+    # a page opened without the token is refused; with the printed URL it works, at both names
+    r = page.goto(f"{rig.url}/")
+    assert r.status == 403
+    port = rig.url.rsplit(":", 1)[1]
+    for base in (rig.url, f"http://localhost:{port}"):
+        page.goto(f"{base}/?token={rig.token}&reset=1")
+        page.wait_for_selector("#screen-choose:not([hidden]) [data-adl]")
+        shot(page, f"08-token-{'localhost' if 'localhost' in base else '127'}")
+        # the page's own calls carry the token (cookie): selecting a task starts planning
+        picked = shortest(rig)
+        page.click(f"[data-adl={picked}]")
+        wait_for(lambda: rig.state()["phase"] in ("planning", "preview"), 60, "selection from the page")
+        assert rig.state()["task"]["id"] == picked
+        rig.back_to_choose()
