@@ -108,17 +108,20 @@ def _paper_comparison(args) -> dict:
 def render_paper_comparison(doc: dict, console) -> None:
     from rich.table import Table
 
-    t = Table(title="the paper's six ADLs: ours / the paper's (taught by hand)")
-    for c in ("ADL", "X [cm]", "Y [cm]", "Z [cm]", "peak torque [N·m]", "energy [J]"):
-        t.add_column(esc(c), justify="left" if c == "ADL" else "right")
+    t = Table(title="the paper's six ADLs: TCP extents, ours and the paper's (taught by hand)")
+    for c in ("ADL", "ours X/Y/Z [cm]", "paper X/Y/Z [cm]", "peak [N·m]", "energy [J]"):
+        t.add_column(esc(c), justify="left" if c == "ADL" else "right", no_wrap=c == "ADL")
+
+    def xyz(v) -> str:
+        return "/".join(f"{x:.0f}" for x in v)
+
     for r in doc["adls"]:
-        p = r["paper_cm"]
         if not r["ok"]:
-            t.add_row(r["id"], *(f"[red]{r['reason']}[/] / {v:.1f}" if i == 0 else f"- / {v:.1f}" for i, v in enumerate(p)), "-", "-")
+            t.add_row(r["id"], f"[red]{esc(r['reason'])}[/]", xyz(r["paper_cm"]), "-", "-")
             continue
-        e, tau = r["extents_cm"], r["peak_torque_nm"]
+        tau = r["peak_torque_nm"]
         j = max(range(6), key=lambda i: tau[i])
-        t.add_row(r["id"], *(f"{a:.1f} / {b:.1f}" for a, b in zip(e, p)), f"J{j + 1} {tau[j]:.1f}", f"{r['energy_j']:.1f}")
+        t.add_row(r["id"], xyz(r["extents_cm"]), xyz(r["paper_cm"]), f"J{j + 1} {tau[j]:.1f}", f"{r['energy_j']:.1f}")
     console.print(t)
     console.print(f"[bold green]wrote[/] {esc(doc['out'])} (the comparison and why the figures differ)")
 

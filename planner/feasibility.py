@@ -879,7 +879,7 @@ class _Progress:
         if not console.is_terminal:  # piped or CI: a line per goal with elapsed time instead of a bar
             self.lines = (console, time.monotonic(), done, total)
             return
-        self.p = Progress(TextColumn("feasibility"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[last]}"),
+        self.p = Progress(TextColumn("feasibility"), BarColumn(bar_width=16), MofNCompleteColumn(), TextColumn("{task.fields[last]}"),
                           TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=False)
         self.p.start()
         self.task = self.p.add_task("goals", total=total, completed=done, last="")
@@ -893,7 +893,7 @@ class _Progress:
                           highlight=False, markup=False)
         if self.p is not None:
             mark = "ok" if res["feasible"] else res["reason"]
-            self.p.update(self.task, advance=1, last=f"{res['id'][:40]}: {mark}")
+            self.p.update(self.task, advance=1, last=f"{res['id'][:20]}: {mark[:14]}")  # the line fits 80 columns
 
     def close(self) -> None:
         if self.p is not None:

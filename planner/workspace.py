@@ -313,7 +313,7 @@ def fig_reachable(path, scene, ws: dict) -> None:
 
 def fig_dexterity(path, scene, vm: dict) -> None:
     plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(13, 6))
+    fig, axes = plt.subplots(1, 2, figsize=(13, 5.6), layout="constrained")
     ax_ = vm["axes"]
     D = vm["dexterity"].reshape(len(ax_[0]), len(ax_[1]), len(ax_[2]))
     v = vm["voxel_m"]

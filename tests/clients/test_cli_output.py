@@ -240,3 +240,15 @@ def test_every_mistake_has_the_one_error_format_and_exit_2(capsys, argv, kind):
     if kind is not None:
         assert got == kind
     assert "Traceback" not in "\n".join(err)
+
+
+def test_paper_comparison_table_fits_and_names_its_file(capsys, tmp_path):
+    from planner.adl_catalog import FEASIBLE_IN_PAPER
+
+    out_md = tmp_path / "scratch" / "paper.md"
+    code, out, err = plain(capsys, "paper-comparison", "--out", str(out_md))
+    assert code == 0, err
+    assert_readable(out, "[cm]", "[N·m]", "[J]")
+    assert out_md.exists() and str(out_md) in out.replace("\n", "")
+    rows = [ln for ln in out.splitlines() if any(f" {a} " in ln for a in FEASIBLE_IN_PAPER)]
+    assert len(rows) == len(FEASIBLE_IN_PAPER), out
