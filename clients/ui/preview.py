@@ -160,32 +160,58 @@ def _describe(scene_name: str, P: np.ndarray) -> str:
            f"and its lowest {P[:, 2].min() * 100:.0f} cm above the floor."
 
 
-@lru_cache(maxsize=16)
-def _user_checker(scene_name: str, attached: str | None):
-    """A checker of the arm (and the object it carries) against the seated user's bodies only."""
+@lru_cache(maxsize=8)
+def _user_checker(scene_name: str):
+    """A checker of the arm against the seated user's bodies only."""
     from dataclasses import replace
 
     from planner.collision import CollisionChecker
     from planner.scene import Scene
 
     sc = _scene(scene_name)
-    user = Scene(replace(sc.spec, bodies=tuple(b for b in sc.spec.bodies if b.group == "user")))
-    c = CollisionChecker(user)
-    return c.with_attached(attached) if attached else c
+    return CollisionChecker(Scene(replace(sc.spec, bodies=tuple(b for b in sc.spec.bodies if b.group == "user"))))
+
+
+def _carried(scene_name: str, name: str, q_grasp):
+    """The object a segment carries, from the trajectory file: a named object (objects.yaml), or a scene
+    body picked up (``carried_<body>``), held where it was when the segment began. None if unknown."""
+    from planner.collision import AttachedObject
+    from planner.errors import InvalidInput
+    from planner.poses import Pose
+
+    sc = _scene(scene_name)
+    body = name.removeprefix("carried_")
+    if name.startswith("carried_") and body in sc.index:
+        b = sc.body(body)
+        T_tcp = _kin().tcp(np.asarray(q_grasp, float))
+        return AttachedObject(name, b.shape, tuple(b.size), Pose.from_matrix(np.linalg.inv(T_tcp) @ b.T))
+    try:
+        return AttachedObject.named(name)
+    except InvalidInput:
+        return None
 
 
 def user_clearance_m(scene_name: str, traj: dict, idx: np.ndarray) -> float | None:
     """The smallest clearance (distance less the safety margin, as the planner checks it) between the
-    arm, with what it carries in each segment, and the user, over the setpoints ``idx``."""
+    arm, with what it carries in each segment, and the user, over the setpoints ``idx``; None when a
+    carried object cannot be known from the file (then the page states only the plan's clearance)."""
     Q, t = np.asarray(traj["q"], float), np.asarray(traj.get("t") or [], float)
     segs = [sg for sg in traj.get("segments") or [] if isinstance(sg, dict)]
     if len(t) != len(Q) or not segs:
         segs, t = [{"t_start": -1.0, "t_end": math.inf, "attached": None}], np.zeros(len(Q))
     best = math.inf
     for sg in segs:
-        sel = idx[(t[idx] >= sg["t_start"] - 1e-9) & (t[idx] <= sg["t_end"] + 1e-9)]
-        if len(sel):
-            best = min(best, float(_user_checker(scene_name, sg.get("attached")).clearances(Q[sel]).min()))
+        inside = (t >= sg["t_start"] - 1e-9) & (t <= sg["t_end"] + 1e-9)
+        sel = idx[inside[idx]]
+        if not len(sel):
+            continue
+        checker = _user_checker(scene_name)
+        if sg.get("attached"):
+            obj = _carried(scene_name, sg["attached"], Q[np.argmax(inside)])
+            if obj is None:
+                return None
+            checker = checker.with_attached(obj)
+        best = min(best, float(checker.clearances(Q[sel]).min()))
     return None if not math.isfinite(best) else best
 
 

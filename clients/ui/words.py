@@ -162,7 +162,7 @@ def clearance_lines(user_cm: float | None, any_cm: float | None) -> list[str]:
                    f"Closest the arm comes to you: {user_cm * 10:.0f} mm.")
     if any_cm is not None:
         near = f"{any_cm:.0f} cm" if any_cm >= 1 else f"{any_cm * 10:.0f} mm"
-        out.append(f"Closest to the wheelchair and the things around you: at least {near}.")
+        out.append(f"Closest to the wheelchair and everything else around: at least {near}.")
     return out
 
 
