@@ -78,15 +78,16 @@ def _picture(args) -> dict:
     if not args.out.lower().endswith(".png"):
         raise InvalidInput(f"--out {args.out!r} must end in .png", field="out")
     q = _joints(args)
+    where = "arm as given"
     if q is None:  # the arm is part of the picture: at its rest pose unless told otherwise
         from planner.api import HOME
 
-        q = np.array(HOME)
+        q, where = np.array(HOME), "arm at rest (HOME)"
     sc = _scene(args.scene)
     checker = _checker(args.scene, args.attached)
     report = checker.check(q) if q is not None else None
     try:
-        draw_scene(sc, args.out, q=q, checker=checker, title=f"scene {sc.name!r}" + (
+        draw_scene(sc, args.out, q=q, checker=checker, title=f"scene {sc.name!r}, {where}" + (
             f" - {'COLLISION' if report.collision else 'free'}, clearance {report.min_clearance_m * 1000:.0f} mm" if report else ""))
     except OSError as e:
         raise InvalidInput(f"cannot write {args.out}: {e.strerror}; choose a writable path", field="out") from None
@@ -144,8 +145,9 @@ def draw_scene(scene, path: str, q=None, checker=None, title: str = "") -> None:
         ax.set_ylabel("y [m]" if j == 1 else "z [m]")
         ax.set_aspect("equal")
         ax.grid(True, alpha=0.3)
-    handles = [plt.Rectangle((0, 0), 1, 1, color=c, alpha=0.5) for c in _COLORS.values()]
-    fig.legend(handles, list(_COLORS), loc="lower center", ncol=5)
+    present = [g for g in _COLORS if any(s[0] == g for s in shapes)]  # the legend names only what is drawn
+    handles = [plt.Rectangle((0, 0), 1, 1, color=_COLORS[g], alpha=0.5) for g in present]
+    fig.legend(handles, present, loc="lower center", ncol=len(present))
     fig.suptitle(title or f"scene {scene.name!r}")
     fig.tight_layout(rect=(0, 0.05, 1, 0.96))
     fig.savefig(path, dpi=110)

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .workspace import DOOR_CLEAR_M
+from .workspace import DOOR_CLEAR_M, _Status
 
 
 @dataclass(frozen=True)
@@ -77,7 +77,9 @@ def mount_sweep(out_dir, opts: MountOptions | None = None, workers: int = 1, pro
     for r in feas["results"]:
         by_mount[r["mount"]][r["adl"]] = r
     rows = []
-    for mid, m in mounts.items():
+    status = _Status(progress, "mounts")
+    for k, (mid, m) in enumerate(mounts.items()):
+        status.update(f"stow-pose search, mount {k + 1}/{len(mounts)} ({mid})")
         scene_file = variant_scene_file("default", None, m)
         checker = planner.pipeline(scene_file).checker
         stow = stow_search(planner, checker, opts.stow_samples, opts.seed, rounds=60)
@@ -90,6 +92,7 @@ def mount_sweep(out_dir, opts: MountOptions | None = None, workers: int = 1, pro
                      "stow_width_m": width, "stow_q": stow.get("q"),
                      "door_margin_m": round(opts.door_clear_m - width, 4) if width is not None else None,
                      "fits_door": bool(width is not None and width <= opts.door_clear_m)})
+    status.close()
     rows.sort(key=lambda r: (-r["n_feasible"], r["stow_width_m"] if r["stow_width_m"] is not None else 9.0, r["id"]))
     fig = out / "mounts.png"
     _figure(fig, rows, adls, opts)

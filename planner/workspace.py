@@ -623,22 +623,23 @@ mean dexterity {r['mean_dexterity_reachable']:.2f}.</p>
 class _Status:
     """Progress on stderr: a spinner on a terminal, otherwise (piped, CI) a line per step with elapsed time."""
 
-    def __init__(self, enabled: bool):
+    def __init__(self, enabled: bool, label: str = "workspace"):
         self.s = self.console = None
+        self.label = label
         self.t0 = time.monotonic()
         if enabled:
             from rich.console import Console
 
             self.console = Console(stderr=True)
             if self.console.is_terminal:
-                self.s = self.console.status("workspace")
+                self.s = self.console.status(label)
                 self.s.start()
 
     def update(self, text: str) -> None:
         if self.s is not None:
-            self.s.update(f"workspace: {text}")
+            self.s.update(f"{self.label}: {text}")
         elif self.console is not None:
-            self.console.print(f"workspace: {text} ({time.monotonic() - self.t0:.0f} s)", highlight=False)
+            self.console.print(f"{self.label}: {text} ({time.monotonic() - self.t0:.0f} s)", highlight=False, markup=False)
 
     def close(self) -> None:
         if self.s is not None:
