@@ -111,7 +111,7 @@ def num(v, digits: int = 3) -> str:
         return str(v)
     if not math.isfinite(v):
         return str(v)
-    if abs(v) < 10 ** -(digits + 3):
+    if abs(v) < 5e-4:  # rounding noise such as 3.64e-17 for a zero; a person reads fixed point
         return "0"
     return f"{v:.{digits}g}" if abs(v) < 10 ** digits else f"{v:.0f}"
 

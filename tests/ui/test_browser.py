@@ -346,7 +346,9 @@ def test_foreign_host_and_missing_token_refused_page_works_at_127_and_localhost(
         assert bare.post("/api/execute", content='{"plan_id": "x"}').status_code == 403
         assert bare.get("/").status_code == 403
     assert rig.state()["phase"] == "choose", "a refused request changed the state"
-    # a page opened without the token is refused; with the printed URL it works, at both names
+    # a page opened without the token (and without the cookie an earlier visit left) is refused; with
+    # the printed URL it works, at both names
+    page.context.clear_cookies()
     r = page.goto(f"{rig.url}/")
     assert r.status == 403
     port = rig.url.rsplit(":", 1)[1]
@@ -359,4 +361,10 @@ def test_foreign_host_and_missing_token_refused_page_works_at_127_and_localhost(
         page.click(f"[data-adl={picked}]")
         wait_for(lambda: rig.state()["phase"] in ("planning", "preview"), 60, "selection from the page")
         assert rig.state()["task"]["id"] == picked
+        wait_screen(page, "screen-preview")
+        # the clearance to the user and to the surroundings, as two sentences
+        lines = page.locator("#preview-clearance .clearance-line").all_inner_texts()
+        assert len(lines) == 2 and "to you" in lines[0] and "wheelchair" in lines[1], lines
+        page.locator("#preview-clearance").scroll_into_view_if_needed()
+        shot(page, f"09-clearance-{'localhost' if 'localhost' in base else '127'}")
         rig.back_to_choose()
