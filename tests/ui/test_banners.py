@@ -12,7 +12,7 @@ import urllib.request
 import pytest
 
 from tests.service.procs import FAKE, free_port, ready_client, spawn, terminate, wait_for
-from tests.ui.conftest import shot
+from tests.ui.conftest import shot, ui_token
 
 pytestmark = pytest.mark.browser
 HIDDEN = "document.getElementById('banner').hidden"
@@ -33,10 +33,12 @@ def test_banners_name_a_lost_arm_and_a_lost_service_and_clear_when_they_return(b
     errors: list[str] = []
     try:
         ready_client(zport, workers=1, arm=True, timeout=90).close()
-        wait_for(lambda: urllib.request.urlopen(f"http://127.0.0.1:{hport}/", timeout=2).status == 200, 60, "the UI's page")
+        token = ui_token(tmp_path / "ui.log")
+        wait_for(lambda: urllib.request.urlopen(f"http://127.0.0.1:{hport}/?token={token}", timeout=2).status == 200, 60,
+                 "the UI's page")
         page = browser_ctx.new_page()
         page.on("pageerror", lambda e: errors.append(str(e)))
-        page.goto(f"http://127.0.0.1:{hport}/?reset=1")
+        page.goto(f"http://127.0.0.1:{hport}/?token={token}&reset=1")
         page.wait_for_function(HIDDEN, timeout=60000)  # service and arm connected: no banner
 
         terminate(procs.pop("arm"))  # the arm is switched off
