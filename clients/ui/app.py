@@ -573,11 +573,15 @@ def create_app(backend: Backend, allowed_origins: set[str] | None = None, token:
         host = headers.get("host", "")
         return origin in (f"http://{host}", f"https://{host}") or (allowed_origins is not None and origin in allowed_origins)
 
+    def cookie_name(conn) -> str:  # cookies ignore the port: one name per port, so two UIs on one host coexist
+        return f"{TOKEN_COOKIE}_{conn.url.port or 80}"
+
     def token_ok(conn) -> bool:
         if token is None:
             return True
-        given = conn.headers.get(TOKEN_HEADER) or conn.cookies.get(TOKEN_COOKIE) or conn.query_params.get("token") or ""
-        return hmac.compare_digest(given.encode(), token.encode())
+        # any one that matches: a stale cookie of an earlier launch must not hide the URL's new token
+        given = (conn.headers.get(TOKEN_HEADER), conn.query_params.get("token"), conn.cookies.get(cookie_name(conn)))
+        return any(g is not None and hmac.compare_digest(g.encode(), token.encode()) for g in given)
 
     def refused(what: str):
         return JSONResponse(_err("forbidden", f"{what}: open the page with the URL that `adl-motion ui` printed "
@@ -605,7 +609,7 @@ def create_app(backend: Backend, allowed_origins: set[str] | None = None, token:
                                      "(http://127.0.0.1:PORT/?token=...).", status_code=403)
         resp = FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-store"})
         if token is not None:  # the page's later calls and its websocket carry the token as a same-site cookie
-            resp.set_cookie(TOKEN_COOKIE, token, httponly=True, samesite="strict")
+            resp.set_cookie(cookie_name(request), token, httponly=True, samesite="strict")
         return resp
 
     async def state(request: Request):

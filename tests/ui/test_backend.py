@@ -223,6 +223,11 @@ def test_foreign_host_and_missing_token_are_refused_stop_needs_no_token():
             assert http.post("/api/back", json={}).status_code == 200  # the cookie
             with http.websocket_connect("/ws") as ws:
                 assert json.loads(ws.receive_text())["type"] == "state"
+            # a stale cookie of an earlier launch does not hide the new URL's token
+            http.cookies.clear()
+            http.cookies.set("adl_ui_token_80", "an-earlier-launch")
+            assert http.get("/").status_code == 403
+            assert http.get("/?token=secret-t0ken").status_code == 200
             # STOP: one press, no token needed, never refused to a page of this host
             http.cookies.clear()
             assert http.post("/api/stop", json={}).status_code == 200 and fake.stops
