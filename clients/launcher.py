@@ -43,6 +43,9 @@ def tcp_host_port(endpoint: str) -> tuple[str, int] | None:
 def port_free(host: str, port: int) -> bool:
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     with socket.socket(family) as s:
+        # as the servers themselves bind: a port left in TIME_WAIT by a process that just died is free,
+        # one that something listens on is not
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind((host, port))
         except OSError:
