@@ -39,6 +39,12 @@ def _serve(args: argparse.Namespace) -> dict:
         raise InvalidInput("--heartbeat-ms must be a number of milliseconds in [4, 10000]", code="invalid_arguments")
     if args.scenes_dir is not None and not Path(args.scenes_dir).is_dir():
         raise InvalidInput("--scenes-dir must be an existing directory", code="invalid_arguments", field="scenes_dir")
+    if not args.config:  # before any process starts: a taken port is the user's to fix, not a crash in zenoh
+        from clients.launcher import require_free, tcp_host_port
+        from service.config import DEFAULT_ENDPOINT
+
+        if (hp := tcp_host_port(args.listen or DEFAULT_ENDPOINT)) is not None:
+            require_free(*hp, "the service endpoint", "--listen ENDPOINT")
     opts = ServerOptions(config_file=args.config, listen=args.listen, workers=args.workers, queue_max=args.queue,
                          arm=args.arm, planner_factory=args.planner_factory, max_plans=args.max_plans,
                          instance_id=args.instance_id, dask=args.dask,

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .workspace import DOOR_CLEAR_M
+from .workspace import DOOR_CLEAR_M, _Status
 
 
 @dataclass(frozen=True)
@@ -77,7 +77,9 @@ def mount_sweep(out_dir, opts: MountOptions | None = None, workers: int = 1, pro
     for r in feas["results"]:
         by_mount[r["mount"]][r["adl"]] = r
     rows = []
-    for mid, m in mounts.items():
+    status = _Status(progress, "mounts")
+    for k, (mid, m) in enumerate(mounts.items()):
+        status.update(f"stow-pose search, mount {k + 1}/{len(mounts)} ({mid})")
         scene_file = variant_scene_file("default", None, m)
         checker = planner.pipeline(scene_file).checker
         stow = stow_search(planner, checker, opts.stow_samples, opts.seed, rounds=60)
@@ -90,6 +92,7 @@ def mount_sweep(out_dir, opts: MountOptions | None = None, workers: int = 1, pro
                      "stow_width_m": width, "stow_q": stow.get("q"),
                      "door_margin_m": round(opts.door_clear_m - width, 4) if width is not None else None,
                      "fits_door": bool(width is not None and width <= opts.door_clear_m)})
+    status.close()
     rows.sort(key=lambda r: (-r["n_feasible"], r["stow_width_m"] if r["stow_width_m"] is not None else 9.0, r["id"]))
     fig = out / "mounts.png"
     _figure(fig, rows, adls, opts)
@@ -109,13 +112,17 @@ def _figure(path, rows, adls, opts) -> None:
     from matplotlib.colors import ListedColormap
 
     M = np.array([[1 if a in r["feasible"] else 0 for a in adls] for r in rows])
-    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(14, 0.45 * len(rows) + 3), gridspec_kw={"width_ratios": [3, 1]}, sharey=True)
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(14, 0.6 * len(rows) + 3), gridspec_kw={"width_ratios": [3, 1]}, sharey=True)
     ax.imshow(M, cmap=ListedColormap(["#f4c7c3", "#b7e1cd"]), vmin=0, vmax=1, aspect="auto")
     for i, r in enumerate(rows):
         for j, a in enumerate(adls):
-            ax.text(j, i, "ok" if M[i, j] else r["reasons"][a][:10], ha="center", va="center", fontsize=6)
+            # the whole reason code, a word per line, so that it fits its cell
+            ax.text(j, i, "ok" if M[i, j] else r["reasons"][a].replace("_", "\n"), ha="center", va="center",
+                    fontsize=8, linespacing=0.9)
     ax.set_xticks(range(len(adls)), adls, rotation=45, ha="right", fontsize=8)
-    ax.set_yticks(range(len(rows)), [f"{r['id']}  ({r['n_feasible']}/{r['n_adls']})" for r in rows], fontsize=8)
+    ax.set_yticks(range(len(rows)), [", ".join(f"{v * 1000:.0f}" for v in r["position"]) + f" mm  ({r['n_feasible']}/{r['n_adls']})"
+                                     for r in rows], fontsize=8)
+    ax.set_ylabel("mount x, y, z (wheelchair frame)  (ADLs feasible)", fontsize=8)
     ax.set_title(f"Table 1 ADLs feasible per mount ({opts.mode} mode), best first")
     w = [r["stow_width_m"] * 1000 if r["stow_width_m"] is not None else np.nan for r in rows]
     ax2.barh(range(len(rows)), w, color=["#2c7fb8" if r["fits_door"] else "#d95f02" for r in rows])
@@ -123,7 +130,7 @@ def _figure(path, rows, adls, opts) -> None:
     ax2.set_xlabel("width in the narrowest stow pose [mm]")
     lo = np.nanmin(w) if np.isfinite(w).any() else 600
     ax2.set_xlim(min(lo, opts.door_clear_m * 1000) - 80, max(np.nanmax(w) if np.isfinite(w).any() else 900, opts.door_clear_m * 1000) + 40)
-    ax2.legend(fontsize=8)
+    ax2.legend(fontsize=8, loc="lower center", bbox_to_anchor=(0.5, 1.0), frameon=False)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -291,25 +291,29 @@ _VIEWS = (("lateral view from the right (x forward, z up)", 0, 2), ("top view (x
 
 def fig_reachable(path, scene, ws: dict) -> None:
     plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(13, 6))
+    fig, axes = plt.subplots(1, 2, figsize=(13, 5.6), layout="constrained")
     P = ws["points_w"]
+    cell = 0.05
     for ax, (title, i, j) in zip(axes, _VIEWS):
-        _draw_bodies(ax, scene, i, j)
-        ax.scatter(P[:, i], P[:, j], s=1.5, c="#c0392b", alpha=0.15, linewidths=0)
+        # density of reachable TCP positions per 5 cm cell (projected): legible where single dots are not
+        ei = np.arange(P[:, i].min() - cell, P[:, i].max() + 2 * cell, cell)
+        ej = np.arange(P[:, j].min() - cell, P[:, j].max() + 2 * cell, cell)
+        *_, m = ax.hist2d(P[:, i], P[:, j], bins=(ei, ej), cmap="Reds", cmin=1, vmin=0)
+        _draw_bodies(ax, scene, i, j, alpha=0.35)
         ax.set_title(title)
         ax.set_xlabel("x [m]")
         ax.set_ylabel("z [m]" if j == 2 else "y [m]")
         ax.set_aspect("equal")
         ax.grid(True, alpha=0.3)
+    fig.colorbar(m, ax=axes, shrink=0.8, label="reachable TCP samples per 5 cm cell (projected)")
     fig.suptitle(f"reachable TCP workspace: {ws['n_valid']} collision-free of {ws['n_samples']} joint-space samples")
-    fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
 
 
 def fig_dexterity(path, scene, vm: dict) -> None:
     plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(13, 6))
+    fig, axes = plt.subplots(1, 2, figsize=(13, 5.6), layout="constrained")
     ax_ = vm["axes"]
     D = vm["dexterity"].reshape(len(ax_[0]), len(ax_[1]), len(ax_[2]))
     v = vm["voxel_m"]
@@ -617,17 +621,25 @@ mean dexterity {r['mean_dexterity_reachable']:.2f}.</p>
 
 
 class _Status:
-    def __init__(self, enabled: bool):
-        self.s = None
+    """Progress on stderr: a spinner on a terminal, otherwise (piped, CI) a line per step with elapsed time."""
+
+    def __init__(self, enabled: bool, label: str = "workspace"):
+        self.s = self.console = None
+        self.label = label
+        self.t0 = time.monotonic()
         if enabled:
             from rich.console import Console
 
-            self.s = Console(stderr=True).status("workspace")
-            self.s.start()
+            self.console = Console(stderr=True)
+            if self.console.is_terminal:
+                self.s = self.console.status(label)
+                self.s.start()
 
     def update(self, text: str) -> None:
         if self.s is not None:
-            self.s.update(f"workspace: {text}")
+            self.s.update(f"{self.label}: {text}")
+        elif self.console is not None:
+            self.console.print(f"{self.label}: {text} ({time.monotonic() - self.t0:.0f} s)", highlight=False, markup=False)
 
     def close(self) -> None:
         if self.s is not None:

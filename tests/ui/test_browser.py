@@ -22,7 +22,7 @@ ENV_ABORTS = ("arm_fault", "arm_heartbeat_lost")
 
 
 def open_ui(page, rig, query: str = "reset=1"):
-    page.goto(f"{rig.url}/?{query}")
+    page.goto(f"{rig.url}/?token={rig.token}&{query}")
     page.wait_for_selector("#screen-choose:not([hidden]) [data-adl]")
 
 
@@ -282,7 +282,7 @@ def test_auto_scan_one_switch_and_settings(page, rig):
     rig.back_to_choose()
     wait_screen(page, "screen-choose")
     # the settings screen: every setting is a button (scannable, dwell-able)
-    page.goto(f"{rig.url}/?reset=1")
+    page.goto(f"{rig.url}/?token={rig.token}&reset=1")
     page.click("#settings-btn")
     wait_screen(page, "settings")
     page.click("[data-set=dwell][data-value=on]")
@@ -332,3 +332,39 @@ def test_closing_the_page_during_motion_stops_the_arm(browser_ctx, rig):
     res = rig.state()["result"]
     assert res["event"] == "stopped" and res["heading"] == "Stopped for safety", res
     wait_for(lambda: rig.arm_speed() < 2e-3, 15, "simulated arm at rest")
+
+
+def test_foreign_host_and_missing_token_refused_page_works_at_127_and_localhost(page, rig, artifacts):
+    import httpx
+
+    # what a DNS-rebinding page would send: its own name as Host; and requests without the token
+    with httpx.Client(base_url=rig.url, timeout=30) as bare:
+        assert bare.get("/", headers={"Host": "evil.example"}).status_code == 403
+        assert bare.post("/api/select", content='{"adl": "table_pick"}',
+                         headers={"Host": "evil.example", "X-ADL-UI-Token": rig.token}).status_code == 403
+        assert bare.post("/api/select", content='{"adl": "table_pick"}').status_code == 403
+        assert bare.post("/api/execute", content='{"plan_id": "x"}').status_code == 403
+        assert bare.get("/").status_code == 403
+    assert rig.state()["phase"] == "choose", "a refused request changed the state"
+    # a page opened without the token (and without the cookie an earlier visit left) is refused; with
+    # the printed URL it works, at both names
+    page.context.clear_cookies()
+    r = page.goto(f"{rig.url}/")
+    assert r.status == 403
+    port = rig.url.rsplit(":", 1)[1]
+    for base in (rig.url, f"http://localhost:{port}"):
+        page.goto(f"{base}/?token={rig.token}&reset=1")
+        page.wait_for_selector("#screen-choose:not([hidden]) [data-adl]")
+        shot(page, f"08-token-{'localhost' if 'localhost' in base else '127'}")
+        # the page's own calls carry the token (cookie): selecting a task starts planning
+        picked = shortest(rig)
+        page.click(f"[data-adl={picked}]")
+        wait_for(lambda: rig.state()["phase"] in ("planning", "preview"), 60, "selection from the page")
+        assert rig.state()["task"]["id"] == picked
+        wait_screen(page, "screen-preview")
+        # the clearance to the user and to the surroundings, as two sentences
+        lines = page.locator("#preview-clearance .clearance-line").all_inner_texts()
+        assert len(lines) == 2 and "to you" in lines[0] and "wheelchair" in lines[1], lines
+        page.locator("#preview-clearance").scroll_into_view_if_needed()
+        shot(page, f"09-clearance-{'localhost' if 'localhost' in base else '127'}")
+        rig.back_to_choose()
