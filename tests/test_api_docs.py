@@ -3,6 +3,7 @@ section of the document it belongs to (found by walking the pydantic models, nes
 
 from __future__ import annotations
 
+import json
 import re
 import typing
 from pathlib import Path
@@ -77,10 +78,14 @@ def test_the_docs_name_no_files_outside_the_project():
         assert (API.parent.parent / ref).is_file(), ref
 
 
-def test_the_five_line_example_runs_as_written(capsys):
+def test_the_five_line_example_runs_as_written(capsys, tmp_path, monkeypatch):
     code = re.search(r"```python\n(.*?)```", API.read_text(), re.S).group(1)
     assert len([ln for ln in code.splitlines() if ln.strip()]) == 5
+    out = tmp_path / "table_pick.json"
+    code = code.replace('"/tmp/table_pick.json"', repr(str(out)))  # the example's path, in this test's folder
     scope: dict = {}
     exec(compile(code, "docs/API.md", "exec"), scope)
-    assert scope["result"].ok and capsys.readouterr().out.startswith("True ")
-    assert set(scope["trajectory"]) >= {"t", "q", "qd", "qdd", "tau", "dt", "scene", "goal"}
+    printed = capsys.readouterr().out
+    assert scope["result"].ok and printed.startswith("<PlanResult ") and len(printed.splitlines()) == 1
+    doc = json.loads(out.read_text())
+    assert set(doc) >= {"t", "q", "qd", "qdd", "tau", "dt", "scene", "goal"}

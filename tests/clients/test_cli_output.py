@@ -191,7 +191,7 @@ def test_unreachable_service_is_a_user_mistake_naming_endpoint_and_flag(capsys):
     (["sim-arm", "--connect", "tcp/localhost:99999"], "--connect"),
     (["serve", "--listen", "tpc/127.0.0.1:7447"], "--listen"),
     (["ui", "--connect", "localhost"], "--connect"),
-    (["feasibility", "--router", "router:7447"], "--router"),
+    (["router", "--listen", "router:7447"], "--listen"),
 ])
 def test_endpoint_syntax_is_validated(capsys, argv, flag):
     code, kind, err, _ = error_of(capsys, *argv)
