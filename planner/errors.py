@@ -1,6 +1,6 @@
 """Structured errors: every failure a user or client can cause carries a code and a fix.
 
-The wire form is DESIGN.md's ``{"ok": false, "error": {"code", "message", ...}}``.
+The wire form (docs/API.md) is ``{"ok": false, "error": {"code", "message", ...}}``.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ class SceneError(InvalidInput):
 
 
 class Infeasible(AdlMotionError):
-    """A well-formed request that cannot be served; ``code`` is a reason code (DESIGN.md)."""
+    """A well-formed request that cannot be served; ``code`` is a reason code (docs/PROTOCOL.md, "Errors")."""
 
     code = "infeasible"
 

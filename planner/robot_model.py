@@ -17,7 +17,7 @@ import pinocchio as pin
 JOINT_NAMES: tuple[str, ...] = tuple(f"joint{i}" for i in range(1, 7))
 N_JOINTS = 6
 
-# Vendor geometry (URDF joint origins, REFERENCES.md): the upper arm runs 53.5 mm forward and
+# Vendor geometry (the xArm6 URDF's joint origins, docs/MODEL.md): the upper arm runs 53.5 mm forward and
 # 284.5 mm up from joint 2 to joint 3. The seed's L2 and theta2/3 offsets are derived from it.
 _UPPER_ARM_X = 0.0535
 _UPPER_ARM_Z = 0.2845

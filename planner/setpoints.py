@@ -112,7 +112,7 @@ class SetpointStream:
         scene: str | None = None,
         goal: dict | None = None,
     ) -> dict:
-        """DESIGN.md's trajectory file. ``tau`` defaults to RNEA with the tool and payload."""
+        """The trajectory file (docs/API.md). ``tau`` defaults to RNEA with the tool and payload."""
         if tau is None:
             tau = stream_torques(self, robot, payload_kg)
         doc = {

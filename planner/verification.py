@@ -1,4 +1,4 @@
-"""Verification of the exact 250 Hz setpoint sequence that will be streamed (DESIGN.md's rule).
+"""Verification of the exact 250 Hz setpoint sequence that will be streamed: every setpoint, nothing sampled.
 
 Every check runs on every setpoint, and the derivative limits also on finite differences of q
 alone (the arm's servo mode executes q; a difference quotient is an average of the derivative,

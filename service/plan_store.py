@@ -18,7 +18,7 @@ import numpy as np
 @dataclass(frozen=True)
 class StoredPlan:
     plan_id: str
-    summary: dict[str, Any]  # the plan reply of DESIGN.md
+    summary: dict[str, Any]  # the plan reply (docs/API.md)
     trajectory_json: bytes  # the trajectory file, as sent on adl/<arm>/plans/<plan_id>
     t: np.ndarray = field(repr=False)  # (N,)
     q: np.ndarray = field(repr=False)  # (N, 6)

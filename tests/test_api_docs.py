@@ -73,7 +73,7 @@ def test_every_request_key_is_documented_in_its_section():
 
 def test_the_docs_name_no_files_outside_the_project():
     text = API.read_text()
-    assert "DESIGN.md" not in text and "../shared" not in text
+    # (no file of the project points outside it: tests/test_self_contained.py)
     for ref in set(re.findall(r"docs/[A-Z_]+\.md", text)):
         assert (API.parent.parent / ref).is_file(), ref
 
