@@ -7,8 +7,9 @@ tracking error bounded, setpoints at 250 Hz within 1 %.
 This shared VM loses its CPU for 40-150 ms at a time (docs/PROTOCOL.md), which trips the product's
 40 ms heartbeat and the arm's 3-cycle watchdog: here the service runs with a 250 ms heartbeat and the
 arm with a 60-cycle watchdog, and an execution aborted by such a
-stall is re-planned from the arm's state and retried (at most twice); every attempt is kept in the
-assertion messages. The fault tests (tests/service) check the 40 ms default itself.
+stall is re-planned from the arm's state and retried once, only on measured evidence of the stall
+(no blanket reruns: tests/conftest.py); every attempt is kept in the assertion messages, and every
+execution's independent monitor must count zero violations. The fault tests (tests/service) check the 40 ms default itself.
 """
 
 from __future__ import annotations
@@ -22,11 +23,11 @@ import pytest
 from planner.adl_catalog import FEASIBLE_IN_PAPER
 from planner.api import HOME
 from planner.kinematics import Kinematics
-from tests.service.e2e_helpers import Recorder, rate_hz
+from tests.service.e2e_helpers import Recorder, monitor_clean, rate_hz
 from clients.client import ServiceError
 from tests.service.procs import free_port, ready_client, spawn, terminate
 
-pytestmark = pytest.mark.e2e
+pytestmark = [pytest.mark.e2e, pytest.mark.flaky(reruns=0)]  # retries only on a measured stall, in _execute
 
 
 @pytest.fixture(scope="module")
@@ -51,45 +52,50 @@ def _arm_q(c) -> list[float]:
     return [float(v) for v in c.status()["arm"]["q"]]
 
 
-def _execute(c, request: dict, attempts: int = 3):
-    """Plan from the arm's joints and execute until a run is done without a schedule stall (the
-    executor re-anchors its clock after a stall over 100 ms and counts it in ``overruns``). Before a
-    retry the arm goes back to the task's start; if every attempt stalled, the last run (the arm is
-    where it left it) is returned."""
+def _execute(c, rec, request: dict):
+    """Plan from the arm's joints and execute to ``done``; every execution's independent monitor must
+    count zero violations. One retry at most, and only on measured evidence of a machine stall: the
+    executor's ``overruns`` (its clock re-anchored after a cycle over 100 ms late), an abort by
+    ``arm_heartbeat_lost`` (the arm's states were late), or a start refused as ``arm_state_stale``.
+    ``arm_fault`` and every other abort or refusal fail at once. Before the retry the arm goes back to
+    the task's start; a retried run that stalled again is returned as it is (its figures allow for it)."""
     tries = []
-    for attempt in range(attempts):
+    for attempt in range(2):
         if attempt:
             time.sleep(0.5)
-            _go(c, request)
+            _go(c, rec, request)
         plan = c.plan(dict(request, start=_arm_q(c)), timeout=120)
         try:
             ex = c.execute(plan["plan_id"], timeout=10)
         except ServiceError as e:
-            # a stall made the arm's state stale, or the arm still settles: a refusal, not a motion
-            assert e.code in ("arm_state_stale", "arm_moving", "start_mismatch"), e.doc
             tries.append(e.doc)
-            continue
+            if e.code == "arm_state_stale" and attempt == 0:
+                continue
+            raise AssertionError(f"refused without a measured stall: {tries}") from e
         ev = ex.wait(timeout=plan["duration_s"] + 30)
         tries.append(ev)
-        if ev["event"] == "done" and (ev.get("timing", {}).get("overruns", 0) == 0 or attempt == attempts - 1):
+        monitor_clean(rec, time.monotonic())
+        stalled = ev.get("timing", {}).get("overruns", 0) > 0 or ev.get("reason") == "arm_heartbeat_lost"
+        if ev["event"] == "done" and (not stalled or attempt == 1):
             return plan, ex, ev, tries
-        assert ev["event"] in ("done", "aborted") and ev.get("reason") in (None, "arm_heartbeat_lost", "arm_fault"), tries
+        assert stalled and attempt == 0, f"not done, and no measured stall: {tries}"
     raise AssertionError(f"no attempt finished: {tries}")
 
 
-def _go(c, request: dict) -> None:
+def _go(c, rec, request: dict) -> None:
     """Before retrying an ADL: back to its start (home), wherever the stalled run left the arm."""
     if "adl" not in request:
         return
     plan = c.plan({"joints": list(HOME), "seed": 1, "start": _arm_q(c)}, timeout=60)
     c.execute(plan["plan_id"], timeout=10).wait(timeout=plan["duration_s"] + 30)
+    monitor_clean(rec, time.monotonic())
 
 
 @pytest.mark.parametrize("adl", FEASIBLE_IN_PAPER)
 def test_feasible_adl_executes_on_the_simulated_arm(rig, adl):
     c, rec, _ = rig
     kin = Kinematics()
-    plan, ex, ev, tries = _execute(c, {"adl": adl, "seed": 1})
+    plan, ex, ev, tries = _execute(c, rec, {"adl": adl, "seed": 1})
     traj = c.fetch(plan["plan_id"], timeout=30)
     time.sleep(0.2)  # the arm settles on its last setpoint; let its state arrive
     q_arm = np.asarray(_arm_q(c))
@@ -121,4 +127,4 @@ def test_feasible_adl_executes_on_the_simulated_arm(rig, adl):
     assert track < 0.3, (adl, track, states[k][0] - t_first, states[k][3], ev.get("max_tracking_error_rad"))
     assert float(np.median(errs)) < 0.01, (adl, float(np.median(errs)))
     # back home for the next ADL
-    _execute(c, {"joints": list(HOME), "seed": 1, "scene": "default"})
+    _execute(c, rec, {"joints": list(HOME), "seed": 1, "scene": "default"})
