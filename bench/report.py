@@ -60,11 +60,18 @@ TARGETS = (
     ("IK, nearest-to-seed per s (local continuation)", ">= 5,000", "ik", ("local_nearest_per_s",), "{:,.0f}", True, 5000),
     ("IK, exact nearest (all solutions enumerated) per s", ">= 5,000", "ik", ("exact_nearest_per_s",), "{:,.0f}", True, 5000),
     ("IK success on random reachable poses", ">= 99.9 %", "ik", ("all_solutions_success",), "{:.2%}", True, 0.999),
-    ("state checks per s, batched, default scene incl. FK", ">= 50,000", "collision", ("states_per_s_batch1000",), "{:,.0f}", True, 50000),
-    ("state checks per s, one state per call", ">= 50,000", "collision", ("states_per_s_single_is_valid",), "{:,.0f}", True, 50000),
-    ("typical edges per s", ">= 5,000", "collision", ("edges_per_s",), "{:,.0f}", True, 5000),
-    ("free-space segment, request to verified setpoints, median ms", "<= 50", "pipeline", ("free_segment_median_ms",), "{:.0f}", False, 50),
-    ("free-space segment, p95 ms", "<= 250", "pipeline", ("free_segment_p95_ms",), "{:.0f}", False, 250),
+    # issue 13: fast verified planning
+    ("whole-ADL plan, six paper ADLs, warm process, median ms", "<= 100", "plan", ("warm", "median_ms"), "{:.0f}", False, 100),
+    ("whole-ADL plan, p95 ms", "<= 200", "plan", ("warm", "p95_ms"), "{:.0f}", False, 200),
+    ("`adl-motion plan` as a fresh process, s", "<= 3", "plan", ("cold", "cli_plan_fresh_process_s"), "{:.2f}", False, 3.0),
+    ("first plan in a new worker, s", "<= 2", "plan", ("cold", "first_plan_new_worker_s"), "{:.2f}", False, 2.0),
+    ("free-space segment, request to verified setpoints, median ms", "<= 25", "pipeline", ("free_segment_median_ms",), "{:.0f}", False, 25),
+    ("free-space segment, p95 ms", "<= 100", "pipeline", ("free_segment_p95_ms",), "{:.0f}", False, 100),
+    ("Planner.check (one state, with clearance) per s", ">= 10,000", "collision", ("check_per_s_single",), "{:,.0f}", True, 10000),
+    ("state checks per s, batched, default scene incl. FK", ">= 300,000", "collision", ("states_per_s_batch1000",), "{:,.0f}", True, 300000),
+    ("typical edges per s", ">= 10,000", "collision", ("edges_per_s",), "{:,.0f}", True, 10000),
+    ("feasibility, Table 1 in plan mode, 2 workers, goals/s", ">= 10", "feasibility", ("table1_plan", "workers_2", "goals_per_s"), "{:.2f}", True, 10),
+    ("our median planning time / mplib's (bench-peers)", "<= 0.5", "peers", ("paired", "mplib", "plan_time_ratio_median"), "{:.2f}", False, 0.5),
     ("250 Hz publish lateness p99 ms", "<= 1", "service", ("stream", "publish_lateness_ms", "lateness_p99_ms"), "{:.2f}", False, 1.0),
 )
 
@@ -75,19 +82,32 @@ def _dig(doc, path):
     return doc
 
 
-def _targets(docs: dict) -> list[str]:
-    out = ["## Targets at a glance", "", "| metric | target | measured | met |", "| --- | --- | --- | --- |"]
+BEFORE = RESULTS / "before"  # the results this round started from (bench/results/before/*.json)
+
+
+def _value(docs: dict, name: str, path) -> float | None:
+    try:
+        return float(_dig(docs[name], path))
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def _targets(docs: dict, before: dict) -> list[str]:
+    out = ["## Targets at a glance", "",
+           "\"before\" is the result this round started from (`bench/results/before/`, each file dated inside).", "",
+           "| metric | target | before | measured | met |", "| --- | --- | --- | --- | --- |"]
     for what, target, name, path, fmt, higher, bar in TARGETS:
-        try:
-            v = float(_dig(docs[name], path))
-        except (KeyError, TypeError, ValueError):
-            out.append(f"| {what} | {target} | not measured | |")
+        b = _value(before, name, path)
+        was = fmt.format(b) if b is not None else "–"
+        v = _value(docs, name, path)
+        if v is None:
+            out.append(f"| {what} | {target} | {was} | not measured | |")
             continue
         met = v >= bar if higher else v <= bar
-        out.append(f"| {what} | {target} | {fmt.format(v)} | {'yes' if met else '**no**'} |")
+        out.append(f"| {what} | {target} | {was} | {fmt.format(v)} | {'yes' if met else '**no**'} |")
     if "pipeline" in docs:
         ok = all(a["success"] == 1.0 for a in docs["pipeline"]["per_adl"].values())
-        out.append(f"| the six feasible ADLs, success over {docs['pipeline']['seeds']} seeds | 100 % | "
+        out.append(f"| the six feasible ADLs, success over {docs['pipeline']['seeds']} seeds | 100 % | | "
                    f"{'100 %' if ok else 'below 100 %'} | {'yes' if ok else '**no**'} |")
     return out + [""]
 
@@ -102,7 +122,13 @@ def write_report() -> Path:
             docs[p.stem] = json.loads(p.read_text())
         except (ValueError, OSError):
             continue
-    lines += _targets(docs)
+    before = {}
+    for p in sorted(BEFORE.glob("*.json")):
+        try:
+            before[p.stem] = json.loads(p.read_text())
+        except (ValueError, OSError):
+            continue
+    lines += _targets(docs, before)
     for name, doc in docs.items():
         lines += _section(doc, RESULTS / f"{name}.json")
     DOC.parent.mkdir(exist_ok=True)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 # Order matters only for reading; each runs in its own process so one cannot warm another.
-BENCHES = ("bench_ik", "bench_collision", "bench_trajectory", "bench_pipeline", "bench_service", "bench_feasibility")
+BENCHES = ("bench_ik", "bench_collision", "bench_trajectory", "bench_pipeline", "bench_plan", "bench_service", "bench_feasibility")
 
 
 def main(argv: list[str]) -> int:
