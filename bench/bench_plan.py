@@ -1,0 +1,128 @@
+"""Whole-ADL planning time as a user meets it, and cold start (issue 13).
+
+- warm: the six paper-feasible ADLs x SEEDS seeds through the Python API in one warm process
+  (`Planner().plan({"adl": ..., "seed": ...})`): median and p95 of the wall time, stage medians,
+  success. Targets: median <= 100 ms, p95 <= 200 ms.
+- cold: `adl-motion plan --adl table_pick --json` as a fresh process (wall time, target <= 3 s),
+  with the kernels' disk cache warm (as `make` leaves it) and, for the record, cold (an empty
+  NUMBA_CACHE_DIR: what a user would pay if the cache were never warmed).
+- first plan in a new worker: a fresh interpreter that builds a Planner and plans once, timed
+  from the interpreter's start (target <= 2 s).
+
+Usage: `python -m bench.bench_plan [--seeds N]`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from bench.common import write_result  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+STAGES = ("ik", "path", "parameterize", "setpoints", "verify")
+
+_FIRST_PLAN = """
+import time, json
+t0 = time.perf_counter()
+from planner.api import Planner
+p = Planner()
+t1 = time.perf_counter()
+r = p.plan({"adl": "table_pick", "seed": 0})
+t2 = time.perf_counter()
+print(json.dumps({"ok": bool(r.ok), "import_and_build_s": t1 - t0, "first_plan_s": t2 - t1}))
+"""
+
+
+def _pct(x, p):
+    return float(np.percentile(np.asarray(x, dtype=float), p)) if len(x) else None
+
+
+def warm_plans(seeds: int) -> dict:
+    from planner.adl_catalog import FEASIBLE_IN_PAPER
+    from planner.api import Planner
+
+    planner = Planner()
+    planner.plan({"adl": FEASIBLE_IN_PAPER[0], "seed": 999})  # builds the scene's pipeline once
+    walls, fails, stage = [], [], {k: [] for k in STAGES}
+    per_adl = {}
+    for adl in FEASIBLE_IN_PAPER:
+        mine = []
+        for seed in range(seeds):
+            t0 = time.perf_counter()
+            res = planner.plan({"adl": adl, "seed": seed})
+            wall = (time.perf_counter() - t0) * 1000
+            if not res.ok:
+                fails.append(f"{adl}/{seed}")
+                continue
+            walls.append(wall)
+            mine.append(wall)
+            for k in STAGES:
+                stage[k].append(res.timing_ms.get(k, 0.0))
+        per_adl[adl] = {"median_ms": _pct(mine, 50), "p95_ms": _pct(mine, 95), "success": len(mine) / seeds}
+        print(adl, per_adl[adl], flush=True)
+    return {
+        "seeds": seeds,
+        "plans": len(walls) + len(fails),
+        "failed": fails,
+        "median_ms": _pct(walls, 50),
+        "p95_ms": _pct(walls, 95),
+        "stage_median_ms": {k: _pct(v, 50) for k, v in stage.items()},
+        "per_adl": per_adl,
+    }
+
+
+def _run(cmd: list[str], env: dict) -> tuple[float, subprocess.CompletedProcess]:
+    t0 = time.perf_counter()
+    r = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    return time.perf_counter() - t0, r
+
+
+def cold_start() -> dict:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    cli = [sys.executable, "-m", "clients.cli", "plan", "--adl", "table_pick", "--json"]
+    out: dict = {}
+    walls = []
+    for _ in range(3):
+        wall, r = _run(cli, env)
+        ok = r.returncode == 0 and json.loads(r.stdout or "{}").get("ok") is True
+        walls.append(wall if ok else float("nan"))
+    out["cli_plan_fresh_process_s"] = float(np.nanmedian(walls))
+    with tempfile.TemporaryDirectory() as empty:
+        wall, r = _run(cli, dict(env, NUMBA_CACHE_DIR=empty))
+        out["cli_plan_fresh_process_jit_cache_cold_s"] = wall if r.returncode == 0 else None
+    firsts = []
+    for _ in range(3):
+        wall, r = _run([sys.executable, "-c", _FIRST_PLAN], env)
+        if r.returncode == 0:
+            doc = json.loads(r.stdout.strip().splitlines()[-1])
+            firsts.append(doc["import_and_build_s"] + doc["first_plan_s"])
+    out["first_plan_new_worker_s"] = _pct(firsts, 50)
+    return out
+
+
+def main(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=5)
+    args = ap.parse_args(argv)
+    doc = {"warm": warm_plans(args.seeds), "cold": cold_start(),
+           "targets": {"median_ms": 100, "p95_ms": 200, "cli_plan_fresh_process_s": 3.0, "first_plan_new_worker_s": 2.0},
+           "command": f"python -m bench.bench_plan --seeds {args.seeds}"}
+    print(json.dumps(doc["cold"]), flush=True)
+    path = write_result("plan", doc)
+    print(path)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
