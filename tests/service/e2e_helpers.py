@@ -102,15 +102,29 @@ def monitor_clean(rec: Recorder, after: float, arm_id: str = "arm0", timeout: fl
     raise AssertionError(f"no state of arm {arm_id} after the execution")
 
 
-def wait_at_rest(rec: Recorder, arm_id: str = "arm0", timeout: float = 5.0) -> None:
+def wait_at_rest(rec: Recorder, arm_id: str = "arm0", timeout: float = 8.0, settle_s: float = 0.25,
+                 creep_rad: float = 5e-4) -> None:
+    """Until the arm is at rest and settled: velocity under 0.01 rad/s and, over ``settle_s``, its joints
+    moved less than ``creep_rad``. The simulated plant differs from the model (clients/sim_plant.py), so
+    after a motion its controller's integrator still creeps a few mrad towards the setpoint; an execute in
+    that time is refused ``arm_moving`` (the connection was verified from where the arm was)."""
     end = time.monotonic() + timeout
+    prev = None
     while time.monotonic() < end:
         with rec.lock:
             d = rec.last_doc.get(arm_id)
         if d is not None and max(abs(v) for v in d["qd"]) < 0.01 and d["mode"] != "stopping":
-            return
+            q = np.asarray(d["q"], float)
+            if prev is not None and time.monotonic() - prev[0] >= settle_s:
+                if float(np.max(np.abs(q - prev[1]))) < creep_rad:
+                    return
+                prev = None
+            if prev is None:
+                prev = (time.monotonic(), q)
+        else:
+            prev = None
         time.sleep(0.02)
-    raise AssertionError(f"arm {arm_id} not at rest within {timeout} s")
+    raise AssertionError(f"arm {arm_id} not at rest and settled within {timeout} s")
 
 
 def following_after(c, rec: Recorder, ex, t_from: float, attempts: list, after_s: float = 0.6) -> bool:
