@@ -112,22 +112,22 @@ def _targets(docs: dict, before: dict) -> list[str]:
     return out + [""]
 
 
-def write_report() -> Path:
-    lines = [INTRO]
-    m = machine()
-    lines += [f"Machine of the last report: {m['cpu']}, {m['cores']} cores, {m['memory']}, Python {m['python']}.", ""]
+def _read_results(folder: Path) -> dict:
+    """The result documents of a folder, by name; an unreadable file is left out."""
     docs = {}
-    for p in sorted(RESULTS.glob("*.json")):
+    for p in sorted(folder.glob("*.json")):
         try:
             docs[p.stem] = json.loads(p.read_text())
         except (ValueError, OSError):
             continue
-    before = {}
-    for p in sorted(BEFORE.glob("*.json")):
-        try:
-            before[p.stem] = json.loads(p.read_text())
-        except (ValueError, OSError):
-            continue
+    return docs
+
+
+def write_report() -> Path:
+    lines = [INTRO]
+    m = machine()
+    lines += [f"Machine of the last report: {m['cpu']}, {m['cores']} cores, {m['memory']}, Python {m['python']}.", ""]
+    docs, before = _read_results(RESULTS), _read_results(BEFORE)
     lines += _targets(docs, before)
     for name, doc in docs.items():
         lines += _section(doc, RESULTS / f"{name}.json")
