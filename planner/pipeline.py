@@ -28,6 +28,7 @@ from .path_planning import JointPath, PlannerSettings, interpolate_poses, plan_c
 from .poses import Pose, pose_error
 from .robot_model import JOINT_NAMES, RobotModel
 from .setpoints import DT, SetpointStream, chain, follow
+from .stopping import StopEnvelope, stop_envelope
 from .verification import VerificationReport, verify
 
 
@@ -78,6 +79,7 @@ class PlanResult:
     goal_error_rad: float | None = None
     warnings: tuple[str, ...] = ()  # conditions the caller must know (e.g. NO_USER_REGIONS)
     task_facts: dict = field(default_factory=dict)  # an ADL's "variant" / "caveat" (adl_catalog.task_facts), in summary()
+    stop: StopEnvelope | None = None  # the path-keeping stop from the plan's fastest setpoint (planner/stopping.py)
 
     @property
     def reason(self) -> str:
@@ -122,6 +124,10 @@ class PlanResult:
                  "repairs": list(s.repairs)}
                 for s in self.segments
             ],
+            "stop": None if self.stop is None else {
+                "fastest_setpoint": self.stop.fastest_setpoint, "fastest_tcp_speed_mps": self.stop.fastest_tcp_speed_mps,
+                "stop_duration_s": self.stop.stop_duration_s, "stop_tcp_distance_m": self.stop.stop_tcp_distance_m,
+                "stop_joint_distance_rad": self.stop.stop_joint_distance_rad, "method": self.stop.method},
             **self.task_facts,
         }
 
@@ -221,8 +227,15 @@ class PlanningPipeline:
         last = goals[-1]
         gerr = self._goal_error(last, stream.q[-1])
         timing["verify"] += (time.perf_counter() - t0) * 1000
+        # the stop from the fastest setpoint, as the executor would stream it (with the heaviest payload
+        # of the plan: its torques are the hardest to keep while braking)
+        t0 = time.perf_counter()
+        stop = stop_envelope(stream, self.robot.limits, robot=self.robot, payload_kg=max(r.goal.payload_kg for r in results),
+                             stride=len(stream) + 1)
+        timing["stop"] = (time.perf_counter() - t0) * 1000
         timing["total"] = (time.perf_counter() - t_all) * 1000
-        return PlanResult(True, pid, request, scene_name, stream, tuple(results), timing, None, tau, *gerr, warnings=warnings)
+        return PlanResult(True, pid, request, scene_name, stream, tuple(results), timing, None, tau, *gerr,
+                          warnings=warnings, stop=stop)
 
     def _block(self, goals, block: range, q0: np.ndarray, settings: PlannerSettings, timing: dict) -> list[SegmentResult]:
         """A free move and the Cartesian moves that follow it (approach, lift, arc...).

@@ -8,6 +8,7 @@ import pytest
 from scipy.interpolate import BPoly
 
 from planner.api import Planner
+from planner.kinematics import Kinematics
 from planner.robot_model import RobotModel
 from planner.setpoints import STOP_JERK_RESERVE, ArmState, connect
 from planner.stopping import AT_REST, ON_PATH, RUCKIG, STREAM, PathStopPlanner, StopEnvelope, stop_envelope
@@ -220,3 +221,23 @@ def test_stepper_streams_the_stop_after_its_first_row(plans):
     assert step.step()[3]  # stays finished, at rest
     with pytest.raises(IndexError):
         stops.stop(len(stream))
+
+
+def test_every_plan_reports_its_stop_from_the_fastest_setpoint():
+    """The reply's ``stop`` is the stop the executor would stream from the plan's fastest setpoint."""
+    from planner.api import Planner
+
+    planner = Planner()
+    res = planner.plan({"adl": "table_pick", "seed": 1})
+    assert res.ok
+    reported = res.to_dict()["stop"]
+    fresh = stop_envelope(res.stream, robot=planner.robot, payload_kg=max(s.goal.payload_kg for s in res.segments),
+                          stride=len(res.stream) + 1)
+    assert reported["fastest_setpoint"] == fresh.fastest_setpoint
+    assert reported["stop_duration_s"] == pytest.approx(fresh.stop_duration_s)
+    assert reported["method"] != "ruckig" and 0 < reported["stop_duration_s"] < 2.0
+    # the fastest setpoint really is the fastest: TCP speed by an independent FK (pinocchio)
+    kin = Kinematics(planner.robot)
+    p = np.array([kin.tcp(q)[:3, 3] for q in res.stream.q])
+    speed = np.linalg.norm(np.diff(p, axis=0), axis=1) / res.stream.dt
+    assert int(np.argmax(speed)) + 1 == reported["fastest_setpoint"]
