@@ -169,14 +169,9 @@ def run_demo(out_dir: Path = ROOT_OUT, seed: int = 1, progress=None) -> dict:
 
 def _plan_adl(client, listener, adl: str, seed: int, o: AdlOutcome):
     """Plan an ADL through the service from where the arm is; fills ``o``; None if infeasible."""
-    from planner.api import HOME
-
     from .client import ServiceError
 
-    req = {"adl": adl, "seed": seed}
-    q_now = listener.q()
-    if q_now is not None and float(np.max(np.abs(q_now - np.asarray(HOME)))) > 0.005:
-        req["start"] = [float(v) for v in q_now]  # not quite home (an earlier run stopped early)
+    req = {"adl": adl, "seed": seed}  # no "start": the service plans from where the arm is (start_source "arm")
     t0 = time.perf_counter()
     try:
         plan = client.plan(req, timeout=120)
@@ -203,7 +198,7 @@ def _go_home(client, listener, scene: str, seed: int, say) -> None:
     for _ in range(3):
         listener.wait_at_rest()
         try:
-            home = client.plan({"joints": list(HOME), "start": [float(v) for v in listener.q()], "scene": scene, "seed": seed}, timeout=60)
+            home = client.plan({"joints": list(HOME), "scene": scene, "seed": seed}, timeout=60)  # from the arm
             ev = client.execute(home["plan_id"], connect=True, timeout=10).wait(timeout=home["duration_s"] + 30)
             if ev.get("event") == "done":
                 return

@@ -348,11 +348,10 @@ class Backend:
                     raise ServiceError("arm_absent", "the arm does not report its joints")
                 if not away:
                     raise ServiceError("already_at_rest", "the arm is at its rest position")
-                req = {"joints": list(HOME), "start": [float(v) for v in q], "scene": self.last_scene, "seed": self.seed}
+                req = {"joints": list(HOME), "scene": self.last_scene, "seed": self.seed}
             else:
                 req = {"adl": task["id"], "seed": self.seed}
-                if away:
-                    req["start"] = [float(v) for v in q]
+            # no "start": the service plans from the arm's own state (its reply's start_source says so)
             summary = c.plan(req, timeout=120)
             traj = c.fetch(summary["plan_id"], timeout=30)
             if task["kind"] == "rest":
