@@ -1,10 +1,13 @@
-"""Collision-checker throughput on one core: state checks/s (batched and single) and edges/s.
+"""Collision-checker throughput on one core: state checks/s (batched and single), edges/s and the
+minimum clearance of a 2,400-setpoint stream, for the compiled checker and the numpy reference
+(``compiled=False``) in the same run, plus the numba JIT cost per process (cold cache vs warm).
 
-    .venv/bin/python -m bench.bench_collision [--scene default] [--seconds 2]
+    .venv/bin/python -m bench.bench_collision [--scene default] [--seconds 2] [--no-jit]
 
 Writes bench/results/collision.json and prints a summary. States are uniform in the joint limits
 (about half collide in the default scene); "typical edges" join a valid state to a valid state
-0.3 rad away (max-norm, as an RRT range), the workload of OMPL's motion validator.
+0.3 rad away (max-norm, as an RRT range), the workload of OMPL's motion validator. The stream is a
+2,400-sample joint path through free states (an ADL plan's size).
 """
 
 from __future__ import annotations
@@ -13,6 +16,9 @@ import argparse
 import json
 import os
 import platform
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -35,8 +41,8 @@ def _rate(fn, n_items: int, seconds: float) -> float:
             return reps * n_items / dt
 
 
-def run(scene: str = "default", seconds: float = 2.0, seed: int = 0) -> dict:
-    c = CollisionChecker(scene)
+def run(scene: str = "default", seconds: float = 2.0, seed: int = 0, compiled: bool = True) -> dict:
+    c = CollisionChecker(scene, compiled=compiled)
     lo, hi = np.array(c.robot.limits.lower), np.array(c.robot.limits.upper)
     rng = np.random.default_rng(seed)
     Q = rng.uniform(lo, hi, (20000, 6))
@@ -63,25 +69,56 @@ def run(scene: str = "default", seconds: float = 2.0, seed: int = 0) -> dict:
     out["edges_valid_fraction"] = float(np.mean(res))
     out["edges_per_s"] = _rate(lambda: [c.motion_valid(a, b) for a, b in edges], len(edges), seconds)
     out["mean_displacement_bound_m"] = float(np.mean([c.displacement_bound(a, b) for a, b in edges]))
+    via = free[:6]
+    stream = np.concatenate([a + np.linspace(0, 1, 480, endpoint=False)[:, None] * (b - a) for a, b in zip(via[:-1], via[1:])])
+    out["min_clearance_stream_setpoints"] = len(stream)
+    out["min_clearance_stream_per_s"] = _rate(lambda: c.min_clearance(stream), 1, seconds)
     out["machine"] = {"python": platform.python_version(), "cpu_count": os.cpu_count(), "processor": platform.processor()}
     return out
+
+
+def jit_seconds() -> dict:
+    """Seconds for a fresh process to import and warm the geometry kernels: with an empty numba
+    cache (cold JIT), then again on the cache that run wrote (warm)."""
+    code = "import time; t = time.perf_counter(); import planner.kernels.geometry as g; g.warm(); print(time.perf_counter() - t)"
+    out = {}
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        for label in ("cold", "warm"):
+            res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+            out[f"jit_{label}_s"] = float(res.stdout.strip().splitlines()[-1])
+    return out
+
+
+_ROWS = (("states_per_s_batch1000", "states_valid, batches of 1000", "states/s"),
+         ("states_per_s_batch100", "states_valid, batches of 100", "states/s"),
+         ("states_per_s_single_is_valid", "is_valid, one state per call", "states/s"),
+         ("check_per_s_single", "check (exact clearance)", "states/s"),
+         ("edges_per_s", "motion_valid, typical edges", "edges/s"),
+         ("min_clearance_stream_per_s", "min_clearance, 2,400 setpoints", "streams/s"))
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--scene", default="default")
     ap.add_argument("--seconds", type=float, default=2.0)
+    ap.add_argument("--no-jit", action="store_true", help="skip the cold/warm JIT measurement")
     args = ap.parse_args(argv)
+    # the compiled figures at the top level (bench/report.py reads them), the reference beside them
     doc = run(args.scene, args.seconds)
+    doc["reference"] = run(args.scene, args.seconds, compiled=False)
+    if not args.no_jit:
+        doc["jit"] = jit_seconds()
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(doc, indent=1) + "\n")
-    print(f"collision checker, scene {doc['scene']!r} ({doc['pairs']['world']} world + {doc['pairs']['self']} self pairs):")
-    print(f"  states_valid, batches of 1000: {doc['states_per_s_batch1000']:10.0f} states/s")
-    print(f"  states_valid, batches of 100:  {doc['states_per_s_batch100']:10.0f} states/s")
-    print(f"  is_valid, one state per call:  {doc['states_per_s_single_is_valid']:10.0f} states/s")
-    print(f"  check (exact clearance):       {doc['check_per_s_single']:10.0f} states/s")
-    print(f"  motion_valid, typical edges:   {doc['edges_per_s']:10.0f} edges/s "
-          f"({doc['edges_valid_fraction'] * 100:.0f}% valid, mean bound {doc['mean_displacement_bound_m']:.2f} m)")
+    c, r = doc, doc["reference"]
+    print(f"collision checker, scene {c['scene']!r} ({c['pairs']['world']} world + {c['pairs']['self']} self pairs), "
+          f"compiled vs numpy reference, same run:")
+    for key, label, unit in _ROWS:
+        print(f"  {label:32s} {c[key]:10.0f} vs {r[key]:8.0f} {unit:9s} ({c[key] / r[key]:.1f}x)")
+    print(f"  edges {c['edges_valid_fraction'] * 100:.0f}% valid, mean bound {c['mean_displacement_bound_m']:.2f} m")
+    if "jit" in doc:
+        print(f"  numba per process: cold JIT {doc['jit']['jit_cold_s']:.1f} s, warm from cache {doc['jit']['jit_warm_s']:.2f} s")
     print(f"  -> {RESULTS}")
     return 0
 

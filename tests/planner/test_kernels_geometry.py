@@ -1,0 +1,365 @@
+"""Compiled geometry kernels (planner/kernels/geometry.py) and the compiled CollisionChecker, held
+against independent oracles: pinocchio for FK, brute-force surface sampling and a convex
+minimization for distances, python-fcl over every arm body (link_base and link1 included, placed
+by pinocchio at each state) for verdicts and clearances, on every shipped scene."""
+
+from __future__ import annotations
+
+import math
+import zlib
+from pathlib import Path
+
+import fcl
+import numpy as np
+import pinocchio as pin
+import pytest
+from scipy.optimize import minimize_scalar
+from scipy.spatial import cKDTree
+
+from collision_models.arm import load_arm_shapes
+from collision_models.spec import BodySpec, SceneSpec
+from planner.collision import FCL_BAND_M, SELF_MARGIN_M, CollisionChecker
+from planner.collision import _segseg as reference_segseg
+from planner.errors import SceneError
+from planner.kernels import geometry as kg
+from planner.kinematics import Kinematics
+from planner.poses import Pose
+from planner.robot_model import RobotModel
+from planner.scene import Scene
+
+ROBOT = RobotModel.default()
+LO, HI = np.array(ROBOT.limits.lower), np.array(ROBOT.limits.upper)
+SCENES = sorted(p.stem for p in (Path(__file__).parents[2] / "collision_models" / "scenes").glob("*.yaml"))
+DREQ = fcl.DistanceRequest(enable_signed_distance=True)
+
+
+def _fcl_tol(d: float) -> float:
+    """How far python-fcl's GJK may overestimate a signed distance d between a capsule and a box or a
+    cylinder: ~1.5e-3 relative in general, up to ~2 % seen here against the exact distance (a
+    capsule beside a box, 1.1 mm at 0.05 m)."""
+    return 1e-4 + 0.03 * abs(d)
+
+
+# -- FK ----------------------------------------------------------------------------------------------
+def test_compiled_frames_equal_pinocchio():
+    kin = Kinematics(ROBOT)
+    model, data = ROBOT.pin_model, ROBOT.pin_model.createData()
+    Q = np.random.default_rng(1).uniform(LO, HI, (300, 6))
+    F = kin.frames_batch(Q)
+    assert F.shape == (300, 8, 4, 4)
+    names = [f"link{i}" for i in range(1, 7)] + ["tcp"]
+    for n, q in enumerate(Q):
+        pin.framesForwardKinematics(model, data, q)
+        assert np.array_equal(F[n, 0], np.eye(4))
+        for j, name in enumerate(names, start=1):
+            assert np.abs(F[n, j] - data.oMf[model.getFrameId(name)].homogeneous).max() < 1e-12, name
+    assert np.abs(F[:, 1:] - kin.link_frames_batch(Q)).max() < 1e-12
+
+
+# -- distances -------------------------------------------------------------------------------------
+def _box_surface(c, R, h, n=60):
+    g = np.linspace(-1, 1, n)
+    U, V = np.meshgrid(g, g)
+    pts = []
+    for ax in range(3):
+        o = [i for i in range(3) if i != ax]
+        for sign in (-1, 1):
+            P = np.zeros((U.size, 3))
+            P[:, ax] = sign
+            P[:, o[0]], P[:, o[1]] = U.ravel(), V.ravel()
+            pts.append(P * h)
+    return np.concatenate(pts) @ R.T + c
+
+
+def _random_rotation(rng):
+    q = rng.normal(size=4)
+    return Pose((0, 0, 0), tuple(q / np.linalg.norm(q))).matrix()[:3, :3]
+
+
+def _seg_box(a, b, c, R, h):
+    ex, gap, ub = kg.seg_box(*a, *b, c[None], R[None], h[None], 0, np.empty(8))
+    return ex, gap, ub
+
+
+def test_segment_box_distance_against_brute_force_surface_sampling():
+    rng = np.random.default_rng(3)
+    compared = 0
+    for _ in range(150):
+        c, R, h = rng.uniform(-0.2, 0.2, 3), _random_rotation(rng), rng.uniform(0.01, 0.25, 3)
+        a = c + rng.normal(0, 0.35, 3)
+        b = a + rng.normal(0, 0.2, 3)
+        exact, gap, ub = _seg_box(a, b, c, R, h)
+        seg = a + np.linspace(0, 1, 400)[:, None] * (b - a)
+        # inside the box the distance is 0: a segment point strictly inside means touching
+        local = (seg - c) @ R
+        if (np.abs(local) < h).all(axis=1).any():
+            assert exact == 0.0
+            continue
+        brute = float(cKDTree(_box_surface(c, R, h)).query(seg)[0].min())
+        spacing = 2 * h.max() / 59 + np.linalg.norm(b - a) / 399
+        assert exact <= brute + 1e-12
+        assert brute - exact <= spacing
+        assert gap <= exact + 1e-12 and exact <= ub + 1e-12
+        compared += 1
+    assert compared > 100
+
+
+def _convex_distance(seg, other):
+    """Independent exact distance: the distance from a + t (b - a) to a segment or a box is convex in
+    t (a distance to a convex set along a line), so a bounded scalar minimization finds its minimum."""
+    a, b = seg
+    if other[0] == "box":
+        _, c, R, h = other
+        to = lambda x: np.linalg.norm(np.maximum(np.abs(R.T @ (x - c)) - h, 0.0))
+    else:
+        _, p0, p1 = other
+        d = p1 - p0
+        dd = float(d @ d)
+        to = lambda x: np.linalg.norm(x - (p0 + (min(max(float((x - p0) @ d) / dd, 0.0), 1.0) if dd > 0 else 0.0) * d))
+    f = lambda t: float(to(a + t * (b - a)))
+    r = minimize_scalar(f, bounds=(0.0, 1.0), method="bounded", options={"xatol": 1e-12})
+    return min(r.fun, f(0.0), f(1.0))
+
+
+def test_segment_distances_against_convex_minimization_and_python_fcl():
+    rng = np.random.default_rng(4)
+    for _ in range(120):
+        a, b = rng.normal(0, 0.3, 3), rng.normal(0, 0.3, 3)
+        p0, p1 = rng.normal(0, 0.3, 3), rng.normal(0, 0.3, 3)
+        if rng.random() < 0.2:
+            p1 = p0.copy()  # a sphere
+        d = kg.segseg(*a, *b, *p0, *p1)
+        assert d == pytest.approx(_convex_distance((a, b), ("seg", p0, p1)), abs=1e-7)
+        c, R, h = rng.uniform(-0.2, 0.2, 3), _random_rotation(rng), rng.uniform(0.02, 0.3, 3)
+        ex, _, _ = _seg_box(a, b, c, R, h)
+        assert ex == pytest.approx(_convex_distance((a, b), ("box", c, R, h)), abs=1e-7)
+        # against python-fcl, capsules of radius r around the segments
+        r1, r2 = 0.03, 0.02
+        if d > r1 + r2 + 1e-3:
+            assert abs((d - r1 - r2) - _fcl_capsules(a, b, r1, p0, p1, r2)) <= _fcl_tol(d)
+
+
+def _capsule_object(a, b, r):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    L = float(np.linalg.norm(b - a))
+    if L <= 1e-12:
+        return fcl.CollisionObject(fcl.Sphere(r), fcl.Transform((a + b) / 2))
+    u = (b - a) / L
+    # the rotation taking z to u: quaternion (1 + z.u, z x u), normalized
+    q = np.array([1.0 + u[2], -u[1], u[0], 0.0]) if u[2] > -1 + 1e-9 else np.array([0.0, 1.0, 0.0, 0.0])
+    return fcl.CollisionObject(fcl.Capsule(r, L), fcl.Transform(q / np.linalg.norm(q), (a + b) / 2))
+
+
+def _fcl_capsules(a, b, r1, p0, p1, r2):
+    return fcl.distance(_capsule_object(a, b, r1), _capsule_object(p0, p1, r2), DREQ, fcl.DistanceResult())
+
+
+# -- the checker against python-fcl over every arm body ------------------------------------------
+class BruteForce:
+    """python-fcl over every pair the ACM leaves, arm bodies placed by pinocchio at each state
+    (link_base at the identity, link1 at the state's joint-1 angle). python-fcl errs by up to 10 %
+    between capsule end caps facing each other (2.7 mm at 26 mm, link_base - link2), so separated
+    capsule/sphere pairs take the numpy reference's closed-form segment distance instead."""
+
+    def __init__(self, scene: Scene, objects=None):
+        self.scene = scene
+        self.shapes = load_arm_shapes()
+        self.model, self.data = ROBOT.pin_model, ROBOT.pin_model.createData()
+        self.fids = {s.parent: self.model.getFrameId(s.parent) for s in self.shapes if s.parent != "link_base"}
+        self.world = list(objects or scene.fcl_objects)
+        self.margin = np.array([b.margin_m for b in scene.bodies])
+        self.names = [b.name for b in scene.bodies]
+        self.centre = np.array([b.T[:3, 3] for b in scene.bodies]).reshape(-1, 3)
+        self.radius = np.array([_bounding_radius(b.shape, b.size) for b in scene.bodies])
+        # segments of capsule/sphere bodies (radius +inf for boxes and cylinders: python-fcl's)
+        seg = [_world_segment(b) or (np.zeros(3), np.zeros(3), math.inf) for b in scene.bodies]
+        self.w0 = np.array([x[0] for x in seg]).reshape(-1, 3)
+        self.w1 = np.array([x[1] for x in seg]).reshape(-1, 3)
+        self.wr = np.array([x[2] for x in seg])
+        K = len(self.shapes)
+        env = [(k, i) for k in range(K) for i, n in enumerate(self.names) if not scene.allowed(self.shapes[k].link, n)]
+        slf = [(k, j) for k in range(K) for j in range(k + 1, K)
+               if self.shapes[k].link != self.shapes[j].link and not scene.allowed(self.shapes[k].link, self.shapes[j].link)]
+        self.env = env
+        self.pk = np.array([k for k, _ in env] + [k for k, _ in slf], int)
+        self.pj = np.array([i for _, i in env] + [j for _, j in slf], int)  # world body, or moving body (self)
+        self.n_env = len(env)
+        self.pmargin = np.r_[self.margin[self.pj[:self.n_env]], np.full(len(slf), SELF_MARGIN_M)]
+
+    def bodies(self, q):
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, float))
+        out = []
+        for s in self.shapes:
+            T = np.eye(4) if s.parent == "link_base" else self.data.oMf[self.fids[s.parent]].homogeneous
+            out.append((T[:3, :3] @ np.asarray(s.a) + T[:3, 3], T[:3, :3] @ np.asarray(s.b) + T[:3, 3], s.radius))
+        return out
+
+    def clearance(self, q, cutoff=math.inf, links=None):
+        """(min clearance, pair) over the pairs whose bounding spheres come within ``cutoff`` (only
+        the world pairs of the arm bodies ``links``, if given)."""
+        caps = self.bodies(q)
+        A = np.array([c[0] for c in caps]); B = np.array([c[1] for c in caps]); r = np.array([c[2] for c in caps])
+        C, half = (A + B) / 2, np.linalg.norm(B - A, axis=1) / 2 + r
+        other_c = np.r_[self.centre[self.pj[:self.n_env]], C[self.pj[self.n_env:]]]
+        other_r = np.r_[self.radius[self.pj[:self.n_env]], half[self.pj[self.n_env:]]]
+        sphere = np.linalg.norm(C[self.pk] - other_c, axis=1) - half[self.pk] - other_r - self.pmargin
+        keep = sphere <= cutoff
+        if links is not None:
+            keep &= (np.arange(len(self.pk)) < self.n_env) & np.isin([self.shapes[k].link for k in self.pk], links)
+        cand = np.nonzero(keep)[0]
+        if cand.size == 0:
+            return math.inf, None
+        # separated capsule/sphere pairs: the closed-form segment distance, all at once
+        env = cand < self.n_env
+        jj = self.pj[cand]
+        P2 = np.where(env[:, None], self.w0[np.where(env, jj, 0)], A[np.where(env, 0, jj)])
+        Q2 = np.where(env[:, None], self.w1[np.where(env, jj, 0)], B[np.where(env, 0, jj)])
+        r2 = np.where(env, self.wr[np.where(env, jj, 0)], r[np.where(env, 0, jj)])
+        axes = reference_segseg(A[self.pk[cand]], B[self.pk[cand]], P2, Q2)
+        values = axes - r[self.pk[cand]] - r2
+        objs = {}
+        for t, p in enumerate(cand):
+            if np.isfinite(r2[t]) and axes[t] > 1e-6:
+                continue
+            k, j = self.pk[p], self.pj[p]
+            ok = objs.get(k) or objs.setdefault(k, _capsule_object(*caps[k]))
+            other = self.world[j] if p < self.n_env else (objs.get(j) or objs.setdefault(j, _capsule_object(*caps[j])))
+            values[t] = fcl.distance(ok, other, DREQ, fcl.DistanceResult())
+        values -= self.pmargin[cand]
+        t = int(np.argmin(values))
+        p = cand[t]
+        k, j = self.pk[p], self.pj[p]
+        return float(values[t]), (self.shapes[k].link, self.names[j] if p < self.n_env else self.shapes[j].link)
+
+
+def _world_segment(body):
+    if body.shape == "sphere":
+        return body.T[:3, 3], body.T[:3, 3], body.size[0]
+    if body.shape == "capsule":
+        half = body.T[:3, 2] * body.size[1] / 2
+        return body.T[:3, 3] - half, body.T[:3, 3] + half, body.size[0]
+    return None
+
+
+def _bounding_radius(shape, size):
+    s = [float(v) for v in size]
+    if shape == "box":
+        return 0.5 * math.sqrt(s[0] ** 2 + s[1] ** 2 + s[2] ** 2)
+    if shape == "sphere":
+        return s[0]
+    return s[0] + 0.5 * s[1]  # capsule; encloses a cylinder too
+
+
+def _agree(c_checker: float, c_fcl: float, collide: bool, valid: bool, where):
+    """The checker's state verdict and clearance against python-fcl brute force."""
+    assert collide == (not valid), where
+    assert c_checker <= c_fcl + 1e-6, where  # never above python-fcl's value
+    assert c_fcl - c_checker <= _fcl_tol(abs(c_fcl) + 0.05), where  # + the largest margin: a distance
+    if c_fcl < 0:
+        assert collide, where
+    if c_fcl > 2 * FCL_BAND_M:
+        assert not collide, where
+
+
+@pytest.mark.parametrize("n_states", [400, pytest.param(10_000, marks=pytest.mark.slow)])
+@pytest.mark.parametrize("name", SCENES)
+def test_compiled_checker_agrees_with_python_fcl_on_random_states(name, n_states):
+    """Every shipped scene: 400 states in ``make test``, 10,000 in ``make test-long`` (python-fcl
+    brute force costs about 1 ms a state here)."""
+    checker = CollisionChecker(name)
+    brute = BruteForce(checker.scene)
+    Q = np.random.default_rng(zlib.crc32(name.encode()) + n_states).uniform(LO, HI, (n_states, 6))
+    reps = checker.check_many(Q)
+    valid = checker.states_valid(Q)
+    clear = np.array([r.min_clearance_m for r in reps])
+    assert ((clear < 0) == ~valid).all()
+    for n in range(len(Q)):
+        # a pair whose bounding-sphere bound (a true lower bound) is above the checker's minimum cannot
+        # hold a lower value, and the checker's own closest pair is below the cutoff
+        c_fcl, pair = brute.clearance(Q[n], cutoff=clear[n] + 1e-4)
+        _agree(clear[n], c_fcl, reps[n].collision, valid[n], (name, n, reps[n].closest, pair))
+    # the numpy reference: same verdicts, and the compiled clearance never above it
+    ref = CollisionChecker(name, compiled=False)
+    assert (ref.states_valid(Q[:2000]) == valid[:2000]).all()
+    c_ref = ref.clearances(Q[:200])
+    assert (clear[:200] <= c_ref + 1e-12).all()
+    assert (c_ref - clear[:200]).max() < FCL_BAND_M  # the reference caps python-fcl's box values less tightly
+
+
+def test_compiled_clearance_is_exact_where_the_pair_is_exact():
+    """The closest pair's value against the independent convex minimization, to 0.001 mm."""
+    checker = CollisionChecker("default")
+    brute = BruteForce(checker.scene)
+    rng = np.random.default_rng(7)
+    Q = rng.uniform(LO, HI, (400, 6))
+    shapes = {s.link: k for k, s in enumerate(brute.shapes)}
+    kinds, compared = set(), 0
+    for q in Q:
+        rep = checker.check(q)
+        a, b = rep.closest
+        if b not in checker.scene.index or abs(rep.min_clearance_m) <= FCL_BAND_M or rep.distance_m <= 0:
+            continue
+        body = checker.scene.body(b)
+        if body.shape == "cylinder":
+            continue
+        caps = brute.bodies(q)
+        seg = caps[shapes[a]][:2]
+        if body.shape == "box":
+            other = ("box", body.T[:3, 3], body.T[:3, :3], np.asarray(body.size) / 2)
+            r_other = 0.0
+        else:
+            half = 0.0 if body.shape == "sphere" else body.size[1] / 2
+            other = ("seg", body.T[:3, 3] - body.T[:3, 2] * half, body.T[:3, 3] + body.T[:3, 2] * half)
+            r_other = body.size[0]
+        d = _convex_distance(seg, other) - caps[shapes[a]][2] - r_other
+        assert rep.distance_m == pytest.approx(d, abs=1e-6), (a, b)
+        kinds.add(body.shape)
+        compared += 1
+    assert "box" in kinds and compared >= 30
+
+
+# -- random worlds (issue 15) ------------------------------------------------------------------------
+def _world(bodies) -> Scene:
+    specs = tuple(BodySpec(f"{shape}{i}", shape, tuple(size), Pose.from_dict({"position": list(pos), "rpy": list(rpy)}),
+                           margin, "environment") for i, (shape, size, pos, rpy, margin) in enumerate(bodies))
+    return Scene(SceneSpec("random", specs, Pose((0, 0, 0), (1, 0, 0, 0)), frame="base"))
+
+
+# -- hand-written worlds -----------------------------------------------------------------------------
+def _box_world(name, size, position):
+    return _world([("box", size, position, (0, 0, 0), 0.01)])
+
+
+def test_bench_top_just_under_the_base_is_a_valid_world():
+    """A bench top at z = -0.08 under the base (link 1 once tested 0.267 m too low there)."""
+    scene = _box_world("bench", (1.2, 0.9, 0.04), (0.2, 0.0, -0.10))
+    checker = CollisionChecker(scene)
+    assert checker._static_pair == ("link_base", "box0")
+    assert checker._static_clear == pytest.approx(0.08 - 0.065 - 0.01, abs=1e-9)
+    home = np.array([0.0, -0.5, -1.0, 0.0, 1.5, 0.0])
+    assert checker.is_valid(home) and checker.check(home).min_clearance_m > 0
+    Q = np.random.default_rng(2).uniform(LO, HI, (400, 6))
+    valid = checker.states_valid(Q)
+    assert valid.sum() > 50
+    free = Q[valid]
+    assert any(checker.motion_valid(home, q) for q in free[:20])
+    brute = BruteForce(scene)
+    for q in free[:40]:
+        assert brute.clearance(q)[0] >= -1e-6
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_box_at_the_shoulder_is_refused_naming_link1(compiled):
+    scene = _box_world("shoulder", (0.05, 0.05, 0.02), (0.0, 0.09, 0.24))
+    with pytest.raises(SceneError) as e:
+        CollisionChecker(scene, compiled=compiled)
+    assert e.value.code == "invalid_scene"
+    assert e.value.detail["arm_link"] == "link1" and e.value.detail["body"] == "box0"
+    assert e.value.detail["clearance_mm"] == pytest.approx((0.09 - 0.025 - 0.062 - 0.01) * 1000, abs=0.2)
+    assert e.value.to_dict()["error"]["detail"]["field"] == "mount"
+
+
+def test_warm_compiles_every_kernel():
+    kg.warm()
+    for fn in (kg.fk_frames, kg.pair_bounds, kg.decided_minimum, kg.region_distances):
+        assert fn.signatures
