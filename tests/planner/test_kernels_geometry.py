@@ -253,7 +253,9 @@ def _bounding_radius(shape, size):
 def _agree(c_checker: float, c_fcl: float, collide: bool, valid: bool, where):
     """The checker's state verdict and clearance against python-fcl brute force."""
     assert collide == (not valid), where
-    assert c_checker <= c_fcl + 1e-6, where  # never above python-fcl's value
+    # never above python-fcl's value, but for the GJK tolerance between two python-fcl requests (the
+    # checker's and this test's: seen 3.7 um apart on a gripper-cylinder pair, jar scene, 10,000 states)
+    assert c_checker <= c_fcl + 1e-5, where
     assert c_fcl - c_checker <= _fcl_tol(abs(c_fcl) + 0.05), where  # + the largest margin: a distance
     if c_fcl < 0:
         assert collide, where
