@@ -365,3 +365,47 @@ def test_warm_compiles_every_kernel():
     kg.warm()
     for fn in (kg.fk_frames, kg.pair_bounds, kg.decided_minimum, kg.region_distances):
         assert fn.signatures
+
+
+# -- random worlds, property-based (issue 15) ---------------------------------------------------------
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_SIZES = {
+    "box": st.tuples(*(st.floats(0.02, 0.6),) * 3),
+    "sphere": st.tuples(st.floats(0.02, 0.3)),
+    "capsule": st.tuples(st.floats(0.02, 0.15), st.floats(0.02, 0.6)),
+    "cylinder": st.tuples(st.floats(0.03, 0.2), st.floats(0.04, 0.6)),
+}
+_BODY = st.sampled_from(sorted(_SIZES)).flatmap(lambda shape: st.tuples(
+    st.just(shape), _SIZES[shape],
+    st.tuples(st.floats(-0.9, 0.9), st.floats(-0.9, 0.9), st.floats(-0.5, 1.0)),  # anywhere around the arm (m)
+    st.tuples(*(st.floats(-math.pi, math.pi),) * 3),
+    st.floats(0.0, 0.03)))
+
+
+@settings(max_examples=60, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(bodies=st.lists(_BODY, min_size=1, max_size=5), seed=st.integers(0, 2**31 - 1))
+def test_random_worlds_agree_with_python_fcl_for_every_arm_body(bodies, seed):
+    """Boxes, spheres, capsules and cylinders anywhere around the arm: the checker's verdict and
+    clearance agree with python-fcl brute force over every arm body (link_base and link1 included) on
+    random joint states; a world that intersects the static bodies is refused, naming the link, and
+    python-fcl confirms that link and body are within the margin."""
+    scene = _world(bodies)
+    brute = BruteForce(scene)
+    try:
+        checker = CollisionChecker(scene)
+    except SceneError as e:
+        link, body = e.detail["arm_link"], e.detail["body"]
+        assert link in ("link_base", "link1")
+        # link_base and link1 (on the joint-1 axis) are the same solids at every joint value
+        c, pair = brute.clearance(np.zeros(6), links=(link,))
+        assert c < 0 and pair[1] == body, (c, pair, e.detail)
+        return
+    Q = np.random.default_rng(seed).uniform(LO, HI, (12, 6))
+    reps = checker.check_many(Q)
+    valid = checker.states_valid(Q)
+    for n, q in enumerate(Q):
+        c = reps[n].min_clearance_m
+        c_fcl, pair = brute.clearance(q, cutoff=c + 1e-4)
+        _agree(c, c_fcl, reps[n].collision, valid[n], (n, reps[n].closest, pair))
