@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from planner.collision import AttachedObject, CollisionChecker, ContactReport
 from planner.ik import InverseKinematics
 from planner.poses import Pose
+from tests.planner.surfaces import box_surface_local
 from planner.scene import Scene
 
 HOME = (0.0, -0.5, -1.0, 0.0, 1.5, 0.0)
@@ -90,19 +91,7 @@ def test_known_free_clears_every_group_by_its_margin(default):
 def _surface(shape, size, T, n=30):
     s = [float(v) for v in size]
     if shape == "box":
-        h = np.asarray(s) / 2
-        g = np.linspace(-1, 1, n)
-        A, B = np.meshgrid(g, g)
-        pts = []
-        for ax in range(3):
-            o = [i for i in range(3) if i != ax]
-            for sign in (-1, 1):
-                P = np.zeros((A.size, 3))
-                P[:, ax] = sign
-                P[:, o[0]] = A.ravel()
-                P[:, o[1]] = B.ravel()
-                pts.append(P * h)
-        local = np.concatenate(pts)
+        local = box_surface_local(np.asarray(s) / 2, n)
     else:
         r = s[0]
         half = 0.0 if shape == "sphere" else s[1] / 2

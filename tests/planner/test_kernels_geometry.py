@@ -26,6 +26,7 @@ from planner.kinematics import Kinematics
 from planner.poses import Pose
 from planner.robot_model import RobotModel
 from planner.scene import Scene
+from tests.planner.surfaces import box_surface_local
 
 ROBOT = RobotModel.default()
 LO, HI = np.array(ROBOT.limits.lower), np.array(ROBOT.limits.upper)
@@ -58,17 +59,7 @@ def test_compiled_frames_equal_pinocchio():
 
 # -- distances -------------------------------------------------------------------------------------
 def _box_surface(c, R, h, n=60):
-    g = np.linspace(-1, 1, n)
-    U, V = np.meshgrid(g, g)
-    pts = []
-    for ax in range(3):
-        o = [i for i in range(3) if i != ax]
-        for sign in (-1, 1):
-            P = np.zeros((U.size, 3))
-            P[:, ax] = sign
-            P[:, o[0]], P[:, o[1]] = U.ravel(), V.ravel()
-            pts.append(P * h)
-    return np.concatenate(pts) @ R.T + c
+    return box_surface_local(h, n) @ R.T + c
 
 
 def _random_rotation(rng):
