@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -45,6 +46,12 @@ class Step:
     - ``arc``: rotate the TCP by ``angle_rad`` about the axis (``axis``, through ``point``)
     - ``stroke``: follow the polyline of ``points`` (TCP positions) at the current orientation
     - ``twist``: rotate the TCP about its own z by ``angle_rad``
+
+    ``back_m`` (free, linear, relative) adds a move of that length back along the TCP's z (the
+    approach axis), after any grasp turn. ``grasp_turn`` (free, linear) marks a handle grasp whose
+    rotation about the handle (the TCP y axis) is free within the block's ``grasp_freedom_deg``
+    (``_grasp_search``); ``also_allow`` (grasp) names scene bodies the carried object may pass
+    through (a door's own handle, which in the world moves with it).
     """
 
     kind: str
@@ -59,6 +66,9 @@ class Step:
     level_tolerance_deg: float | None = None
     roll_rad: float = 0.0  # extra rotation of the TCP about its own z at the target (grasp choice)
     label: str = ""
+    back_m: float = 0.0
+    grasp_turn: bool = False
+    also_allow: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -67,6 +77,8 @@ class Variant:
 
     name: str
     steps: tuple[Step, ...]
+    # A handle grasp may turn about the handle by up to this (both ways); 0: the target's grasp only.
+    grasp_freedom_deg: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -111,6 +123,33 @@ def _pick_and_hand_over(target: str, body: str, mass: float, approach: tuple, li
     return tuple(steps)
 
 
+# A door's resistance at its handle, taken as a payload on the gripper while the hand holds it:
+# about 15 N, the order of a spring-balanced oven door or a refrigerator door's seal (assumed, not
+# measured; the trajectory's segments carry it as payload_kg).
+DOOR_RESISTANCE_KG = 1.5
+DOOR_BACK_M = 0.08  # pre-grasp stand-off along the tool axis, and the retreat after letting go
+GRASP_FREEDOM_DEG = 45.0  # a two-finger grasp of a bar handle may turn about it this far, either way
+GRASP_TURN_STEP_DEG = 15.0
+OVEN_DROP_DEG = 70.0
+FRIDGE_SWING_DEG = 60.0
+
+
+def _door(what: str, target: str, door: str, handle: str, angle_deg: float) -> tuple[Step, ...]:
+    """Grasp the handle, swing the door about its hinge (the scene's articulation) holding the
+    handle and carrying the door, swing it back closed, let go and back away."""
+    a = math.radians(angle_deg)
+    return (Step("free", target, back_m=DOOR_BACK_M, grasp_turn=True, label=f"move in front of the {what} handle"),
+            Step("linear", target, grasp_turn=True, label=f"grasp the {what} handle"),
+            Step("grasp", body=door, mass_kg=DOOR_RESISTANCE_KG, also_allow=(handle,)),
+            Step("arc", body=door, angle_rad=a, label=f"open the {what} door {angle_deg:g} deg"),
+            Step("arc", body=door, angle_rad=-a, label=f"close the {what} door"),
+            Step("release", body=door),
+            Step("relative", back_m=DOOR_BACK_M, label=f"let go of the {what} handle and back away"))
+
+
+_OVEN = _door("oven", "oven_handle", "oven_door", "oven_handle", OVEN_DROP_DEG)
+_FRIDGE = _door("refrigerator", "fridge_handle", "fridge_door", "fridge_handle", FRIDGE_SWING_DEG)
+
 # Table 1 no. 9's first variant (the second, speaker mode, is in the task).
 _PHONE_AT_EAR = (Step("free", "phone_at_ear", label="hold the phone at the ear"),)
 
@@ -144,18 +183,18 @@ ADL_TASKS: tuple[AdlTask, ...] = (
                   label="draw a rectangle"),
              Step("relative", offset_m=(-0.05, 0, 0), label="lift the pen")),
             PAPER_FEASIBLE, paper_reach_cm=(47.88, 28.21, 83.93), held_from_start=("pen", 0.02)),
-    AdlTask("door_open", 6, "Opening/closing a drawer/oven", "kitchen",
-            (Step("free", "drawer_handle", (-0.08, 0, 0), label="move in front of the drawer handle"),
-             Step("linear", "drawer_handle", label="grasp the handle"),
-             # The drawer slides out along -x; 0.25 m of its 0.35 m travel, against about 1 kg of
-             # friction and contents taken as load on the gripper.
-             Step("relative", offset_m=(-0.25, 0, 0), mass_kg=1.0, label="pull the drawer open 25 cm"),
-             Step("relative", offset_m=(0, 0, 0.08), label="let go and lift away")),
+    AdlTask("door_open", 6, "Opening/closing an oven/refrigerator", "kitchen",
+            _OVEN,
             PAPER_FEASIBLE, paper_reach_cm=(45.75, 36.39, 87.63),
-            notes="Table 1 names a drawer or an oven; the paper opened an oven/refrigerator. In our kitchen the "
-                  "oven handle (0.70 m, door hinged at the bottom) is reached on one IK branch only, on which the "
-                  "door arc runs the wrist into the mount column; the refrigerator handle approach passes within "
-                  "the margin of the user's right hand. The drawer is planned; the other two are reported as findings."),
+            notes="the oven (door hinged at its bottom edge, dropped 70 deg): the paper's 87.63 cm Z extent points to "
+                  "a handle that moves up and down, which a vertical refrigerator hinge does not. The chair is "
+                  "parked parallel to the oven, beside the door (scene kitchen). The hand holds the handle through "
+                  "the swing and carries the door (attached, its hinge resistance as a 1.5 kg payload); the grasp "
+                  "may turn about the handle by up to 45 deg, searched in 15 deg steps (the first turn from which "
+                  "the whole handle block follows by IK, collision-free), because the turn decides on which side "
+                  "of the handle the wrist hangs, and so whether it meets the mount column. The refrigerator "
+                  "(vertical hinge, 60 deg) is the variant fridge; the drawer is its own entry (drawer_open).",
+            variants=(Variant("oven", _OVEN, GRASP_FREEDOM_DEG), Variant("fridge", _FRIDGE, GRASP_FREEDOM_DEG))),
     AdlTask("feed", 7, "Take food from a plate on a table to mouth", "feeding",
             (Step("free", "plate_scoop", (0, 0, 0.06), label="move above the plate"),
              Step("linear", "plate_scoop", label="scoop"),
@@ -191,12 +230,25 @@ ADL_TASKS: tuple[AdlTask, ...] = (
             caveat=KINEMATICS_ONLY + "the jar must be held by the user or a fixture while the lid turns"),
 )
 
-ADL_CATALOG: dict[str, AdlTask] = {t.id: t for t in ADL_TASKS}
+# Beside Table 1: the drawer Table 1 no. 6 also names (the paper opened an oven/refrigerator).
+EXTRA_TASKS: tuple[AdlTask, ...] = (
+    AdlTask("drawer_open", 6, "Opening/closing a drawer", "drawer",
+            (Step("free", "drawer_handle", (-0.08, 0, 0), label="move in front of the drawer handle"),
+             Step("linear", "drawer_handle", label="grasp the handle"),
+             # The drawer slides out along -x; 0.25 m of its 0.35 m travel, against about 1 kg of
+             # friction and contents taken as load on the gripper.
+             Step("relative", offset_m=(-0.25, 0, 0), mass_kg=1.0, label="pull the drawer open 25 cm"),
+             Step("relative", offset_m=(0, 0, 0.08), label="let go and lift away")),
+            PAPER_FEASIBLE,
+            notes="Table 1 no. 6 names a drawer or an oven; door_open is the paper's oven/refrigerator"),
+)
+
+ADL_CATALOG: dict[str, AdlTask] = {t.id: t for t in ADL_TASKS + EXTRA_TASKS}
 FEASIBLE_IN_PAPER: tuple[str, ...] = tuple(t.id for t in ADL_TASKS if t.paper_verdict == PAPER_FEASIBLE)
 
 
 def catalog_document() -> dict:
-    return {"ok": True, "adls": [t.to_dict() for t in ADL_TASKS]}
+    return {"ok": True, "adls": [t.to_dict() for t in ADL_TASKS], "more": [t.to_dict() for t in EXTRA_TASKS]}
 
 
 def get_task(adl_id: str) -> AdlTask:
@@ -234,6 +286,74 @@ def _supports(scene, body: str, tol_m: float = 0.02) -> tuple[str, ...]:
     return tuple(out)
 
 
+def _hinge(scene, st: Step) -> tuple:
+    """The arc's axis point and direction (wheelchair frame): the step's own, or the hinge of the
+    door it turns (``body``: the scene body's ``articulation``)."""
+    if st.point is not None and st.axis is not None:
+        return st.point, st.axis
+    art = dict(scene.spec.body(st.body).articulation) if st.body else {}
+    if art.get("type") != "revolute":
+        raise InvalidInput(f"arc step {st.label!r}: give point and axis, or the body of a revolute door", code="invalid_task")
+    return tuple(art["point"]), tuple(art["axis"])
+
+
+def grasp_turns(freedom_deg: float) -> tuple[float, ...]:
+    """The grasp turns tried (rad), nearest the target's grasp first: 0, +15, -15, +30, ... deg."""
+    k = int(math.floor(freedom_deg / GRASP_TURN_STEP_DEG + 1e-9))
+    return (0.0,) + tuple(math.radians(s * i * GRASP_TURN_STEP_DEG) for i in range(1, k + 1) for s in (1, -1))
+
+
+@lru_cache(maxsize=32)
+def _grasp_search(task: AdlTask, variant: Variant, scene, start_key: tuple, robot: RobotModel) -> float:
+    """The first grasp turn (``grasp_turns``) from which the handle block (the approach, the arc and
+    whatever Cartesian moves follow it) can be followed by IK continuation, collision-free, from one
+    of the pre-grasp pose's collision-free IK solutions; 0 if none (the planner then says why).
+
+    Why a search and not a constraint in the planner: the hand holds the handle, so along the arc
+    the TCP is fixed to the door; the one freedom left is the turn about the handle, which decides
+    on which side of the handle the wrist hangs and so whether it meets the mount column. A turn
+    is constant through the swing (the hand does not slide round the handle), so each turn is one
+    rigid arc, checked here in the planner's own terms (``resolve_pose``, ``plan_cartesian``)."""
+    ik = InverseKinematics(robot)
+    start = np.array(start_key).reshape(4, 4)
+    for turn in grasp_turns(variant.grasp_freedom_deg):
+        goals = _compile(task, variant.steps, scene, start, None, turn)
+        if _block_follows(goals, scene, robot, ik):
+            return turn
+    return 0.0
+
+
+def _block_follows(goals: list[SegmentGoal], scene, robot: RobotModel, ik: InverseKinematics) -> bool:
+    from .kinematics import Kinematics
+    from .path_planning import interpolate_poses, plan_cartesian
+
+    kin = Kinematics(robot)
+    head = next(i for i, g in enumerate(goals) if g.kind == "free" and any(h.kind == "poses" for h in goals[i + 1:]))
+    block = [goals[head]]
+    for g in goals[head + 1:]:
+        if g.kind == "free":
+            break
+        block.append(g)
+
+    def checker(g):
+        return CollisionChecker(scene, robot, attached=(g.attached,) if g.attached else (), allow=g.allow)
+
+    checkers = [checker(g) for g in block]
+    try:
+        cands = resolve_pose(ik, checkers[0], block[0].tcp_pose, np.zeros(6), block[0].label)
+    except Infeasible:
+        return False
+    for q in cands.configurations:
+        try:
+            for g, c in zip(block[1:], checkers[1:]):
+                poses = g.poses if g.kind == "poses" else tuple(interpolate_poses(kin.tcp(q), g.tcp_pose))
+                q = plan_cartesian(c, ik, q, poses, g.label).waypoints[-1]
+        except Infeasible:
+            continue
+        return True
+    return False
+
+
 def choose_variant(task: AdlTask, scene, start_tcp_base: np.ndarray, robot: RobotModel | None = None) -> Variant | None:
     """The first of the task's variants whose first move's goal pose has a configuration clear of
     every margin (the planner's own goal rule, ``resolve_pose``); the last one if none has."""
@@ -258,6 +378,8 @@ def task_facts(task: AdlTask, scene, start_tcp_base: np.ndarray, robot: RobotMod
     v = choose_variant(task, scene, start_tcp_base, robot)
     if v is not None:
         out["variant"] = v.name
+        if v.grasp_freedom_deg:
+            out["grasp_turn_deg"] = round(math.degrees(_turn(task, v, scene, start_tcp_base, robot)), 1)
     if task.caveat:
         out["caveat"] = task.caveat
     return out
@@ -268,11 +390,20 @@ def compile_task(task: AdlTask, scene, start_tcp_base: np.ndarray, payload_overr
     """SegmentGoals (base frame) for a task in ``scene``; ``start_tcp_base`` is the TCP at the start.
     A task with variants is compiled in the one ``choose_variant`` picks."""
     v = choose_variant(task, scene, start_tcp_base, robot)
-    return _compile(task, v.steps if v is not None else task.steps, scene, start_tcp_base, payload_override)
+    if v is None:
+        return _compile(task, task.steps, scene, start_tcp_base, payload_override)
+    return _compile(task, v.steps, scene, start_tcp_base, payload_override, _turn(task, v, scene, start_tcp_base, robot))
+
+
+def _turn(task: AdlTask, v: Variant, scene, start_tcp_base: np.ndarray, robot: RobotModel | None) -> float:
+    if not v.grasp_freedom_deg:
+        return 0.0
+    return _grasp_search(task, v, scene, tuple(np.asarray(start_tcp_base, float).ravel()), robot or RobotModel.default())
 
 
 def _compile(task: AdlTask, steps: tuple[Step, ...], scene, start_tcp_base: np.ndarray,
-             payload_override: float | None) -> list[SegmentGoal]:
+             payload_override: float | None, grasp_turn_rad: float = 0.0) -> list[SegmentGoal]:
+    """``grasp_turn_rad``: the turn about the handle (TCP y) of every ``grasp_turn`` step's target."""
     targets_w = {t.name: t.pose.matrix() for t in scene.spec.targets}
     allowed_at = {t.name: t.allowed_bodies for t in scene.spec.targets}
     targets_w["handover"] = _pose_w(*HANDOVER)
@@ -299,7 +430,7 @@ def _compile(task: AdlTask, steps: tuple[Step, ...], scene, start_tcp_base: np.n
             # The body stays in the world where it stood (a conservative ghost); the gripper and the
             # carried copy may touch it, and, until the next transport move, what it rested on.
             holding = tuple((n, st.body) for n in ("gripper", "link6", name)) + ((name, "gripper"), (name, "link6"))
-            allow = holding + tuple((name, b) for b in _supports(scene, st.body)) + touched
+            allow = holding + tuple((name, b) for b in _supports(scene, st.body) + st.also_allow) + touched
             continue
         if st.kind == "release":
             carried, payload = None, 0.0 if payload_override is None else payload_override
@@ -310,11 +441,14 @@ def _compile(task: AdlTask, steps: tuple[Step, ...], scene, start_tcp_base: np.n
             if st.target not in targets_w:
                 raise InvalidInput(f"task {task.id}: scene {scene.name!r} has no target {st.target!r}", code="invalid_task")
             goal = targets_w[st.target].copy()
+            if st.grasp_turn and grasp_turn_rad:
+                goal[:3, :3] = goal[:3, :3] @ _rot_about((0, 1, 0), grasp_turn_rad)
             if st.roll_rad:
                 goal[:3, :3] = goal[:3, :3] @ _rot_about((0, 0, 1), st.roll_rad)
-            goal[:3, 3] += np.asarray(st.offset_m)
+            goal[:3, 3] += np.asarray(st.offset_m) - st.back_m * goal[:3, 2]
             touch = tuple(("gripper", b) for b in allowed_at.get(st.target, ())) + tuple(("link6", b) for b in allowed_at.get(st.target, ()))
-            seg_allow = allow + (touch if st.kind == "linear" or not any(st.offset_m) else ())
+            at_target = st.kind == "linear" or not (any(st.offset_m) or st.back_m)
+            seg_allow = allow + (touch if at_target else ())
             if carried is not None and carried.name == "pen":
                 seg_allow += (("pen", "board"),)
             lvl = math.radians(st.level_tolerance_deg) if st.level_tolerance_deg else None
@@ -330,16 +464,17 @@ def _compile(task: AdlTask, steps: tuple[Step, ...], scene, start_tcp_base: np.n
             continue
         if st.kind == "relative":
             goal = T.copy()
-            goal[:3, 3] += np.asarray(st.offset_m)
+            goal[:3, 3] += np.asarray(st.offset_m) - st.back_m * T[:3, 2]
             out.append(SegmentGoal("linear", label, tcp_pose=to_base(goal), payload_kg=pl, attached=carried, allow=allow))
             T = goal
             continue
         poses_w: list[np.ndarray] = []
         if st.kind == "arc":
             n = max(2, int(math.ceil(abs(st.angle_rad) / math.radians(1.0))))
-            p = np.asarray(st.point, float)
+            point, axis = _hinge(scene, st)
+            p = np.asarray(point, float)
             for a in np.linspace(0.0, st.angle_rad, n + 1):
-                R = _rot_about(st.axis, a)
+                R = _rot_about(axis, a)
                 G = np.eye(4)
                 G[:3, :3] = R @ T[:3, :3]
                 G[:3, 3] = p + R @ (T[:3, 3] - p)
@@ -369,5 +504,5 @@ def _compile(task: AdlTask, steps: tuple[Step, ...], scene, start_tcp_base: np.n
     return out
 
 
-__all__ = ["ADL_CATALOG", "ADL_TASKS", "FEASIBLE_IN_PAPER", "AdlTask", "Step", "Variant", "catalog_document", "choose_variant",
+__all__ = ["ADL_CATALOG", "ADL_TASKS", "EXTRA_TASKS", "FEASIBLE_IN_PAPER", "grasp_turns", "AdlTask", "Step", "Variant", "catalog_document", "choose_variant",
            "compile_task", "get_task", "task_facts", "HANDOVER"]

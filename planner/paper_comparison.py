@@ -56,13 +56,15 @@ EXPLANATIONS: dict[tuple[str, str, str], str] = {
                                "leaves it by 5 cm; the paper's 48 cm includes reaching out to the surface and back",
     ("pen_draw", "Z", "less"): "our rectangle is 25 cm high; the paper's 84 cm, more than any drawing, includes bringing "
                                "the pen from where its motion started (the transit ours leaves out)",
-    ("door_open", "X", "less"): "ours pulls a drawer 25 cm straight out; the paper opened an oven or refrigerator door, whose "
-                                "handle swings on an arc about the hinge (a 0.5 m door through 90 deg sweeps it about "
-                                "50 cm along each of two axes). The hinged door is the next part of issue 16",
-    ("door_open", "Y", "less"): "a drawer pull is a straight line along x (no Y); a refrigerator door's handle, on a "
-                                "vertical hinge, also swings sideways",
-    ("door_open", "Z", "less"): "ours only lifts 8 cm off the drawer handle; an oven door hinged at its bottom edge drops "
-                                "its handle through most of the door's height (the paper's largest Z of all six)",
+    ("door_open", "X", "less"): "our chair is parked parallel to the oven, beside its door, as a wheelchair user parks at "
+                                "a drop-down door (scene kitchen): the door turns about a hinge along x, so the hand "
+                                "holding the handle moves in the y-z plane only; the paper's 46 cm forward range fits an "
+                                "oven or refrigerator approached head-on, the door swinging toward the arm",
+    ("door_open", "Z", "less"): "our oven door is 0.50 m tall, its handle 0.44 m from the hinge: the 70 deg drop lowers it "
+                                "34 cm (and brings it 38 cm toward the chair, the Y the paper also has). The paper's "
+                                "87.63 cm is more than any drop of a door this size (a 0.5 m door through 90 deg lowers "
+                                "its handle 50 cm), so it includes moving to or from where its motion started, which "
+                                "ours leaves out as the transit from HOME",
     ("closet_hanger", "X", "less"): "our rail runs beside the chair: the hanger is reached sideways and the hand-over is "
                                     "5 cm further ahead; the paper's 60 cm forward range (its largest X) fits a closet "
                                     "ahead of the arm",
@@ -216,10 +218,10 @@ def write_markdown(rows: list[AdlFigures], path) -> None:
               "  (docs/SCENE.md) so that the paper's six ADLs are reachable from the default mount, not at the",
               "  paper's unknown positions; each task-part difference over 5 cm is explained above.",
               "- **Torque.** Our model carries a 0.82 kg two-finger gripper and the grasped object (bottle 0.5 kg,",
-              "  cup 0.3 kg, drawer pull 1 kg, ...); the paper's Table 4 is the arm alone. Gravity dominates (our",
-              "  speeds are capped near the user: 0.25 m/s within 0.3 m of the body, 0.15 m/s near the head), so the",
-              "  peak is set by how far out the arm reaches with how much mass: the drawer, 0.8 m ahead and low with",
-              "  1 kg of pull, loads J2 most. The arm-alone column is the comparison with the paper's 24.35 N·m; J2",
+              "  cup 0.3 kg, the oven door's hinge resistance 1.5 kg, ...); the paper's Table 4 is the arm alone.",
+              "  Gravity dominates (our speeds are capped near the user: 0.25 m/s within 0.3 m of the body, 0.15 m/s",
+              "  near the head), so the peak is set by how far out the arm reaches with how much mass: the oven",
+              "  door's handle, 0.6 m out with 1.5 kg, loads J2 most. The arm-alone column is the comparison with the paper's 24.35 N·m; J2",
               "  carries the largest load in both, well under its 50 N·m rating.",
               "- **Energy** (the paper's objective (d), `∫ Σ|τ_i q̇_i| dt`): the paper gives no numbers; ours are",
               "  mechanical work at the joints, not electrical energy, and grow with the slow near-user speeds",

@@ -284,3 +284,139 @@ def test_service_reply_and_stored_trajectory_name_the_variant_and_the_caveat(tmp
             c.close()
     finally:
         terminate(svc)
+
+
+# -- door_open: the hinged door of the paper ------------------------------------------------------
+
+SCENES = Path(__file__).resolve().parents[2] / "collision_models" / "scenes"
+KITCHEN = yaml.safe_load((SCENES / "kitchen.yaml").read_text())
+MOUNT = np.array(yaml.safe_load((BODIES / "wheelchair.yaml").read_text())["mount_base_position"], float)
+
+
+def _kitchen(name: str, key: str = "bodies") -> dict:
+    return next(b for b in KITCHEN[key] if b["name"] == name)
+
+
+def _on_the_door_arc(P_w: np.ndarray, door: str, handle_target: str) -> tuple[np.ndarray, np.ndarray, float]:
+    """Per TCP position (wheelchair frame): its distance from the circle the handle's grasp point
+    describes about the hinge (the YAML's articulation and target, read here), and the signed
+    swing angle (rad) about the hinge axis from the closed handle; and that circle's radius."""
+    art = _kitchen(door)["articulation"]
+    axis = np.asarray(art["axis"], float) / np.linalg.norm(art["axis"])
+    hinge = np.asarray(art["point"], float)
+    g = np.asarray(_kitchen(handle_target, "targets")["position"], float) - hinge
+    h0 = g @ axis
+    r0_vec = g - h0 * axis
+    r0 = float(np.linalg.norm(r0_vec))
+    rel = P_w - hinge
+    h = rel @ axis
+    radial = rel - h[:, None] * axis
+    r = np.linalg.norm(radial, axis=1)
+    off = np.hypot(r - r0, h - h0)  # distance from the circle
+    angle = np.arctan2(np.cross(r0_vec, radial) @ axis, radial @ r0_vec)
+    return off, angle, r0
+
+
+@pytest.fixture(scope="module")
+def oven_plan(planner):
+    res = planner.plan({"adl": "door_open", "seed": 1})
+    assert res.ok, res.error
+    return res
+
+
+def _fridge_task():
+    door = get_task("door_open")
+    fridge = next(v for v in door.variants if v.name == "fridge")
+    return AdlTask("door_open", 6, door.title, "kitchen", fridge.steps, door.paper_verdict, variants=(fridge,))
+
+
+@pytest.fixture(scope="module")
+def fridge_plan(planner):
+    from planner.path_planning import PlannerSettings
+
+    pipe = planner.pipeline("kitchen")
+    goals = compile_task(_fridge_task(), pipe.checker.scene, planner.kin.tcp(np.array(HOME)))
+    res = pipe.run({"adl": "door_open", "variant": "fridge"}, np.array(HOME), goals, PlannerSettings(seed=1), "kitchen")
+    assert res.ok, res.error
+    return res
+
+
+def _swing(res, what: str):
+    opening = next(s for s in res.segments if s.goal.label.startswith(f"open the {what} door"))
+    closing = next(s for s in res.segments if s.goal.label == f"close the {what} door")
+    return opening, closing
+
+
+@pytest.mark.parametrize("what, door, handle, degrees", [("oven", "oven_door", "oven_handle", 70.0),
+                                                         ("refrigerator", "fridge_door", "fridge_handle", 60.0)])
+def test_the_hand_follows_the_doors_arc_through_the_configured_swing(request, fk, what, door, handle, degrees):
+    """Every 4 ms setpoint of the opening and of the closing puts the TCP (pinocchio FK of the
+    exported URDF, moved to the wheelchair frame by the mount in wheelchair.yaml) within 1 cm of the
+    circle the handle describes about the hinge of the scene file; the opening sweeps the configured
+    angle (the oven's drop at least 70 deg, the fridge's swing at least 60 deg), the closing back."""
+    res = request.getfixturevalue("oven_plan" if what == "oven" else "fridge_plan")
+    assert degrees >= (70.0 if what == "oven" else 60.0)
+    opening, closing = _swing(res, what)
+    for seg, start_deg, end_deg in ((opening, 0.0, degrees), (closing, degrees, 0.0)):
+        P = fk(seg.stream.q)[:, :3, 3] + MOUNT  # the mount is a pure translation (rpy 0 in wheelchair.yaml)
+        off, angle, r0 = _on_the_door_arc(P, door, handle)
+        assert r0 > 0.4  # a door's handle, not a point near the hinge
+        assert off.max() <= 0.01, (seg.goal.label, off.max())
+        sweep = np.degrees(angle)
+        assert abs(sweep[0] - start_deg) <= 0.5 and abs(sweep[-1] - end_deg) <= 0.5, (seg.goal.label, sweep[[0, -1]])
+        assert sweep.min() >= -1.0 and sweep.max() <= degrees + 1.0  # never beyond the closed door or the swing
+
+
+def test_the_oven_is_the_default_door_and_the_door_travels_with_the_hand(oven_plan, fk):
+    """The paper's extents (Z 87.63 cm) point to the oven: the variant planned by default. The
+    segments that hold the handle carry the door (attached) with its resistance as payload, and the
+    carried door, placed by the pinocchio TCP, stays clear of the user and the wheelchair (python-fcl
+    distances to boxes and capsules built from the exported scene)."""
+    from planner.adl_catalog import DOOR_RESISTANCE_KG
+
+    assert oven_plan.to_dict()["variant"] == "oven" and oven_plan.trajectory()["variant"] == "oven"
+    tr = oven_plan.trajectory()
+    held = [s for s in tr["segments"] if s["label"].startswith(("open the oven", "close the oven"))]
+    assert len(held) == 2 and all(s["attached"] == "carried_oven_door" and s["payload_kg"] == DOOR_RESISTANCE_KG for s in held)
+    assert all(s.report.ok for s in oven_plan.segments)
+    opening, closing = _swing(oven_plan, "oven")
+    obj = opening.goal.attached
+    assert obj.shape == "box" and tuple(obj.size) == tuple(_kitchen("oven_door")["size"])
+    T_obj = obj.pose.matrix()
+    door_box = fcl.Box(*obj.size)
+    scene_doc = Planner().pipeline("kitchen").checker.scene.export("base")
+    people = [b for b in scene_doc["bodies"] if b.get("group") in ("user", "wheelchair")]
+    geoms = []
+    for b in people:
+        s = b["size"]
+        g = {"box": lambda: fcl.Box(*s), "sphere": lambda: fcl.Sphere(s[0]), "capsule": lambda: fcl.Capsule(s[0], s[1]),
+             "cylinder": lambda: fcl.Cylinder(s[0], s[1])}[b["shape"]]()
+        M = np.eye(4)
+        M[:3, :3] = pin.Quaternion(*b["pose"]["quaternion_wxyz"]).matrix() if "quaternion_wxyz" in b["pose"] else \
+            pin.rpy.rpyToMatrix(*b["pose"]["rpy"])
+        M[:3, 3] = b["pose"]["position"]
+        geoms.append(fcl.CollisionObject(g, fcl.Transform(M[:3, :3], M[:3, 3])))
+    worst = np.inf
+    for seg in (opening, closing):
+        for T in fk(seg.stream.q[::5]):
+            D = T @ T_obj
+            o = fcl.CollisionObject(door_box, fcl.Transform(D[:3, :3], D[:3, 3]))
+            worst = min(worst, min(fcl.distance(o, g, fcl.DistanceRequest(), fcl.DistanceResult()) for g in geoms))
+    assert worst > 0.05, worst
+
+
+def test_grasp_turns_are_tried_nearest_first_within_the_freedom():
+    from planner.adl_catalog import GRASP_FREEDOM_DEG, grasp_turns
+
+    turns = np.degrees(grasp_turns(GRASP_FREEDOM_DEG))
+    np.testing.assert_allclose(turns, [0, 15, -15, 30, -30, 45, -45])
+    assert grasp_turns(0.0) == (0.0,)
+    door = get_task("door_open")
+    assert {v.name for v in door.variants} == {"oven", "fridge"} and all(v.grasp_freedom_deg == GRASP_FREEDOM_DEG for v in door.variants)
+
+
+def test_the_drawer_is_its_own_entry(planner):
+    res = planner.plan({"adl": "drawer_open", "seed": 1})
+    assert res.ok, res.error
+    assert res.scene == "drawer" and get_task("drawer_open").table1_no == 6
+    assert "variant" not in res.to_dict()
