@@ -113,7 +113,8 @@ class CollisionChecker:
 
     def __init__(self, scene: Scene | str | None = None, robot: RobotModel | None = None, *,
                  attached: tuple[AttachedObject, ...] = (), allow: tuple[tuple[str, str], ...] = (),
-                 max_step_m: float = MAX_STEP_M, compiled: bool = True):
+                 max_step_m: float = MAX_STEP_M, compiled: bool = True,
+                 pair_margins: tuple[tuple[str, str, float], ...] = ()):
         self.compiled = bool(compiled)
         self.scene = Scene.load(scene) if not isinstance(scene, Scene) else scene
         self.robot = robot or RobotModel.default()
@@ -122,6 +123,9 @@ class CollisionChecker:
         self.allow = tuple(allow)
         self._allow = frozenset(frozenset(p) for p in allow)
         self.attached: tuple[AttachedObject, ...] = tuple(attached)
+        # (moving body, world body, margin_m): that pair's margin instead of the sum of both bodies'
+        # (a spoon's bowl at its stand-off from the face while a bite is presented; docs/SAFETY.md)
+        self.pair_margins = tuple((str(a), str(b), float(m)) for a, b, m in pair_margins)
         self._build()
 
     # -- attached objects ----------------------------------------------------------------------
@@ -129,7 +133,7 @@ class CollisionChecker:
         """A new checker carrying ``obj`` too (this one is unchanged)."""
         obj = AttachedObject.named(obj) if isinstance(obj, str) else obj
         return CollisionChecker(self.scene, self.robot, attached=self.attached + (obj,), allow=self.allow,
-                                max_step_m=self.max_step_m, compiled=self.compiled)
+                                max_step_m=self.max_step_m, compiled=self.compiled, pair_margins=self.pair_margins)
 
     def attach(self, obj: AttachedObject | str) -> None:
         obj = AttachedObject.named(obj) if isinstance(obj, str) else obj
@@ -212,6 +216,8 @@ class CollisionChecker:
                 ek.append(k); em.append(i)
         self._ek = np.array(ek, np.int64); self._em = np.array(em, np.int64)
         self._emargin = wmargin[self._em] + np.array([mov[k].margin for k in ek], float).reshape(-1)
+        for a, b, m in self.pair_margins:
+            self._emargin[(np.array([mov[k].name for k in ek]) == a) & (np.array([sc.bodies[i].name for i in em]) == b)] = m
         self._ebox = wbox[self._em]
         # bounding-sphere radius of each moving body (rigid: constant) and the stage-1 sum per pair
         self._mhalf = np.linalg.norm(self._mb - self._ma, axis=1) / 2 + self._mr
