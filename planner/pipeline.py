@@ -49,6 +49,12 @@ class SegmentGoal:
     attached: AttachedObject | None = None  # object carried during this segment
     allow: tuple[tuple[str, str], ...] = ()  # contacts allowed in this segment (gripper with the grasped body)
     level_tolerance_rad: float | None = None  # keep the TCP z axis within this of its start direction
+    also_attached: tuple[AttachedObject, ...] = ()  # carried rigidly with ``attached`` (a spoon's bowl beside its handle)
+    # (carried body, scene body, margin_m) replacing that pair's margin in this segment only (the
+    # bite presentation: the spoon's bowl may come to the stand-off from the face; docs/SAFETY.md)
+    margin_exceptions: tuple[tuple[str, str, float], ...] = ()
+    max_speed_mps: float | None = None  # cap on the TCP and carried-object speed through the segment
+    hold_s: float = 0.0  # rest at the segment's end this long (the user takes the bite), inside its stream
 
 
 @dataclass(frozen=True)
@@ -121,7 +127,7 @@ class PlanResult:
                  "peak_torque_nm": [float(v) for v in s.report.peak_torque_nm],
                  "timing_ms": {k: round(v, 3) for k, v in s.timing_ms.items()},
                  "min_clearance_m": s.report.min_clearance_m, "max_tcp_speed_mps": s.report.max_tcp_speed_mps,
-                 "repairs": list(s.repairs)}
+                 "repairs": list(s.repairs), **_segment_extras(s.goal)}
                 for s in self.segments
             ],
             "stop": None if self.stop is None else {
@@ -148,7 +154,8 @@ class PlanResult:
         seg_bounds, t0 = [], 0.0
         for seg in self.segments:
             seg_bounds.append({"label": seg.goal.label, "t_start": t0, "t_end": t0 + float(seg.stream.duration),
-                               "payload_kg": seg.goal.payload_kg, "attached": seg.goal.attached.name if seg.goal.attached else None})
+                               "payload_kg": seg.goal.payload_kg, "attached": seg.goal.attached.name if seg.goal.attached else None,
+                               **_segment_extras(seg.goal)})
             t0 += float(seg.stream.duration)
         return {
             "plan_id": self.plan_id,
@@ -167,6 +174,18 @@ class PlanResult:
             **self.task_facts,
             "summary": self.summary(),
         }
+
+
+def _segment_extras(g: SegmentGoal) -> dict:
+    """A segment's own cap, hold and margin exceptions, only where it has them."""
+    out: dict = {}
+    if g.max_speed_mps is not None:
+        out["max_speed_mps"] = g.max_speed_mps
+    if g.hold_s:
+        out["hold_s"] = g.hold_s
+    if g.margin_exceptions:
+        out["margin_exceptions"] = [{"body": a, "scene_body": b, "margin_m": m} for a, b, m in g.margin_exceptions]
+    return out
 
 
 def plan_id_for(request: dict) -> str:
@@ -188,20 +207,30 @@ class PlanningPipeline:
         self.options = options or ParameterizationOptions()
         self._variants: dict[tuple, CollisionChecker] = {((), ()): checker}
 
-    def checker_for(self, attached: AttachedObject | None, allow: tuple = ()) -> CollisionChecker:
-        """The scene's checker carrying ``attached`` and allowing ``allow`` contacts (built once each)."""
-        key = ((attached,) if attached is not None else (), tuple(sorted(tuple(sorted(p)) for p in allow)))
+    def checker_for(self, attached: AttachedObject | None, allow: tuple = (), also: tuple = (),
+                    margins: tuple = ()) -> CollisionChecker:
+        """The scene's checker carrying ``attached`` (and ``also``), allowing ``allow`` contacts, with
+        the ``margins`` exceptions (built once each)."""
+        key = (((attached,) if attached is not None else ()) + tuple(also), tuple(sorted(tuple(sorted(p)) for p in allow)),
+               tuple(margins))
         if key not in self._variants:
             self._variants[key] = CollisionChecker(self.checker.scene, self.robot, attached=key[0], allow=key[1],
-                                                   max_step_m=self.checker.max_step_m)
+                                                   max_step_m=self.checker.max_step_m, pair_margins=key[2])
         return self._variants[key]
 
-    def speed_limits_for(self, payload_kg: float) -> RegionSpeedLimits:
+    def segment_checker(self, g: "SegmentGoal") -> CollisionChecker:
+        """The checker of segment ``g``: its carried objects, allowed contacts and margin exceptions."""
+        return self.checker_for(g.attached, g.allow, g.also_attached, g.margin_exceptions)
+
+    def speed_limits_for(self, payload_kg: float, cap_mps: float | None = None) -> RegionSpeedLimits:
         """The configured limits, with head/face tightened when a heavy payload raises the effective
-        mass above what keeps a face contact under ISO/TS 15066's 65 N (docs/SAFETY.md)."""
+        mass above what keeps a face contact under ISO/TS 15066's 65 N (docs/SAFETY.md), and every
+        limit at most ``cap_mps`` (a segment's own cap)."""
         face = face_speed_limit(self.robot, payload_kg)
-        regions = tuple((r, min(v, face) if r in ("head", "face") else v) for r, v in self.speed_limits.per_region_mps)
-        return replace(self.speed_limits, per_region_mps=regions)
+        cap = math.inf if cap_mps is None else float(cap_mps)
+        regions = tuple((r, min(v, face, cap) if r in ("head", "face") else min(v, cap)) for r, v in self.speed_limits.per_region_mps)
+        return replace(self.speed_limits, per_region_mps=regions, body_mps=min(self.speed_limits.body_mps, cap),
+                       elsewhere_mps=min(self.speed_limits.elsewhere_mps, cap))
 
     def run(self, request: dict, start: np.ndarray, goals: list[SegmentGoal], settings: PlannerSettings,
             scene_name: str, plan_id: str | None = None) -> PlanResult:
@@ -295,7 +324,7 @@ class PlanningPipeline:
         the next seed, (3) both. What was redone is reported in ``SegmentResult.repairs``; the error of the
         first failure is raised if none verifies.
         """
-        checker = self.checker_for(g.attached, g.allow)
+        checker = self.segment_checker(g)
         cands, n_cand = self._goal_candidates(g, checker, q0, candidate, cache, timing)
         path = self._path(g, checker, q0, cands, settings, timing)
         repairs: list[str] = []
@@ -360,13 +389,13 @@ class PlanningPipeline:
     def _time_follow_verify(self, g: SegmentGoal, checker, path: JointPath, tight: bool,
                             timing: dict) -> tuple[SetpointStream, VerificationReport]:
         lim = self.robot.limits
-        points = speed_points(g.attached)
+        points = tuple(dict.fromkeys(p for a in (g.attached, *g.also_attached) for p in speed_points(a)))
         options = replace(self.options, speed_points_tcp=points)
         if tight:
             options = replace(options, safety_factor=REPAIR_LIMIT_FACTOR * options.safety_factor,
                               path=replace(options.path, max_deviation_rad=options.path.max_deviation_rad / REPAIR_DEVIATION_DIVISOR))
         t0 = time.perf_counter()
-        speed_limits = self.speed_limits_for(g.payload_kg)
+        speed_limits = self.speed_limits_for(g.payload_kg, g.max_speed_mps)
         # Without user regions there is no near-user limit (the plan's warnings say so).
         regions = checker.region_distances if checker.scene.regions else None
         traj = parameterize(path.waypoints, lim, robot=self.robot, payload_kg=g.payload_kg,
@@ -374,6 +403,8 @@ class PlanningPipeline:
         timing["parameterize"] += (time.perf_counter() - t0) * 1000
         t0 = time.perf_counter()
         stream = follow(traj, lim, robot=self.robot)
+        if g.hold_s > 0:
+            stream = hold_at_end(stream, g.hold_s)
         timing["setpoints"] += (time.perf_counter() - t0) * 1000
         t0 = time.perf_counter()
         goal = g.tcp_pose if g.tcp_pose is not None else (g.joints if g.joints is not None else self.kin.tcp(path.waypoints[-1]))
@@ -484,6 +515,15 @@ def speed_points(attached: AttachedObject | None) -> tuple[tuple[float, float, f
         corners = np.array([[sx * half[0], sy * half[1], sz * half[2]] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
         points += [tuple(float(v) for v in T[:3, :3] @ c + T[:3, 3]) for c in corners]
     return tuple(points)
+
+
+def hold_at_end(stream: SetpointStream, seconds: float) -> SetpointStream:
+    """``stream`` followed by its last state at rest for ``seconds`` (whole 4 ms steps, rounded up)."""
+    n = int(math.ceil(seconds / stream.dt - 1e-9))
+    q = np.repeat(stream.q[-1:], n + 1, axis=0)
+    z = np.zeros_like(q)
+    rest = SetpointStream(stream.dt, np.arange(n + 1) * stream.dt, q, z, z, z.copy(), "hold")
+    return replace(chain([stream, rest]), kind=stream.kind)
 
 
 def _blocks(goals: list[SegmentGoal]) -> list[range]:
