@@ -46,6 +46,10 @@ class Step:
     - ``arc``: rotate the TCP by ``angle_rad`` about the axis (``axis``, through ``point``)
     - ``stroke``: follow the polyline of ``points`` (TCP positions) at the current orientation
     - ``twist``: rotate the TCP about its own z by ``angle_rad``
+    - ``present``: the bite presentation (``bite_poses``): a straight approach along the mouth's
+      outward normal to the stand-off, a rest, and the retreat the same way, slow, with the
+      spoon's bowl (only it, only there) allowed inside the face and head margins down to the
+      stand-off (docs/SAFETY.md, "Bite presentation")
 
     ``back_m`` (free, linear, relative) adds a move of that length back along the TCP's z (the
     approach axis), after any grasp turn. ``grasp_turn`` (free, linear) marks a handle grasp whose
@@ -92,6 +96,7 @@ class AdlTask:
     paper_reason: str = ""
     paper_reach_cm: tuple[float, float, float] | None = None
     held_from_start: tuple[str, float] | None = None  # an object already in the gripper (name in objects.yaml, kg)
+    held_also: tuple[str, ...] = ()  # further parts of the held object (objects.yaml), checked each on its own
     notes: str = ""
     # Tried in order: a variant is used when its first move's goal pose has an IK solution clear of
     # the user's margins; the last is used otherwise (its own failure is then the task's).
@@ -150,6 +155,49 @@ def _door(what: str, target: str, door: str, handle: str, angle_deg: float) -> t
 _OVEN = _door("oven", "oven_handle", "oven_door", "oven_handle", OVEN_DROP_DEG)
 _FRIDGE = _door("refrigerator", "fridge_handle", "fridge_door", "fridge_handle", FRIDGE_SWING_DEG)
 
+# Bite presentation (Table 1 no. 7; docs/SAFETY.md, "Bite presentation"). The spoon tip stops at a
+# stand-off in front of the lips and the user leans in to take the bite: the arm never pushes into
+# the face (ISO/TS 15066 allows no contact with it). The assistive feeding system most used on
+# wheelchairs presents 2.5 cm (5 cm in its simple mode) in front of the mouth, at 0.06-0.08 m/s near it.
+STANDOFF_DEFAULT_M = 0.04
+STANDOFF_RANGE_M = (0.02, 0.08)
+HOLD_DEFAULT_S = 3.0
+HOLD_RANGE_S = (0.0, 30.0)
+PRESENTATION_SPEED_MPS = 0.06  # over the last PRESENTATION_APPROACH_M, in and out
+PRESENTATION_APPROACH_M = 0.10
+# The bowl's face/head margin in the presentation is the stand-off less this: the goal is reached to
+# 1 mm and python-fcl's distances carry about 0.3 mm, so the stand-off itself is kept within 2 mm.
+PRESENTATION_SLACK_M = 0.002
+SPOON_BOWL = "spoon_bowl"
+
+
+@dataclass(frozen=True)
+class Presentation:
+    """The bite presentation's settings: ``standoff_m`` from the spoon tip (its bowl) to the face
+    surface, and how long the spoon rests there, ``hold_s``."""
+
+    standoff_m: float = STANDOFF_DEFAULT_M
+    hold_s: float = HOLD_DEFAULT_S
+
+    @staticmethod
+    def of(doc) -> "Presentation":
+        """From a request's ``presentation`` ({"standoff_m", "hold_s"}, either may be left out)."""
+        if doc is None:
+            return Presentation()
+        if isinstance(doc, Presentation):
+            return doc
+        d = doc if isinstance(doc, dict) else doc.model_dump(exclude_none=True)
+        out = Presentation(float(d.get("standoff_m", STANDOFF_DEFAULT_M)), float(d.get("hold_s", HOLD_DEFAULT_S)))
+        for name, v, (lo, hi), unit in (("standoff_m", out.standoff_m, STANDOFF_RANGE_M, "m"),
+                                        ("hold_s", out.hold_s, HOLD_RANGE_S, "s")):
+            if not (math.isfinite(v) and lo <= v <= hi):  # NaN fails both comparisons
+                raise InvalidInput(f"presentation.{name} = {v} {unit} is outside [{lo:g}, {hi:g}] {unit}; give a value "
+                                   f"inside it (the stand-off is from the spoon tip to the face surface)",
+                                   code=f"{name.split('_')[0]}_out_of_range", field=f"presentation.{name}", value=v,
+                                   allowed=[lo, hi], unit=unit)
+        return out
+
+
 # Table 1 no. 9's first variant (the second, speaker mode, is in the task).
 _PHONE_AT_EAR = (Step("free", "phone_at_ear", label="hold the phone at the ear"),)
 
@@ -199,9 +247,16 @@ ADL_TASKS: tuple[AdlTask, ...] = (
             (Step("free", "plate_scoop", (0, 0, 0.06), label="move above the plate"),
              Step("linear", "plate_scoop", label="scoop"),
              Step("relative", offset_m=(0, 0, 0.06), label="lift the spoon"),
-             Step("free", "mouth", level_tolerance_deg=10.0, label="carry the spoon level to the mouth")),
+             Step("free", "bite_start", label="bring the spoon in front of the mouth"),
+             Step("present", label="present the bite")),
             PAPER_INFEASIBLE, "kinematic constraints (link lengths, joint configuration) and the two-finger gripper",
-            held_from_start=("spoon", 0.05)),
+            held_from_start=("spoon_handle", 0.05), held_also=(SPOON_BOWL,),
+            notes="bite presentation: the spoon tip stops at a stand-off in front of the lips (presentation.standoff_m, "
+                  "default 40 mm, 20-80 mm) after a straight approach along the mouth's outward normal at 0.06 m/s over "
+                  "the last 10 cm, rests (presentation.hold_s, default 3 s) and retreats the same way; only the spoon's "
+                  "bowl, only then, may enter the face and head margins, down to the stand-off (docs/SAFETY.md). "
+                  "Kinematics of the spoon only: the scoop points the spoon down into the plate and the carry turns "
+                  "it toward the mouth; keeping the food on the spoon (a level bowl) is not planned."),
     AdlTask("closet_hanger", 8, "Removing hanger from the closet", "closet",
             _pick_and_hand_over("hanger_neck", "hanger_on_rail", 0.2, (0, 0.10, 0), (0, 0, 0.08), (0, 0.15, 0)),
             PAPER_FEASIBLE, paper_reach_cm=(60.10, 43.97, 71.75)),
@@ -284,6 +339,47 @@ def _supports(scene, body: str, tol_m: float = 0.02) -> tuple[str, ...]:
         if d < tol_m:
             out.append(scene.bodies[j].name)
     return tuple(out)
+
+
+def spoon_tip_tcp() -> tuple[np.ndarray, np.ndarray]:
+    """(tip, end-cap centre) of the spoon's bowl in the TCP frame (objects.yaml): the tip is the
+    point of the bowl's capsule farthest out along its axis, away from the TCP."""
+    bowl = AttachedObject.named(SPOON_BOWL)
+    T = bowl.pose.matrix()
+    out = T[:3, 2] * (1.0 if float(T[:3, 2] @ T[:3, 3]) >= 0 else -1.0)  # the axis, pointing away from the TCP
+    cap = T[:3, 3] + out * bowl.size[1] / 2
+    return cap + out * bowl.size[0], cap
+
+
+def bite_poses(scene, standoff_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(start, presentation) TCP poses of the bite (wheelchair frame).
+
+    The mouth's outward normal is the face's forward direction (the chair's +x: the seated user
+    faces ahead, head upright); the spoon points back along it at the mouth's height, the TCP x
+    axis up. At the presentation the bowl (a capsule, objects.yaml) is
+    ``standoff_m`` from the face sphere's surface; at the start it is PRESENTATION_APPROACH_M
+    farther, and never inside the bowl's full face and head margins (the free carry ends there)."""
+    face = scene.spec.body("face")
+    if face.shape != "sphere":
+        raise InvalidInput(f"scene {scene.name!r}: the face must be a sphere for a bite presentation", code="invalid_task")
+    c, r = np.asarray(face.pose.position, float), float(face.size[0])
+    mouth = scene.spec.landmark("mouth")
+    bowl = AttachedObject.named(SPOON_BOWL)
+    rho = float(bowl.size[0])
+    _, cap_tcp = spoon_tip_tcp()
+    R = np.column_stack([(0.0, 0.0, 1.0), (0.0, 1.0, 0.0), (-1.0, 0.0, 0.0)])  # the spoon (TCP z) back along the normal, x up
+    dz = float(mouth[2] - c[2])
+    head_m = max(b.margin_m for b in scene.spec.bodies if b.region in ("face", "head"))
+
+    def pose(d: float) -> np.ndarray:
+        # the cap centre r + d + rho from the sphere's centre, at the mouth's height: the bowl's surface is d from the face
+        x = c[0] + math.sqrt((r + d + rho) ** 2 - dz ** 2)
+        T = np.eye(4)
+        T[:3, :3] = R
+        T[:3, 3] = np.array([x, c[1], mouth[2]]) - R @ cap_tcp
+        return T
+
+    return pose(max(standoff_m + PRESENTATION_APPROACH_M, head_m + 0.005)), pose(standoff_m)
 
 
 def _hinge(scene, st: Step) -> tuple:
@@ -386,13 +482,15 @@ def task_facts(task: AdlTask, scene, start_tcp_base: np.ndarray, robot: RobotMod
 
 
 def compile_task(task: AdlTask, scene, start_tcp_base: np.ndarray, payload_override: float | None = None,
-                 robot: RobotModel | None = None) -> list[SegmentGoal]:
+                 robot: RobotModel | None = None, presentation=None) -> list[SegmentGoal]:
     """SegmentGoals (base frame) for a task in ``scene``; ``start_tcp_base`` is the TCP at the start.
-    A task with variants is compiled in the one ``choose_variant`` picks."""
+    A task with variants is compiled in the one ``choose_variant`` picks. ``presentation``: the bite
+    presentation's settings (``Presentation.of``: a request's document, checked here)."""
+    pres = Presentation.of(presentation)
     v = choose_variant(task, scene, start_tcp_base, robot)
     if v is None:
-        return _compile(task, task.steps, scene, start_tcp_base, payload_override)
-    return _compile(task, v.steps, scene, start_tcp_base, payload_override, _turn(task, v, scene, start_tcp_base, robot))
+        return _compile(task, task.steps, scene, start_tcp_base, payload_override, presentation=pres)
+    return _compile(task, v.steps, scene, start_tcp_base, payload_override, _turn(task, v, scene, start_tcp_base, robot), pres)
 
 
 def _turn(task: AdlTask, v: Variant, scene, start_tcp_base: np.ndarray, robot: RobotModel | None) -> float:
@@ -402,11 +500,14 @@ def _turn(task: AdlTask, v: Variant, scene, start_tcp_base: np.ndarray, robot: R
 
 
 def _compile(task: AdlTask, steps: tuple[Step, ...], scene, start_tcp_base: np.ndarray,
-             payload_override: float | None, grasp_turn_rad: float = 0.0) -> list[SegmentGoal]:
+             payload_override: float | None, grasp_turn_rad: float = 0.0,
+             presentation: Presentation = Presentation()) -> list[SegmentGoal]:
     """``grasp_turn_rad``: the turn about the handle (TCP y) of every ``grasp_turn`` step's target."""
     targets_w = {t.name: t.pose.matrix() for t in scene.spec.targets}
     allowed_at = {t.name: t.allowed_bodies for t in scene.spec.targets}
     targets_w["handover"] = _pose_w(*HANDOVER)
+    if any(st.kind == "present" for st in steps):
+        targets_w["bite_start"], targets_w["bite"] = bite_poses(scene, presentation.standoff_m)
     to_base = scene.to_base
     out: list[SegmentGoal] = []
     T = scene.to_wheelchair(start_tcp_base)  # current TCP, wheelchair frame
@@ -415,11 +516,19 @@ def _compile(task: AdlTask, steps: tuple[Step, ...], scene, start_tcp_base: np.n
     allow: tuple = ()
     holding: tuple = ()
     touched: tuple = ()
+    also: tuple[AttachedObject, ...] = ()  # the held object's further parts
+    parts: tuple = ()  # the parts of one object may touch each other
     if task.held_from_start:
         carried = AttachedObject.named(task.held_from_start[0])
         payload = task.held_from_start[1]
+        also = tuple(AttachedObject.named(n) for n in task.held_also)
+        parts = tuple((carried.name, o.name) for o in also)
     if payload_override is not None:
         payload = payload_override
+
+    def segment(kind: str, label: str, allow_: tuple, **kw) -> SegmentGoal:
+        return SegmentGoal(kind, label, payload_kg=pl, attached=carried, allow=allow_ + parts, also_attached=also, **kw)
+
     for st in steps:
         if st.kind == "grasp":
             body = scene.body(st.body)
@@ -433,7 +542,7 @@ def _compile(task: AdlTask, steps: tuple[Step, ...], scene, start_tcp_base: np.n
             allow = holding + tuple((name, b) for b in _supports(scene, st.body) + st.also_allow) + touched
             continue
         if st.kind == "release":
-            carried, payload = None, 0.0 if payload_override is None else payload_override
+            carried, payload, also, parts = None, 0.0 if payload_override is None else payload_override, (), ()
             continue
         label = st.label or st.kind
         pl = payload + (st.mass_kg if st.kind in ("arc", "twist", "relative") else 0.0)
@@ -452,8 +561,7 @@ def _compile(task: AdlTask, steps: tuple[Step, ...], scene, start_tcp_base: np.n
             if carried is not None and carried.name == "pen":
                 seg_allow += (("pen", "board"),)
             lvl = math.radians(st.level_tolerance_deg) if st.level_tolerance_deg else None
-            out.append(SegmentGoal(st.kind, label, tcp_pose=to_base(goal), payload_kg=pl, attached=carried, allow=seg_allow,
-                                   level_tolerance_rad=lvl))
+            out.append(segment(st.kind, label, seg_allow, tcp_pose=to_base(goal), level_tolerance_rad=lvl))
             T = goal
             if st.kind == "free" and carried is not None:
                 allow = holding  # transported away from its support: only the ghost stays allowed
@@ -465,8 +573,19 @@ def _compile(task: AdlTask, steps: tuple[Step, ...], scene, start_tcp_base: np.n
         if st.kind == "relative":
             goal = T.copy()
             goal[:3, 3] += np.asarray(st.offset_m) - st.back_m * T[:3, 2]
-            out.append(SegmentGoal("linear", label, tcp_pose=to_base(goal), payload_kg=pl, attached=carried, allow=allow))
+            out.append(segment("linear", label, allow, tcp_pose=to_base(goal)))
             T = goal
+            continue
+        if st.kind == "present":
+            # in along the normal, rest, out the same way: slow, the bowl's margins at the stand-off
+            face = scene.spec.body("face")
+            head = [b.name for b in scene.spec.bodies if b.region == "head"]
+            m = presentation.standoff_m - PRESENTATION_SLACK_M
+            exc = tuple((SPOON_BOWL, b, m) for b in [face.name, *head])
+            near = dict(margin_exceptions=exc, max_speed_mps=PRESENTATION_SPEED_MPS)
+            out.append(segment("linear", label, allow, tcp_pose=to_base(targets_w["bite"]), hold_s=presentation.hold_s, **near))
+            out.append(segment("linear", "retreat from the mouth", allow, tcp_pose=to_base(targets_w["bite_start"]), **near))
+            T = targets_w["bite_start"]
             continue
         poses_w: list[np.ndarray] = []
         if st.kind == "arc":
@@ -498,11 +617,11 @@ def _compile(task: AdlTask, steps: tuple[Step, ...], scene, start_tcp_base: np.n
         else:
             raise InvalidInput(f"task {task.id}: unknown step kind {st.kind!r}", code="invalid_task")
         seg_allow = allow + ((("pen", "board"),) if carried is not None and carried.name == "pen" else ())
-        out.append(SegmentGoal("poses", label, poses=tuple(to_base(G) for G in poses_w), payload_kg=pl, attached=carried,
-                               allow=seg_allow))
+        out.append(segment("poses", label, seg_allow, poses=tuple(to_base(G) for G in poses_w)))
         T = poses_w[-1]
     return out
 
 
-__all__ = ["ADL_CATALOG", "ADL_TASKS", "EXTRA_TASKS", "FEASIBLE_IN_PAPER", "grasp_turns", "AdlTask", "Step", "Variant", "catalog_document", "choose_variant",
+__all__ = ["ADL_CATALOG", "ADL_TASKS", "EXTRA_TASKS", "FEASIBLE_IN_PAPER", "Presentation", "bite_poses", "grasp_turns",
+           "spoon_tip_tcp", "AdlTask", "Step", "Variant", "catalog_document", "choose_variant",
            "compile_task", "get_task", "task_facts", "HANDOVER"]
