@@ -112,7 +112,8 @@ class Planner:
             task = get_task(req.adl)
             scene = doc.get("scene") or task.scene
             pipe = self.pipeline(scene)
-            goals = compile_task(task, pipe.checker.scene, self.kin.tcp(start), payload_override=req.payload_kg, robot=self.robot)
+            goals = compile_task(task, pipe.checker.scene, self.kin.tcp(start), payload_override=req.payload_kg, robot=self.robot,
+                                 presentation=req.presentation)
             facts = task_facts(task, pipe.checker.scene, self.kin.tcp(start), self.robot)
         elif req.joints is not None:
             q = self.joints_within_limits(req.joints, "joints")

@@ -52,6 +52,14 @@ class PoseDoc(_Doc):
         return self
 
 
+class PresentationDoc(_Doc):
+    """A bite presentation's settings (ADL feed): the stand-off from the spoon tip to the face
+    surface (m) and the rest there (s); the planner checks their ranges (docs/SAFETY.md)."""
+
+    standoff_m: Finite | None = None
+    hold_s: Finite | None = None
+
+
 class GoalDoc(_Doc):
     """A goal document (docs/API.md, "Plan request"): exactly one of ``adl``, ``pose``, ``joints``."""
 
@@ -63,6 +71,7 @@ class GoalDoc(_Doc):
     payload_kg: Annotated[Finite, Field(ge=0.0, le=20.0)] | None = None
     scene: SceneRef | None = None
     start: Joints | None = None
+    presentation: PresentationDoc | None = None
 
     @model_validator(mode="after")
     def _one_goal(self) -> "GoalDoc":

@@ -181,9 +181,10 @@ def _evaluate_reach(planner, job: Job) -> dict:
 
         task = get_task(req.adl)
         pipe = planner.pipeline(req.scene or task.scene)
-        goals = compile_task(task, pipe.checker.scene, planner.kin.tcp(start), payload_override=req.payload_kg, robot=planner.robot)
+        goals = compile_task(task, pipe.checker.scene, planner.kin.tcp(start), payload_override=req.payload_kg, robot=planner.robot,
+                             presentation=req.presentation)
         facts = task_facts(task, pipe.checker.scene, planner.kin.tcp(start), planner.robot)
-        checks = [(g.label, pipe.checker_for(g.attached, g.allow), g.tcp_pose, None, g.payload_kg) for g in goals if g.tcp_pose is not None]
+        checks = [(g.label, pipe.segment_checker(g), g.tcp_pose, None, g.payload_kg) for g in goals if g.tcp_pose is not None]
     else:
         facts = {}
         pipe = planner.pipeline(req.scene)
