@@ -420,3 +420,161 @@ def test_the_drawer_is_its_own_entry(planner):
     assert res.ok, res.error
     assert res.scene == "drawer" and get_task("drawer_open").table1_no == 6
     assert "variant" not in res.to_dict()
+
+
+# -- feed: the bite presentation --------------------------------------------------------------------
+
+OBJECTS = yaml.safe_load((BODIES / "objects.yaml").read_text())["objects"]
+MARGINS = yaml.safe_load((BODIES / "anthropometry.yaml").read_text())["margins"]
+PRESENT_MPS = 0.06  # the issue: at most 0.06 m/s over the last 10 cm
+
+
+def _capsule_in_tcp(name: str) -> tuple[fcl.Capsule, np.ndarray, np.ndarray]:
+    """A spoon part from objects.yaml as python-fcl builds it, its pose in the TCP frame, and the
+    point of it farthest out along its axis (for the bowl: the spoon tip)."""
+    o = OBJECTS[name]
+    assert o["shape"] == "capsule" and o["pose"]["rpy"] == [0.0, 0.0, 0.0]  # along the TCP z
+    r, length = o["size"]
+    T = np.eye(4)
+    T[:3, 3] = o["pose"]["position"]
+    tip = T[:3, 3] + np.array([0.0, 0.0, length / 2 + r])
+    return fcl.Capsule(r, length), T, tip
+
+
+def _user_body(scene, name: str) -> fcl.CollisionObject:
+    b = next(b for b in scene.export("base")["bodies"] if b["name"] == name)
+    s = b["size"]
+    g = fcl.Sphere(s[0]) if b["shape"] == "sphere" else fcl.Capsule(s[0], s[1])
+    M = pin.Quaternion(*b["pose"]["quaternion_wxyz"]).matrix() if "quaternion_wxyz" in b["pose"] else pin.rpy.rpyToMatrix(*b["pose"]["rpy"])
+    return fcl.CollisionObject(g, fcl.Transform(M, np.asarray(b["pose"]["position"], float)))
+
+
+def _distances(fk, Q, part: str, body) -> np.ndarray:
+    geom, T_part, _ = _capsule_in_tcp(part)
+    out = []
+    for T in fk(Q):
+        P = T @ T_part
+        o = fcl.CollisionObject(geom, fcl.Transform(P[:3, :3], P[:3, 3]))
+        out.append(fcl.distance(o, body, fcl.DistanceRequest(), fcl.DistanceResult()))
+    return np.array(out)
+
+
+@pytest.fixture(scope="module")
+def feed_plans(planner):
+    out = {}
+    for standoff, hold in ((None, None), (0.025, 1.0)):
+        req = {"adl": "feed", "seed": 1}
+        if standoff is not None:
+            req["presentation"] = {"standoff_m": standoff, "hold_s": hold}
+        res = planner.plan(req)
+        assert res.ok, res.error
+        out[standoff or 0.04] = (res, hold or 3.0)
+    return out
+
+
+@pytest.mark.parametrize("standoff", [0.04, 0.025])
+def test_the_spoon_tip_stops_at_the_stand_off_from_the_face(planner, feed_plans, fk, standoff):
+    """Over the whole plan the spoon's bowl (objects.yaml, python-fcl) comes no closer to the face
+    sphere than the stand-off, and reaches it within 2 mm; the spoon tip is then in front of the
+    mouth, the face's closest surface point straight behind it."""
+    res, _ = feed_plans[standoff]
+    scene = planner.pipeline("feeding").checker.scene
+    face = _user_body(scene, "face")
+    d = _distances(fk, res.stream.q[::2], "spoon_bowl", face)
+    assert abs(d.min() - standoff) <= 0.002, (d.min(), standoff)
+    _, T_bowl, tip = _capsule_in_tcp("spoon_bowl")
+    seg = next(s for s in res.segments if s.goal.label == "present the bite")
+    T = fk(seg.stream.q[-1])[0]
+    P_tip = (T @ np.r_[tip, 1.0])[:3]
+    c, r = scene.body("face").T[:3, 3], float(scene.body("face").size[0])
+    assert abs(np.linalg.norm(P_tip - c) - r - standoff) <= 0.002  # the tip itself at the stand-off
+    M = np.eye(4)
+    M[:3, 3] = scene.spec.landmark("mouth")
+    mouth = scene.to_base(M)[:3, 3]
+    assert np.linalg.norm(P_tip - mouth) <= standoff + 0.01  # in front of the lips, not beside them
+
+
+@pytest.mark.parametrize("standoff", [0.04, 0.025])
+def test_near_the_face_the_spoon_moves_slowly_along_the_normal_and_rests(planner, feed_plans, fk, standoff):
+    """Wherever the spoon tip is within 10 cm of the face surface, the tip and the TCP move at most
+    0.06 m/s (finite differences of the pinocchio FK of the 4 ms setpoints); in and out they move
+    along one straight line, the face's forward normal (the chair's +x); and the spoon rests at the
+    stand-off for the hold time."""
+    res, hold = feed_plans[standoff]
+    scene = planner.pipeline("feeding").checker.scene
+    c, r = scene.body("face").T[:3, 3], float(scene.body("face").size[0])
+    _, _, tip = _capsule_in_tcp("spoon_bowl")
+    s = res.stream
+    T = fk(s.q)
+    P_tip = np.einsum("nij,j->ni", T, np.r_[tip, 1.0])[:, :3]
+    near = np.linalg.norm(P_tip - c, axis=1) - r < 0.10
+    assert near.sum() > 100
+    for P in (P_tip, T[:, :3, 3]):
+        v = np.linalg.norm(np.diff(P, axis=0), axis=1) / np.diff(s.t)
+        assert v[near[1:] | near[:-1]].max() <= PRESENT_MPS * 1.001
+    fwd = scene.to_base(np.eye(4))[:3, 0]
+    line = P_tip[near] - P_tip[near][0]
+    off_line = line - np.outer(line @ fwd, fwd)
+    assert np.abs(off_line).max() <= 0.001  # straight in and straight out along the normal
+    seg = next(x for x in res.segments if x.goal.label == "present the bite")
+    q = seg.stream.q
+    still = np.all(np.abs(q - q[-1]) < 1e-12, axis=1)
+    n_still = int(np.argmin(still[::-1])) if not still.all() else len(still)  # the trailing run at rest
+    assert n_still * seg.stream.dt >= hold - 1e-9
+    assert seg.goal.hold_s == hold and seg.goal.max_speed_mps == PRESENT_MPS
+
+
+def test_no_other_body_enters_the_face_or_head_margin(planner, feed_plans, fk):
+    """Only the spoon's front may come inside the face and head margins, and only in the
+    presentation: the handle keeps both margins on every setpoint (python-fcl), the bowl keeps them
+    outside the presentation, and the arm and gripper keep every user margin by the simulated arm's
+    independent MuJoCo monitor (no code shared with the planner)."""
+    from clients.invariants import InvariantMonitor
+
+    res, _ = feed_plans[0.025]  # the least stand-off brings everything closest
+    scene = planner.pipeline("feeding").checker.scene
+    face, head = _user_body(scene, "face"), _user_body(scene, "head")
+    for seg in res.segments:
+        Q = seg.stream.q[::2]
+        assert _distances(fk, Q, "spoon_handle", face).min() >= MARGINS["face"] - 1e-4, seg.goal.label
+        assert _distances(fk, Q, "spoon_handle", head).min() >= MARGINS["head"] - 1e-4, seg.goal.label
+        presenting = seg.goal.label in ("present the bite", "retreat from the mouth")
+        bowl_face = _distances(fk, Q, "spoon_bowl", face).min()
+        assert (bowl_face < MARGINS["face"]) == presenting, (seg.goal.label, bowl_face)
+        if not presenting:
+            assert _distances(fk, Q, "spoon_bowl", head).min() >= MARGINS["head"] - 1e-4, seg.goal.label
+            assert not seg.goal.margin_exceptions
+    mon = InvariantMonitor(scene_doc=scene.export("base"), payload_kg=0.05, check_groups=("user", "wheelchair"))
+    s = res.stream
+    assert mon.check_stream(s.q, s.qd, s.qdd) == []
+
+
+@pytest.mark.parametrize("presentation, code", [({"standoff_m": 0.015}, "standoff_out_of_range"),
+                                                ({"standoff_m": 0.081}, "standoff_out_of_range"),
+                                                ({"hold_s": -1.0}, "hold_out_of_range"),
+                                                ({"hold_s": 31.0}, "hold_out_of_range")])
+def test_bad_presentation_values_are_structured_errors(planner, presentation, code):
+    from planner.errors import InvalidInput
+
+    with pytest.raises(InvalidInput) as e:
+        planner.plan({"adl": "feed", "seed": 1, "presentation": presentation})
+    d = e.value.to_dict()["error"]
+    key = next(iter(presentation))
+    assert d["code"] == code and d["detail"]["field"] == f"presentation.{key}"
+    assert d["detail"]["value"] == presentation[key] and len(d["detail"]["allowed"]) == 2
+    assert "outside" in d["message"] and "give a value" in d["message"]
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf"), "40 mm"])
+def test_non_finite_or_non_numeric_stand_off_is_refused_by_the_schema(planner, value):
+    from planner.adl_catalog import Presentation
+    from planner.errors import InvalidInput
+
+    with pytest.raises(InvalidInput) as e:
+        planner.plan({"adl": "feed", "seed": 1, "presentation": {"standoff_m": value}})
+    err = e.value.to_dict()["error"]
+    assert err["code"] == "invalid_request" and err["detail"]["errors"][0]["field"].startswith("presentation.standoff_m")
+    if isinstance(value, float):  # the planner's own range check refuses it too (no NaN slips through)
+        with pytest.raises(InvalidInput) as e2:
+            Presentation.of({"standoff_m": value})
+        assert e2.value.code == "standoff_out_of_range"
