@@ -198,6 +198,14 @@ class Presentation:
         return out
 
 
+# Table 1 no. 7: scoop, bring the spoon in front of the mouth, present the bite (its only variant,
+# named so that replies and feasibility say the bite is presented, not delivered).
+_FEED = (Step("free", "plate_scoop", (0, 0, 0.06), label="move above the plate"),
+         Step("linear", "plate_scoop", label="scoop"),
+         Step("relative", offset_m=(0, 0, 0.06), label="lift the spoon"),
+         Step("free", "bite_start", label="bring the spoon in front of the mouth"),
+         Step("present", label="present the bite"))
+
 # Table 1 no. 9's first variant (the second, speaker mode, is in the task).
 _PHONE_AT_EAR = (Step("free", "phone_at_ear", label="hold the phone at the ear"),)
 
@@ -244,11 +252,7 @@ ADL_TASKS: tuple[AdlTask, ...] = (
                   "(vertical hinge, 60 deg) is the variant fridge; the drawer is its own entry (drawer_open).",
             variants=(Variant("oven", _OVEN, GRASP_FREEDOM_DEG), Variant("fridge", _FRIDGE, GRASP_FREEDOM_DEG))),
     AdlTask("feed", 7, "Take food from a plate on a table to mouth", "feeding",
-            (Step("free", "plate_scoop", (0, 0, 0.06), label="move above the plate"),
-             Step("linear", "plate_scoop", label="scoop"),
-             Step("relative", offset_m=(0, 0, 0.06), label="lift the spoon"),
-             Step("free", "bite_start", label="bring the spoon in front of the mouth"),
-             Step("present", label="present the bite")),
+            _FEED,
             PAPER_INFEASIBLE, "kinematic constraints (link lengths, joint configuration) and the two-finger gripper",
             held_from_start=("spoon_handle", 0.05), held_also=(SPOON_BOWL,),
             notes="bite presentation: the spoon tip stops at a stand-off in front of the lips (presentation.standoff_m, "
@@ -256,7 +260,8 @@ ADL_TASKS: tuple[AdlTask, ...] = (
                   "the last 10 cm, rests (presentation.hold_s, default 3 s) and retreats the same way; only the spoon's "
                   "bowl, only then, may enter the face and head margins, down to the stand-off (docs/SAFETY.md). "
                   "Kinematics of the spoon only: the scoop points the spoon down into the plate and the carry turns "
-                  "it toward the mouth; keeping the food on the spoon (a level bowl) is not planned."),
+                  "it toward the mouth; keeping the food on the spoon (a level bowl) is not planned.",
+            variants=(Variant("presentation", _FEED),)),
     AdlTask("closet_hanger", 8, "Removing hanger from the closet", "closet",
             _pick_and_hand_over("hanger_neck", "hanger_on_rail", 0.2, (0, 0.10, 0), (0, 0, 0.08), (0, 0.15, 0)),
             PAPER_FEASIBLE, paper_reach_cm=(60.10, 43.97, 71.75)),
@@ -363,7 +368,9 @@ def bite_poses(scene, standoff_m: float) -> tuple[np.ndarray, np.ndarray]:
     if face.shape != "sphere":
         raise InvalidInput(f"scene {scene.name!r}: the face must be a sphere for a bite presentation", code="invalid_task")
     c, r = np.asarray(face.pose.position, float), float(face.size[0])
-    mouth = scene.spec.landmark("mouth")
+    mouth = next((t.pose.position for t in scene.spec.targets if t.name == "mouth"), None)  # kept by scene export
+    if mouth is None:
+        raise InvalidInput(f"scene {scene.name!r} has no target 'mouth' (the lips) for a bite presentation", code="invalid_task")
     bowl = AttachedObject.named(SPOON_BOWL)
     rho = float(bowl.size[0])
     _, cap_tcp = spoon_tip_tcp()

@@ -230,8 +230,10 @@ def write_markdown(rows: list[AdlFigures], path) -> None:
               "  jar-lid motions are planned with a `caveat` (kinematics only: the paper's reason, the two-finger",
               "  gripper, is outside a motion planner); the phone is planned in speaker mode (`variant`), since the",
               "  ear pose is inside the user's head margin; hold_heavy plans 2 kg and refuses 10 lb with the",
-              "  gripper for `payload_limit` (and 2.9-4.18 kg for joint3's `torque_limit`); feeding is refused by our",
-              "  face clearance margin, as the paper found it not achievable.",
+              "  gripper for `payload_limit` (and 2.9-4.18 kg for joint3's `torque_limit`); feeding presents the",
+              "  bite: the spoon stops at a stand-off in front of the mouth (40 mm by default, docs/SAFETY.md) and",
+              "  the user leans in, where the paper's arm was to bring the food to the mouth. door_open is the",
+              "  paper's hinged door (the oven; the refrigerator as a variant); the drawer is `drawer_open`.",
               ""]
     from pathlib import Path
 

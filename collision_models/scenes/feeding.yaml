@@ -14,3 +14,6 @@ allowed_collisions:
 targets:
   # the tool and the spoon pointing forward and 45 deg down, the spoon tip on the plate's centre
   - {name: plate_scoop, position: [0.67, -0.15, 0.87], rpy: [0, 2.356194490192345, 0], adl: 7, allowed_bodies: [plate], paper_feasible: false}
+  # the lips (the user's mouth landmark): the bite is presented in front of them, the spoon pointing back at them
+  - {name: mouth, landmark: mouth, rpy: [0, -1.5707963267948966, 0], adl: 7, paper_feasible: false,
+     note: "the bite presentation's reference: the spoon tip stops at the stand-off from the face in front of it"}

@@ -578,3 +578,41 @@ def test_non_finite_or_non_numeric_stand_off_is_refused_by_the_schema(planner, v
         with pytest.raises(InvalidInput) as e2:
             Presentation.of({"standoff_m": value})
         assert e2.value.code == "standoff_out_of_range"
+
+
+# -- Table 1 through feasibility, the demo's report and the UI's words -----------------------------
+
+def test_feasibility_shows_the_hinged_door_the_presentation_and_speaker_mode(planner):
+    """`adl-motion feasibility`'s verdicts and table: door_open (the oven), feed (the presentation)
+    and phone_ear (speaker) feasible, each with its variant; the table names it after the ADL."""
+    from rich.console import Console
+
+    from clients.commands_analysis import _render_feasibility
+
+    doc = run_feasibility({"goals": [{"adl": "door_open"}, {"adl": "feed"}, {"adl": "phone_ear"}, {"adl": "jar_lid"}]},
+                          planner=planner)
+    got = {r["id"]: (r["feasible"], r.get("variant")) for r in doc["results"]}
+    assert got == {"door_open": (True, "oven"), "feed": (True, "presentation"), "phone_ear": (True, "speaker"),
+                   "jar_lid": (True, None)}
+    con = Console(record=True, width=80)
+    _render_feasibility(doc, con)
+    text = con.export_text()
+    for row in ("door_open (oven)", "feed (presentation)", "phone_ear (speaker)", "jar_lid *"):
+        assert row in text, text
+    assert "caveat" in text
+
+
+def test_the_demo_report_and_the_ui_name_the_variant_and_the_caveat(tmp_path):
+    from clients.demo import AdlOutcome, write_report
+    from clients.ui.words import plan_note
+
+    door = AdlOutcome("door_open", 6, "t", "achieved", True, "ok", peak_torque_nm=[1.0] * 6, variant="oven")
+    jar = AdlOutcome("jar_lid", 11, "t", "not achieved", True, "ok", peak_torque_nm=[1.0] * 6, caveat=get_task("jar_lid").caveat)
+    text = write_report(tmp_path, [door, jar], {}).read_text()
+    assert "| feasible (oven) |" in text and "| feasible * |" in text
+    assert get_task("jar_lid").caveat in text
+    assert "oven door" in plan_note({"variant": "oven"}) and "speaker" in plan_note({"variant": "speaker"})
+    assert "lean in" in plan_note({"variant": "presentation"})
+    note = plan_note({"caveat": get_task("jar_lid").caveat})
+    assert note.startswith("Only the arm's movement is planned") and "fixture" in note
+    assert plan_note({}) == ""
