@@ -62,11 +62,14 @@ def _render_feasibility(doc: dict, console) -> None:
         paper = r.get("paper_verdict") or ""
         if paper and r.get("agrees_with_paper") is False:
             paper += " [yellow](differs)[/]"
-        t.add_row(esc(r["id"]), verdict, esc(r["reason"]), paper)
+        goal = r["id"] + (f" ({r['variant']})" if r.get("variant") else "") + (" *" if r.get("caveat") else "")
+        t.add_row(esc(goal), verdict, esc(r["reason"]), paper)
     console.print(t)
     s = doc["summary"]
     reasons = ", ".join(f"{k} {v}" for k, v in s["by_reason"].items())
     console.print(esc(f"{s['feasible']}/{s['n']} feasible ({reasons})"))
+    if any(r.get("caveat") for r in doc["results"]):
+        console.print("* planned with a caveat (kinematics only): --json gives it")
     if "adl" in s:
         console.print(f"agrees with the paper on {s['adl']['agree_with_paper']}/{s['adl']['n']} ADLs")
     console.print(f"{s['computed']} computed, {s['resumed']} from the journal, {s['elapsed_s']:.1f} s; "

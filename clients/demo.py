@@ -50,6 +50,8 @@ class AdlOutcome:
     max_tracking_error_rad: float | None = None
     plan_id: str = ""
     attempts: int = 0
+    variant: str = ""  # the way the ADL was planned (door_open: oven / fridge, phone_ear: speaker / ear, ...)
+    caveat: str = ""  # what the plan leaves out (kinematics only)
 
 
 def free_endpoint(preferred: int = 7447) -> str:
@@ -182,6 +184,7 @@ def _plan_adl(client, listener, adl: str, seed: int, o: AdlOutcome):
     o.ok, o.reason = True, "ok"
     o.duration_s, o.peak_torque_nm = plan["duration_s"], plan["peak_torque_nm"]
     o.energy_j, o.min_clearance_m, o.plan_id = plan["energy_j"], plan["min_clearance_m"], plan["plan_id"]
+    o.variant, o.caveat = plan.get("variant", ""), plan.get("caveat", "")
     return plan
 
 
@@ -288,7 +291,8 @@ def _tcp_paths_figure(plt, path: Path, trajectories: dict[str, dict], kin) -> No
 COLUMNS = (
     ("no.", "the ADL's number in the seed paper's Table 1"),
     ("ADL", "our id of the activity (`adl-motion adls` lists them with their titles)"),
-    ("ours", "our verdict: feasible if a collision-free, torque-limited trajectory passed the check of every 4 ms setpoint"),
+    ("ours", "our verdict: feasible if a collision-free, torque-limited trajectory passed the check of every 4 ms setpoint; "
+             "in brackets the way it was planned (variant), * when planned with a caveat (listed below the table)"),
     ("reason", "why not, as a reason code (details below the table); ok when feasible"),
     ("paper", "the verdict the seed paper reports for the same ADL on its real wheelchair-mounted arm "
               "(Table 1: achieved or not achieved); not a result of this run"),
@@ -339,10 +343,14 @@ def write_report(out_dir: Path, outcomes: list[AdlOutcome], trajectories: dict[s
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for o in outcomes:
         peak = f"J{int(np.argmax(o.peak_torque_nm)) + 1} {max(o.peak_torque_nm):.1f}" if o.peak_torque_nm else ""
-        lines.append(f"| {o.table1_no} | {o.id} | {'feasible' if o.ok else 'infeasible'} | {o.reason} | {o.paper_verdict} | "
+        ours = ("feasible" if o.ok else "infeasible") + (f" ({o.variant})" if o.variant else "") + (" *" if o.caveat else "")
+        lines.append(f"| {o.table1_no} | {o.id} | {ours} | {o.reason} | {o.paper_verdict} | "
                      f"{o.plan_ms:.0f} | {o.duration_s:.1f} | {peak} | {o.energy_j:.1f} | {o.executed or '-'} | "
                      f"{'' if o.final_error_mm is None else f'{o.final_error_mm:.2f}'} |")
     lines += ["", "Columns:", ""] + [f"- **{c}**: {what}." for c, what in COLUMNS]
+    caveats = [o for o in outcomes if o.caveat]
+    if caveats:
+        lines += ["", "Planned with a caveat (*):", ""] + [f"- **{o.id}**: {o.caveat}" for o in caveats]
     lines += ["", "Reasons for infeasible ADLs:", ""]
     lines += [f"- **{o.id}** ({o.reason}): {o.detail}" for o in outcomes if not o.ok]
     retried = [o for o in outcomes if o.attempts > 1]

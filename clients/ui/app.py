@@ -36,7 +36,7 @@ from clients.client import TERMINAL_EVENTS, Client, ServiceError, ServiceTimeout
 from service.config import DEFAULT_ENDPOINT
 
 from . import preview as PV
-from .words import detail_rows, outcome_text, plain_title, reason_text
+from .words import detail_rows, outcome_text, plain_title, plan_note, reason_text
 
 log = logging.getLogger("adl_motion.ui")
 STATIC = Path(__file__).with_name("static")
@@ -302,7 +302,7 @@ class Backend:
                 return
             try:
                 s = c.plan({"adl": a["id"], "seed": self.seed}, timeout=120)
-                upd = {"status": "feasible", "duration_s": round(float(s.get("duration_s", 0.0)), 1)}
+                upd = {"status": "feasible", "duration_s": round(float(s.get("duration_s", 0.0)), 1), "note": plan_note(s)}
             except (ServiceUnavailable, ServiceTimeout):
                 upd = {"status": "unknown", "reason_text": "Could not be checked: the arm service did not answer."}
             except ServiceError as e:
@@ -361,7 +361,7 @@ class Backend:
                 if gen != self._gen:
                     return
                 self._previews = {summary["plan_id"]: pv, **{k: v for k, v in list(self._previews.items())[-4:]}}
-                self.plan = {"plan_id": summary["plan_id"], "duration_s": pv["duration_s"]}
+                self.plan = {"plan_id": summary["plan_id"], "duration_s": pv["duration_s"], "note": plan_note(summary)}
                 self.phase = "preview"
         except ServiceError as e:
             err = (e.doc or {}).get("error", {})

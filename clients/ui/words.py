@@ -141,13 +141,35 @@ PLAIN_TITLES = {
     "shelf_pick": "Fetch the item from the upper shelf",
     "hold_medicine": "Bring me the pill bottle",
     "pen_draw": "Draw on the board with the pen",
-    "door_open": "Open the drawer",
-    "feed": "Bring food from the plate to my mouth",
+    "door_open": "Open and close the oven door",
+    "feed": "Bring a spoonful from the plate to my mouth",
     "closet_hanger": "Take the hanger out of the closet",
-    "phone_ear": "Hold the phone at my ear",
+    "phone_ear": "Hold the phone for me",
     "hold_heavy": "Bring me the heavy block",
     "jar_lid": "Open the jar",
 }
+
+
+# How an ADL was planned (the plan's "variant"), in the user's words.
+VARIANT_TEXT = {
+    "speaker": "The phone is held in front of your face, on speaker (your ear is too close to keep it safe).",
+    "ear": "The phone is held at your ear.",
+    "oven": "The arm holds the oven door's handle, lets the door down and closes it again.",
+    "fridge": "The arm holds the refrigerator door's handle, swings it open and closes it again.",
+    "presentation": "The spoon stops a few centimetres in front of your mouth and waits: lean in to take the bite.",
+}
+
+
+def plan_note(summary: dict) -> str:
+    """What the user should know about a plan beside its duration: the way it is done, and what
+    it leaves out (the plan's ``variant`` and ``caveat``); "" if nothing."""
+    parts = []
+    if summary.get("variant") in VARIANT_TEXT:
+        parts.append(VARIANT_TEXT[summary["variant"]])
+    if summary.get("caveat"):
+        left_out = summary["caveat"].split("; ", 1)[-1]
+        parts.append(f"Only the arm's movement is planned: {left_out}.")
+    return " ".join(parts)
 
 
 def plain_title(adl_id: str, paper_title: str) -> str:

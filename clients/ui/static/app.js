@@ -197,7 +197,7 @@
   function renderChoose() {
     const feas = state.adls.filter((a) => a.status !== "infeasible");
     const bad = state.adls.filter((a) => a.status === "infeasible");
-    const sig = JSON.stringify([feas.map((a) => [a.id, a.status, a.duration_s]), bad.map((a) => [a.id, a.reason_text]), state.arm.connected]);
+    const sig = JSON.stringify([feas.map((a) => [a.id, a.status, a.duration_s, a.note]), bad.map((a) => [a.id, a.reason_text]), state.arm.connected]);
     $("checking").textContent = state.checking > 0
       ? `Checking which tasks are possible… ${state.adls.length - state.checking} of ${state.adls.length} checked.`
       : (feas.length ? "Tasks the arm can do are listed first." : "");
@@ -212,7 +212,8 @@
         const b = document.createElement("button");
         b.type = "button"; b.className = "btn adl"; b.dataset.adl = a.id;
         const t = document.createElement("span"); t.className = "adl-title"; t.textContent = a.title;
-        const m = document.createElement("span"); m.className = "adl-meta"; m.textContent = `Takes about ${Math.round(a.duration_s)} seconds`;
+        const m = document.createElement("span"); m.className = "adl-meta";
+        m.textContent = `Takes about ${Math.round(a.duration_s)} seconds` + (a.note ? `. ${a.note}` : "");
         const pt = document.createElement("span"); pt.className = "adl-paper"; pt.textContent = a.paper_title || "";
         b.append(t, pt, m);
         li.append(b);
@@ -240,6 +241,7 @@
     const p = state.plan;
     if (!p) return;
     $("preview-duration").textContent = `Takes about ${Math.round(p.duration_s)} seconds.`;
+    $("preview-note").textContent = p.note || "";  // the way it is done and what is left out (variant, caveat)
     const pv = previews[p.plan_id];
     if (!pv) { loadPreview(p.plan_id); return; }
     if (drawnPreview === p.plan_id) return;
