@@ -431,7 +431,9 @@ def _block_follows(goals: list[SegmentGoal], scene, robot: RobotModel, ik: Inver
     from .path_planning import interpolate_poses, plan_cartesian
 
     kin = Kinematics(robot)
-    head = next(i for i, g in enumerate(goals) if g.kind == "free" and any(h.kind == "poses" for h in goals[i + 1:]))
+    head = next((i for i, g in enumerate(goals) if g.kind == "free" and any(h.kind == "poses" for h in goals[i + 1:])), None)
+    if head is None:
+        return True  # no arc: nothing for a grasp turn to decide
     block = [goals[head]]
     for g in goals[head + 1:]:
         if g.kind == "free":
@@ -495,6 +497,9 @@ def compile_task(task: AdlTask, scene, start_tcp_base: np.ndarray, payload_overr
     presentation's settings (``Presentation.of``: a request's document, checked here)."""
     pres = Presentation.of(presentation)
     v = choose_variant(task, scene, start_tcp_base, robot)
+    if presentation is not None and not any(st.kind == "present" for st in (v.steps if v else task.steps)):
+        raise InvalidInput(f"'presentation' applies to a bite presentation (ADL feed), not to {task.id}; remove it",
+                           code="presentation_unused", field="presentation", adl=task.id)
     if v is None:
         return _compile(task, task.steps, scene, start_tcp_base, payload_override, presentation=pres)
     return _compile(task, v.steps, scene, start_tcp_base, payload_override, _turn(task, v, scene, start_tcp_base, robot), pres)

@@ -619,6 +619,14 @@ def test_bad_presentation_values_are_structured_errors(planner, presentation, co
     assert "outside" in d["message"] and "give a value" in d["message"]
 
 
+def test_a_presentation_for_another_adl_is_refused(planner):
+    from planner.errors import InvalidInput
+
+    with pytest.raises(InvalidInput) as e:
+        planner.plan({"adl": "table_pick", "seed": 1, "presentation": {"standoff_m": 0.04}})
+    assert e.value.code == "presentation_unused" and e.value.detail["field"] == "presentation"
+
+
 @pytest.mark.parametrize("value", [float("nan"), float("inf"), "40 mm"])
 def test_non_finite_or_non_numeric_stand_off_is_refused_by_the_schema(planner, value):
     from planner.adl_catalog import Presentation
