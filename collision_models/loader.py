@@ -23,7 +23,7 @@ from planner.poses import Pose
 from .arm import LINK_ORDER
 from .builders import anthropometry, build_user, build_wheelchair, wheelchair_params
 from .document import ScenePoseDoc, body_spec, read_scene_file, schema_error, validate_body, validate_document
-from .geometry import fcl_object, signed_distance
+from .geometry import body_axis, fcl_object, signed_distance
 from .spec import SceneSpec, TargetSpec, Where
 
 SCENES_DIR = Path(__file__).parent / "scenes"
@@ -282,16 +282,16 @@ def _finish(spec: SceneSpec, where: Where, body_origin: list, pair_origin: list,
                 raise w.err(p, "not a body of this scene", "name a body of this scene")
     user = [b for b in spec.bodies if b.group == "user"]
     if user:
-        uobjs = [(u, fcl_object(u)) for u in user]
+        uobjs = [(u, fcl_object(u), body_axis(u.shape, u.size, u.matrix())) for u in user]
         for i, b in enumerate(spec.bodies):
             if b.group != "environment":
                 continue
-            ob = fcl_object(b)
-            for u, uo in uobjs:
+            ob, b_axis = fcl_object(b), body_axis(b.shape, b.size, b.matrix())
+            for u, uo, u_axis in uobjs:
                 # cheap reject first: bounding spheres
                 if np.linalg.norm(np.asarray(b.pose.position) - np.asarray(u.pose.position)) > b.bounding_radius() + u.bounding_radius():
                     continue
-                d = signed_distance(ob, uo)
+                d = signed_distance(ob, uo, b_axis, u_axis)
                 if d < -INSIDE_USER_TOL_M:
                     w, p = at(body_origin, i, "pose")
                     frame = w.frame or "wheelchair"

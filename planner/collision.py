@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 import fcl
 import numpy as np
 
-from collision_models.geometry import fcl_geometry
+from collision_models.geometry import bounding_segment, fcl_geometry, segment_distance, signed_distance
 from collision_models.loader import objects_table
 from collision_models.spec import rotation_z_to
 
@@ -56,7 +56,6 @@ SELF_MARGIN_M = 0.005
 MAX_STEP_M = 0.008  # Cartesian resolution of the fallback discrete motion check
 COARSE_STEP_M = 0.05  # spacing of the first, coverage-proving samples of an edge
 _FRAME_INDEX = {"link_base": 0, **{f"link{i}": i for i in range(1, 7)}, "tcp": 7}
-_DREQ = fcl.DistanceRequest(enable_signed_distance=True)
 _ON_AXIS_M = 1e-12  # a link-1 segment this close to the joint-1 axis is the same solid at every angle
 
 
@@ -160,7 +159,7 @@ class CollisionChecker:
             mov.append(_Moving(s.link, _FRAME_INDEX[s.parent], a, b, s.radius, True, local, geom, 0.0, False))
         for o in self.attached:
             T = o.pose.matrix()
-            a, b, r, exact = _bounding_segment(o.shape, o.size, T)
+            a, b, r, exact = bounding_segment(o.shape, o.size, T)
             mov.append(_Moving(o.name, 7, a, b, r, exact, T, fcl_geometry(o.shape, o.size), o.margin_m, True))
         self._mov = mov
         self._fcl_mov = [fcl.CollisionObject(m.geometry, fcl.Transform()) for m in mov]
@@ -189,7 +188,7 @@ class CollisionChecker:
                 wh[i] = np.asarray(bd.size) / 2
                 wrad[i] = float(np.linalg.norm(wh[i]))
             else:
-                a, b, r, exact = _bounding_segment(bd.shape, bd.size, bd.T)
+                a, b, r, exact = bounding_segment(bd.shape, bd.size, bd.T)
                 wp0[i], wp1[i], wr[i], wexact[i] = a, b, r, exact
                 wrad[i] = float(np.linalg.norm(b - a)) / 2 + r
         self._w = dict(p0=wp0, p1=wp1, r=wr, exact=wexact, box=wbox, c=wc, R=wR, h=wh, rad=wrad, margin=wmargin)
@@ -369,10 +368,25 @@ class CollisionChecker:
         return o
 
     def _fcl_pair_distance(self, k: int, i: int | None, Fn: np.ndarray, k2: int | None = None) -> float:
-        """python-fcl signed distance of moving body k (at frames Fn) to world body i, or to moving body k2."""
+        """Signed distance of moving body k (at frames Fn) to world body i, or to moving body k2
+        (collision_models.geometry.signed_distance: closed form for sphere/capsule pairs, python-fcl
+        for the others)."""
         o = self._place(k, Fn)
-        other = self.scene.fcl_objects[i] if k2 is None else self._place(k2, Fn)
-        return float(fcl.distance(o, other, _DREQ, fcl.DistanceResult()))
+        if k2 is None:
+            w = self._w
+            other = self.scene.fcl_objects[i]
+            other_axis = (w["p0"][i], w["p1"][i], w["r"][i]) if w["exact"][i] else None
+        else:
+            other, other_axis = self._place(k2, Fn), self._axis(k2, Fn)
+        return signed_distance(o, other, self._axis(k, Fn), other_axis)
+
+    def _axis(self, k: int, Fn: np.ndarray):
+        """Moving body k's axis segment and radius at frames Fn, when it is a sphere or capsule."""
+        m = self._mov[k]
+        if not m.exact:
+            return None
+        R, t = Fn[m.frame][:3, :3], Fn[m.frame][:3, 3]
+        return R @ m.a + t, R @ m.b + t, m.radius
 
     # -- the three stages ------------------------------------------------------------------------
     def _bounds(self, F: np.ndarray, full: bool, values: bool = True):
@@ -409,7 +423,7 @@ class CollisionChecker:
                 lb = np.empty(n_i.size); ub = np.empty(n_i.size)
                 cap = ~isbox
                 if cap.any():
-                    sd = _segseg(a[cap], b[cap], w["p0"][m[cap]], w["p1"][m[cap]])
+                    sd = segment_distance(a[cap], b[cap], w["p0"][m[cap]], w["p1"][m[cap]])
                     dd = sd - r[cap] - w["r"][m[cap]]
                     # crossing axes: the penetration depth is unknown, so no finite lower bound
                     lb[cap] = np.where(sd > 1e-9, dd, -np.inf)
@@ -430,7 +444,7 @@ class CollisionChecker:
             n_i, p_i = _sphere_stage(C[:, sa] - C[:, sb], self._s_sum, self._s_thr2, full, values, lb_s)
             if n_i.size:
                 ia, ib = sa[p_i], sb[p_i]
-                sd = _segseg(A[n_i, ia], B[n_i, ia], A[n_i, ib], B[n_i, ib])
+                sd = segment_distance(A[n_i, ia], B[n_i, ia], A[n_i, ib], B[n_i, ib])
                 dd = sd - self._mr[ia] - self._mr[ib] - self._smargin[p_i]
                 lb_s[n_i, p_i] = np.where(sd > 1e-9, dd, -np.inf)
                 ub_s[n_i, p_i] = np.where(self._sexact[p_i], dd, np.inf)
@@ -599,7 +613,7 @@ class CollisionChecker:
                                                 np.broadcast_to(w["h"][i], (n, 3)))
                         d = lo - r
                     else:
-                        d = _segseg(a, b, np.broadcast_to(w["p0"][i], a.shape), np.broadcast_to(w["p1"][i], a.shape)) - r - w["r"][i]
+                        d = segment_distance(a, b, np.broadcast_to(w["p0"][i], a.shape), np.broadcast_to(w["p1"][i], a.shape)) - r - w["r"][i]
                     best = np.minimum(best, d)
             out[region] = best
         return out
@@ -623,54 +637,6 @@ def _sphere_stage(diff, radii_sum, thr2, full: bool, values: bool, lb) -> tuple[
     if values:
         lb[:] = np.sqrt(d2) - radii_sum
     return np.nonzero(np.ones(d2.shape, bool) if full else d2 < thr2)
-
-
-def _bounding_segment(shape: str, size, T: np.ndarray):
-    """(a, b, radius, exact) of a capsule enclosing the shape, in the frame T is given in."""
-    s = [float(v) for v in size]
-    R, t = T[:3, :3], T[:3, 3]
-    if shape == "sphere":
-        return t.copy(), t.copy(), s[0], True
-    if shape in ("capsule", "cylinder"):
-        h = s[1] / 2
-        return t - R[:, 2] * h, t + R[:, 2] * h, s[0], shape == "capsule"
-    # box: segment along the longest axis, radius = the half-diagonal of the other two
-    h = np.asarray(s) / 2
-    ax = int(np.argmax(h))
-    others = [i for i in range(3) if i != ax]
-    r = float(math.hypot(h[others[0]], h[others[1]]))
-    return t - R[:, ax] * h[ax], t + R[:, ax] * h[ax], r, False
-
-
-def _segseg(P1, Q1, P2, Q2) -> np.ndarray:
-    """Distance between segments P1Q1 and P2Q2 (arrays (M, 3)); exact, handles degenerate segments."""
-    d1 = Q1 - P1
-    d2 = Q2 - P2
-    r = P1 - P2
-    a = np.einsum("ij,ij->i", d1, d1)
-    e = np.einsum("ij,ij->i", d2, d2)
-    f = np.einsum("ij,ij->i", d2, r)
-    c = np.einsum("ij,ij->i", d1, r)
-    b = np.einsum("ij,ij->i", d1, d2)
-    eps = 1e-14
-    a_ok = a > eps
-    e_ok = e > eps
-    denom = a * e - b * b
-    safe_a = np.where(a_ok, a, 1.0)
-    safe_e = np.where(e_ok, e, 1.0)
-    s = np.where(denom > eps * np.maximum(a * e, eps), np.clip((b * f - c * e) / np.where(denom > 0, denom, 1.0), 0.0, 1.0), 0.0)
-    t = (b * s + f) / safe_e
-    lo = t < 0.0
-    hi = t > 1.0
-    s = np.where(lo, np.clip(-c / safe_a, 0.0, 1.0), np.where(hi, np.clip((b - c) / safe_a, 0.0, 1.0), s))
-    t = np.clip(t, 0.0, 1.0)
-    # degenerate cases
-    s = np.where(a_ok, s, 0.0)
-    t = np.where(a_ok, t, np.clip(f / safe_e, 0.0, 1.0))
-    t = np.where(e_ok, t, 0.0)
-    s = np.where(e_ok | ~a_ok, s, np.clip(-c / safe_a, 0.0, 1.0))
-    diff = r + d1 * s[:, None] - d2 * t[:, None]
-    return np.sqrt(np.einsum("ij,ij->i", diff, diff))
 
 
 def _seg_box_bounds(a, b, c, R, h) -> tuple[np.ndarray, np.ndarray]:

@@ -77,7 +77,7 @@ def segments(F, mf, ma, mb):
 @njit(cache=True)
 def segseg(p1x, p1y, p1z, q1x, q1y, q1z, p2x, p2y, p2z, q2x, q2y, q2z):
     """Exact distance between segments p1q1 and p2q2 (closest points by clamped parameters; handles
-    degenerate segments). Same case analysis as the numpy reference ``collision._segseg``."""
+    degenerate segments). Same case analysis as the numpy reference ``collision_models.geometry.segment_distance``."""
     d1x, d1y, d1z = q1x - p1x, q1y - p1y, q1z - p1z
     d2x, d2y, d2z = q2x - p2x, q2y - p2y, q2z - p2z
     rx, ry, rz = p1x - p2x, p1y - p2y, p1z - p2z

@@ -17,9 +17,9 @@ from scipy.optimize import minimize_scalar
 from scipy.spatial import cKDTree
 
 from collision_models.arm import load_arm_shapes
+from collision_models.geometry import segment_distance as reference_segseg
 from collision_models.spec import BodySpec, SceneSpec
 from planner.collision import FCL_BAND_M, SELF_MARGIN_M, CollisionChecker
-from planner.collision import _segseg as reference_segseg
 from planner.errors import SceneError
 from planner.kernels import geometry as kg
 from planner.kinematics import Kinematics
@@ -186,8 +186,8 @@ class BruteForce:
         return out
 
     def clearance(self, q, cutoff=math.inf, links=None):
-        """(min clearance, pair) over the pairs whose bounding spheres come within ``cutoff`` (only
-        the world pairs of the arm bodies ``links``, if given)."""
+        """(min clearance, pair, that pair's distance) over the pairs whose bounding spheres come within
+        ``cutoff`` (only the world pairs of the arm bodies ``links``, if given)."""
         caps = self.bodies(q)
         A = np.array([c[0] for c in caps]); B = np.array([c[1] for c in caps]); r = np.array([c[2] for c in caps])
         C, half = (A + B) / 2, np.linalg.norm(B - A, axis=1) / 2 + r
@@ -199,8 +199,8 @@ class BruteForce:
             keep &= (np.arange(len(self.pk)) < self.n_env) & np.isin([self.shapes[k].link for k in self.pk], links)
         cand = np.nonzero(keep)[0]
         if cand.size == 0:
-            return math.inf, None
-        # separated capsule/sphere pairs: the closed-form segment distance, all at once
+            return math.inf, None, math.inf
+        # capsule/sphere pairs: the closed-form segment distance, all at once
         env = cand < self.n_env
         jj = self.pj[cand]
         P2 = np.where(env[:, None], self.w0[np.where(env, jj, 0)], A[np.where(env, 0, jj)])
@@ -210,8 +210,8 @@ class BruteForce:
         values = axes - r[self.pk[cand]] - r2
         objs = {}
         for t, p in enumerate(cand):
-            if np.isfinite(r2[t]) and axes[t] > 1e-6:
-                continue
+            if np.isfinite(r2[t]):
+                continue  # capsule/sphere: the closed form (python-fcl's EPA can hang where the axes meet)
             k, j = self.pk[p], self.pj[p]
             ok = objs.get(k) or objs.setdefault(k, _capsule_object(*caps[k]))
             other = self.world[j] if p < self.n_env else (objs.get(j) or objs.setdefault(j, _capsule_object(*caps[j])))
@@ -220,7 +220,8 @@ class BruteForce:
         t = int(np.argmin(values))
         p = cand[t]
         k, j = self.pk[p], self.pj[p]
-        return float(values[t]), (self.shapes[k].link, self.names[j] if p < self.n_env else self.shapes[j].link)
+        pair = (self.shapes[k].link, self.names[j] if p < self.n_env else self.shapes[j].link)
+        return float(values[t]), pair, float(values[t] + self.pmargin[p])
 
 
 def _world_segment(body):
@@ -241,9 +242,15 @@ def _bounding_radius(shape, size):
     return s[0] + 0.5 * s[1]  # capsule; encloses a cylinder too
 
 
-def _agree(c_checker: float, c_fcl: float, collide: bool, valid: bool, where):
-    """The checker's state verdict and clearance against python-fcl brute force."""
+def _agree(c_checker: float, c_fcl: float, collide: bool, valid: bool, where, penetrating: bool = False):
+    """The checker's state verdict and clearance against python-fcl brute force. Where the closest
+    pair (the checker's or python-fcl's) penetrates, only the verdict is compared: the depths may
+    differ (python-fcl's EPA here; in the checker the closed form for spheres/capsules and
+    fcl.collide's contact depth for cylinders, where EPA can hang: collision_models.geometry)."""
     assert collide == (not valid), where
+    if penetrating:
+        assert collide and c_checker < 0 and c_fcl < 0, where
+        return
     # never above python-fcl's value, but for the GJK tolerance between two python-fcl requests (the
     # checker's and this test's: seen 3.7 um apart on a gripper-cylinder pair, jar scene, 10,000 states)
     assert c_checker <= c_fcl + 1e-5, where
@@ -269,8 +276,9 @@ def test_compiled_checker_agrees_with_python_fcl_on_random_states(name, n_states
     for n in range(len(Q)):
         # a pair whose bounding-sphere bound (a true lower bound) is above the checker's minimum cannot
         # hold a lower value, and the checker's own closest pair is below the cutoff
-        c_fcl, pair = brute.clearance(Q[n], cutoff=clear[n] + 1e-4)
-        _agree(clear[n], c_fcl, reps[n].collision, valid[n], (name, n, reps[n].closest, pair))
+        c_fcl, pair, d_fcl = brute.clearance(Q[n], cutoff=clear[n] + 1e-4)
+        _agree(clear[n], c_fcl, reps[n].collision, valid[n], (name, n, reps[n].closest, pair),
+               penetrating=min(reps[n].distance_m, d_fcl) < 0)
     # the numpy reference: same verdicts, and the compiled clearance never above it
     ref = CollisionChecker(name, compiled=False)
     assert (ref.states_valid(Q[:2000]) == valid[:2000]).all()
@@ -390,7 +398,7 @@ def test_random_worlds_agree_with_python_fcl_for_every_arm_body(bodies, seed):
         link, body = e.detail["arm_link"], e.detail["body"]
         assert link in ("link_base", "link1")
         # link_base and link1 (on the joint-1 axis) are the same solids at every joint value
-        c, pair = brute.clearance(np.zeros(6), links=(link,))
+        c, pair, _ = brute.clearance(np.zeros(6), links=(link,))
         assert c < 0 and pair[1] == body, (c, pair, e.detail)
         return
     Q = np.random.default_rng(seed).uniform(LO, HI, (12, 6))
@@ -398,5 +406,6 @@ def test_random_worlds_agree_with_python_fcl_for_every_arm_body(bodies, seed):
     valid = checker.states_valid(Q)
     for n, q in enumerate(Q):
         c = reps[n].min_clearance_m
-        c_fcl, pair = brute.clearance(q, cutoff=c + 1e-4)
-        _agree(c, c_fcl, reps[n].collision, valid[n], (n, reps[n].closest, pair))
+        c_fcl, pair, d_fcl = brute.clearance(q, cutoff=c + 1e-4)
+        _agree(c, c_fcl, reps[n].collision, valid[n], (n, reps[n].closest, pair),
+               penetrating=min(reps[n].distance_m, d_fcl) < 0)
