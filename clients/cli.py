@@ -22,7 +22,7 @@ import sys
 from contextlib import contextmanager
 from typing import Any, Callable
 
-from planner.errors import AdlMotionError, InvalidInput, error_dict
+from core.errors import AdlMotionError, InvalidInput, error_dict
 from planner.wire import jsonable
 
 Handler = Callable[[argparse.Namespace], dict]
@@ -223,7 +223,7 @@ def service_unavailable(args: argparse.Namespace | None) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .client import ServiceError, ServiceUnavailable
+    from .client import ServiceUnavailable
 
     argv = list(sys.argv[1:] if argv is None else argv)
     want_json = "--json" in argv
@@ -238,11 +238,9 @@ def main(argv: list[str] | None = None) -> int:
         _check_endpoints(args)
         with _signals_as_exit():
             doc = args._handler(args)
-    except AdlMotionError as e:
-        return _fail(e.to_dict(), want_json, 2, unit_hint(args))
     except ServiceUnavailable:
         return _fail(service_unavailable(args), want_json, 2)
-    except ServiceError as e:  # the service refused: its structured error, a user's mistake or an infeasible goal
+    except AdlMotionError as e:  # a ServiceError too: the service's structured error, a user's mistake or an infeasible goal
         return _fail(e.to_dict(), want_json, 2, unit_hint(args))
     except KeyboardInterrupt as e:
         why = "terminated (SIGTERM)" if isinstance(e, _Exit) else "interrupted by the user"

@@ -22,6 +22,7 @@ from typing import Any, Callable
 
 import zenoh
 
+from core.errors import AdlMotionError
 from service.config import DEFAULT_ARM, DEFAULT_ENDPOINT, Keys, client_config
 
 TERMINAL_EVENTS = frozenset({"done", "stopped", "aborted"})
@@ -32,12 +33,14 @@ def terminal_event(events) -> dict | None:
     return next((e for e in events if e.get("event") in TERMINAL_EVENTS), None)
 
 
-class ServiceError(Exception):
-    """The service answered with a structured error."""
+class ServiceError(AdlMotionError):
+    """The service answered with a structured error; ``to_dict`` is its reply as received (with its
+    ``request_id``)."""
 
     def __init__(self, code: str, message: str, doc: dict | None = None):
-        super().__init__(f"[{code}] {message}")
-        self.code, self.message = code, message
+        detail = (doc or {}).get("error", {}).get("detail")
+        super().__init__(message, code, **(detail if isinstance(detail, dict) else {}))
+        self.args = (f"[{code}] {message}",)
         self.doc = doc or {"ok": False, "error": {"code": code, "message": message}}
 
     def to_dict(self) -> dict[str, Any]:

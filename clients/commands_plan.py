@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from planner.errors import InvalidInput
+from core.errors import InvalidInput
 
 from .cli import angles, command, esc
 

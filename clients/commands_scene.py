@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.errors import InvalidInput, SceneError
+from core.errors import InvalidInput, SceneError
 
 from .cli import angles, command, esc, render_written
 
@@ -17,7 +17,7 @@ def _joints(args) -> np.ndarray | None:
     if args.joints is None:
         return None
     q = angles(args.joints, args.deg)
-    from planner.poses import parse_joints
+    from core.poses import parse_joints
     from planner.robot_model import JOINT_NAMES, RobotModel
 
     q = parse_joints(q)
@@ -81,7 +81,7 @@ def _picture(args) -> dict:
     q = _joints(args)
     where = "arm as given"
     if q is None:  # the arm is part of the picture: at its rest pose unless told otherwise
-        from planner.api import HOME
+        from core.arm import HOME
 
         q, where = np.array(HOME), "arm at rest (HOME)"
     sc = _scene(args.scene)

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from clients.cli import command
-from planner.errors import InvalidInput
+from core.errors import InvalidInput
 
 
 def _parse_joints(values):

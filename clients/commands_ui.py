@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from clients.cli import command
-from planner.errors import InvalidInput
+from core.errors import InvalidInput
 
 
 def _ui(args: argparse.Namespace) -> dict | None:

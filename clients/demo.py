@@ -103,7 +103,7 @@ class ArmStateListener:
 
 def run_demo(out_dir: Path = ROOT_OUT, seed: int = 1, progress=None) -> dict:
     from planner.adl_catalog import ADL_TASKS, PAPER_FEASIBLE
-    from planner.api import HOME
+    from core.arm import HOME
     from planner.kinematics import Kinematics
 
     from .client import ServiceError
@@ -187,7 +187,7 @@ def _plan_adl(client, listener, adl: str, seed: int, o: AdlOutcome):
 
 def _go_home(client, listener, scene: str, seed: int, say) -> None:
     """Back to the home pose, through the service like any other plan."""
-    from planner.api import HOME
+    from core.arm import HOME
 
     from .client import ServiceError
 

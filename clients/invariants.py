@@ -29,7 +29,9 @@ from typing import Any
 
 import numpy as np
 
-DT = 0.004
+from core.arm import DT
+
+
 NEAR_M = 0.30
 REGION_MPS = {"head": 0.15, "face": 0.15}
 BODY_MPS = 0.25

@@ -23,7 +23,8 @@ import sys
 import threading
 from pathlib import Path
 
-from planner.errors import AdlMotionError, InvalidInput
+from core.errors import AdlMotionError, InvalidInput
+
 
 TAIL_LINES = 12
 

@@ -37,13 +37,13 @@ import numpy as np
 
 from collision_models.document import export_document
 from collision_models.loader import load_scene_spec
+from core.arm import DT
 from planner.robot_model import JOINT_NAMES, JointLimits, RobotModel
 from service.config import DEFAULT_ARM_ID
 
 from .sim_plant import ActuationDelay, PlantMismatch
 
 log = logging.getLogger("adl_motion.sim_arm")
-DT = 0.004
 
 
 class ArmBackend(Protocol):
@@ -506,7 +506,7 @@ def run_sim_arm(connect: str | None = None, config_file: str | None = None, arm:
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stop_event.set())
-    from planner.errors import InvalidInput
+    from core.errors import InvalidInput
 
     try:
         # any scene file, read by the one loader (errors name field and line, never the content), as base-frame primitives
@@ -522,7 +522,7 @@ def run_sim_arm(connect: str | None = None, config_file: str | None = None, arm:
     try:
         session = open_session_with_retry(client_config(config_file, connect), wait_s)
     except Exception as e:  # noqa: BLE001 - zenoh.ZError: nobody listens there, or a bad config
-        from planner.errors import AdlMotionError
+        from core.errors import AdlMotionError
 
         raise AdlMotionError(f"cannot reach the service at {connect or 'the configured endpoint'} within {wait_s} s "
                              f"({str(e).splitlines()[0][:200]}); start `adl-motion serve` first or fix --connect/--config",

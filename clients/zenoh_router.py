@@ -21,7 +21,7 @@ import signal
 import sys
 import threading
 
-from planner.errors import AdlMotionError, InvalidInput
+from core.errors import AdlMotionError, InvalidInput
 from service.config import DEFAULT_ENDPOINT
 
 DEFAULT_LISTEN = DEFAULT_ENDPOINT  # a loopback router replaces the service's embedded peer

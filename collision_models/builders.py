@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from planner.poses import Pose
+from core.poses import Pose
 
 from .spec import BodySpec, Where, as_where, box, capsule_between, cylinder_between, rotation_z_to, sphere
 

@@ -17,12 +17,13 @@ import numpy as np
 import yaml
 from pydantic import ValidationError
 
-from planner.errors import SceneError
-from planner.poses import Pose
+from core.errors import SceneError
+from core.poses import Pose
+from core.scene_document import ScenePoseDoc
 
 from .arm import LINK_ORDER
 from .builders import anthropometry, build_user, build_wheelchair, wheelchair_params
-from .document import ScenePoseDoc, body_spec, read_scene_file, schema_error, validate_body, validate_document
+from .document import body_spec, read_scene_file, schema_error, validate_body, validate_document
 from .geometry import fcl_object, signed_distance
 from .spec import SceneSpec, TargetSpec, Where
 

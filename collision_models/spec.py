@@ -11,18 +11,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from planner.errors import SceneError
-from planner.poses import Pose
+from core.errors import SceneError
+from core.poses import Pose
 
-SHAPES: dict[str, tuple[int, str]] = {
-    # shape -> (number of size values, their meaning)
-    "box": (3, "[x, y, z] full extents"),
-    "sphere": (1, "[radius]"),
-    "capsule": (2, "[radius, length] along local z (length of the segment between the end caps)"),
-    "cylinder": (2, "[radius, length] along local z"),
-}
+
 GROUPS = ("wheelchair", "user", "environment", "arm", "attached")
-USER_REGIONS = ("head", "face", "neck", "chest", "arms", "hands", "lap", "legs", "feet")
 
 
 @dataclass(frozen=True)

@@ -1,16 +1,12 @@
 """adl-motion planner: robot model, kinematics, IK, dynamics, collision, planning pipeline.
 
 The Python API (docs/API.md): ``from planner import Planner``; ``Planner().plan(request)`` returns a
-``planner.pipeline.PlanResult``. Errors are ``AdlMotionError`` subclasses with a stable ``code``.
+``planner.pipeline.PlanResult``. Errors are ``core.errors.AdlMotionError`` subclasses with a stable ``code``.
 """
 
-from .errors import AdlMotionError, Infeasible, InvalidInput, SceneError
-from .poses import Pose
-
 # ``Planner`` pulls in pinocchio, FCL and OMPL (about a second); it is resolved on first access
-# (PEP 562) so that light modules (``planner.errors``, ``planner.poses``, the scene loader, the
-# CLI's --help) stay light. ``planner.api`` imports nothing from here, so this is no cycle.
-_FROM_API = ("Planner", "HOME", "scene_label")
+# (PEP 562) so that light modules (the scene loader, the CLI's --help) stay light. ``planner.api`` imports nothing from here, so this is no cycle.
+_FROM_API = ("Planner", "scene_label")
 
 
 def __getattr__(name: str):
@@ -21,4 +17,4 @@ def __getattr__(name: str):
     raise AttributeError(f"module 'planner' has no attribute {name!r}")
 
 
-__all__ = ["Planner", "HOME", "scene_label", "Pose", "AdlMotionError", "InvalidInput", "SceneError", "Infeasible"]
+__all__ = ["Planner", "scene_label"]

@@ -17,12 +17,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from core.errors import Infeasible, InvalidInput
+from core.poses import Pose
+
 from .collision import AttachedObject, CollisionChecker
-from .errors import Infeasible, InvalidInput
 from .goals import resolve_pose
 from .ik import InverseKinematics
 from .pipeline import SegmentGoal
-from .poses import Pose
 from .robot_model import RobotModel
 
 # Hand-over pose in front of the user's right hand, tool pointing down (wheelchair frame): where

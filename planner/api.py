@@ -15,16 +15,15 @@ from typing import Any
 
 import numpy as np
 
-from .errors import InvalidInput
+from core.arm import HOME
+from core.errors import InvalidInput
+from core.poses import Pose, parse_joints
+from core.requests import PlanRequest, planner_document, validate
+
 from .ik import InverseKinematics
 from .kinematics import Kinematics
-from .poses import Pose, parse_joints
 from .robot_model import JOINT_NAMES, RobotModel
 
-
-# Where every plan starts unless the request gives "start": the arm folded beside the armrest,
-# clear of the user and the chair (checked collision-free in every shipped scene by the tests).
-HOME = (0.0, -0.5, -1.0, 0.0, 1.5, 0.0)
 # Inline scene documents whose pipelines a Planner keeps (a service worker sees any number of them).
 MAX_DOCUMENT_PIPELINES = 4
 
@@ -86,8 +85,6 @@ class Planner:
         ``plan(goal_joints=[...], start_joints=[...])``,
         ``plan(goal_position=[x, y, z], goal_rpy=[r, p, y], frame="wheelchair")`` (SI units), plus
         ``payload_kg``, ``scene``, ``seed``, ``planner``, ``time_budget_s``."""
-        from service.protocol import PlanRequest, planner_document, validate
-
         from .path_planning import PlannerSettings
         from .pipeline import SegmentGoal, pose_goal_base
 

@@ -43,11 +43,11 @@ import numpy as np
 from collision_models.geometry import fcl_geometry
 from collision_models.loader import objects_table
 from collision_models.spec import rotation_z_to
+from core.errors import InvalidInput, SceneError
+from core.poses import Pose
 
-from .errors import InvalidInput, SceneError
 from .kernels import geometry as kernels
 from .kinematics import Kinematics
-from .poses import Pose
 from .robot_model import RobotModel
 from .scene import Scene
 

@@ -17,7 +17,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import Infeasible
+from core.errors import Infeasible
+
 from .ik import InverseKinematics
 
 JOINT_WEIGHTS = np.array([1.0, 1.0, 0.8, 0.4, 0.3, 0.2])

@@ -27,8 +27,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from core.poses import pose_error
+
 from .kinematics import Kinematics
-from .poses import pose_error
 from .robot_model import L1, L2, L3, L4, L5, L6, THETA2_OFFSET, THETA3_OFFSET, RobotModel
 
 _D = math.hypot(L3, L4)  # elbow -> wrist distance

@@ -40,7 +40,7 @@ def mount_sweep(out_dir, opts: MountOptions | None = None, workers: int = 1, pro
                 journal: str | None = None) -> dict:
     from .adl_catalog import ADL_CATALOG
     from .api import Planner
-    from .errors import InvalidInput
+    from core.errors import InvalidInput
     from .feasibility import run_feasibility, variant_scene_file
     from .workspace import stow_search
 
@@ -55,7 +55,7 @@ def mount_sweep(out_dir, opts: MountOptions | None = None, workers: int = 1, pro
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    from .errors import AdlMotionError
+    from core.errors import AdlMotionError
 
     mounts, invalid = {}, []
     planner = Planner()

@@ -42,9 +42,10 @@ import toppra.constraint as tc
 from toppra.constraint.linear_constraint import canlinear_colloc_to_interpolate
 from scipy.interpolate import CubicSpline, PPoly
 
+from core.errors import Infeasible, InvalidInput
+
 from .dynamics import Dynamics
 from .kernels import topp
-from .errors import Infeasible, InvalidInput
 from .kinematics import Kinematics
 from .robot_model import N_JOINTS, JointLimits, RobotModel
 

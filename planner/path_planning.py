@@ -19,9 +19,10 @@ from typing import Protocol, Sequence
 
 import numpy as np
 
-from .errors import Infeasible, InvalidInput
+from core.errors import Infeasible, InvalidInput
+from core.poses import pose_error
+
 from .ik import InverseKinematics
-from .poses import pose_error
 
 PLANNERS = ("RRTConnect", "RRTstar", "BITstar", "PRM", "AORRTC", "InformedRRTstar", "PRMstar")
 DEFAULT_PLANNER = "RRTConnect"

@@ -18,16 +18,18 @@ from typing import Any
 
 import numpy as np
 
+from core.arm import DT
+from core.errors import AdlMotionError, Infeasible, InvalidInput
+from core.poses import Pose, pose_error
+
 from .collision import AttachedObject, CollisionChecker
-from .errors import AdlMotionError, Infeasible, InvalidInput
 from .goals import GoalCandidates, rank_configurations, resolve_pose
 from .ik import InverseKinematics
 from .kinematics import Kinematics
 from .parameterization import ParameterizationOptions, RegionSpeedLimits, face_speed_limit, parameterize
 from .path_planning import JointPath, PlannerSettings, interpolate_poses, plan_cartesian, plan_free
-from .poses import Pose, pose_error
 from .robot_model import JOINT_NAMES, RobotModel
-from .setpoints import DT, SetpointStream, chain, follow
+from .setpoints import SetpointStream, chain, follow
 from .stopping import StopEnvelope, stop_envelope
 from .verification import VerificationReport, verify
 

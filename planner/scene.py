@@ -19,8 +19,8 @@ from collision_models.geometry import fcl_geometry, fcl_transform
 from collision_models.document import export_document
 from collision_models.loader import load_scene_spec, objects_table
 from collision_models.spec import SceneSpec
+from core.poses import Pose
 
-from .poses import Pose
 
 FRAMES = ("base", "wheelchair")
 

@@ -28,12 +28,13 @@ import numpy as np
 import ruckig
 from scipy.spatial import cKDTree
 
+from core.arm import DT
+from core.errors import Infeasible
+
 from .dynamics import Dynamics
-from .errors import Infeasible
 from .kinematics import Kinematics
 from .robot_model import JOINT_NAMES, N_JOINTS, JointLimits, RobotModel
 
-DT = 0.004  # the xArm controller's command cycle (250 Hz)
 # Streams that move (follow, connect) keep this fraction of the jerk limit in reserve: the path-keeping
 # stop (planner/stopping.py) brakes along the stream, which adds jerk to the stream's own; with no
 # reserve it could only start braking where the follower is not at its jerk limit.

@@ -44,10 +44,12 @@ from typing import Any
 import numpy as np
 import ruckig
 
+from core.arm import DT
+
 from .dynamics import Dynamics
 from .kinematics import Kinematics
 from .robot_model import JointLimits, RobotModel
-from .setpoints import DT, STOP_JERK_RESERVE, ArmState, SetpointStream, _make_stream, stop_from
+from .setpoints import STOP_JERK_RESERVE, ArmState, SetpointStream, _make_stream, stop_from
 
 REL_TOL = 1e-9  # floating-point slack on the limits (relative)
 FD_REL_TOL = 1e-6  # finite differences of q: rounding of q at 1e-16 rad / dt^3

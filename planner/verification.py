@@ -33,11 +33,12 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from core.poses import Pose
+
 from .collision import FCL_BAND_M
 from .dynamics import mechanical_energy
 from .kinematics import Kinematics
 from .parameterization import RegionSpeedLimits
-from .poses import Pose
 from .robot_model import N_JOINTS, JointLimits, RobotModel
 from .setpoints import SetpointStream, stream_torques
 

@@ -202,7 +202,7 @@ def stow_search(planner, checker, n: int, seed: int, rounds: int = 120, batch: i
         return np.maximum(hi[:, 1], chair[1, 1]) - np.minimum(lo[:, 1], chair[1, 0])
 
     rng = np.random.default_rng(seed)
-    from .api import HOME
+    from core.arm import HOME
 
     Q = np.vstack([np.array(HOME)[None], sample_joints(planner.robot, n, rng)])
     valid = np.asarray(checker.states_valid(Q), bool)
@@ -365,7 +365,7 @@ def fig_adl_paths_3d(path, adls: list[dict]) -> None:
 def fig_adl_views(path, scene, adls: list[dict], kin=None) -> None:
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(13, 6))
-    from .api import HOME
+    from core.arm import HOME
 
     for ax, (title, i, j) in zip(axes, _VIEWS):
         _draw_bodies(ax, scene, i, j, q=HOME, kin=kin)
@@ -453,7 +453,7 @@ def fig_energy(path, adls: list[dict]) -> None:
 
 def fig_door(path, scene, kin, stow: dict, door_clear_m: float) -> None:
     plt = _plt()
-    from .api import HOME
+    from core.arm import HOME
 
     fig, axes = plt.subplots(1, 2, figsize=(13, 6.5))
     for ax, (q, name) in zip(axes, ((HOME, "HOME (planning start)"), (stow["q"], "best stow pose (search)"))):
@@ -503,7 +503,7 @@ def workspace_report(out_dir, opts: WorkspaceOptions | None = None, progress: bo
     """Compute everything, write the figures, ``report.html`` and ``extents.json`` to ``out_dir``."""
     from .adl_catalog import ADL_CATALOG
     from .api import Planner
-    from .errors import InvalidInput
+    from core.errors import InvalidInput
 
     opts = opts or WorkspaceOptions()
     adls = list(opts.adls) if opts.adls is not None else list(ADL_CATALOG)

@@ -48,6 +48,8 @@ from typing import Any, Callable
 import numpy as np
 import zenoh
 
+from core.arm import DT
+from core.errors import AdlMotionError
 from planner.robot_model import JointLimits, RobotModel
 from planner.setpoints import ArmState, connect, stop_from
 from planner.stopping import PathStopPlanner, StopStepper
@@ -58,7 +60,6 @@ from .config import ARM_ID_RE, Keys, realtime_thread
 from .plan_store import StoredPlan
 
 log = logging.getLogger("adl_motion.executor")
-DT = 0.004
 
 
 @dataclass(frozen=True)
@@ -180,16 +181,11 @@ class _Run:
     max_err: float = 0.0
 
 
-class StartRefused(Exception):
-    def __init__(self, code: str, message: str, **detail: Any):
-        super().__init__(message)
-        self.code, self.message, self.detail = code, message, detail
+class StartRefused(AdlMotionError):
+    """An execution that cannot start (the arm's state, the plan, another execution)."""
 
-    def to_dict(self) -> dict[str, Any]:
-        err = {"code": self.code, "message": self.message}
-        if self.detail:
-            err["detail"] = self.detail
-        return {"ok": False, "error": err}
+    def __init__(self, code: str, message: str, **detail: Any):
+        super().__init__(message, code, **detail)
 
 
 def check_limits(limits: JointLimits, q: np.ndarray, qd: np.ndarray, dt: float, tol: float = 1e-6) -> str | None:

@@ -1,86 +1,22 @@
-"""Wire schemas of every request document the service accepts (docs/PROTOCOL.md).
-
-Strict on purpose: unknown keys, wrong types, NaN/inf and wrong lengths are refused with a
-structured error naming the field and the fix, before anything reaches a worker or the arm.
-Value checks that need the robot or the scene (joint limits, reachability, scene names) stay in
-the planner, which raises ``InvalidInput`` itself.
+"""The service's own request documents (docs/PROTOCOL.md): execute, stop, status, and a plan
+request's service-only keys; plus the checks only a service makes (which scene paths a client may
+name, the plan store's key). The plan and feasibility documents and their one validation are in
+``core.requests``.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import os
-from typing import Annotated, Any, Literal, TypeVar, Union
+from typing import Annotated, Any, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Discriminator, Field, PrivateAttr, Tag, ValidationError, model_validator
+from pydantic import BaseModel, Field
 
-from collision_models.document import SceneDocument
 from collision_models.loader import contained_scene_path, is_scene_path, list_scenes
-from planner.errors import InvalidInput, SceneError
+from core.errors import SceneError
+from core.requests import PlanRequest, StrictDoc, parse_json, validate
 
-MAX_PAYLOAD_BYTES = 1 << 20  # a request is a small document; trajectories only flow out
-MAX_GOALS = 256
-
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-Joints = Annotated[list[Finite], Field(min_length=6, max_length=6)]
-Vec3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
-Quat = Annotated[list[Finite], Field(min_length=4, max_length=4)]
-Name = Annotated[str, Field(min_length=1, max_length=200)]
-# A scene is a shipped scene's name, or the scene document itself (docs/API.md, "Scene document"); a
-# path only where the operator allows it (``serve --scenes-dir``, see check_scene_refs) or in the CLI.
-SceneRef = Annotated[Union[Annotated[Annotated[str, Field(min_length=1, max_length=4096)], Tag("scene-name")],
-                           Annotated[SceneDocument, Tag("scene-document")]],
-                     Discriminator(lambda v: "scene-name" if isinstance(v, str) else "scene-document")]
-
-
-class _Doc(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
-
-
-class PoseDoc(_Doc):
-    position: Vec3
-    quaternion_wxyz: Quat | None = None
-    rpy: Vec3 | None = None
-
-    @model_validator(mode="after")
-    def _one_orientation(self) -> "PoseDoc":
-        if (self.quaternion_wxyz is None) == (self.rpy is None):
-            raise ValueError("give exactly one of 'quaternion_wxyz' [w, x, y, z] or 'rpy' [r, p, y] (radians)")
-        if self.quaternion_wxyz is not None and math.fsum(v * v for v in self.quaternion_wxyz) < 1e-12:
-            raise ValueError("quaternion_wxyz must not be the zero quaternion; give a unit quaternion")
-        return self
-
-
-class GoalDoc(_Doc):
-    """A goal document (docs/API.md, "Plan request"): exactly one of ``adl``, ``pose``, ``joints``."""
-
-    id: Name | None = None
-    adl: Name | None = None
-    pose: PoseDoc | None = None
-    frame: Literal["base", "wheelchair"] | None = None
-    joints: Joints | None = None
-    payload_kg: Annotated[Finite, Field(ge=0.0, le=20.0)] | None = None
-    scene: SceneRef | None = None
-    start: Joints | None = None
-
-    @model_validator(mode="after")
-    def _one_goal(self) -> "GoalDoc":
-        given = [k for k in ("adl", "pose", "joints") if getattr(self, k) is not None]
-        if len(given) != 1:
-            raise ValueError(
-                f"give exactly one goal: 'adl' (an ADL id), 'pose' or 'joints' (got {given or 'none'})"
-            )
-        if self.frame is not None and self.pose is None:
-            raise ValueError("'frame' applies to a 'pose' goal only; remove it")
-        return self
-
-
-class PlanRequest(GoalDoc):
-    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] | None = None
-    planner: Name | None = None
-    time_budget_s: Annotated[Finite, Field(gt=0.0, le=120.0)] | None = None
-
+M = TypeVar("M", bound=BaseModel)
 
 ArmId = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
 SERVICE_PLAN_KEYS = frozenset({"arm_id", "allow_home_start"})
@@ -102,76 +38,7 @@ class ServicePlanRequest(PlanRequest):
         return doc
 
 
-Seed = Annotated[int, Field(ge=0, le=2**32 - 1)]
-Mode = Literal["plan", "reach"]
-# Body sizes of collision_models/bodies/anthropometry.yaml, aliases first (tests check the two agree).
-USER_SIZES = ("p05", "p50", "p95", "p05_female", "p50_female", "p50_male", "p95_male")
-UserSize = Literal[USER_SIZES]
-
-
-class MountDoc(_Doc):
-    """The xArm base in the wheelchair frame (m, rad), as in a goal-set file's ``mount``."""
-
-    id: Name | None = None
-    position: Vec3
-    rpy: Vec3 | None = None
-    side: Literal["left", "right"] | None = None
-
-
-# A mount is a name or a pose document; the discriminator keeps errors to the branch that was meant.
-MountSpec = Annotated[Union[Annotated[Annotated[str, Field(min_length=1, max_length=200)], Tag("mount-name")],
-                            Annotated[MountDoc, Tag("mount-pose")]],
-                      Discriminator(lambda v: "mount-name" if isinstance(v, str) else "mount-pose")]
-_UNION_TAGS = {"mount-name", "mount-pose", "scene-name", "scene-document"}
-
-
-class FeasibilityGoalDoc(PlanRequest):
-    """A plan request plus the goal-set options of a local feasibility run (docs/FEASIBILITY.md).
-
-    ``mode``: ``plan`` (full pipeline, default) or ``reach`` (IK + collision + static torque);
-    ``user_size``: a body size; ``mount``: ``"default"``, a name from the request's ``mounts``, or
-    ``{id?, position, rpy?, side?}``. ``seed`` (default: the request's, else 1), ``planner`` and
-    ``time_budget_s`` as in a plan request. Variants are built by the service itself (a generated
-    scene that extends ``scene``), so nothing needs to be shared between machines.
-    """
-
-    mode: Mode | None = None
-    user_size: UserSize | None = None
-    mount: MountSpec | None = None
-
-
-class FeasibilityRequest(_Doc):
-    goals: Annotated[list[FeasibilityGoalDoc], Field(min_length=1, max_length=MAX_GOALS)]
-    seed: Seed | None = None  # for every goal without its own (default 1)
-    mode: Mode | None = None  # for every goal without its own (default plan)
-    mounts: dict[Annotated[str, Field(min_length=1, max_length=200)], MountDoc] | None = None  # named mounts
-    _raw: Any = PrivateAttr(default=None)
-
-    @model_validator(mode="wrap")
-    @classmethod
-    def _keep_document(cls, data, handler):
-        # The planner gets the document as sent (validated, nulls dropped), not the model's dump:
-        # pydantic turns 0 into 0.0, which would change the content-addressed plan_id of a goal, so a
-        # goal judged through the service would not equal the same goal judged locally.
-        req = handler(data)
-        req._raw = data
-        return req
-
-    @model_validator(mode="after")
-    def _known_mounts(self) -> "FeasibilityRequest":
-        names = sorted(self.mounts or {})
-        for i, g in enumerate(self.goals):
-            if isinstance(g.mount, str) and g.mount != "default" and g.mount not in names:
-                fld = f"goals[{i}].mount"
-                problem = f"unknown mount {g.mount!r}"
-                fix = (f"name one of {['default'] + names} (the request's 'mounts') or give "
-                       "{position: [x, y, z], rpy: [r, p, y]} (xArm base in the wheelchair frame, m, rad)")
-                raise InvalidInput(f"{fld}: {problem}; {fix}", code="invalid_request",
-                                   errors=[{"field": fld, "problem": problem, "fix": fix}])
-        return self
-
-
-class ExecuteRequest(_Doc):
+class ExecuteRequest(StrictDoc):
     plan_id: Annotated[str, Field(min_length=1, max_length=128, pattern=r"^[A-Za-z0-9_.-]+$")]
     # Plan a short jerk-limited connection when the arm is near, not at, the plan's start.
     connect: bool = True
@@ -184,91 +51,16 @@ class ExecuteRequest(_Doc):
     arm_id: ArmId | None = None
 
 
-class StopRequest(_Doc):
+class StopRequest(StrictDoc):
     reason: Annotated[str, Field(max_length=200)] | None = None
 
 
-class StatusRequest(_Doc):
+class StatusRequest(StrictDoc):
     pass
-
-
-M = TypeVar("M", bound=BaseModel)
-
-_FIXES = {
-    "extra_forbidden": "remove it; see docs/PROTOCOL.md for the accepted keys",
-    "missing": "add it",
-    "finite_number": "send a finite number (NaN and infinity are refused)",
-    "float_type": "send a number",
-    "int_type": "send an integer",
-    "bool_type": "send true or false",
-    "string_type": "send a string",
-    "list_type": "send a JSON array",
-    "model_type": "send a JSON object",
-    "too_short": "send the required number of items",
-    "too_long": "send the required number of items",
-    "literal_error": "use one of the allowed values",
-    "string_pattern_mismatch": "use the id the service gave (plan_id from adl/<arm>/plan, arm_id from service/status)",
-}
-
-
-def _field(loc: tuple) -> str:
-    out = ""
-    for p in loc:
-        if isinstance(p, int):
-            out += f"[{p}]"
-        elif not p.startswith("function-") and p not in _UNION_TAGS:
-            out += ("." if out else "") + p
-    return out or "(document)"
-
-
-def parse_json(payload: bytes | str | None, *, allow_empty: bool = False) -> dict[str, Any]:
-    """Decode a request payload: one JSON object, UTF-8, without NaN/Infinity literals."""
-    if payload is None or len(payload) == 0 or (isinstance(payload, (bytes, str)) and not payload.strip()):
-        if allow_empty:
-            return {}
-        raise InvalidInput("empty request; send a JSON object (see docs/PROTOCOL.md)", code="invalid_json")
-    if len(payload) > MAX_PAYLOAD_BYTES:
-        raise InvalidInput(f"request is {len(payload)} bytes; the limit is {MAX_PAYLOAD_BYTES}", code="request_too_large")
-    try:
-        doc = json.loads(payload)  # NaN/Infinity literals parse; the schema then names the field
-    except (ValueError, UnicodeDecodeError) as e:
-        raise InvalidInput(f"request is not valid UTF-8 JSON ({e}); send one JSON object", code="invalid_json") from None
-    except RecursionError:
-        raise InvalidInput("request nests too deeply; send a flat JSON object (see docs/PROTOCOL.md)",
-                           code="invalid_json") from None
-    if not isinstance(doc, dict):
-        raise InvalidInput(f"request must be a JSON object, got {type(doc).__name__}", code="invalid_json")
-    return doc
-
-
-def validate(model: type[M], doc: dict[str, Any]) -> M:
-    """Validate ``doc`` against ``model``; every problem becomes one entry naming field and fix."""
-    try:
-        return model.model_validate(doc)
-    except ValidationError as e:
-        problems = []
-        for err in e.errors(include_url=False):
-            field = _field(err["loc"])
-            fix = _FIXES.get(err["type"], "see docs/PROTOCOL.md")
-            msg = err["msg"].removeprefix("Value error, ")
-            problems.append({"field": field, "problem": msg, "fix": fix})
-        first = problems[0]
-        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
-        raise InvalidInput(
-            f"{first['field']}: {first['problem']}; {first['fix']}{more}", code="invalid_request", errors=problems
-        ) from None
 
 
 def parse(model: type[M], payload: bytes | str | None) -> M:
     return validate(model, parse_json(payload, allow_empty=model in (StopRequest, StatusRequest)))
-
-
-def _drop_nulls(v):
-    if isinstance(v, dict):
-        return {k: _drop_nulls(x) for k, x in v.items() if x is not None}
-    if isinstance(v, list):
-        return [_drop_nulls(x) for x in v]
-    return v
 
 
 def check_scene_refs(doc: dict[str, Any], scenes_dir: str | None) -> dict[str, Any]:
@@ -312,15 +104,3 @@ def request_key(doc: dict[str, Any]) -> str:
         except OSError:
             version = "missing"
     return json.dumps({"request": doc, "scene_version": version}, sort_keys=True)
-
-
-def planner_document(req: BaseModel) -> dict[str, Any]:
-    """The validated request as the planner's dict (only the keys the client gave).
-
-    A feasibility request goes as sent (it has been validated; numbers keep their JSON type so a
-    goal's plan_id equals the local run's); every other request as the model's dump.
-    """
-    raw = getattr(req, "_raw", None)
-    if isinstance(raw, dict):
-        return _drop_nulls(raw)
-    return req.model_dump(exclude_none=True)

@@ -16,7 +16,8 @@ from typing import Any, Callable
 
 import zenoh
 
-from planner.errors import AdlMotionError
+from core.errors import AdlMotionError
+
 
 log = logging.getLogger("adl_motion.service")
 

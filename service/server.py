@@ -21,7 +21,8 @@ from typing import Any, Callable
 import numpy as np
 import zenoh
 
-from planner.errors import AdlMotionError, InvalidInput
+from core.errors import AdlMotionError, InvalidInput
+from core.requests import FeasibilityRequest, planner_document
 
 from . import protocol as P
 from .config import DEFAULT_ARM, INSTANCE_ID_RE, Keys, boost_priority, new_instance_id
@@ -162,9 +163,9 @@ class Server:
 
     def _feasibility(self, query: zenoh.Query, rid: str) -> None:
         t0 = time.perf_counter()
-        req = P.parse(P.FeasibilityRequest, payload(query))
+        req = P.parse(FeasibilityRequest, payload(query))
         done = lambda out: reply(query, rid, self.keys.feasibility, out["summary"], t0)  # noqa: E731
-        (self.dask or self.pool).submit("feasibility", P.check_scene_refs(P.planner_document(req), self.opts.scenes_dir), done)
+        (self.dask or self.pool).submit("feasibility", P.check_scene_refs(planner_document(req), self.opts.scenes_dir), done)
 
     def _execute(self, query: zenoh.Query, rid: str) -> None:
         t0 = time.perf_counter()

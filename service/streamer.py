@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from planner.errors import AdlMotionError, InvalidInput
+from core.errors import AdlMotionError, InvalidInput
 
 from .executor import ExecutorConfig
 

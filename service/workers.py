@@ -24,7 +24,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from planner.errors import AdlMotionError, error_dict
+from core.errors import AdlMotionError, error_dict
 from planner.feasibility import run_feasibility
 from planner.wire import jsonable
 

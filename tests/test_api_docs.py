@@ -10,10 +10,11 @@ from pathlib import Path
 
 from pydantic import BaseModel
 
+from core import requests as R
 from service import protocol as P
 
 API = Path(__file__).resolve().parents[1] / "docs" / "API.md"
-ROOTS = (P.PlanRequest, P.FeasibilityRequest, P.ExecuteRequest, P.StopRequest, P.StatusRequest)
+ROOTS = (R.PlanRequest, R.FeasibilityRequest, P.ExecuteRequest, P.StopRequest, P.StatusRequest)
 
 
 def _models_in(tp) -> set[type[BaseModel]]:

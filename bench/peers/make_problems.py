@@ -21,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.api import HOME, Planner
+from core.arm import HOME
+from planner.api import Planner
 from planner.collision import CollisionChecker
 from planner.kinematics import Kinematics
 from planner.robot_model import RobotModel

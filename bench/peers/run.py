@@ -26,8 +26,8 @@ import numpy as np
 
 from bench.common import machine, write_result
 from bench.peers.world import write_world
+from core.poses import Pose
 from planner.collision import AttachedObject, CollisionChecker
-from planner.poses import Pose
 from planner.robot_model import RobotModel
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -15,11 +15,11 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from protocol import serve  # noqa: E402
 
+from core.poses import Pose  # noqa: E402
 from planner.api import Planner  # noqa: E402
 from planner.collision import AttachedObject  # noqa: E402
 from planner.path_planning import PlannerSettings  # noqa: E402
 from planner.pipeline import SegmentGoal  # noqa: E402
-from planner.poses import Pose  # noqa: E402
 
 
 class OursWorker:

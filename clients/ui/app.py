@@ -33,6 +33,7 @@ from typing import Any, Callable
 import numpy as np
 
 from clients.client import TERMINAL_EVENTS, Client, ServiceError, ServiceTimeout, ServiceUnavailable, terminal_event
+from core.arm import HOME
 from service.config import DEFAULT_ENDPOINT
 
 from . import preview as PV
@@ -40,7 +41,6 @@ from .words import detail_rows, outcome_text, plain_title, reason_text
 
 log = logging.getLogger("adl_motion.ui")
 STATIC = Path(__file__).with_name("static")
-HOME = (0.0, -0.5, -1.0, 0.0, 1.5, 0.0)  # planner.api.HOME: where plans without "start" begin
 AT_REST_RAD = 0.01
 ARM_STALE_MS = 500.0
 

@@ -176,8 +176,8 @@ def _carried(scene_name: str, name: str, q_grasp):
     """The object a segment carries, from the trajectory file: a named object (objects.yaml), or a scene
     body picked up (``carried_<body>``), held where it was when the segment began. None if unknown."""
     from planner.collision import AttachedObject
-    from planner.errors import InvalidInput
-    from planner.poses import Pose
+    from core.errors import InvalidInput
+    from core.poses import Pose
 
     sc = _scene(scene_name)
     body = name.removeprefix("carried_")

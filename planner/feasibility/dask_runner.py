@@ -30,7 +30,8 @@ from distributed import Client, LocalCluster, as_completed, get_worker
 from distributed.diagnostics.plugin import WorkerPlugin
 from distributed.scheduler import KilledWorker
 
-from ..errors import AdlMotionError, InvalidInput
+from core.errors import AdlMotionError, InvalidInput
+
 from .goalset import Job
 from .judge import chunks, judge_docs
 

@@ -21,7 +21,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from ..errors import AdlMotionError, InvalidInput
+from core.errors import AdlMotionError, InvalidInput
+
 
 DEFAULT_SEED = 1
 MODES = ("plan", "reach")
@@ -172,7 +173,7 @@ def _expand(doc: Any, where: str, seed_override: int | None) -> GoalSet:
 
 
 def _check_mount(where, entry, fld, m):
-    from ..poses import Pose
+    from core.poses import Pose
 
     if m in (None, "default"):
         return
@@ -191,7 +192,7 @@ def _as_list(v) -> list:
 
 
 def _expand_goal(where, entry, index, g, mounts, seed, top_mode) -> list[Job]:
-    from service.protocol import PlanRequest, validate
+    from core.requests import PlanRequest, validate
 
     from ..adl_catalog import ADL_CATALOG
 

@@ -20,7 +20,8 @@ import time
 
 import numpy as np
 
-from ..errors import AdlMotionError
+from core.errors import AdlMotionError
+
 from ..wire import jsonable
 from .goalset import Job
 
@@ -166,12 +167,12 @@ def _dynamics(robot, payload: float):
 
 def _evaluate_reach(planner, job: Job) -> dict:
     """IK + collision + static torque at the goal (no path)."""
-    from service.protocol import PlanRequest, validate
+    from core.requests import PlanRequest, validate
 
-    from ..api import HOME
+    from core.arm import HOME
     from ..goals import rank_configurations, resolve_pose
     from ..pipeline import pose_goal_base
-    from ..poses import Pose
+    from core.poses import Pose
 
     req = validate(PlanRequest, dict(job.request))
     payload = float(req.payload_kg or 0.0)
@@ -194,7 +195,7 @@ def _evaluate_reach(planner, job: Job) -> dict:
             checks = [("pose goal", pipe.checker, T, None, payload)]
     lim = np.asarray(planner.robot.limits.torque)
     worst_ratio, worst = 0.0, None
-    from ..errors import Infeasible
+    from core.errors import Infeasible
 
     for label, checker, T, q, pl in checks:
         try:

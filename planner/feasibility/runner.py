@@ -27,7 +27,8 @@ from typing import Callable
 
 import numpy as np
 
-from ..errors import InvalidInput
+from core.errors import InvalidInput
+
 from ..wire import jsonable
 from .goalset import Job, load_goal_set
 from .judge import chunks, evaluate, judge_docs
@@ -85,7 +86,6 @@ def _json_default(o):
     if isinstance(o, tuple):
         return list(o)
     raise TypeError(type(o).__name__)
-
 
 
 def watch_parent(parent_pid: int) -> None:

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from core.poses import Pose
 from planner.collision import AttachedObject, CollisionChecker
-from planner.poses import Pose
 from planner.robot_model import RobotModel
 
 PROBLEMS = Path(__file__).resolve().parents[2] / "bench" / "peers" / "problems.json"

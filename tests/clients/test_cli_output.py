@@ -128,7 +128,7 @@ def test_plan_table_has_units_and_matches_the_json(capsys):
 
 
 def test_scene_draws_the_arm_at_home_by_default(capsys, tmp_path):
-    from planner.api import HOME
+    from core.arm import HOME
 
     doc = as_json(capsys, "scene", "--out", str(tmp_path / "s.png"))
     np.testing.assert_allclose(doc["joints"], HOME)

@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
+from core.errors import InvalidInput
 from planner.api import Planner, request_from_flags
-from planner.errors import InvalidInput
 
 START = [0.3, -0.5, -1.0, 0.0, 1.5, 0.0]
 

@@ -14,9 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from collision_models.document import DEFAULT_MARGIN_M, MAX_SCENE_BYTES
+from collision_models.document import MAX_SCENE_BYTES
 from collision_models.loader import load_scene_spec
-from planner.errors import SceneError
+from core.errors import SceneError
+from core.scene_document import DEFAULT_MARGIN_M
 from planner.scene import Scene
 
 SECRET = "hunter2-s3cret-token"
@@ -150,7 +151,7 @@ def test_bad_documents_name_the_field(change, fld):
 def test_every_entry_point_imports(tmp_path):
     """No import cycle between the scene data and the planner, whichever module comes first."""
     root = Path(__file__).resolve().parents[2]
-    for mod in ("collision_models.spec", "collision_models.loader", "collision_models.document", "planner.errors",
+    for mod in ("collision_models.spec", "collision_models.loader", "collision_models.document", "core.errors", "core.requests",
                 "planner", "planner.scene", "service.protocol"):
         r = subprocess.run([sys.executable, "-c", f"import {mod}; from planner import Planner"], cwd=root,
                            capture_output=True, text=True, timeout=120)

@@ -10,7 +10,7 @@ import pytest
 
 from collision_models.arm import LINK_ORDER, load_arm_acm, load_arm_shapes
 from collision_models.loader import list_scenes, load_scene_spec
-from planner.errors import SceneError
+from core.errors import SceneError
 
 FEASIBLE = {"ground": 1, "table": 2, "shelf": 3, "board": 5, "kitchen": 6, "closet": 8}  # seed section 4
 

@@ -21,10 +21,10 @@ import numpy as np
 import pytest
 
 from planner.adl_catalog import FEASIBLE_IN_PAPER
-from planner.api import HOME
 from planner.kinematics import Kinematics
 from tests.service.e2e_helpers import Recorder, monitor_clean, rate_hz
 from clients.client import ServiceError
+from core.arm import HOME
 from tests.service.procs import free_port, ready_client, spawn, terminate
 
 pytestmark = [pytest.mark.e2e, pytest.mark.flaky(reruns=0)]  # retries only on a measured stall, in _execute

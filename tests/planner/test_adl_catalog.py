@@ -3,10 +3,11 @@
 import numpy as np
 import pytest
 
+from core.arm import HOME
+from core.errors import InvalidInput
 from planner.adl_catalog import ADL_CATALOG, ADL_TASKS, FEASIBLE_IN_PAPER, compile_task, get_task
-from planner.api import HOME, Planner
+from planner.api import Planner
 from planner.collision import CollisionChecker
-from planner.errors import InvalidInput
 from planner.kinematics import Kinematics
 
 TABLE1_IDS = ["ground_pick", "table_pick", "shelf_pick", "hold_medicine", "pen_draw", "door_open", "feed",

@@ -12,8 +12,9 @@ import pinocchio as pin
 import pytest
 import yaml
 
+from core.arm import HOME
 from planner.adl_catalog import AdlTask, Step, Variant, choose_variant, compile_task, get_task
-from planner.api import HOME, Planner
+from planner.api import Planner
 from planner.collision import CollisionChecker
 from planner.feasibility import run_feasibility
 from planner.robot_model import RobotModel

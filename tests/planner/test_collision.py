@@ -11,9 +11,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from core.poses import Pose
 from planner.collision import AttachedObject, CollisionChecker, ContactReport
 from planner.ik import InverseKinematics
-from planner.poses import Pose
 from tests.planner.surfaces import box_surface_local
 from planner.scene import Scene
 
@@ -280,7 +280,7 @@ def test_attached_box_clearance_is_exact_not_its_bounding_capsule(tmp_path):
     from collision_models.geometry import fcl_geometry, fcl_transform
     from planner.collision import AttachedObject, CollisionChecker
     from planner.kinematics import Kinematics
-    from planner.poses import Pose
+    from core.poses import Pose
 
     wall = {"name": "wall", "shape": "box", "size": [1.2, 0.02, 2.0],
             "pose": {"position": [0.25, -0.55, 0.3], "quaternion_wxyz": [1, 0, 0, 0]}, "margin_m": 0.015}

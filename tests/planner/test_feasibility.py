@@ -14,9 +14,10 @@ from pathlib import Path
 import pytest
 import yaml
 
+from core.arm import HOME
+from core.errors import InvalidInput
 from planner.adl_catalog import ADL_TASKS
-from planner.api import HOME, Planner
-from planner.errors import InvalidInput
+from planner.api import Planner
 from planner.feasibility import Journal, load_goal_set, run_feasibility, to_csv
 
 STRETCHED = [-math.pi / 2, 1.0, -2.0, 0.0, 0.0, 0.0]  # arm horizontal to the right, TCP 0.87 m out

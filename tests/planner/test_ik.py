@@ -3,8 +3,8 @@ import math
 import numpy as np
 import pytest
 
+from core.poses import pose_error
 from planner.ik import POSITION_TOL_M, ROTATION_TOL_RAD, InverseKinematics
-from planner.poses import pose_error
 from planner.robot_model import RobotModel
 from tests.independent import fk_frames
 

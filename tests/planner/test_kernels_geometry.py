@@ -18,12 +18,12 @@ from scipy.spatial import cKDTree
 
 from collision_models.arm import load_arm_shapes
 from collision_models.spec import BodySpec, SceneSpec
+from core.errors import SceneError
+from core.poses import Pose
 from planner.collision import FCL_BAND_M, SELF_MARGIN_M, CollisionChecker
 from planner.collision import _segseg as reference_segseg
-from planner.errors import SceneError
 from planner.kernels import geometry as kg
 from planner.kinematics import Kinematics
-from planner.poses import Pose
 from planner.robot_model import RobotModel
 from planner.scene import Scene
 from tests.planner.surfaces import box_surface_local

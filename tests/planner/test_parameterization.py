@@ -4,7 +4,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from planner.errors import Infeasible
+from core.errors import Infeasible
 from planner.parameterization import (
     ParameterizationOptions,
     PathOptions,

@@ -7,7 +7,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from planner.api import HOME, Planner
+from core.arm import HOME
+from planner.api import Planner
 from planner.collision import CollisionChecker
 from planner.kinematics import Kinematics
 from planner.path_planning import PlannerSettings
@@ -152,7 +153,7 @@ def test_payload_over_rating_is_refused(planner):
     ({"joints": GOAL_JOINTS, "planner": "Nope"}, "planner"),
 ])
 def test_bad_requests_raise_structured_errors(planner, bad, field):
-    from planner.errors import InvalidInput
+    from core.errors import InvalidInput
 
     with pytest.raises(InvalidInput) as e:
         planner.plan(bad)

@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
+from core.errors import SceneError
+from core.poses import Pose
 from planner.collision import CollisionChecker
-from planner.errors import SceneError
-from planner.poses import Pose
 from planner.scene import Scene
 
 

@@ -8,7 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from planner.api import HOME, Planner
+from core.arm import HOME
+from planner.api import Planner
 from planner.workspace import WorkspaceOptions, arm_extent_w, chair_extent_w, stow_search, workspace_report
 
 

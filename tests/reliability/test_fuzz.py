@@ -17,7 +17,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from planner.errors import AdlMotionError
+from core import requests as R
+from core.errors import AdlMotionError
 from service import protocol as P
 from tests.reliability.fuzzlib import GOOD_PLAN, flood, is_structured, rss_kib
 from tests.service.procs import free_port, ready_client, service
@@ -42,8 +43,8 @@ goal_doc = st.fixed_dictionaries({}, optional={
     "start": joints, "seed": st.one_of(st.integers(-5, 2**40), json_values), "planner": json_values,
     "time_budget_s": st.one_of(floats, json_values), "unknown": json_values})
 requests_by_model = {
-    P.PlanRequest: goal_doc,
-    P.FeasibilityRequest: st.fixed_dictionaries({}, optional={"goals": st.one_of(st.lists(goal_doc, max_size=4), json_values),
+    R.PlanRequest: goal_doc,
+    R.FeasibilityRequest: st.fixed_dictionaries({}, optional={"goals": st.one_of(st.lists(goal_doc, max_size=4), json_values),
                                                               "x": json_values}),
     P.ExecuteRequest: st.fixed_dictionaries({}, optional={"plan_id": st.one_of(st.text(max_size=140), json_values),
                                                           "connect": json_values, "client_id": json_values,
@@ -68,7 +69,7 @@ def test_every_request_document_is_parsed_or_refused_with_a_structured_error(mod
         COUNTS["refused"] = COUNTS.get("refused", 0) + 1
         return
     COUNTS["accepted"] = COUNTS.get("accepted", 0) + 1
-    dumped = P.planner_document(req)  # what reaches a worker: finite numbers only, known keys only
+    dumped = R.planner_document(req)  # what reaches a worker: finite numbers only, known keys only
     json.dumps(dumped, allow_nan=False)
 
 
@@ -86,13 +87,13 @@ def test_truncated_huge_and_deep_payloads():
     s = json.dumps(GOOD_PLAN).encode()
     for i in range(1, len(s)):
         with pytest.raises(AdlMotionError) as e:
-            P.parse(P.PlanRequest, s[:i])
+            P.parse(R.PlanRequest, s[:i])
         assert e.value.to_dict()["error"]["code"] in CODES
     for payload, code in ((b"[" * 200_000, "invalid_json"), (b'{"joints": ' + b"[" * 3000 + b"]" * 3000 + b"}", "invalid_json"),
                           (b"{\"a\": \"" + b"x" * (2 << 20) + b"\"}", "request_too_large"), (b'{"joints": [NaN, 0, 0, 0, 0, 0]}', "invalid_request"),
                           (b'{"joints": [1e999, 0, 0, 0, 0, 0]}', "invalid_request")):
         with pytest.raises(AdlMotionError) as e:
-            P.parse(P.PlanRequest, payload)
+            P.parse(R.PlanRequest, payload)
         assert e.value.to_dict()["error"]["code"] == code
 
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.errors import InvalidInput
+from core.errors import InvalidInput
 from planner.robot_model import JOINT_NAMES, RobotModel
 
 DT = 0.004

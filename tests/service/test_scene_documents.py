@@ -15,8 +15,10 @@ from pathlib import Path
 import pytest
 
 from clients.cli import main
-from collision_models.document import MAX_BODIES, MAX_SCENE_BYTES
-from planner.api import HOME, Planner
+from collision_models.document import MAX_SCENE_BYTES
+from core.arm import HOME
+from core.scene_document import MAX_BODIES
+from planner.api import Planner
 from planner.scene import Scene
 from service.config import Keys
 from service.plan_store import PlanStore

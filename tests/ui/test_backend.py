@@ -12,8 +12,9 @@ import pytest
 
 from clients.client import ServiceError
 from clients.ui import preview as PV
-from clients.ui.app import HOME, Backend, allowed_hosts, create_app
+from clients.ui.app import Backend, allowed_hosts, create_app
 from clients.ui.words import reason_text, step_text, thing
+from core.arm import HOME
 from tests.service.procs import wait_for
 
 CATALOG = [{"id": "a", "title": "Task A", "table1_no": 1}, {"id": "b", "title": "Task B", "table1_no": 2}]
