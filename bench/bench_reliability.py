@@ -41,7 +41,7 @@ def _plan_chunk(args) -> dict:
     seeds, = args
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     from planner.api import Planner
-    from tests.reliability.invariant_cases import plan_case
+    from harness.invariant_cases import plan_case
 
     planners = {}
 
@@ -71,7 +71,7 @@ def _plan_chunk(args) -> dict:
 
 
 def bench_invariants(n_ruckig: int, n_plans: int, procs: int) -> dict:
-    from tests.reliability.invariant_cases import connect_case, stop_case
+    from harness.invariant_cases import connect_case, stop_case
 
     t0 = time.monotonic()
     rng = np.random.default_rng(20260)
@@ -108,8 +108,8 @@ def bench_invariants(n_ruckig: int, n_plans: int, procs: int) -> dict:
 
 # -- flood ------------------------------------------------------------------------------------------
 def bench_flood(n: int) -> dict:
-    from tests.reliability.fuzzlib import flood
-    from tests.service.procs import free_port, ready_client, service
+    from harness.fuzzlib import flood
+    from harness.procs import free_port, ready_client, service
 
     with tempfile.TemporaryDirectory() as d:
         port = free_port()
@@ -128,7 +128,7 @@ def bench_flood(n: int) -> dict:
 # -- load -------------------------------------------------------------------------------------------
 def _load_client(i: int, port: int, per_client: int, stats: dict, kinds: Counter, lat: list, lock) -> None:
     from clients.client import Client
-    from tests.reliability.fuzzlib import bad_request, is_structured
+    from harness.fuzzlib import bad_request, is_structured
     rng = random.Random(i)
     c = Client(connect=f"tcp/127.0.0.1:{port}", timeout_s=60)
     plan_ids = []
@@ -268,8 +268,8 @@ def bench_load(clients: int = 16, per_client: int = 100, workers: int = 2, queue
     motions back to back; an idle phase of ``idle_s`` first, with the same executions and no load, is
     the control (this VM stalls on its own: the question is what the load adds)."""
     from clients.client import ServiceError
-    from tests.service.e2e_helpers import Recorder
-    from tests.service.procs import free_port, plan_from_arm, ready_client, service, sim_arm
+    from harness.e2e_helpers import Recorder
+    from harness.procs import free_port, plan_from_arm, ready_client, service, sim_arm
 
     LONG, HOME = [1.0, -0.3, -0.5, 0.6, 0.5, 0.8], [0.0, 0.0, -0.2, 0.0, 0.3, 0.0]
     with tempfile.TemporaryDirectory() as d:

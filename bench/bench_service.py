@@ -23,11 +23,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tests.service.e2e_helpers import Recorder  # noqa: E402
-from tests.service.procs import FAKE, free_port, plan_from_arm, ready_client, service, sim_arm  # noqa: E402
-
-
-HOME_Q = (0.0, -0.5, -1.0, 0.0, 1.5, 0.0)  # planner.api.HOME, where the simulated arm starts
+from core.arm import HOME  # noqa: E402  (where the simulated arm starts)
+from harness.e2e_helpers import Recorder  # noqa: E402
+from harness.procs import FAKE, free_port, plan_from_arm, ready_client, service, sim_arm  # noqa: E402
 
 
 def _goal(i: int) -> dict:
@@ -42,7 +40,7 @@ def _throughput(tmp: Path, factory: str, workers: int, n: int = 12) -> dict:
     port = free_port()
     with service(tmp, port, workers=workers, queue=n + 4, factory=factory, heartbeat_ms=250):
         c = ready_client(port, workers=workers, arm=False, timeout=120)
-        reqs = [dict(_goal(i), start=list(HOME_Q)) for i in range(n)]
+        reqs = [dict(_goal(i), start=list(HOME)) for i in range(n)]
         c.plan(dict(reqs[0], seed=99), timeout=120)  # warm every worker's first-plan costs a little
         t0 = time.perf_counter()
         with ThreadPoolExecutor(n) as pool:
@@ -67,7 +65,7 @@ def main(argv=None) -> int:
         # plan round trips: new (distinct goals) and repeated (served from the store)
         new, rep = [], []
         for i in range(5):
-            req = dict(_goal(i), start=list(HOME_Q)) if real else {"joints": [0.2 + 0.05 * i, -0.2, -0.4, 0.3, 0.4, 0.5],
+            req = dict(_goal(i), start=list(HOME)) if real else {"joints": [0.2 + 0.05 * i, -0.2, -0.4, 0.3, 0.4, 0.5],
                                                                      "start": [0.0] * 6, "seed": 1}
             t0 = time.perf_counter(); c.plan(req, timeout=120); new.append(time.perf_counter() - t0)
             t0 = time.perf_counter(); c.plan(req, timeout=120); rep.append(time.perf_counter() - t0)

@@ -7,7 +7,7 @@ import pytest  # noqa: E402
 
 # Real processes on this shared VM: it loses its CPU for 40-150 ms at a time (docs/RELIABILITY.md).
 # The e2e executions retry themselves, once, only on measured evidence of such a stall
-# (tests/service/e2e_helpers.py, tests/e2e) and opt out of reruns (flaky(reruns=0)). The other
+# (harness/e2e_helpers.py, tests/e2e) and opt out of reruns (flaky(reruns=0)). The other
 # real-process tests (faults, load, fuzz, browser) still get one rerun, not yet tied to a measured
 # stall; a rerun shows as "R" in the report.
 _RERUN = {"e2e", "browser"}

@@ -7,7 +7,7 @@ import zenoh
 
 from clients.client import Client, ServiceTimeout, ServiceUnavailable
 from service.config import service_config
-from tests.service.procs import free_port
+from harness.procs import free_port
 
 
 def test_unreachable_endpoint_is_service_unavailable():

@@ -5,7 +5,7 @@ import pytest
 
 from clients.sim_arm import ArmController, MujocoBackend, Setpoint
 from planner.robot_model import RobotModel
-from tests.service.fake_planner import quintic
+from harness.fake_planner import quintic
 
 LIM = RobotModel.default().limits
 GOAL = np.array([1.0, -0.5, -0.8, 1.0, 0.8, 1.5])

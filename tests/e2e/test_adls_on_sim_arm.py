@@ -22,10 +22,10 @@ import pytest
 
 from planner.adl_catalog import FEASIBLE_IN_PAPER
 from planner.kinematics import Kinematics
-from tests.service.e2e_helpers import Recorder, monitor_clean, rate_hz
+from harness.e2e_helpers import Recorder, monitor_clean, rate_hz
 from clients.client import ServiceError
 from core.arm import HOME
-from tests.service.procs import free_port, ready_client, spawn, terminate
+from harness.procs import free_port, ready_client, spawn, terminate
 
 pytestmark = [pytest.mark.e2e, pytest.mark.flaky(reruns=0)]  # retries only on a measured stall, in _execute
 

@@ -268,7 +268,7 @@ def test_paper_comparison_markdown_names_each_difference(comparison, tmp_path):
 def test_service_reply_and_stored_trajectory_name_the_variant_and_the_caveat(tmp_path):
     """The real service (its worker process, zenoh on loopback): the plan reply and the stored
     trajectory file both carry the variant (phone) and the caveat (jar)."""
-    from tests.service.procs import free_port, ready_client, spawn, terminate
+    from harness.procs import free_port, ready_client, spawn, terminate
 
     port = free_port()
     svc = spawn(["serve", "--listen", f"tcp/127.0.0.1:{port}", "--workers", "1"], tmp_path / "serve.log")

@@ -128,7 +128,7 @@ def _cli(*args, timeout=120):
 
 
 def test_unreachable_scheduler_is_a_structured_error_naming_it():
-    from tests.service.procs import free_port
+    from harness.procs import free_port
 
     address = f"tcp://127.0.0.1:{free_port()}"
     p = _cli("--dask", address)

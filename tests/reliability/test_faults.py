@@ -16,8 +16,8 @@ import time
 import pytest
 
 from tests.reliability.helpers import CuttableProxy, arm_events
-from tests.service.e2e_helpers import Recorder, execute_until_done
-from tests.service.procs import ROOT, _env, free_port, plan_from_arm, ready_client, service, sim_arm, terminate, wait_for
+from harness.e2e_helpers import Recorder, execute_until_done
+from harness.procs import ROOT, _env, free_port, plan_from_arm, ready_client, service, sim_arm, terminate, wait_for
 
 pytestmark = pytest.mark.e2e
 LONG = [1.0, -0.3, -0.5, 0.6, 0.5, 0.8]  # ~3.1 s from zero

@@ -20,8 +20,8 @@ from hypothesis import strategies as st
 from core import requests as R
 from core.errors import AdlMotionError
 from service import protocol as P
-from tests.reliability.fuzzlib import GOOD_PLAN, flood, is_structured, rss_kib
-from tests.service.procs import free_port, ready_client, service
+from harness.fuzzlib import GOOD_PLAN, flood, is_structured, rss_kib
+from harness.procs import free_port, ready_client, service
 
 def FUZZ(n: int):
     return settings(derandomize=True, deadline=None, database=None, suppress_health_check=list(HealthCheck), max_examples=n)

@@ -13,9 +13,9 @@ from hypothesis import strategies as st
 
 from clients.invariants import InvariantMonitor, check_joint_stream, scene_document
 from planner.api import Planner
-from tests.reliability.invariant_cases import (LIM, SCENES, STOP_METHODS, connect_case, monitor_for, plan_case, random_goal,
+from harness.invariant_cases import (LIM, SCENES, STOP_METHODS, connect_case, monitor_for, plan_case, random_goal,
                                               stop_case)
-from tests.service.fake_planner import quintic
+from harness.fake_planner import quintic
 
 _PLANNERS: dict[str, Planner] = {}
 STATS: dict[str, int] = {}
@@ -179,9 +179,9 @@ def test_streamed_real_plans_and_stops_pass_the_arms_monitor(tmp_path):
     import pinocchio as pin
 
     from planner.robot_model import RobotModel
-    from tests.reliability.invariant_cases import polyline_distance
-    from tests.service.e2e_helpers import execute_until_done
-    from tests.service.procs import free_port, plan_from_arm, ready_client, service, sim_arm, wait_for
+    from harness.invariant_cases import polyline_distance
+    from harness.e2e_helpers import execute_until_done
+    from harness.procs import free_port, plan_from_arm, ready_client, service, sim_arm, wait_for
 
     port = free_port()
     with service(tmp_path, port, factory="planner.api:Planner", heartbeat_ms=250), sim_arm(tmp_path, port, watchdog_cycles=60):

@@ -18,8 +18,8 @@ import zenoh
 from clients.client import Client, ServiceError
 from service.deploy.certs import make_ca, make_cert
 from service.deploy.render import render
-from tests.service.e2e_helpers import execute_until_done
-from tests.service.procs import FAKE, free_port, spawn, terminate, wait_for
+from harness.e2e_helpers import execute_until_done
+from harness.procs import FAKE, free_port, spawn, terminate, wait_for
 
 pytestmark = [pytest.mark.e2e, pytest.mark.flaky(reruns=0),
               pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl")]
@@ -58,7 +58,7 @@ def secure(tmp_path_factory):
 
 
 def _execute_done(ui: Client, goal) -> dict:
-    """Plan from the arm and execute to ``done``; one retry only on a measured stall (tests/service/e2e_helpers)."""
+    """Plan from the arm and execute to ``done``; one retry only on a measured stall (harness/e2e_helpers)."""
     return execute_until_done(ui, goal, timeout=30)[2]
 
 

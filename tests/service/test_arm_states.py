@@ -17,7 +17,7 @@ import zenoh
 
 from clients.client import ServiceError
 from service.config import Keys, client_config
-from tests.service.procs import free_port, ready_client, service
+from harness.procs import free_port, ready_client, service
 
 pytestmark = [pytest.mark.e2e, pytest.mark.flaky(reruns=0)]
 KEYS = Keys()

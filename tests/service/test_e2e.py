@@ -1,6 +1,6 @@
 """Service + simulated arm as real processes over zenoh on loopback (fake planner: quintic motions).
 
-Retries: at most one, and only on a measured machine stall (tests/service/e2e_helpers.py); no blanket
+Retries: at most one, and only on a measured machine stall (harness/e2e_helpers.py); no blanket
 reruns (``flaky(reruns=0)``). Every execution asserts the arm's independent monitor counted nothing.
 """
 
@@ -13,8 +13,8 @@ from clients.client import ServiceError
 from planner.api import Planner
 from planner.robot_model import RobotModel
 from tests.independent import fk_frames
-from tests.service.e2e_helpers import Recorder, execute_until_done, monitor_clean, rate_hz, stall_evidence, wait_at_rest
-from tests.service.procs import free_port, ready_client, service, sim_arm
+from harness.e2e_helpers import Recorder, execute_until_done, monitor_clean, rate_hz, stall_evidence, wait_at_rest
+from harness.procs import free_port, ready_client, service, sim_arm
 
 pytestmark = [pytest.mark.e2e, pytest.mark.flaky(reruns=0)]
 ROBOT = RobotModel.default()

@@ -8,8 +8,8 @@ import time
 import pytest
 
 from clients.client import ServiceError
-from tests.service.e2e_helpers import Recorder, following_after, wait_at_rest
-from tests.service.procs import free_port, ready_client, service, sim_arm, wait_for
+from harness.e2e_helpers import Recorder, following_after, wait_at_rest
+from harness.procs import free_port, ready_client, service, sim_arm, wait_for
 
 pytestmark = [pytest.mark.e2e, pytest.mark.flaky(reruns=0)]
 

@@ -18,7 +18,7 @@ from distributed import LocalCluster
 
 from planner.api import Planner
 from planner.feasibility import run_feasibility
-from tests.service.procs import ROOT, free_port, spawn, terminate, wait_for
+from harness.procs import ROOT, free_port, spawn, terminate, wait_for
 
 TOOL_DOWN = [3.141592653589793, 0.0, 0.0]
 GOALS = [
@@ -42,7 +42,7 @@ def test_service_feasibility_on_a_dask_cluster_equals_the_local_run(tmp_path):
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=":0") as cluster:
         port = free_port()
         proc = spawn(["serve", "--listen", f"tcp/127.0.0.1:{port}", "--dask", cluster.scheduler_address,
-                      "--planner-factory", "tests.service.fake_planner:FakePlanner"], tmp_path / "serve.log")
+                      "--planner-factory", "harness.fake_planner:FakePlanner"], tmp_path / "serve.log")
         try:
             c = wait_for(lambda: Client(connect=f"tcp/127.0.0.1:{port}", timeout_s=5), 90, "service", interval=0.3)
             try:
@@ -60,7 +60,7 @@ def test_service_feasibility_on_a_dask_cluster_equals_the_local_run(tmp_path):
 def test_serve_with_an_unreachable_scheduler_is_a_structured_error():
     address = f"tcp://127.0.0.1:{free_port()}"
     p = subprocess.run([sys.executable, "-m", "clients.cli", "serve", "--listen", f"tcp/127.0.0.1:{free_port()}",
-                        "--dask", address, "--planner-factory", "tests.service.fake_planner:FakePlanner", "--json"],
+                        "--dask", address, "--planner-factory", "harness.fake_planner:FakePlanner", "--json"],
                        cwd=ROOT, capture_output=True, text=True, timeout=120,
                        env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert p.returncode == 2, p.stderr[-2000:]

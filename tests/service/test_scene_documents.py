@@ -225,7 +225,7 @@ def test_feasibility_goals_get_the_same_gate(pool, scenes):
 def test_one_real_zenoh_query(tmp_path, scenes, capsys):
     """``serve --scenes-dir`` on loopback: the refusals come back over zenoh and the service keeps answering."""
     from clients.client import ServiceError
-    from tests.service.procs import FAKE, free_port, ready_client, spawn, terminate
+    from harness.procs import FAKE, free_port, ready_client, spawn, terminate
 
     port = free_port()
     proc = spawn(["serve", "--listen", f"tcp/127.0.0.1:{port}", "--planner-factory", FAKE,

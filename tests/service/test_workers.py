@@ -6,7 +6,7 @@ import time
 import pytest
 
 from service.workers import Busy, WorkerPool
-from tests.service.procs import FAKE
+from harness.procs import FAKE
 
 
 class Replies:

@@ -21,7 +21,7 @@ import httpx
 import numpy as np
 import pytest
 
-from tests.service.procs import ROOT, free_port, ready_client, spawn, terminate, wait_for
+from harness.procs import ROOT, free_port, ready_client, spawn, terminate, wait_for
 
 CHROMIUM = os.environ.get("ADL_CHROMIUM", "/usr/bin/chromium")
 ARTIFACTS = ROOT / "test-artifacts" / "ui"
@@ -111,7 +111,7 @@ def ui_token(log: Path, timeout: float = 60.0) -> str:
 
 @pytest.fixture(scope="session")
 def rig(tmp_path_factory, chromium_path):
-    from tests.service.e2e_helpers import Recorder
+    from harness.e2e_helpers import Recorder
 
     tmp = tmp_path_factory.mktemp("ui")
     zport, hport = free_port(), free_port()

@@ -15,7 +15,7 @@ from clients.ui import preview as PV
 from clients.ui.app import Backend, allowed_hosts, create_app
 from clients.ui.words import reason_text, step_text, thing
 from core.arm import HOME
-from tests.service.procs import wait_for
+from harness.procs import wait_for
 
 CATALOG = [{"id": "a", "title": "Task A", "table1_no": 1}, {"id": "b", "title": "Task B", "table1_no": 2}]
 

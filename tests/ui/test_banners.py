@@ -11,7 +11,7 @@ import urllib.request
 
 import pytest
 
-from tests.service.procs import FAKE, free_port, ready_client, spawn, terminate, wait_for
+from harness.procs import FAKE, free_port, ready_client, spawn, terminate, wait_for
 from tests.ui.conftest import shot, ui_token
 
 pytestmark = pytest.mark.browser

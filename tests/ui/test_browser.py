@@ -2,7 +2,7 @@
 
 Screenshots and axe reports go to test-artifacts/ui/. No timing assertions: waits have generous
 timeouts; an execution aborted by this shared VM's scheduling stalls (arm fault / arm heartbeat) is
-retried, as in tests/service/e2e_helpers.execute_until_done.
+retried, as in harness/e2e_helpers.execute_until_done.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from planner.robot_model import RobotModel
-from tests.service.procs import wait_for
+from harness.procs import wait_for
 from tests.ui.conftest import audit, shot
 
 pytestmark = pytest.mark.browser

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.service.procs import ROOT, free_port, wait_for
+from harness.procs import ROOT, free_port, wait_for
 
 ERROR = re.compile(r"^error: ([a-z_]+): (.+)$", re.M)
 

@@ -11,8 +11,8 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[2]
-FAKE = "tests.service.fake_planner:FakePlanner"
+ROOT = Path(__file__).resolve().parents[1]
+FAKE = "harness.fake_planner:FakePlanner"
 
 
 def free_port() -> int:
