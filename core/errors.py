@@ -3,8 +3,8 @@
 One value, ``Failure(code, message, stage, segment, facts)``, says what went wrong; every error the
 product raises (``AdlMotionError`` and its kinds) carries one, and ``to_dict`` is its one wire form
 (docs/API.md, docs/PROTOCOL.md "Errors"): ``{"ok": false, "error": {"code", "message", "detail"?,
-"segment"?}}``. ``stage`` (which pipeline stage failed) is for the caller in Python; the wire
-carries the code, the facts and the segment only.
+"segment"?}}``. ``stage`` (which planning stage failed, ``PlanStatus``) is for the caller in
+Python; the wire carries the code, the facts and the segment only.
 """
 
 from __future__ import annotations
@@ -103,6 +103,32 @@ def error_code(code: str) -> ErrorCode | str:
     return code if isinstance(code, ErrorCode) else _CODES.get(str(code), str(code))
 
 
+class Stage(StrEnum):
+    """The planning stage a failure happened in (``Failure.stage``)."""
+
+    IK = "ik"  # goal resolution: every IK solution of the goal, filtered and ranked
+    PATH = "path"  # OMPL or the Cartesian path
+    TIMING = "timing"  # TOPP-RA under the limits, and ruckig's 250 Hz following
+    VERIFY = "verify"  # the check of every setpoint
+
+
+class PlanStatus(StrEnum):
+    """How a plan ended (``PlanResult.status``): success, or the stage that failed."""
+
+    SUCCESS = "success"
+    GOAL_FAILED = "goal_failed"
+    PATH_FAILED = "path_failed"
+    TIMING_FAILED = "timing_failed"
+    VERIFICATION_FAILED = "verification_failed"
+    FAILED = "failed"  # before or outside the stages (the request, the scene)
+
+    @classmethod
+    def of(cls, failure: "Failure") -> "PlanStatus":
+        """The status of a plan that failed with ``failure``: its stage's."""
+        return {Stage.IK: cls.GOAL_FAILED, Stage.PATH: cls.PATH_FAILED, Stage.TIMING: cls.TIMING_FAILED,
+                Stage.VERIFY: cls.VERIFICATION_FAILED}.get(failure.stage, cls.FAILED)
+
+
 @dataclass(frozen=True)
 class Failure:
     """What went wrong: ``code``, a ``message`` naming the problem and the fix, the pipeline
@@ -111,7 +137,7 @@ class Failure:
 
     code: ErrorCode | str
     message: str
-    stage: str | None = None
+    stage: Stage | None = None
     segment: str | None = None
     facts: dict[str, Any] = field(default_factory=dict)
 
@@ -143,8 +169,9 @@ class AdlMotionError(Exception):
 
     @classmethod
     def of(cls, failure: Failure) -> "AdlMotionError":
-        """The error of ``failure`` (e.g. the same failure placed at its segment)."""
-        err = cls(failure.message, failure.code)
+        """An error of this kind carrying ``failure`` (e.g. a caught one's failure placed at its segment)."""
+        err = cls.__new__(cls)  # not cls(...): a kind may take other arguments (StartRefused's code first)
+        Exception.__init__(err, failure.message)
         err._set(failure)
         return err
 

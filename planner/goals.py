@@ -45,7 +45,7 @@ def resolve_pose(ik: InverseKinematics, checker, T_tcp: np.ndarray, start: np.nd
     res = ik.solve_all(ik.tcp_to_flange(T_tcp))
     if not res.ok:
         raise Infeasible(f"{what}: {res.detail}", code="unreachable" if res.reason == "orientation_unreachable" else res.reason,
-                         ik_reason=res.reason)
+                         ik_reason=res.reason, **res.facts)
     qs = []
     for s in res.solutions:
         q = ik.nearest_turns(s.q, start)

@@ -56,6 +56,7 @@ class IKResult:
     solutions: tuple[IKSolution, ...]
     reason: str = "ok"  # ok | unreachable | orientation_unreachable | joint_limits
     detail: str = ""
+    facts: dict = field(default_factory=dict)  # unreachable: out_of_reach_m (m), reach_side ("too far" / "too close")
 
     @property
     def ok(self) -> bool:
@@ -138,7 +139,7 @@ class InverseKinematics:
         # reachability of the wrist point does not depend on the branch: one mask for all four
         V = valid[:n]
         if not V.any():
-            return IKResult((), "unreachable", self._reach_text(T))
+            return IKResult((), "unreachable", *self._reach(T))
         F = f.reshape(4, n)
         Vn = np.roll(V, -1)
         Fn = np.roll(F, -1, axis=1)
@@ -177,14 +178,18 @@ class InverseKinematics:
         A, B = -2.0 * L5 * float(a @ R[:, 0]), 2.0 * L5 * float(a @ R[:, 1])
         return K, A, B, math.hypot(A, B)
 
-    def _reach_text(self, T) -> str:
+    def _reach(self, T) -> tuple[str, dict]:
+        """(message, facts) of a wrist point out of reach: how far (m) and on which side."""
         K, _, _, M = self._shoulder_distance_range(T)
         near, far = math.sqrt(max(0.0, K - M)), math.sqrt(K + M)
         if near > L2 + _D:
-            return (f"out of reach: the wrist point is {(near - L2 - _D) * 1000:.1f} mm beyond the arm's reach "
-                    f"({(L2 + _D) * 1000:.0f} mm from the shoulder); move the goal closer")
-        return (f"out of reach: the wrist point is {(_D - L2 - far) * 1000:.1f} mm too close to the shoulder; "
-                "move the goal away from the base")
+            out = near - L2 - _D
+            return (f"out of reach: the wrist point is {out * 1000:.1f} mm beyond the arm's reach "
+                    f"({(L2 + _D) * 1000:.0f} mm from the shoulder); move the goal closer",
+                    {"out_of_reach_m": round(out, 4), "reach_side": "too far"})
+        out = _D - L2 - far
+        return (f"out of reach: the wrist point is {out * 1000:.1f} mm too close to the shoulder; "
+                "move the goal away from the base", {"out_of_reach_m": round(out, 4), "reach_side": "too close"})
 
     @classmethod
     def _reach_edges(cls, T) -> np.ndarray:

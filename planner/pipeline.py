@@ -9,6 +9,7 @@ service streams: nothing else reaches the arm.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -19,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from core.arm import DT
-from core.errors import AdlMotionError, Infeasible, InvalidInput
+from core.errors import AdlMotionError, Failure, Infeasible, InvalidInput, PlanStatus, Stage
 from core.poses import Pose, pose_error
 
 from .collision import AttachedObject, CollisionChecker
@@ -82,6 +83,14 @@ class PlanResult:
     warnings: tuple[str, ...] = ()  # conditions the caller must know (e.g. NO_USER_REGIONS)
     task_facts: dict = field(default_factory=dict)  # an ADL's "variant" / "caveat" (adl_catalog.task_facts), in summary()
     stop: StopEnvelope | None = None  # the path-keeping stop from the plan's fastest setpoint (planner/stopping.py)
+    failure: Failure | None = None  # the typed error when not ok (``error`` is its wire form)
+
+    @property
+    def status(self) -> PlanStatus:
+        """SUCCESS, or the stage that failed (beside the per-stage ``timing_ms``)."""
+        if self.ok:
+            return PlanStatus.SUCCESS
+        return PlanStatus.of(self.failure) if self.failure is not None else PlanStatus.FAILED
 
     @property
     def reason(self) -> str:
@@ -171,6 +180,19 @@ class PlanResult:
         }
 
 
+def _stage(stage: Stage):
+    """A stage method whose errors carry ``stage`` (``Failure.stage``, hence ``PlanResult.status``)."""
+    def wrap(method):
+        @functools.wraps(method)
+        def run(*args, **kwargs):
+            try:
+                return method(*args, **kwargs)
+            except AdlMotionError as e:
+                raise type(e).of(e.failure.at(stage=stage)) from e
+        return run
+    return wrap
+
+
 def plan_id_for(request: dict) -> str:
     """Content address of a request: the same request (with its seed) gives the same id."""
     blob = json.dumps(request, sort_keys=True, separators=(",", ":"), default=str)
@@ -220,9 +242,9 @@ class PlanningPipeline:
                 q = results[-1].stream.q[-1]
         except AdlMotionError as e:
             timing["total"] = (time.perf_counter() - t_all) * 1000
-            err = e.to_dict()["error"]
-            err.setdefault("segment", getattr(e, "segment", goals[min(len(results), len(goals) - 1)].label))
-            return PlanResult(False, pid, request, scene_name, timing_ms=timing, error=err, warnings=warnings)
+            failure = e.failure.at(segment=goals[min(len(results), len(goals) - 1)].label)
+            return PlanResult(False, pid, request, scene_name, timing_ms=timing, error=failure.to_dict()["error"],
+                              warnings=warnings, failure=failure)
         t0 = time.perf_counter()
         stream = chain([r.stream for r in results], [r.goal.payload_kg for r in results]) if len(results) > 1 else results[0].stream
         tau = np.concatenate([r.report.tau[(1 if k else 0):] for k, r in enumerate(results)]) if results else None
@@ -264,9 +286,8 @@ class PlanningPipeline:
                     q = res.stream.q[-1]
                 return out
             except AdlMotionError as e:
-                e.segment = goals[block.start + len(out)].label
                 if first_err is None:
-                    first_err = e
+                    first_err = type(e).of(e.failure.at(segment=goals[block.start + len(out)].label))
                 if not out:
                     break  # the free move itself failed: other candidates were already its goal region
                 if attempt + 1 >= out[0].n_goal_candidates:
@@ -319,8 +340,10 @@ class PlanningPipeline:
             if report.reason not in REPAIRABLE or time.perf_counter() - t_fail > settings.time_budget_s:
                 break
             repairs.append(f"{report.reason}: {report.detail}")
-        raise Infeasible(f"{g.label}: verification failed: {first.detail}", code=first.reason, **first.facts)
+        raise Infeasible.of(Failure(first.reason, f"{g.label}: verification failed: {first.detail}", Stage.VERIFY,
+                                    facts=dict(first.facts)))
 
+    @_stage(Stage.IK)
     def _goal_candidates(self, g: SegmentGoal, checker, q0, candidate: int, cache: dict | None,
                          timing: dict) -> tuple[GoalCandidates | None, int]:
         if g.kind != "free":
@@ -344,6 +367,7 @@ class PlanningPipeline:
         timing["ik"] += (time.perf_counter() - t0) * 1000
         return cands, n_cand
 
+    @_stage(Stage.PATH)
     def _path(self, g: SegmentGoal, checker, q0, cands: GoalCandidates | None, settings: PlannerSettings,
               timing: dict) -> JointPath:
         lim = self.robot.limits
@@ -359,6 +383,7 @@ class PlanningPipeline:
         timing["path"] += (time.perf_counter() - t0) * 1000
         return path
 
+    @_stage(Stage.TIMING)
     def _time_follow_verify(self, g: SegmentGoal, checker, path: JointPath, tight: bool,
                             timing: dict) -> tuple[SetpointStream, VerificationReport]:
         lim = self.robot.limits

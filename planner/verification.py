@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from core.errors import Failure
 from core.poses import Pose
 
 from .collision import FCL_BAND_M
@@ -109,7 +110,7 @@ def verify(
     limits = limits or robot.limits
     speed_limits = speed_limits or RegionSpeedLimits()
     lim = limits.arrays()
-    fails: list[tuple[str, str]] = []
+    fails: list[Failure] = []  # every failed check, with its structured facts
 
     Q, QD, QDD, dt = stream.q, stream.qd, stream.qdd, float(stream.dt)
     n = len(Q)
@@ -122,8 +123,8 @@ def verify(
     hi_bad = Q > lim["upper"] + ABS_TOL
     if lo_bad.any() or hi_bad.any():
         k, j = np.argwhere(lo_bad | hi_bad)[0]
-        fails.append(("joint_limits", f"setpoint {k}: joint{j + 1} at {Q[k, j]:.4f} rad outside [{lim['lower'][j]:.4f}, {lim['upper'][j]:.4f}]",
-                      {"joint": j + 1, "value_rad": float(Q[k, j]), "setpoint": k}))
+        fails.append(Failure("joint_limits", f"setpoint {k}: joint{j + 1} at {Q[k, j]:.4f} rad outside [{lim['lower'][j]:.4f}, {lim['upper'][j]:.4f}]",
+                      facts={"joint": j + 1, "value_rad": float(Q[k, j]), "setpoint": k}))
 
     # Derivatives: the stream's own and finite differences of q (and of qd, qdd).
     d1 = np.diff(Q, axis=0) / dt
@@ -139,7 +140,7 @@ def verify(
         over = peak > lim[name] * (1 + REL_TOL) + ABS_TOL
         if over.any():
             j = int(np.argmax(ratio))
-            fails.append((code, f"joint{j + 1} {name} {peak[j]:.4g} exceeds its limit {lim[name][j]:.4g}"))
+            fails.append(Failure(code, f"joint{j + 1} {name} {peak[j]:.4g} exceeds its limit {lim[name][j]:.4g}"))
 
     # Torque.
     if payload_kg is not None and np.ndim(payload_kg) == 1:
@@ -151,8 +152,8 @@ def verify(
     if np.any(peak_tau > lim["torque"] * (1 + REL_TOL)):
         j = int(np.argmax(t_ratio))
         k = int(np.argmax(np.abs(tau[:, j])))
-        fails.append(("torque_limit", f"setpoint {k}: joint{j + 1} needs {peak_tau[j]:.2f} N m, limit {lim['torque'][j]:.2f} N m",
-                      {"joint": j + 1, "needed_nm": float(peak_tau[j]), "limit_nm": float(lim["torque"][j]),
+        fails.append(Failure("torque_limit", f"setpoint {k}: joint{j + 1} needs {peak_tau[j]:.2f} N m, limit {lim['torque'][j]:.2f} N m",
+                      facts={"joint": j + 1, "needed_nm": float(peak_tau[j]), "limit_nm": float(lim["torque"][j]),
                        "excess_nm": float(peak_tau[j] - lim["torque"][j]), "setpoint": k}))
 
     # Frames of every setpoint, once (module docstring).
@@ -178,7 +179,7 @@ def verify(
                 rep = checker.check_many(Q[k:k + 1], frames=frames[k:k + 1])[0] if shared else checker.check(Q[k])
                 who = f": {' - '.join(rep.closest)} ({rep.min_clearance_m * 1000:.0f} mm clearance)"
                 facts.update(bodies=list(rep.closest), clearance_mm=round(rep.min_clearance_m * 1000, 1))
-            fails.append(("collision", f"setpoint {k} (t = {k * dt:.3f} s) is in collision or inside a safety margin{who}", facts))
+            fails.append(Failure("collision", f"setpoint {k} (t = {k * dt:.3f} s) is in collision or inside a safety margin{who}", facts=facts))
 
     # Near-user speed.
     pts = np.atleast_2d(np.asarray(speed_points_tcp, dtype=float))
@@ -198,7 +199,7 @@ def verify(
     over = v_step > step_lim * (1 + REL_TOL)
     if over.any():
         k = int(np.argmax(v_step - step_lim))
-        fails.append(("speed_limit", f"step {k}: TCP/object speed {v_step[k]:.3f} m/s over the {step_lim[k]:.3f} m/s allowed there"))
+        fails.append(Failure("speed_limit", f"step {k}: TCP/object speed {v_step[k]:.3f} m/s over the {step_lim[k]:.3f} m/s allowed there"))
 
     # Goal.
     gerr_m = gerr_rad = None
@@ -208,15 +209,15 @@ def verify(
         gerr_m = float(np.linalg.norm(T_end[:3, 3] - T_goal[:3, 3]))
         gerr_rad = float(np.linalg.norm(pin.log3(T_goal[:3, :3].T @ T_end[:3, :3])))
         if gerr_m > GOAL_TOL_M or gerr_rad > GOAL_TOL_RAD:
-            fails.append(("goal_not_reached", f"final TCP {gerr_m * 1e3:.2f} mm and {math.degrees(gerr_rad):.3f} deg from the goal (allowed 1 mm, 0.5 deg)"))
+            fails.append(Failure("goal_not_reached", f"final TCP {gerr_m * 1e3:.2f} mm and {math.degrees(gerr_rad):.3f} deg from the goal (allowed 1 mm, 0.5 deg)"))
 
-    fails.sort(key=lambda f: REASONS.index(f[0]))
+    fails.sort(key=lambda f: REASONS.index(f.code))
     return VerificationReport(
         ok=not fails,
-        reason=fails[0][0] if fails else "ok",
-        detail="; ".join(f[1] for f in fails) if fails else "every setpoint within limits",
-        failures=tuple(f[0] for f in fails),
-        facts=fails[0][2] if fails and len(fails[0]) > 2 else {},
+        reason=fails[0].code if fails else "ok",
+        detail="; ".join(f.message for f in fails) if fails else "every setpoint within limits",
+        failures=tuple(f.code for f in fails),
+        facts=fails[0].facts if fails else {},
         n_setpoints=n,
         duration_s=float(stream.t[-1] - stream.t[0]),
         peak_torque_nm=tuple(map(float, peak_tau)),

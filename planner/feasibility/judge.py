@@ -2,8 +2,8 @@
 
 - ``plan`` mode: the full pipeline (``Planner.plan``): IK, OMPL path, TOPP-RA under torque limits,
   250 Hz setpoints, verification. ``reason`` is the planner's error code, ``detail`` its message,
-  with the cause pulled out into fields (``bodies``, ``joint``, ``torque_nm`` / ``limit_nm`` /
-  ``excess_nm``, ``out_of_reach_m``).
+  with the cause in fields taken from the error's structured facts (``bodies``, ``joint``,
+  ``torque_nm`` / ``limit_nm`` / ``excess_nm``, ``out_of_reach_m``).
 - ``reach`` mode: IK + collision + static gravity torque at the goal only (no path), about 2 ms a
   goal. A ``reach`` ok means "a collision-free, torque-feasible goal configuration exists", not "a
   path exists".
@@ -15,7 +15,6 @@ with ``judge_docs``.
 from __future__ import annotations
 
 import math
-import re
 import time
 
 import numpy as np
@@ -25,49 +24,37 @@ from core.errors import AdlMotionError
 from ..wire import jsonable
 from .goalset import Job
 
-_RE_TORQUE = (
-    re.compile(r"joint(\d) needs ([\d.]+) N m, limit ([\d.]+) N m"),
-    re.compile(r"needs ([\d.]+) N m at joint(\d) \(allowed ([\d.]+) N m"),
-)
-_RE_PAIR = re.compile(r"([A-Za-z0-9_]+) - ([A-Za-z0-9_]+) \((-?\d+) mm clearance\)")
-_RE_REACH = re.compile(r"([\d.]+) mm (beyond the arm's reach|too close to the shoulder)")
-
-
 def explain(error: dict) -> dict:
-    """Fields naming the cause, from a planner error document (``{"code", "message", "detail"?}``)."""
-    code, msg = error.get("code", "error"), error.get("message", "")
+    """The verdict's cause fields (docs/FEASIBILITY.md "Verdicts") from a planner error document's
+    structured facts (``detail``; ``{"code", "message", "detail"?, "segment"?}``)."""
+    code = error.get("code", "error")
+    facts = error.get("detail") or {}
     out: dict = {}
-    detail = error.get("detail") or {}
-    if code == "torque_limit":
-        m = _RE_TORQUE[0].search(msg)
-        if m:
-            j, need, lim = int(m.group(1)), float(m.group(2)), float(m.group(3))
+    if code == "torque_limit" and "joint" in facts:
+        if "needed_nm" in facts and "limit_nm" in facts:
+            out.update(torque_cause(facts["joint"], facts["needed_nm"], facts["limit_nm"]))
         else:
-            m = _RE_TORQUE[1].search(msg)
-            j, need, lim = (int(m.group(2)), float(m.group(1)), float(m.group(3))) if m else (detail.get("joint"), None, None)
-        if j is not None:
-            out["joint"] = f"joint{j}"
-        if need is not None:
-            out.update(torque_nm=need, limit_nm=lim, excess_nm=round(need - lim, 3), excess_pct=round(100 * (need - lim) / lim, 1))
-    elif code in ("collision", "start_in_collision"):
-        pairs = _RE_PAIR.findall(msg)
-        if pairs:
-            out["bodies"] = sorted({tuple(sorted((a, b))) for a, b, _ in pairs})
-            out["clearance_mm"] = min(int(c) for _, _, c in pairs)
-        elif detail.get("pairs"):
-            out["bodies"] = [p.split(" (")[0].split(" - ") for p in detail["pairs"]]
-    elif code == "unreachable":
-        m = _RE_REACH.search(msg)
-        if m:
-            out["out_of_reach_m"] = round(float(m.group(1)) / 1000.0, 4)
-            out["reach_side"] = "too far" if m.group(2).startswith("beyond") else "too close"
+            out["joint"] = f"joint{facts['joint']}"
+    elif code in ("collision", "start_in_collision") and facts.get("bodies"):
+        out["bodies"] = [sorted(facts["bodies"])]
+        if "clearance_mm" in facts:
+            out["clearance_mm"] = facts["clearance_mm"]
+    elif code == "unreachable" and "out_of_reach_m" in facts:
+        out.update(out_of_reach_m=facts["out_of_reach_m"], reach_side=facts["reach_side"])
     elif code == "payload_limit":
         for k in ("payload_kg", "rated_kg", "excess_kg"):
-            if k in detail:
-                out[k] = detail[k]
+            if k in facts:
+                out[k] = facts[k]
     if error.get("segment"):
         out["segment"] = error["segment"]
     return out
+
+
+def torque_cause(joint: int, needed_nm: float, limit_nm: float) -> dict:
+    """The torque cause fields of a verdict: joint ``jointN``, the torque it needs and its limit (N m)."""
+    need, lim = float(needed_nm), float(limit_nm)
+    return {"joint": f"joint{int(joint)}", "torque_nm": round(need, 3), "limit_nm": lim, "excess_nm": round(need - lim, 3),
+            "excess_pct": round(100 * (need - lim) / lim, 1)}
 
 
 def _payload_detail(payload: float, tool: float, rated: float) -> dict:
@@ -201,8 +188,7 @@ def _evaluate_reach(planner, job: Job) -> dict:
         try:
             cands = resolve_pose(planner.iksolver, checker, T, start, label) if T is not None else rank_configurations(checker, [q], start, label)
         except Infeasible as e:
-            err = e.to_dict()["error"]
-            err["segment"] = label
+            err = e.failure.at(segment=label).to_dict()["error"]
             return {"feasible": False, "reason": err["code"], "detail": err["message"], **explain(err)}
         dyn = _dynamics(planner.robot, pl)
         best, best_ratio = None, math.inf
@@ -214,9 +200,7 @@ def _evaluate_reach(planner, job: Job) -> dict:
         if best_ratio > 1.0:
             c, g = best
             j = int(np.argmax(g / lim))
-            return {"feasible": False, "reason": "torque_limit", "segment": label, "joint": f"joint{j + 1}",
-                    "torque_nm": round(float(g[j]), 3), "limit_nm": float(lim[j]), "excess_nm": round(float(g[j] - lim[j]), 3),
-                    "excess_pct": round(100 * float(g[j] - lim[j]) / lim[j], 1),
+            return {"feasible": False, "reason": "torque_limit", "segment": label, **torque_cause(j + 1, g[j], lim[j]),
                     "detail": f"{label}: holding {pl:g} kg still needs {g[j]:.1f} N m at joint{j + 1} in the best of "
                               f"{len(cands.configurations)} collision-free goal configurations, {g[j] - lim[j]:.1f} N m over its {lim[j]:.0f} N m limit"}
         if best_ratio > worst_ratio:
