@@ -1,10 +1,12 @@
 """docs/ARCHITECTURE.md names only what exists: every module path in its table and every symbol in
-its "exported" column and its data-flow drawing is a real module and a real attribute of it."""
+its "exported" column and its data-flow drawing is a real module and a real attribute of it, and
+its drawing of the layers is the import contract's."""
 
 from __future__ import annotations
 
 import importlib
 import re
+import tomllib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -46,8 +48,22 @@ def test_every_exported_symbol_exists_in_its_modules():
     assert not missing, f"ARCHITECTURE.md exports what its modules do not define: {missing}"
 
 
+def _drawings() -> list[str]:
+    return DOC.split("```")[1::2]
+
+
+def test_the_layers_drawn_are_the_import_contract():
+    """The drawing of the layers, top to bottom, is the contract's list (pyproject.toml)."""
+    contract = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]["contracts"]
+    layers = next(c["layers"] for c in contract if c["type"] == "layers")
+    drawing = next(d for d in _drawings() if "core" in d and "PlanResult" not in d)
+    drawn = [ln.split()[0] for ln in drawing.splitlines() if ln.strip() and ln.split()[0].replace("_", "").isalpha()]
+    assert drawn == layers, (drawn, layers)
+    assert all((ROOT / name / "__init__.py").is_file() for name in drawn)
+
+
 def test_the_data_flow_names_real_stage_results():
-    drawing = DOC.split("```")[1]
+    drawing = next(d for d in _drawings() if "PlanResult" in d)
     names = set(re.findall(r"\b([A-Z][A-Za-z]+)\b", drawing))
     import planner.goals
     import planner.parameterization
