@@ -57,9 +57,9 @@ class ScenePoseDoc(StrictDoc):
         try:
             self._pose = Pose.from_dict(self.model_dump(exclude_none=True))
         except InvalidInput as e:  # its message quotes numbers: say what is wrong in our words
-            if "disagree" in e.message:
-                raise ValueError("quaternion_wxyz and rpy describe different rotations; give one of them") from None
-            raise ValueError("quaternion_wxyz must be a unit quaternion [w, x, y, z]; normalize it") from None
+            if e.detail.get("field") == "pose.quaternion_wxyz":
+                raise ValueError("quaternion_wxyz must be a unit quaternion [w, x, y, z]; normalize it") from None
+            raise ValueError("quaternion_wxyz and rpy describe different rotations; give one of them") from None
         return self
 
     @property

@@ -14,10 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from core.arm import DT
 from core.errors import InvalidInput
 from planner.robot_model import JOINT_NAMES, RobotModel
-
-DT = 0.004
 
 
 def quintic(q0, q1, duration: float, dt: float = DT):

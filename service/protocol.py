@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+from dataclasses import replace
 from typing import Annotated, Any, Literal, TypeVar
 
 from pydantic import BaseModel, Field
@@ -80,9 +81,8 @@ def check_scene_refs(doc: dict[str, Any], scenes_dir: str | None) -> dict[str, A
                              code="scene_path_refused", field=fld, reason="paths_not_allowed")
         try:
             return str(contained_scene_path(scene, scenes_dir))
-        except SceneError as e:
-            e.detail["field"] = fld
-            raise
+        except SceneError as e:  # the same refusal, naming the request's field
+            raise SceneError.of(replace(e.failure, facts={**e.detail, "field": fld})) from None
 
     out = dict(doc)
     if "scene" in out:

@@ -180,3 +180,13 @@ def test_the_simulated_arm_reads_scene_files_through_the_loader(tmp_path):
         with pytest.raises(SceneError) as e:
             fut.result(timeout=120)
     assert e.value.detail["field"] == "bodies[0].size[0]" and SECRET not in e.value.message
+
+
+@pytest.mark.parametrize("pose, says", [
+    ({"position": [1.0, 0, 0], "quaternion_wxyz": [0.9, 0, 0, 0]}, "unit quaternion"),
+    ({"position": [1.0, 0, 0], "quaternion_wxyz": [1, 0, 0, 0], "rpy": [0.3, 0, 0]}, "different rotations"),
+])
+def test_a_bad_orientation_says_which_problem_it_is(pose, says):
+    with pytest.raises(SceneError) as e:
+        load_scene_spec({"frame": "base", "bodies": [{**_body("b0", (1.0, 0.0, 0.0)), "pose": pose}]})
+    assert says in e.value.message and e.value.detail["field"].startswith("bodies[0].pose"), e.value.to_dict()

@@ -11,13 +11,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from core.arm import HOME
 from core.poses import Pose
 from planner.collision import AttachedObject, CollisionChecker, ContactReport
 from planner.ik import InverseKinematics
 from tests.planner.surfaces import box_surface_local
 from planner.scene import Scene
 
-HOME = (0.0, -0.5, -1.0, 0.0, 1.5, 0.0)
 PI = math.pi
 LO = np.array([-2 * PI, -2.059, -3.927, -2 * PI, -1.693, -2 * PI])
 HI = np.array([2 * PI, 2.094, 0.192, 2 * PI, PI, 2 * PI])

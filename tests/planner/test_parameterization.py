@@ -4,6 +4,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from core.arm import DT
 from core.errors import Infeasible
 from planner.parameterization import (
     ParameterizationOptions,
@@ -22,7 +23,6 @@ WAYPOINTS = np.array(
         [0.5, 0.3, -0.4, 0.0, 0.5, 0.0],
     ]
 )
-DT = 0.004
 ROBOT = RobotModel.default()
 
 

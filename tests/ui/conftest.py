@@ -21,11 +21,11 @@ import httpx
 import numpy as np
 import pytest
 
+from core.arm import HOME
 from harness.procs import ROOT, free_port, ready_client, spawn, terminate, wait_for
 
 CHROMIUM = os.environ.get("ADL_CHROMIUM", "/usr/bin/chromium")
 ARTIFACTS = ROOT / "test-artifacts" / "ui"
-HOME = [0.0, -0.5, -1.0, 0.0, 1.5, 0.0]
 CHROME_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 
