@@ -103,3 +103,23 @@ def test_errors_cross_processes_whole():
     e = pickle.loads(pickle.dumps(Infeasible("no path", code="no_path", planner="RRTConnect")))
     assert isinstance(e, Infeasible) and e.to_dict()["error"] == {"code": "no_path", "message": "no path",
                                                                   "detail": {"planner": "RRTConnect"}}
+
+
+def test_the_services_and_the_clients_errors_are_the_one_kind():
+    """StartRefused (service) and ServiceError (client) are AdlMotionErrors: one except clause, one
+    wire form; a ServiceError's to_dict is the reply as the service sent it."""
+    from clients.client import ServiceError, ServiceTimeout, ServiceUnavailable
+    from service.executor import StartRefused
+
+    refused = StartRefused("arm_moving", "the arm is moving; wait until it is at rest and retry", arm_id="arm0")
+    assert isinstance(refused, AdlMotionError) and refused.code is ErrorCode.ARM_MOVING
+    assert refused.to_dict() == {"ok": False, "error": {"code": "arm_moving", "message": refused.message,
+                                                        "detail": {"arm_id": "arm0"}}}
+    reply = {"ok": False, "error": {"code": "busy", "message": "queue full", "detail": {"retry_after_s": 0.5}},
+             "request_id": "r1"}
+    e = ServiceError("busy", "queue full", reply)
+    assert isinstance(e, AdlMotionError) and e.to_dict() is reply and e.detail == {"retry_after_s": 0.5}
+    assert str(e) == "[busy] queue full" and e.code is ErrorCode.BUSY
+    assert isinstance(ServiceUnavailable("nobody"), AdlMotionError) and ServiceTimeout("slow").code == "timeout"
+    # a newer service's code reaches the caller as sent
+    assert ServiceError("a_newer_code", "x", {"ok": False, "error": {"code": "a_newer_code", "message": "x"}}).code == "a_newer_code"

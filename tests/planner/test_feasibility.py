@@ -14,7 +14,6 @@ from pathlib import Path
 import pytest
 import yaml
 
-from core.arm import HOME
 from core.errors import InvalidInput
 from planner.adl_catalog import ADL_TASKS
 from planner.api import Planner
