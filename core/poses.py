@@ -6,9 +6,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import pinocchio as pin
 
 from .errors import InvalidInput
+from .rotations import matrix_quaternion, matrix_rpy, quaternion_matrix, rpy_matrix
 
 QUAT_UNIT_TOL = 1e-3
 
@@ -40,9 +40,7 @@ class Pose:
 
     @staticmethod
     def from_matrix(T: np.ndarray) -> "Pose":
-        q = pin.Quaternion(np.asarray(T[:3, :3]))
-        q.normalize()
-        wxyz = (q.w, q.x, q.y, q.z)
+        wxyz = matrix_quaternion(T[:3, :3])
         if wxyz[0] < 0:  # canonical hemisphere so equal rotations print equally
             wxyz = tuple(-c for c in wxyz)
         return Pose(tuple(float(v) for v in T[:3, 3]), tuple(float(v) for v in wxyz))
@@ -77,14 +75,14 @@ class Pose:
             q = q / n
             return Pose(tuple(p), tuple(q))
         rpy = _floats(doc["rpy"], 3, f"{field}.rpy")
-        return Pose.from_matrix(_compose(p, pin.rpy.rpyToMatrix(*rpy)))
+        return Pose.from_matrix(_compose(p, rpy_matrix(*rpy)))
 
     def matrix(self) -> np.ndarray:
         w, x, y, z = self.quaternion_wxyz
-        return _compose(np.asarray(self.position), pin.Quaternion(w, x, y, z).toRotationMatrix())
+        return _compose(np.asarray(self.position), quaternion_matrix(w, x, y, z))
 
     def rpy(self) -> tuple[float, float, float]:
-        return tuple(float(v) for v in pin.rpy.matrixToRpy(self.matrix()[:3, :3]))
+        return matrix_rpy(self.matrix()[:3, :3])
 
     def to_dict(self) -> dict:
         return {"position": list(self.position), "quaternion_wxyz": list(self.quaternion_wxyz), "rpy": list(self.rpy())}
