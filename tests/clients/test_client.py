@@ -6,8 +6,8 @@ import pytest
 import zenoh
 
 from clients.client import Client, ServiceTimeout, ServiceUnavailable
-from service.config import service_config
 from harness.procs import free_port
+from service.config import service_config
 
 
 def test_unreachable_endpoint_is_service_unavailable():

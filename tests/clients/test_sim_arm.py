@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from clients.sim_arm import ArmController, MujocoBackend, Setpoint
-from planner.robot_model import RobotModel
 from harness.fake_planner import quintic
+from planner.robot_model import RobotModel
 
 LIM = RobotModel.default().limits
 GOAL = np.array([1.0, -0.5, -0.8, 1.0, 0.8, 1.5])

@@ -20,12 +20,12 @@ import time
 import numpy as np
 import pytest
 
-from planner.adl_catalog import FEASIBLE_IN_PAPER
-from planner.kinematics import Kinematics
-from harness.e2e_helpers import Recorder, monitor_clean, rate_hz
 from clients.client import ServiceError
 from core.arm import HOME
+from harness.e2e_helpers import Recorder, monitor_clean, rate_hz
 from harness.procs import free_port, ready_client, spawn, terminate
+from planner.adl_catalog import FEASIBLE_IN_PAPER
+from planner.kinematics import Kinematics
 
 pytestmark = [pytest.mark.e2e, pytest.mark.flaky(reruns=0)]  # retries only on a measured stall, in _execute
 

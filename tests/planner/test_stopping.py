@@ -7,12 +7,12 @@ import pinocchio as pin
 import pytest
 from scipy.interpolate import BPoly
 
+from harness.invariant_cases import polyline_distance
 from planner.api import Planner
 from planner.kinematics import Kinematics
 from planner.robot_model import RobotModel
 from planner.setpoints import STOP_JERK_RESERVE, ArmState, connect
 from planner.stopping import AT_REST, ON_PATH, RUCKIG, STREAM, PathStopPlanner, StopEnvelope, stop_envelope
-from harness.invariant_cases import polyline_distance
 
 ROBOT = RobotModel.default()
 LIM = ROBOT.limits.arrays()

@@ -15,9 +15,9 @@ import time
 
 import pytest
 
-from tests.reliability.helpers import CuttableProxy, arm_events
 from harness.e2e_helpers import Recorder, execute_until_done
 from harness.procs import ROOT, _env, free_port, plan_from_arm, ready_client, service, sim_arm, terminate, wait_for
+from tests.reliability.helpers import CuttableProxy, arm_events
 
 pytestmark = pytest.mark.e2e
 LONG = [1.0, -0.3, -0.5, 0.6, 0.5, 0.8]  # ~3.1 s from zero

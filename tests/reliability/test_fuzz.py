@@ -19,9 +19,9 @@ from hypothesis import strategies as st
 
 from core import requests as R
 from core.errors import AdlMotionError
-from service import protocol as P
 from harness.fuzzlib import GOOD_PLAN, flood, is_structured, rss_kib
 from harness.procs import free_port, ready_client, service
+from service import protocol as P
 
 def FUZZ(n: int):
     return settings(derandomize=True, deadline=None, database=None, suppress_health_check=list(HealthCheck), max_examples=n)

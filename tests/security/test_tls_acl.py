@@ -16,10 +16,10 @@ import pytest
 import zenoh
 
 from clients.client import Client, ServiceError
-from service.deploy.certs import make_ca, make_cert
-from service.deploy.render import render
 from harness.e2e_helpers import execute_until_done
 from harness.procs import FAKE, free_port, spawn, terminate, wait_for
+from service.deploy.certs import make_ca, make_cert
+from service.deploy.render import render
 
 pytestmark = [pytest.mark.e2e, pytest.mark.flaky(reruns=0),
               pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl")]

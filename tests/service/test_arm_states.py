@@ -16,8 +16,8 @@ import pytest
 import zenoh
 
 from clients.client import ServiceError
-from service.config import Keys, client_config
 from harness.procs import free_port, ready_client, service
+from service.config import Keys, client_config
 
 pytestmark = [pytest.mark.e2e, pytest.mark.flaky(reruns=0)]
 KEYS = Keys()

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from clients.client import ServiceError
+from harness.e2e_helpers import Recorder, execute_until_done, monitor_clean, rate_hz, stall_evidence, wait_at_rest
+from harness.procs import free_port, ready_client, service, sim_arm
 from planner.api import Planner
 from planner.robot_model import RobotModel
 from tests.independent import fk_frames
-from harness.e2e_helpers import Recorder, execute_until_done, monitor_clean, rate_hz, stall_evidence, wait_at_rest
-from harness.procs import free_port, ready_client, service, sim_arm
 
 pytestmark = [pytest.mark.e2e, pytest.mark.flaky(reruns=0)]
 ROBOT = RobotModel.default()

@@ -16,9 +16,9 @@ import sys
 import pytest
 from distributed import LocalCluster
 
+from harness.procs import ROOT, free_port, spawn, terminate, wait_for
 from planner.api import Planner
 from planner.feasibility import run_feasibility
-from harness.procs import ROOT, free_port, spawn, terminate, wait_for
 
 TOOL_DOWN = [3.141592653589793, 0.0, 0.0]
 GOALS = [

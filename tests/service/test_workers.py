@@ -5,8 +5,8 @@ import time
 
 import pytest
 
-from service.workers import Busy, WorkerPool
 from harness.procs import FAKE
+from service.workers import Busy, WorkerPool
 
 
 class Replies:

@@ -12,8 +12,8 @@ import time
 import numpy as np
 import pytest
 
-from planner.robot_model import RobotModel
 from harness.procs import wait_for
+from planner.robot_model import RobotModel
 from tests.ui.conftest import audit, shot
 
 pytestmark = pytest.mark.browser
