@@ -18,12 +18,13 @@ from functools import lru_cache
 
 import numpy as np
 
+from core.errors import ErrorCode, Infeasible, InvalidInput
+from core.poses import Pose
+
 from .collision import AttachedObject, CollisionChecker
-from .errors import Infeasible, InvalidInput
 from .goals import resolve_pose
 from .ik import InverseKinematics
 from .pipeline import SegmentGoal
-from .poses import Pose
 from .robot_model import RobotModel
 
 # Hand-over pose in front of the user's right hand, tool pointing down (wheelchair frame): where
@@ -188,12 +189,12 @@ class Presentation:
             return doc
         d = doc if isinstance(doc, dict) else doc.model_dump(exclude_none=True)
         out = Presentation(float(d.get("standoff_m", STANDOFF_DEFAULT_M)), float(d.get("hold_s", HOLD_DEFAULT_S)))
-        for name, v, (lo, hi), unit in (("standoff_m", out.standoff_m, STANDOFF_RANGE_M, "m"),
-                                        ("hold_s", out.hold_s, HOLD_RANGE_S, "s")):
+        for name, v, (lo, hi), unit, code in (("standoff_m", out.standoff_m, STANDOFF_RANGE_M, "m", ErrorCode.STANDOFF_OUT_OF_RANGE),
+                                              ("hold_s", out.hold_s, HOLD_RANGE_S, "s", ErrorCode.HOLD_OUT_OF_RANGE)):
             if not (math.isfinite(v) and lo <= v <= hi):  # NaN fails both comparisons
                 raise InvalidInput(f"presentation.{name} = {v} {unit} is outside [{lo:g}, {hi:g}] {unit}; give a value "
                                    f"inside it (the stand-off is from the spoon tip to the face surface)",
-                                   code=f"{name.split('_')[0]}_out_of_range", field=f"presentation.{name}", value=v,
+                                   code=code, field=f"presentation.{name}", value=v,
                                    allowed=[lo, hi], unit=unit)
         return out
 
@@ -499,7 +500,7 @@ def compile_task(task: AdlTask, scene, start_tcp_base: np.ndarray, payload_overr
     v = choose_variant(task, scene, start_tcp_base, robot)
     if presentation is not None and not any(st.kind == "present" for st in (v.steps if v else task.steps)):
         raise InvalidInput(f"'presentation' applies to a bite presentation (ADL feed), not to {task.id}; remove it",
-                           code="presentation_unused", field="presentation", adl=task.id)
+                           code=ErrorCode.PRESENTATION_UNUSED, field="presentation", adl=task.id)
     if v is None:
         return _compile(task, task.steps, scene, start_tcp_base, payload_override, presentation=pres)
     return _compile(task, v.steps, scene, start_tcp_base, payload_override, _turn(task, v, scene, start_tcp_base, robot), pres)

@@ -6,8 +6,8 @@ import pytest
 import zenoh
 
 from clients.client import Client, ServiceTimeout, ServiceUnavailable
+from harness.procs import free_port
 from service.config import service_config
-from tests.service.procs import free_port
 
 
 def test_unreachable_endpoint_is_service_unavailable():

@@ -21,7 +21,7 @@ import pytest
 
 from collision_models.geometry import body_axis, fcl_object, signed_distance
 from collision_models.spec import BodySpec
-from planner.poses import Pose
+from core.poses import Pose
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -73,7 +73,7 @@ def test_signed_distance_returns_on_degenerate_penetrations():
         import json
         from collision_models.geometry import body_axis, fcl_object, signed_distance
         from collision_models.spec import BodySpec
-        from planner.poses import Pose
+        from core.poses import Pose
         out = {{}}
         for name, sa, za, ca, sb, zb, cb in {DEGENERATE!r}:
             A = BodySpec("a", sa, za, Pose(tuple(map(float, ca)), (1, 0, 0, 0)), 0.0, "environment")
@@ -133,8 +133,8 @@ def test_a_body_inside_the_arm_base_is_refused_not_hung(body):
         import json
         from collision_models.spec import BodySpec, SceneSpec
         from planner.collision import CollisionChecker
-        from planner.errors import SceneError
-        from planner.poses import Pose
+        from core.errors import SceneError
+        from core.poses import Pose
         from planner.scene import Scene
         b = {body!r}
         spec = SceneSpec("inside", (BodySpec("probe", b["shape"], tuple(b["size"]), Pose(tuple(map(float, b["position"])), (1, 0, 0, 0)),

@@ -14,9 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from collision_models.document import DEFAULT_MARGIN_M, MAX_SCENE_BYTES
+from collision_models.document import MAX_SCENE_BYTES
 from collision_models.loader import load_scene_spec
-from planner.errors import SceneError
+from core.errors import SceneError
+from core.scene_document import DEFAULT_MARGIN_M
 from planner.scene import Scene
 
 SECRET = "hunter2-s3cret-token"
@@ -150,7 +151,7 @@ def test_bad_documents_name_the_field(change, fld):
 def test_every_entry_point_imports(tmp_path):
     """No import cycle between the scene data and the planner, whichever module comes first."""
     root = Path(__file__).resolve().parents[2]
-    for mod in ("collision_models.spec", "collision_models.loader", "collision_models.document", "planner.errors",
+    for mod in ("collision_models.spec", "collision_models.loader", "collision_models.document", "core.errors", "core.requests",
                 "planner", "planner.scene", "service.protocol"):
         r = subprocess.run([sys.executable, "-c", f"import {mod}; from planner import Planner"], cwd=root,
                            capture_output=True, text=True, timeout=120)
@@ -179,3 +180,13 @@ def test_the_simulated_arm_reads_scene_files_through_the_loader(tmp_path):
         with pytest.raises(SceneError) as e:
             fut.result(timeout=120)
     assert e.value.detail["field"] == "bodies[0].size[0]" and SECRET not in e.value.message
+
+
+@pytest.mark.parametrize("pose, says", [
+    ({"position": [1.0, 0, 0], "quaternion_wxyz": [0.9, 0, 0, 0]}, "unit quaternion"),
+    ({"position": [1.0, 0, 0], "quaternion_wxyz": [1, 0, 0, 0], "rpy": [0.3, 0, 0]}, "different rotations"),
+])
+def test_a_bad_orientation_says_which_problem_it_is(pose, says):
+    with pytest.raises(SceneError) as e:
+        load_scene_spec({"frame": "base", "bodies": [{**_body("b0", (1.0, 0.0, 0.0)), "pose": pose}]})
+    assert says in e.value.message and e.value.detail["field"].startswith("bodies[0].pose"), e.value.to_dict()

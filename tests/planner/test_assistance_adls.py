@@ -13,8 +13,9 @@ import pinocchio as pin
 import pytest
 import yaml
 
+from core.arm import HOME
 from planner.adl_catalog import AdlTask, Step, Variant, choose_variant, compile_task, get_task
-from planner.api import HOME, Planner
+from planner.api import Planner
 from planner.collision import CollisionChecker
 from planner.feasibility import run_feasibility
 from planner.robot_model import RobotModel
@@ -268,7 +269,7 @@ def test_paper_comparison_markdown_names_each_difference(comparison, tmp_path):
 def test_service_reply_and_stored_trajectory_name_the_variant_and_the_caveat(tmp_path):
     """The real service (its worker process, zenoh on loopback): the plan reply and the stored
     trajectory file both carry the variant (phone) and the caveat (jar)."""
-    from tests.service.procs import free_port, ready_client, spawn, terminate
+    from harness.procs import free_port, ready_client, spawn, terminate
 
     port = free_port()
     svc = spawn(["serve", "--listen", f"tcp/127.0.0.1:{port}", "--workers", "1"], tmp_path / "serve.log")
@@ -608,7 +609,7 @@ def test_no_other_body_enters_the_face_or_head_margin(planner, feed_plans, fk):
                                                 ({"hold_s": -1.0}, "hold_out_of_range"),
                                                 ({"hold_s": 31.0}, "hold_out_of_range")])
 def test_bad_presentation_values_are_structured_errors(planner, presentation, code):
-    from planner.errors import InvalidInput
+    from core.errors import InvalidInput
 
     with pytest.raises(InvalidInput) as e:
         planner.plan({"adl": "feed", "seed": 1, "presentation": presentation})
@@ -620,7 +621,7 @@ def test_bad_presentation_values_are_structured_errors(planner, presentation, co
 
 
 def test_a_presentation_for_another_adl_is_refused(planner):
-    from planner.errors import InvalidInput
+    from core.errors import InvalidInput
 
     with pytest.raises(InvalidInput) as e:
         planner.plan({"adl": "table_pick", "seed": 1, "presentation": {"standoff_m": 0.04}})
@@ -630,7 +631,7 @@ def test_a_presentation_for_another_adl_is_refused(planner):
 @pytest.mark.parametrize("value", [float("nan"), float("inf"), "40 mm"])
 def test_non_finite_or_non_numeric_stand_off_is_refused_by_the_schema(planner, value):
     from planner.adl_catalog import Presentation
-    from planner.errors import InvalidInput
+    from core.errors import InvalidInput
 
     with pytest.raises(InvalidInput) as e:
         planner.plan({"adl": "feed", "seed": 1, "presentation": {"standoff_m": value}})

@@ -15,8 +15,10 @@ from pathlib import Path
 import pytest
 
 from clients.cli import main
-from collision_models.document import MAX_BODIES, MAX_SCENE_BYTES
-from planner.api import HOME, Planner
+from collision_models.document import MAX_SCENE_BYTES
+from core.arm import HOME
+from core.scene_document import MAX_BODIES
+from planner.api import Planner
 from planner.scene import Scene
 from service.config import Keys
 from service.plan_store import PlanStore
@@ -223,7 +225,7 @@ def test_feasibility_goals_get_the_same_gate(pool, scenes):
 def test_one_real_zenoh_query(tmp_path, scenes, capsys):
     """``serve --scenes-dir`` on loopback: the refusals come back over zenoh and the service keeps answering."""
     from clients.client import ServiceError
-    from tests.service.procs import FAKE, free_port, ready_client, spawn, terminate
+    from harness.procs import FAKE, free_port, ready_client, spawn, terminate
 
     port = free_port()
     proc = spawn(["serve", "--listen", f"tcp/127.0.0.1:{port}", "--planner-factory", FAKE,

@@ -5,8 +5,8 @@ import time
 
 import pytest
 
+from harness.procs import FAKE
 from service.workers import Busy, WorkerPool
-from tests.service.procs import FAKE
 
 
 class Replies:
