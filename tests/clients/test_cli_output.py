@@ -232,7 +232,7 @@ def test_millimetres_without_mm_get_a_hint(capsys):
     (["plan", "--adl", "no_such_adl"], None),
     (["scene", "--out", "x.jpg"], None),
     (["check", "--joints", "0", "0", "0", "0", "0", "0", "--attached", "anvil"], None),
-    (["plan", "--joints", "0", "1.2", "-0.3", "0", "0", "0"], "collision"),  # infeasible (goal in the seat): the same format, not "collision: ..."
+    (["plan", "--goal-joints", "0", "1.2", "-0.3", "0", "0", "0"], "collision"),  # infeasible (goal in the seat): the same format, not "collision: ..."
 ])
 def test_every_mistake_has_the_one_error_format_and_exit_2(capsys, argv, kind):
     code, got, err, _ = error_of(capsys, *argv)
