@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from .kernels.geometry import fk_frames
+from .kernels.geometry import fk_frames, tcp_points
 from .robot_model import N_JOINTS, RobotModel
 
 # Link frames reported by link_frames_batch(): the six MDH link frames, then the TCP.
@@ -78,6 +78,11 @@ class Kinematics:
     def frames_batch(self, Q) -> np.ndarray:
         """(N, 8, 4, 4) compiled: the base (identity), link1..link6 and TCP frames in the base frame."""
         return fk_frames(np.ascontiguousarray(np.atleast_2d(np.asarray(Q, dtype=float))), self._fixed, self._tcp)
+
+    def tcp_points_batch(self, Q, points=((0.0, 0.0, 0.0),)) -> np.ndarray:
+        """(N, P, 3) compiled: base-frame positions of ``points`` (P, 3, m, TCP frame) for N states."""
+        Q = np.ascontiguousarray(np.atleast_2d(np.asarray(Q, dtype=float)))
+        return tcp_points(Q, self._fixed, self._tcp, np.ascontiguousarray(np.atleast_2d(np.asarray(points, dtype=float))))
 
     def tcp_batch(self, Q) -> np.ndarray:
         return self.link_frames_batch(Q)[:, N_JOINTS]

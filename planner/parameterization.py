@@ -334,8 +334,8 @@ class CartesianSpeedConstraint(tc.LinearConstraint):
         return (np.linalg.norm(Pp - Pm, axis=2) / (2 * h)).max(axis=1)
 
     def points_at(self, Q: np.ndarray) -> np.ndarray:
-        T = self.kin.tcp_batch(Q)  # (N, 4, 4)
-        return np.einsum("nij,pj->npi", T[:, :3, :3], self.points) + T[:, None, :3, 3]
+        """(N, P, 3) base-frame positions of the points at N states (compiled FK)."""
+        return self.kin.tcp_points_batch(Q, self.points)
 
     def compute_constraint_params(self, path, gridpoints, *args, **kwargs):
         g = np.asarray(gridpoints, dtype=float)

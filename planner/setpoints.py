@@ -223,12 +223,29 @@ class _Ruckig:
     def step(self):
         res = self.otg.update(self.inp, self.out)
         if res not in (ruckig.Result.Working, ruckig.Result.Finished):
-            raise Infeasible(f"ruckig failed ({res}); the target state is outside the limits", code="setpoint_generation_failed")
+            raise _ruckig_failed(res)
         self.out.pass_to_input(self.inp)
         self.Q.append(self.out.new_position)
         self.QD.append(self.out.new_velocity)
         self.QDD.append(self.out.new_acceleration)
         return res
+
+    def track(self, positions: list, velocities: list, accelerations: list) -> None:
+        """``step()`` towards each target in turn (the follower's loop: one ruckig update per 4 ms
+        cycle, its Python overhead kept out of the loop body)."""
+        otg, inp, out = self.otg, self.inp, self.out
+        Q, QD, QDD = self.Q, self.QD, self.QDD
+        update, pass_to_input = otg.update, out.pass_to_input
+        working, finished = ruckig.Result.Working, ruckig.Result.Finished
+        for p, v, a in zip(positions, velocities, accelerations):
+            inp.target_position, inp.target_velocity, inp.target_acceleration = p, v, a
+            res = update(inp, out)
+            if res != working and res != finished:
+                raise _ruckig_failed(res)
+            pass_to_input(inp)
+            Q.append(out.new_position)
+            QD.append(out.new_velocity)
+            QDD.append(out.new_acceleration)
 
     def run_to_finish(self, max_steps: int):
         for _ in range(max_steps):
@@ -238,6 +255,10 @@ class _Ruckig:
 
     def arrays(self):
         return np.array(self.Q, dtype=float), np.array(self.QD, dtype=float), np.array(self.QDD, dtype=float)
+
+
+def _ruckig_failed(res) -> Infeasible:
+    return Infeasible(f"ruckig failed ({res}); the target state is outside the limits", code="setpoint_generation_failed")
 
 
 def _target_in_limits(qd: np.ndarray, qdd: np.ndarray, vmax: np.ndarray, amax: np.ndarray, jmax: np.ndarray):
@@ -255,8 +276,11 @@ def _target_in_limits(qd: np.ndarray, qdd: np.ndarray, vmax: np.ndarray, amax: n
 # ---------------------------------------------------------------------------------------------
 # Generators
 # ---------------------------------------------------------------------------------------------
-def follow(traj, limits: JointLimits | None = None, *, robot: RobotModel | None = None, options: FollowOptions = FollowOptions()) -> SetpointStream:
-    """Jerk-limited following of a ``TimedTrajectory``; ends exactly at its goal, at rest."""
+def follow(traj, limits: JointLimits | None = None, *, robot: RobotModel | None = None, options: FollowOptions = FollowOptions(),
+           kinematics: Kinematics | None = None) -> SetpointStream:
+    """Jerk-limited following of a ``TimedTrajectory``; ends exactly at its goal, at rest.
+
+    ``kinematics``: the caller's (built once per worker; only its compiled batch FK is used)."""
     robot = robot or RobotModel.default()
     limits = limits or traj.limits
     dt, L, T = options.dt, options.lookahead_s, traj.duration
@@ -270,9 +294,7 @@ def follow(traj, limits: JointLimits | None = None, *, robot: RobotModel | None 
     inp = rk.inp
     inp.minimum_duration = L
     tqd, tqdd = _target_in_limits(tqd, tqdd, rk.vmax, rk.amax, rk.jmax)
-    for p, v, a in zip(tq.tolist(), tqd.tolist(), tqdd.tolist()):
-        inp.target_position, inp.target_velocity, inp.target_acceleration = p, v, a
-        rk.step()
+    rk.track(tq.tolist(), tqd.tolist(), tqdd.tolist())
     inp.target_position = goal.tolist()
     inp.target_velocity = [0.0] * N_JOINTS
     inp.target_acceleration = [0.0] * N_JOINTS
@@ -280,10 +302,22 @@ def follow(traj, limits: JointLimits | None = None, *, robot: RobotModel | None 
     rk.run_to_finish(int(math.ceil(options.max_duration_s / dt)))
     Q, QD, QDD = rk.arrays()
     _snap_final(Q, QD, QDD, goal)
-    dev, tcp_dev = path_deviation(traj.path, Q, Kinematics(robot))
-    q_plan = traj.sample(np.arange(len(Q)) * dt)[0]
-    lag = float(np.linalg.norm(Q - q_plan, axis=1).max())
+    dev, tcp_dev = path_deviation(traj.path, Q, kinematics or Kinematics(robot))
+    lag = float(np.linalg.norm(Q - _planned_positions(traj, tq, len(Q), dt, L), axis=1).max())
     return _make_stream(dt, Q, QD, QDD, "follow", max_path_deviation_rad=dev, max_tcp_deviation_m=tcp_dev, max_lag_rad=lag)
+
+
+def _planned_positions(traj, lookahead_q: np.ndarray, n: int, dt: float, L: float) -> np.ndarray:
+    """The trajectory's q at setpoint k's time, k < n (for the lag). Where the lookahead is a whole
+    number of cycles, setpoint k's planned q is the lookahead target of cycle k - L/dt (already
+    sampled); only the first L/dt and the ones past the last target are sampled here."""
+    shift = int(round(L / dt))
+    if shift < 0 or abs(shift * dt - L) > 1e-12:
+        return traj.sample(np.arange(n) * dt)[0]
+    body = lookahead_q[: max(n - shift, 0)]
+    head = np.arange(min(shift, n))
+    tail = np.arange(shift + len(body), n)
+    return np.concatenate([traj.sample(head * dt)[0], body, traj.sample(tail * dt)[0]])[:n]
 
 
 def connect(state: ArmState, q_target, limits: JointLimits | None = None, *, dt: float = DT, max_duration_s: float = 120.0) -> SetpointStream:
@@ -345,5 +379,5 @@ def path_deviation(path, Q: np.ndarray, kin: Kinematics, spacing_rad: float = 2e
         d = np.linalg.norm(Q - X, axis=1)
         better = d < best
         best[better], proj[better] = d[better], X[better]
-    tcp = np.linalg.norm(kin.tcp_batch(Q)[:, :3, 3] - kin.tcp_batch(proj)[:, :3, 3], axis=1)
+    tcp = np.linalg.norm(kin.tcp_points_batch(Q)[:, 0] - kin.tcp_points_batch(proj)[:, 0], axis=1)
     return float(best.max()), float(tcp.max())

@@ -59,6 +59,39 @@ def _matmul_into(X, Y, out):
 
 
 @njit(cache=True)
+def tcp_points(Q, fixed, tcp, points):
+    """(N, P, 3) base-frame positions of ``points`` (P, 3), fixed in the TCP frame, for N joint states:
+    the TCP frame of ``fk_frames`` (same products, same values) without storing the other frames,
+    for the speed and deviation checks that need only the tool's points."""
+    n = Q.shape[0]
+    m = points.shape[0]
+    out = np.empty((n, m, 3))
+    T = np.empty((4, 4))
+    A = np.empty((4, 4))
+    R = np.empty((4, 4))
+    for s in range(n):
+        for r in range(4):
+            for c in range(4):
+                T[r, c] = 1.0 if r == c else 0.0
+        for j in range(6):
+            c = math.cos(Q[s, j])
+            sn = math.sin(Q[s, j])
+            P = fixed[j]
+            for r in range(4):
+                A[r, 0] = P[r, 0] * c + P[r, 1] * sn
+                A[r, 1] = -P[r, 0] * sn + P[r, 1] * c
+                A[r, 2] = P[r, 2]
+                A[r, 3] = P[r, 3]
+            _matmul_into(T, A, R)
+            T[:, :] = R
+        _matmul_into(T, tcp, R)
+        for k in range(m):
+            for i in range(3):
+                out[s, k, i] = R[i, 0] * points[k, 0] + R[i, 1] * points[k, 1] + R[i, 2] * points[k, 2] + R[i, 3]
+    return out
+
+
+@njit(cache=True)
 def segments(F, mf, ma, mb):
     """(N, K, 3) ends A, B of every moving body's segment in the base frame."""
     n = F.shape[0]
@@ -385,6 +418,7 @@ def warm() -> None:
     """Compile (or load from the disk cache) every kernel on small inputs of the planner's types."""
     fixed = np.tile(np.eye(4), (6, 1, 1))
     F = fk_frames(np.zeros((2, 6)), fixed, np.eye(4))
+    tcp_points(np.zeros((2, 6)), fixed, np.eye(4), np.zeros((1, 3)))
     mf = np.array([1, 7], np.int64)
     ma = np.zeros((2, 3))
     mb = np.array([[0.0, 0.0, 0.1], [0.0, 0.0, 0.1]])
@@ -407,4 +441,4 @@ def warm() -> None:
                      np.array([False, True]), wp, wp, w1, wp, wR, wh)
 
 
-__all__ = ["fk_frames", "segments", "segseg", "seg_box", "pair_bounds", "decided_minimum", "region_distances", "warm"]
+__all__ = ["fk_frames", "tcp_points", "segments", "segseg", "seg_box", "pair_bounds", "decided_minimum", "region_distances", "warm"]

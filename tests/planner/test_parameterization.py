@@ -273,3 +273,23 @@ def test_compiled_stage_solver_matches_toppra_under_refinement_caps():
             np.testing.assert_allclose(law.sdd, law_ref.sdd, atol=1e-9, rtol=0)
             caps = np.minimum(caps, law_ref.sd**2 * rng.uniform(0.3, 1.2, len(grid)))
             caps[0] = caps[-1] = 1e4
+
+
+def test_constraint_points_are_the_independent_fk_of_tcp_frame_points():
+    """The Cartesian constraint's points (compiled FK, planner.kernels.geometry.tcp_points) against
+    the independent MDH chain of tests/independent.py with the tool offset, on random states and
+    points fixed in the TCP frame (a carried object's corners)."""
+    from planner.kinematics import Kinematics
+    from planner.parameterization import CartesianSpeedConstraint
+    from tests.independent import fk_frames
+
+    rng = np.random.default_rng(5)
+    lim = ROBOT.limits.arrays()
+    Q = rng.uniform(lim["lower"], lim["upper"], size=(200, 6))
+    pts = np.vstack([np.zeros(3), rng.uniform(-0.3, 0.3, size=(4, 3))])
+    got = CartesianSpeedConstraint(lambda Q: np.ones(len(Q)), Kinematics(ROBOT), pts).points_at(Q)
+    tool = ROBOT.tcp_offset
+    for q, P in zip(Q, got):
+        T = fk_frames(q)[5] @ tool
+        np.testing.assert_allclose(P, pts @ T[:3, :3].T + T[:3, 3], atol=1e-12, rtol=0)
+    np.testing.assert_allclose(got[:, 0], _tcp_positions(Q), atol=1e-12, rtol=0)

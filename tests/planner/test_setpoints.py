@@ -132,3 +132,14 @@ def test_deterministic(traj, stream):
     again = follow(parameterize(WAYPOINTS, payload_kg=1.0))
     np.testing.assert_array_equal(again.q, stream.q)
     np.testing.assert_array_equal(again.qdd, stream.qdd)
+
+
+@pytest.mark.parametrize("lookahead_s", [0.02, 0.0, 0.006])
+def test_lag_is_the_time_aligned_error_at_every_setpoint(traj, lookahead_s):
+    """``max_lag_rad`` (reusing the lookahead targets where the lookahead is whole cycles) against
+    sampling the trajectory at every setpoint's own time."""
+    from planner.setpoints import FollowOptions
+
+    s = follow(traj, options=FollowOptions(lookahead_s=lookahead_s))
+    planned = traj.sample(np.arange(len(s)) * s.dt)[0]
+    assert s.max_lag_rad == pytest.approx(np.linalg.norm(s.q - planned, axis=1).max(), abs=1e-12)
