@@ -195,12 +195,16 @@ def _spline_path(W: np.ndarray) -> JointPath:
 
 
 def _quintic_blend(A, u1, B, u2, length):
-    """Coefficients (6, dof), descending powers, of q(x), x in [0, length]: q=A, q'=u1, q''=0 at 0; B, u2, 0 at length."""
-    L = length
-    M = np.array([[L**3, L**4, L**5], [3 * L**2, 4 * L**3, 5 * L**4], [6 * L, 12 * L**2, 20 * L**3]])
-    rhs = np.stack([B - A - u1 * L, u2 - u1, np.zeros_like(A)])
+    """Coefficients (..., 6, dof), descending powers, of q(x), x in [0, length]: q=A, q'=u1, q''=0 at 0;
+    B, u2, 0 at length. A, u1, B, u2 (..., dof) with ``length`` (...): many blends in one solve."""
+    lengths = np.asarray(length, dtype=float)
+    # scalar powers (libm's pow, as one blend at a time computes them; numpy's vectorized power
+    # rounds differently in the last bit)
+    M = np.array([[[x**3, x**4, x**5], [3 * x**2, 4 * x**3, 5 * x**4], [6 * x, 12 * x**2, 20 * x**3]]
+                  for x in np.atleast_1d(lengths).tolist()]).reshape(lengths.shape + (3, 3))
+    rhs = np.stack([B - A - u1 * lengths[..., None], u2 - u1, np.zeros_like(A)], axis=-2)
     c345 = np.linalg.solve(M, rhs)
-    return np.stack([c345[2], c345[1], c345[0], np.zeros_like(A), u1, A])
+    return np.stack([c345[..., 2, :], c345[..., 1, :], c345[..., 0, :], np.zeros_like(A), u1, A], axis=-2)
 
 
 def _unit_blend_deviations(theta: np.ndarray) -> np.ndarray:
@@ -236,10 +240,15 @@ def _blended_path(W: np.ndarray, max_dev: float) -> JointPath:
     d = np.zeros(max(n_corner, 0))
     theta = np.arccos(np.clip(np.sum(U[:-1] * U[1:], axis=1), -1.0, 1.0))
     f_all = _unit_blend_deviations(theta) if n_corner > 0 else np.zeros(0)
-    for i in range(n_corner):
-        room = 0.5 * min(seg_len[i], seg_len[i + 1])  # blends of adjacent corners never overlap
-        f = f_all[i] if theta[i] > 1e-9 else 0.0
-        d[i] = room if f * room <= 0.98 * max_dev else 0.98 * max_dev / f
+    if n_corner > 0:
+        room = 0.5 * np.minimum(seg_len[:-1], seg_len[1:])  # blends of adjacent corners never overlap
+        f = np.where(theta > 1e-9, f_all, 0.0)
+        with np.errstate(divide="ignore"):
+            d = np.where(f * room <= 0.98 * max_dev, room, 0.98 * max_dev / f)
+    # every blend's coefficients in one batched solve
+    bl = np.flatnonzero(d > 0)
+    blend_coefs = dict(zip(bl.tolist(), _quintic_blend(W[bl + 1] - d[bl, None] * U[bl], U[bl], W[bl + 1] + d[bl, None] * U[bl + 1],
+                                                       U[bl + 1], 2.0 * d[bl])))
     # Pieces along s: line, blend, line, blend, ..., line. Lines are degree-5 polynomials with
     # zero high coefficients so that one PPoly holds the whole path.
     breaks, coefs, blends, corners = [0.0], [], [], []
@@ -256,15 +265,13 @@ def _blended_path(W: np.ndarray, max_dev: float) -> JointPath:
             s += line_len
             breaks.append(s)
         if i < n_corner and d_out > 0:
-            A = W[i + 1] - d_out * U[i]
-            B = W[i + 1] + d_out * U[i + 1]
             L = 2.0 * d_out
-            coefs.append(_quintic_blend(A, U[i], B, U[i + 1], L))
+            coefs.append(blend_coefs[i])
             blends.append((s, s + L))
             corners.append(i + 1)
             s += L
             breaks.append(s)
-            start = B
+            start = W[i + 1] + d_out * U[i + 1]
         else:
             start = W[i + 1]
     pp = PPoly(np.stack(coefs, axis=1), np.asarray(breaks))
@@ -584,6 +591,8 @@ def parameterize(
     speed_limits: RegionSpeedLimits | None = None,
     options: ParameterizationOptions = ParameterizationOptions(),
     gridpoints: np.ndarray | None = None,
+    kinematics: Kinematics | None = None,
+    dynamics: Dynamics | None = None,
 ) -> TimedTrajectory:
     """Rest-to-rest timing of the path through ``waypoints`` under the limits (module docstring).
 
@@ -591,7 +600,9 @@ def parameterize(
     near-user speed limit; ``speed_limits`` defaults to ``RegionSpeedLimits()``. Without a
     distance function the TCP is still capped at ``speed_limits.elsewhere_mps``.
     Raises ``Infeasible``: ``torque_limit`` when the payload cannot be held statically somewhere
-    on the path, ``parameterization_failed`` when TOPP-RA finds no profile.
+    on the path, ``parameterization_failed`` when TOPP-RA finds no profile. ``kinematics`` and
+    ``dynamics`` (of this robot, with this payload): the caller's, built once per worker; otherwise
+    built here.
     """
     robot = robot or RobotModel.default()
     limits = limits or robot.limits
@@ -600,8 +611,9 @@ def parameterize(
     path = build_path(waypoints, options.path)
     grid = make_gridpoints(path, options.path) if gridpoints is None else np.asarray(gridpoints, dtype=float)
     lim = limits.arrays()
-    kin = Kinematics(robot)
-    dyn = Dynamics(robot, payload_kg, compiled=options.compiled)
+    kin = kinematics or Kinematics(robot)
+    reusable = dynamics is not None and dynamics.payload_kg == float(payload_kg) and dynamics.compiled == options.compiled
+    dyn = dynamics if reusable else Dynamics(robot, payload_kg, compiled=options.compiled)
     w = options.smoothing_s if options.smoothing_s is not None else 2.0 * float(np.max(lim["acceleration"] / lim["jerk"]))
 
     if region_distances is not None:

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from .collision import AttachedObject, CollisionChecker
+from .dynamics import Dynamics
 from .errors import AdlMotionError, Infeasible, InvalidInput
 from .goals import GoalCandidates, rank_configurations, resolve_pose
 from .ik import InverseKinematics
@@ -187,6 +188,14 @@ class PlanningPipeline:
         self.speed_limits = speed_limits or RegionSpeedLimits()
         self.options = options or ParameterizationOptions()
         self._variants: dict[tuple, CollisionChecker] = {((), ()): checker}
+        self._dynamics: dict[float, Dynamics] = {}
+
+    def dynamics_for(self, payload_kg: float) -> Dynamics:
+        """This worker's dynamics with ``payload_kg`` (the model is cached by RobotModel; built once each)."""
+        key = float(payload_kg)
+        if key not in self._dynamics:
+            self._dynamics[key] = Dynamics(self.robot, key)
+        return self._dynamics[key]
 
     def checker_for(self, attached: AttachedObject | None, allow: tuple = ()) -> CollisionChecker:
         """The scene's checker carrying ``attached`` and allowing ``allow`` contacts (built once each)."""
@@ -230,8 +239,9 @@ class PlanningPipeline:
         # the stop from the fastest setpoint, as the executor would stream it (with the heaviest payload
         # of the plan: its torques are the hardest to keep while braking)
         t0 = time.perf_counter()
-        stop = stop_envelope(stream, self.robot.limits, robot=self.robot, payload_kg=max(r.goal.payload_kg for r in results),
-                             stride=len(stream) + 1)
+        heaviest = max(r.goal.payload_kg for r in results)
+        stop = stop_envelope(stream, self.robot.limits, robot=self.robot, payload_kg=heaviest, stride=None,
+                             kinematics=self.kin, dynamics=self.dynamics_for(heaviest))
         timing["stop"] = (time.perf_counter() - t0) * 1000
         timing["total"] = (time.perf_counter() - t_all) * 1000
         return PlanResult(True, pid, request, scene_name, stream, tuple(results), timing, None, tau, *gerr,
@@ -370,10 +380,11 @@ class PlanningPipeline:
         # Without user regions there is no near-user limit (the plan's warnings say so).
         regions = checker.region_distances if checker.scene.regions else None
         traj = parameterize(path.waypoints, lim, robot=self.robot, payload_kg=g.payload_kg,
-                            region_distances=regions, speed_limits=speed_limits, options=options)
+                            region_distances=regions, speed_limits=speed_limits, options=options,
+                            kinematics=self.kin, dynamics=self.dynamics_for(g.payload_kg))
         timing["parameterize"] += (time.perf_counter() - t0) * 1000
         t0 = time.perf_counter()
-        stream = follow(traj, lim, robot=self.robot)
+        stream = follow(traj, lim, robot=self.robot, kinematics=self.kin)
         timing["setpoints"] += (time.perf_counter() - t0) * 1000
         t0 = time.perf_counter()
         goal = g.tcp_pose if g.tcp_pose is not None else (g.joints if g.joints is not None else self.kin.tcp(path.waypoints[-1]))

@@ -192,7 +192,8 @@ class PathStopPlanner:
     """The stops of one verified stream (arrays q, qd, qdd (N, 6) every ``dt``), prepared once."""
 
     def __init__(self, q, qd, qdd, dt: float = DT, limits: JointLimits | None = None, *,
-                 robot: RobotModel | None = None, payload_kg: float = 0.0, options: StopOptions = StopOptions()):
+                 robot: RobotModel | None = None, payload_kg: float = 0.0, options: StopOptions = StopOptions(),
+                 dynamics: Dynamics | None = None):
         self.robot = robot or RobotModel.default()
         self.limits = limits or self.robot.limits
         self.options, self.dt, self.payload_kg = options, float(dt), float(payload_kg)
@@ -203,21 +204,20 @@ class PathStopPlanner:
         self.vmax, self.amax, self.jmax, self.tmax = (lim[k] for k in ("velocity", "acceleration", "jerk", "torque"))
         self.t = np.arange(n) * self.dt
         self._C = quintic_hermite(self.q, self.qd, self.qdd, self.dt)
-        # torque = v^2 c + a m + g along the re-timed path, per setpoint (RNEA with tool and payload)
-        dyn = Dynamics(self.robot, self.payload_kg)
-        z = np.zeros_like(self.q)
-        self.g = dyn.inverse_dynamics_batch(self.q, z, z)
-        self.c = dyn.inverse_dynamics_batch(self.q, self.qd, self.qdd) - self.g
-        self.m = dyn.inverse_dynamics_batch(self.q, z, self.qd) - self.g
+        # torque = v^2 c + a m + g along the re-timed path, per setpoint (RNEA with tool and payload):
+        # TOPP-RA's torque rows with the stream's time as the path parameter (P' = qd, P'' = qdd)
+        dyn = dynamics if dynamics is not None and dynamics.payload_kg == self.payload_kg else Dynamics(self.robot, self.payload_kg)
+        self.m, self.c, self.g = dyn.torque_rows(self.q, self.qd, self.qdd)
         rest = np.flatnonzero(~np.any(self.qd != 0.0, axis=1) & ~np.any(self.qdd != 0.0, axis=1))
         self._rest = rest if len(rest) and rest[-1] == n - 1 else np.append(rest, n - 1)
         self._dyn = dyn
 
     @classmethod
     def for_stream(cls, stream: SetpointStream, limits: JointLimits | None = None, *, robot: RobotModel | None = None,
-                   payload_kg: float | None = None, options: StopOptions = StopOptions()) -> "PathStopPlanner":
+                   payload_kg: float | None = None, options: StopOptions = StopOptions(),
+                   dynamics: Dynamics | None = None) -> "PathStopPlanner":
         pl = float(np.max(stream._payload(payload_kg))) if len(stream) else 0.0
-        return cls(stream.q, stream.qd, stream.qdd, stream.dt, limits, robot=robot, payload_kg=pl, options=options)
+        return cls(stream.q, stream.qd, stream.qdd, stream.dt, limits, robot=robot, payload_kg=pl, options=options, dynamics=dynamics)
 
     def __len__(self) -> int:
         return len(self.q)
@@ -391,33 +391,39 @@ def _rate_profile(tau0: float, decel: float, jerk: float, dt: float) -> tuple[np
 
 
 def stop_envelope(stream: SetpointStream, limits: JointLimits | None = None, *, robot: RobotModel | None = None,
-                  payload_kg: float | None = None, stride: int = 10,
-                  planner: PathStopPlanner | None = None) -> StopEnvelope:
-    """The plan's ``StopEnvelope`` (the stop from its fastest setpoint; the longest over every ``stride``-th)."""
+                  payload_kg: float | None = None, stride: int | None = 10,
+                  planner: PathStopPlanner | None = None, kinematics: Kinematics | None = None,
+                  dynamics: Dynamics | None = None) -> StopEnvelope:
+    """The plan's ``StopEnvelope``: the stop from its fastest setpoint and the longest over every
+    ``stride``-th setpoint (``stride=None``: the fastest setpoint's stop only, ``sampled`` 0).
+
+    ``kinematics`` and ``dynamics`` (for the stream's heaviest payload): the caller's, built once per
+    worker; otherwise built here."""
     robot = robot or RobotModel.default()
-    sp = planner or PathStopPlanner.for_stream(stream, limits, robot=robot, payload_kg=payload_kg)
-    kin = Kinematics(robot)
-    tcp = kin.tcp_batch(stream.q)[:, :3, 3]
+    sp = planner or PathStopPlanner.for_stream(stream, limits, robot=robot, payload_kg=payload_kg, dynamics=dynamics)
+    kin = kinematics or Kinematics(robot)
+    tcp = kin.tcp_points_batch(stream.q)[:, 0]
     speed = np.zeros(len(stream))
     if len(stream) > 1:
         speed[1:] = np.linalg.norm(np.diff(tcp, axis=0), axis=1) / stream.dt
     fast = int(np.argmax(speed))
 
     def tcp_length(st: Stop) -> float:
-        p = kin.tcp_batch(st.stream.q)[:, :3, 3]
+        p = kin.tcp_points_batch(st.stream.q)[:, 0]
         return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
 
     f = sp.stop(fast)
     worst, worst_k, off = f, fast, 0
-    ks = list(range(0, len(stream), max(int(stride), 1)))
+    ks = [] if stride is None else list(range(0, len(stream), max(int(stride), 1)))
     for k in ks:
         st = sp.stop(k)
         off += st.method == RUCKIG
         if st.duration_s > worst.duration_s:
             worst, worst_k = st, k
+    f_len = tcp_length(f)
     return StopEnvelope(
         fastest_setpoint=fast, fastest_tcp_speed_mps=float(speed[fast]), stop_duration_s=f.duration_s,
-        stop_tcp_distance_m=tcp_length(f),
+        stop_tcp_distance_m=f_len,
         stop_joint_distance_rad=float(np.max(np.abs(f.stream.q[-1] - f.stream.q[0]))) if len(f.stream) else 0.0,
         method=f.method.value, worst_stop_duration_s=worst.duration_s, worst_setpoint=worst_k,
-        worst_tcp_distance_m=tcp_length(worst), off_path_stops=off, sampled=len(ks))
+        worst_tcp_distance_m=f_len if worst is f else tcp_length(worst), off_path_stops=off, sampled=len(ks))

@@ -232,7 +232,7 @@ def test_every_plan_reports_its_stop_from_the_fastest_setpoint():
     assert res.ok
     reported = res.to_dict()["stop"]
     fresh = stop_envelope(res.stream, robot=planner.robot, payload_kg=max(s.goal.payload_kg for s in res.segments),
-                          stride=len(res.stream) + 1)
+                          stride=None)
     assert reported["fastest_setpoint"] == fresh.fastest_setpoint
     assert reported["stop_duration_s"] == pytest.approx(fresh.stop_duration_s)
     assert reported["method"] != "ruckig" and 0 < reported["stop_duration_s"] < 2.0
@@ -241,3 +241,29 @@ def test_every_plan_reports_its_stop_from_the_fastest_setpoint():
     p = np.array([kin.tcp(q)[:3, 3] for q in res.stream.q])
     speed = np.linalg.norm(np.diff(p, axis=0), axis=1) / res.stream.dt
     assert int(np.argmax(speed)) + 1 == reported["fastest_setpoint"]
+
+
+def test_torque_terms_of_the_retiming_are_pinocchio_rnea_at_every_setpoint(plans):
+    """g, c, m (torque = v^2 c + a m + g) against pinocchio RNEA with the payload, at every setpoint:
+    g = ID(q, 0, 0), c + g = ID(q, qd, qdd), m + g = ID(q, 0, qd)."""
+    stream, payload, stops = plans["joints_payload"]
+    model = ROBOT.pin_model_with_payload(payload)
+    data = model.createData()
+    z = np.zeros(6)
+    for k in range(0, len(stream), 7):
+        q, qd, qdd = stream.q[k], stream.qd[k], stream.qdd[k]
+        g = pin.rnea(model, data, q, z, z).copy()
+        np.testing.assert_allclose(stops.g[k], g, atol=1e-9, rtol=0)
+        np.testing.assert_allclose(stops.c[k] + stops.g[k], pin.rnea(model, data, q, qd, qdd), atol=1e-9, rtol=0)
+        np.testing.assert_allclose(stops.m[k] + stops.g[k], pin.rnea(model, data, q, z, qd), atol=1e-9, rtol=0)
+
+
+def test_envelope_without_stride_is_the_fastest_setpoints_stop(plans):
+    stream, payload, stops = plans["ground_pick"]
+    env = stop_envelope(stream, planner=stops, stride=None)
+    sampled = stop_envelope(stream, planner=stops, stride=len(stream) + 1)  # only setpoint 0, at rest
+    assert env.sampled == 0 and env.off_path_stops == 0
+    assert env.worst_setpoint == env.fastest_setpoint and env.worst_stop_duration_s == env.stop_duration_s
+    assert env.worst_tcp_distance_m == env.stop_tcp_distance_m
+    for f in ("fastest_setpoint", "fastest_tcp_speed_mps", "stop_duration_s", "stop_tcp_distance_m", "method"):
+        assert getattr(env, f) == getattr(sampled, f), f
