@@ -38,17 +38,22 @@ def fk_frames(Q, fixed, tcp):
         for i in range(4):
             F[s, 0, i, i] = 1.0
         for j in range(6):
-            c = math.cos(Q[s, j])
-            sn = math.sin(Q[s, j])
-            P = fixed[j]
-            for r in range(4):
-                A[r, 0] = P[r, 0] * c + P[r, 1] * sn
-                A[r, 1] = -P[r, 0] * sn + P[r, 1] * c
-                A[r, 2] = P[r, 2]
-                A[r, 3] = P[r, 3]
+            _joint_transform(fixed[j], Q[s, j], A)
             _matmul_into(F[s, j], A, F[s, j + 1])
         _matmul_into(F[s, 6], tcp, F[s, 7])
     return F
+
+
+@njit(cache=True)
+def _joint_transform(P, q, A):
+    """A = P @ RotZ(q): a link's placement and its joint's rotation (only the first two columns mix)."""
+    c = math.cos(q)
+    sn = math.sin(q)
+    for r in range(4):
+        A[r, 0] = P[r, 0] * c + P[r, 1] * sn
+        A[r, 1] = -P[r, 0] * sn + P[r, 1] * c
+        A[r, 2] = P[r, 2]
+        A[r, 3] = P[r, 3]
 
 
 @njit(cache=True)
@@ -74,14 +79,7 @@ def tcp_points(Q, fixed, tcp, points):
             for c in range(4):
                 T[r, c] = 1.0 if r == c else 0.0
         for j in range(6):
-            c = math.cos(Q[s, j])
-            sn = math.sin(Q[s, j])
-            P = fixed[j]
-            for r in range(4):
-                A[r, 0] = P[r, 0] * c + P[r, 1] * sn
-                A[r, 1] = -P[r, 0] * sn + P[r, 1] * c
-                A[r, 2] = P[r, 2]
-                A[r, 3] = P[r, 3]
+            _joint_transform(fixed[j], Q[s, j], A)
             _matmul_into(T, A, R)
             T[:, :] = R
         _matmul_into(T, tcp, R)
