@@ -30,7 +30,7 @@ import numpy as np  # noqa: E402
 from bench.common import write_result  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
-STAGES = ("ik", "path", "parameterize", "setpoints", "verify")
+STAGES = ("ik", "path", "parameterize", "setpoints", "verify", "stop")
 
 _FIRST_PLAN = """
 import time, json
@@ -54,18 +54,19 @@ def warm_plans(seeds: int) -> dict:
 
     planner = Planner()
     planner.plan({"adl": FEASIBLE_IN_PAPER[0], "seed": 999})  # builds the scene's pipeline once
-    walls, fails, stage = [], [], {k: [] for k in STAGES}
+    walls, cpus, fails, stage = [], [], [], {k: [] for k in STAGES}
     per_adl = {}
     for adl in FEASIBLE_IN_PAPER:
         mine = []
         for seed in range(seeds):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             res = planner.plan({"adl": adl, "seed": seed})
-            wall = (time.perf_counter() - t0) * 1000
+            wall, cpu = (time.perf_counter() - t0) * 1000, (time.process_time() - c0) * 1000
             if not res.ok:
                 fails.append(f"{adl}/{seed}")
                 continue
             walls.append(wall)
+            cpus.append(cpu)
             mine.append(wall)
             for k in STAGES:
                 stage[k].append(res.timing_ms.get(k, 0.0))
@@ -77,6 +78,10 @@ def warm_plans(seeds: int) -> dict:
         "failed": fails,
         "median_ms": _pct(walls, 50),
         "p95_ms": _pct(walls, 95),
+        # the process's CPU time per plan: on a shared machine the wall time includes other
+        # processes' turns, the CPU time does not (single-threaded: OMP_NUM_THREADS=1)
+        "cpu_median_ms": _pct(cpus, 50),
+        "cpu_p95_ms": _pct(cpus, 95),
         "stage_median_ms": {k: _pct(v, 50) for k, v in stage.items()},
         "per_adl": per_adl,
     }

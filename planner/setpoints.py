@@ -21,7 +21,9 @@ Joint position limits are not known to community ruckig; verification checks the
 
 from __future__ import annotations
 
+import gc
 import math
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -294,17 +296,33 @@ def follow(traj, limits: JointLimits | None = None, *, robot: RobotModel | None 
     inp = rk.inp
     inp.minimum_duration = L
     tqd, tqdd = _target_in_limits(tqd, tqdd, rk.vmax, rk.amax, rk.jmax)
-    rk.track(tq.tolist(), tqd.tolist(), tqdd.tolist())
-    inp.target_position = goal.tolist()
-    inp.target_velocity = [0.0] * N_JOINTS
-    inp.target_acceleration = [0.0] * N_JOINTS
-    inp.minimum_duration = max(T - n_track * dt, dt)
-    rk.run_to_finish(int(math.ceil(options.max_duration_s / dt)))
-    Q, QD, QDD = rk.arrays()
+    with _collector_paused():
+        rk.track(tq.tolist(), tqd.tolist(), tqdd.tolist())
+        inp.target_position = goal.tolist()
+        inp.target_velocity = [0.0] * N_JOINTS
+        inp.target_acceleration = [0.0] * N_JOINTS
+        inp.minimum_duration = max(T - n_track * dt, dt)
+        rk.run_to_finish(int(math.ceil(options.max_duration_s / dt)))
+        Q, QD, QDD = rk.arrays()
     _snap_final(Q, QD, QDD, goal)
     dev, tcp_dev = path_deviation(traj.path, Q, kinematics or Kinematics(robot))
     lag = float(np.linalg.norm(Q - _planned_positions(traj, tq, len(Q), dt, L), axis=1).max())
     return _make_stream(dt, Q, QD, QDD, "follow", max_path_deviation_rad=dev, max_tcp_deviation_m=tcp_dev, max_lag_rad=lag)
+
+
+@contextmanager
+def _collector_paused():
+    """Python's cyclic garbage collector off for the ruckig loop. The loop keeps six small lists per
+    cycle alive until the arrays are built; each few hundred of them trigger a collection pass over
+    every tracked object of the process (a planner holds about 200k), which cost a third of the
+    follower's time (measured). The loop creates no reference cycles, so pausing loses nothing."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
 
 
 def _planned_positions(traj, lookahead_q: np.ndarray, n: int, dt: float, L: float) -> np.ndarray:
@@ -317,7 +335,8 @@ def _planned_positions(traj, lookahead_q: np.ndarray, n: int, dt: float, L: floa
     body = lookahead_q[: max(n - shift, 0)]
     head = np.arange(min(shift, n))
     tail = np.arange(shift + len(body), n)
-    return np.concatenate([traj.sample(head * dt)[0], body, traj.sample(tail * dt)[0]])[:n]
+    ends = traj.sample(np.r_[head, tail] * dt)[0]
+    return np.concatenate([ends[: len(head)], body, ends[len(head):]])
 
 
 def connect(state: ArmState, q_target, limits: JointLimits | None = None, *, dt: float = DT, max_duration_s: float = 120.0) -> SetpointStream:
