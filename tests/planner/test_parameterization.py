@@ -293,3 +293,17 @@ def test_constraint_points_are_the_independent_fk_of_tcp_frame_points():
         T = fk_frames(q)[5] @ tool
         np.testing.assert_allclose(P, pts @ T[:3, :3].T + T[:3, 3], atol=1e-12, rtol=0)
     np.testing.assert_allclose(got[:, 0], _tcp_positions(Q), atol=1e-12, rtol=0)
+
+
+def test_shared_kinematics_and_dynamics_give_the_same_profile():
+    """A worker's Kinematics and Dynamics (pipeline.dynamics_for) reused across segments: the same
+    profile as building them per call; a Dynamics of another payload is not used for this one."""
+    from planner.dynamics import Dynamics
+    from planner.kinematics import Kinematics
+
+    own = parameterize(WAYPOINTS, payload_kg=1.0)
+    shared = parameterize(WAYPOINTS, payload_kg=1.0, kinematics=Kinematics(ROBOT), dynamics=Dynamics(ROBOT, 1.0))
+    other = parameterize(WAYPOINTS, payload_kg=1.0, dynamics=Dynamics(ROBOT, 0.0))
+    for tr in (shared, other):
+        np.testing.assert_array_equal(tr.law.sd, own.law.sd)
+        np.testing.assert_array_equal(tr.gridpoints, own.gridpoints)
