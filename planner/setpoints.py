@@ -256,7 +256,10 @@ class _Ruckig:
         raise Infeasible("ruckig did not reach its target in the allowed time", code="setpoint_generation_failed")
 
     def arrays(self):
-        return np.array(self.Q, dtype=float), np.array(self.QD, dtype=float), np.array(self.QDD, dtype=float)
+        """The recorded states as (N, 6) arrays; the per-cycle lists are released (the generator is done)."""
+        out = np.array(self.Q, dtype=float), np.array(self.QD, dtype=float), np.array(self.QDD, dtype=float)
+        self.Q = self.QD = self.QDD = None
+        return out
 
 
 def _ruckig_failed(res) -> Infeasible:
@@ -315,7 +318,8 @@ def _collector_paused():
     """Python's cyclic garbage collector off for the ruckig loop. The loop keeps six small lists per
     cycle alive until the arrays are built; each few hundred of them trigger a collection pass over
     every tracked object of the process (a planner holds about 200k), which cost a third of the
-    follower's time (measured). The loop creates no reference cycles, so pausing loses nothing."""
+    follower's time (measured). The loop creates no reference cycles, so pausing loses nothing; the
+    lists are released before it resumes (``_Ruckig.arrays``), so its next pass does not meet them."""
     was_enabled = gc.isenabled()
     gc.disable()
     try:
