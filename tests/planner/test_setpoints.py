@@ -143,3 +143,46 @@ def test_lag_is_the_time_aligned_error_at_every_setpoint(traj, lookahead_s):
     s = follow(traj, options=FollowOptions(lookahead_s=lookahead_s))
     planned = traj.sample(np.arange(len(s)) * s.dt)[0]
     assert s.max_lag_rad == pytest.approx(np.linalg.norm(s.q - planned, axis=1).max(), abs=1e-12)
+
+
+def test_follow_is_ruckig_driven_one_cycle_at_a_time(traj, stream):
+    """The follower's stream, bit for bit, against ruckig driven as the module docstring says: each
+    4 ms cycle a plan to the trajectory's state one lookahead ahead (minimum duration L), its first
+    cycle kept; past the end, the goal at rest."""
+    import math
+
+    import ruckig
+
+    from planner.setpoints import STOP_JERK_RESERVE, _target_in_limits
+
+    dt, L, T = 0.004, 0.02, traj.duration
+    vmax, amax, jmax = LIM["velocity"], LIM["acceleration"], LIM["jerk"] * (1.0 - STOP_JERK_RESERVE)
+    otg, inp, out = ruckig.Ruckig(6, dt), ruckig.InputParameter(6), ruckig.OutputParameter(6)
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = list(vmax), list(amax), list(jmax)
+    inp.duration_discretization = ruckig.DurationDiscretization.Discrete
+    inp.current_position = list(traj.start)
+    rows = [(list(traj.start), [0.0] * 6, [0.0] * 6)]
+    n_track = int(math.ceil((T - L) / dt))
+    tq, tqd, tqdd = traj.sample(np.arange(n_track) * dt + L)
+    tqd, tqdd = _target_in_limits(tqd, tqdd, vmax, amax, jmax)
+    inp.minimum_duration = L
+    for k in range(n_track):
+        inp.target_position, inp.target_velocity, inp.target_acceleration = list(tq[k]), list(tqd[k]), list(tqdd[k])
+        assert otg.update(inp, out) in (ruckig.Result.Working, ruckig.Result.Finished)
+        out.pass_to_input(inp)
+        rows.append((out.new_position, out.new_velocity, out.new_acceleration))
+    inp.target_position, inp.target_velocity, inp.target_acceleration = list(traj.goal), [0.0] * 6, [0.0] * 6
+    inp.minimum_duration = max(T - n_track * dt, dt)
+    while True:
+        res = otg.update(inp, out)
+        out.pass_to_input(inp)
+        rows.append((out.new_position, out.new_velocity, out.new_acceleration))
+        if res == ruckig.Result.Finished:
+            break
+    Q, QD, QDD = (np.array([r[i] for r in rows]) for i in range(3))
+    assert len(Q) == len(stream)
+    # every setpoint as ruckig sent it; the last one is the goal at rest exactly (within 1e-8 of ruckig's)
+    np.testing.assert_array_equal(stream.q[:-1], Q[:-1])
+    np.testing.assert_array_equal(stream.qd[:-1], QD[:-1])
+    np.testing.assert_array_equal(stream.qdd[:-1], QDD[:-1])
+    np.testing.assert_allclose(stream.q[-1], Q[-1], atol=1e-8, rtol=0)
