@@ -612,7 +612,8 @@ def parameterize(
     grid = make_gridpoints(path, options.path) if gridpoints is None else np.asarray(gridpoints, dtype=float)
     lim = limits.arrays()
     kin = kinematics or Kinematics(robot)
-    reusable = dynamics is not None and dynamics.payload_kg == float(payload_kg) and dynamics.compiled == options.compiled
+    reusable = (dynamics is not None and dynamics.robot is robot and dynamics.payload_kg == float(payload_kg)
+                and dynamics.compiled == options.compiled)
     dyn = dynamics if reusable else Dynamics(robot, payload_kg, compiled=options.compiled)
     w = options.smoothing_s if options.smoothing_s is not None else 2.0 * float(np.max(lim["acceleration"] / lim["jerk"]))
 

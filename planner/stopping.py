@@ -206,7 +206,8 @@ class PathStopPlanner:
         self._C = quintic_hermite(self.q, self.qd, self.qdd, self.dt)
         # torque = v^2 c + a m + g along the re-timed path, per setpoint (RNEA with tool and payload):
         # TOPP-RA's torque rows with the stream's time as the path parameter (P' = qd, P'' = qdd)
-        dyn = dynamics if dynamics is not None and dynamics.payload_kg == self.payload_kg else Dynamics(self.robot, self.payload_kg)
+        ours = dynamics is not None and dynamics.robot is self.robot and dynamics.payload_kg == self.payload_kg and dynamics.compiled
+        dyn = dynamics if ours else Dynamics(self.robot, self.payload_kg)
         self.m, self.c, self.g = dyn.torque_rows(self.q, self.qd, self.qdd)
         rest = np.flatnonzero(~np.any(self.qd != 0.0, axis=1) & ~np.any(self.qdd != 0.0, axis=1))
         self._rest = rest if len(rest) and rest[-1] == n - 1 else np.append(rest, n - 1)
