@@ -316,10 +316,10 @@ def follow(traj, limits: JointLimits | None = None, *, robot: RobotModel | None 
 @contextmanager
 def _collector_paused():
     """Python's cyclic garbage collector off for the ruckig loop. The loop keeps six small lists per
-    cycle alive until the arrays are built; each few hundred of them trigger a collection pass over
-    every tracked object of the process (a planner holds about 200k), which cost a third of the
-    follower's time (measured). The loop creates no reference cycles, so pausing loses nothing; the
-    lists are released before it resumes (``_Ruckig.arrays``), so its next pass does not meet them."""
+    cycle alive until the arrays are built; every 700 of them start a collection that walks the
+    young ones again, and the older passes walk every tracked object of the process (a planner
+    holds about 200k): a third of the follower's CPU time (measured). The loop creates no reference
+    cycles, so pausing loses nothing; the lists are released before it resumes (``_Ruckig.arrays``)."""
     was_enabled = gc.isenabled()
     gc.disable()
     try:
