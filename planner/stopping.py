@@ -73,6 +73,10 @@ class StopOptions:
     max_stream_s: float = 1.5  # no re-timing passes: the stream itself to rest if it gets there this soon
     max_rate_decel: float = 50.0  # 1/s: cap on the braking of dtau/dt (a stream barely moving)
     max_rate_jerk: float = 1000.0  # 1/s^2
+    # False: never the off-path fallback (ruckig's stop leaves the verified geometry and is not checked for
+    # clearance or near-user speed here); the verified stream to its next point at rest instead, with
+    # ``StopStepper.replaced`` saying so. The executor streams stops with it off.
+    off_path: bool = True
 
 
 @dataclass(frozen=True, eq=False)
@@ -133,6 +137,9 @@ class StopStepper:
         self._tail: SetpointStream | None = None
         self._pos = 0
         self.finished = self.method == AT_REST
+        # why the off-path fallback was not taken (the stream to rest instead): "off_path_unverified"
+        # (StopOptions.off_path is off) or "off_path_over_limits" (ruckig's stop failed the checks)
+        self.replaced: str | None = None
 
     @property
     def duration_s(self) -> float | None:
@@ -169,7 +176,11 @@ class StopStepper:
         p, o, cur = self.p, self.p.options, self.cur
         left_s = (self.rest - cur) * p.dt  # the stream's own way to rest from here
         if cur - self.k > o.max_delay_cycles:
-            fb = None if left_s <= o.max_stream_s else p._ruckig(cur)
+            fb = None
+            if left_s > o.max_stream_s:
+                fb = p._ruckig(cur) if o.off_path else None
+                if fb is None:
+                    self.replaced = "off_path_over_limits" if o.off_path else "off_path_unverified"
             self._decide(RUCKIG if fb is not None else STREAM, fb)
             return
         for j in range(self._j, len(o.scales)):

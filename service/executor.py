@@ -16,7 +16,12 @@ Safety rules, in the order the stream thread applies them every cycle:
    ``planner/stopping.py`` from the last published setpoint (the rest of the stream re-timed to rest
    within the joint velocity, acceleration, jerk and torque limits, on the verified path), searched
    one candidate per cycle (the stream's own setpoints meanwhile) and streamed to rest. Never an
-   instantaneous halt, never a clamp.
+   instantaneous halt, never a clamp. Every stop streamed stays on verified motion: re-timed along the
+   verified stream (no faster than it at any path point), or the stream itself to its next point at
+   rest. The planner's off-path ruckig fallback is refused (``ExecutorConfig.stop_options``: its
+   clearance and near-user speed cannot be verified within a cycle); where it would be taken the stream
+   itself goes to rest, and the stop reply and ``stopped`` event say so (``stop_replaced``). The one
+   exception is the last resort after an internal error of the executor (``_emergency_stop``).
 3. The schedule is drift-free: setpoint k is due at ``t0 + k * dt`` (absolute deadlines), so a late
    cycle is caught up by the following ones and the mean rate stays exactly 1/dt. A stall longer
    than ``max_catchup_cycles`` (100 ms) re-anchors the schedule (counted as an overrun) instead of
@@ -50,7 +55,7 @@ import zenoh
 
 from planner.robot_model import JointLimits, RobotModel
 from planner.setpoints import ArmState, connect, stop_from
-from planner.stopping import PathStopPlanner, StopStepper
+from planner.stopping import STREAM, PathStopPlanner, StopOptions, StopStepper
 from planner.verification import verify
 from planner.wire import jsonable
 
@@ -80,6 +85,10 @@ class ExecutorConfig:
     # An execution started with a client_id whose token never shows up within this long counts as
     # client lost (the token normally arrives before the execute query, on the same link).
     client_grace_s: float = 1.0
+    # The stops streamed: path-keeping, never the off-path ruckig fallback (its clearance and near-user speed
+    # cannot be verified within a 4 ms cycle, and this process holds no scene): where the fallback would be
+    # taken, the verified stream itself to its next point at rest (reported as ``replaced``).
+    stop_options: StopOptions = StopOptions(off_path=False)
 
 
 ARM_MODES = ("idle", "tracking", "stopping", "fault")
@@ -206,16 +215,6 @@ def check_limits(limits: JointLimits, q: np.ndarray, qd: np.ndarray, dt: float, 
     return None
 
 
-def ruckig_connect(limits: JointLimits, q_from, q_to, scale=(0.25, 0.5, 0.5), dt: float = DT):
-    """The slow connection samples (after ``q_from``) to ``q_to`` at rest: ``planner.setpoints.connect``
-    at ``scale`` of the velocity, acceleration and jerk limits."""
-    slow = dataclasses.replace(limits, velocity=tuple(v * scale[0] for v in limits.velocity),
-                               acceleration=tuple(v * scale[1] for v in limits.acceleration),
-                               jerk=tuple(v * scale[2] for v in limits.jerk))
-    s = connect(ArmState.at_rest(q_from), q_to, slow, dt=dt)
-    return s.q[1:], s.qd[1:], s.qdd[1:]
-
-
 def scaled_limits(limits: JointLimits, scale: tuple[float, float, float]) -> JointLimits:
     """``limits`` with velocity, acceleration and jerk scaled (positions and torques unchanged)."""
     return dataclasses.replace(limits, velocity=tuple(v * scale[0] for v in limits.velocity),
@@ -259,16 +258,26 @@ def verified_connection(arm_q, arm_qd, start, pipeline, payload_kg: float, cfg: 
     return stream, report
 
 
-class _RuckigStepper:
-    """Streams a precomputed stop (a ``SetpointStream``) after its first row, like ``StopStepper``."""
+def stop_facts(stopper) -> dict[str, Any]:
+    """What a stop reply and the ``stopped`` event say of the stop streamed (docs/PROTOCOL.md)."""
+    return {  # None while the stop's search still runs on the stream (a few cycles at most)
+        "stop_duration_s": None if stopper.duration_s is None else round(stopper.duration_s, 4),
+        "stop_method": None if stopper.method is None else stopper.method.value,
+        "stop_delay_s": round(stopper.delay_s, 4),
+        # the off-path fallback refused: why (the verified stream to rest was streamed instead)
+        "stop_replaced": getattr(stopper, "replaced", None)}
 
-    def __init__(self, stream):
-        self.stream, self._i = stream, 0
+
+class _RowStepper:
+    """Streams precomputed stop rows (q, qd, qdd arrays, the first already sent) after the first, like ``StopStepper``."""
+
+    def __init__(self, q, qd, qdd):
+        self.rows, self._i = (q, qd, qdd), 0
 
     def step(self):
-        s = self.stream
-        self._i = min(self._i + 1, len(s) - 1)
-        return s.q[self._i], s.qd[self._i], s.qdd[self._i], self._i == len(s) - 1
+        q, qd, qdd = self.rows
+        self._i = min(self._i + 1, len(q) - 1)
+        return q[self._i], qd[self._i], qdd[self._i], self._i == len(q) - 1
 
 
 class Executor:
@@ -296,6 +305,8 @@ class Executor:
         self._stop_info: dict | None = None
         self._closed = threading.Event()
         self.last_timing: dict[str, Any] = {}
+        self._plan_k: int | None = None  # index of the last plan setpoint sent (stream thread only)
+        self._stopper: StopStepper | None = None  # the stop being streamed (stream thread only)
         rt = dict(priority=zenoh.Priority.REAL_TIME, express=True, congestion_control=zenoh.CongestionControl.DROP)
         self._pub_sp = session.declare_publisher(keys.setpoints, **rt)
         self._pub_status = session.declare_publisher(keys.status, express=True)
@@ -488,7 +499,8 @@ class Executor:
                                tolerance_rad=cfg.junction_tolerance_rad)
         n_conn = 0 if connection is None else len(connection[0])
         # the path-keeping stops cover the verified connection too: a stop never leaves verified geometry
-        stops = PathStopPlanner(q, qd, qdd, cfg.dt, self.limits, payload_kg=float(plan.meta.get("payload_kg") or 0.0))
+        stops = PathStopPlanner(q, qd, qdd, cfg.dt, self.limits, payload_kg=float(plan.meta.get("payload_kg") or 0.0),
+                                options=cfg.stop_options)
         return _Job(uuid.uuid4().hex[:12], plan.plan_id, arm.arm_id, q, qd, qdd, n_conn, stops)
 
     def stop(self, reason: str | None = None, timeout: float = 0.1) -> dict[str, Any]:
@@ -619,6 +631,7 @@ class Executor:
         assert run is not None and run.job is job
         n = len(job.q)
         cur = (job.q[0], job.qd[0], job.qdd[0])
+        self._plan_k, self._stopper = None, None
         stopper: StopStepper | None = None
         terminal: tuple[str, dict] | None = None
         t0 = time.monotonic() + cfg.dt
@@ -663,14 +676,15 @@ class Executor:
             else:
                 q, qd, qdd, finished = stopper.step()
             self._publish(run, q, qd, qdd)
+            # the plan setpoint just sent (None for a re-timed stop sample): where an emergency stop can join
+            self._plan_k = run.k if stopper is None else (stopper.cur if stopper.method in (None, STREAM) else None)
+            self._stopper = stopper
             cur = (q, qd, qdd)
             run.k += 1
             if stopper is not None and self._stop_info is None and terminal and terminal[0] == "stopped":
                 with self._lock:
                     self._stop_info = {"execution_id": job.execution_id, "reason": run.stop_reason,
-                                       # None while the stop's search still runs on the stream (a few cycles at most)
-                                       "stop_duration_s": None if stopper.duration_s is None else round(stopper.duration_s, 4),
-                                       "stop_method": None if stopper.method is None else stopper.method.value, "stop_delay_s": round(stopper.delay_s, 4)}
+                                       **stop_facts(stopper)}
                     self._stop_ack.notify_all()
             if run.k % cfg.progress_every == 0 and stopper is None:
                 err = self._tracking_error(self.arm_snapshot(job.arm_id))
@@ -687,9 +701,11 @@ class Executor:
             final = self._settle(run)
             self._emit(run, "done", final_error_rad=final, max_tracking_error_rad=round(run.max_err, 6), timing=timing)
         elif terminal[0] == "stopped":
-            self._emit(run, "stopped", **terminal[1], q=np.round(cur[0], 6).tolist(), timing=timing)
+            self._emit(run, "stopped", **terminal[1], q=np.round(cur[0], 6).tolist(), timing=timing,
+                       **stop_facts(stopper))
         else:
-            log.info("execution %s: stop after abort streamed (%d setpoints)", job.execution_id, run.k)
+            log.info("execution %s: stop after abort streamed (%d setpoints): %s", job.execution_id, run.k,
+                     json.dumps(stop_facts(stopper)))
 
     def _settle(self, run: _Run) -> float | None:
         """Wait briefly for the arm to acknowledge the last setpoint; the final joint error."""
@@ -708,23 +724,44 @@ class Executor:
                 "lateness_max_ms": round(float(lat.max()), 4), "overruns": run.overruns}
 
     def _emergency_stop(self, job: _Job) -> None:
-        """Last resort after an internal error: stream a stop from the last published setpoint."""
-        if not self._sent:
+        """Last resort after an internal error: stream a stop from the last published setpoint. A verified stop
+        where one joins it: the path-keeping stop while following, the stream itself to rest while stopping on
+        the stream's own setpoints, the rest of a decided stop; only if that fails too (or nothing verified joins
+        it), ruckig's stop from the last sample, off the path and not verified for clearance or near-user speed
+        (docs/SAFETY.md)."""
+        run = self._run or _Run(job)
+        if not self._sent or run.k == 0:  # nothing of this job was sent: the arm did not move
             return
+        k, stopper = self._plan_k, self._stopper
         try:
-            run = self._run or _Run(job)
-            if run.phase == "following" and 0 < run.k <= len(job.q):  # run.k counts plan setpoints only
-                stopper = job.stops.stepper(run.k - 1)
-            else:  # failed while stopping: ruckig from the last state sent (off the path, the last resort)
-                stopper = _RuckigStepper(stop_from(ArmState.of(*self._last_sent), self.limits, dt=self.cfg.dt))
-            deadline = time.monotonic()
-            for _ in range(5000):
-                deadline += self.cfg.dt
-                self._sleep_until(deadline)
-                q, qd, qdd, done = stopper.step()
-                self._publish(run, q, qd, qdd)
-                if done:
-                    break
-            self._emit(run, "aborted", reason="internal_error", message="the executor failed; the arm was stopped")
+            if k is not None and run.phase == "following":
+                first = "path_stop", job.stops.stepper(k)
+            elif k is not None:
+                r = job.stops.next_rest(k)
+                first = STREAM.value, _RowStepper(job.q[k:r + 1], job.qd[k:r + 1], job.qdd[k:r + 1])
+            elif stopper is not None and stopper.method is not None:  # a decided stop: its rows are computed
+                first = stopper.method.value, stopper
+            else:
+                first = None
         except Exception:  # noqa: BLE001
-            log.exception("emergency stop failed")
+            log.exception("no verified emergency stop")
+            first = None
+        for attempt in ([first] if first else []) + [None]:
+            try:
+                if attempt is None:
+                    s = stop_from(ArmState.of(*self._last_sent), self.limits, dt=self.cfg.dt)
+                    attempt = "ruckig_unverified", _RowStepper(s.q, s.qd, s.qdd)
+                method, st = attempt
+                deadline = time.monotonic()
+                for _ in range(15000):
+                    deadline += self.cfg.dt
+                    self._sleep_until(deadline)
+                    q, qd, qdd, done = st.step()
+                    self._publish(run, q, qd, qdd)
+                    if done:
+                        break
+                self._emit(run, "aborted", reason="internal_error", message="the executor failed; the arm was stopped",
+                           stop_method=method)
+                return
+            except Exception:  # noqa: BLE001
+                log.exception("emergency stop failed")
