@@ -23,11 +23,10 @@ import pytest
 from planner.adl_catalog import FEASIBLE_IN_PAPER
 from planner.api import HOME
 from planner.kinematics import Kinematics
-from tests.service.e2e_helpers import Recorder, monitor_clean, rate_hz
-from clients.client import ServiceError
+from tests.service.e2e_helpers import Recorder, execute_until_done, monitor_clean, rate_hz
 from tests.service.procs import free_port, ready_client, spawn, terminate
 
-pytestmark = [pytest.mark.e2e, pytest.mark.flaky(reruns=0)]  # retries only on a measured stall, in _execute
+pytestmark = pytest.mark.e2e  # retries only on a measured stall, in _execute
 
 
 @pytest.fixture(scope="module")
@@ -53,33 +52,10 @@ def _arm_q(c) -> list[float]:
 
 
 def _execute(c, rec, request: dict):
-    """Plan from the arm's joints and execute to ``done``; every execution's independent monitor must
-    count zero violations. One retry at most, and only on measured evidence of a machine stall: the
-    executor's ``overruns`` (its clock re-anchored after a cycle over 100 ms late), an abort by
-    ``arm_heartbeat_lost`` (the arm's states were late), or a start refused as ``arm_state_stale``.
-    ``arm_fault`` and every other abort or refusal fail at once. Before the retry the arm goes back to
-    the task's start; a retried run that stalled again is returned as it is (its figures allow for it)."""
-    tries = []
-    for attempt in range(2):
-        if attempt:
-            time.sleep(0.5)
-            _go(c, rec, request)
-        plan = c.plan(dict(request, start=_arm_q(c)), timeout=120)
-        try:
-            ex = c.execute(plan["plan_id"], timeout=10)
-        except ServiceError as e:
-            tries.append(e.doc)
-            if e.code == "arm_state_stale" and attempt == 0:
-                continue
-            raise AssertionError(f"refused without a measured stall: {tries}") from e
-        ev = ex.wait(timeout=plan["duration_s"] + 30)
-        tries.append(ev)
-        monitor_clean(rec, time.monotonic())
-        stalled = ev.get("timing", {}).get("overruns", 0) > 0 or ev.get("reason") == "arm_heartbeat_lost"
-        if ev["event"] == "done" and (not stalled or attempt == 1):
-            return plan, ex, ev, tries
-        assert stalled and attempt == 0, f"not done, and no measured stall: {tries}"
-    raise AssertionError(f"no attempt finished: {tries}")
+    """Plan from the arm's joints (no ``start``) and execute to ``done``: ``execute_until_done`` (every
+    execution's independent monitor counts zero violations; one retry at most, only on a measured stall,
+    never on ``arm_fault``), back to the task's start before a retry."""
+    return execute_until_done(c, request, timeout=None, rec=rec, plan_timeout=120, before_retry=lambda: _go(c, rec, request))
 
 
 def _go(c, rec, request: dict) -> None:
@@ -87,8 +63,9 @@ def _go(c, rec, request: dict) -> None:
     if "adl" not in request:
         return
     plan = c.plan({"joints": list(HOME), "seed": 1, "start": _arm_q(c)}, timeout=60)
-    c.execute(plan["plan_id"], timeout=10).wait(timeout=plan["duration_s"] + 30)
+    ev = c.execute(plan["plan_id"], timeout=10).wait(timeout=plan["duration_s"] + 30)
     monitor_clean(rec, time.monotonic())
+    assert ev["event"] == "done", ev
 
 
 @pytest.mark.parametrize("adl", FEASIBLE_IN_PAPER)

@@ -1,7 +1,9 @@
 """Faults with real processes on loopback (issue 8 §4); outcomes documented in docs/RELIABILITY.md.
 
-This VM loses its CPU for 40-150 ms at a time: a run that such a stall aborts *before* the fault is
-injected is retried (and counted), the product's 40 ms heartbeat and 3-cycle watchdog stay as shipped.
+This VM loses its CPU for 40-150 ms at a time: a run that ends *before* the fault is injected is retried
+once, and only on measured evidence of such a stall (``retry_on_stall``: the streamer's cycle lateness or
+a gap in the arm's state stream by its own clock), never after an ``arm_fault``; the product's 40 ms
+heartbeat and 3-cycle watchdog stay as shipped. No pytest reruns.
 """
 
 from __future__ import annotations
@@ -16,13 +18,13 @@ import time
 import pytest
 
 from tests.reliability.helpers import CuttableProxy, arm_events
-from tests.service.e2e_helpers import Recorder, execute_until_done
+from tests.service.e2e_helpers import Recorder, execute_until_done, retry_on_stall
 from tests.service.procs import ROOT, _env, free_port, plan_from_arm, ready_client, service, sim_arm, terminate, wait_for
 
 pytestmark = pytest.mark.e2e
 LONG = [1.0, -0.3, -0.5, 0.6, 0.5, 0.8]  # ~3.1 s from zero
 HOME = [0.0, 0.0, -0.2, 0.0, 0.3, 0.0]
-ATTEMPTS = 4
+ATTEMPTS = 2  # the second only after a measured stall (retry_on_stall fails the test otherwise)
 
 
 def _goal(c):
@@ -33,8 +35,8 @@ def _goal(c):
 
 
 def _executes_to_done(c) -> int:
-    """After a fault: a new execution finishes (VM stalls may abort a few); the attempts it took."""
-    _, _, done, tries = execute_until_done(c, _goal(c), attempts=4)
+    """After a fault: a new execution finishes (one retry on a measured stall); the attempts it took."""
+    _, _, done, tries = execute_until_done(c, _goal(c))
     assert done["event"] == "done", done
     return len(tries)
 
@@ -51,30 +53,33 @@ def _following(c, timeout=1.0) -> bool:
 def test_sigkill_of_the_service_mid_execution_arm_watchdog_stops_within_3_cycles(tmp_path):
     """The arm's own watchdog (default 3 cycles) is all that is left: it must stop, jerk-limited."""
     port = free_port()
-    early = []
+    early: list = []
     with sim_arm(tmp_path, port, name="arm") as arm:
         for attempt in range(ATTEMPTS):
             with service(tmp_path, port, heartbeat_ms=250) as svc:
                 c = ready_client(port)
+                rec = Recorder(c)
                 try:
+                    t_from = time.monotonic()
                     plan = plan_from_arm(c, _goal(c))
                     ex = c.execute(plan["plan_id"])
                     time.sleep(0.7)
                     st = c.status()
                     if st["state"] != "following" or st["arm"]["mode"] != "tracking":
-                        early.append(ex.wait(5))
+                        retry_on_stall(early, rec, t_from, ex.wait(5), "following when the service is killed")
                         continue
                     n_before = len(arm_events(tmp_path / f"arm-{port}.log", "watchdog_stop"))
                     t_kill = time.monotonic()
                     os.killpg(svc.pid, signal.SIGKILL)
                 finally:
+                    rec.close()
                     c.close()
                 log = tmp_path / f"arm-{port}.log"
                 wait_for(lambda: len(arm_events(log, "at_rest")) > 0 and arm_events(log, "at_rest")[-1]["t_mono"] > t_kill,
                          10, "arm at rest after the service died")
                 wd = [e for e in arm_events(log, "watchdog_stop")[n_before:] if e["t_mono"] >= t_kill]
-                if not wd:  # the arm was not tracking any more when the kill landed: retry
-                    early.append({"event": "no_watchdog_after_kill"})
+                if not wd:  # the arm was not tracking any more when the kill landed: a stall in between
+                    retry_on_stall(early, rec, t_from, None, "the arm tracking when the kill landed", t_to=t_kill)
                     continue
                 rest = [e for e in arm_events(log, "at_rest") if e["t_mono"] > wd[0]["t_mono"]][0]
                 print(f"\nwatchdog stop after {wd[0]['missed_cycles']} missed cycles, "
@@ -86,7 +91,6 @@ def test_sigkill_of_the_service_mid_execution_arm_watchdog_stops_within_3_cycles
                 assert rest["max_acceleration"] <= rest["acceleration_limit"] * (1 + 1e-6)
                 assert arm.poll() is None  # the arm process survives its service
                 return
-    pytest.fail(f"no attempt had the arm tracking when the service was killed: {early}")
 
 
 def test_client_disappears_mid_execution_default_policy_stops(tmp_path):
@@ -94,8 +98,11 @@ def test_client_disappears_mid_execution_default_policy_stops(tmp_path):
     port = free_port()
     with service(tmp_path, port, heartbeat_ms=250), sim_arm(tmp_path, port, watchdog_cycles=60):
         obs = ready_client(port)
+        rec = Recorder(obs)
+        early: list = []
         try:
             for attempt in range(ATTEMPTS):
+                t_from = time.monotonic()
                 proc = subprocess.Popen([sys.executable, "-m", "tests.reliability.client_proc", str(port),
                                          *map(str, _goal(obs))], cwd=ROOT, env=_env(), stdout=subprocess.PIPE,
                                         stderr=subprocess.DEVNULL, start_new_session=True, text=True)
@@ -103,7 +110,7 @@ def test_client_disappears_mid_execution_default_policy_stops(tmp_path):
                     line = json.loads(proc.stdout.readline())
                     eid = line["execution_id"]
                     if not _following(obs):
-                        obs.wait(eid, 10)
+                        retry_on_stall(early, rec, t_from, obs.wait(eid, 10), "following before the client is killed")
                         continue
                     time.sleep(0.3)
                     t_kill = time.monotonic()
@@ -112,6 +119,7 @@ def test_client_disappears_mid_execution_default_policy_stops(tmp_path):
                 finally:
                     terminate(proc)
                 if ev["event"] == "aborted" and ev["reason"] == "arm_heartbeat_lost" and ev["_recv"] - t_kill < 0:
+                    retry_on_stall(early, rec, t_from, ev, "following when the client is killed")
                     continue
                 print(f"\nclient killed -> {ev['event']} ({ev.get('reason')}) {(ev['_recv'] - t_kill) * 1e3:.0f} ms later")
                 assert ev["event"] == "aborted" and ev["reason"] == "client_lost", ev
@@ -119,8 +127,8 @@ def test_client_disappears_mid_execution_default_policy_stops(tmp_path):
                 wait_for(lambda: obs.status()["state"] == "idle", 10, "executor idle")
                 assert max(abs(v) for v in obs.status()["arm"]["q"]) < 10  # arm still reporting
                 return
-            pytest.fail("no attempt reached following")
         finally:
+            rec.close()
             obs.close()
 
 
@@ -128,22 +136,26 @@ def test_on_client_loss_continue_is_honoured(tmp_path):
     port = free_port()
     with service(tmp_path, port, heartbeat_ms=250), sim_arm(tmp_path, port, watchdog_cycles=60):
         obs = ready_client(port)
+        rec = Recorder(obs)
         from clients.client import Client
 
+        early: list = []
         try:
             for attempt in range(ATTEMPTS):
+                t_from = time.monotonic()
                 c = Client(connect=f"tcp/127.0.0.1:{port}")
                 plan = plan_from_arm(c, _goal(c))
                 ex = c.execute(plan["plan_id"], on_client_loss="continue")
                 time.sleep(0.3)
                 c.close()  # token gone
                 ev = obs.wait(ex.execution_id, 15)
-                if ev["event"] == "aborted" and ev["reason"] != "client_lost":
+                if ev["event"] == "aborted" and ev["reason"] != "client_lost":  # client_lost is the product's fault
+                    retry_on_stall(early, rec, t_from, ev, "the execution to done without its client")
                     continue
                 assert ev["event"] == "done", ev
                 return
-            pytest.fail("every attempt aborted by VM stalls")
         finally:
+            rec.close()
             obs.close()
 
 
@@ -155,18 +167,19 @@ def test_network_interruption_between_service_and_arm_stops_and_recovers(tmp_pat
         with service(tmp_path, port, heartbeat_ms=40), sim_arm(tmp_path, pport, name="arm"):
             c = ready_client(port)
             rec = Recorder(c)
+            early: list = []
             try:
-                for attempt in range(2 * ATTEMPTS):
+                for attempt in range(ATTEMPTS):
+                    t_from = time.monotonic()
                     plan = plan_from_arm(c, _goal(c))
                     ex = c.execute(plan["plan_id"])
                     if not _following(c) or (time.sleep(0.5) or c.status()["state"] != "following"):
-                        ev = ex.wait(10)
+                        retry_on_stall(early, rec, t_from, ex.wait(10), "following before the cut")
                         wait_for(lambda: c.status()["state"] == "idle", 10, "idle")
                         continue
-                    if time.monotonic() - rec.last_state()[0] > 0.020:  # a stall is already under way: not this test
-                        ex.wait(10)
-                        wait_for(lambda: c.status()["state"] == "idle", 10, "idle")
-                        continue
+                    # cut while the arm's states arrive on time (not inside a stall already under way)
+                    wait_for(lambda: time.monotonic() - rec.last_state()[0] <= 0.020, 1.0, "a fresh arm state",
+                             interval=0.001)
                     t_cut = proxy.cut()
                     last_state = rec.last_state()[0]
                     ev = ex.wait(5)
@@ -185,11 +198,10 @@ def test_network_interruption_between_service_and_arm_stops_and_recovers(tmp_pat
                     wait_for(lambda: c.status()["arm"]["alive"] and (c.status()["arm"]["state_age_ms"] or 1e9) < 100,
                              30, "arm back after the link returned")
                     wait_for(lambda: c.status()["state"] == "idle", 10, "idle")
-                    _, _, done, tries = execute_until_done(c, _goal(c), attempts=8)  # VM stalls abort some
+                    _, _, done, tries = execute_until_done(c, _goal(c), rec=rec)  # one retry on a measured stall
                     assert done["event"] == "done"
                     print(f"recovered: a new execution finished (attempts {len(tries)}); proxy connections {proxy.accepted}")
                     return
-                pytest.fail("no attempt reached following")
             finally:
                 rec.close()
                 c.close()
@@ -225,27 +237,32 @@ def test_sigkill_of_the_streamer_mid_execution_arm_stops_and_the_service_restart
     port = free_port()
     with sim_arm(tmp_path, port, name="arm", watchdog_cycles=3), service(tmp_path, port, heartbeat_ms=250) as svc:
         log = tmp_path / f"arm-{port}.log"
+        early: list = []
         for attempt in range(ATTEMPTS):
             c = ready_client(port)
+            rec = Recorder(c)
             try:
                 st = c.status()
                 pid, restarts = st["streamer"]["pid"], st["streamer"]["restarts"]
                 assert pid not in (None, svc.pid)
+                t_from = time.monotonic()
                 plan = plan_from_arm(c, _goal(c))
                 ex = c.execute(plan["plan_id"])
                 time.sleep(0.7)
                 st = c.status()
                 if st["state"] != "following" or st["arm"]["mode"] != "tracking":
-                    ex.wait(5)
+                    retry_on_stall(early, rec, t_from, ex.wait(5), "following when the streamer is killed")
                     continue
                 n_before = len(arm_events(log, "watchdog_stop"))
                 t_kill = time.monotonic()
                 os.kill(pid, signal.SIGKILL)
             finally:
+                rec.close()
                 c.close()
             wait_for(lambda: any(e["t_mono"] > t_kill for e in arm_events(log, "at_rest")), 10, "arm at rest")
             wd = [e for e in arm_events(log, "watchdog_stop")[n_before:] if e["t_mono"] >= t_kill]
-            if not wd:
+            if not wd:  # the arm was not tracking any more when the kill landed: a stall in between
+                retry_on_stall(early, rec, t_from, None, "the arm tracking when the kill landed", t_to=t_kill)
                 continue
             assert wd[0]["missed_cycles"] == 3
             assert svc.poll() is None  # the server process lives on
@@ -258,35 +275,37 @@ def test_sigkill_of_the_streamer_mid_execution_arm_stops_and_the_service_restart
             finally:
                 c.close()
             return
-    pytest.fail("no attempt had the arm tracking when the streamer was killed")
 
 
 def test_sigkill_of_the_server_process_alone_streamer_stops_the_arm_and_exits(tmp_path):
     """Only the server process dies (not its process group): the streamer sees its pipe close, streams a
     jerk-limited stop itself (no watchdog needed) and exits, so no orphan keeps the endpoint."""
     port = free_port()
-    early = []
+    early: list = []
     with sim_arm(tmp_path, port, name="arm", watchdog_cycles=60):
         for attempt in range(ATTEMPTS):
             with service(tmp_path, port, heartbeat_ms=250) as svc:
                 c = ready_client(port)
+                rec = Recorder(c)
                 try:
                     pid = c.status()["streamer"]["pid"]
+                    t_from = time.monotonic()
                     plan = plan_from_arm(c, _goal(c))
                     ex = c.execute(plan["plan_id"])
                     if not _following(c) or (time.sleep(0.4) or c.status()["state"] != "following"):
-                        early.append(ex.wait(10))
+                        retry_on_stall(early, rec, t_from, ex.wait(10), "following when the server is killed")
                         continue
+                    t_kill = time.monotonic()
                     os.kill(svc.pid, signal.SIGKILL)
                     ev = ex.wait(10)
                 finally:
+                    rec.close()
                     c.close()
-                if ev["event"] == "aborted" and ev.get("reason") != "client_lost":  # a stall got there first
-                    early.append(ev)
+                if ev["event"] == "aborted" and ev.get("reason") != "client_lost":  # a stall got there first?
+                    retry_on_stall(early, rec, t_from, ev, "the streamer's own stop after the kill", t_to=t_kill)
                     continue
                 assert ev["event"] == "stopped", ev
                 wait_for(lambda: not os.path.exists(f"/proc/{pid}") or open(f"/proc/{pid}/stat").read().split()[2] == "Z",
                          10, "the orphaned streamer exits")
                 print(f"\nserver killed -> {ev['event']} ({ev.get('reason')}); streamer {pid} exited; early {len(early)}")
                 return
-    pytest.fail(f"no attempt was following when the server was killed: {early}")

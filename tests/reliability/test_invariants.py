@@ -180,7 +180,7 @@ def test_streamed_real_plans_and_stops_pass_the_arms_monitor(tmp_path):
 
     from planner.robot_model import RobotModel
     from tests.reliability.invariant_cases import polyline_distance
-    from tests.service.e2e_helpers import execute_until_done
+    from tests.service.e2e_helpers import Recorder, execute_until_done, retry_on_stall
     from tests.service.procs import free_port, plan_from_arm, ready_client, service, sim_arm, wait_for
 
     port = free_port()
@@ -190,17 +190,27 @@ def test_streamed_real_plans_and_stops_pass_the_arms_monitor(tmp_path):
         sent: list[dict] = []  # every setpoint on the wire, as an outside client sees them
         sub = c.session.declare_subscriber(c.keys.state, lambda s: last.update(json.loads(s.payload.to_bytes())))
         sub_sp = c.session.declare_subscriber(c.keys.setpoints, lambda s: sent.append(json.loads(s.payload.to_bytes())))
+        rec = Recorder(c)
         try:
             before = wait_for(lambda: dict(last) if last else None, 10, "arm state")
-            plan, ex, done, tries = execute_until_done(c, [0.5, -0.3, -0.5, 0.4, 0.3, 0.6], attempts=3, timeout=60)
+            plan, ex, done, tries = execute_until_done(c, [0.5, -0.3, -0.5, 0.4, 0.3, 0.6], timeout=60, rec=rec)
             started = next(e for e in ex.events() if e["event"] == "started")
             assert started["scene"] == "default" and started["goal"] == "joints"
-            # a stop mid-motion: the stop profile is monitored too
-            plan2 = plan_from_arm(c, [0.0, 0.0, -0.2, 0.0, 0.3, 0.0])
-            ex2 = c.execute(plan2["plan_id"])
-            time.sleep(0.6)
-            c.stop("test")
-            ev2 = ex2.wait(20)
+            # a stop mid-motion: the stop profile is monitored too (one retry, on a measured stall only)
+            early: list = []
+            for attempt in range(2):
+                t_from = time.monotonic()
+                home, far = np.array([0.0, 0.0, -0.2, 0.0, 0.3, 0.0]), np.array([0.5, -0.3, -0.5, 0.4, 0.3, 0.6])
+                goal = home if np.abs(np.array(c.status()["arm"]["q"]) - home).max() > 0.5 else far
+                plan2 = plan_from_arm(c, goal.tolist())
+                ex2 = c.execute(plan2["plan_id"])
+                time.sleep(0.6)
+                c.stop("test")
+                ev2 = ex2.wait(20)
+                if ev2["event"] == "stopped":
+                    break
+                retry_on_stall(early, rec, t_from, ev2, "the execution stopped by the test")
+                wait_for(lambda: c.status()["state"] == "idle" and max(abs(v) for v in last["qd"]) < 0.01, 10, "idle")
             time.sleep(0.3)
             after = dict(last)
             n = after["monitored"] - before["monitored"]
@@ -233,6 +243,7 @@ def test_streamed_real_plans_and_stops_pass_the_arms_monitor(tmp_path):
             assert np.all(np.asarray(mine[-1]["qd"]) == 0) and np.all(np.asarray(mine[-1]["qdd"]) == 0)
             assert max(abs(v) for v in last["qd"]) < 0.05  # the arm at rest
         finally:
+            rec.close()
             sub_sp.undeclare()
             sub.undeclare()
             c.close()

@@ -21,8 +21,7 @@ from service.deploy.render import render
 from tests.service.e2e_helpers import execute_until_done
 from tests.service.procs import FAKE, free_port, spawn, terminate, wait_for
 
-pytestmark = [pytest.mark.e2e, pytest.mark.flaky(reruns=0),
-              pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl")]
+pytestmark = [pytest.mark.e2e, pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl")]
 GOAL_A, GOAL_B = [0.6, -0.2, -0.4, 0.3, 0.3, 0.4], [0.0, 0.0, -0.2, 0.0, 0.3, 0.0]
 
 
@@ -128,16 +127,20 @@ def test_intruder_with_a_valid_certificate_can_do_nothing(secure):
         before = dict(st)
         q = before["q"]
         for k in range(100):
-            s.put("adl/xarm6/setpoints", json.dumps({"execution_id": "evil", "seq": 10**9 + k, "t": k * 0.004,
+            s.put("adl/xarm6/setpoints", json.dumps({"execution_id": "evil", "arm_id": "arm0", "seq": 10**9 + k, "t": k * 0.004,
                                                      "q": [v + 0.0001 * k for v in q], "qd": [0.025] * 6, "qdd": [0.0] * 6}))
             s.put("adl/xarm6/state/arm0", json.dumps({"arm_id": "arm0", "t": 0, "q": [0.0] * 6, "qd": [0.0] * 6,
                                                       "seq": 10**9 + k, "mode": "fault"}))
             time.sleep(0.004)
         time.sleep(0.3)
         after = dict(st)
-        assert after["accepted"] == before["accepted"] and after["rejected"] == before["rejected"]
-        assert after["setpoint_seq"] == before["setpoint_seq"]
-        assert ui.status()["arm_states_invalid"]["count"] == 0  # its states never reached the service
+        # addressed to arm0, so the arm would apply, reject or ignore each one that reached it: no counter moves
+        assert [after[k] for k in ("accepted", "rejected", "ignored", "setpoint_seq")] == \
+            [before[k] for k in ("accepted", "rejected", "ignored", "setpoint_seq")]
+        # its states (valid, seq 1e9 and up, mode fault) never reached the service: not invalid, not arm0's either
+        status = ui.status()
+        assert status["arm_states_invalid"]["count"] == 0
+        assert status["arm"]["seq"] < 10**9 and status["arm"]["mode"] != "fault", status["arm"]
         # 3. while an authorized execution streams, the intruder reads nothing and its fake 'fault' states do not count
         stop_fake = threading.Event()
 
@@ -188,11 +191,13 @@ def test_authorized_ui_may_not_publish_setpoints(secure):
     ui, st = secure["ui"], secure["arm_state"]
     before = dict(st)
     for k in range(50):
-        ui.session.put("adl/xarm6/setpoints", json.dumps({"execution_id": "ui", "seq": 2 * 10**9 + k, "t": 0.0,
+        ui.session.put("adl/xarm6/setpoints", json.dumps({"execution_id": "ui", "arm_id": "arm0", "seq": 2 * 10**9 + k, "t": 0.0,
                                                           "q": before["q"], "qd": [0.0] * 6, "qdd": [0.0] * 6}))
         time.sleep(0.004)
     time.sleep(0.3)
-    assert st["accepted"] == before["accepted"] and st["rejected"] == before["rejected"]
+    # addressed to arm0: each one that reached the arm would move one of these counters
+    assert [st[k] for k in ("accepted", "rejected", "ignored", "setpoint_seq")] == \
+        [before[k] for k in ("accepted", "rejected", "ignored", "setpoint_seq")]
 
 
 def test_certificate_from_another_ca_and_plain_tcp_are_refused(secure):

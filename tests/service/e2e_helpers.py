@@ -87,6 +87,26 @@ def stall_evidence(rec: Recorder, t_from: float, t_to: float, ev: dict | None = 
     return f"arm state gap {gap * 1e3:.0f} ms" if gap > STALL_S else None
 
 
+STALL_ABORTS = ("arm_heartbeat_lost",)  # the only abort a stall of this machine causes; arm_fault is the product's
+
+
+def retry_on_stall(attempts: list, rec: Recorder, t_from: float, ev: dict | None = None, what: str = "",
+                   t_to: float | None = None) -> str:
+    """An attempt did not reach what its test checks (``what``; ``ev`` its terminal event, if any): recorded in
+    ``attempts``, and allowed one retry only, on measured evidence of a machine stall in [t_from, t_to]
+    (``stall_evidence``; t_to: ``ev``'s receive time, else now) and only when it ended by an abort a stall
+    causes (``STALL_ABORTS``) or by none. Anything else fails the test, naming every attempt. The one
+    implementation of the tests' retries: a test or a helper calls it once per step, never nested."""
+    t_to = t_to if t_to is not None else (ev or {}).get("_recv", time.monotonic())
+    stall = stall_evidence(rec, t_from, t_to, ev)
+    attempts.append({"what": what, "event": ev, "stall": stall})
+    cause_ok = ev is None or (ev.get("event") == "aborted" and ev.get("reason") in STALL_ABORTS)
+    assert stall is not None and cause_ok and len(attempts) < 2, (
+        f"no retry without a measured stall (and one at most, never after {', '.join(STALL_ABORTS)}-free aborts "
+        f"such as arm_fault): {attempts}")
+    return stall
+
+
 def monitor_clean(rec: Recorder, after: float, arm_id: str = "arm0", timeout: float = 2.0) -> dict:
     """The arm's independent invariant monitor (clients/invariants.py, counters in its state) after ``after``:
     asserts it checked setpoints and counted zero violations over every setpoint the arm applied."""
@@ -133,57 +153,54 @@ def following_after(c, rec: Recorder, ex, t_from: float, attempts: list, after_s
     time.sleep(after_s)
     if c.status()["state"] == "following":
         return True
-    ev = ex.wait(5)
-    stall = stall_evidence(rec, t_from, ev["_recv"], ev)
-    attempts.append((ev, stall))
-    assert stall and ev.get("reason") == "arm_heartbeat_lost", attempts
+    retry_on_stall(attempts, rec, t_from, ex.wait(5), f"following {after_s} s after the start")
     end = time.monotonic() + 5
     while c.status()["state"] != "idle" and time.monotonic() < end:
         time.sleep(0.05)
     return False
 
 
-def execute_until_done(c, goal, attempts: int = 2, timeout: float = 20.0, rec: Recorder | None = None,
-                       arm_id: str = "arm0", **extra):
+def execute_until_done(c, goal, attempts: int = 2, timeout: float | None = 20.0, rec: Recorder | None = None,
+                       arm_id: str = "arm0", before_retry=None, plan_timeout: float | None = None, **extra):
     """Plan from the arm (no ``start``: the service begins at the arm's state) and execute to ``done``.
 
-    One retry at most (``attempts`` above 2 is not honoured), and only on measured evidence of a machine
-    stall (``stall_evidence``): an execution aborted by ``arm_heartbeat_lost`` or a start refused as
-    ``arm_state_stale``. ``arm_fault`` is never retried. Every execution's monitor count is asserted zero.
+    ``goal``: joints, or a whole plan request (an ``adl``). ``timeout``: for the execution (None: the plan's
+    duration + 30 s). One retry at most (``attempts`` above 2 is not honoured), only on measured evidence of
+    a machine stall (``retry_on_stall``) after an execution aborted by ``arm_heartbeat_lost`` or a start
+    refused as ``arm_state_stale``; ``before_retry()`` runs first (e.g. back to the task's start).
+    ``arm_fault`` is never retried. Every execution's monitor count is asserted zero.
     Returns (plan, execution, done event, attempts)."""
     if rec is None:
         own = Recorder(c)
         try:
             time.sleep(0.1)
-            return execute_until_done(c, goal, attempts, timeout, own, arm_id, **extra)
+            return execute_until_done(c, goal, attempts, timeout, own, arm_id, before_retry, plan_timeout, **extra)
         finally:
             own.close()
     from clients.client import ServiceError
 
-    tries = []
+    request = {**goal, **extra} if isinstance(goal, dict) else {"joints": list(goal), **extra}
+    tries: list = []
     for attempt in range(min(attempts, 2)):
+        if attempt and before_retry is not None:
+            before_retry()
         wait_at_rest(rec, arm_id)
         t_from = time.monotonic()
-        plan = c.plan({"joints": list(goal), **extra})
+        plan = c.plan(request, **({} if plan_timeout is None else {"timeout": plan_timeout}))
         assert plan["start_source"] == "arm", plan
         try:
             ex = c.execute(plan["plan_id"])
         except ServiceError as e:
-            tries.append(e.doc)
-            stall = stall_evidence(rec, t_from - 0.5, time.monotonic()) if e.code == "arm_state_stale" else None
-            if attempt == 0 and stall:
-                continue
-            raise
-        ev = ex.wait(timeout)
-        tries.append({**ev, "stall": None})
+            if e.code != "arm_state_stale":
+                raise
+            retry_on_stall(tries, rec, t_from - 0.5, None, f"execute refused: {e.doc}")
+            continue
+        ev = ex.wait(plan["duration_s"] + 30 if timeout is None else timeout)
         monitor_clean(rec, ev["_recv"], arm_id)
         if ev["event"] == "done":
-            return plan, ex, ev, tries
-        stall = (stall_evidence(rec, t_from, ev["_recv"], ev)
-                 if ev["event"] == "aborted" and ev.get("reason") == "arm_heartbeat_lost" else None)
-        tries[-1]["stall"] = stall
-        if attempt == 0 and stall:
-            time.sleep(0.5)
-            continue
-        break
+            return plan, ex, ev, [*tries, ev]
+        if attempts < 2:
+            break
+        retry_on_stall(tries, rec, t_from, ev, "execution to done")
+        time.sleep(0.5)
     raise AssertionError(f"the execution did not finish (a retry needs a measured stall): {tries}")

@@ -19,7 +19,7 @@ from clients.client import ServiceError
 from service.config import Keys, client_config
 from tests.service.procs import free_port, ready_client, service
 
-pytestmark = [pytest.mark.e2e, pytest.mark.flaky(reruns=0)]
+pytestmark = pytest.mark.e2e
 KEYS = Keys()
 Q = [0.1, -0.2, -0.3, 0.0, 0.4, 0.0]
 

@@ -1,7 +1,7 @@
 """Service + simulated arm as real processes over zenoh on loopback (fake planner: quintic motions).
 
 Retries: at most one, and only on a measured machine stall (tests/service/e2e_helpers.py); no blanket
-reruns (``flaky(reruns=0)``). Every execution asserts the arm's independent monitor counted nothing.
+reruns (tests/conftest.py). Every execution asserts the arm's independent monitor counted nothing.
 """
 
 import time
@@ -13,10 +13,11 @@ from clients.client import ServiceError
 from planner.api import Planner
 from planner.robot_model import RobotModel
 from tests.independent import fk_frames
-from tests.service.e2e_helpers import Recorder, execute_until_done, monitor_clean, rate_hz, stall_evidence, wait_at_rest
+from tests.service.e2e_helpers import (Recorder, execute_until_done, monitor_clean, rate_hz, retry_on_stall,
+                                      stall_evidence, wait_at_rest)
 from tests.service.procs import free_port, ready_client, service, sim_arm
 
-pytestmark = [pytest.mark.e2e, pytest.mark.flaky(reruns=0)]
+pytestmark = pytest.mark.e2e
 ROBOT = RobotModel.default()
 LIM = ROBOT.limits
 LONG = [1.0, -0.3, -0.5, 0.6, 0.5, 0.8]  # about 3.1 s from zero
@@ -61,12 +62,14 @@ def test_plan_without_start_begins_at_the_arm_and_executes(rig):
 
 def test_stream_rate_tracking_and_done(rig):
     c, rec = rig
-    for attempt in range(2):  # a retry only after a measured stall (an overrun is a stall over 100 ms)
-        plan, ex, done, tries = execute_until_done(c, _other(c, LONG, HOME), rec=rec)
+    tries: list = []
+    while True:  # one retry in all (never nested): after a measured stall (an overrun is a stall over 100 ms)
+        plan, ex, done, more = execute_until_done(c, _other(c, LONG, HOME), attempts=2 - len(tries), rec=rec)
+        tries += more
         sp = rec.setpoints(ex.execution_id)
         n = ex.reply["n_setpoints"]
         stall = stall_evidence(rec, sp[0][0], sp[-1][0], done) if done["timing"]["overruns"] or len(sp) < n else None
-        if stall is None:
+        if stall is None or len(tries) >= 2:
             break
     seqs = [s[1] for s in sp]
     assert seqs == sorted(seqs) and seqs[-1] - seqs[0] + 1 == n
@@ -132,18 +135,20 @@ def test_invalid_requests_answered_while_execution_runs_undisturbed(rig):
 
 def test_stop_mid_motion_brings_the_arm_to_rest_within_limits(rig):
     c, rec = rig
-    wait_at_rest(rec)
-    t_from = time.monotonic()
-    plan = c.plan({"joints": _other(c, HOME, LONG)})
-    ex = c.execute(plan["plan_id"])
-    time.sleep(0.8)
-    t0 = time.monotonic()
-    reply = c.stop("test")
-    took = time.monotonic() - t0
-    if reply["state"] == "idle":  # it ended before the stop: only a stall of this machine explains that
-        stall = stall_evidence(rec, t_from, time.monotonic(), ex.wait(5))
-        assert stall, (reply, ex.events()[-1])
-        pytest.xfail(f"execution ended before the stop after a measured stall ({stall})")
+    early: list = []
+    for attempt in range(2):
+        wait_at_rest(rec)
+        t_from = time.monotonic()
+        plan = c.plan({"joints": _other(c, HOME, LONG)})
+        ex = c.execute(plan["plan_id"])
+        time.sleep(0.8)
+        t0 = time.monotonic()
+        reply = c.stop("test")
+        took = time.monotonic() - t0
+        if reply["state"] != "idle":
+            break
+        # it ended before the stop: only a stall of this machine explains that (one retry)
+        retry_on_stall(early, rec, t_from, ex.wait(5), "stopping mid-motion")
     assert reply["state"] == "stopping" and reply["honoured_after_ms"] <= 8.0 + 25.0, reply
     ev = ex.wait(10)
     assert ev["event"] == "stopped", ev

@@ -11,7 +11,7 @@ from clients.client import ServiceError
 from tests.service.e2e_helpers import Recorder, following_after, wait_at_rest
 from tests.service.procs import free_port, ready_client, service, sim_arm, wait_for
 
-pytestmark = [pytest.mark.e2e, pytest.mark.flaky(reruns=0)]
+pytestmark = pytest.mark.e2e
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,7 @@ import pytest
 from tests.service.e2e_helpers import Recorder, monitor_clean, stall_evidence, wait_at_rest
 from tests.service.procs import free_port, ready_client, service, sim_arm
 
-pytestmark = [pytest.mark.e2e, pytest.mark.flaky(reruns=0)]
+pytestmark = pytest.mark.e2e
 REST = [0.3, -0.4, -1.1, 0.0, 1.5, 0.2]  # collision-free in the default scene, not planner.api.HOME
 
 

@@ -21,6 +21,7 @@ import httpx
 import numpy as np
 import pytest
 
+from tests.service.e2e_helpers import Recorder, retry_on_stall
 from tests.service.procs import ROOT, free_port, ready_client, spawn, terminate, wait_for
 
 CHROMIUM = os.environ.get("ADL_CHROMIUM", "/usr/bin/chromium")
@@ -84,18 +85,21 @@ class Rig:
         return float(np.abs(st[2]).max()) if st else float("nan")
 
     def home(self) -> None:
-        """Put the arm back at rest through the service (between tests), retrying environment stalls."""
+        """Put the arm back at rest through the service (between tests); one retry, on a measured stall only."""
         self.back_to_choose()
-        for _ in range(3):
+        early: list = []
+        for _ in range(3):  # a done motion, then (at most once) a retry after a measured stall, then the check
             wait_for(lambda: self.client.status()["state"] == "idle", 30, "service idle")
             q = self.arm_q()
             if np.abs(q - HOME).max() <= 0.005:
                 return
+            t_from = time.monotonic()
             plan = self.client.plan({"joints": HOME, "start": q.tolist(), "scene": "default", "seed": 1}, timeout=60)
             ev = self.client.execute(plan["plan_id"], connect=True).wait(plan["duration_s"] + 30)
             if ev["event"] == "done":
                 time.sleep(0.2)
                 continue
+            retry_on_stall(early, self.rec, t_from, ev, "the arm back at rest")
             self.notes.append(f"home: {ev['event']} {ev.get('reason')}")
             time.sleep(1.0)
         assert np.abs(self.arm_q() - HOME).max() <= 0.01, "could not put the arm back at rest"
@@ -111,7 +115,6 @@ def ui_token(log: Path, timeout: float = 60.0) -> str:
 
 @pytest.fixture(scope="session")
 def rig(tmp_path_factory, chromium_path):
-    from tests.service.e2e_helpers import Recorder
 
     tmp = tmp_path_factory.mktemp("ui")
     zport, hport = free_port(), free_port()

@@ -1,8 +1,8 @@
 """The assistive page in headless Chromium against the real service, planner and simulated arm.
 
 Screenshots and axe reports go to test-artifacts/ui/. No timing assertions: waits have generous
-timeouts; an execution aborted by this shared VM's scheduling stalls (arm fault / arm heartbeat) is
-retried, as in tests/service/e2e_helpers.execute_until_done.
+timeouts; an execution aborted by a stall of this shared VM is retried once, only on measured evidence
+of the stall (tests/service/e2e_helpers.retry_on_stall), never after an arm fault.
 """
 
 from __future__ import annotations
@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 
 from planner.robot_model import RobotModel
+from tests.service.e2e_helpers import retry_on_stall
 from tests.service.procs import wait_for
 from tests.ui.conftest import audit, shot
 
 pytestmark = pytest.mark.browser
 LIM = RobotModel.default().limits
-ENV_ABORTS = ("arm_fault", "arm_heartbeat_lost")
 
 
 def open_ui(page, rig, query: str = "reset=1"):
@@ -52,16 +52,19 @@ def result(page, rig, timeout: float = 90000) -> dict:
     return rig.state()["result"]
 
 
-def with_retries(rig, page, drive, attempts: int = 3) -> dict:
-    """``drive()`` goes from the task list to the finished screen; retried after environment aborts."""
-    for i in range(attempts):
+def with_retries(rig, page, drive) -> dict:
+    """``drive()`` goes from the task list to the finished screen; run once more only after an abort that a
+    measured stall of this machine explains (tests/service/e2e_helpers.retry_on_stall; never arm_fault)."""
+    early: list = []
+    while True:
+        t_from = time.monotonic()
         res = drive()
-        if res["event"] != "aborted" or res.get("reason") not in ENV_ABORTS or i == attempts - 1:
+        if res["event"] != "aborted":
             return res
-        rig.notes.append(f"attempt {i + 1} aborted by the environment: {res}")
+        retry_on_stall(early, rig.rec, t_from, res, "the task to its finished screen")
+        rig.notes.append(f"aborted by a measured stall, retried once: {early}")
         rig.home()
         wait_screen(page, "screen-choose")
-    return res
 
 
 def moving_fraction(rig, at_least: float, timeout: float = 30.0) -> None:
@@ -135,12 +138,13 @@ def test_pointer_flow_preview_execute_done_and_back_to_rest(page, rig):
     page.click("#screen-finished [data-action=rest]")
     wait_screen(page, "screen-preview")
     page.wait_for_selector("#pv-svg-side polyline.path")
+    t_from = time.monotonic()
     page.click("#go-btn")
     res = result(page, rig)
     if res["event"] == "done":
         wait_for(lambda: np.abs(rig.arm_q() - np.array([0.0, -0.5, -1.0, 0.0, 1.5, 0.0])).max() < 0.01, 10, "arm at rest")
-    else:
-        assert res.get("reason") in ENV_ABORTS, res
+    else:  # not retried (the flow above was checked), but only a measured stall may explain it
+        retry_on_stall([], rig.rec, t_from, res, "back to rest")
 
 
 def test_stop_during_motion_brings_the_simulated_arm_to_rest(page, rig):
@@ -316,7 +320,9 @@ def test_closing_the_page_during_motion_stops_the_arm(browser_ctx, rig):
     page = browser_ctx.new_page()
     target = longest_below(rig)
     open_ui(page, rig)
-    for attempt in range(3):
+    early: list = []
+    while True:
+        t_from = time.monotonic()
         page.click(f"[data-adl={target}]")
         wait_screen(page, "screen-preview")
         page.click("#go-btn")
@@ -324,7 +330,8 @@ def test_closing_the_page_during_motion_stops_the_arm(browser_ctx, rig):
         moving_fraction(rig, 0.1)
         if rig.state()["phase"] == "executing":
             break
-        rig.notes.append(f"close test attempt {attempt + 1}: {rig.state()['result']}")
+        retry_on_stall(early, rig.rec, t_from, rig.state()["result"], "executing when the page is closed")
+        rig.notes.append(f"close test retried once after a measured stall: {early}")
         rig.home()
         wait_screen(page, "screen-choose")
     page.close()  # the user's STOP button is gone: the app must stop the arm
