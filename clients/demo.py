@@ -6,6 +6,13 @@ planned on the simulated arm, prints a table (ADL, our verdict and reason, the p
 planning ms, duration, peak torque, final error) and writes figures and a report to demo-out/.
 Exits non-zero if an ADL the paper achieved fails to plan or to execute.
 
+The ADLs run one after the other as a user would ask for them, each from where the previous one
+ended (no return home in between). Planning overlaps the motions: a thread plans each ADL from the
+end of the previous plan while the arm executes (``PlanAhead``), the report's figures are drawn
+while the last motions run, and a cached workspace report is reused. Every execution starts with a
+connection verified from the arm's measured state (``connect``); a plan made ahead whose start the
+arm is not at is re-planned from the arm.
+
 This shared VM loses its CPU for 40-150 ms at a time, longer than the product's 40 ms heartbeat
 and the arm's 3-cycle (12 ms) watchdog: the demo runs the service with a 250 ms heartbeat and the
 arm with a 25-cycle (100 ms) watchdog, says so in its report, and re-plans and retries an
@@ -16,6 +23,7 @@ tests (tests/service/test_e2e_faults.py).
 from __future__ import annotations
 
 import json
+import queue
 import socket
 import threading
 import time
@@ -101,12 +109,75 @@ class ArmStateListener:
         self._sub.undeclare()
 
 
+class Figures:
+    """The report's figures drawn on a thread of their own from the trajectories planned ahead, while the arm
+    still moves; ``result`` redraws them if an ADL was re-planned since (the executed trajectories)."""
+
+    def __init__(self, out_dir: Path, trajectories: dict[str, dict]):
+        self.out_dir, self.drawn = out_dir, dict(trajectories)
+        self._figs: list[str] = []
+        self._thread = threading.Thread(target=self._draw, name="figures", daemon=True)
+        self._thread.start()
+
+    def _draw(self) -> None:
+        self._figs = write_figures(self.out_dir, self.drawn)
+
+    def result(self, trajectories: dict[str, dict]) -> list[str]:
+        self._thread.join()
+        if trajectories.keys() != self.drawn.keys() or any(t is not self.drawn[a] for a, t in trajectories.items()):
+            return write_figures(self.out_dir, trajectories)
+        return self._figs
+
+
+class PlanAhead:
+    """Plans the ADLs in order on a thread of its own while the arm executes: each from where the previous
+    feasible plan ends (the arm will be there), so the next plan is ready when the arm is. ``next()`` gives
+    (task, outcome, plan or None, trajectory or None) in order."""
+
+    def __init__(self, client, tasks, seed: int, start):
+        self._client, self._tasks, self._seed, self._start = client, list(tasks), seed, list(start)
+        self._out: queue.Queue = queue.Queue()
+        self.trajectories: dict[str, dict] = {}  # as planned ahead, by ADL
+        self.finished = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="plan-ahead", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        start = self._start
+        try:
+            for task in self._tasks:
+                o = AdlOutcome(task.id, task.table1_no, task.title, task.paper_verdict, False, "")
+                plan = _plan_adl(self._client, task.id, self._seed, o, start)
+                traj = self._client.fetch(o.plan_id, timeout=30) if plan is not None else None
+                if traj is not None:
+                    self.trajectories[task.id] = traj
+                    start = traj["q"][-1]
+                self._out.put((task, o, plan, traj))
+            self.finished.set()
+        except BaseException as e:  # noqa: BLE001 - re-raised by next() in the demo's thread
+            self._out.put(e)
+
+    def next(self, timeout: float = 300.0):
+        item = self._out.get(timeout=timeout)
+        if isinstance(item, BaseException):
+            raise item
+        return item
+
+
+# The order the demo runs the ADLs in (each from where the previous one ended, no return home in between;
+# the report lists them in Table 1's order): the order with the least motion, 71 s chained against 80 s
+# in Table 1's order and 95 s with a return home after each (the planner's durations of every ADL from
+# every other's end, seed 1). The two the planner refuses (feed: collision, from HOME as from door_open's
+# end; hold_heavy: a payload over the limit, whatever the start) last, so that the arm starts moving after
+# the quickest first plan.
+DEMO_ORDER = ("hold_medicine", "closet_hanger", "jar_lid", "ground_pick", "shelf_pick", "phone_ear", "door_open",
+              "pen_draw", "table_pick", "feed", "hold_heavy")
+
+
 def run_demo(out_dir: Path = ROOT_OUT, seed: int = 1, progress=None) -> dict:
     from planner.adl_catalog import ADL_TASKS, PAPER_FEASIBLE
     from planner.api import HOME
     from planner.kinematics import Kinematics
-
-    from .client import ServiceError
 
     out_dir.mkdir(parents=True, exist_ok=True)
     ep = free_endpoint()
@@ -114,64 +185,87 @@ def run_demo(out_dir: Path = ROOT_OUT, seed: int = 1, progress=None) -> dict:
     outcomes: list[AdlOutcome] = []
     trajectories: dict[str, dict] = {}
     say = progress or (lambda msg: None)
+    rank = {a: i for i, a in enumerate(DEMO_ORDER)}
+    tasks = sorted(ADL_TASKS, key=lambda t: rank.get(t.id, len(rank) + t.table1_no))
     serve = ["serve", "--listen", ep, "--workers", "1", "--heartbeat-ms", str(DEMO_HEARTBEAT_MS)]
     sim = ["sim-arm", "--connect", ep, "--watchdog-cycles", str(DEMO_WATCHDOG_CYCLES), "--q0", *map(str, HOME)]
+    figures = None
     with Children() as kids:
         kids.start("the service (adl-motion serve)", serve, out_dir / "service.log")
         kids.start("the simulated arm (adl-motion sim-arm)", sim, out_dir / "sim-arm.log")
         client = _connect(ep, kids)
         say(f"service and simulated arm up on {ep} (logs in {out_dir})")
         listener = ArmStateListener(client)
+        ahead = PlanAhead(client, tasks, seed, HOME)  # the arm starts at HOME (--q0)
         try:
-            for task in ADL_TASKS:
-                o = AdlOutcome(task.id, task.table1_no, task.title, task.paper_verdict, False, "")
-                plan = _plan_adl(client, listener, task.id, seed, o)
+            for _ in tasks:
+                task, o, plan, traj = ahead.next()
                 outcomes.append(o)
                 if plan is None:
                     say(f"{task.id}: infeasible ({o.reason}), planned in {o.plan_ms / 1000:.1f} s")
                     continue
-                traj = client.fetch(o.plan_id, timeout=30)
-                trajectories[task.id] = traj
-                for attempt in range(3):
-                    listener.wait_at_rest()
-                    try:
-                        final = client.execute(o.plan_id, connect=True, timeout=10).wait(timeout=o.duration_s + 30)
-                    except ServiceError as e:
-                        o.executed, o.detail = "refused", f"{e.code}: {e.message}"
-                        break
-                    o.executed = final.get("event", "")
-                    o.max_tracking_error_rad = final.get("max_tracking_error_rad")
-                    o.attempts = attempt + 1
-                    if o.executed != "aborted":
-                        break
-                    o.detail = f"execution aborted ({final.get('reason', '')}); retried after re-planning from the arm"
-                    _go_home(client, listener, task.scene, seed, say)
-                    if _plan_adl(client, listener, task.id, seed, o) is None:
-                        break
-                    traj = trajectories[task.id] = client.fetch(o.plan_id, timeout=30)
-                time.sleep(0.2)  # let the last state arrive
+                if figures is None and ahead.finished.is_set():  # every plan made: draw while the arm moves
+                    figures = Figures(out_dir, ahead.trajectories)
+                traj = trajectories[task.id] = _execute(client, listener, task.id, seed, o, traj)
                 q_arm = listener.q()
                 if q_arm is not None and o.executed == "done":
                     goal_q = np.asarray(traj["q"][-1])
                     o.final_error_mm = float(np.linalg.norm(kin.tcp(q_arm)[:3, 3] - kin.tcp(goal_q)[:3, 3]) * 1000)
-                say(f"{task.id}: planned in {o.plan_ms / 1000:.1f} s, executed {o.duration_s:.1f} s of motion: "
-                    f"{o.executed or 'not executed'}" + (f" after {o.attempts} attempts" if o.attempts > 1 else ""))
-                _go_home(client, listener, task.scene, seed, say)
+                say(f"{task.id}: planned in {o.plan_ms / 1000:.1f} s (while the arm moved), executed "
+                    f"{o.duration_s:.1f} s of motion: {o.executed or 'not executed'}"
+                    + (f" after {o.attempts} attempts" if o.attempts > 1 else ""))
         finally:
             listener.close()
             client.close()
+    outcomes.sort(key=lambda o: o.table1_no)
     workspace = _workspace(out_dir / "workspace", seed, say)
-    report = write_report(out_dir, outcomes, trajectories, workspace)
+    figs = figures.result(trajectories) if figures is not None else write_figures(out_dir, trajectories)
+    report = write_report(out_dir, outcomes, workspace, figs)
     failed = [o.id for o in outcomes if o.paper_verdict == PAPER_FEASIBLE and not (o.ok and o.executed == "done")]
     return {"ok": not failed, "endpoint": ep, "adls": [o.__dict__ for o in outcomes], "failed_feasible": failed,
             "report": str(report)}
 
 
-def _plan_adl(client, listener, adl: str, seed: int, o: AdlOutcome):
-    """Plan an ADL through the service from where the arm is; fills ``o``; None if infeasible."""
+def _execute(client, listener, adl: str, seed: int, o: AdlOutcome, traj: dict) -> dict:
+    """Executes ``o``'s plan (with a verified connection from the arm); the trajectory executed. A plan made
+    ahead whose start the arm is not at (an earlier motion was retried) is re-planned from the arm; an
+    execution a stall aborted is re-planned from the arm and retried (at most twice)."""
     from .client import ServiceError
 
-    req = {"adl": adl, "seed": seed}  # no "start": the service plans from where the arm is (start_source "arm")
+    replanned = False
+    for attempt in range(3):
+        listener.wait_at_rest()
+        try:
+            final = client.execute(o.plan_id, connect=True, timeout=10).wait(timeout=o.duration_s + 30)
+        except ServiceError as e:
+            if e.code in ("start_mismatch", "arm_moving") and not replanned:
+                replanned = True
+                o.detail = f"{e.code}: re-planned from the arm"
+                if _plan_adl(client, adl, seed, o) is None:
+                    return traj
+                traj = client.fetch(o.plan_id, timeout=30)
+                continue
+            o.executed, o.detail = "refused", f"{e.code}: {e.message}"
+            return traj
+        o.executed = final.get("event", "")
+        o.max_tracking_error_rad = final.get("max_tracking_error_rad")
+        o.attempts = attempt + 1
+        if o.executed != "aborted":
+            break
+        o.detail = f"execution aborted ({final.get('reason', '')}); retried after re-planning from the arm"
+        if _plan_adl(client, adl, seed, o) is None:
+            break
+        traj = client.fetch(o.plan_id, timeout=30)
+    listener.wait_at_rest(timeout=1.0)  # the arm settled on the last setpoint; its state arrived
+    return traj
+
+
+def _plan_adl(client, adl: str, seed: int, o: AdlOutcome, start=None):
+    """Plans an ADL through the service from ``start`` (None: from where the arm is, ``start_source``
+    "arm"); fills ``o``; None if infeasible."""
+    from .client import ServiceError
+
+    req = {"adl": adl, "seed": seed, **({} if start is None else {"start": list(start)})}
     t0 = time.perf_counter()
     try:
         plan = client.plan(req, timeout=120)
@@ -183,28 +277,6 @@ def _plan_adl(client, listener, adl: str, seed: int, o: AdlOutcome):
     o.duration_s, o.peak_torque_nm = plan["duration_s"], plan["peak_torque_nm"]
     o.energy_j, o.min_clearance_m, o.plan_id = plan["energy_j"], plan["min_clearance_m"], plan["plan_id"]
     return plan
-
-
-def _go_home(client, listener, scene: str, seed: int, say) -> None:
-    """Back to the home pose, through the service like any other plan."""
-    from planner.api import HOME
-
-    from .client import ServiceError
-
-    listener.wait_at_rest()
-    q = listener.q()
-    if q is None or float(np.max(np.abs(q - np.asarray(HOME)))) < 0.005:
-        return
-    for _ in range(3):
-        listener.wait_at_rest()
-        try:
-            home = client.plan({"joints": list(HOME), "scene": scene, "seed": seed}, timeout=60)  # from the arm
-            ev = client.execute(home["plan_id"], connect=True, timeout=10).wait(timeout=home["duration_s"] + 30)
-            if ev.get("event") == "done":
-                return
-        except ServiceError as e:
-            say(f"could not return home: {e.code} {e.message}")
-            return
 
 
 # The demo's workspace report: fewer samples than `adl-motion workspace` (its defaults take a minute
@@ -301,8 +373,8 @@ COLUMNS = (
 )
 
 
-def write_report(out_dir: Path, outcomes: list[AdlOutcome], trajectories: dict[str, dict], workspace: dict | None = None) -> Path:
-    """demo-out/report.md, results.json and figures (joint torques per ADL, TCP paths)."""
+def write_figures(out_dir: Path, trajectories: dict[str, dict]) -> list[str]:
+    """The report's figures (joint torques per ADL, TCP paths); their file names."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -313,7 +385,6 @@ def write_report(out_dir: Path, outcomes: list[AdlOutcome], trajectories: dict[s
 
     lim = RobotModel.default().limits
     kin = Kinematics()
-    (out_dir / "results.json").write_text(json.dumps([o.__dict__ for o in outcomes], indent=2))
     figs = []
     if trajectories:
         n = len(trajectories)
@@ -334,6 +405,13 @@ def write_report(out_dir: Path, outcomes: list[AdlOutcome], trajectories: dict[s
         figs.append("torques.png")
         _tcp_paths_figure(plt, out_dir / "tcp_paths.png", trajectories, kin)
         figs.append("tcp_paths.png")
+    return figs
+
+
+def write_report(out_dir: Path, outcomes: list[AdlOutcome], workspace: dict | None = None,
+                 figs: list[str] = ()) -> Path:
+    """demo-out/report.md and results.json (``figs``: the figures' file names, ``write_figures``)."""
+    (out_dir / "results.json").write_text(json.dumps([o.__dict__ for o in outcomes], indent=2))
     lines = ["# adl-motion demo report", "", f"Generated {time.strftime('%Y-%m-%d %H:%M:%S')}.", "",
              "| no. | ADL | ours | reason | paper | plan [ms] | duration [s] | peak torque [N·m] | energy [J] | execution | final error [mm] |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
@@ -342,6 +420,8 @@ def write_report(out_dir: Path, outcomes: list[AdlOutcome], trajectories: dict[s
         lines.append(f"| {o.table1_no} | {o.id} | {'feasible' if o.ok else 'infeasible'} | {o.reason} | {o.paper_verdict} | "
                      f"{o.plan_ms:.0f} | {o.duration_s:.1f} | {peak} | {o.energy_j:.1f} | {o.executed or '-'} | "
                      f"{'' if o.final_error_mm is None else f'{o.final_error_mm:.2f}'} |")
+    lines += ["", "Each ADL was planned from where the arm was when its turn came (the end of the previous one; the "
+                  "first from HOME), while the arm executed the previous one."]
     lines += ["", "Columns:", ""] + [f"- **{c}**: {what}." for c, what in COLUMNS]
     lines += ["", "Reasons for infeasible ADLs:", ""]
     lines += [f"- **{o.id}** ({o.reason}): {o.detail}" for o in outcomes if not o.ok]

@@ -53,6 +53,8 @@ from typing import Any, Callable
 import numpy as np
 import zenoh
 
+from planner.collision import AttachedObject
+from planner.pipeline import speed_points
 from planner.robot_model import JointLimits, RobotModel
 from planner.setpoints import ArmState, connect, stop_from
 from planner.stopping import STREAM, PathStopPlanner, StopOptions, StopStepper
@@ -228,23 +230,28 @@ def ruckig_connect(limits: JointLimits, q_from, q_to, scale=(0.25, 0.5, 0.5), dt
     return s.q[1:], s.qd[1:], s.qdd[1:]
 
 
-def verified_connection(arm_q, arm_qd, start, pipeline, payload_kg: float, cfg: ExecutorConfig):
+def verified_connection(arm_q, arm_qd, start, pipeline, payload_kg: float, cfg: ExecutorConfig,
+                        attached: str | None = None):
     """The jerk-limited connection from the arm's measured state to the plan's ``start`` (at rest), verified by
     ``planner.verification.verify`` against the full limits, the payload's torques, the scene's clearances and the
-    near-user speed limits (``pipeline``: the plan's ``PlanningPipeline``; None for a plan without a scene).
+    near-user speed limits (``pipeline``: the plan's ``PlanningPipeline``; None for a plan without a scene), of the
+    TCP and, with ``attached`` (the object the plan's first segment carries), of that object: its clearance
+    with its margin and the speed of its bounding box's corners.
 
     Made with ``cfg.connect_scale`` of the limits; over the near-user speed limit, again twice as slow in time
     (velocity, acceleration and jerk limits / 2, 4, 8; up to ``cfg.connect_slowdowns`` times). Returns ``(stream, report)``; raises ``StartRefused`` (``connection_unverified``,
     the verifier's reason and facts) when no connection passes.
     """
     robot = pipeline.robot if pipeline is not None else RobotModel.default()
-    checker = pipeline.checker if pipeline is not None else None
+    obj = AttachedObject.named(attached) if attached else None
+    checker = None if pipeline is None else pipeline.checker if obj is None else pipeline.checker_for(obj)
     speed = pipeline.speed_limits_for(payload_kg) if pipeline is not None else None
+    points = speed_points(obj)
     state = ArmState.of(arm_q, arm_qd)
     scale = tuple(cfg.connect_scale)
     for attempt in range(cfg.connect_slowdowns + 1):
         stream = connect(state, start, scaled_limits(robot.limits, scale), dt=cfg.dt)
-        report = verify(stream, robot, robot.limits, payload_kg, checker, None, speed)
+        report = verify(stream, robot, robot.limits, payload_kg, checker, None, speed, speed_points_tcp=points)
         if report.ok or report.reason != "speed_limit":
             break
         # twice as slow in time: the same profile shape, every speed halved (v/2, a/4, j/8)

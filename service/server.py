@@ -207,7 +207,8 @@ class Server:
                                arm_q=q.round(6).tolist(), plan_start=plan.q[0].round(6).tolist(),
                                max_deviation_rad=round(dev, 6), connect_max_rad=limit)
         stream, _ = verified_connection(q, np.asarray(arm["qd"]), plan.q[0], self._pipeline(plan.meta),
-                                        float(plan.meta.get("payload_kg") or 0.0), self.opts.executor)
+                                        float(plan.meta.get("payload_kg") or 0.0), self.opts.executor,
+                                        attached=plan.meta.get("attached_at_start"))
         return stream
 
     def _pipeline(self, meta: dict):

@@ -54,7 +54,9 @@ def _plan_result(planner, doc: dict) -> dict[str, Any]:
     blob = json.dumps(jsonable(traj), allow_nan=False, separators=(",", ":")).encode()
     meta = {"scene": traj.get("scene") or doc.get("scene") or "default",
             "payload_kg": max(float(doc.get("payload_kg") or 0.0), float(traj.get("payload_kg") or 0.0)),
-            "goal": next((k for k in ("adl", "pose", "joints") if k in doc), None)}
+            "goal": next((k for k in ("adl", "pose", "joints") if k in doc), None),
+            # what the gripper carries at the plan's start: the connection to it is verified carrying it too
+            "attached_at_start": (traj.get("segments") or [{}])[0].get("attached")}
     return {"summary": summary, "trajectory_json": blob, "dt": float(traj.get("dt", 0.004)), "meta": meta, **arrays}
 
 

@@ -81,6 +81,9 @@ class _Strict:
     def speed_limits_for(self, payload_kg):
         return RegionSpeedLimits(elsewhere_mps=0.1)
 
+    def checker_for(self, attached):
+        return None
+
 
 def test_over_the_speed_limit_the_connection_is_made_again_slower():
     fast, rep_fast = verified_connection(REST, np.zeros(6), REST + 0.09, None, 0.0, CFG)
@@ -108,3 +111,38 @@ def test_parse_state_names_the_bad_field(change, field):
     assert parse_state(GOOD, "a")["setpoint_seq"] == 7
     with pytest.raises(StateInvalid):
         parse_state([GOOD], "a")
+
+
+def _object_points(name: str) -> np.ndarray:
+    """Flange-frame points spread over the carried object's whole bounding box (objects.yaml read directly,
+    rpy by scipy): the oracle of its speed, independent of the verifier's own corner points."""
+    import yaml
+    from scipy.spatial.transform import Rotation
+
+    from collision_models.loader import OBJECTS_FILE
+
+    o = yaml.safe_load(OBJECTS_FILE.read_text())["objects"][name]
+    size = o["size"]
+    half = np.asarray(size) / 2 if o["shape"] == "box" else np.array([size[0], size[0], size[1] / 2])  # or a cylinder
+    g = np.linspace(-1, 1, 5)
+    local = np.array([[x, y, z] for x in g for y in g for z in g]) * half
+    R = Rotation.from_euler("xyz", o["pose"]["rpy"]).as_matrix()
+    return local @ R.T + np.asarray(o["pose"]["position"]) + np.asarray(ROBOT.tool.tcp_xyz)
+
+
+def test_a_connection_carrying_an_object_keeps_the_object_within_the_near_user_speed():
+    """A 0.09 rad wrist turn moves the TCP slowly but swings a carried hanger (42 cm wide): the connection to a
+    plan whose first segment carries it is slowed until every point of the hanger is within the 0.1 m/s cap."""
+    q0 = REST.copy()
+    start = REST + [0.0, 0.0, 0.0, 0.09, 0.09, 0.09]
+    bare, _ = verified_connection(q0, np.zeros(6), start, _Strict(), 0.0, CFG)
+    carried, rep = verified_connection(q0, np.zeros(6), start, _Strict(), 0.0, CFG, attached="hanger")
+    pts = _object_points("hanger")
+
+    def fastest(Q):
+        P = np.array([(fk_frames(q)[5] @ np.c_[pts, np.ones(len(pts))].T).T[:, :3] for q in Q])
+        return float((np.linalg.norm(np.diff(P, axis=0), axis=2) / 0.004).max())
+
+    assert rep.ok and len(carried) > len(bare)
+    assert fastest(bare.q) > 0.1  # the check was needed: the hanger was over the cap in the bare connection
+    assert fastest(carried.q) <= 0.1 * (1 + 1e-3)
