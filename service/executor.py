@@ -272,7 +272,7 @@ def stop_facts(stopper) -> dict[str, Any]:
         "stop_method": None if stopper.method is None else stopper.method.value,
         "stop_delay_s": round(stopper.delay_s, 4),
         # the off-path fallback refused: why (the verified stream to rest was streamed instead)
-        "stop_replaced": getattr(stopper, "replaced", None)}
+        "stop_replaced": stopper.replaced}
 
 
 class _RowStepper:
