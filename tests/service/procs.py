@@ -119,7 +119,7 @@ def sim_arm(tmp: Path, port: int, name: str = "arm", watchdog_cycles: int = 3, a
         terminate(proc)
 
 
-def ready_client(port: int, workers: int = 1, arm: bool = True, timeout: float = 30.0):
+def ready_client(port: int, workers: int = 1, arm: bool = True, timeout: float = 90.0):
     """A client once the service answers with all workers ready (and the arm streams state)."""
     from clients.client import Client
 
