@@ -13,12 +13,14 @@ limits passes on what the arm received.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import threading
 import time
 
 import numpy as np
+import pinocchio as pin
 import pytest
 import zenoh
 
@@ -30,6 +32,7 @@ from planner.verification import verify
 from service.config import Keys, client_config, service_config
 from service.executor import Executor, ExecutorConfig
 from service.plan_store import StoredPlan
+from tests.reliability.invariant_cases import polyline_distance
 from tests.service.procs import free_port
 
 ROBOT = RobotModel.default()
@@ -104,13 +107,13 @@ def real_plan():
     return res.stream, float(res.trajectory().get("payload_kg") or 0.0), p.pipeline("default")
 
 
-def test_a_stop_forced_onto_the_fallback_streams_only_verified_setpoints_and_says_so(real_plan):
-    stream, payload, pipe = real_plan
+@contextlib.contextmanager
+def executing(stream, payload, cfg: ExecutorConfig):
+    """A real ``Executor`` on a loopback zenoh session streaming ``stream`` to an ``EchoArm``; yields
+    (executor, status events, setpoints received by an outside subscriber as (receive time, doc))."""
     port = free_port()
     keys = Keys()
     endpoint = f"tcp/127.0.0.1:{port}"
-    # heartbeat 1 s: this test is about the stop, a stall of this shared machine must not turn it into an abort
-    cfg = ExecutorConfig(heartbeat_timeout_s=1.0, stop_options=StopOptions(off_path=False, **NO_RETIMING))
     session = zenoh.open(service_config(listen=endpoint))
     events, received = [], []
     sub_ev = session.declare_subscriber(keys.status, lambda s: events.append(json.loads(s.payload.to_bytes())))
@@ -127,18 +130,7 @@ def test_a_stop_forced_onto_the_fallback_streams_only_verified_setpoints_and_say
                           qdd=stream.qdd, dt=stream.dt, meta={"payload_kg": payload})
         out = ex.execute(plan)
         assert out["ok"], out
-        fast = float(np.abs(stream.qd).max(axis=1).max())
-        end = time.monotonic() + 30
-        while time.monotonic() < end:  # stop where the arm moves fast (a moving setpoint, far from rest)
-            if received and max(abs(v) for v in received[-1][1]["qd"]) > 0.5 * fast:
-                break
-            time.sleep(0.002)
-        t_stop = time.monotonic()
-        reply = ex.stop("test")
-        assert reply["state"] == "stopping", reply
-        end = time.monotonic() + 30
-        while not any(e["event"] in ("stopped", "aborted", "done") for e in events) and time.monotonic() < end:
-            time.sleep(0.02)
+        yield ex, events, received
     finally:
         ex.close()
         sub_sp.undeclare()
@@ -146,9 +138,41 @@ def test_a_stop_forced_onto_the_fallback_streams_only_verified_setpoints_and_say
         arm.close()
         sub_ev.undeclare()
         session.close()
-    final = [e for e in events if e["event"] in ("stopped", "aborted", "done")]
-    assert final and final[0]["event"] == "stopped", events
-    assert final[0]["stop_method"] == "stream_to_rest" and final[0]["stop_replaced"] == "off_path_unverified", final
+
+
+def _when_fast(stream, received, share: float = 0.5) -> None:
+    """Until the arm receives a setpoint faster than ``share`` of the plan's fastest joint speed."""
+    fast = float(np.abs(stream.qd).max(axis=1).max())
+    end = time.monotonic() + 30
+    while time.monotonic() < end:
+        if received and max(abs(v) for v in received[-1][1]["qd"]) > share * fast:
+            return
+        time.sleep(0.002)
+    raise AssertionError("the execution never got fast")
+
+
+def _final(events, timeout: float = 30.0) -> dict:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        final = [e for e in events if e["event"] in ("stopped", "aborted", "done")]
+        if final:
+            return final[0]
+        time.sleep(0.02)
+    raise AssertionError(f"no terminal event: {events}")
+
+
+def test_a_stop_forced_onto_the_fallback_streams_only_verified_setpoints_and_says_so(real_plan):
+    stream, payload, pipe = real_plan
+    # heartbeat 1 s: this test is about the stop, a stall of this shared machine must not turn it into an abort
+    cfg = ExecutorConfig(heartbeat_timeout_s=1.0, stop_options=StopOptions(off_path=False, **NO_RETIMING))
+    with executing(stream, payload, cfg) as (ex, events, received):
+        _when_fast(stream, received)  # stop where the arm moves fast (a moving setpoint, far from rest)
+        t_stop = time.monotonic()
+        reply = ex.stop("test")
+        assert reply["state"] == "stopping", reply
+        final = _final(events)
+    assert final["event"] == "stopped", events
+    assert final["stop_method"] == "stream_to_rest" and final["stop_replaced"] == "off_path_unverified", final
     # every setpoint the arm received is one of the plan's own (verified) setpoints, exactly
     index = {tuple(q): i for i, q in enumerate(stream.q.tolist())}
     got = sorted(received, key=lambda x: x[1]["seq"])
@@ -169,3 +193,37 @@ def test_a_stop_forced_onto_the_fallback_streams_only_verified_setpoints_and_say
     tail = _make_stream(stream.dt, stream.q[k_req:r + 1], stream.qd[k_req:r + 1], stream.qdd[k_req:r + 1], "stop")
     rep = verify(tail, ROBOT, ROBOT.limits, payload, pipe.checker, None, pipe.speed_limits_for(payload))
     assert rep.ok, (rep.reason, rep.detail)
+
+
+def test_an_internal_error_while_following_stops_the_arm_on_the_verified_path(real_plan, monkeypatch):
+    """The executor's own fault mid-motion (here: its heartbeat check raises): the emergency stop is the
+    path-keeping stop from the last setpoint sent, reported as such; every setpoint the arm received, the
+    stop's included, lies within 1 mm (at the flange, pinocchio FK) of the plan's flange polyline, and the
+    last one is at rest."""
+    stream, payload, _ = real_plan
+    cfg = ExecutorConfig(heartbeat_timeout_s=1.0)
+    with executing(stream, payload, cfg) as (ex, events, received):
+        _when_fast(stream, received)
+
+        def broken(*_):
+            raise RuntimeError("injected executor fault")
+
+        monkeypatch.setattr(ex, "_heartbeat_fault", broken)
+        final = _final(events)
+    assert final["event"] == "aborted" and final["reason"] == "internal_error", final
+    assert final["stop_method"] == "path_stop", final
+    got = [d for _, d in sorted(received, key=lambda x: x[1]["seq"])]
+    assert len(got) < len(stream) and not any(got[-1]["qd"]) and not any(got[-1]["qdd"])
+    model = ROBOT.pin_model
+    data = model.createData()
+    fid = model.getFrameId("flange")
+
+    def flange(Q):
+        out = []
+        for q in Q:
+            pin.framesForwardKinematics(model, data, np.asarray(q, float))
+            out.append(data.oMf[fid].translation.copy())
+        return np.asarray(out)
+
+    dist = polyline_distance(flange(stream.q), flange([d["q"] for d in got]))
+    assert dist.max() <= 1e-3, float(dist.max())
