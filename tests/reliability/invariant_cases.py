@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 
 from clients.invariants import InvariantMonitor, check_joint_stream, scene_document
 from planner.robot_model import RobotModel
@@ -57,6 +58,18 @@ def stop_case(rng: np.random.Generator) -> dict[str, int]:
 
 
 STOP_METHODS: dict[str, int] = {}
+
+
+def flange_xyz(Q) -> np.ndarray:
+    """Flange positions (N, 3), base frame, by pinocchio's FK directly (not the planner's kinematics)."""
+    model = RobotModel.default().pin_model
+    data = model.createData()
+    fid = model.getFrameId("flange")
+    out = []
+    for q in Q:
+        pin.framesForwardKinematics(model, data, np.asarray(q, float))
+        out.append(data.oMf[fid].translation.copy())
+    return np.asarray(out)
 
 
 def polyline_distance(P: np.ndarray, X: np.ndarray) -> np.ndarray:

@@ -176,10 +176,7 @@ def test_streamed_real_plans_and_stops_pass_the_arms_monitor(tmp_path):
     import json
     import time
 
-    import pinocchio as pin
-
-    from planner.robot_model import RobotModel
-    from tests.reliability.invariant_cases import polyline_distance
+    from tests.reliability.invariant_cases import flange_xyz, polyline_distance
     from tests.service.e2e_helpers import Recorder, execute_until_done, retry_on_stall
     from tests.service.procs import free_port, plan_from_arm, ready_client, service, sim_arm, wait_for
 
@@ -224,18 +221,7 @@ def test_streamed_real_plans_and_stops_pass_the_arms_monitor(tmp_path):
             mine = [d for d in sent if d["execution_id"] == ex2.execution_id]
             traj = np.asarray(c.fetch(plan2["plan_id"], timeout=30)["q"])
             Q = np.asarray([d["q"] for d in mine])
-            model = RobotModel.default().pin_model
-            data = model.createData()
-            fid = model.getFrameId("flange")
-
-            def flange(qs):
-                out = []
-                for q in qs:
-                    pin.framesForwardKinematics(model, data, np.asarray(q, float))
-                    out.append(data.oMf[fid].translation.copy())
-                return np.asarray(out)
-
-            dist = polyline_distance(flange(traj), flange(Q))
+            dist = polyline_distance(flange_xyz(traj), flange_xyz(Q))
             print(f"stop on the wire: {len(mine)} of the plan's {len(traj)} setpoints sent, max flange distance "
                   f"from the plan {dist.max() * 1e3:.4f} mm")
             assert len(mine) < len(traj)  # it really stopped before the end

@@ -20,7 +20,6 @@ import threading
 import time
 
 import numpy as np
-import pinocchio as pin
 import pytest
 import zenoh
 
@@ -32,7 +31,7 @@ from planner.verification import verify
 from service.config import Keys, client_config, service_config
 from service.executor import Executor, ExecutorConfig
 from service.plan_store import StoredPlan
-from tests.reliability.invariant_cases import polyline_distance
+from tests.reliability.invariant_cases import flange_xyz, polyline_distance
 from tests.service.procs import free_port
 
 ROBOT = RobotModel.default()
@@ -214,16 +213,5 @@ def test_an_internal_error_while_following_stops_the_arm_on_the_verified_path(re
     assert final["stop_method"] == "path_stop", final
     got = [d for _, d in sorted(received, key=lambda x: x[1]["seq"])]
     assert len(got) < len(stream) and not any(got[-1]["qd"]) and not any(got[-1]["qdd"])
-    model = ROBOT.pin_model
-    data = model.createData()
-    fid = model.getFrameId("flange")
-
-    def flange(Q):
-        out = []
-        for q in Q:
-            pin.framesForwardKinematics(model, data, np.asarray(q, float))
-            out.append(data.oMf[fid].translation.copy())
-        return np.asarray(out)
-
-    dist = polyline_distance(flange(stream.q), flange([d["q"] for d in got]))
+    dist = polyline_distance(flange_xyz(stream.q), flange_xyz([d["q"] for d in got]))
     assert dist.max() <= 1e-3, float(dist.max())
