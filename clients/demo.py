@@ -420,8 +420,9 @@ def write_report(out_dir: Path, outcomes: list[AdlOutcome], workspace: dict | No
         lines.append(f"| {o.table1_no} | {o.id} | {'feasible' if o.ok else 'infeasible'} | {o.reason} | {o.paper_verdict} | "
                      f"{o.plan_ms:.0f} | {o.duration_s:.1f} | {peak} | {o.energy_j:.1f} | {o.executed or '-'} | "
                      f"{'' if o.final_error_mm is None else f'{o.final_error_mm:.2f}'} |")
-    lines += ["", "Each ADL was planned from where the arm was when its turn came (the end of the previous one; the "
-                  "first from HOME), while the arm executed the previous one."]
+    lines += ["", f"Run order: {', '.join(DEMO_ORDER)} (the least motion between tasks). Each ADL was planned, while "
+                  "the arm executed the one before, from where that one ends (the first from HOME), and joined to "
+                  "the arm's measured state by a verified connection; the two infeasible ones were tried last."]
     lines += ["", "Columns:", ""] + [f"- **{c}**: {what}." for c, what in COLUMNS]
     lines += ["", "Reasons for infeasible ADLs:", ""]
     lines += [f"- **{o.id}** ({o.reason}): {o.detail}" for o in outcomes if not o.ok]
