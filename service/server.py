@@ -99,6 +99,19 @@ class Server:
             self._entities.append(self.session.declare_queryable(key, guarded(key, handler, self._count)))
         ll = self.session.liveliness()
         self._tokens = [ll.declare_token(k.alive_service), ll.declare_token(k.alive_instance(iid))]
+        # With the real planner, the verifier of connections is built, and run once, on the connection thread
+        # before any execute reaches it: the first execute does not wait for it (about a second here).
+        if self.opts.planner_factory == DEFAULT_FACTORY:
+            self._connections.submit(self._warm_verifier)
+
+    def _warm_verifier(self) -> None:
+        try:
+            from planner.api import HOME
+
+            verified_connection(np.asarray(HOME), np.zeros(6), np.asarray(HOME), self._pipeline({}), 0.0,
+                                self.opts.executor)
+        except Exception:  # noqa: BLE001 - only a warm-up: the first execute builds it again
+            log.exception("warming the connection verifier failed")
 
     # -- plumbing ----------------------------------------------------------------------------
     def _count(self) -> None:
