@@ -21,6 +21,7 @@ from typing import Any, Callable
 import numpy as np
 import zenoh
 
+from core.arm import HOME
 from core.errors import AdlMotionError, InvalidInput
 from core.requests import FeasibilityRequest, planner_document
 
@@ -100,6 +101,17 @@ class Server:
             self._entities.append(self.session.declare_queryable(key, guarded(key, handler, self._count)))
         ll = self.session.liveliness()
         self._tokens = [ll.declare_token(k.alive_service), ll.declare_token(k.alive_instance(iid))]
+        # With the real planner, the verifier of connections is built, and run once, on the connection thread
+        # before any execute reaches it: the first execute does not wait for it (about a second here).
+        if self.opts.planner_factory == DEFAULT_FACTORY:
+            self._connections.submit(self._warm_verifier)
+
+    def _warm_verifier(self) -> None:
+        try:
+            verified_connection(np.asarray(HOME), np.zeros(6), np.asarray(HOME), self._pipeline({}), 0.0,
+                                self.opts.executor)
+        except Exception:  # noqa: BLE001 - only a warm-up: the first execute builds it again
+            log.exception("warming the connection verifier failed")
 
     # -- plumbing ----------------------------------------------------------------------------
     def _count(self) -> None:
@@ -208,7 +220,8 @@ class Server:
                                arm_q=q.round(6).tolist(), plan_start=plan.q[0].round(6).tolist(),
                                max_deviation_rad=round(dev, 6), connect_max_rad=limit)
         stream, _ = verified_connection(q, np.asarray(arm["qd"]), plan.q[0], self._pipeline(plan.meta),
-                                        float(plan.meta.get("payload_kg") or 0.0), self.opts.executor)
+                                        float(plan.meta.get("payload_kg") or 0.0), self.opts.executor,
+                                        attached=plan.meta.get("attached_at_start"))
         return stream
 
     def _pipeline(self, meta: dict):
