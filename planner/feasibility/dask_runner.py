@@ -62,8 +62,24 @@ class PlannerPlugin(WorkerPlugin):
     def setup(self, worker) -> None:
         from ..kernels import warm
 
+        quiet_profiler(worker)
         warm()  # loads the kernels from numba's disk cache (compiles them once if it is cold)
         self.planner = self.factory()
+
+
+# The worker's statistical profiler (distributed.worker.profile) samples the task thread's stack
+# every 10 ms from the event loop thread: 100 GIL hand-offs a second away from a CPU-bound planning
+# task, and 6-12 % more CPU per goal measured (bench/bench_feasibility.py). Its only reader is the
+# dashboard's profile page, which a planning task gains nothing from.
+PROFILER_CALLBACKS = ("profile", "profile-cycle")
+
+
+def quiet_profiler(worker) -> None:
+    """Stop the worker's statistical profiler (a worker started with it disabled has none)."""
+    for name in PROFILER_CALLBACKS:
+        pc = worker.periodic_callbacks.pop(name, None)
+        if pc is not None:
+            pc.stop()
 
 
 def plugin_name(factory) -> str:

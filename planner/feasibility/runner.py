@@ -88,39 +88,70 @@ def _json_default(o):
 
 
 
-def watch_parent(parent_pid: int) -> None:
+def watch_parent(owner_pid: int) -> None:
     """End this worker process when its parent dies, even by SIGKILL (no orphan keeps computing).
 
-    Linux: ``prctl(PR_SET_PDEATHSIG, SIGKILL)``; the kernel sends it when the thread that spawned
-    this process exits (here the thread that first submits to the pool, which owns the pool). Where
-    prctl is missing, a daemon thread polls the parent pid instead.
+    Linux: ``prctl(PR_SET_PDEATHSIG, SIGKILL)``; the kernel sends it when the parent exits (here the
+    pool's fork server, which exits as soon as ``owner_pid``, the process that owns the pool, dies
+    and the write end of its "alive" pipe closes). Where prctl is missing, a daemon thread polls the
+    parent pid.
     """
+    _release_forkserver_pipe()
+    parent = os.getppid()
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         ok = sys.platform.startswith("linux") and libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) == 0
     except (OSError, AttributeError):
         ok = False
-    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+    if os.getppid() != parent or not _alive(owner_pid):  # the parent or the owner died before prctl took effect
         os._exit(0)
     if not ok:
         import threading
 
         def poll() -> None:
-            while os.getppid() == parent_pid:
+            while os.getppid() == parent:
                 time.sleep(0.5)
             os._exit(0)
 
         threading.Thread(target=poll, daemon=True, name="watch-parent").start()
 
 
+def _release_forkserver_pipe() -> None:
+    """Close this worker's copy of the fork server's "alive" pipe (multiprocessing hands it to every
+    forked child, for the child's own children). Held here, it would keep the server from seeing
+    the owner's death, and the server, alive, would keep its workers from getting their PDEATHSIG."""
+    from multiprocessing import forkserver
+
+    server = getattr(forkserver, "_forkserver", None)
+    fd = getattr(server, "_forkserver_alive_fd", None)
+    if fd is not None:  # None in a spawned worker
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+        server._forkserver_alive_fd = None
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 _WORKER_PLANNER = None
 
 
-def _worker_init(parent_pid: int) -> None:
+def _worker_init(owner_pid: int) -> None:
     global _WORKER_PLANNER
     from ..api import Planner
+    from ..kernels import warm
 
-    watch_parent(parent_pid)
+    watch_parent(owner_pid)
+    warm()  # already in memory when the fork server preloaded it; loads them from the disk cache otherwise
     _WORKER_PLANNER = Planner()
 
 
@@ -210,9 +241,22 @@ def run_feasibility(goals_doc: "dict | str | Path | None" = None, workers: int =
     return {"ok": True, "results": ordered, "summary": summary}
 
 
+PRELOAD = "planner.feasibility.preload"
+
+
+def _pool_context():
+    """Workers forked from a fork server that has imported the planning stack (``preload.py``),
+    never from this process (a caller may run zenoh or Dask threads); spawned where there is no
+    fork server. Each worker dies with this process."""
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload([PRELOAD])  # read when the server starts: once per process
+    return ctx
+
+
 def _spawn_pool(workers: int) -> ProcessPoolExecutor:
-    # spawned, never forked (a caller may run zenoh or Dask threads); each worker dies with this process
-    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_worker_init,
+    return ProcessPoolExecutor(max_workers=workers, mp_context=_pool_context(), initializer=_worker_init,
                                initargs=(os.getpid(),))
 
 
