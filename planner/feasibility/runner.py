@@ -14,14 +14,15 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import itertools
 import json
 import multiprocessing as mp
 import os
 import signal
 import sys
 import time
+from collections import deque
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Callable
 
@@ -145,14 +146,15 @@ def _alive(pid: int) -> bool:
 _WORKER_PLANNER = None
 
 
-def _worker_init(owner_pid: int) -> None:
+def _worker_init(owner_pid: int, factory=None) -> None:
     global _WORKER_PLANNER
-    from ..api import Planner
     from ..kernels import warm
 
     watch_parent(owner_pid)
     warm()  # already in memory when the fork server preloaded it; loads them from the disk cache otherwise
-    _WORKER_PLANNER = Planner()
+    if factory is None:
+        from ..api import Planner as factory
+    _WORKER_PLANNER = factory()
 
 
 def _worker_eval_many(job_docs: list[dict]) -> list[dict]:
@@ -255,9 +257,9 @@ def _pool_context():
     return ctx
 
 
-def _spawn_pool(workers: int) -> ProcessPoolExecutor:
+def _spawn_pool(workers: int, factory=None) -> ProcessPoolExecutor:
     return ProcessPoolExecutor(max_workers=workers, mp_context=_pool_context(), initializer=_worker_init,
-                               initargs=(os.getpid(),))
+                               initargs=(os.getpid(), factory))
 
 
 class FeasibilityPool:
@@ -265,11 +267,21 @@ class FeasibilityPool:
 
     ``run_feasibility(..., pool=p)`` uses it instead of starting workers per call (mount sweeps,
     benchmarks); ``warm()`` starts every worker and builds its Planner before the first batch.
+    ``planner_factory``: what each worker calls once to build its Planner (default ``Planner``;
+    pickled by reference). A worker that dies mid-batch (a crash in native code, OOM) breaks the
+    executor: the batch replaces it (``restart``) and goes on (``_run_pool``).
     """
 
-    def __init__(self, workers: int):
+    def __init__(self, workers: int, planner_factory=None):
         self.workers = workers
-        self.executor = _spawn_pool(workers)
+        self.factory = planner_factory
+        self.executor = _spawn_pool(workers, planner_factory)
+        self.restarts = 0
+
+    def restart(self) -> None:
+        self.executor.shutdown(wait=False, cancel_futures=True)
+        self.executor = _spawn_pool(self.workers, self.factory)
+        self.restarts += 1
 
     def warm(self) -> "FeasibilityPool":
         job = Job("warm", "joints", "reach", {"joints": [0.0, -0.5, -1.0, 0.0, 1.5, 0.0], "seed": 1}).to_dict()
@@ -288,35 +300,63 @@ class FeasibilityPool:
 
 
 def _run_pool(todo: list[Job], workers: int, finish, pool: FeasibilityPool | None = None) -> None:
-    by_key = {j.key: j for j in todo}
-    if pool is not None:
-        workers = pool.workers
-        ctx = contextlib.nullcontext(pool.executor)
-    else:
-        ctx = _spawn_pool(min(workers, len(todo)))
-    with ctx as ex:
-        pending = {}
-        it = iter(chunks(todo, workers))
+    """Every job answered once through ``finish``, a bounded window of chunks in flight.
 
-        def submit(chunk):
-            pending[ex.submit(_worker_eval_many, [j.to_dict() for j in chunk])] = [j.key for j in chunk]
+    A worker that dies breaks the whole executor (``BrokenProcessPool`` for every task in flight).
+    The pool is then restarted and the jobs of those tasks are judged again one at a time, alone in
+    the pool (a quarantine, as the Dask engine's): an innocent job is answered normally, one that
+    breaks the pool again is answered ``internal_error`` with ``engine_error: worker_crashed``.
+    """
+    with contextlib.ExitStack() as stack:
+        if pool is None:
+            pool = stack.enter_context(FeasibilityPool(min(workers, len(todo))))
+        normal = deque(chunks(todo, pool.workers))
+        suspects: deque[Job] = deque()
+        pending: dict = {}  # future -> (jobs, lane)
 
-        # Keep a bounded window in flight so an interruption loses little queued work.
-        for chunk in itertools.islice(it, 2 * workers):
-            submit(chunk)
+        def refill() -> None:
+            if suspects:  # alone in the pool: what breaks it is that job
+                if not pending:
+                    job = suspects.popleft()
+                    pending[pool.executor.submit(_worker_eval_many, [job.to_dict()])] = ([job], "suspect")
+                return
+            while normal and len(pending) < 2 * pool.workers:  # small window: an interruption loses little
+                chunk = normal.popleft()
+                pending[pool.executor.submit(_worker_eval_many, [j.to_dict() for j in chunk])] = (chunk, "normal")
+
         try:
+            refill()
             while pending:
                 done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                broken = False
                 for f in done:
-                    keys = pending.pop(f)
-                    finish([(by_key[key], res) for key, res in zip(keys, f.result())])
-                    nxt = next(it, None)
-                    if nxt is not None:
-                        submit(nxt)
+                    jobs, lane = pending.pop(f)
+                    try:
+                        out = f.result()
+                    except BrokenProcessPool:
+                        broken = True
+                        if lane == "suspect":
+                            finish([(jobs[0], _worker_crashed(jobs[0]))])
+                        else:
+                            suspects.extend(jobs)
+                        continue
+                    finish(list(zip(jobs, out)))
+                if broken:
+                    for jobs, lane in pending.values():  # the rest of the window went down with the pool
+                        suspects.extend(jobs)
+                    pending.clear()
+                    pool.restart()
+                refill()
         except BaseException:
             for f in pending:
                 f.cancel()
             raise
+
+
+def _worker_crashed(job: Job) -> dict:
+    return {**job.result_meta(), "feasible": False, "reason": "internal_error", "engine_error": "worker_crashed",
+            "detail": "the worker process judging this goal died, again when it was judged alone in a new worker: a crash "
+                      "in native code or out of memory (a planner bug; report it with this goal)"}
 
 
 def summarize(results: list[dict]) -> dict:

@@ -254,3 +254,25 @@ def test_sigkill_of_the_cli_leaves_no_pool_worker(tmp_path):
     assert out["alive_after"] == [], out
     # the journal is whole: a resume reads every line but the one the kill may have cut
     assert len(Journal(tmp_path / "big.jsonl").done) >= out["journal_lines"] - 2
+
+
+def test_a_goal_that_kills_its_pool_worker_is_an_internal_error_and_the_rest_is_judged(planner):
+    """A worker that dies breaks a ProcessPoolExecutor for every task in flight: the batch restarts
+    the pool, judges those goals again one at a time, and answers only the culprit internal_error."""
+    from planner.feasibility import FeasibilityPool
+    from tests.planner.feasibility_helpers import POISON, CrashingPlanner
+
+    goals = {"name": "poison", "mode": "reach", "goals": [
+        {"id": "before", "joints": [0.1, -0.4, -1.1, 0.0, 1.5, 0.0]},
+        {"id": "poison", "joints": POISON},
+        *[{"id": f"after{k}", "joints": [0.05 * k, -0.5, -1.0, 0.0, 1.5, 0.0]} for k in range(30)],
+    ]}
+    answered = []
+    with FeasibilityPool(2, planner_factory=CrashingPlanner) as pool:
+        doc = run_feasibility(goals, pool=pool, on_result=lambda r: answered.append(r["id"]))
+        assert pool.restarts >= 2  # the batch's crash, then the poison judged alone
+    assert sorted(answered) == sorted(g["id"] for g in goals["goals"])  # each goal answered once
+    by_id = {r["id"]: r for r in doc["results"]}
+    assert by_id["poison"]["reason"] == "internal_error" and by_id["poison"]["engine_error"] == "worker_crashed"
+    others = {**goals, "goals": [g for g in goals["goals"] if g["id"] != "poison"]}
+    assert [r for r in _strip(doc["results"]) if r["id"] != "poison"] == _strip(run_feasibility(others, planner=planner)["results"])

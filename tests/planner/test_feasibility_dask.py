@@ -76,6 +76,30 @@ def test_plan_mode_equals_the_local_engine(cluster, planner):
     assert by_id["heavy"]["reason"] == "payload_limit"
 
 
+# Plan-mode goals of every kind: ADLs in four scenes (every move direct or an IK chain), a joint goal
+# OMPL must plan around the wheelchair (a seeded RRTConnect), a payload refusal, a goal in collision.
+MIXED = {"name": "mixed", "mode": "plan", "goals": [
+    *PLAN_FEW["goals"], {"id": "floor", "adl": "ground_pick"}, {"id": "door", "adl": "door_open"},
+    {"id": "spoon", "adl": "feed"}, {"id": "around", "joints": [3.0, 0.2, -1.5, 0.0, 1.0, 0.0]},
+]}
+
+
+def test_verdicts_do_not_depend_on_order_worker_count_or_history(cluster):
+    """The same goals judged forward in a fresh process, backward on two Dask workers that judged
+    other batches before (each goal lands on whichever worker is free), and backward on two local
+    pool workers: the same result for every goal, bit for bit (floats included)."""
+    _, engine = cluster
+    backward = {**MIXED, "goals": MIXED["goals"][::-1]}
+    fresh = run_feasibility(MIXED, planner=Planner())
+    on_dask = run_feasibility(backward, dask=engine)
+    on_pool = run_feasibility(backward, workers=2)
+    by_id = {name: {r["id"]: r for r in _strip(doc)} for name, doc in (("fresh", fresh), ("dask", on_dask), ("pool", on_pool))}
+    assert by_id["dask"] == by_id["fresh"] and by_id["pool"] == by_id["fresh"]
+    assert on_dask["summary"]["workers"] == on_pool["summary"]["workers"] == 2
+    reasons = {gid: r["reason"] for gid, r in by_id["fresh"].items()}
+    assert reasons["around"] == "ok" and reasons["heavy"] == "payload_limit" and reasons["spoon"] == "collision", reasons
+
+
 def test_a_worker_killed_mid_batch_loses_nothing(cluster, planner, tmp_path):
     c, engine = cluster
     goals = {"name": "kill", "goals": [{"id": f"j{k}", "joints": [0.1 * k, -0.4, -1.1, 0.0, 1.5, 0.0]} for k in range(8)]
