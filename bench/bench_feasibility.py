@@ -29,18 +29,39 @@ def _grid(n_side: int, mode: str) -> dict:
         "frame": "wheelchair", "x": [0.2, 0.8, n_side], "y": [-0.8, -0.2, n_side], "z": [0.3, 1.1, n_side]}}]}
 
 
+def _cpu_s() -> dict[int, float]:
+    """CPU seconds (user + system) used so far by this process and each of its descendants (the
+    pool's fork server and workers; the Dask workers; the scheduler and nannies run in here)."""
+    import psutil
+
+    me = psutil.Process()
+    out = {}
+    for p in [me, *me.children(recursive=True)]:
+        try:
+            out[p.pid] = sum(p.cpu_times()[:2])
+        except psutil.Error:
+            pass
+    return out
+
+
 def _timed(fn, workers: int = 1):
     """One timed batch; ``overhead_ms_per_goal`` = (wall time - the goals' own judging time spread
     over the workers) / goals: the engine's cost per goal (transport, scheduling, journal-free
-    bookkeeping), measured within the batch, so load from other processes mostly cancels."""
+    bookkeeping), measured within the batch, so load from other processes mostly cancels.
+    ``cpu_ms_per_goal``: the CPU time this process and its descendants spent on the batch, per
+    goal: what the engine costs in total, much less sensitive than wall time to other processes'
+    load (a process that waits for a core uses no CPU)."""
+    c0 = _cpu_s()
     t0 = time.perf_counter()
     doc = fn()
     dt = time.perf_counter() - t0
+    cpu = sum(v - c0.get(pid, 0.0) for pid, v in _cpu_s().items())
     s = doc["summary"]
     judge_s = sum(r["ms"] for r in doc["results"]) / 1000.0
     return {"goals": s["n"], "seconds": round(dt, 3), "goals_per_s": round(s["n"] / dt, 3), "feasible": s["feasible"],
             "by_reason": s["by_reason"], "judge_s": round(judge_s, 3),
-            "overhead_ms_per_goal": round(1000 * (dt - judge_s / workers) / s["n"], 3)}, doc
+            "overhead_ms_per_goal": round(1000 * (dt - judge_s / workers) / s["n"], 3),
+            "cpu_ms_per_goal": round(1000 * cpu / s["n"], 2)}, doc
 
 
 def _verdicts(doc):
@@ -56,7 +77,7 @@ def run(quick: bool = False) -> dict:
         "plan mode = full pipeline per goal (IK, OMPL, TOPP-RA, 250 Hz setpoints, verification)",
         "reach mode = IK + collision + static gravity torque at the goal only (no path); used for the 1,000-goal grid",
         "2 cores shared with six other engineers' test runs while this ran: absolute times and 2-worker scaling are noisy",
-        "workers_2 = a warm FeasibilityPool; dask_N = a warm `--dask local` cluster of N worker processes (Planners built); "
+        "workers_2 = a warm FeasibilityPool; workers_2_cold = run_feasibility(workers=2) as the CLI runs it (pool started for the batch); dask_N = a warm `--dask local` cluster of N worker processes (Planners built); "
         "dask_cold_start_s = starting that cluster and its Planners; every engine judged Table 1 once before the timed runs "
         "(scene collision worlds built)",
     ]}
@@ -69,6 +90,10 @@ def run(quick: bool = False) -> dict:
     run_feasibility(None, planner=planner)
     t1_1, d1 = _timed(lambda: run_feasibility(None, planner=planner))
     g1, dg1 = _timed(lambda: run_feasibility(grid, planner=planner))
+    # what `feasibility --workers 2` costs from cold: the pool's fork server, its two workers and
+    # their first goal in each scene, within the batch
+    t1_cold, _ = _timed(lambda: run_feasibility(None, workers=2), 2)
+    t1_cold["cpu_ms_per_goal"] = None  # the pool's processes are gone before the count: not comparable
     with FeasibilityPool(2) as pool:
         pool.warm()
         run_feasibility(None, pool=pool)
@@ -94,9 +119,12 @@ def run(quick: bool = False) -> dict:
                 "dask_speedup_2_over_1": round(dk2["goals_per_s"] / dk1["goals_per_s"], 3),
                 "overhead_ms_per_goal": {"local_1": local1["overhead_ms_per_goal"], "pool_2": local2["overhead_ms_per_goal"],
                                          "dask_1": dk1["overhead_ms_per_goal"], "dask_2": dk2["overhead_ms_per_goal"]},
+                "cpu_ms_per_goal": {"local_1": local1["cpu_ms_per_goal"], "pool_2": local2["cpu_ms_per_goal"],
+                                    "dask_1": dk1["cpu_ms_per_goal"], "dask_2": dk2["cpu_ms_per_goal"]},
                 "same_verdicts": _verdicts(d_local1) == _verdicts(d_local2) == _verdicts(dd1) == _verdicts(dd2)}
 
     out["table1_plan"] = engines("table1", t1_1, t1_2, d1, d2)
+    out["table1_plan"]["workers_2_cold"] = t1_cold
     out["table1_plan"]["verdicts"] = {r["id"]: r["reason"] for r in d1["results"]}
     out["grid_reach"] = engines("grid", g1, g2, dg1, dg2)
     out["dask_cold_start_s"] = {"workers_1": dask_rows[1]["cold_start_s"], "workers_2": dask_rows[2]["cold_start_s"]}
@@ -116,7 +144,7 @@ def main(argv=None) -> None:
         r = doc[k]
         print(f"{k}: local {r['workers_1']['goals_per_s']:.1f} / pool-2 {r['workers_2']['goals_per_s']:.1f} / "
               f"dask-1 {r['dask_1']['goals_per_s']:.1f} / dask-2 {r['dask_2']['goals_per_s']:.1f} goals/s; "
-              f"overhead {r['overhead_ms_per_goal']} ms/goal; same verdicts {r['same_verdicts']}")
+              f"overhead {r['overhead_ms_per_goal']} ms/goal; CPU {r['cpu_ms_per_goal']} ms/goal; same verdicts {r['same_verdicts']}")
     print("wrote", path)
 
 

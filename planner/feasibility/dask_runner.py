@@ -26,6 +26,7 @@ import re
 from collections import deque
 from typing import Callable
 
+import dask
 from distributed import Client, LocalCluster, as_completed, get_worker
 from distributed.diagnostics.plugin import WorkerPlugin
 from distributed.scheduler import KilledWorker
@@ -36,6 +37,13 @@ from .judge import chunks, judge_docs
 
 LOCAL = "local"
 _ADDRESS = re.compile(r"(tcp|tls)://(\[[0-9a-fA-F:]+\]|[A-Za-z0-9.\-]+):\d{1,5}")
+# A LocalCluster's own housekeeping, on cores it shares with the planning: the system monitor
+# (psutil, default every 0.5 s in the scheduler and each worker), the nannies' memory monitor
+# (every 0.1 s) and the event loops' tick (every 20 ms) cost 6 % of a core idle with one worker,
+# 1.3 % at these intervals (measured: CPU of this process and its workers over 10 s). A
+# cluster of someone else's (an address) keeps its own settings.
+LOCAL_CLUSTER_CONFIG = {"distributed.admin.system-monitor.interval": "2s", "distributed.worker.memory.monitor-interval": "1s",
+                        "distributed.admin.tick.interval": "200ms"}
 TASK_RETRIES = 2  # an exception in a task (not a worker death, which the scheduler handles): try again
 
 
@@ -119,9 +127,10 @@ class DaskEngine:
             if scheduler == LOCAL:
                 # the scheduler runs in this process; the workers are Nanny-supervised processes that
                 # exit as soon as this process dies (their parent-alive pipe closes), even on SIGKILL
-                self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                            dashboard_address=":0",  # any free port: several clusters may run
-                                            silence_logs=logging.ERROR)
+                with dask.config.set(LOCAL_CLUSTER_CONFIG):  # the nannies hand it to their workers
+                    self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                                dashboard_address=":0",  # any free port: several clusters may run
+                                                silence_logs=logging.ERROR)
                 self.client = Client(self.cluster, set_as_default=False)
             else:
                 try:
