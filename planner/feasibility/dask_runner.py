@@ -37,12 +37,18 @@ from .judge import chunks, judge_docs
 
 LOCAL = "local"
 _ADDRESS = re.compile(r"(tcp|tls)://(\[[0-9a-fA-F:]+\]|[A-Za-z0-9.\-]+):\d{1,5}")
-# A LocalCluster's own housekeeping, on cores it shares with the planning: the system monitor
-# (psutil, default every 0.5 s in the scheduler and each worker), the nannies' memory monitor
-# (every 0.1 s) and the event loops' tick (every 20 ms) cost 6 % of a core idle with one worker,
-# 1.3 % at these intervals (measured: CPU of this process and its workers over 10 s). A
-# cluster of someone else's (an address) keeps its own settings.
-LOCAL_CLUSTER_CONFIG = {"distributed.admin.system-monitor.interval": "2s", "distributed.worker.memory.monitor-interval": "1s",
+# What a LocalCluster changes from Dask's defaults (a cluster of someone else's, an address, keeps
+# its own settings; docs/FEASIBILITY.md says what to set there):
+# - The Nanny starts workers with MALLOC_TRIM_THRESHOLD_=65536, which also turns off glibc's
+#   dynamic mmap threshold: every array over 128 KiB (a plan's 2,400 x 6 setpoints) is mmapped and
+#   unmapped again. Table 1 took 165,000 page faults and 18 % more CPU in a Dask worker than in a
+#   pool worker (5,000); unset, the same as the pool. A worker holds one Planner, not data to hand
+#   back to the OS.
+# - Housekeeping on the cores the planning uses: the system monitor (psutil, every 0.5 s in the
+#   scheduler and each worker), the nannies' memory monitor (every 0.1 s) and the event loops' tick
+#   (every 20 ms) cost 6 % of a core idle with one worker, 1.3 % at these intervals.
+LOCAL_CLUSTER_CONFIG = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+                        "distributed.admin.system-monitor.interval": "2s", "distributed.worker.memory.monitor-interval": "1s",
                         "distributed.admin.tick.interval": "200ms"}
 TASK_RETRIES = 2  # an exception in a task (not a worker death, which the scheduler handles): try again
 

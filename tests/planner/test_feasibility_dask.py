@@ -145,6 +145,19 @@ def test_a_goal_that_kills_its_worker_every_time_is_an_internal_error(cluster, p
     assert [r for r in _strip(doc) if r["id"] != "poison"] == _strip(run_feasibility(others, planner=planner))
 
 
+def test_local_workers_plan_as_a_pool_worker_does():
+    """A ``--dask local`` worker judges goals as a pool worker would: the Nanny's malloc trim
+    threshold (which made every large array an mmap: 165,000 page faults on Table 1 instead of 5,000)
+    is not set, and the statistical profiler (100 GIL hand-offs a second) is stopped; both on a
+    cluster whose workers judged a batch (the plugin ran)."""
+    with DaskEngine("local", workers=1) as engine:
+        doc = run_feasibility({"goals": [{"id": "free", "joints": [0.2, -0.4, -1.1, 0.0, 1.5, 0.0]}], "mode": "reach"}, dask=engine)
+        assert doc["results"][0]["feasible"]
+        env = engine.client.run(os.environ.get, "MALLOC_TRIM_THRESHOLD_")
+        profiling = engine.client.run(lambda dask_worker: sorted(set(dask_worker.periodic_callbacks) & {"profile", "profile-cycle"}))
+    assert list(env.values()) == [None] and list(profiling.values()) == [[]]
+
+
 def _cli(*args, timeout=120):
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     return subprocess.run([sys.executable, "-m", "clients.cli", "feasibility", *args, "--json"], cwd=ROOT, env=env,
