@@ -4,6 +4,7 @@
 - ``judge.py``: one job's verdict (``plan`` mode: the full pipeline; ``reach`` mode: IK + collision
   + static torque at the goal);
 - ``runner.py``: a batch in this process or a local process pool, the resume journal, the reply;
+- ``preload.py``: what the local pool's fork server imports once for all its workers;
 - ``dask_runner.py``: the same batch on a Dask cluster (imported only when asked for);
 - ``report.py``: CSV and the table.
 """
