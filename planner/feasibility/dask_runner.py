@@ -5,8 +5,8 @@ The scheduling is Dask's: this module only cuts the goals into tasks and folds t
 - Each Dask worker holds one warm ``Planner``, built once by a worker plugin (``PlannerPlugin``,
   registered idempotently, so a second batch on the same cluster reuses it, and workers that join
   or are restarted later build their own).
-- Goals go as tasks of chunks sized to the cluster (``judge.chunks``: plan-mode goals one by
-  one, reach-mode goals in runs), with a bounded window in flight, so that a 10^6-goal sweep does
+- Goals go as tasks of chunks sized to the cluster (``judge.chunks``: a few plan-mode goals one by
+  one, larger sweeps and reach-mode goals in runs), with a bounded window in flight, so that a 10^6-goal sweep does
   not sit in the scheduler's memory and an interruption loses little.
 - A worker that dies (OOM, SIGKILL, a crash in native code): the scheduler recomputes its tasks
   elsewhere. A task that was on ``distributed.scheduler.allowed-failures`` + 1 dying workers ends
@@ -20,6 +20,7 @@ The scheduling is Dask's: this module only cuts the goals into tasks and folds t
 
 from __future__ import annotations
 
+import ctypes
 import importlib.util
 import logging
 import re
@@ -37,18 +38,11 @@ from .judge import chunks, judge_docs
 
 LOCAL = "local"
 _ADDRESS = re.compile(r"(tcp|tls)://(\[[0-9a-fA-F:]+\]|[A-Za-z0-9.\-]+):\d{1,5}")
-# What a LocalCluster changes from Dask's defaults (a cluster of someone else's, an address, keeps
-# its own settings; docs/FEASIBILITY.md says what to set there):
-# - The Nanny starts workers with MALLOC_TRIM_THRESHOLD_=65536, which also turns off glibc's
-#   dynamic mmap threshold: every array over 128 KiB (a plan's 2,400 x 6 setpoints) is mmapped and
-#   unmapped again. Table 1 took 165,000 page faults and 18 % more CPU in a Dask worker than in a
-#   pool worker (5,000); unset, the same as the pool. A worker holds one Planner, not data to hand
-#   back to the OS.
-# - Housekeeping on the cores the planning uses: the system monitor (psutil, every 0.5 s in the
-#   scheduler and each worker), the nannies' memory monitor (every 0.1 s) and the event loops' tick
-#   (every 20 ms) cost 6 % of a core idle with one worker, 1.3 % at these intervals.
-LOCAL_CLUSTER_CONFIG = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
-                        "distributed.admin.system-monitor.interval": "2s", "distributed.worker.memory.monitor-interval": "1s",
+# A LocalCluster's housekeeping runs on the cores the planning uses: the system monitor (psutil,
+# every 0.5 s in the scheduler and each worker), the nannies' memory monitor (every 0.1 s) and the
+# event loops' tick (every 20 ms) cost 6 % of a core idle with one worker, 1.3 % at these
+# intervals. A cluster of someone else's (an address) keeps its own settings.
+LOCAL_CLUSTER_CONFIG = {"distributed.admin.system-monitor.interval": "2s", "distributed.worker.memory.monitor-interval": "1s",
                         "distributed.admin.tick.interval": "200ms"}
 TASK_RETRIES = 2  # an exception in a task (not a worker death, which the scheduler handles): try again
 
@@ -77,6 +71,7 @@ class PlannerPlugin(WorkerPlugin):
         from ..kernels import warm
 
         quiet_profiler(worker)
+        keep_large_arrays_on_the_heap()
         warm()  # loads the kernels from numba's disk cache (compiles them once if it is cold)
         self.planner = self.factory()
 
@@ -86,6 +81,26 @@ class PlannerPlugin(WorkerPlugin):
 # task, and 6-12 % more CPU per goal measured (bench/bench_feasibility.py). Its only reader is the
 # dashboard's profile page, which a planning task gains nothing from.
 PROFILER_CALLBACKS = ("profile", "profile-cycle")
+
+
+# The Nanny starts its workers with MALLOC_TRIM_THRESHOLD_=65536 (and leaves it in its own process's
+# environment for every later worker, whatever the configuration says then). Setting it turns off
+# glibc's dynamic mmap threshold, so every array over 128 KiB (a plan's 2,400 x 6 setpoints) was
+# mmapped and unmapped again: Table 1 took 165,000 page faults and 18 % more CPU in a Dask worker
+# than in a pool worker (5,000). A worker holds one Planner, not data to give back to the OS: the
+# thresholds go to the ceiling glibc's dynamic threshold grows to (32 MiB on 64-bit).
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # malloc.h
+MMAP_THRESHOLD_BYTES = 32 * 2**20
+
+
+def keep_large_arrays_on_the_heap() -> bool:
+    """glibc's ``mallopt``: large blocks from the heap, kept there when freed; False where there is
+    no glibc (the setting is glibc's; other allocators are left alone)."""
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    return bool(mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)) and bool(mallopt(_M_TRIM_THRESHOLD, 2 * MMAP_THRESHOLD_BYTES))
 
 
 def quiet_profiler(worker) -> None:

@@ -115,14 +115,22 @@ def judge_docs(planner, job_docs: list[dict]) -> list[dict]:
     return [jsonable(evaluate(planner, Job.from_dict(d))) for d in job_docs]
 
 
+# Jobs per task, by mode: (the most, tasks wanted per worker). Reach-mode goals take 2 ms: alone,
+# a task's overhead (0.1-1 ms) and a journal fsync (0.05-2 ms) would dominate. Plan-mode goals take
+# 0.2 s: one per task keeps the load balanced, until a sweep is so large (10^6 goals on 160 workers,
+# docs/FEASIBILITY.md) that one task and one fsync per goal would set the pace.
+CHUNKING = {"reach": (64, 8), "plan": (8, 32)}
+
+
 def chunks(todo: list[Job], workers: int) -> list[list[Job]]:
-    """Plan-mode jobs one by one; runs of cheap reach-mode jobs in chunks sized to the workers
-    (about 8 chunks per worker, at most 64 jobs: per-task overhead would dominate 2 ms goals)."""
+    """Runs of jobs of one mode, in chunks sized to the workers: about ``CHUNKING[mode][1]`` chunks
+    per worker, at most ``CHUNKING[mode][0]`` jobs each (so a handful of plan-mode goals go one by one)."""
+    size = {}
+    for mode, (most, per_worker) in CHUNKING.items():
+        size[mode] = max(1, min(most, sum(j.mode == mode for j in todo) // (per_worker * workers)))
     out: list[list[Job]] = []
-    n_reach = sum(j.mode == "reach" for j in todo)
-    size = max(1, min(64, n_reach // (8 * workers)))
     for j in todo:
-        if j.mode == "reach" and out and out[-1][0].mode == "reach" and len(out[-1]) < size:
+        if out and out[-1][0].mode == j.mode and len(out[-1]) < size[j.mode]:
             out[-1].append(j)
         else:
             out.append([j])

@@ -276,3 +276,19 @@ def test_a_goal_that_kills_its_pool_worker_is_an_internal_error_and_the_rest_is_
     assert by_id["poison"]["reason"] == "internal_error" and by_id["poison"]["engine_error"] == "worker_crashed"
     others = {**goals, "goals": [g for g in goals["goals"] if g["id"] != "poison"]}
     assert [r for r in _strip(doc["results"]) if r["id"] != "poison"] == _strip(run_feasibility(others, planner=planner)["results"])
+
+
+def test_chunks_keep_every_job_once_in_order_and_fit_the_workers():
+    from planner.feasibility import Job
+    from planner.feasibility.judge import chunks
+
+    def jobs(n, mode):
+        return [Job(f"{mode}{k}", "joints", mode, {"joints": [0.0] * 6, "seed": 1}) for k in range(n)]
+
+    few = jobs(11, "plan")  # Table 1 on two workers: one goal a task
+    assert [len(c) for c in chunks(few, 2)] == [1] * 11
+    sweep = jobs(2000, "plan") + jobs(1000, "reach") + jobs(5, "plan")
+    cs = chunks(sweep, 2)
+    assert [j for c in cs for j in c] == sweep  # each job once, in goal order
+    assert all(len({j.mode for j in c}) == 1 for c in cs)
+    assert max(len(c) for c in cs if c[0].mode == "plan") == 8 and max(len(c) for c in cs if c[0].mode == "reach") == 62

@@ -145,17 +145,35 @@ def test_a_goal_that_kills_its_worker_every_time_is_an_internal_error(cluster, p
     assert [r for r in _strip(doc) if r["id"] != "poison"] == _strip(run_feasibility(others, planner=planner))
 
 
-def test_local_workers_plan_as_a_pool_worker_does():
-    """A ``--dask local`` worker judges goals as a pool worker would: the Nanny's malloc trim
-    threshold (which made every large array an mmap: 165,000 page faults on Table 1 instead of 5,000)
-    is not set, and the statistical profiler (100 GIL hand-offs a second) is stopped; both on a
-    cluster whose workers judged a batch (the plugin ran)."""
-    with DaskEngine("local", workers=1) as engine:
-        doc = run_feasibility({"goals": [{"id": "free", "joints": [0.2, -0.4, -1.1, 0.0, 1.5, 0.0]}], "mode": "reach"}, dask=engine)
-        assert doc["results"][0]["feasible"]
-        env = engine.client.run(os.environ.get, "MALLOC_TRIM_THRESHOLD_")
-        profiling = engine.client.run(lambda dask_worker: sorted(set(dask_worker.periodic_callbacks) & {"profile", "profile-cycle"}))
-    assert list(env.values()) == [None] and list(profiling.values()) == [[]]
+def _page_faults_of_a_plan(dask_worker=None) -> int:
+    """Minor page faults of this thread judging the cup ADL (judged once before: warm)."""
+    import resource
+
+    from planner.feasibility import load_goal_set
+    from planner.feasibility.dask_runner import plugin_name
+    from planner.feasibility.judge import evaluate
+
+    planner = dask_worker.plugins[plugin_name(Planner)].planner if dask_worker else Planner()
+    job = load_goal_set({"goals": [{"id": "cup", "adl": "table_pick"}]}).jobs[0]
+    evaluate(planner, job)
+    before = resource.getrusage(resource.RUSAGE_THREAD).ru_minflt
+    evaluate(planner, job)
+    return resource.getrusage(resource.RUSAGE_THREAD).ru_minflt - before
+
+
+def test_dask_workers_plan_as_a_pool_worker_does(cluster):
+    """A Dask worker judges a goal as a process of its own does: glibc's thresholds keep large arrays
+    on the heap, whatever the Nanny's MALLOC_TRIM_THRESHOLD_ (with it, every array over 128 KiB was
+    an mmap: about 15,000 page faults a Table 1 goal instead of 450), and the statistical profiler
+    (100 GIL hand-offs a second) is stopped. On the test's cluster, started with Dask's defaults."""
+    c, engine = cluster
+    with Client(c.scheduler_address, set_as_default=False) as spy:
+        assert set(spy.run(os.environ.get, "MALLOC_TRIM_THRESHOLD_").values()) == {"65536"}  # what the Nanny set
+        faults = spy.run(_page_faults_of_a_plan)
+        profiling = spy.run(lambda dask_worker: sorted(set(dask_worker.periodic_callbacks) & {"profile", "profile-cycle"}))
+    here = _page_faults_of_a_plan()
+    assert all(f <= 3 * here + 2000 for f in faults.values()), (faults, here)
+    assert list(profiling.values()) == [[], []]
 
 
 def _cli(*args, timeout=120):
