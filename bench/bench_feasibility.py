@@ -57,7 +57,7 @@ def _timed(fn, workers: int = 1):
     dt = time.perf_counter() - t0
     cpu = sum(v - c0.get(pid, 0.0) for pid, v in _cpu_s().items())
     s = doc["summary"]
-    judge_s = sum(r["ms"] for r in doc["results"]) / 1000.0
+    judge_s = sum(r.get("ms", 0.0) for r in doc["results"]) / 1000.0  # an engine-made internal_error has no ms
     return {"goals": s["n"], "seconds": round(dt, 3), "goals_per_s": round(s["n"] / dt, 3), "feasible": s["feasible"],
             "by_reason": s["by_reason"], "judge_s": round(judge_s, 3),
             "overhead_ms_per_goal": round(1000 * (dt - judge_s / workers) / s["n"], 3),
