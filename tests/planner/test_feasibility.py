@@ -254,3 +254,41 @@ def test_sigkill_of_the_cli_leaves_no_pool_worker(tmp_path):
     assert out["alive_after"] == [], out
     # the journal is whole: a resume reads every line but the one the kill may have cut
     assert len(Journal(tmp_path / "big.jsonl").done) >= out["journal_lines"] - 2
+
+
+def test_a_goal_that_kills_its_pool_worker_is_an_internal_error_and_the_rest_is_judged(planner):
+    """A worker that dies breaks a ProcessPoolExecutor for every task in flight: the batch restarts
+    the pool, judges those goals again one at a time, and answers only the culprit internal_error."""
+    from planner.feasibility import FeasibilityPool
+    from tests.planner.feasibility_helpers import POISON, CrashingPlanner
+
+    goals = {"name": "poison", "mode": "reach", "goals": [
+        {"id": "before", "joints": [0.1, -0.4, -1.1, 0.0, 1.5, 0.0]},
+        {"id": "poison", "joints": POISON},
+        *[{"id": f"after{k}", "joints": [0.05 * k, -0.5, -1.0, 0.0, 1.5, 0.0]} for k in range(30)],
+    ]}
+    answered = []
+    with FeasibilityPool(2, planner_factory=CrashingPlanner) as pool:
+        doc = run_feasibility(goals, pool=pool, on_result=lambda r: answered.append(r["id"]))
+        assert pool.restarts >= 2  # the batch's crash, then the poison judged alone
+    assert sorted(answered) == sorted(g["id"] for g in goals["goals"])  # each goal answered once
+    by_id = {r["id"]: r for r in doc["results"]}
+    assert by_id["poison"]["reason"] == "internal_error" and by_id["poison"]["engine_error"] == "worker_crashed"
+    others = {**goals, "goals": [g for g in goals["goals"] if g["id"] != "poison"]}
+    assert [r for r in _strip(doc["results"]) if r["id"] != "poison"] == _strip(run_feasibility(others, planner=planner)["results"])
+
+
+def test_chunks_keep_every_job_once_in_order_and_fit_the_workers():
+    from planner.feasibility import Job
+    from planner.feasibility.judge import chunks
+
+    def jobs(n, mode):
+        return [Job(f"{mode}{k}", "joints", mode, {"joints": [0.0] * 6, "seed": 1}) for k in range(n)]
+
+    few = jobs(11, "plan")  # Table 1 on two workers: one goal a task
+    assert [len(c) for c in chunks(few, 2)] == [1] * 11
+    sweep = jobs(2000, "plan") + jobs(1000, "reach") + jobs(5, "plan")
+    cs = chunks(sweep, 2)
+    assert [j for c in cs for j in c] == sweep  # each job once, in goal order
+    assert all(len({j.mode for j in c}) == 1 for c in cs)
+    assert max(len(c) for c in cs if c[0].mode == "plan") == 8 and max(len(c) for c in cs if c[0].mode == "reach") == 62

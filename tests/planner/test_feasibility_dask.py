@@ -76,6 +76,30 @@ def test_plan_mode_equals_the_local_engine(cluster, planner):
     assert by_id["heavy"]["reason"] == "payload_limit"
 
 
+# Plan-mode goals of every kind: ADLs in four scenes (every move direct or an IK chain), a joint goal
+# OMPL must plan around the wheelchair (a seeded RRTConnect), a payload refusal, a goal in collision.
+MIXED = {"name": "mixed", "mode": "plan", "goals": [
+    *PLAN_FEW["goals"], {"id": "floor", "adl": "ground_pick"}, {"id": "door", "adl": "door_open"},
+    {"id": "spoon", "adl": "feed"}, {"id": "around", "joints": [3.0, 0.2, -1.5, 0.0, 1.0, 0.0]},
+]}
+
+
+def test_verdicts_do_not_depend_on_order_worker_count_or_history(cluster):
+    """The same goals judged forward in a fresh process, backward on two Dask workers that judged
+    other batches before (each goal lands on whichever worker is free), and backward on two local
+    pool workers: the same result for every goal, bit for bit (floats included)."""
+    _, engine = cluster
+    backward = {**MIXED, "goals": MIXED["goals"][::-1]}
+    fresh = run_feasibility(MIXED, planner=Planner())
+    on_dask = run_feasibility(backward, dask=engine)
+    on_pool = run_feasibility(backward, workers=2)
+    by_id = {name: {r["id"]: r for r in _strip(doc)} for name, doc in (("fresh", fresh), ("dask", on_dask), ("pool", on_pool))}
+    assert by_id["dask"] == by_id["fresh"] and by_id["pool"] == by_id["fresh"]
+    assert on_dask["summary"]["workers"] == on_pool["summary"]["workers"] == 2
+    reasons = {gid: r["reason"] for gid, r in by_id["fresh"].items()}
+    assert reasons["around"] == "ok" and reasons["heavy"] == "payload_limit" and reasons["spoon"] == "collision", reasons
+
+
 def test_a_worker_killed_mid_batch_loses_nothing(cluster, planner, tmp_path):
     c, engine = cluster
     goals = {"name": "kill", "goals": [{"id": f"j{k}", "joints": [0.1 * k, -0.4, -1.1, 0.0, 1.5, 0.0]} for k in range(8)]
@@ -119,6 +143,37 @@ def test_a_goal_that_kills_its_worker_every_time_is_an_internal_error(cluster, p
     assert "poison" in doc["summary"]["dask"]["killed_goals"] and doc["summary"]["dask"]["killed_goals"] == ["poison"]
     others = {**goals, "goals": [g for g in goals["goals"] if g["id"] != "poison"]}
     assert [r for r in _strip(doc) if r["id"] != "poison"] == _strip(run_feasibility(others, planner=planner))
+
+
+def _page_faults_of_a_plan(dask_worker=None) -> int:
+    """Minor page faults of this thread judging the cup ADL (judged once before: warm)."""
+    import resource
+
+    from planner.feasibility import load_goal_set
+    from planner.feasibility.dask_runner import plugin_name
+    from planner.feasibility.judge import evaluate
+
+    planner = dask_worker.plugins[plugin_name(Planner)].planner if dask_worker else Planner()
+    job = load_goal_set({"goals": [{"id": "cup", "adl": "table_pick"}]}).jobs[0]
+    evaluate(planner, job)
+    before = resource.getrusage(resource.RUSAGE_THREAD).ru_minflt
+    evaluate(planner, job)
+    return resource.getrusage(resource.RUSAGE_THREAD).ru_minflt - before
+
+
+def test_dask_workers_plan_as_a_pool_worker_does(cluster):
+    """A Dask worker judges a goal as a process of its own does: glibc's thresholds keep large arrays
+    on the heap, whatever the Nanny's MALLOC_TRIM_THRESHOLD_ (with it, every array over 128 KiB was
+    an mmap: about 15,000 page faults a Table 1 goal instead of 450), and the statistical profiler
+    (100 GIL hand-offs a second) is stopped. On the test's cluster, started with Dask's defaults."""
+    c, engine = cluster
+    with Client(c.scheduler_address, set_as_default=False) as spy:
+        assert set(spy.run(os.environ.get, "MALLOC_TRIM_THRESHOLD_").values()) == {"65536"}  # what the Nanny set
+        faults = spy.run(_page_faults_of_a_plan)
+        profiling = spy.run(lambda dask_worker: sorted(set(dask_worker.periodic_callbacks) & {"profile", "profile-cycle"}))
+    here = _page_faults_of_a_plan()
+    assert all(f <= 3 * here + 2000 for f in faults.values()), (faults, here)
+    assert list(profiling.values()) == [[], []]
 
 
 def _cli(*args, timeout=120):
