@@ -4,17 +4,23 @@ The Python API (docs/API.md): ``from planner import Planner``; ``Planner().plan(
 ``planner.pipeline.PlanResult``. Errors are ``core.errors.AdlMotionError`` subclasses with a stable ``code``.
 """
 
-# ``Planner`` pulls in pinocchio, FCL and OMPL (about a second); it is resolved on first access
-# (PEP 562) so that light modules (the scene loader, the CLI's --help) stay light. ``planner.api`` imports nothing from here, so this is no cycle.
-_FROM_API = ("Planner", "scene_label")
+# ``Planner`` pulls in pinocchio, FCL and OMPL (about a second); the public names are resolved on
+# first access (PEP 562) so that light modules (the scene loader, the CLI's --help) stay light. The
+# modules named here import nothing from this package's __init__, so this is no cycle.
+_PUBLIC = {
+    "Planner": "api", "scene_label": "api",
+    "PlanResult": "pipeline", "SegmentResult": "pipeline",  # a plan's result, per segment
+    "SetpointStream": "setpoints",  # the 250 Hz setpoints
+    "VerificationReport": "verification",
+}
 
 
 def __getattr__(name: str):
-    if name in _FROM_API:
-        from . import api
+    if name in _PUBLIC:
+        import importlib
 
-        return getattr(api, name)
+        return getattr(importlib.import_module(f".{_PUBLIC[name]}", __name__), name)
     raise AttributeError(f"module 'planner' has no attribute {name!r}")
 
 
-__all__ = ["Planner", "scene_label"]
+__all__ = sorted(_PUBLIC)

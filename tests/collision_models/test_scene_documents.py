@@ -153,7 +153,7 @@ def test_every_entry_point_imports(tmp_path):
     root = Path(__file__).resolve().parents[2]
     for mod in ("collision_models.spec", "collision_models.loader", "collision_models.document", "core.errors", "core.requests",
                 "planner", "planner.scene", "service.protocol"):
-        r = subprocess.run([sys.executable, "-c", f"import {mod}; from planner import Planner"], cwd=root,
+        r = subprocess.run([sys.executable, "-c", f"import {mod}; from planner import Planner, PlanResult, SetpointStream"], cwd=root,
                            capture_output=True, text=True, timeout=120)
         assert r.returncode == 0, (mod, r.stderr[-2000:])
 
