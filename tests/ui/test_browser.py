@@ -90,7 +90,9 @@ def test_choose_screen_feasible_first_infeasible_with_reasons(page, rig):
     assert len(reasons) == status.count("infeasible")
     for r in reasons:  # plain words: no body ids, no millimetres, no codes
         assert r and "_" not in r and " mm" not in r and r[0].isupper() and r.endswith("."), r
-    assert any("your" in r for r in reasons), reasons
+    # each is its ADL's verdict in words (hold_heavy: 10 lb is over the arm's rating)
+    assert reasons == [a["reason_text"] for a in s["adls"] if a["status"] == "infeasible"], reasons
+    assert {a["id"]: a.get("reason_code") for a in s["adls"] if a["status"] == "infeasible"}.get("hold_heavy") == "payload_limit"
     # the infeasible ones are not buttons: switch users never scan through them
     assert page.locator("#infeasible-list button").count() == 0
     assert page.locator("#stop-btn").is_visible()
