@@ -77,10 +77,12 @@ def test_plan_mode_equals_the_local_engine(cluster, planner):
 
 
 # Plan-mode goals of every kind: ADLs in four scenes (every move direct or an IK chain), a joint goal
-# OMPL must plan around the wheelchair (a seeded RRTConnect), a payload refusal, a goal in collision.
+# OMPL must plan around the wheelchair (a seeded RRTConnect), a payload refusal, a goal in collision,
+# the bite presentation (feed).
 MIXED = {"name": "mixed", "mode": "plan", "goals": [
     *PLAN_FEW["goals"], {"id": "floor", "adl": "ground_pick"}, {"id": "door", "adl": "door_open"},
     {"id": "spoon", "adl": "feed"}, {"id": "around", "joints": [3.0, 0.2, -1.5, 0.0, 1.0, 0.0]},
+    {"id": "seat", "joints": [0.0, 1.2, -0.3, 0.0, 0.0, 0.0]},  # the goal is in the wheelchair's seat
 ]}
 
 
@@ -97,7 +99,8 @@ def test_verdicts_do_not_depend_on_order_worker_count_or_history(cluster):
     assert by_id["dask"] == by_id["fresh"] and by_id["pool"] == by_id["fresh"]
     assert on_dask["summary"]["workers"] == on_pool["summary"]["workers"] == 2
     reasons = {gid: r["reason"] for gid, r in by_id["fresh"].items()}
-    assert reasons["around"] == "ok" and reasons["heavy"] == "payload_limit" and reasons["spoon"] == "collision", reasons
+    assert reasons["around"] == "ok" and reasons["heavy"] == "payload_limit" and reasons["spoon"] == "ok"
+    assert reasons["seat"] == "collision", reasons
 
 
 def test_a_worker_killed_mid_batch_loses_nothing(cluster, planner, tmp_path):
@@ -168,6 +171,7 @@ def test_dask_workers_plan_as_a_pool_worker_does(cluster):
     (100 GIL hand-offs a second) is stopped. On the test's cluster, started with Dask's defaults."""
     c, engine = cluster
     with Client(c.scheduler_address, set_as_default=False) as spy:
+        spy.wait_for_workers(2, timeout=120)  # a worker killed by an earlier test is restarted by its Nanny
         assert set(spy.run(os.environ.get, "MALLOC_TRIM_THRESHOLD_").values()) == {"65536"}  # what the Nanny set
         faults = spy.run(_page_faults_of_a_plan)
         profiling = spy.run(lambda dask_worker: sorted(set(dask_worker.periodic_callbacks) & {"profile", "profile-cycle"}))
