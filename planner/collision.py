@@ -27,9 +27,12 @@ clearance takes part in every state's minimum. A world body inside their margin 
 distance minus margin, negative when the margin is penetrated.
 
 Motion checks (docs/SCENE.md gives the derivation): a joint step dq moves no point of body k by
-more than ``sum_j rho[k, j] |dq_j|`` (rho = bound on the distance of the body from joint j's axis).
-Coarse samples whose clearance lower bounds cover the step (c_i + c_{i+1} >= bound) prove the
-interval free; intervals they do not cover are checked at ``max_step_m`` of Cartesian motion.
+more than ``sum_j rho[k, j] |dq_j|`` (rho = bound on the distance of the body from joint j's axis),
+and a self pair closes only through the joints between its two bodies' frames. Coarse samples
+whose clearance lower bounds cover the step (c_i + c_{i+1} >= bound) prove the interval free; an
+interval they do not cover is halved until covered or at most ``max_step_m`` of Cartesian motion.
+The compiled path runs the whole check in one kernel call and falls back to this module's Python
+path (the reference) only when a sample needs python-fcl.
 """
 
 from __future__ import annotations
@@ -251,6 +254,9 @@ class CollisionChecker:
             self._ek, self._em, ekind, self._emargin, wp0, wp1, wr, wc, wR, wh, wrad,
             self._sa, self._sb, self._sexact, self._smargin))
         self._static_clearance(static_pairs)
+        self._pair_rho = self._closing_bounds()
+        self._motion_kargs = (c(self._rho), c(static), c(self._pair_rho), COARSE_STEP_M, self.max_step_m,
+                              self.kin._fixed, self.kin._tcp) + self._kargs + (FCL_BAND_M,)
         # region bookkeeping: moving bodies near the tool (gripper, attached) vs each user region
         self._tool_k = np.array([k for k, m in enumerate(mov) if m.name == "gripper" or m.attached], np.int64)
         self._region_bodies = {r: np.array([sc.index[n] for n in names], int) for r, names in sc.regions.items()}
@@ -303,6 +309,21 @@ class CollisionChecker:
                     chain += tcp
                 rho[k, j - 1] = chain + ext
         return rho
+
+    def _closing_bounds(self) -> np.ndarray:
+        """(P, 6): pair p's distance changes by at most ``row_p . |dq|`` on a joint step dq.
+
+        A world pair closes at most as fast as its moving body moves (rho). A self pair's distance
+        depends only on the joints between the two bodies' frames: the joints up to the nearer
+        body's frame move both bodies as one rigid piece, so the pair closes at most as fast as the
+        farther body moves relative to the nearer one's frame (its rho over those joints)."""
+        rows = np.zeros((self._col_k.size, 6))
+        rows[:self._n_e] = self._rho[self._ek]
+        for p, (i, j) in enumerate(zip(self._sa, self._sb), start=self._n_e):
+            fi, fj = min(int(self._mf[i]), 6), min(int(self._mf[j]), 6)  # the TCP rides on link 6
+            far, near = (j, fi) if fj >= fi else (i, fj)
+            rows[p, near:] = self._rho[far, near:]
+        return rows
 
     def _reach(self) -> tuple[np.ndarray, np.ndarray]:
         """(centre, radius) of a sphere holding each moving body in every configuration (pair pruning).
@@ -479,55 +500,54 @@ class CollisionChecker:
         return [ContactReport(bool(c < 0), float(c), pair, float(dist)) for c, pair, dist in self._clearances(*self._given(Q, frames))]
 
     def _clearances(self, Q: np.ndarray, F: np.ndarray):
-        lb, ub, _ = self._bounds(F, full=True)
-        best, arg, open_lb = self._decided(lb, ub)
-        return [self._state_clearance(n, lb, ub, F, best[n], arg[n], open_lb[n]) for n in range(Q.shape[0])]
+        """Per state: (clearance, pair names, distance), exact."""
+        best, arg, cand = self._search(F, per_state=True)
+        cur = np.minimum(best, self._static_clear)
+        arg = np.where(best < self._static_clear, arg, -1)
+        dist = np.where(arg >= 0, best + np.append(self._margin, 0.0)[arg], self._static_dist)
+        cs, cp, clo, chi = cand
+        # python-fcl per state, least lower bound first, while a candidate can beat the state's minimum
+        for i in np.lexsort((clo, cs)):
+            n = cs[i]
+            if clo[i] >= cur[n]:
+                continue
+            v, d = self._exact_pair(int(cp[i]), F[n], chi[i])
+            if v < cur[n]:
+                cur[n], arg[n], dist[n] = v, cp[i], d
+        return [(float(cur[n]), self._pair_names(int(arg[n])) if arg[n] >= 0 else self._static_pair, float(dist[n]))
+                for n in range(Q.shape[0])]
 
-    def _decided(self, lb, ub):
-        """Per state: least decided value (exact, outside the band: python-fcl would not change it), its
-        column (-1 if none), least lower bound of the other pairs. The reference decides none."""
+    def _search(self, F: np.ndarray, per_state: bool):
+        """(best, arg, (cs, cp, clo, chi)): per state the least value decided without python-fcl and its
+        column (+inf, -1 if none), and the candidates python-fcl must decide (state, column, lower and
+        upper bound), those whose lower bound is below the minimum (the state's, or over all states).
+        The reference decides nothing: every pair of every state is a candidate."""
         if self.compiled:
-            return kernels.decided_minimum(lb, ub, FCL_BAND_M)
-        n = lb.shape[0]
-        return np.full(n, np.inf), np.full(n, -1), (lb.min(axis=1) if lb.shape[1] else np.full(n, np.inf))
-
-    def _state_clearance(self, n: int, lb, ub, F, dec: float, dec_p: int, open_lb: float, best: float = math.inf):
-        """Branch and bound over the pairs of state n, starting from its decided minimum ``dec`` (pair
-        ``dec_p``): exact values (python-fcl) only while an undecided pair's lower bound can still beat
-        the minimum or ``best``. Returns (clearance, pair names, distance)."""
-        best_v, best_p = self._static_clear, -1
-        if dec < best_v:
-            best_v, best_p = dec, int(dec_p)
-        best_d = best_v + self._margin[best_p] if best_p >= 0 else self._static_dist
-        if open_lb < min(best_v, best):
-            for p in np.argsort(lb[n]):
-                if lb[n, p] >= min(best_v, best):
-                    break
-                if self.compiled and lb[n, p] == ub[n, p] and abs(lb[n, p]) > FCL_BAND_M:
-                    continue  # decided: already in dec
-                v, d = self._exact_pair(int(p), F[n], ub[n, p])
-                if v < best_v:
-                    best_v, best_p, best_d = v, int(p), d
-        if best_p < 0:
-            return best_v, self._static_pair, best_d
-        return best_v, self._pair_names(best_p), best_d
+            best, arg, *cand = kernels.clearance_search(F, *self._kargs, FCL_BAND_M, self._static_clear, per_state)
+            return best, arg, cand
+        lb, ub, _ = self._bounds(F, full=True)
+        n, P = lb.shape
+        cand = (np.repeat(np.arange(n), P), np.tile(np.arange(P), n), lb.ravel(), ub.ravel())
+        return np.full(n, np.inf), np.full(n, -1, np.int64), cand
 
     def min_clearance(self, Q, frames=None) -> tuple[float, int, tuple[str, str]]:
         """Exact minimum clearance over all states of Q, (value, state index, pair), for the price of
-        the few states whose lower bounds could hold it: states are visited in order of their best
-        lower bound and the search stops when no remaining state can go below the minimum found."""
+        the pairs whose lower bounds could hold it: python-fcl is asked, least lower bound first, only
+        while a candidate pair can go below the minimum found."""
         Q, F = self._given(Q, frames)
-        lb, ub, _ = self._bounds(F, full=False)  # sphere bounds suffice far away
-        dec, dec_p, open_lb = self._decided(lb, ub)
-        state_lb = np.minimum(dec, open_lb)
-        best, best_n, best_pair = self._static_clear, 0, self._static_pair
-        for n in np.argsort(state_lb, kind="stable"):
-            if state_lb[n] >= best:
+        best, arg, (cs, cp, clo, chi) = self._search(F, per_state=False)
+        n = int(np.argmin(best)) if best.size else 0
+        if best.size and best[n] < self._static_clear:
+            value, pair = float(best[n]), self._pair_names(int(arg[n]))
+        else:
+            value, n, pair = self._static_clear, 0, self._static_pair
+        for i in np.argsort(clo, kind="stable"):
+            if clo[i] >= value:
                 break
-            v, pair, _ = self._state_clearance(int(n), lb, ub, F, dec[n], dec_p[n], open_lb[n], best)
-            if v < best:
-                best, best_n, best_pair = v, int(n), pair
-        return float(best), best_n, best_pair
+            v, _ = self._exact_pair(int(cp[i]), F[cs[i]], chi[i])
+            if v < value:
+                value, n, pair = v, int(cs[i]), self._pair_names(int(cp[i]))
+        return float(value), n, pair
 
     def _exact_pair(self, p: int, Fn: np.ndarray, ub: float = math.inf) -> tuple[float, float]:
         """(clearance, distance) of pair column p: python-fcl's value, capped by an upper bound.
@@ -557,6 +577,11 @@ class CollisionChecker:
     def motion_valid(self, q0, q1) -> bool:
         """True when the straight joint-space segment q0 -> q1 keeps every margin (docs/SCENE.md)."""
         q0 = np.asarray(q0, float); q1 = np.asarray(q1, float)
+        if self.compiled:
+            code = kernels.motion_check(q0, q1, *self._motion_kargs)
+            if code < 2:
+                return code == 0
+            # some sample needs python-fcl: the same check, resolving it
         Dk = self._rho @ np.abs(q1 - q0)  # per moving body: how far any of its points can travel
         Dk[self._static] = 0.0
         D = float(Dk.max())
@@ -567,15 +592,21 @@ class CollisionChecker:
         lb, ub, status = self._bounds(F, full=False)
         if status.any() and self._resolve(F, lb, ub, status).any():
             return False
-        # coverage per pair: the two ends' clearances must exceed what the pair can close in between
-        need = (Dk[self._col_k] + np.append(Dk, 0.0)[self._col_k2]) / m
-        bad = np.nonzero(((lb[:-1] + lb[1:]) < need).any(axis=1))[0]
-        if bad.size == 0:
-            return True
-        sub = max(2, math.ceil((D / m) / self.max_step_m))
-        s = np.arange(1, sub) / sub
-        Qf = (Q[bad][:, None, :] + s[None, :, None] * (Q[bad + 1] - Q[bad])[:, None, :]).reshape(-1, 6)
-        return bool(not self._evaluate(Qf).any())
+        # coverage per pair: the two ends' clearances must exceed what the pair can close in between;
+        # an interval they do not cover is halved until covered or at most max_step_m long
+        rate = self._pair_rho @ np.abs(q1 - q0)
+        todo = [(t[i], lb[i], t[i + 1], lb[i + 1], False) for i in range(m - 1, -1, -1)]
+        while todo:
+            ta, la, tb, lb_b, halved = todo.pop()
+            if np.all(la + lb_b >= rate * (tb - ta)) or (halved and D * (tb - ta) <= self.max_step_m):
+                continue
+            tm = 0.5 * (ta + tb)
+            Fm = self._frames((q0 + tm * (q1 - q0))[None])
+            lm, um, sm = self._bounds(Fm, full=False)
+            if sm[0] and self._resolve(Fm, lm, um, sm)[0]:
+                return False
+            todo += [(tm, lm[0], tb, lb_b, True), (ta, la, tm, lm[0], True)]
+        return True
 
     def region_distances(self, Q, frames=None) -> dict[str, np.ndarray]:
         """Per user region, a lower bound (exact for capsule/sphere bodies) on the signed distance

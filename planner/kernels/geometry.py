@@ -245,6 +245,144 @@ def _env_pair(A, B, s, k, r, kind, m, wp0, wp1, wr, wc, wR, wh, ts, lazy):
     return gap - r, (ub - r if kind == 2 else np.inf)
 
 
+VERDICT, VALUES, FULL, SEARCH_STATES, SEARCH_ALL = 0, 1, 2, 3, 4  # modes of ``_pairs``
+
+
+@njit(cache=True)
+def _pairs(F, mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
+           sa, sb, sexact, smargin, mode, band, floor):
+    """The one pass over (state, pair) behind ``pair_bounds`` (modes VERDICT, VALUES, FULL) and
+    ``clearance_search`` (SEARCH_STATES, SEARCH_ALL); both document what they return.
+
+    Per pair: stage 1 (bounding spheres; for a box first its enclosing sphere, then the body centre's
+    distance to the box, which bounds the clearance only while the centre is at least the body's
+    half-size outside) culls a pair whose bound clears the threshold: the band for bounds, the
+    current minimum for a search. Stage 2 gives the pair's (lo, hi) clearance bounds (equal where
+    exact). The per-pair code stays inline: numba calls with array arguments cost more than a pair.
+    """
+    n = F.shape[0]
+    Pe = ek.shape[0]
+    P = Pe + sa.shape[0]
+    search = mode >= SEARCH_STATES
+    nb = 0 if search else n
+    lb = np.empty((nb, P))
+    ub = np.empty((nb, P))
+    status = np.zeros(nb, np.int8)
+    best = np.full(n, np.inf)
+    arg = np.full(n, -1, np.int64)
+    cap = 64 if search else 0
+    cs = np.empty(cap, np.int64)
+    cp = np.empty(cap, np.int64)
+    clo = np.empty(cap)
+    chi = np.empty(cap)
+    nc = 0
+    ts = np.empty(8)
+    A, B = segments(F, mf, ma, mb)
+    run = floor
+    # a search over all states seeds its running minimum from every 16th state
+    stride = 16 if mode == SEARCH_ALL and n >= 64 else 1
+    for phase in range(2 if stride > 1 else 1):
+        for s in range(n):
+            if stride > 1 and (phase == 0) != (s % stride == 0):
+                continue
+            hit = False
+            amb = False
+            for p in range(P):
+                if hit and mode == VERDICT:
+                    lb[s, p] = np.inf
+                    ub[s, p] = np.inf
+                    continue
+                if mode == SEARCH_STATES:
+                    thr = min(best[s], floor)
+                elif mode == SEARCH_ALL:
+                    thr = run
+                else:
+                    thr = band
+                if p < Pe:
+                    k = ek[p]
+                    m = em[p]
+                    mg = emargin[p]
+                    kind = ekind[p]
+                else:
+                    q = p - Pe
+                    k = sa[q]
+                    k2 = sb[q]
+                    mg = smargin[q]
+                    kind = -1
+                if mode != FULL:
+                    if kind >= 0:
+                        cx = 0.5 * (A[s, k, 0] + B[s, k, 0]) - wc[m, 0]
+                        cy = 0.5 * (A[s, k, 1] + B[s, k, 1]) - wc[m, 1]
+                        cz = 0.5 * (A[s, k, 2] + B[s, k, 2]) - wc[m, 2]
+                        reach = mhalf[k] + wrad[m] + mg
+                    else:
+                        cx = 0.5 * (A[s, k, 0] + B[s, k, 0] - A[s, k2, 0] - B[s, k2, 0])
+                        cy = 0.5 * (A[s, k, 1] + B[s, k, 1] - A[s, k2, 1] - B[s, k2, 1])
+                        cz = 0.5 * (A[s, k, 2] + B[s, k, 2] - A[s, k2, 2] - B[s, k2, 2])
+                        reach = mhalf[k] + mhalf[k2] + mg
+                    d2 = cx * cx + cy * cy + cz * cz
+                    x = reach + thr
+                    culled = x <= 0.0 or d2 > x * x
+                    # VALUES keeps the tighter centre-to-box bound of every box pair (the motion
+                    # check's coverage reads it); the others try the enclosing sphere first
+                    if kind >= 2 and (mode == VALUES or not culled):
+                        R = wR[m]
+                        d2 = _point_box_sq(R[0, 0] * cx + R[1, 0] * cy + R[2, 0] * cz,
+                                           R[0, 1] * cx + R[1, 1] * cy + R[2, 1] * cz,
+                                           R[0, 2] * cx + R[1, 2] * cy + R[2, 2] * cz,
+                                           (wh[m, 0], wh[m, 1], wh[m, 2]))
+                        reach = mhalf[k] + mg
+                        x = max(reach + thr, mhalf[k])
+                        culled = d2 > x * x
+                    if culled:
+                        if not search:
+                            lb[s, p] = math.sqrt(d2) - reach if mode == VALUES else np.inf
+                            ub[s, p] = np.inf
+                        continue
+                lazy = np.inf if mode == VALUES or mode == FULL else thr
+                if kind >= 0:
+                    lo, hi = _env_pair(A, B, s, k, mr[k], kind, m, wp0, wp1, wr, wc, wR, wh, ts, lazy + mg + mr[k])
+                    lo -= mg
+                    hi -= mg
+                else:
+                    sd = segseg(A[s, k, 0], A[s, k, 1], A[s, k, 2], B[s, k, 0], B[s, k, 1], B[s, k, 2],
+                                A[s, k2, 0], A[s, k2, 1], A[s, k2, 2], B[s, k2, 0], B[s, k2, 1], B[s, k2, 2])
+                    dd = sd - mr[k] - mr[k2] - mg
+                    lo = dd if sd > SEPARATED_M else -np.inf
+                    hi = dd if sexact[q] else np.inf
+                if not search:
+                    lb[s, p] = lo
+                    ub[s, p] = hi
+                    if hi < -band:
+                        hit = True
+                    elif lo <= band:
+                        amb = True
+                    continue
+                if lo >= thr:
+                    continue
+                if lo == hi and (lo > band or lo < -band):  # decided: python-fcl would not change it
+                    if lo < best[s]:
+                        best[s] = lo
+                        arg[s] = p
+                    if lo < run:
+                        run = lo
+                    continue
+                if nc == cap:
+                    cap *= 2
+                    cs = _grown(cs, cap)
+                    cp = _grown(cp, cap)
+                    clo = _grown(clo, cap)
+                    chi = _grown(chi, cap)
+                cs[nc] = s
+                cp[nc] = p
+                clo[nc] = lo
+                chi[nc] = hi
+                nc += 1
+            if not search:
+                status[s] = 1 if hit else (2 if amb else 0)
+    return lb, ub, status, best, arg, cs[:nc], cp[:nc], clo[:nc], chi[:nc]
+
+
 @njit(cache=True)
 def pair_bounds(F, mf, ma, mb, mr, mhalf,
                 ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
@@ -256,101 +394,136 @@ def pair_bounds(F, mf, ma, mb, mr, mhalf,
     is left to python-fcl. With ``full`` every pair gets its stage-2 value. Otherwise a pair whose
     stage-1 bound (bounding spheres; for a box, the body's centre to the box less the body's
     half-size) clears the band keeps that bound (``values``) or +inf, and its ub is +inf. Verdict
-    only (not ``values``): a box pair whose separating-axis gap clears the band keeps the gap, and a
-    state's remaining pairs are +inf once it is known to collide.
+    only (not ``values``): a box pair whose enclosing sphere or separating-axis gap clears the band
+    is culled, and a state's remaining pairs are +inf once it is known to collide.
     """
-    n = F.shape[0]
-    Pe = ek.shape[0]
-    Ps = sa.shape[0]
-    lb = np.empty((n, Pe + Ps))
-    ub = np.empty((n, Pe + Ps))
-    status = np.zeros(n, np.int8)
-    ts = np.empty(8)
-    A, B = segments(F, mf, ma, mb)
-    for s in range(n):
-        hit = False
-        amb = False
-        for p in range(Pe + Ps):
-            if hit and not values:
-                lb[s, p] = np.inf
-                ub[s, p] = np.inf
-                continue
-            if p < Pe:
-                k = ek[p]
-                m = em[p]
-                mg = emargin[p]
-                kind = ekind[p]
-                cx = 0.5 * (A[s, k, 0] + B[s, k, 0]) - wc[m, 0]
-                cy = 0.5 * (A[s, k, 1] + B[s, k, 1]) - wc[m, 1]
-                cz = 0.5 * (A[s, k, 2] + B[s, k, 2]) - wc[m, 2]
-                if not full:
-                    if kind >= 2:
-                        R = wR[m]
-                        d2 = _point_box_sq(R[0, 0] * cx + R[1, 0] * cy + R[2, 0] * cz,
-                                           R[0, 1] * cx + R[1, 1] * cy + R[2, 1] * cz,
-                                           R[0, 2] * cx + R[1, 2] * cy + R[2, 2] * cz,
-                                           (wh[m, 0], wh[m, 1], wh[m, 2]))
-                        reach = mhalf[k] + mg
-                    else:
-                        d2 = cx * cx + cy * cy + cz * cz
-                        reach = mhalf[k] + wrad[m] + mg
-                    thr = reach + band
-                    if d2 > thr * thr:
-                        lb[s, p] = math.sqrt(d2) - reach if values else np.inf
-                        ub[s, p] = np.inf
-                        continue
-                lazy = np.inf if values else band + mg + mr[k]
-                lo, hi = _env_pair(A, B, s, k, mr[k], kind, m, wp0, wp1, wr, wc, wR, wh, ts, lazy)
-            else:
-                q = p - Pe
-                k = sa[q]
-                k2 = sb[q]
-                mg = smargin[q]
-                if not full:
-                    x = 0.5 * (A[s, k, 0] + B[s, k, 0] - A[s, k2, 0] - B[s, k2, 0])
-                    y = 0.5 * (A[s, k, 1] + B[s, k, 1] - A[s, k2, 1] - B[s, k2, 1])
-                    z = 0.5 * (A[s, k, 2] + B[s, k, 2] - A[s, k2, 2] - B[s, k2, 2])
-                    d2 = x * x + y * y + z * z
-                    reach = mhalf[k] + mhalf[k2] + mg
-                    thr = reach + band
-                    if d2 > thr * thr:
-                        lb[s, p] = math.sqrt(d2) - reach if values else np.inf
-                        ub[s, p] = np.inf
-                        continue
-                sd = segseg(A[s, k, 0], A[s, k, 1], A[s, k, 2], B[s, k, 0], B[s, k, 1], B[s, k, 2],
-                            A[s, k2, 0], A[s, k2, 1], A[s, k2, 2], B[s, k2, 0], B[s, k2, 1], B[s, k2, 2])
-                dd = sd - mr[k] - mr[k2]
-                lo = dd if sd > SEPARATED_M else -np.inf
-                hi = dd if sexact[q] else np.inf
-            lb[s, p] = lo - mg
-            ub[s, p] = hi - mg
-            if ub[s, p] < -band:
-                hit = True
-            elif lb[s, p] <= band:
-                amb = True
-        status[s] = 1 if hit else (2 if amb else 0)
-    return lb, ub, status
+    mode = FULL if full else (VALUES if values else VERDICT)
+    out = _pairs(F, mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
+                 sa, sb, sexact, smargin, mode, band, np.inf)
+    return out[0], out[1], out[2]
 
 
 @njit(cache=True)
-def decided_minimum(lb, ub, band):
-    """Per state: the least value among decided pairs (exact and outside the band, which python-fcl
-    would not change), its column (-1 if none), and the least lower bound of the undecided pairs
-    (python-fcl is needed only when it is below that minimum)."""
-    n, P = lb.shape
-    best = np.full(n, np.inf)
-    arg = np.full(n, -1, np.int64)
-    open_lb = np.full(n, np.inf)
-    for s in range(n):
+def clearance_search(F, mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
+                     sa, sb, sexact, smargin, band, floor, per_state):
+    """Branch and bound for exact clearances: each state's minimum (``per_state``) or the minimum over
+    all states, below ``floor`` (the static bodies' clearance, part of every state's minimum).
+
+    A pair is skipped when its stage-1 bound (or a box's separating-axis gap) cannot go below the
+    current minimum (the state's, or the running one over all states). An exact value outside the
+    band is decided here (python-fcl would not change it); every other pair that could still go
+    below the minimum is returned for python-fcl.
+
+    Returns (best, arg, cs, cp, clo, chi): per state the least decided value and its column (+inf,
+    -1: none; over all states only the state holding the minimum is complete), and the undecided
+    candidates: state, column, lower and upper bound of the clearance.
+    """
+    out = _pairs(F, mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
+                 sa, sb, sexact, smargin, SEARCH_STATES if per_state else SEARCH_ALL, band, floor)
+    return out[3], out[4], out[5], out[6], out[7], out[8]
+
+
+@njit(cache=True)
+def _grown(x, cap):
+    out = np.empty(cap, x.dtype)
+    out[:x.shape[0]] = x
+    return out
+
+
+@njit(cache=True)
+def motion_check(q0, q1, rho, static, pair_rho, coarse_step, max_step, fixed, tcp,
+                 mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
+                 sa, sb, sexact, smargin, band):
+    """The checker's motion check of the straight joint segment q0 -> q1 (``CollisionChecker.motion_valid``
+    is the reference), without python-fcl: 0 free, 1 in collision, 2 some state needs python-fcl
+    (the caller then runs the reference, which resolves it). ``rho`` (K, 6) bounds how far each
+    moving body travels per radian of each joint, ``pair_rho`` (P, 6) how far each pair closes.
+
+    Coarse samples every ``coarse_step`` of the largest body displacement bound; an interval whose
+    two ends' clearance lower bounds do not cover what a pair can close in between is halved (its
+    midpoint checked) until it is covered or spans at most ``max_step`` of displacement."""
+    D = 0.0  # how far any point of a moving body can travel
+    for k in range(rho.shape[0]):
+        if not static[k]:
+            v = 0.0
+            for j in range(6):
+                v += rho[k, j] * abs(q1[j] - q0[j])
+            D = max(D, v)
+    m = max(1, math.ceil(D / coarse_step))
+    P = pair_rho.shape[0]
+    rate = np.zeros(P)  # how far pair p can close over the whole segment
+    for p in range(P):
+        for j in range(6):
+            rate[p] += pair_rho[p, j] * abs(q1[j] - q0[j])
+    cap = 4 * (m + 1)
+    T = np.empty(cap)
+    Q = np.empty((m + 1, 6))
+    for i in range(m + 1):
+        T[i] = i * (1.0 / m) if i < m else 1.0  # as np.linspace
+        for j in range(6):
+            Q[i, j] = q0[j] + T[i] * (q1[j] - q0[j])
+    lb, _, status = pair_bounds(fk_frames(Q, fixed, tcp), mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr,
+                                wc, wR, wh, wrad, sa, sb, sexact, smargin, False, True, band)
+    for i in range(m + 1):
+        if status[i] == 1:
+            return 1
+    for i in range(m + 1):
+        if status[i] == 2:
+            return 2
+    L = np.empty((cap, P))
+    L[:m + 1] = lb
+    n = m + 1
+    # intervals to prove: (start state, end state, halved?)
+    stack = np.empty((cap, 3), np.int64)
+    top = 0
+    for i in range(m - 1, -1, -1):
+        stack[top, 0] = i
+        stack[top, 1] = i + 1
+        stack[top, 2] = 0
+        top += 1
+    undecided = False
+    qm = np.empty((1, 6))
+    while top > 0:
+        top -= 1
+        a = stack[top, 0]
+        b = stack[top, 1]
+        span = T[b] - T[a]
+        covered = True
         for p in range(P):
-            lo = lb[s, p]
-            if lo == ub[s, p] and (lo > band or lo < -band):
-                if lo < best[s]:
-                    best[s] = lo
-                    arg[s] = p
-            elif lo < open_lb[s]:
-                open_lb[s] = lo
-    return best, arg, open_lb
+            if L[a, p] + L[b, p] < rate[p] * span:
+                covered = False
+                break
+        if covered or (stack[top, 2] == 1 and D * span <= max_step):
+            continue
+        t = 0.5 * (T[a] + T[b])
+        for j in range(6):
+            qm[0, j] = q0[j] + t * (q1[j] - q0[j])
+        lm, _, sm = pair_bounds(fk_frames(qm, fixed, tcp), mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr,
+                                wc, wR, wh, wrad, sa, sb, sexact, smargin, False, True, band)
+        if sm[0] == 1:
+            return 1
+        if sm[0] == 2:
+            undecided = True
+        if n == cap or top + 2 > cap:
+            cap *= 2
+            T2 = np.empty(cap)
+            T2[:n] = T[:n]
+            T = T2
+            L2 = np.empty((cap, P))
+            L2[:n] = L[:n]
+            L = L2
+            S2 = np.empty((cap, 3), np.int64)
+            S2[:top] = stack[:top]
+            stack = S2
+        T[n] = t
+        L[n] = lm[0]
+        for h in range(2):
+            stack[top, 0] = a if h == 0 else n
+            stack[top, 1] = n if h == 0 else b
+            stack[top, 2] = 1
+            top += 1
+        n += 1
+    return 2 if undecided else 0
 
 
 @njit(cache=True)
@@ -399,12 +572,17 @@ def warm() -> None:
     w1 = np.full(2, 0.1)
     self_i = np.array([0], np.int64)
     self_j = np.array([1], np.int64)
+    sexact = np.array([True])
     for full, values in ((True, True), (False, True), (False, False)):
-        lb, ub, _ = pair_bounds(F, mf, ma, mb, mr, mhalf, ek, em, ekind, w1, wp, wp, w1, wp, wR, wh, w1,
-                                self_i, self_j, np.array([True]), w1[:1], full, values, 1e-3)
-    decided_minimum(lb, ub, 1e-3)
+        pair_bounds(F, mf, ma, mb, mr, mhalf, ek, em, ekind, w1, wp, wp, w1, wp, wR, wh, w1,
+                    self_i, self_j, sexact, w1[:1], full, values, 1e-3)
+    for per_state in (True, False):
+        clearance_search(F, mf, ma, mb, mr, mhalf, ek, em, ekind, w1, wp, wp, w1, wp, wR, wh, w1,
+                         self_i, self_j, sexact, w1[:1], 1e-3, np.inf, per_state)
+    motion_check(np.zeros(6), np.full(6, 0.1), np.ones((2, 6)), np.array([False, False]), np.ones((3, 6)), 0.05, 0.008, fixed, np.eye(4), mf, ma, mb, mr, mhalf, ek, em, ekind, w1,
+                 wp, wp, w1, wp, wR, wh, w1, self_i, self_j, sexact, w1[:1], 1e-3)
     region_distances(F, mf, ma, mb, mr, np.array([1], np.int64), np.array([0, -1], np.int64), 1,
                      np.array([False, True]), wp, wp, w1, wp, wR, wh)
 
 
-__all__ = ["fk_frames", "segments", "segseg", "seg_box", "pair_bounds", "decided_minimum", "region_distances", "warm"]
+__all__ = ["fk_frames", "segments", "segseg", "seg_box", "pair_bounds", "clearance_search", "motion_check", "region_distances", "warm"]

@@ -354,7 +354,7 @@ def test_box_at_the_shoulder_is_refused_naming_link1(compiled):
 
 def test_warm_compiles_every_kernel():
     kg.warm()
-    for fn in (kg.fk_frames, kg.pair_bounds, kg.decided_minimum, kg.region_distances):
+    for fn in (kg.fk_frames, kg.pair_bounds, kg.clearance_search, kg.motion_check, kg.region_distances):
         assert fn.signatures
 
 
@@ -400,3 +400,74 @@ def test_random_worlds_agree_with_python_fcl_for_every_arm_body(bodies, seed):
         c = reps[n].min_clearance_m
         c_fcl, pair = brute.clearance(q, cutoff=c + 1e-4)
         _agree(c, c_fcl, reps[n].collision, valid[n], (n, reps[n].closest, pair))
+
+
+# -- minimum clearance over many states, motion checks (issue 13) ---------------------------------------
+@pytest.mark.parametrize("name", SCENES)
+def test_minimum_over_states_is_the_least_state_clearance(name):
+    """The search over all states (seeded from every 16th state) gives the least of the per-state
+    exact clearances, on random states (deep penetrations included) and on free ones (a stream's
+    case), never above the numpy reference's minimum."""
+    checker = CollisionChecker(name)
+    ref = CollisionChecker(name, compiled=False)
+    Q = np.random.default_rng(zlib.crc32(name.encode()) + 13).uniform(LO, HI, (300, 6))
+    for states in (Q, Q[checker.states_valid(Q)]):
+        per_state = checker.clearances(states)
+        value, n, pair = checker.min_clearance(states)
+        assert value == pytest.approx(float(per_state.min()), abs=1e-12)
+        assert per_state[n] == pytest.approx(value, abs=1e-12) and checker.check(states[n]).closest == pair
+        ref_value = ref.min_clearance(states)[0]
+        assert value <= ref_value + 1e-12 and ref_value - value < FCL_BAND_M
+
+
+def _edges(checker, rng, n, reach):
+    Q = rng.uniform(LO, HI, (20 * n, 6))
+    free = Q[checker.states_valid(Q)]
+    out = []
+    for q0 in free:
+        d = rng.uniform(-1, 1, 6)
+        q1 = np.clip(q0 + rng.uniform(0.02, reach) * d / np.abs(d).max(), LO, HI)
+        if checker.is_valid(q1):
+            out.append((q0, q1))
+        if len(out) == n:
+            break
+    return out
+
+
+@pytest.mark.parametrize("name", SCENES)
+def test_compiled_motion_check_agrees_with_the_reference_and_dense_sampling(name, monkeypatch):
+    """The compiled motion check against the checker's Python path (same bounds, python-fcl for every
+    close call) on edges up to 1 rad, and against 400 samples per edge: never free where one collides."""
+    checker = CollisionChecker(name)
+    edges = _edges(checker, np.random.default_rng(zlib.crc32(name.encode())), 120, 1.0)
+    codes = [kg.motion_check(a, b, *checker._motion_kargs) for a, b in edges]
+    fast = [checker.motion_valid(a, b) for a, b in edges]
+    monkeypatch.setattr(kg, "motion_check", lambda *args: 2)  # the Python path
+    slow = [checker.motion_valid(a, b) for a, b in edges]
+    assert fast == slow
+    assert 0 in codes  # the kernel decides most edges itself
+    t = np.linspace(0, 1, 400)[:, None]
+    for (a, b), ok in zip(edges, fast):
+        if ok:
+            assert checker.states_valid(a + t * (b - a)).all()
+
+
+def test_pair_closing_bounds_hold_on_small_joint_steps():
+    """What the motion check assumes: no pair's exact distance changes by more than its closing bound
+    (``_pair_rho`` . |dq|) on a joint step dq; for self pairs that bound counts only the joints
+    between the two bodies' frames."""
+    checker = CollisionChecker("default")
+    rng = np.random.default_rng(11)
+    Q0 = rng.uniform(LO, HI, (300, 6))
+    dQ = rng.normal(0, 0.05, (300, 6))
+    lb0, ub0, _ = checker._bounds(checker.frames(Q0), full=True)
+    lb1, ub1, _ = checker._bounds(checker.frames(Q0 + dQ), full=True)
+    exact = (lb0 == ub0) & (lb1 == ub1) & np.isfinite(lb0) & np.isfinite(lb1)
+    change = np.where(exact, np.abs(lb1 - lb0), 0.0)
+    bound = np.abs(dQ) @ checker._pair_rho.T
+    assert exact[:, checker._n_e:].mean() > 0.5  # most self pairs are exact capsule pairs
+    assert (change <= bound + 1e-12).all()
+    # tighter than the sum of both bodies' own displacement bounds for some self pair
+    own = np.abs(dQ) @ checker._rho.T
+    both = own[:, checker._sa] + own[:, checker._sb]
+    assert (bound[:, checker._n_e:] < both - 1e-6).any()
