@@ -463,7 +463,9 @@ def test_pair_closing_bounds_hold_on_small_joint_steps():
     lb0, ub0, _ = checker._bounds(checker.frames(Q0), full=True)
     lb1, ub1, _ = checker._bounds(checker.frames(Q0 + dQ), full=True)
     exact = (lb0 == ub0) & (lb1 == ub1) & np.isfinite(lb0) & np.isfinite(lb1)
-    change = np.where(exact, np.abs(lb1 - lb0), 0.0)
+    change = np.zeros_like(lb0)
+    np.subtract(lb1, lb0, out=change, where=exact)  # only exact values: elsewhere inf - inf
+    change = np.abs(change)
     bound = np.abs(dQ) @ checker._pair_rho.T
     assert exact[:, checker._n_e:].mean() > 0.5  # most self pairs are exact capsule pairs
     assert (change <= bound + 1e-12).all()
