@@ -150,11 +150,18 @@ class PlanAhead:
             for task in self._tasks:
                 o = AdlOutcome(task.id, task.table1_no, task.title, task.paper_verdict, False, "")
                 plan = _plan_adl(self._client, task.id, self._seed, o, start)
+                home = None
+                if plan is None and np.abs(np.asarray(start) - np.asarray(self._start)).max() > 1e-6:
+                    # refused from where the previous ADL ended: back to the first start, and again from there
+                    home = _plan_joints(self._client, self._start, self._seed, start)
+                    if home is not None:
+                        plan = _plan_adl(self._client, task.id, self._seed, o, self._start)
+                        o.detail = "planned from HOME (refused from where the previous ADL ended)"
                 traj = self._client.fetch(o.plan_id, timeout=30) if plan is not None else None
                 if traj is not None:
                     self.trajectories[task.id] = traj
                     start = traj["q"][-1]
-                self._out.put((task, o, plan, traj))
+                self._out.put((task, o, plan, traj, home))
             self.finished.set()
         except BaseException as e:  # noqa: BLE001 - re-raised by next() in the demo's thread
             self._out.put(e)
@@ -169,9 +176,10 @@ class PlanAhead:
 # The order the demo runs the ADLs in (each from where the previous one ended, no return home in between;
 # the report lists them in Table 1's order): the order with the least motion, 71 s chained against 80 s
 # in Table 1's order and 95 s with a return home after each (the planner's durations of every ADL from
-# every other's end, seed 1). The two the planner refuses (feed: collision, from HOME as from door_open's
-# end; hold_heavy: a payload over the limit, whatever the start) last, so that the arm starts moving after
-# the quickest first plan.
+# every other's end, seed 1, before the hinged oven door and the bite presentation). An ADL refused from
+# where the previous one ended is planned again from HOME, after a move there (PlanAhead). The one the
+# planner refuses (hold_heavy: a payload over the limit, whatever the start) last, so that the arm starts
+# moving after the quickest first plan.
 DEMO_ORDER = ("hold_medicine", "closet_hanger", "jar_lid", "ground_pick", "shelf_pick", "phone_ear", "door_open",
               "pen_draw", "table_pick", "feed", "hold_heavy")
 
@@ -201,11 +209,15 @@ def run_demo(out_dir: Path = ROOT_OUT, seed: int = 1, progress=None) -> dict:
         ahead = PlanAhead(client, tasks, seed, HOME)  # the arm starts at HOME (--q0)
         try:
             for _ in tasks:
-                task, o, plan, traj = ahead.next()
+                task, o, plan, traj, home = ahead.next()
                 outcomes.append(o)
                 if plan is None:
                     say(f"{task.id}: infeasible ({o.reason}), planned in {o.plan_ms / 1000:.1f} s")
                     continue
+                if home is not None:
+                    ev = _execute_plan(client, listener, home)
+                    say(f"back to HOME first ({home['duration_s']:.1f} s of motion: {ev}): {task.id} is refused "
+                        "from where the previous ADL ended")
                 if figures is None and ahead.finished.is_set():  # every plan made: draw while the arm moves
                     figures = Figures(out_dir, ahead.trajectories)
                 traj = trajectories[task.id] = _execute(client, listener, task.id, seed, o, traj)
@@ -260,6 +272,29 @@ def _execute(client, listener, adl: str, seed: int, o: AdlOutcome, traj: dict) -
         traj = client.fetch(o.plan_id, timeout=30)
     listener.wait_at_rest(timeout=1.0)  # the arm settled on the last setpoint; its state arrived
     return traj
+
+
+def _plan_joints(client, goal, seed: int, start):
+    """A plan from ``start`` to the joint state ``goal`` through the service (None if refused)."""
+    from .client import ServiceError
+
+    try:
+        return client.plan({"joints": list(goal), "seed": seed, "start": list(start)}, timeout=120)
+    except ServiceError:
+        return None
+
+
+def _execute_plan(client, listener, plan: dict) -> str:
+    """Executes a plan with a verified connection from the arm; the final event's name."""
+    from .client import ServiceError
+
+    listener.wait_at_rest()
+    try:
+        final = client.execute(plan["plan_id"], connect=True, timeout=10).wait(timeout=plan["duration_s"] + 30)
+    except ServiceError as e:
+        return f"refused ({e.code})"
+    listener.wait_at_rest(timeout=1.0)
+    return final.get("event", "")
 
 
 def _plan_adl(client, adl: str, seed: int, o: AdlOutcome, start=None):

@@ -483,7 +483,7 @@ class CollisionChecker:
         hit = status == 1
         for n in np.nonzero(status == 2)[0]:
             for p in np.nonzero((lb[n] <= FCL_BAND_M) & (ub[n] >= -FCL_BAND_M))[0]:
-                v, _ = self._exact_pair(int(p), F[n], ub[n, p])
+                v, _ = self._exact_pair(int(p), F[n], ub[n, p], lb[n, p])
                 lb[n, p] = ub[n, p] = v
                 if v < 0:
                     hit[n] = True
@@ -531,7 +531,7 @@ class CollisionChecker:
             n = cs[i]
             if clo[i] >= cur[n]:
                 continue
-            v, d = self._exact_pair(int(cp[i]), F[n], chi[i])
+            v, d = self._exact_pair(int(cp[i]), F[n], chi[i], clo[i])
             if v < cur[n]:
                 cur[n], arg[n], dist[n] = v, cp[i], d
         return [(float(cur[n]), self._pair_names(int(arg[n])) if arg[n] >= 0 else self._static_pair, float(dist[n]))
@@ -564,24 +564,28 @@ class CollisionChecker:
         for i in np.argsort(clo, kind="stable"):
             if clo[i] >= value:
                 break
-            v, _ = self._exact_pair(int(cp[i]), F[cs[i]], chi[i])
+            v, _ = self._exact_pair(int(cp[i]), F[cs[i]], chi[i], clo[i])
             if v < value:
                 value, n, pair = v, int(cs[i]), self._pair_names(int(cp[i]))
         return float(value), n, pair
 
-    def _exact_pair(self, p: int, Fn: np.ndarray, ub: float = math.inf) -> tuple[float, float]:
-        """(clearance, distance) of pair column p: python-fcl's value, capped by an upper bound.
+    def _exact_pair(self, p: int, Fn: np.ndarray, ub: float = math.inf, lb: float = -math.inf) -> tuple[float, float]:
+        """(clearance, distance) of pair column p: the exact value (signed_distance), kept within the
+        pair's clearance bounds [lb, ub].
 
-        The cap matters: python-fcl's GJK overestimates capsule distances by up to ~1.5e-3 relative
+        The upper cap matters: python-fcl's GJK overestimates capsule distances by up to ~1.5e-3 relative
         (0.26 mm at 0.17 m, against an exact segment distance and brute-force surface sampling),
-        so a free verdict needs python-fcl *and* the upper bound to clear the margin."""
+        so a free verdict needs python-fcl *and* the upper bound to clear the margin. The lower one
+        matters for a cylinder in contact, whose depth is an estimate (collision_models.geometry) that
+        may go below the enclosing capsule's exact value; held at that bound, every value is at least
+        its lower bound, which the branch and bound over lower bounds relies on."""
         mg = self._margin[p]
         k2 = self._col_k2[p]
         if p < self._n_e:
             d = self._fcl_pair_distance(self._col_k[p], self._em[p], Fn)
         else:
             d = self._fcl_pair_distance(self._col_k[p], None, Fn, k2=k2)
-        d = min(d, ub + mg)
+        d = max(min(d, ub + mg), lb + mg)
         return d - mg, d
 
     def _pair_names(self, p: int) -> tuple[str, str]:
