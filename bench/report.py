@@ -112,6 +112,52 @@ def _targets(docs: dict, before: dict) -> list[str]:
     return out + [""]
 
 
+def _where_time_goes(docs: dict) -> list[str]:
+    """The warm whole-ADL plan's stage medians (bench_plan), largest first."""
+    stages = _dig(docs.get("plan", {}), ("warm", "stage_median_ms"))
+    if not isinstance(stages, dict):
+        return []
+    total = _dig(docs["plan"], ("warm", "median_ms"))
+    parts = ", ".join(f"{k} {v:.0f} ms" for k, v in sorted(stages.items(), key=lambda kv: -kv[1]))
+    return ["## Where the time goes now", "",
+            f"Warm whole-ADL plan (six paper ADLs x seeds, `bench/bench_plan.py`), stage medians: {parts}; "
+            f"median plan {total:.0f} ms. Stage medians do not add up to the plan's median (different plans "
+            "hold each median). `stop` is the stop envelope every reply carries.", ""]
+
+
+# Planning choices this round changed, with the measured effect (issue 13 asks for success and durations
+# before and after). The figures come from the result files named in each line.
+CHOICES = """## Planning choices changed this round
+
+- **OMPL simplification bounded** (`simplify_bounded`, 20 shortcut steps instead of
+  `simplifySolution` without a budget, which took 340-470 ms on 3 of 20 random joint-goal plans).
+- **Edge checks** (`CollisionChecker.motion_valid`): an interval the coverage bound does not prove is
+  halved until proved or at most 8 mm long (before: sampled uniformly at 8 mm), and a self pair's
+  closing speed counts only the joints between its two bodies. Verdicts equal the Python reference
+  path and 400-sample dense checks on every shipped scene (tests/planner/test_kernels_geometry.py).
+- Gridpoints and the TOPP-RA refinement are unchanged (identical profiles to toppra's, 1e-9).
+
+Effect, measured: {effect}
+"""
+
+
+def _choices(docs: dict, before: dict) -> list[str]:
+    bits = []
+    ok = _dig(docs.get("pipeline", {}), ("per_adl",))
+    if isinstance(ok, dict):
+        rate = min(a["success"] for a in ok.values())
+        bits.append(f"the six paper ADLs succeed on {100 * rate:.0f} % of {docs['pipeline']['seeds']} seeds (bench_pipeline)")
+    for label, src in (("before", before), ("now", docs)):
+        runs = [r for r in src.get("peers", {}).get("runs", []) if r.get("system") == "ours"]
+        if runs:
+            ok_runs = [r for r in runs if r.get("success")]
+            durations = sorted(r["duration_s"] for r in ok_runs)
+            med = durations[len(durations) // 2] if durations else float("nan")
+            bits.append(f"bench-peers {label} ({src['peers'].get('date', '')[:10]}): ours {len(ok_runs)}/{len(runs)} runs "
+                        f"verified, median trajectory {med:.2f} s")
+    return CHOICES.format(effect="; ".join(bits) + ".").splitlines() + [""]
+
+
 def _read_results(folder: Path) -> dict:
     """The result documents of a folder, by name; an unreadable file is left out."""
     docs = {}
@@ -129,6 +175,8 @@ def write_report() -> Path:
     lines += [f"Machine of the last report: {m['cpu']}, {m['cores']} cores, {m['memory']}, Python {m['python']}.", ""]
     docs, before = _read_results(RESULTS), _read_results(BEFORE)
     lines += _targets(docs, before)
+    lines += _where_time_goes(docs)
+    lines += _choices(docs, before)
     for name, doc in docs.items():
         lines += _section(doc, RESULTS / f"{name}.json")
     DOC.parent.mkdir(exist_ok=True)
