@@ -16,12 +16,13 @@ from typing import Any
 import numpy as np
 
 from core.arm import HOME
-from core.errors import InvalidInput
+from core.errors import ErrorCode, Failure, InvalidInput
 from core.poses import Pose, parse_joints
 from core.requests import PlanRequest, planner_document, validate
 
 from .ik import InverseKinematics
 from .kinematics import Kinematics
+from .payload import payload_excess
 from .robot_model import JOINT_NAMES, RobotModel
 
 # Inline scene documents whose pipelines a Planner keeps (a service worker sees any number of them).
@@ -123,23 +124,22 @@ class Planner:
         if refusal is not None:
             from .pipeline import PlanResult, plan_id_for
 
-            return PlanResult(False, plan_id_for(doc), doc, scene_label(scene), error=refusal)
+            return PlanResult(False, plan_id_for(doc), doc, scene_label(scene), error=refusal.to_dict()["error"], failure=refusal)
         res = pipe.run(doc, start, goals, settings, scene_label(scene))
         return replace(res, task_facts=facts) if facts else res
 
-    def _payload_refusal(self, goals) -> dict | None:
-        """The xArm6's 5 kg rating is the load at the flange: the tool counts (docs/MODEL.md)."""
+    def _payload_refusal(self, goals) -> Failure | None:
+        """The heaviest segment's object over the rating with the tool (planner/payload.py)."""
         seg = max(goals, key=lambda g: g.payload_kg)
-        total = seg.payload_kg + self.robot.tool.mass
-        rated = self.robot.rated_payload_kg
-        if total <= rated + 1e-9:
+        over = payload_excess(self.robot, seg.payload_kg)
+        if over is None:
             return None
-        return {"code": "payload_limit",
-                "message": f"{seg.label}: the object's {seg.payload_kg:g} kg plus the {self.robot.tool.name}'s "
-                           f"{self.robot.tool.mass:g} kg is {total:g} kg at the flange, over the xArm6's rated {rated:g} kg; "
-                           "lighten the object, use a lighter tool or a stronger arm",
-                "detail": {"payload_kg": seg.payload_kg, "tool_kg": self.robot.tool.mass, "rated_kg": rated,
-                           "excess_kg": round(total - rated, 3), "segment": seg.label}}
+        return Failure(ErrorCode.PAYLOAD_LIMIT,
+                       f"{seg.label}: the object's {over.payload_kg:g} kg plus the {self.robot.tool.name}'s "
+                       f"{over.tool_kg:g} kg is {over.total_kg:g} kg at the flange, over the xArm6's rated {over.rated_kg:g} kg; "
+                       "lighten the object, use a lighter tool or a stronger arm",
+                       facts={"payload_kg": over.payload_kg, "tool_kg": over.tool_kg, "rated_kg": over.rated_kg,
+                              "excess_kg": round(over.excess_kg, 3), "segment": seg.label})
 
     # -- kinematics ---------------------------------------------------------------------------
     def fk(self, joints, link: str = "flange") -> dict[str, Any]:

@@ -19,8 +19,9 @@ import time
 
 import numpy as np
 
-from core.errors import AdlMotionError
+from core.errors import AdlMotionError, ErrorCode
 
+from ..payload import PayloadExcess, payload_excess
 from ..wire import jsonable
 from .goalset import Job
 
@@ -57,12 +58,11 @@ def torque_cause(joint: int, needed_nm: float, limit_nm: float) -> dict:
             "excess_pct": round(100 * (need - lim) / lim, 1)}
 
 
-def _payload_detail(payload: float, tool: float, rated: float) -> dict:
-    total = payload + tool
+def _payload_verdict(over: PayloadExcess) -> dict:
     return {"feasible": False, "reason": "payload_limit",
-            "detail": f"payload {payload:g} kg plus the {tool:g} kg tool is {total:g} kg at the flange, over the xArm6's "
-                      f"rated {rated:g} kg by {total - rated:.3g} kg; lighten the object or use a stronger arm",
-            "payload_kg": payload, "tool_kg": tool, "rated_kg": rated, "excess_kg": round(total - rated, 4)}
+            "detail": f"payload {over.payload_kg:g} kg plus the {over.tool_kg:g} kg tool is {over.total_kg:g} kg at the flange, "
+                      f"over the xArm6's rated {over.rated_kg:g} kg by {over.excess_kg:.3g} kg; lighten the object or use a stronger arm",
+            "payload_kg": over.payload_kg, "tool_kg": over.tool_kg, "rated_kg": over.rated_kg, "excess_kg": round(over.excess_kg, 4)}
 
 
 def evaluate(planner, job: Job) -> dict:
@@ -75,10 +75,9 @@ def evaluate(planner, job: Job) -> dict:
         task = get_task(job.meta["adl"])
         base.update(table1_no=task.table1_no, paper_verdict=task.paper_verdict)
     try:
-        payload = float(job.request.get("payload_kg") or 0.0)
-        rated, tool = planner.robot.rated_payload_kg, planner.robot.tool.mass
-        if payload + tool > rated + 1e-9:  # the rating is the load at the flange, tool included
-            out = _payload_detail(payload, tool, rated)
+        over = payload_excess(planner.robot, float(job.request.get("payload_kg") or 0.0))
+        if over is not None:
+            out = _payload_verdict(over)
         elif job.mode == "reach":
             out = _evaluate_reach(planner, job)
         else:
@@ -130,11 +129,8 @@ def _evaluate_plan(planner, job: Job) -> dict:
     if not res.ok:
         err = res.error or {"code": "error", "message": "planning failed"}
         out = {"feasible": False, "reason": err["code"], "detail": err.get("message", ""), **explain(err)}
-        if err["code"] == "payload_limit":  # e.g. an ADL's own object (hold_heavy): the planner's figures
-            d = err.get("detail") or {}
-            out.update(_payload_detail(float(d.get("payload_kg", job.request.get("payload_kg") or 0.0)),
-                                       float(d.get("tool_kg", planner.robot.tool.mass)),
-                                       float(d.get("rated_kg", planner.robot.rated_payload_kg))))
+        if res.failure is not None and res.failure.code == ErrorCode.PAYLOAD_LIMIT:  # an ADL's own object (hold_heavy)
+            out.update(_payload_verdict(payload_excess(planner.robot, float(res.failure.facts["payload_kg"]))))
         return out
     s = res.summary()
     lim = np.asarray(planner.robot.limits.torque)
