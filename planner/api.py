@@ -10,7 +10,7 @@ import hashlib
 import json
 import math
 from collections import OrderedDict
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -36,6 +36,22 @@ def scene_label(scene: "str | dict") -> str:
         return scene
     digest = hashlib.sha256(json.dumps(scene, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:12]
     return f"document:{scene.get('name') or 'unnamed'}@{digest}"
+
+
+@dataclass(frozen=True)
+class RequestGoals:
+    """What a plan request asks for (``Planner.request_goals``): the validated ``request`` and its
+    ``document``, the ``scene`` it runs in (as given: a name, a path or a scene document) and that
+    scene's ``pipeline``, the ``start`` joints (rad), the ``segments`` (base frame) and, for an ADL,
+    its ``task_facts``."""
+
+    request: PlanRequest
+    document: dict
+    scene: "str | dict"
+    pipeline: Any
+    start: np.ndarray
+    segments: tuple
+    task_facts: dict
 
 
 class Planner:
@@ -87,7 +103,6 @@ class Planner:
         ``plan(goal_position=[x, y, z], goal_rpy=[r, p, y], frame="wheelchair")`` (SI units), plus
         ``payload_kg``, ``scene``, ``seed``, ``planner``, ``time_budget_s``."""
         from .path_planning import PlannerSettings
-        from .pipeline import SegmentGoal, pose_goal_base
 
         if flags:
             if request is not None:
@@ -95,14 +110,30 @@ class Planner:
             request = request_from_flags(**flags)
         if not isinstance(request, dict):
             raise InvalidInput("a plan request must be a JSON object (a goal document plus options)")
+        goals = self.request_goals(request)
+        req, doc, scene = goals.request, goals.document, goals.scene
+        settings = PlannerSettings(planner=req.planner or "RRTConnect", time_budget_s=req.time_budget_s or 2.0,
+                                   seed=int(req.seed if req.seed is not None else 1))
+        refusal = self._payload_refusal(goals.segments)
+        if refusal is not None:
+            from .pipeline import PlanResult, plan_id_for
+
+            return PlanResult(False, plan_id_for(doc), doc, scene_label(scene), error=refusal.to_dict()["error"], failure=refusal)
+        res = goals.pipeline.run(doc, goals.start, list(goals.segments), settings, scene_label(scene))
+        return replace(res, task_facts=goals.task_facts) if goals.task_facts else res
+
+    def request_goals(self, request: dict) -> "RequestGoals":
+        """A plan request document (validated here, ``InvalidInput`` if malformed) as the segments
+        to plan, in the arm's base frame, from its start in its scene (the ADL's own scene unless the
+        request names one). The one reading of a request's goal, for planning and for feasibility."""
+        from .pipeline import SegmentGoal, pose_goal_base
+
         req = validate(PlanRequest, request)
         doc = planner_document(req)
         scene = doc.get("scene") or self.scene_name  # the validated document, not the model
         pipe = self.pipeline(scene)
         start = self.joints_within_limits(req.start, "start") if req.start is not None else np.array(HOME)
         payload = float(req.payload_kg or 0.0)
-        settings = PlannerSettings(planner=req.planner or "RRTConnect", time_budget_s=req.time_budget_s or 2.0,
-                                   seed=int(req.seed if req.seed is not None else 1))
         facts: dict = {}
         if req.adl is not None:
             from .adl_catalog import compile_task, get_task, task_facts
@@ -120,13 +151,7 @@ class Planner:
             pose = Pose.from_dict(req.pose.model_dump(exclude_none=True), "pose")
             T = pose_goal_base(pipe.checker.scene, pose, req.frame or "base")
             goals = [SegmentGoal("free", "pose goal", tcp_pose=T, payload_kg=payload)]
-        refusal = self._payload_refusal(goals)
-        if refusal is not None:
-            from .pipeline import PlanResult, plan_id_for
-
-            return PlanResult(False, plan_id_for(doc), doc, scene_label(scene), error=refusal.to_dict()["error"], failure=refusal)
-        res = pipe.run(doc, start, goals, settings, scene_label(scene))
-        return replace(res, task_facts=facts) if facts else res
+        return RequestGoals(req, doc, scene, pipe, start, tuple(goals), facts)
 
     def _payload_refusal(self, goals) -> Failure | None:
         """The heaviest segment's object over the rating with the tool (planner/payload.py)."""

@@ -158,37 +158,18 @@ def _dynamics(robot, payload: float):
 
 def _evaluate_reach(planner, job: Job) -> dict:
     """IK + collision + static torque at the goal (no path)."""
-    from core.requests import PlanRequest, validate
-
-    from core.arm import HOME
-    from ..goals import rank_configurations, resolve_pose
-    from ..pipeline import pose_goal_base
-    from core.poses import Pose
-
-    req = validate(PlanRequest, dict(job.request))
-    payload = float(req.payload_kg or 0.0)
-    start = planner.joints_within_limits(req.start, "start") if req.start is not None else np.array(HOME)
-    if req.adl is not None:
-        from ..adl_catalog import compile_task, get_task, task_facts
-
-        task = get_task(req.adl)
-        pipe = planner.pipeline(req.scene or task.scene)
-        goals = compile_task(task, pipe.checker.scene, planner.kin.tcp(start), payload_override=req.payload_kg, robot=planner.robot,
-                             presentation=req.presentation)
-        facts = task_facts(task, pipe.checker.scene, planner.kin.tcp(start), planner.robot)
-        checks = [(g.label, pipe.segment_checker(g), g.tcp_pose, None, g.payload_kg) for g in goals if g.tcp_pose is not None]
-    else:
-        facts = {}
-        pipe = planner.pipeline(req.scene)
-        if req.joints is not None:
-            checks = [("joint goal", pipe.checker, None, planner.joints_within_limits(req.joints, "joints"), payload)]
-        else:
-            T = pose_goal_base(pipe.checker.scene, Pose.from_dict(req.pose.model_dump(exclude_none=True), "pose"), req.frame or "base")
-            checks = [("pose goal", pipe.checker, T, None, payload)]
-    lim = np.asarray(planner.robot.limits.torque)
-    worst_ratio, worst = 0.0, None
     from core.errors import Infeasible
 
+    from ..goals import rank_configurations, resolve_pose
+
+    goals = planner.request_goals(dict(job.request))
+    pipe, start = goals.pipeline, goals.start
+    if goals.request.adl is not None:  # a task's pose goals, each with its segment's carried objects
+        checks = [(g.label, pipe.segment_checker(g), g.tcp_pose, None, g.payload_kg) for g in goals.segments if g.tcp_pose is not None]
+    else:
+        checks = [(g.label, pipe.checker, g.tcp_pose, g.joints, g.payload_kg) for g in goals.segments]
+    lim = np.asarray(planner.robot.limits.torque)
+    worst_ratio, worst = 0.0, None
     for label, checker, T, q, pl in checks:
         try:
             cands = resolve_pose(planner.iksolver, checker, T, start, label) if T is not None else rank_configurations(checker, [q], start, label)
@@ -214,5 +195,5 @@ def _evaluate_reach(planner, job: Job) -> dict:
     return {"feasible": True, "reason": "ok",
             "detail": f"{len(checks)} goal pose(s) reachable collision-free; static torque at most {100 * worst_ratio:.0f}% of a joint's limit "
                       "(reach mode: no path planned)",
-            "goal_joints": [round(float(v), 5) for v in start], "static_torque_ratio": round(worst_ratio, 4), **facts}
+            "goal_joints": [round(float(v), 5) for v in start], "static_torque_ratio": round(worst_ratio, 4), **goals.task_facts}
 
