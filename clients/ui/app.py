@@ -34,6 +34,7 @@ import numpy as np
 
 from clients.client import TERMINAL_EVENTS, Client, ServiceError, ServiceTimeout, ServiceUnavailable, terminal_event
 from core.arm import HOME
+from core.errors import error_dict
 from service.config import DEFAULT_ENDPOINT
 
 from . import preview as PV
@@ -306,8 +307,7 @@ class Backend:
             except (ServiceUnavailable, ServiceTimeout):
                 upd = {"status": "unknown", "reason_text": "Could not be checked: the arm service did not answer."}
             except ServiceError as e:
-                err = (e.doc or {}).get("error", {})
-                upd = {"status": "infeasible", "reason_code": e.code, "reason_text": reason_text(e.code, e.message, err.get("detail")),
+                upd = {"status": "infeasible", "reason_code": e.code, "reason_text": reason_text(e.code, e.detail),
                        "details": e.message}
             with self.lock:
                 a.update(upd)
@@ -319,15 +319,15 @@ class Backend:
     def select(self, adl_id: str) -> dict:
         with self.lock:
             if self.phase in ("executing", "stopping"):
-                return _err("executing", reason_text("executing"))
+                return error_dict("executing", reason_text("executing"))
             if adl_id == "rest":
                 task = {"id": "rest", "title": "Move the arm back to rest", "kind": "rest"}
             else:
                 a = next((x for x in self.adls if x["id"] == adl_id), None)
                 if a is None:
-                    return _err("unknown_adl", reason_text("unknown_adl"))
+                    return error_dict("unknown_adl", reason_text("unknown_adl"))
                 if a["status"] == "infeasible":
-                    return _err(a.get("reason_code", "infeasible"), a.get("reason_text", ""))
+                    return error_dict(a.get("reason_code", "infeasible"), a.get("reason_text", ""))
                 task = {"id": a["id"], "title": a["title"], "kind": "adl"}
             self._gen += 1
             gen = self._gen
@@ -364,14 +364,13 @@ class Backend:
                 self.plan = {"plan_id": summary["plan_id"], "duration_s": pv["duration_s"], "note": plan_note(summary)}
                 self.phase = "preview"
         except ServiceError as e:
-            err = (e.doc or {}).get("error", {})
-            text = "The arm is already at rest." if e.code == "already_at_rest" else reason_text(e.code, e.message, err.get("detail"))
+            text = "The arm is already at rest." if e.code == "already_at_rest" else reason_text(e.code, e.detail)
             with self.lock:
                 if gen != self._gen:
                     return
                 self.phase = "plan_failed"
                 self.message = {"heading": "Not possible right now", "text": text, "details": e.message, "code": e.code,
-                                "facts": detail_rows(e.code, err.get("detail"))}
+                                "facts": detail_rows(e.code, e.detail)}
         except Exception as e:  # noqa: BLE001 - show it, do not hang on "planning"
             log.exception("planning failed")
             with self.lock:
@@ -388,7 +387,7 @@ class Backend:
     def execute(self, plan_id: str) -> dict:
         with self.lock:
             if self.phase != "preview" or self.plan is None or self.plan["plan_id"] != plan_id:
-                return _err("not_ready", "This motion is not ready to start. Choose the task again.")
+                return error_dict("not_ready", "This motion is not ready to start. Choose the task again.")
             pv = self._previews.get(plan_id, {})
         c = self.client(force=True)
         try:
@@ -398,10 +397,10 @@ class Backend:
         except ServiceError as e:
             with self.lock:
                 self.phase = "plan_failed"
-                self.message = {"heading": "Could not start", "text": reason_text(e.code, e.message), "details": e.message,
+                self.message = {"heading": "Could not start", "text": reason_text(e.code, e.detail), "details": e.message,
                                 "code": e.code}
             self.changed()
-            return _err(e.code, reason_text(e.code, e.message))
+            return error_dict(e.code, reason_text(e.code, e.detail))
         with self.lock:
             self.execution = {"execution_id": ex.execution_id, "plan_id": plan_id, "fraction": 0.0, "t": 0.0,
                               "duration_s": float(ex.reply.get("duration_s", pv.get("duration_s", 0.0))),
@@ -430,7 +429,7 @@ class Backend:
     def back(self) -> dict:
         with self.lock:
             if self.phase in ("executing", "stopping"):
-                return _err("executing", reason_text("executing"))
+                return error_dict("executing", reason_text("executing"))
             self._gen += 1
             self.phase, self.task, self.plan, self.message, self.result, self.execution = "choose", None, None, None, None, None
         self.changed()
@@ -447,12 +446,12 @@ class Backend:
     def _stop_call(self, reason: str) -> dict:
         c = self.client(force=True)
         if c is None:
-            return _err("service_unavailable", "No connection to the arm service: the arm cannot be stopped from this "
+            return error_dict("service_unavailable", "No connection to the arm service: the arm cannot be stopped from this "
                         "screen. It stops by itself when it receives no more commands.")
         try:
             reply = c.stop(reason, timeout=2.0)
         except ServiceError as e:
-            return _err(e.code, "The arm service did not confirm the stop. " + reason_text(e.code, e.message))
+            return error_dict(e.code, "The arm service did not confirm the stop. " + reason_text(e.code, e.detail))
         self.changed()
         return reply
 
@@ -503,10 +502,6 @@ class Backend:
                 "live": self.live,
                 "heartbeat_s": self.heartbeat_s,
             }
-
-
-def _err(code: str, text: str) -> dict:
-    return {"ok": False, "error": {"code": code, "message": text}}
 
 
 # -- ASGI --------------------------------------------------------------------------------------
@@ -583,7 +578,7 @@ def create_app(backend: Backend, allowed_origins: set[str] | None = None, token:
         return any(g is not None and hmac.compare_digest(g.encode(), token.encode()) for g in given)
 
     def refused(what: str):
-        return JSONResponse(_err("forbidden", f"{what}: open the page with the URL that `adl-motion ui` printed "
+        return JSONResponse(error_dict("forbidden", f"{what}: open the page with the URL that `adl-motion ui` printed "
                                  "(it carries this launch's token)"), status_code=403)
 
     async def body(request: Request) -> dict:
@@ -596,7 +591,7 @@ def create_app(backend: Backend, allowed_origins: set[str] | None = None, token:
     def guarded(fn, need_token: bool = True):
         async def handler(request: Request):
             if not origin_ok(request.headers):
-                return JSONResponse(_err("forbidden_origin", "requests from other sites are refused"), status_code=403)
+                return JSONResponse(error_dict("forbidden_origin", "requests from other sites are refused"), status_code=403)
             if need_token and not token_ok(request):
                 return refused("this request has no valid token")
             return await fn(request)
@@ -638,7 +633,7 @@ def create_app(backend: Backend, allowed_origins: set[str] | None = None, token:
     async def get_preview(request: Request):
         pv = backend.preview(request.path_params["plan_id"])
         if pv is None:
-            return JSONResponse(_err("unknown_plan", "no preview for this plan"), status_code=404)
+            return JSONResponse(error_dict("unknown_plan", "no preview for this plan"), status_code=404)
         return JSONResponse(pv)
 
     async def ws(websocket: WebSocket):

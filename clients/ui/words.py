@@ -42,18 +42,6 @@ def thing(name: str) -> str:
     return f"the {words}"
 
 
-def _pairs(message: str, detail: dict | None) -> list[tuple[str, str]]:
-    raw = list((detail or {}).get("pairs") or [])
-    if not raw:
-        raw = re.findall(r"([A-Za-z0-9_]+ - [A-Za-z0-9_]+)", message or "")
-    out = []
-    for p in raw:
-        m = re.match(r"\s*([A-Za-z0-9_]+)\s+-\s+([A-Za-z0-9_]+)", p)
-        if m and (m.group(1), m.group(2)) not in out:
-            out.append((m.group(1), m.group(2)))
-    return out
-
-
 REASONS = {
     "unreachable": "The arm cannot reach that far from where it is mounted.",
     "joint_limits": "The arm's joints cannot turn far enough for this.",
@@ -82,13 +70,13 @@ REASONS = {
 }
 
 
-def reason_text(code: str, message: str = "", detail: dict | None = None) -> str:
-    """One or two short sentences for an error or infeasibility reason."""
+def reason_text(code: str, detail: dict | None = None) -> str:
+    """One or two short sentences for an error or infeasibility reason, from its code and its
+    structured facts (a collision's ``bodies``: the closest pair, as the planner names them)."""
     if code == "collision":
-        pairs = _pairs(message, detail)
-        if pairs:
-            a, b = pairs[0]
-            ta, tb = thing(a), thing(b)
+        bodies = (detail or {}).get("bodies")
+        if isinstance(bodies, (list, tuple)) and len(bodies) == 2 and all(isinstance(b, str) for b in bodies):
+            ta, tb = thing(bodies[0]), thing(bodies[1])
             if tb.startswith("the arm") and not ta.startswith("the arm"):
                 ta, tb = tb, ta
             if ta == tb:

@@ -41,7 +41,9 @@ class FakeClient:
         self.plans_done += 1
         if req.get("adl") == "b":
             raise ServiceError("collision", "lift: every IK solution collides: phone - head (-47 mm clearance)",
-                               {"ok": False, "error": {"code": "collision", "message": "x", "detail": {"pairs": ["phone - head (-47 mm clearance)"]}}})
+                               {"ok": False, "error": {"code": "collision", "message": "x",  # the facts goals.py sends
+                                                       "detail": {"pairs": ["phone - head (-47 mm clearance)"], "bodies": ["phone", "head"],
+                                                                  "clearance_mm": -47.0}}})
         return {"ok": True, "plan_id": "p1", "duration_s": 1.0, "segments": [{"label": "approach cup_on_table"}], "min_clearance_m": 0.02}
 
     def fetch(self, plan_id, timeout=None):
@@ -74,13 +76,31 @@ def test_plain_words():
     assert thing("link5") == "the arm"
     assert thing("armrest_left") == "the left armrest"
     assert thing("bottle_on_floor") == "the bottle on the floor"
-    assert reason_text("collision", "x: spoon - face (-100 mm clearance)") == "The spoon would come too close to your face."
-    assert reason_text("collision", "link5 - hand_right (-55 mm clearance)") == "The arm would come too close to your right hand."
-    assert reason_text("collision", "", {"pairs": ["hand_right - link3 (-1 mm)"]}) == "The arm would come too close to your right hand."
+    assert reason_text("collision", {"bodies": ["spoon", "face"]}) == "The spoon would come too close to your face."
+    assert reason_text("collision", {"bodies": ["link5", "hand_right"]}) == "The arm would come too close to your right hand."
+    assert reason_text("collision", {"bodies": ["hand_right", "link3"]}) == "The arm would come too close to your right hand."
+    assert reason_text("collision", {"bodies": ["link2", "link5"]}) == "The arm would hit itself."
+    # the words come from the facts, never from the message: no pair, the general sentence
+    general = "The arm would come too close to you, the wheelchair or something nearby."
+    assert reason_text("collision", {}) == reason_text("collision", {"pairs": ["phone - head (-47 mm)"]}) == general
     for code in ("unreachable", "torque_limit", "no_path", "payload_limit", "joint_limits", "something_new"):
         t = reason_text(code)
         assert t and "_" not in t and t.endswith(".")
     assert step_text("bring to the user's hand") == "Bring it to your hand"
+
+
+def test_a_real_collision_is_worded_from_the_planners_closest_pair():
+    """A joint goal with the gripper in the user's torso: the refusal's facts name the pair that
+    checking that configuration alone names, and the words name that body."""
+    from planner.api import Planner
+
+    planner = Planner()
+    q = [2.0, -0.5, -1.0, 0.0, 1.5, 0.0]
+    rep = planner.check(q)
+    assert rep["collision"] and rep["closest"] == ["gripper", "torso"]
+    res = planner.plan(goal_joints=q)
+    assert not res.ok and res.error["code"] == "collision" and res.error["detail"]["bodies"] == rep["closest"]
+    assert reason_text("collision", res.error["detail"]) == "The arm would come too close to your body."
 
 
 def test_preview_geometry_in_the_wheelchair_frame():
