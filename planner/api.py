@@ -10,18 +10,19 @@ import hashlib
 import json
 import math
 from collections import OrderedDict
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from core.arm import HOME
-from core.errors import InvalidInput
+from core.errors import ErrorCode, Failure, InvalidInput
 from core.poses import Pose, parse_joints
 from core.requests import PlanRequest, planner_document, validate
 
 from .ik import InverseKinematics
 from .kinematics import Kinematics
+from .payload import payload_excess
 from .robot_model import JOINT_NAMES, RobotModel
 
 # Inline scene documents whose pipelines a Planner keeps (a service worker sees any number of them).
@@ -35,6 +36,22 @@ def scene_label(scene: "str | dict") -> str:
         return scene
     digest = hashlib.sha256(json.dumps(scene, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:12]
     return f"document:{scene.get('name') or 'unnamed'}@{digest}"
+
+
+@dataclass(frozen=True)
+class RequestGoals:
+    """What a plan request asks for (``Planner.request_goals``): the validated ``request`` and its
+    ``document``, the ``scene`` it runs in (as given: a name, a path or a scene document) and that
+    scene's ``pipeline``, the ``start`` joints (rad), the ``segments`` (base frame) and, for an ADL,
+    its ``task_facts``."""
+
+    request: PlanRequest
+    document: dict
+    scene: "str | dict"
+    pipeline: Any
+    start: np.ndarray
+    segments: tuple
+    task_facts: dict
 
 
 class Planner:
@@ -86,7 +103,6 @@ class Planner:
         ``plan(goal_position=[x, y, z], goal_rpy=[r, p, y], frame="wheelchair")`` (SI units), plus
         ``payload_kg``, ``scene``, ``seed``, ``planner``, ``time_budget_s``."""
         from .path_planning import PlannerSettings
-        from .pipeline import SegmentGoal, pose_goal_base
 
         if flags:
             if request is not None:
@@ -94,14 +110,30 @@ class Planner:
             request = request_from_flags(**flags)
         if not isinstance(request, dict):
             raise InvalidInput("a plan request must be a JSON object (a goal document plus options)")
+        goals = self.request_goals(request)
+        req, doc, scene = goals.request, goals.document, goals.scene
+        settings = PlannerSettings(planner=req.planner or "RRTConnect", time_budget_s=req.time_budget_s or 2.0,
+                                   seed=int(req.seed if req.seed is not None else 1))
+        refusal = self._payload_refusal(goals.segments)
+        if refusal is not None:
+            from .pipeline import PlanResult, plan_id_for
+
+            return PlanResult(False, plan_id_for(doc), doc, scene_label(scene), error=refusal.to_dict()["error"], failure=refusal)
+        res = goals.pipeline.run(doc, goals.start, list(goals.segments), settings, scene_label(scene))
+        return replace(res, task_facts=goals.task_facts) if goals.task_facts else res
+
+    def request_goals(self, request: dict) -> "RequestGoals":
+        """A plan request document (validated here, ``InvalidInput`` if malformed) as the segments
+        to plan, in the arm's base frame, from its start in its scene (the ADL's own scene unless the
+        request names one). The one reading of a request's goal, for planning and for feasibility."""
+        from .pipeline import SegmentGoal, pose_goal_base
+
         req = validate(PlanRequest, request)
         doc = planner_document(req)
         scene = doc.get("scene") or self.scene_name  # the validated document, not the model
         pipe = self.pipeline(scene)
         start = self.joints_within_limits(req.start, "start") if req.start is not None else np.array(HOME)
         payload = float(req.payload_kg or 0.0)
-        settings = PlannerSettings(planner=req.planner or "RRTConnect", time_budget_s=req.time_budget_s or 2.0,
-                                   seed=int(req.seed if req.seed is not None else 1))
         facts: dict = {}
         if req.adl is not None:
             from .adl_catalog import compile_task, get_task, task_facts
@@ -119,27 +151,20 @@ class Planner:
             pose = Pose.from_dict(req.pose.model_dump(exclude_none=True), "pose")
             T = pose_goal_base(pipe.checker.scene, pose, req.frame or "base")
             goals = [SegmentGoal("free", "pose goal", tcp_pose=T, payload_kg=payload)]
-        refusal = self._payload_refusal(goals)
-        if refusal is not None:
-            from .pipeline import PlanResult, plan_id_for
+        return RequestGoals(req, doc, scene, pipe, start, tuple(goals), facts)
 
-            return PlanResult(False, plan_id_for(doc), doc, scene_label(scene), error=refusal)
-        res = pipe.run(doc, start, goals, settings, scene_label(scene))
-        return replace(res, task_facts=facts) if facts else res
-
-    def _payload_refusal(self, goals) -> dict | None:
-        """The xArm6's 5 kg rating is the load at the flange: the tool counts (docs/MODEL.md)."""
+    def _payload_refusal(self, goals) -> Failure | None:
+        """The heaviest segment's object over the rating with the tool (planner/payload.py)."""
         seg = max(goals, key=lambda g: g.payload_kg)
-        total = seg.payload_kg + self.robot.tool.mass
-        rated = self.robot.rated_payload_kg
-        if total <= rated + 1e-9:
+        over = payload_excess(self.robot, seg.payload_kg)
+        if over is None:
             return None
-        return {"code": "payload_limit",
-                "message": f"{seg.label}: the object's {seg.payload_kg:g} kg plus the {self.robot.tool.name}'s "
-                           f"{self.robot.tool.mass:g} kg is {total:g} kg at the flange, over the xArm6's rated {rated:g} kg; "
-                           "lighten the object, use a lighter tool or a stronger arm",
-                "detail": {"payload_kg": seg.payload_kg, "tool_kg": self.robot.tool.mass, "rated_kg": rated,
-                           "excess_kg": round(total - rated, 3), "segment": seg.label}}
+        return Failure(ErrorCode.PAYLOAD_LIMIT,
+                       f"{seg.label}: the object's {over.payload_kg:g} kg plus the {self.robot.tool.name}'s "
+                       f"{over.tool_kg:g} kg is {over.total_kg:g} kg at the flange, over the xArm6's rated {over.rated_kg:g} kg; "
+                       "lighten the object, use a lighter tool or a stronger arm",
+                       facts={"payload_kg": over.payload_kg, "tool_kg": over.tool_kg, "rated_kg": over.rated_kg,
+                              "excess_kg": round(over.excess_kg, 3), "segment": seg.label})
 
     # -- kinematics ---------------------------------------------------------------------------
     def fk(self, joints, link: str = "flange") -> dict[str, Any]:

@@ -19,8 +19,9 @@ import time
 
 import numpy as np
 
-from core.errors import AdlMotionError
+from core.errors import AdlMotionError, ErrorCode
 
+from ..payload import PayloadExcess, payload_excess
 from ..wire import jsonable
 from .goalset import Job
 
@@ -57,12 +58,11 @@ def torque_cause(joint: int, needed_nm: float, limit_nm: float) -> dict:
             "excess_pct": round(100 * (need - lim) / lim, 1)}
 
 
-def _payload_detail(payload: float, tool: float, rated: float) -> dict:
-    total = payload + tool
+def _payload_verdict(over: PayloadExcess) -> dict:
     return {"feasible": False, "reason": "payload_limit",
-            "detail": f"payload {payload:g} kg plus the {tool:g} kg tool is {total:g} kg at the flange, over the xArm6's "
-                      f"rated {rated:g} kg by {total - rated:.3g} kg; lighten the object or use a stronger arm",
-            "payload_kg": payload, "tool_kg": tool, "rated_kg": rated, "excess_kg": round(total - rated, 4)}
+            "detail": f"payload {over.payload_kg:g} kg plus the {over.tool_kg:g} kg tool is {over.total_kg:g} kg at the flange, "
+                      f"over the xArm6's rated {over.rated_kg:g} kg by {over.excess_kg:.3g} kg; lighten the object or use a stronger arm",
+            "payload_kg": over.payload_kg, "tool_kg": over.tool_kg, "rated_kg": over.rated_kg, "excess_kg": round(over.excess_kg, 4)}
 
 
 def evaluate(planner, job: Job) -> dict:
@@ -75,10 +75,9 @@ def evaluate(planner, job: Job) -> dict:
         task = get_task(job.meta["adl"])
         base.update(table1_no=task.table1_no, paper_verdict=task.paper_verdict)
     try:
-        payload = float(job.request.get("payload_kg") or 0.0)
-        rated, tool = planner.robot.rated_payload_kg, planner.robot.tool.mass
-        if payload + tool > rated + 1e-9:  # the rating is the load at the flange, tool included
-            out = _payload_detail(payload, tool, rated)
+        over = payload_excess(planner.robot, float(job.request.get("payload_kg") or 0.0))
+        if over is not None:
+            out = _payload_verdict(over)
         elif job.mode == "reach":
             out = _evaluate_reach(planner, job)
         else:
@@ -130,11 +129,8 @@ def _evaluate_plan(planner, job: Job) -> dict:
     if not res.ok:
         err = res.error or {"code": "error", "message": "planning failed"}
         out = {"feasible": False, "reason": err["code"], "detail": err.get("message", ""), **explain(err)}
-        if err["code"] == "payload_limit":  # e.g. an ADL's own object (hold_heavy): the planner's figures
-            d = err.get("detail") or {}
-            out.update(_payload_detail(float(d.get("payload_kg", job.request.get("payload_kg") or 0.0)),
-                                       float(d.get("tool_kg", planner.robot.tool.mass)),
-                                       float(d.get("rated_kg", planner.robot.rated_payload_kg))))
+        if res.failure is not None and res.failure.code == ErrorCode.PAYLOAD_LIMIT:  # an ADL's own object (hold_heavy)
+            out.update(_payload_verdict(payload_excess(planner.robot, float(res.failure.facts["payload_kg"]))))
         return out
     s = res.summary()
     lim = np.asarray(planner.robot.limits.torque)
@@ -162,37 +158,18 @@ def _dynamics(robot, payload: float):
 
 def _evaluate_reach(planner, job: Job) -> dict:
     """IK + collision + static torque at the goal (no path)."""
-    from core.requests import PlanRequest, validate
-
-    from core.arm import HOME
-    from ..goals import rank_configurations, resolve_pose
-    from ..pipeline import pose_goal_base
-    from core.poses import Pose
-
-    req = validate(PlanRequest, dict(job.request))
-    payload = float(req.payload_kg or 0.0)
-    start = planner.joints_within_limits(req.start, "start") if req.start is not None else np.array(HOME)
-    if req.adl is not None:
-        from ..adl_catalog import compile_task, get_task, task_facts
-
-        task = get_task(req.adl)
-        pipe = planner.pipeline(req.scene or task.scene)
-        goals = compile_task(task, pipe.checker.scene, planner.kin.tcp(start), payload_override=req.payload_kg, robot=planner.robot,
-                             presentation=req.presentation)
-        facts = task_facts(task, pipe.checker.scene, planner.kin.tcp(start), planner.robot)
-        checks = [(g.label, pipe.segment_checker(g), g.tcp_pose, None, g.payload_kg) for g in goals if g.tcp_pose is not None]
-    else:
-        facts = {}
-        pipe = planner.pipeline(req.scene)
-        if req.joints is not None:
-            checks = [("joint goal", pipe.checker, None, planner.joints_within_limits(req.joints, "joints"), payload)]
-        else:
-            T = pose_goal_base(pipe.checker.scene, Pose.from_dict(req.pose.model_dump(exclude_none=True), "pose"), req.frame or "base")
-            checks = [("pose goal", pipe.checker, T, None, payload)]
-    lim = np.asarray(planner.robot.limits.torque)
-    worst_ratio, worst = 0.0, None
     from core.errors import Infeasible
 
+    from ..goals import rank_configurations, resolve_pose
+
+    goals = planner.request_goals(dict(job.request))
+    pipe, start = goals.pipeline, goals.start
+    if goals.request.adl is not None:  # a task's pose goals, each with its segment's carried objects
+        checks = [(g.label, pipe.segment_checker(g), g.tcp_pose, None, g.payload_kg) for g in goals.segments if g.tcp_pose is not None]
+    else:
+        checks = [(g.label, pipe.checker, g.tcp_pose, g.joints, g.payload_kg) for g in goals.segments]
+    lim = np.asarray(planner.robot.limits.torque)
+    worst_ratio, worst = 0.0, None
     for label, checker, T, q, pl in checks:
         try:
             cands = resolve_pose(planner.iksolver, checker, T, start, label) if T is not None else rank_configurations(checker, [q], start, label)
@@ -218,5 +195,5 @@ def _evaluate_reach(planner, job: Job) -> dict:
     return {"feasible": True, "reason": "ok",
             "detail": f"{len(checks)} goal pose(s) reachable collision-free; static torque at most {100 * worst_ratio:.0f}% of a joint's limit "
                       "(reach mode: no path planned)",
-            "goal_joints": [round(float(v), 5) for v in start], "static_torque_ratio": round(worst_ratio, 4), **facts}
+            "goal_joints": [round(float(v), 5) for v in start], "static_torque_ratio": round(worst_ratio, 4), **goals.task_facts}
 
