@@ -338,20 +338,15 @@ def markdown(res: dict, cfg: dict, info: dict) -> str:
         os_, ms_ = o["stage_median_s"], m["stage_median_s"]
         rest = sum(os_.get(k) or 0.0 for k in ("parameterize", "setpoints", "verify"))
         verdict = "slower" if o["plan_time_s"]["median"] > m["plan_time_s"]["median"] else "faster"
+        ratio = o["plan_time_s"]["median"] / m["plan_time_s"]["median"]
         L.append(f"Ours vs mplib: our median call is {verdict} ({_f(o['plan_time_s']['median'], 'ms')} vs "
-                 f"{_f(m['plan_time_s']['median'], 'ms')}; target: ≤ mplib, aim half). The path stage alone is "
-                 f"{_f(os_.get('path'), 'ms')} (OMPL + our batched motion checks + shortcutting) against mplib's "
-                 f"{_f(ms_.get('path'), 'ms')} (OMPL + simplify, coarse edge checks); the difference is the stages mplib does not have: "
-                 f"TOPP-RA with torque and near-user speed constraints and its re-solve ({_f(os_.get('parameterize'), 'ms')}), ruckig "
+                 f"{_f(m['plan_time_s']['median'], 'ms')}, ratio {ratio:.2f}; target: at most 0.5). Our path stage is "
+                 f"{_f(os_.get('path'), 'ms')} (OMPL + our compiled motion checks + shortcutting) against mplib's "
+                 f"{_f(ms_.get('path'), 'ms')} (OMPL + simplify, coarse edge checks). Beside it we run stages mplib does not have: "
+                 f"TOPP-RA with torque and near-user speed constraints ({_f(os_.get('parameterize'), 'ms')}), ruckig "
                  f"setpoints ({_f(os_.get('setpoints'), 'ms')}) and the verification of every 4 ms setpoint "
-                 f"({_f(os_.get('verify'), 'ms')}), together {_f(rest, 'ms')} per median call. What would close the gap: "
-                 "(1) verification computes the exact signed clearance of every setpoint (branch and bound with one python-fcl call "
-                 "per close pair and setpoint) only to report a minimum: the collision verdict (`states_valid`, batched numpy bounds) "
-                 "is what gates the plan, and exact clearances are needed only where the bounds come within a few mm of the margin; "
-                 "(2) TOPP-RA's torque constraint calls inverse dynamics per gridpoint through a Python callback, and the re-solve after the 4 ms reference "
-                 "check can run it again: a vectorized RNEA (pinocchio batch) or fewer gridpoints on long straight segments; "
-                 "(3) mplib's 'success' includes results our checker rejects; counting only checked results, its successful-run "
-                 "median is the fairer bar.")
+                 f"({_f(os_.get('verify'), 'ms')}), together {_f(rest, 'ms')} per median call. mplib's 'success' includes results "
+                 "our checker rejects; counting only checked results, its successful-run median is the fairer bar.")
         L.append("")
     return "\n".join(L)
 
