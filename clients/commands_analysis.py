@@ -88,7 +88,7 @@ def _render_feasibility(doc: dict, console) -> None:
 
 
 def _workspace(args) -> dict:
-    from planner.workspace import WorkspaceOptions, workspace_report
+    from reports.workspace import WorkspaceOptions, workspace_report
 
     for n in ("samples", "orientations"):
         _positive(n, getattr(args, n))
@@ -121,7 +121,7 @@ def _render_workspace(doc: dict, console) -> None:
 
 
 def _mounts(args) -> dict:
-    from planner.mounts import MountOptions, mount_sweep
+    from reports.mounts import MountOptions, mount_sweep
 
     _positive("workers", args.workers)
     opts = MountOptions(

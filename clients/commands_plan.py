@@ -106,7 +106,7 @@ def render_adls(doc: dict, console) -> None:
 
 
 def _paper_comparison(args) -> dict:
-    from planner.paper_comparison import compare, write_markdown
+    from reports.paper_comparison import compare, write_markdown
 
     rows = compare(seed=args.seed)
     out = Path(args.out)

@@ -328,7 +328,7 @@ def _workspace(out: Path, seed: int, say) -> dict | None:
     from dataclasses import asdict
 
     from planner.wire import jsonable
-    from planner.workspace import WorkspaceOptions, workspace_report
+    from reports.workspace import WorkspaceOptions, workspace_report
 
     opts = WorkspaceOptions(seed=seed, **DEMO_WORKSPACE)
     cached = out / "extents.json"
@@ -372,12 +372,12 @@ def _connect(ep: str, kids, wait_s: float = 60.0):
 def _tcp_paths_figure(plt, path: Path, trajectories: dict[str, dict], kin) -> None:
     """The TCP paths in the wheelchair frame, over the wheelchair and its seated user; legend outside."""
     from planner.scene import Scene
-    from planner.workspace import _draw_bodies
+    from reports.workspace import draw_bodies
 
     scene = Scene.load("default")  # every ADL scene shares the chair, the user and the mount
     fig, (side, top) = plt.subplots(1, 2, figsize=(13, 6.5), layout="constrained")
     for ax, (i, j) in ((side, (0, 2)), (top, (0, 1))):
-        _draw_bodies(ax, scene, i, j, alpha=0.25)
+        draw_bodies(ax, scene, i, j, alpha=0.25)
     for adl, tr in trajectories.items():
         P = kin.tcp_batch(np.asarray(tr["q"]))[:, :3, 3]
         W = (scene.mount[:3, :3] @ P.T).T + scene.mount[:3, 3]  # base -> wheelchair frame

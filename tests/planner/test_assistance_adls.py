@@ -221,7 +221,7 @@ def test_feasibility_reports_the_caveat_and_the_variant(planner):
 
 @pytest.fixture(scope="module")
 def comparison(planner):
-    from planner.paper_comparison import compare
+    from reports.paper_comparison import compare
 
     return compare(planner)
 
@@ -239,7 +239,7 @@ def test_task_part_extents_leave_out_the_transit_from_home(planner, comparison, 
 
 
 def test_every_task_part_difference_over_5_cm_is_explained(comparison):
-    from planner.paper_comparison import DIFFERENCE_CM, extent_differences
+    from reports.paper_comparison import DIFFERENCE_CM, extent_differences
 
     assert all(r.ok for r in comparison)
     for r in comparison:
@@ -253,7 +253,7 @@ def test_every_task_part_difference_over_5_cm_is_explained(comparison):
 
 
 def test_paper_comparison_markdown_names_each_difference(comparison, tmp_path):
-    from planner.paper_comparison import extent_differences, write_markdown
+    from reports.paper_comparison import extent_differences, write_markdown
 
     out = tmp_path / "cmp.md"
     write_markdown(comparison, out)

@@ -3,7 +3,7 @@ import math
 import numpy as np
 
 from planner.kinematics import Kinematics
-from planner.paper_comparison import tcp_extents_cm
+from reports.paper_comparison import tcp_extents_cm
 
 
 def test_extents_of_a_joint1_sweep_match_the_circle():

@@ -1,5 +1,5 @@
-"""Workspace report (planner/workspace.py): figures produced and non-empty, extents.json consistent,
-the stow search's pose is collision-free and no wider than HOME; mount sweep (planner/mounts.py)."""
+"""Workspace report (reports/workspace.py): figures produced and non-empty, extents.json consistent,
+the stow search's pose is collision-free and no wider than HOME; mount sweep (reports/mounts.py)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 
 from core.arm import HOME
 from planner.api import Planner
-from planner.workspace import WorkspaceOptions, arm_extent_w, chair_extent_w, stow_search, workspace_report
+from reports.workspace import WorkspaceOptions, arm_extent_w, chair_extent_w, stow_search, workspace_report
 
 
 @pytest.fixture(scope="module")
@@ -93,7 +93,7 @@ def test_arm_extent_grows_when_the_arm_reaches_out(planner):
 
 
 def test_mount_sweep(tmp_path):
-    from planner.mounts import MountOptions, mount_sweep
+    from reports.mounts import MountOptions, mount_sweep
 
     opts = MountOptions(xs=(0.10, 0.18), ys=(-0.41,), zs=(0.60,), mode="reach", adls=("table_pick", "feed", "pen_draw"), stow_samples=400)
     doc = mount_sweep(tmp_path, opts)

@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
-from .adl_catalog import FEASIBLE_IN_PAPER, get_task
-from .dynamics import Dynamics
-from .robot_model import Tool
+from planner.adl_catalog import FEASIBLE_IN_PAPER, get_task
+from planner.api import Planner
+from planner.dynamics import Dynamics
+from planner.robot_model import Tool
 
 PAPER_PEAK_TORQUE = {"joint": 2, "value_nm": 24.35, "adl": "ground_pick"}
 PAPER_COMBINED_REACH_CM = (60.10, 43.96, 86.63)  # seed section 4 (its list gives 87.63 cm for the oven door)
@@ -130,8 +132,6 @@ def tcp_extents_cm(kin, Q: np.ndarray) -> tuple[float, float, float]:
 
 
 def compare(planner=None, seed: int = 1) -> list[AdlFigures]:
-    from .api import Planner
-
     planner = planner or Planner()
     out = []
     for adl in FEASIBLE_IN_PAPER:
@@ -190,7 +190,7 @@ def write_markdown(rows: list[AdlFigures], path) -> None:
               "covered is inferred from them. \"Ours\" names the task segments that move along the axis.", ""]
     for d in diffs:
         moves = ", ".join(f"{label} {cm:.1f}" for label, cm in d.set_by[:3]) or "no segment moves along it"
-        why = d.explanation or "not explained yet (add an entry to planner/paper_comparison.py EXPLANATIONS)"
+        why = d.explanation or "not explained yet (add an entry to reports/paper_comparison.py EXPLANATIONS)"
         why = why[0].upper() + why[1:]
         lines.append(f"- **{d.adl} {d.axis}: ours {d.ours_cm:.1f}, paper {d.paper_cm:.2f} cm** (ours: {moves}). {why}.")
     if not diffs:
@@ -235,6 +235,4 @@ def write_markdown(rows: list[AdlFigures], path) -> None:
               "  the user leans in, where the paper's arm was to bring the food to the mouth. door_open is the",
               "  paper's hinged door (the oven; the refrigerator as a variant); the drawer is `drawer_open`.",
               ""]
-    from pathlib import Path
-
     Path(path).write_text("\n".join(lines))

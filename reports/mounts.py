@@ -1,6 +1,6 @@
 """Mounting design exploration: sweep the xArm6 base position on the wheelchair, judge the Table 1
-ADLs from each (planner/feasibility.py, mount variants), measure the door-passage width of each in
-its narrowest collision-free stow pose (planner/workspace.py), rank, and draw the result.
+ADLs from each (planner/feasibility/, mount variants), measure the door-passage width of each in
+its narrowest collision-free stow pose (reports/workspace.py), rank, and draw the result.
 
 A mount is the xArm base position in the wheelchair frame (rpy 0); the wheelchair's mount column
 moves with it (the scene variant sets ``wheelchair.mount_base_position``). Ranking: most ADLs
@@ -17,7 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .workspace import DOOR_CLEAR_M, _Status
+from core.errors import AdlMotionError, InvalidInput
+from planner.adl_catalog import ADL_CATALOG
+from planner.api import Planner
+from planner.feasibility import run_feasibility, variant_scene_file
+
+from .workspace import DOOR_CLEAR_M, _Status, stow_search
 
 
 @dataclass(frozen=True)
@@ -38,12 +43,6 @@ def mount_id(p) -> str:
 
 def mount_sweep(out_dir, opts: MountOptions | None = None, workers: int = 1, progress: bool = False,
                 journal: str | None = None) -> dict:
-    from .adl_catalog import ADL_CATALOG
-    from .api import Planner
-    from core.errors import InvalidInput
-    from .feasibility import run_feasibility, variant_scene_file
-    from .workspace import stow_search
-
     opts = opts or MountOptions()
     adls = list(opts.adls) if opts.adls else list(ADL_CATALOG)
     for a in adls:
@@ -55,8 +54,6 @@ def mount_sweep(out_dir, opts: MountOptions | None = None, workers: int = 1, pro
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    from core.errors import AdlMotionError
-
     mounts, invalid = {}, []
     planner = Planner()
     for p in positions:

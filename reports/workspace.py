@@ -30,9 +30,16 @@ from typing import Any
 
 import numpy as np
 
-from .wire import jsonable
+from collision_models.arm import load_arm_shapes
 from collision_models.geometry import outline
 from collision_models.spec import rotation_z_to
+from core.arm import HOME
+from core.errors import InvalidInput
+from planner.adl_catalog import ADL_CATALOG
+from planner.api import Planner
+from planner.wire import jsonable
+
+from .paper_comparison import PAPER_COMBINED_REACH_CM as PAPER_COMBINED_CM
 
 DOOR_CLEAR_M = 0.813  # 32 in clear opening (ADA)
 _COLORS = {"wheelchair": "#7f7f7f", "user": "#e3a06b", "environment": "#5b8fd6", "arm": "#c0392b"}
@@ -64,8 +71,6 @@ def sample_joints(robot, n: int, rng: np.random.Generator) -> np.ndarray:
 
 def arm_capsules_w(kin, scene, Q: np.ndarray):
     """Arm collision capsules (collision_models/arm.yaml) in the wheelchair frame: A, B (N, C, 3), radii (C,)."""
-    from collision_models.arm import load_arm_shapes
-
     shapes = load_arm_shapes()
     F = kin.link_frames_batch(np.atleast_2d(Q))  # (N, 7, 4, 4): link1..6, tcp (base frame)
     n = F.shape[0]
@@ -160,8 +165,6 @@ def reachability_map(planner, checker, voxel: float, k: int, bounds_w, reach_poi
 
 
 def plan_adls(planner, adls, seed: int) -> list[dict]:
-    from .adl_catalog import ADL_CATALOG
-
     out = []
     for aid in adls:
         task = ADL_CATALOG[aid]
@@ -202,8 +205,6 @@ def stow_search(planner, checker, n: int, seed: int, rounds: int = 120, batch: i
         return np.maximum(hi[:, 1], chair[1, 1]) - np.minimum(lo[:, 1], chair[1, 0])
 
     rng = np.random.default_rng(seed)
-    from core.arm import HOME
-
     Q = np.vstack([np.array(HOME)[None], sample_joints(planner.robot, n, rng)])
     valid = np.asarray(checker.states_valid(Q), bool)
     Qv = Q[valid]
@@ -264,7 +265,7 @@ def _plt():
     return plt
 
 
-def _draw_bodies(ax, scene, i: int, j: int, q=None, kin=None, alpha=0.3):
+def draw_bodies(ax, scene, i: int, j: int, q=None, kin=None, alpha=0.3):
     from scipy.spatial import ConvexHull
 
     items = [(g, p) for g, _, p in body_outlines_w(scene)]
@@ -299,7 +300,7 @@ def fig_reachable(path, scene, ws: dict) -> None:
         ei = np.arange(P[:, i].min() - cell, P[:, i].max() + 2 * cell, cell)
         ej = np.arange(P[:, j].min() - cell, P[:, j].max() + 2 * cell, cell)
         *_, m = ax.hist2d(P[:, i], P[:, j], bins=(ei, ej), cmap="Reds", cmin=1, vmin=0)
-        _draw_bodies(ax, scene, i, j, alpha=0.35)
+        draw_bodies(ax, scene, i, j, alpha=0.35)
         ax.set_title(title)
         ax.set_xlabel("x [m]")
         ax.set_ylabel("z [m]" if j == 2 else "y [m]")
@@ -322,7 +323,7 @@ def fig_dexterity(path, scene, vm: dict) -> None:
         xi, xj = ax_[i], ax_[j]
         m = ax.pcolormesh(np.append(xi - v / 2, xi[-1] + v / 2), np.append(xj - v / 2, xj[-1] + v / 2), img.T,
                           cmap="viridis", vmin=0, vmax=1, shading="flat", alpha=0.85)
-        _draw_bodies(ax, scene, i, j, alpha=0.45)
+        draw_bodies(ax, scene, i, j, alpha=0.45)
         ax.set_title(title + "\nmax over the viewing direction")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("z [m]" if j == 2 else "y [m]")
@@ -365,10 +366,8 @@ def fig_adl_paths_3d(path, adls: list[dict]) -> None:
 def fig_adl_views(path, scene, adls: list[dict], kin=None) -> None:
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(13, 6))
-    from core.arm import HOME
-
     for ax, (title, i, j) in zip(axes, _VIEWS):
-        _draw_bodies(ax, scene, i, j, q=HOME, kin=kin)
+        draw_bodies(ax, scene, i, j, q=HOME, kin=kin)
         for k, a in enumerate(x for x in adls if x["feasible"]):
             P = a["path_w"]
             ax.plot(P[:, i], P[:, j], linewidth=1.4, label=a["id"], color=f"C{k}")
@@ -453,11 +452,9 @@ def fig_energy(path, adls: list[dict]) -> None:
 
 def fig_door(path, scene, kin, stow: dict, door_clear_m: float) -> None:
     plt = _plt()
-    from core.arm import HOME
-
     fig, axes = plt.subplots(1, 2, figsize=(13, 6.5))
     for ax, (q, name) in zip(axes, ((HOME, "HOME (planning start)"), (stow["q"], "best stow pose (search)"))):
-        _draw_bodies(ax, scene, 1, 2, q=q, kin=kin)
+        draw_bodies(ax, scene, 1, 2, q=q, kin=kin)
         lo, hi = arm_extent_w(kin, scene, np.asarray(q)[None])
         ylo, yhi = min(lo[0, 1], stow["chair_y_range_m"][0]), max(hi[0, 1], stow["chair_y_range_m"][1])
         mid = (ylo + yhi) / 2
@@ -487,8 +484,6 @@ def fig_door(path, scene, kin, stow: dict, door_clear_m: float) -> None:
 # ---------------------------------------------------------------------------------------------
 
 def combined_extents(adls: list[dict]) -> dict:
-    from .paper_comparison import PAPER_COMBINED_REACH_CM as PAPER_COMBINED_CM
-
     ok = [a for a in adls if a["feasible"]]
     if not ok:
         return {"extent_cm": None, "paper_cm": list(PAPER_COMBINED_CM), "adls": []}
@@ -501,10 +496,6 @@ def combined_extents(adls: list[dict]) -> dict:
 
 def workspace_report(out_dir, opts: WorkspaceOptions | None = None, progress: bool = False, planner=None) -> dict:
     """Compute everything, write the figures, ``report.html`` and ``extents.json`` to ``out_dir``."""
-    from .adl_catalog import ADL_CATALOG
-    from .api import Planner
-    from core.errors import InvalidInput
-
     opts = opts or WorkspaceOptions()
     adls = list(opts.adls) if opts.adls is not None else list(ADL_CATALOG)
     for a in adls:
@@ -647,4 +638,4 @@ class _Status:
 
 
 __all__ = ["WorkspaceOptions", "workspace_report", "reachable_workspace", "reachability_map", "plan_adls", "stow_search",
-           "arm_extent_w", "chair_extent_w", "combined_extents", "DOOR_CLEAR_M"]
+           "arm_extent_w", "chair_extent_w", "combined_extents", "draw_bodies", "DOOR_CLEAR_M"]
