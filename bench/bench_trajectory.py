@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.parameterization import ParameterizationOptions, build_path, parameterize
+from planner.parameterization import ParameterizationOptions, parameterize
+from planner.path_geometry import build_path
 from planner.robot_model import RobotModel
 from planner.setpoints import ArmState, follow, stop_from
 from planner.verification import verify

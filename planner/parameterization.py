@@ -4,14 +4,8 @@ Input: the planner's waypoints (K, 6), the arm's limits, the segment's payload a
 user, a TCP speed limit per body region. Output: a ``TimedTrajectory`` that the 250 Hz setpoint
 stage follows.
 
-Path shape. The planner validated the polyline through its waypoints. We replace each interior
-corner by a quintic blend (C2: position, tangent and zero curvature match the straight segments)
-whose size is chosen so that its distance from the polyline is at most
-``PathOptions.max_deviation_rad`` (joint-space 2-norm). The deviation of a blend scales linearly
-with its size for a given corner angle, so the bound is met by construction (and re-measured).
-Start and goal are reached exactly. For dense waypoint lists (Cartesian segments from IK) an
-interpolating cubic spline is available instead (``shape="spline"``); its deviation is measured
-and reported, not bounded.
+Path shape: ``planner.path_geometry`` (corners blended within ``max_deviation_rad`` of the
+validated polyline). Near-user limits per body region: ``planner.speed_limits``.
 
 Constraints (composable toppra constraint objects):
 - joint velocity and acceleration (``safety_factor`` x limits),
@@ -30,289 +24,25 @@ makes the motion safe is ``planner.verification`` on every 4 ms setpoint actuall
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import Callable, Mapping
 
 import numpy as np
-import toppra
 import toppra.algorithm as ta
 import toppra.constraint as tc
 from toppra.constraint.linear_constraint import canlinear_colloc_to_interpolate
-from scipy.interpolate import CubicSpline, PPoly
 
-from core.errors import Infeasible, InvalidInput
+from core.errors import Infeasible
 
 from .dynamics import Dynamics
 from .kernels import topp
 from .kinematics import Kinematics
+from .path_geometry import GeometricPath, PathOptions, build_path, make_gridpoints
 from .robot_model import N_JOINTS, JointLimits, RobotModel
-
-RegionDistanceFn = Callable[[np.ndarray], Mapping[str, np.ndarray]]
-SpeedLimitFn = Callable[[np.ndarray], np.ndarray]
+from .speed_limits import RegionDistanceFn, RegionSpeedLimits, SpeedLimitFn, speed_limit_fn
 
 # Upper bound on the squared path velocity where no Cartesian limit applies (toppra's MAXX).
 _X_UNBOUNDED = 1e4
-
-
-# ---------------------------------------------------------------------------------------------
-# Near-user speed limits
-# ---------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class RegionSpeedLimits:
-    """Max TCP (and carried-object) speed, m/s, when the arm is within ``near_m`` of a body region.
-
-    Defaults (derivation in docs/SAFETY.md): 0.15 m/s near the head and face (a transient face
-    contact stays below ISO/TS 15066's 65 N), 0.25 m/s near any other region the distance
-    function reports (ISO 10218 reduced speed), and the xArm's 1 m/s TCP maximum elsewhere.
-    """
-
-    near_m: float = 0.30
-    per_region_mps: tuple[tuple[str, float], ...] = (("head", 0.15), ("face", 0.15))
-    body_mps: float = 0.25
-    elsewhere_mps: float = 1.0
-
-    def limit_for_region(self, region: str) -> float:
-        return dict(self.per_region_mps).get(region, self.body_mps)
-
-    def speed_limit(self, distances: Mapping[str, np.ndarray], n: int | None = None) -> np.ndarray:
-        """(N,) allowed speed for N states given each region's (N,) distance: the strictest that is near.
-
-        With no region (a scene without a modelled user) every state gets ``elsewhere_mps``; then
-        ``n``, the number of states, must be given."""
-        if not distances and n is not None:
-            return np.full(int(n), float(self.elsewhere_mps))
-        n = _common_length(distances)
-        out = np.full(n, float(self.elsewhere_mps))
-        for region, d in distances.items():
-            near = np.asarray(d, dtype=float) < self.near_m
-            out = np.where(near, np.minimum(out, self.limit_for_region(region)), out)
-        return out
-
-    def near_regions(self, distances: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-        return {r: np.asarray(d, dtype=float) < self.near_m for r, d in distances.items()}
-
-
-def permissible_contact_speed(force_n: float, stiffness_n_per_m: float, body_mass_kg: float, robot_mass_kg: float) -> float:
-    """ISO/TS 15066 Annex A transient contact: v = F / sqrt(mu k), mu = reduced mass of body region and robot (docs/SAFETY.md)."""
-    mu = 1.0 / (1.0 / body_mass_kg + 1.0 / robot_mass_kg)
-    return force_n / math.sqrt(mu * stiffness_n_per_m)
-
-
-def face_speed_limit(robot: RobotModel, payload_kg: float, force_n: float = 65.0, stiffness_n_per_m: float = 75e3, head_mass_kg: float = 4.4) -> float:
-    """Face contact speed for this arm and payload: robot effective mass M/2 + payload (ISO/TS 15066 A.3), M = links + tool."""
-    moving = sum(li.mass for li in robot.inertials) + robot.tool.mass
-    return permissible_contact_speed(force_n, stiffness_n_per_m, head_mass_kg, moving / 2.0 + payload_kg)
-
-
-def _common_length(distances: Mapping[str, np.ndarray]) -> int:
-    lengths = {len(np.atleast_1d(d)) for d in distances.values()}
-    if len(lengths) != 1:
-        raise InvalidInput(f"region distances must all have one length per state, got lengths {sorted(lengths)}")
-    return lengths.pop()
-
-
-def speed_limit_fn(region_distances: RegionDistanceFn, limits: RegionSpeedLimits) -> SpeedLimitFn:
-    """Compose the caller's distance function with the per-region limits: Q (N,6) -> (N,) m/s."""
-    def fn(Q):
-        Q = np.atleast_2d(Q)
-        return limits.speed_limit(region_distances(Q), len(Q))
-
-    return fn
-
-
-# ---------------------------------------------------------------------------------------------
-# Geometric path
-# ---------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class PathOptions:
-    shape: str = "blend"  # "blend" (bounded corner deviation) or "spline" (interpolating cubic)
-    max_deviation_rad: float = 0.01  # blends: bound on the distance from the polyline
-    grid_spacing_rad: float = 0.03  # uniform gridpoint spacing along the path
-    min_gridpoints: int = 30
-    blend_gridpoints: int = 8  # extra gridpoints inside every blend (curvature lives there)
-
-
-class JointPath(toppra.interpolator.AbstractGeometricPath):
-    """A C2 joint-space path q(s), s = path length (rad, 2-norm), as a piecewise polynomial.
-
-    ``deviation_rad`` is the measured max distance from the input polyline (for blends: from the
-    two legs of their corner, which bounds it); ``breakpoints`` holds
-    the ends of every blend (where the gridpoints are refined).
-    """
-
-    def __init__(self, ppoly: PPoly, waypoints: np.ndarray, blend_intervals: np.ndarray, deviation_rad: float):
-        self._pp = (ppoly, ppoly.derivative(1), ppoly.derivative(2), ppoly.derivative(3))
-        self.waypoints_in = waypoints
-        self.blend_intervals = blend_intervals  # (B, 2) s ranges of blends
-        self.deviation_rad = float(deviation_rad)
-
-    def __call__(self, s, order: int = 0) -> np.ndarray:
-        if order > 3:
-            raise ValueError(f"order {order} not supported")
-        return self._pp[order](s)
-
-    @property
-    def dof(self) -> int:
-        return N_JOINTS
-
-    @property
-    def path_interval(self) -> np.ndarray:
-        x = self._pp[0].x
-        return np.array([x[0], x[-1]])
-
-    @property
-    def length(self) -> float:
-        a, b = self.path_interval
-        return float(b - a)
-
-
-def build_path(waypoints, options: PathOptions = PathOptions()) -> JointPath:
-    """The C2 path the trajectory follows (module docstring: shapes and their deviation)."""
-    W = np.asarray(waypoints, dtype=float)
-    if W.ndim != 2 or W.shape[1] != N_JOINTS or len(W) < 2 or not np.all(np.isfinite(W)):
-        raise InvalidInput(f"waypoints must be a finite (K>=2, 6) array, got shape {W.shape}")
-    # Repeated waypoints carry no geometry (and would make a zero-length segment).
-    keep = np.r_[True, np.linalg.norm(np.diff(W, axis=0), axis=1) > 1e-9]
-    W = W[keep]
-    if len(W) < 2:
-        raise InvalidInput("the path has zero length: start and goal coincide", code="zero_length_path")
-    if options.shape == "spline":
-        path = _spline_path(W)
-    elif options.shape == "blend":
-        path = _blended_path(W, options.max_deviation_rad)
-    else:
-        raise InvalidInput(f"unknown path shape {options.shape!r}; use 'blend' or 'spline'")
-    return path
-
-
-def _spline_path(W: np.ndarray) -> JointPath:
-    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(W, axis=0), axis=1))]
-    cs = CubicSpline(s, W, bc_type="natural")
-    pp = PPoly(cs.c, cs.x)
-    dev = _polyline_deviation(pp(np.linspace(s[0], s[-1], max(200, 20 * len(W)))), W)
-    return JointPath(pp, W, np.zeros((0, 2)), dev)
-
-
-def _quintic_blend(A, u1, B, u2, length):
-    """Coefficients (..., 6, dof), descending powers, of q(x), x in [0, length]: q=A, q'=u1, q''=0 at 0;
-    B, u2, 0 at length. A, u1, B, u2 (..., dof) with ``length`` (...): many blends in one solve."""
-    lengths = np.asarray(length, dtype=float)
-    # scalar powers (libm's pow, as one blend at a time computes them; numpy's vectorized power
-    # rounds differently in the last bit)
-    M = np.array([[[x**3, x**4, x**5], [3 * x**2, 4 * x**3, 5 * x**4], [6 * x, 12 * x**2, 20 * x**3]]
-                  for x in np.atleast_1d(lengths).tolist()]).reshape(lengths.shape + (3, 3))
-    rhs = np.stack([B - A - u1 * lengths[..., None], u2 - u1, np.zeros_like(A)], axis=-2)
-    c345 = np.linalg.solve(M, rhs)
-    return np.stack([c345[..., 2, :], c345[..., 1, :], c345[..., 0, :], np.zeros_like(A), u1, A], axis=-2)
-
-
-def _unit_blend_deviations(theta: np.ndarray) -> np.ndarray:
-    """Max distance from the corner's two legs of the blend with leg length d = 1 (it scales with
-    d), for each corner angle in ``theta`` (all corners in one pass)."""
-    n = len(theta)
-    u1 = np.tile([1.0, 0.0], (n, 1))
-    u2 = np.stack([np.cos(theta), np.sin(theta)], axis=1)
-    c = _quintic_blend((-u1).ravel(), u1.ravel(), u2.ravel(), u2.ravel(), 2.0)  # (6, 2n)
-    x = np.linspace(0.0, 2.0, 201)
-    P = np.polyval(c[:, None, :], x[:, None]).reshape(len(x), n, 2).transpose(1, 0, 2)  # (n, 201, 2)
-    return _leg_distances(P, -u1, np.zeros((n, 2)), u2).max(axis=1)
-
-
-def _segment_distance(P: np.ndarray, A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """Distances (n, M) of points P (n, M, k) from the segments A[i]-B[i] (n, k)."""
-    AB = (B - A)[:, None, :]
-    AP = P - A[:, None, :]
-    t = np.clip((AP * AB).sum(axis=2) / np.maximum((AB * AB).sum(axis=2), 1e-300), 0.0, 1.0)
-    return np.linalg.norm(AP - t[..., None] * AB, axis=2)
-
-
-def _leg_distances(P: np.ndarray, A: np.ndarray, C: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """Distances (n, M) of points P (n, M, k) from the corners' legs A-C and C-B (the nearer leg)."""
-    return np.minimum(_segment_distance(P, A, C), _segment_distance(P, C, B))
-
-
-def _blended_path(W: np.ndarray, max_dev: float) -> JointPath:
-    seg = np.diff(W, axis=0)
-    seg_len = np.linalg.norm(seg, axis=1)
-    U = seg / seg_len[:, None]
-    n_corner = len(W) - 2
-    d = np.zeros(max(n_corner, 0))
-    theta = np.arccos(np.clip(np.sum(U[:-1] * U[1:], axis=1), -1.0, 1.0))
-    f_all = _unit_blend_deviations(theta) if n_corner > 0 else np.zeros(0)
-    if n_corner > 0:
-        room = 0.5 * np.minimum(seg_len[:-1], seg_len[1:])  # blends of adjacent corners never overlap
-        f = np.where(theta > 1e-9, f_all, 0.0)
-        with np.errstate(divide="ignore"):
-            d = np.where(f * room <= 0.98 * max_dev, room, 0.98 * max_dev / f)
-    # every blend's coefficients in one batched solve
-    bl = np.flatnonzero(d > 0)
-    blend_coefs = dict(zip(bl.tolist(), _quintic_blend(W[bl + 1] - d[bl, None] * U[bl], U[bl], W[bl + 1] + d[bl, None] * U[bl + 1],
-                                                       U[bl + 1], 2.0 * d[bl])))
-    # Pieces along s: line, blend, line, blend, ..., line. Lines are degree-5 polynomials with
-    # zero high coefficients so that one PPoly holds the whole path.
-    breaks, coefs, blends, corners = [0.0], [], [], []
-    s = 0.0
-    start = W[0]
-    for i in range(len(seg)):
-        d_in = d[i - 1] if i >= 1 else 0.0
-        d_out = d[i] if i < n_corner else 0.0
-        line_len = seg_len[i] - d_in - d_out
-        if line_len > 1e-12:
-            c = np.zeros((6, N_JOINTS))
-            c[4], c[5] = U[i], start
-            coefs.append(c)
-            s += line_len
-            breaks.append(s)
-        if i < n_corner and d_out > 0:
-            L = 2.0 * d_out
-            coefs.append(blend_coefs[i])
-            blends.append((s, s + L))
-            corners.append(i + 1)
-            s += L
-            breaks.append(s)
-            start = W[i + 1] + d_out * U[i + 1]
-        else:
-            start = W[i + 1]
-    pp = PPoly(np.stack(coefs, axis=1), np.asarray(breaks))
-    # The lines lie on the polyline; each blend is measured against the two legs of its corner
-    # (the distance from the whole polyline is at most that).
-    dev = 0.0
-    if blends:
-        b = np.asarray(blends)
-        k = np.asarray(corners)
-        S = b[:, :1] + (b[:, 1:] - b[:, :1]) * np.linspace(0.0, 1.0, 41)[None]
-        dev = float(_leg_distances(pp(S.ravel()).reshape(len(b), 41, -1), W[k - 1], W[k], W[k + 1]).max())
-    if dev > max_dev * (1 + 1e-6):  # by construction this cannot happen; keep the promise checked
-        raise AssertionError(f"blend deviation {dev:.3g} rad exceeds the bound {max_dev:.3g} rad")
-    return JointPath(pp, W, np.asarray(blends).reshape(-1, 2), dev)
-
-
-def _polyline_deviation(P: np.ndarray, W: np.ndarray) -> float:
-    """Max over the points P (M, n) of the distance to the polyline through W (K, n)."""
-    A, B = W[:-1], W[1:]
-    AB = B - A
-    denom = np.maximum((AB * AB).sum(axis=1), 1e-300)
-    AP = P[:, None, :] - A[None]
-    t = np.clip((AP * AB[None]).sum(axis=2) / denom[None], 0.0, 1.0)
-    dist = np.linalg.norm(AP - t[..., None] * AB[None], axis=2)
-    return float(dist.min(axis=1).max())
-
-
-def make_gridpoints(path: JointPath, options: PathOptions = PathOptions()) -> np.ndarray:
-    """Uniform gridpoints plus ``blend_gridpoints`` inside every blend."""
-    a, b = path.path_interval
-    n = max(options.min_gridpoints, int(math.ceil((b - a) / options.grid_spacing_rad)) + 1)
-    parts = [np.linspace(a, b, n)]
-    for lo, hi in path.blend_intervals:
-        parts.append(np.linspace(lo, hi, options.blend_gridpoints + 2))
-    g = np.unique(np.concatenate(parts))
-    # Drop near-duplicates (toppra needs strictly increasing gridpoints with sane spacing).
-    keep = np.r_[True, np.diff(g) > 1e-6 * max(b - a, 1e-9)]
-    g = g[keep]
-    g[-1] = b
-    return g
 
 
 # ---------------------------------------------------------------------------------------------
@@ -492,7 +222,7 @@ class TimedTrajectory:
     duration is TOPP-RA's plus w. ``toppra_data`` keeps toppra's ParameterizationData.
     """
 
-    path: JointPath
+    path: GeometricPath
     law: TimeLaw
     smoothing_s: float
     payload_kg: float
@@ -677,7 +407,7 @@ def _law(grid, sd_vec) -> TimeLaw:
 class _ToppraSolver:
     """toppra's TOPPRA with the seidel wrapper: every constraint re-evaluated on every solve."""
 
-    def __init__(self, constraints: list, path: JointPath, grid: np.ndarray):
+    def __init__(self, constraints: list, path: GeometricPath, grid: np.ndarray):
         self.constraints, self.path, self.grid = constraints, path, grid
 
     def solve(self, caps: np.ndarray) -> tuple[TimeLaw, object]:
@@ -693,7 +423,7 @@ class _CompiledSolver:
     """The same problem: constraint parameters evaluated once (toppra's ``compute_constraint_params``),
     stacked into stage LPs once, and each solve (only the refinement caps change) one compiled pass."""
 
-    def __init__(self, constraints: list, path: JointPath, grid: np.ndarray):
+    def __init__(self, constraints: list, path: GeometricPath, grid: np.ndarray):
         self.grid = grid
         params = [c.compute_constraint_params(path, grid) for c in constraints]
         self.a, self.b, self.c, self.low, self.high = topp.stack_params(params, len(grid))
@@ -792,7 +522,7 @@ def _tighten(caps, law: TimeLaw, traj: TimedTrajectory, t, factor, w) -> np.ndar
     return caps
 
 
-def _check_static_torque(dyn: Dynamics, path: JointPath, grid: np.ndarray, tau_lim: np.ndarray, payload_kg: float) -> None:
+def _check_static_torque(dyn: Dynamics, path: GeometricPath, grid: np.ndarray, tau_lim: np.ndarray, payload_kg: float) -> None:
     G = dyn.gravity_batch(path(grid))
     over = np.abs(G) > tau_lim
     if over.any():

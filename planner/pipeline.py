@@ -28,10 +28,11 @@ from .dynamics import Dynamics
 from .goals import GoalCandidates, rank_configurations, resolve_pose
 from .ik import InverseKinematics
 from .kinematics import Kinematics
-from .parameterization import ParameterizationOptions, RegionSpeedLimits, face_speed_limit, parameterize
+from .parameterization import ParameterizationOptions, parameterize
 from .path_planning import JointPath, PlannerSettings, interpolate_poses, plan_cartesian, plan_free
 from .robot_model import JOINT_NAMES, RobotModel
 from .setpoints import SetpointStream, chain, follow
+from .speed_limits import RegionSpeedLimits
 from .stopping import StopEnvelope, stop_envelope
 from .verification import VerificationReport, verify
 
@@ -256,14 +257,8 @@ class PlanningPipeline:
         return self.checker_for(g.attached, g.allow, g.also_attached, g.margin_exceptions)
 
     def speed_limits_for(self, payload_kg: float, cap_mps: float | None = None) -> RegionSpeedLimits:
-        """The configured limits, with head/face tightened when a heavy payload raises the effective
-        mass above what keeps a face contact under ISO/TS 15066's 65 N (docs/SAFETY.md), and every
-        limit at most ``cap_mps`` (a segment's own cap)."""
-        face = face_speed_limit(self.robot, payload_kg)
-        cap = math.inf if cap_mps is None else float(cap_mps)
-        regions = tuple((r, min(v, face, cap) if r in ("head", "face") else min(v, cap)) for r, v in self.speed_limits.per_region_mps)
-        return replace(self.speed_limits, per_region_mps=regions, body_mps=min(self.speed_limits.body_mps, cap),
-                       elsewhere_mps=min(self.speed_limits.elsewhere_mps, cap))
+        """The configured limits for this robot, payload and segment cap (``RegionSpeedLimits.for_segment``)."""
+        return self.speed_limits.for_segment(self.robot, payload_kg, cap_mps)
 
     def run(self, request: dict, start: np.ndarray, goals: list[SegmentGoal], settings: PlannerSettings,
             scene_name: str, plan_id: str | None = None) -> PlanResult:

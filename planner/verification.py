@@ -39,7 +39,7 @@ from core.poses import Pose
 from .collision import FCL_BAND_M
 from .dynamics import mechanical_energy
 from .kinematics import Kinematics
-from .parameterization import RegionSpeedLimits
+from .speed_limits import RegionSpeedLimits
 from .robot_model import N_JOINTS, JointLimits, RobotModel
 from .setpoints import SetpointStream, stream_torques
 

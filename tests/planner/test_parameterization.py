@@ -6,13 +6,9 @@ import pytest
 
 from core.arm import DT
 from core.errors import Infeasible
-from planner.parameterization import (
-    ParameterizationOptions,
-    PathOptions,
-    RegionSpeedLimits,
-    build_path,
-    parameterize,
-)
+from planner.parameterization import ParameterizationOptions, parameterize
+from planner.path_geometry import PathOptions, build_path
+from planner.speed_limits import RegionSpeedLimits
 from planner.robot_model import JointLimits, RobotModel
 
 WAYPOINTS = np.array(
@@ -250,8 +246,9 @@ def test_compiled_stage_solver_matches_toppra_under_refinement_caps():
     """One solve at a time, with the caps the refinement loop adds (including caps that bind)."""
     from planner.dynamics import Dynamics
     from planner.parameterization import (
-        BatchedTorqueConstraint, CurvatureJerkConstraint, _CompiledSolver, _ToppraSolver, make_gridpoints, torque_constraint,
+        BatchedTorqueConstraint, CurvatureJerkConstraint, _CompiledSolver, _ToppraSolver, torque_constraint,
     )
+    from planner.path_geometry import make_gridpoints
     import toppra.constraint as tc
 
     rng = np.random.default_rng(4)

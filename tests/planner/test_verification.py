@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from planner.kinematics import Kinematics
-from planner.parameterization import build_path, parameterize
+from planner.parameterization import parameterize
+from planner.path_geometry import build_path
 from planner.robot_model import JointLimits, RobotModel
 from planner.setpoints import follow, stop_from, ArmState
 from planner.verification import verify

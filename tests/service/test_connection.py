@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from planner.api import Planner
-from planner.parameterization import RegionSpeedLimits
+from planner.speed_limits import RegionSpeedLimits
 from planner.robot_model import RobotModel
 from service.executor import ExecutorConfig, StartRefused, StateInvalid, parse_state, verified_connection
 from tests.independent import fk_frames
