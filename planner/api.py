@@ -104,7 +104,8 @@ class Planner:
                                    seed=int(req.seed if req.seed is not None else 1))
         facts: dict = {}
         if req.adl is not None:
-            from .adl_catalog import compile_task, get_task, task_facts
+            from .adl_catalog import get_task
+            from .task_compiler import compile_task, task_facts
 
             task = get_task(req.adl)
             scene = doc.get("scene") or task.scene

@@ -173,7 +173,8 @@ def _evaluate_reach(planner, job: Job) -> dict:
     payload = float(req.payload_kg or 0.0)
     start = planner.joints_within_limits(req.start, "start") if req.start is not None else np.array(HOME)
     if req.adl is not None:
-        from ..adl_catalog import compile_task, get_task, task_facts
+        from ..adl_catalog import get_task
+        from ..task_compiler import compile_task, task_facts
 
         task = get_task(req.adl)
         pipe = planner.pipeline(req.scene or task.scene)

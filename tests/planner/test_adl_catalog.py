@@ -5,7 +5,8 @@ import pytest
 
 from core.arm import HOME
 from core.errors import InvalidInput
-from planner.adl_catalog import ADL_CATALOG, ADL_TASKS, FEASIBLE_IN_PAPER, compile_task, get_task
+from planner.adl_catalog import ADL_CATALOG, ADL_TASKS, FEASIBLE_IN_PAPER, get_task
+from planner.task_compiler import compile_task
 from planner.api import Planner
 from planner.collision import CollisionChecker
 from planner.kinematics import Kinematics

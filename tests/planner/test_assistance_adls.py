@@ -14,7 +14,8 @@ import pytest
 import yaml
 
 from core.arm import HOME
-from planner.adl_catalog import AdlTask, Step, Variant, choose_variant, compile_task, get_task
+from planner.adl_catalog import AdlTask, Step, Variant, get_task
+from planner.task_compiler import choose_variant, compile_task
 from planner.api import Planner
 from planner.collision import CollisionChecker
 from planner.feasibility import run_feasibility
@@ -408,7 +409,8 @@ def test_the_oven_is_the_default_door_and_the_door_travels_with_the_hand(oven_pl
 
 
 def test_grasp_turns_are_tried_nearest_first_within_the_freedom():
-    from planner.adl_catalog import GRASP_FREEDOM_DEG, grasp_turns
+    from planner.adl_catalog import GRASP_FREEDOM_DEG
+    from planner.task_compiler import grasp_turns
 
     turns = np.degrees(grasp_turns(GRASP_FREEDOM_DEG))
     np.testing.assert_allclose(turns, [0, 15, -15, 30, -30, 45, -45])
@@ -423,7 +425,7 @@ def test_the_grasp_turn_is_searched_when_the_targets_grasp_cannot_follow_the_arc
     about the handle, and the turned plan holds the arc within 1 cm and verifies."""
     import copy
 
-    from planner.adl_catalog import _block_follows, _compile, _grasp_search
+    from planner.task_compiler import _block_follows, _compile, _grasp_search
     from planner.ik import InverseKinematics
     from planner.path_planning import PlannerSettings
     from planner.scene import Scene
