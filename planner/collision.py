@@ -11,7 +11,8 @@ in place). The hot path is batched: one FK for all states of a call, then three 
 3. python-fcl decides every pair the bounds leave within ``FCL_BAND_M`` of its margin.
 
 Stages 1-2 and the FK run compiled (``planner.kernels.geometry``, one pass per batch) unless the
-checker is built with ``compiled=False``, which selects the numpy reference (tests compare them).
+checker is built with ``compiled=False``, which selects the numpy reference
+(``planner.collision_reference``; tests compare them).
 
 So python-fcl is the authority for every close call: a pair is declared free without it only when
 a conservative bound already clears its margin by more than the band, and declared in collision
@@ -43,12 +44,13 @@ from dataclasses import dataclass, field
 import fcl
 import numpy as np
 
-from collision_models.geometry import bounding_segment, fcl_geometry, segment_distance, signed_distance
+from collision_models.geometry import bounding_segment, fcl_geometry, signed_distance
 from collision_models.loader import objects_table
 from collision_models.spec import rotation_z_to
 from core.errors import InvalidInput, SceneError
 from core.poses import Pose
 
+from . import collision_reference as reference
 from .kernels import geometry as kernels
 from .kinematics import Kinematics
 from .robot_model import RobotModel
@@ -221,11 +223,8 @@ class CollisionChecker:
         for a, b, m in self.pair_margins:
             self._emargin[(np.array([mov[k].name for k in ek]) == a) & (np.array([sc.bodies[i].name for i in em]) == b)] = m
         self._ebox = wbox[self._em]
-        # bounding-sphere radius of each moving body (rigid: constant) and the stage-1 sum per pair
+        # bounding-sphere radius of each moving body (rigid: constant)
         self._mhalf = np.linalg.norm(self._mb - self._ma, axis=1) / 2 + self._mr
-        self._e_sum = self._mhalf[self._ek] + wrad[self._em] + self._emargin
-        self._e_thr2 = (self._e_sum + FCL_BAND_M) ** 2
-        self._wc_e = wc[self._em]
         self._eexact = ~self._ebox & wexact[self._em] & np.array([mov[k].exact for k in ek], bool)
         # moving body is its bounding capsule: only then is a capsule-to-box distance an upper bound
         self._emov_exact = np.array([mov[k].exact for k in ek], bool)
@@ -245,8 +244,6 @@ class CollisionChecker:
         self._sa = np.array(sa, np.int64); self._sb = np.array(sb, np.int64)
         self._smargin = np.array([SELF_MARGIN_M + mov[i].margin + mov[j].margin for i, j in zip(sa, sb)])
         self._sexact = np.array([mov[i].exact and mov[j].exact for i, j in zip(sa, sb)], bool)
-        self._s_sum = self._mhalf[self._sa] + self._mhalf[self._sb] + self._smargin
-        self._s_thr2 = (self._s_sum + FCL_BAND_M) ** 2
         # every column of the bound arrays: env pairs, then self pairs
         self._n_e = int(self._ek.size)
         self._margin = np.concatenate([self._emargin, self._smargin])
@@ -378,12 +375,9 @@ class CollisionChecker:
 
     def _segments(self, F: np.ndarray, ks: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(N, K, 3) ends of the bounding segments of every moving body (or only of bodies ``ks``)."""
-        mf, ma, mb = (self._mf, self._ma, self._mb) if ks is None else (self._mf[ks], self._ma[ks], self._mb[ks])
-        Fk = F[:, mf]  # (N, K, 4, 4)
-        R, t = Fk[..., :3, :3], Fk[..., :3, 3]
-        A = np.einsum("nkij,kj->nki", R, ma) + t
-        B = np.einsum("nkij,kj->nki", R, mb) + t
-        return A, B
+        if ks is None:
+            return reference.segments(F, self._mf, self._ma, self._mb)
+        return reference.segments(F, self._mf[ks], self._ma[ks], self._mb[ks])
 
     def _place(self, k: int, Fn: np.ndarray) -> fcl.CollisionObject:
         """Moving body k's FCL object, moved in place to frames Fn (no new fcl.Transform per call)."""
@@ -419,63 +413,8 @@ class CollisionChecker:
     def _bounds(self, F: np.ndarray, full: bool, values: bool = True):
         """Stages 1-2 for N states: (lb, ub, status) with (N, P) clearance bounds, env pairs in columns
         ``< self._n_e`` then self pairs, and (N,) status 0 free, 1 collision, 2 python-fcl needed."""
-        if self.compiled:
-            return kernels.pair_bounds(F, *self._kargs, full, values, FCL_BAND_M)
-        A, B = self._segments(F)
-        lb_e, ub_e, lb_s, ub_s = self._pair_bounds(A, B, full=full, values=values)
-        lb = np.concatenate([lb_e, lb_s], axis=1)
-        ub = np.concatenate([ub_e, ub_s], axis=1)
-        status = np.where((ub < -FCL_BAND_M).any(axis=1), 1, np.where((lb <= FCL_BAND_M).any(axis=1), 2, 0))
-        return lb, ub, status
-
-    def _pair_bounds(self, A, B, full: bool, values: bool = True):
-        """The numpy reference of stages 1-2: lower/upper bounds of clearance (distance - margin) for
-        env pairs (N, Pe) and self pairs (N, Ps).
-
-        With ``full`` every pair gets stage-2 bounds. Otherwise pairs whose bounding spheres clear the
-        band keep the sphere bound (``values``) or +inf (only the verdict is wanted); their ub is +inf.
-        """
-        w = self._w
-        N = A.shape[0]
-        ek, em = self._ek, self._em
-        C = (A + B) * 0.5
-        Pe = ek.size
-        lb_e = np.full((N, Pe), np.inf); ub_e = np.full((N, Pe), np.inf)
-        if Pe:
-            n_i, p_i = _sphere_stage(C[:, ek] - self._wc_e, self._e_sum, self._e_thr2, full, values, lb_e)
-            if n_i.size:
-                k = ek[p_i]; m = em[p_i]
-                a, b, r = A[n_i, k], B[n_i, k], self._mr[k]
-                isbox = self._ebox[p_i]
-                lb = np.empty(n_i.size); ub = np.empty(n_i.size)
-                cap = ~isbox
-                if cap.any():
-                    sd = segment_distance(a[cap], b[cap], w["p0"][m[cap]], w["p1"][m[cap]])
-                    dd = sd - r[cap] - w["r"][m[cap]]
-                    # crossing axes: the penetration depth is unknown, so no finite lower bound
-                    lb[cap] = np.where(sd > 1e-9, dd, -np.inf)
-                    ub[cap] = np.where(self._eexact[p_i[cap]], dd, np.inf)
-                if isbox.any():
-                    lo, hi = _seg_box_bounds(a[isbox], b[isbox], w["c"][m[isbox]], w["R"][m[isbox]], w["h"][m[isbox]])
-                    lb[isbox] = lo - r[isbox]
-                    # an attached box is only enclosed by its capsule: the capsule's distance is a
-                    # lower bound of its own, never an upper one
-                    ub[isbox] = np.where(self._emov_exact[p_i[isbox]], hi - r[isbox], np.inf)
-                mg = self._emargin[p_i]
-                lb_e[n_i, p_i] = lb - mg
-                ub_e[n_i, p_i] = ub - mg
-        Ps = self._sa.size
-        lb_s = np.full((N, Ps), np.inf); ub_s = np.full((N, Ps), np.inf)
-        if Ps:
-            sa, sb = self._sa, self._sb
-            n_i, p_i = _sphere_stage(C[:, sa] - C[:, sb], self._s_sum, self._s_thr2, full, values, lb_s)
-            if n_i.size:
-                ia, ib = sa[p_i], sb[p_i]
-                sd = segment_distance(A[n_i, ia], B[n_i, ia], A[n_i, ib], B[n_i, ib])
-                dd = sd - self._mr[ia] - self._mr[ib] - self._smargin[p_i]
-                lb_s[n_i, p_i] = np.where(sd > 1e-9, dd, -np.inf)
-                ub_s[n_i, p_i] = np.where(self._sexact[p_i], dd, np.inf)
-        return lb_e, ub_e, lb_s, ub_s
+        bounds = kernels.pair_bounds if self.compiled else reference.pair_bounds
+        return bounds(F, *self._kargs, full, values, FCL_BAND_M)
 
     def _resolve(self, F, lb, ub, status) -> np.ndarray:
         """Stage 3: (N,) collision flags; python-fcl for the pairs the bounds leave undecided, in the
@@ -639,25 +578,8 @@ class CollisionChecker:
         if self.compiled:
             D = kernels.region_distances(F, self._mf, self._ma, self._mb, self._mr, *self._region_kargs)
             return dict(zip(self._region_names, D))
-        tk = self._tool_k
-        A, B = self._segments(F, tk)  # (N, len(tk), 3): only the tool bodies are read
-        w = self._w
-        out = {}
-        for region, idx in self._region_bodies.items():
-            best = np.full(Q.shape[0], np.inf)
-            for t, k in enumerate(tk):
-                a, b, r = A[:, t], B[:, t], self._mr[k]
-                for i in idx:
-                    if w["box"][i]:
-                        n = a.shape[0]
-                        lo, _ = _seg_box_bounds(a, b, np.broadcast_to(w["c"][i], (n, 3)), np.broadcast_to(w["R"][i], (n, 3, 3)),
-                                                np.broadcast_to(w["h"][i], (n, 3)))
-                        d = lo - r
-                    else:
-                        d = segment_distance(a, b, np.broadcast_to(w["p0"][i], a.shape), np.broadcast_to(w["p1"][i], a.shape)) - r - w["r"][i]
-                    best = np.minimum(best, d)
-            out[region] = best
-        return out
+        world = self._region_kargs[3:]  # the world bodies' tables: box flags, segments, radii, box centres, axes, halves
+        return reference.region_distances(F, self._mf, self._ma, self._mb, self._mr, self._tool_k, self._region_bodies, *world)
 
     @property
     def pair_counts(self) -> dict[str, int]:
@@ -669,42 +591,6 @@ def _states(Q) -> np.ndarray:
     if Q.shape[-1] != 6:
         raise InvalidInput(f"joint states need 6 values each, got shape {Q.shape}", field="joints")
     return Q
-
-
-def _sphere_stage(diff, radii_sum, thr2, full: bool, values: bool, lb) -> tuple[np.ndarray, np.ndarray]:
-    """Stage 1 for env or self pairs: bounding-sphere lower bounds into ``lb`` (when ``values``) and
-    the (state, pair) indices that need stage 2 (all of them with ``full``)."""
-    d2 = np.einsum("npi,npi->np", diff, diff)
-    if values:
-        lb[:] = np.sqrt(d2) - radii_sum
-    return np.nonzero(np.ones(d2.shape, bool) if full else d2 < thr2)
-
-
-def _seg_box_bounds(a, b, c, R, h) -> tuple[np.ndarray, np.ndarray]:
-    """(lower, upper) bounds of the signed distance between segments ab and boxes (centre c, axes R, half h).
-
-    Lower: the largest separating gap along the box's three axes (a valid bound for convex sets,
-    also when penetrating). Upper: the signed point-to-box distance at both ends and at the segment
-    point nearest the box centre.
-    """
-    la = np.einsum("nji,nj->ni", R, a - c)
-    lb = np.einsum("nji,nj->ni", R, b - c)
-    lo = np.minimum(la, lb)
-    hi = np.maximum(la, lb)
-    gap = np.maximum(lo - h, -h - hi).max(axis=1)
-    d = lb - la
-    dd = np.einsum("ij,ij->i", d, d)
-    tm = np.clip(-np.einsum("ij,ij->i", la, d) / np.where(dd > 0, dd, 1.0), 0.0, 1.0)
-    lm = la + d * tm[:, None]
-    ub = np.minimum(np.minimum(_point_box(la, h), _point_box(lb, h)), _point_box(lm, h))
-    return gap, ub
-
-
-def _point_box(p, h) -> np.ndarray:
-    q = np.abs(p) - h
-    outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
-    inside = np.minimum(q.max(axis=1), 0.0)
-    return outside + inside
 
 
 __all__ = ["CollisionChecker", "ContactReport", "AttachedObject", "MAX_STEP_M", "FCL_BAND_M", "SELF_MARGIN_M"]

@@ -13,7 +13,8 @@ from hypothesis import strategies as st
 
 from core.arm import HOME
 from core.poses import Pose
-from planner.collision import AttachedObject, CollisionChecker, ContactReport
+from planner import collision_reference
+from planner.collision import FCL_BAND_M, AttachedObject, CollisionChecker, ContactReport
 from planner.ik import InverseKinematics
 from tests.planner.surfaces import box_surface_local
 from planner.scene import Scene
@@ -154,11 +155,7 @@ def test_numpy_bounds_bracket_python_fcl(table):
     rng = np.random.default_rng(9)
     Q = rng.uniform(LO, HI, (25, 6))
     F = table._frames(Q)
-    A, B = table._segments(F)
-    lb_e, ub_e, lb_s, ub_s = table._pair_bounds(A, B, full=True)
-    lb = np.concatenate([lb_e, lb_s], 1)
-    ub = np.concatenate([ub_e, ub_s], 1)
-    n_e = lb_e.shape[1]
+    lb, ub, _ = collision_reference.pair_bounds(F, *table._kargs, True, True, FCL_BAND_M)
     for n in range(len(Q)):
         for p in range(lb.shape[1]):
             v, _ = table._exact_pair(p, F[n])  # raw python-fcl (no cap)
