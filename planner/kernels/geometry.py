@@ -1,7 +1,7 @@
 """Compiled geometry for the collision checker: batch FK, bounding-sphere culling, exact distances.
 
-The reference is the numpy path of ``planner.collision`` (``CollisionChecker(..., compiled=False)``)
-with ``planner.kinematics.Kinematics`` for the frames; python-fcl stays the authority for every
+The reference is ``planner.collision_reference`` (``CollisionChecker(..., compiled=False)``) with
+``planner.kinematics.Kinematics`` for the frames; python-fcl stays the authority for every
 pair the values here do not decide (tests hold both against python-fcl and brute force).
 
 Conventions (all metres, base frame):
