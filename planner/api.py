@@ -136,7 +136,8 @@ class Planner:
         payload = float(req.payload_kg or 0.0)
         facts: dict = {}
         if req.adl is not None:
-            from .adl_catalog import compile_task, get_task, task_facts
+            from .adl_catalog import get_task
+            from .task_compiler import compile_task, task_facts
 
             task = get_task(req.adl)
             scene = doc.get("scene") or task.scene

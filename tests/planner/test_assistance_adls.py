@@ -14,7 +14,8 @@ import pytest
 import yaml
 
 from core.arm import HOME
-from planner.adl_catalog import AdlTask, Step, Variant, choose_variant, compile_task, get_task
+from planner.adl_catalog import AdlTask, Step, Variant, get_task
+from planner.task_compiler import choose_variant, compile_task
 from planner.api import Planner
 from planner.collision import CollisionChecker
 from planner.feasibility import run_feasibility
@@ -221,7 +222,7 @@ def test_feasibility_reports_the_caveat_and_the_variant(planner):
 
 @pytest.fixture(scope="module")
 def comparison(planner):
-    from planner.paper_comparison import compare
+    from reports.paper_comparison import compare
 
     return compare(planner)
 
@@ -239,7 +240,7 @@ def test_task_part_extents_leave_out_the_transit_from_home(planner, comparison, 
 
 
 def test_every_task_part_difference_over_5_cm_is_explained(comparison):
-    from planner.paper_comparison import DIFFERENCE_CM, extent_differences
+    from reports.paper_comparison import DIFFERENCE_CM, extent_differences
 
     assert all(r.ok for r in comparison)
     for r in comparison:
@@ -253,7 +254,7 @@ def test_every_task_part_difference_over_5_cm_is_explained(comparison):
 
 
 def test_paper_comparison_markdown_names_each_difference(comparison, tmp_path):
-    from planner.paper_comparison import extent_differences, write_markdown
+    from reports.paper_comparison import extent_differences, write_markdown
 
     out = tmp_path / "cmp.md"
     write_markdown(comparison, out)
@@ -408,7 +409,8 @@ def test_the_oven_is_the_default_door_and_the_door_travels_with_the_hand(oven_pl
 
 
 def test_grasp_turns_are_tried_nearest_first_within_the_freedom():
-    from planner.adl_catalog import GRASP_FREEDOM_DEG, grasp_turns
+    from planner.adl_catalog import GRASP_FREEDOM_DEG
+    from planner.task_compiler import grasp_turns
 
     turns = np.degrees(grasp_turns(GRASP_FREEDOM_DEG))
     np.testing.assert_allclose(turns, [0, 15, -15, 30, -30, 45, -45])
@@ -423,7 +425,7 @@ def test_the_grasp_turn_is_searched_when_the_targets_grasp_cannot_follow_the_arc
     about the handle, and the turned plan holds the arc within 1 cm and verifies."""
     import copy
 
-    from planner.adl_catalog import _block_follows, _compile, _grasp_search
+    from planner.task_compiler import _block_follows, _compile, _grasp_search
     from planner.ik import InverseKinematics
     from planner.path_planning import PlannerSettings
     from planner.scene import Scene
