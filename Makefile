@@ -6,12 +6,15 @@ STAMP := $(VENV)/.installed
 
 .PHONY: demo test test-long bench bench-peers clean warm
 
+# The editable install of the project itself: setuptools prints an informational banner there ("be careful
+# with folders in your working directory with the same name as your package"): here they are the package,
+# so that build's Python warnings are silenced, for that one command only.
 $(STAMP): requirements.lock pyproject.toml
 	@command -v $(PY) >/dev/null 2>&1 || { echo "need $(PY) on PATH"; exit 2; }
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q -r requirements.lock
-	$(BIN)/pip install -q --no-deps -e .
+	PYTHONWARNINGS=ignore $(BIN)/pip install -q --no-deps -e .
 	touch $(STAMP)
 
 # The numba kernels compile once into their on-disk cache (planner/kernels/__init__.py), so no
