@@ -199,7 +199,7 @@ class Planner:
         return {"ok": True, "solutions": [[float(v) for v in q]], "link": link}
 
     def feasibility(self, request: dict | None = None) -> dict[str, Any]:
-        """``{"goals": [...]}`` (default: the eleven Table 1 ADLs) -> verdicts (planner/feasibility.py)."""
+        """``{"goals": [...]}`` (default: the eleven Table 1 ADLs) -> verdicts (planner/feasibility/)."""
         from .feasibility import run_feasibility
 
         return run_feasibility(request, planner=self)
