@@ -248,9 +248,8 @@ def _execute(client, listener, adl: str, seed: int, o: AdlOutcome, traj: dict) -
 
     replanned = False
     for attempt in range(3):
-        listener.wait_at_rest()
         try:
-            final = client.execute(o.plan_id, connect=True, timeout=10).wait(timeout=o.duration_s + 30)
+            final = _run_plan(client, listener, o.plan_id, o.duration_s)
         except ServiceError as e:
             if e.code in ("start_mismatch", "arm_moving") and not replanned:
                 replanned = True
@@ -284,13 +283,18 @@ def _plan_joints(client, goal, seed: int, start):
         return None
 
 
+def _run_plan(client, listener, plan_id: str, duration_s: float) -> dict:
+    """Once the arm is at rest, executes a plan with a verified connection from the arm; its final event."""
+    listener.wait_at_rest()
+    return client.execute(plan_id, connect=True, timeout=10).wait(timeout=duration_s + 30)
+
+
 def _execute_plan(client, listener, plan: dict) -> str:
-    """Executes a plan with a verified connection from the arm; the final event's name."""
+    """Executes a plan (no retries); the final event's name."""
     from .client import ServiceError
 
-    listener.wait_at_rest()
     try:
-        final = client.execute(plan["plan_id"], connect=True, timeout=10).wait(timeout=plan["duration_s"] + 30)
+        final = _run_plan(client, listener, plan["plan_id"], plan["duration_s"])
     except ServiceError as e:
         return f"refused ({e.code})"
     listener.wait_at_rest(timeout=1.0)

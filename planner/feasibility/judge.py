@@ -144,18 +144,6 @@ def _evaluate_plan(planner, job: Job) -> dict:
             "planning_ms": s["timing_ms"].get("total"), **{k: s[k] for k in ("variant", "caveat") if k in s}}
 
 
-_DYN: dict = {}
-
-
-def _dynamics(robot, payload: float):
-    from ..dynamics import Dynamics
-
-    key = (id(robot), round(payload, 6))
-    if key not in _DYN:
-        _DYN[key] = Dynamics(robot, payload)
-    return _DYN[key]
-
-
 def _evaluate_reach(planner, job: Job) -> dict:
     """IK + collision + static torque at the goal (no path)."""
     from core.errors import Infeasible
@@ -176,7 +164,7 @@ def _evaluate_reach(planner, job: Job) -> dict:
         except Infeasible as e:
             err = e.failure.at(segment=label).to_dict()["error"]
             return {"feasible": False, "reason": err["code"], "detail": err["message"], **explain(err)}
-        dyn = _dynamics(planner.robot, pl)
+        dyn = pipe.dynamics_for(pl)  # the worker's one Dynamics per payload
         best, best_ratio = None, math.inf
         for c in cands.configurations:
             g = np.abs(dyn.gravity(c))
