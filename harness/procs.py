@@ -120,14 +120,15 @@ def sim_arm(tmp: Path, port: int, name: str = "arm", watchdog_cycles: int = 3, a
 
 
 def ready_client(port: int, workers: int = 1, arm: bool = True, timeout: float = 90.0):
-    """A client once the service answers with all workers ready (and the arm streams state)."""
+    """A client once the service answers with all workers and its connection verifier ready (and the arm
+    streams state)."""
     from clients.client import Client
 
     c = wait_for(lambda: Client(connect=f"tcp/127.0.0.1:{port}", timeout_s=30), timeout, "service session")
 
     def ready():
         st = c.status()
-        return st["workers"]["ready"] == workers and (not arm or (st["arm"]["alive"] and st["arm"]["state_age_ms"] is not None
+        return st["workers"]["ready"] == workers and st.get("connection_verifier") != "warming" and (not arm or (st["arm"]["alive"] and st["arm"]["state_age_ms"] is not None
                                                                  and st["arm"]["state_age_ms"] < 200))
     wait_for(ready, timeout, "service workers / arm", interval=0.1)
     return c

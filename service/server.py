@@ -66,6 +66,7 @@ class Server:
         self._entities: list[Any] = []
         self._connections = ThreadPoolExecutor(1, thread_name_prefix="connection")
         self._verifier = None  # planner.api.Planner, for the verification of connections (built on first use)
+        self._verifier_state = "warming"  # "ready" / "failed" once the start-up warm-up ran
         self.pool = WorkerPool(self.opts.workers, self.opts.queue_max, self.opts.planner_factory)
         self.dask = None
         if self.opts.dask:
@@ -101,16 +102,19 @@ class Server:
             self._entities.append(self.session.declare_queryable(key, guarded(key, handler, self._count)))
         ll = self.session.liveliness()
         self._tokens = [ll.declare_token(k.alive_service), ll.declare_token(k.alive_instance(iid))]
-        # With the real planner, the verifier of connections is built, and run once, on the connection thread
-        # before any execute reaches it: the first execute does not wait for it (about a second here).
-        if self.opts.planner_factory == DEFAULT_FACTORY:
-            self._connections.submit(self._warm_verifier)
+        # The verifier of connections is built, and run once, on the connection thread before any execute
+        # reaches it (whatever the planner factory: every execute connects through it), so the first execute
+        # does not build it inside its own answer time (about a second idle, far more on a loaded machine).
+        # ``status()["connection_verifier"]`` says when it is ready.
+        self._connections.submit(self._warm_verifier)
 
     def _warm_verifier(self) -> None:
         try:
             verified_connection(np.asarray(HOME), np.zeros(6), np.asarray(HOME), self._pipeline({}), 0.0,
                                 self.opts.executor)
+            self._verifier_state = "ready"
         except Exception:  # noqa: BLE001 - only a warm-up: the first execute builds it again
+            self._verifier_state = "failed"
             log.exception("warming the connection verifier failed")
 
     # -- plumbing ----------------------------------------------------------------------------
@@ -238,7 +242,7 @@ class Server:
     def status(self) -> dict[str, Any]:
         return {"ok": True, "service": "adl-motion", "version": VERSION, "arm": self.opts.arm, "instance_id": self.instance_id,
                 "uptime_s": round(time.time() - self.started, 3), "requests": self.requests,
-                "plans_stored": len(self.store), "workers": self.pool.stats(),
+                "plans_stored": len(self.store), "workers": self.pool.stats(), "connection_verifier": self._verifier_state,
                 **({"dask": self.dask.stats()} if self.dask else {}), **self.streamer.status()}
 
     def _status(self, query: zenoh.Query, rid: str) -> None:

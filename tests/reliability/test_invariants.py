@@ -152,8 +152,8 @@ def test_monitor_detects_clearance_and_near_user_speed():
         near = min(float(d[r][0]) for r in d if r in ("head", "face")) if any(r in d for r in ("head", "face")) else 1.0
         if 0.05 < near < 0.2:
             break
-    else:
-        pytest.skip("no random configuration near the face")
+    else:  # the seed is fixed: not finding one is a change in the scene or the distances, not luck
+        raise AssertionError("no random configuration 5-20 cm from the face in 4,000 draws")
     mon.reset()
     mon.feed(qs, np.zeros(6), np.zeros(6))
     step = qs + np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0]) + 0.01 * np.sign(rng.uniform(-1, 1, 6))  # ~0.5 m/s TCP

@@ -10,14 +10,12 @@ import numpy as np
 import pytest
 
 from clients.client import ServiceError
-from harness.e2e_helpers import Recorder, execute_until_done, monitor_clean, rate_hz, stall_evidence, wait_at_rest
+from harness.e2e_helpers import (Recorder, execute_until_done, monitor_clean, rate_hz, retry_on_stall, stall_evidence,
+                                 wait_at_rest)
 from harness.procs import free_port, ready_client, service, sim_arm
 from planner.api import Planner
 from planner.robot_model import RobotModel
 from tests.independent import fk_frames
-from harness.e2e_helpers import (Recorder, execute_until_done, monitor_clean, rate_hz, retry_on_stall,
-                                      stall_evidence, wait_at_rest)
-from harness.procs import free_port, ready_client, service, sim_arm
 
 pytestmark = pytest.mark.e2e
 ROBOT = RobotModel.default()
@@ -99,35 +97,36 @@ def test_repeated_plan_is_served_from_the_store(rig):
 
 def test_invalid_requests_answered_while_execution_runs_undisturbed(rig):
     c, rec = rig
-    wait_at_rest(rec)
-    t_from = time.monotonic()
-    plan = c.plan({"joints": _other(c, HOME, LONG)})
-    ex = c.execute(plan["plan_id"])
-    bad = [
-        (c.keys.plan, {"joints": [0, 0, 0, 0, 0]}, "invalid_request"),
-        (c.keys.plan, {"joints": [0, 0, 0, 0, 0, 0], "bogus": True}, "invalid_request"),
-        (c.keys.execute, {"plan_id": "nope"}, "unknown_plan"),
-        (c.keys.execute, {"plan_id": plan["plan_id"]}, "executing"),  # one at a time, before any start check
-        (c.keys.execute, {"plan_id": plan["plan_id"], "arm_id": "a/b"}, "invalid_request"),
-        (c.keys.plan_key("missing"), None, "unknown_plan"),
-        (c.keys.feasibility, {"goals": []}, "invalid_request"),
-        (c.keys.service_status, {"x": 1}, "invalid_request"),
-    ]
-    codes = []
-    for key, doc, code in bad:
-        with pytest.raises(ServiceError) as e:
-            c.request(key, doc, timeout=5)
-        codes.append((e.value.code, code))
-    raw = list(c.session.get(c.keys.plan, payload=b"\xff{not json", timeout=5))
-    assert b'"invalid_json"' in raw[0].ok.payload.to_bytes()
-    assert c.status()["state"] == "following"
-    ev = ex.wait(20)
-    assert [a for a, _ in codes] == [b for _, b in codes]
-    monitor_clean(rec, ev["_recv"])
-    if ev["event"] == "aborted":  # a failure, unless this machine demonstrably stalled
-        stall = stall_evidence(rec, t_from, ev["_recv"], ev)
-        assert stall and ev["reason"] == "arm_heartbeat_lost", ev
-        pytest.xfail(f"aborted by a measured machine stall ({stall})")
+    stalls: list = []
+    for _ in range(2):  # one retry at most, only on a measured machine stall (retry_on_stall)
+        wait_at_rest(rec)
+        t_from = time.monotonic()
+        plan = c.plan({"joints": _other(c, HOME, LONG)})
+        ex = c.execute(plan["plan_id"])
+        bad = [
+            (c.keys.plan, {"joints": [0, 0, 0, 0, 0]}, "invalid_request"),
+            (c.keys.plan, {"joints": [0, 0, 0, 0, 0, 0], "bogus": True}, "invalid_request"),
+            (c.keys.execute, {"plan_id": "nope"}, "unknown_plan"),
+            (c.keys.execute, {"plan_id": plan["plan_id"]}, "executing"),  # one at a time, before any start check
+            (c.keys.execute, {"plan_id": plan["plan_id"], "arm_id": "a/b"}, "invalid_request"),
+            (c.keys.plan_key("missing"), None, "unknown_plan"),
+            (c.keys.feasibility, {"goals": []}, "invalid_request"),
+            (c.keys.service_status, {"x": 1}, "invalid_request"),
+        ]
+        codes = []
+        for key, doc, code in bad:
+            with pytest.raises(ServiceError) as e:
+                c.request(key, doc, timeout=5)
+            codes.append((e.value.code, code))
+        raw = list(c.session.get(c.keys.plan, payload=b"\xff{not json", timeout=5))
+        assert b'"invalid_json"' in raw[0].ok.payload.to_bytes()
+        assert c.status()["state"] == "following"
+        ev = ex.wait(20)
+        assert [a for a, _ in codes] == [b for _, b in codes]
+        monitor_clean(rec, ev["_recv"])
+        if ev["event"] == "done":
+            break
+        retry_on_stall(stalls, rec, t_from, ev, "an undisturbed execution")  # fails unless the machine stalled
     sp = rec.setpoints(ex.execution_id)
     n = ex.reply["n_setpoints"]
     assert len(sp) >= 0.95 * n and ev["event"] == "done"  # a stall may drop a few in transit
@@ -200,19 +199,20 @@ def test_offset_start_gets_a_verified_connection_within_the_near_user_speed(rig,
     """The arm ``offset`` rad from the plan's start on every joint: a connection is prepended (none is streamed
     unverified, however small), and its tool speed stays within the near-user limit of every state it passes."""
     c, rec = rig
-    execute_until_done(c, REST, rec=rec)  # a pose known collision-free in "default"
-    q = _arm_q(c)
-    start = (q + offset).tolist()
-    plan = c.plan({"joints": (np.array(start) + [0.1, 0, 0, 0, 0, 0]).tolist(), "start": start, "scene": "default"})
-    t_from = time.monotonic()
-    ex = c.execute(plan["plan_id"])
-    assert ex.reply["connection_s"] > 0
-    ev = ex.wait(20)
-    monitor_clean(rec, ev["_recv"])
-    if ev["event"] != "done":
-        stall = stall_evidence(rec, t_from, ev["_recv"], ev)
-        assert stall and ev.get("reason") == "arm_heartbeat_lost", ev
-        pytest.xfail(f"aborted by a measured machine stall ({stall})")
+    stalls: list = []
+    for _ in range(2):  # one retry at most, only on a measured machine stall (retry_on_stall)
+        execute_until_done(c, REST, rec=rec)  # a pose known collision-free in "default"
+        q = _arm_q(c)
+        start = (q + offset).tolist()
+        plan = c.plan({"joints": (np.array(start) + [0.1, 0, 0, 0, 0, 0]).tolist(), "start": start, "scene": "default"})
+        t_from = time.monotonic()
+        ex = c.execute(plan["plan_id"])
+        assert ex.reply["connection_s"] > 0
+        ev = ex.wait(20)
+        monitor_clean(rec, ev["_recv"])
+        if ev["event"] == "done":
+            break
+        retry_on_stall(stalls, rec, t_from, ev, "a connected execution")  # fails unless the machine stalled
     sp = rec.setpoints(ex.execution_id)
     assert np.abs(np.array(sp[0][2]) - q).max() < 1e-3  # starts where the arm is
     n_conn = int(round(ex.reply["connection_s"] / 0.004))
