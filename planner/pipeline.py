@@ -1,76 +1,46 @@
-"""The planning pipeline: segment goals -> joint paths -> TOPPRA -> ruckig setpoints -> verification.
+"""The planning pipeline: the stages of planner/stages.py composed as lists, and the plan's result.
 
 A task is a sequence of ``SegmentGoal``s (one for a pose or joint goal; several for an ADL). Each
-segment starts at rest where the previous one ended, is planned, timed and turned into 4 ms
-setpoints with its own payload and carried object, and is verified on every setpoint with the
-checker that carries that object. The chained stream is what the result returns and what the
-service streams: nothing else reaches the arm.
+segment starts at rest where the previous one ended and runs the segment stages (goal candidates,
+path, parameterization, setpoints, verification) with its own payload and carried object, verified
+on every setpoint with the checker that carries that object; a stream that fails verification is
+repaired (``REPAIR_STEPS``) and a block of moves is retried over the free move's goal candidates.
+The plan stages then chain the segments and compute the stop envelope. The chained stream is what
+the result returns and what the service streams: nothing else reaches the arm.
 """
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
-import math
 import time
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from core.arm import DT
-from core.errors import AdlMotionError, Failure, Infeasible, InvalidInput, PlanStatus, Stage
-from core.poses import Pose, pose_error
+from core.errors import AdlMotionError, Failure, Infeasible, PlanStatus, Stage
+from core.poses import Pose
 
 from .collision import AttachedObject, CollisionChecker
 from .dynamics import Dynamics
-from .goals import GoalCandidates, rank_configurations, resolve_pose
+from .goals import GoalCandidates
 from .ik import InverseKinematics
 from .kinematics import Kinematics
-from .parameterization import ParameterizationOptions, parameterize
-from .path_planning import JointPath, PlannerSettings, interpolate_poses, plan_cartesian, plan_free
+from .parameterization import ParameterizationOptions
+from .path_planning import PlannerSettings
 from .robot_model import JOINT_NAMES, RobotModel
-from .setpoints import SetpointStream, chain, follow
+from .setpoints import SetpointStream
 from .speed_limits import RegionSpeedLimits
-from .stopping import StopEnvelope, stop_envelope
-from .verification import VerificationReport, verify
+from .stages import (ChainStage, ConnectionStage, GoalStage, ParameterizeStage, PathStage, PlanWork, SegmentGoal,
+                     SegmentResult, SegmentWork, SetpointStage, StopStage, VerifyStage, hold_at_end, run_stages,
+                     speed_points)
+from .stopping import StopEnvelope
+from .verification import VerificationReport
 
-
-@dataclass(frozen=True)
-class SegmentGoal:
-    """One move of a task, in the arm's base frame.
-
-    kind: ``free`` (OMPL to a TCP pose or joint goal), ``linear`` (straight TCP line to a pose),
-    ``poses`` (follow a dense TCP pose sequence: door arcs, pen strokes).
-    """
-
-    kind: str
-    label: str
-    tcp_pose: np.ndarray | None = None  # 4x4, base frame (free / linear)
-    joints: np.ndarray | None = None  # joint goal (free)
-    poses: tuple[np.ndarray, ...] = ()  # dense TCP poses (poses)
-    payload_kg: float = 0.0
-    attached: AttachedObject | None = None  # object carried during this segment
-    allow: tuple[tuple[str, str], ...] = ()  # contacts allowed in this segment (gripper with the grasped body)
-    level_tolerance_rad: float | None = None  # keep the TCP z axis within this of its start direction
-    also_attached: tuple[AttachedObject, ...] = ()  # carried rigidly with ``attached`` (a spoon's bowl beside its handle)
-    # (carried body, scene body, margin_m) replacing that pair's margin in this segment only (the
-    # bite presentation: the spoon's bowl may come to the stand-off from the face; docs/SAFETY.md)
-    margin_exceptions: tuple[tuple[str, str, float], ...] = ()
-    max_speed_mps: float | None = None  # cap on the TCP and carried-object speed through the segment
-    hold_s: float = 0.0  # rest at the segment's end this long (the user takes the bite), inside its stream
-
-
-@dataclass(frozen=True)
-class SegmentResult:
-    goal: SegmentGoal
-    path: JointPath
-    stream: SetpointStream
-    report: VerificationReport
-    n_goal_candidates: int
-    timing_ms: dict[str, float] = field(default_factory=dict)  # this segment's stage times
-    repairs: tuple[str, ...] = ()  # what was redone after a verification failure (see _segment_stages)
+__all__ = ["PlanningPipeline", "PlanResult", "SegmentGoal", "SegmentResult", "hold_at_end", "speed_points", "plan_id_for"]
 
 
 @dataclass(frozen=True)
@@ -114,8 +84,6 @@ class PlanResult:
 
     def save(self, path) -> "Path":
         """Write the trajectory file (docs/PROTOCOL.md; what `plan --out` writes) to ``path``; returns the path."""
-        from pathlib import Path
-
         out = Path(path)
         out.write_text(json.dumps(self.trajectory(), allow_nan=False))
         return out
@@ -152,9 +120,10 @@ class PlanResult:
 
     def to_dict(self) -> dict[str, Any]:
         if not self.ok:
-            return {"ok": False, "plan_id": self.plan_id, "error": self.error, "timing_ms": self.timing_ms,
-                    "warnings": list(self.warnings)}
-        return {"ok": True, "plan_id": self.plan_id, "scene": self.scene, "warnings": list(self.warnings), **self.summary()}
+            return {"ok": False, "plan_id": self.plan_id, "status": str(self.status), "error": self.error,
+                    "timing_ms": self.timing_ms, "warnings": list(self.warnings)}
+        return {"ok": True, "plan_id": self.plan_id, "status": str(self.status), "scene": self.scene,
+                "warnings": list(self.warnings), **self.summary()}
 
     def trajectory(self) -> dict[str, Any]:
         if not self.ok or self.stream is None:
@@ -201,27 +170,22 @@ def _segment_extras(g: SegmentGoal) -> dict:
     return out
 
 
-def _stage(stage: Stage):
-    """A stage method whose errors carry ``stage`` (``Failure.stage``, hence ``PlanResult.status``)."""
-    def wrap(method):
-        @functools.wraps(method)
-        def run(*args, **kwargs):
-            try:
-                return method(*args, **kwargs)
-            except AdlMotionError as e:
-                raise type(e).of(e.failure.at(stage=stage)) from e
-        return run
-    return wrap
-
-
 def plan_id_for(request: dict) -> str:
     """Content address of a request: the same request (with its seed) gives the same id."""
     blob = json.dumps(request, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
+SEGMENT_TIMING = ("ik", "path", "parameterize", "setpoints", "verify")
+
+
 class PlanningPipeline:
-    """Stages over one robot model and one scene, built once per worker."""
+    """The stages over one robot model and one scene, built once per worker.
+
+    ``segment_stages`` run per segment (goal candidates, path, parameterization, setpoints,
+    verification), ``plan_stages`` once over the verified segments (chain, stop envelope);
+    ``connection`` joins an arm's state to a plan's start before it is streamed.
+    """
 
     def __init__(self, robot: RobotModel, checker: CollisionChecker,
                  speed_limits: RegionSpeedLimits | None = None, options: ParameterizationOptions | None = None):
@@ -233,6 +197,14 @@ class PlanningPipeline:
         self.options = options or ParameterizationOptions()
         self._variants: dict[tuple, CollisionChecker] = {((), ()): checker}
         self._dynamics: dict[float, Dynamics] = {}
+        self.segment_stages = (GoalStage(self), PathStage(self), ParameterizeStage(self), SetpointStage(self), VerifyStage(self))
+        self.plan_stages = (ChainStage(self), StopStage(self))
+        self.connection = ConnectionStage(self)
+
+    @property
+    def stages(self) -> tuple:
+        """Every planning stage, in the order a plan runs them."""
+        return self.segment_stages + self.plan_stages
 
     def dynamics_for(self, payload_kg: float) -> Dynamics:
         """This worker's dynamics with ``payload_kg`` (the model is cached by RobotModel; built once each)."""
@@ -256,13 +228,9 @@ class PlanningPipeline:
         """The checker of segment ``g``: its carried objects, allowed contacts and margin exceptions."""
         return self.checker_for(g.attached, g.allow, g.also_attached, g.margin_exceptions)
 
-    def speed_limits_for(self, payload_kg: float, cap_mps: float | None = None) -> RegionSpeedLimits:
-        """The configured limits for this robot, payload and segment cap (``RegionSpeedLimits.for_segment``)."""
-        return self.speed_limits.for_segment(self.robot, payload_kg, cap_mps)
-
     def run(self, request: dict, start: np.ndarray, goals: list[SegmentGoal], settings: PlannerSettings,
             scene_name: str, plan_id: str | None = None) -> PlanResult:
-        timing = {"ik": 0.0, "path": 0.0, "parameterize": 0.0, "setpoints": 0.0, "verify": 0.0}
+        timing = dict.fromkeys(SEGMENT_TIMING, 0.0)
         t_all = time.perf_counter()
         pid = plan_id or plan_id_for(request)
         results: list[SegmentResult] = []
@@ -270,30 +238,17 @@ class PlanningPipeline:
         warnings = () if self.checker.scene.regions else (NO_USER_REGIONS,)
         try:
             for block in _blocks(goals):
-                block_results = self._block(goals, block, q, settings, timing)
-                results.extend(block_results)
+                results.extend(self._block(goals, block, q, settings, timing))
                 q = results[-1].stream.q[-1]
+            plan = run_stages(self.plan_stages, PlanWork(tuple(goals), tuple(results)), timing)
         except AdlMotionError as e:
             timing["total"] = (time.perf_counter() - t_all) * 1000
             failure = e.failure.at(segment=goals[min(len(results), len(goals) - 1)].label)
             return PlanResult(False, pid, request, scene_name, timing_ms=timing, error=failure.to_dict()["error"],
                               warnings=warnings, failure=failure)
-        t0 = time.perf_counter()
-        stream = chain([r.stream for r in results], [r.goal.payload_kg for r in results]) if len(results) > 1 else results[0].stream
-        tau = np.concatenate([r.report.tau[(1 if k else 0):] for k, r in enumerate(results)]) if results else None
-        last = goals[-1]
-        gerr = self._goal_error(last, stream.q[-1])
-        timing["verify"] += (time.perf_counter() - t0) * 1000
-        # the stop from the fastest setpoint, as the executor would stream it (with the heaviest payload
-        # of the plan: its torques are the hardest to keep while braking)
-        t0 = time.perf_counter()
-        heaviest = max(r.goal.payload_kg for r in results)
-        stop = stop_envelope(stream, self.robot.limits, robot=self.robot, payload_kg=heaviest, stride=None,
-                             kinematics=self.kin, dynamics=self.dynamics_for(heaviest))
-        timing["stop"] = (time.perf_counter() - t0) * 1000
         timing["total"] = (time.perf_counter() - t_all) * 1000
-        return PlanResult(True, pid, request, scene_name, stream, tuple(results), timing, None, tau, *gerr,
-                          warnings=warnings, stop=stop)
+        return PlanResult(True, pid, request, scene_name, plan.stream, plan.segments, timing, None, plan.tau, *plan.goal_error,
+                          warnings=warnings, stop=plan.stop)
 
     def _block(self, goals, block: range, q0: np.ndarray, settings: PlannerSettings, timing: dict) -> list[SegmentResult]:
         """A free move and the Cartesian moves that follow it (approach, lift, arc...).
@@ -306,7 +261,7 @@ class PlanningPipeline:
         first_err: AdlMotionError | None = None
         head = goals[block.start]
         n_try = MAX_BLOCK_RETRIES if head.kind == "free" and len(block) > 1 else 1
-        head_candidates: dict = {}  # the free move's goal candidates, resolved once for every attempt
+        resolved: GoalCandidates | None = None  # the free move's goal candidates, resolved once for every attempt
         for attempt in range(n_try):
             out: list[SegmentResult] = []
             q = q0
@@ -315,7 +270,7 @@ class PlanningPipeline:
                     g = goals[i]
                     s = replace(settings, seed=settings.seed + i)
                     res = self._segment(g, q, s, timing, candidate=attempt if i == block.start else 0,
-                                        cache=head_candidates if i == block.start else None)
+                                        resolved=resolved if i == block.start else None)
                     out.append(res)
                     q = res.stream.q[-1]
                 return out
@@ -324,24 +279,24 @@ class PlanningPipeline:
                     first_err = type(e).of(e.failure.at(segment=goals[block.start + len(out)].label))
                 if not out:
                     break  # the free move itself failed: other candidates were already its goal region
+                resolved = out[0].goal_candidates
                 if attempt + 1 >= out[0].n_goal_candidates:
                     break
         raise first_err
 
     # -- one segment -------------------------------------------------------------------------------
     def _segment(self, g: SegmentGoal, q0: np.ndarray, settings: PlannerSettings, timing: dict,
-                 candidate: int = 0, cache: dict | None = None) -> SegmentResult:
-        own = {k: 0.0 for k in ("ik", "path", "parameterize", "setpoints", "verify")}
+                 candidate: int = 0, resolved: GoalCandidates | None = None) -> SegmentResult:
+        own = dict.fromkeys(SEGMENT_TIMING, 0.0)
         try:
-            res = self._segment_stages(g, q0, settings, own, candidate, cache)
+            res = self._segment_stages(SegmentWork(g, self.segment_checker(g), q0, settings, candidate, resolved), own)
         finally:
             for k, v in own.items():
                 timing[k] += v
         return replace(res, timing_ms=own)
 
-    def _segment_stages(self, g: SegmentGoal, q0: np.ndarray, settings: PlannerSettings, timing: dict,
-                        candidate: int, cache: dict | None = None) -> SegmentResult:
-        """Plan, time, follow and verify one segment, repairing a stream that fails verification.
+    def _segment_stages(self, work: SegmentWork, timing: dict) -> SegmentResult:
+        """The segment stages, repairing a stream that fails verification.
 
         The path was validated as a polyline; what the arm gets is the blended, timed and smoothed
         stream, which can leave the polyline by the blend deviation and the follower's lag. When
@@ -352,23 +307,26 @@ class PlanningPipeline:
         the next seed, (3) both. What was redone is reported in ``SegmentResult.repairs``; the error of the
         first failure is raised if none verifies.
         """
-        checker = self.segment_checker(g)
-        cands, n_cand = self._goal_candidates(g, checker, q0, candidate, cache, timing)
-        path = self._path(g, checker, q0, cands, settings, timing)
+        goal_stage, path_stage, *timed = self.segment_stages
+        g, settings = work.goal, work.settings
+        work = run_stages((goal_stage, path_stage), work, timing)
         repairs: list[str] = []
         first: VerificationReport | None = None
         for step in REPAIR_STEPS:
             if step.replan:
-                if path.kind in ("cartesian", "direct"):
+                if work.path.kind in ("cartesian", "direct"):
                     continue  # an IK chain of poses or the free straight move: another seed gives the same
                 try:
-                    path = self._path(g, checker, q0, cands, replace(settings, seed=settings.seed + step.seed_offset), timing)
+                    work = run_stages((path_stage,), replace(work, settings=replace(settings, seed=settings.seed + step.seed_offset)),
+                                      timing)
                 except Infeasible as e:  # the verification failure stays the segment's error
                     repairs.append(f"re-plan failed: {e.code}")
                     continue
-            stream, report = self._time_follow_verify(g, checker, path, step.tight, timing)
+            done = run_stages(timed, replace(work, tight=step.tight), timing)
+            report = done.report
             if report.ok:
-                return SegmentResult(g, path, stream, report, n_cand, repairs=tuple(repairs))
+                return SegmentResult(g, done.path, done.stream, report, done.n_candidates, repairs=tuple(repairs),
+                                     goal_candidates=done.resolved)
             if first is None:
                 first, t_fail = report, time.perf_counter()
             if report.reason not in REPAIRABLE or time.perf_counter() - t_fail > settings.time_budget_s:
@@ -377,131 +335,6 @@ class PlanningPipeline:
         raise Infeasible.of(Failure(first.reason, f"{g.label}: verification failed: {first.detail}", Stage.VERIFY,
                                     facts=dict(first.facts)))
 
-    @_stage(Stage.IK)
-    def _goal_candidates(self, g: SegmentGoal, checker, q0, candidate: int, cache: dict | None,
-                         timing: dict) -> tuple[GoalCandidates | None, int]:
-        if g.kind != "free":
-            return None, 0
-        t0 = time.perf_counter()
-        if cache is not None and "all" in cache:
-            cands = cache["all"]
-        else:
-            if g.joints is not None:
-                cands = rank_configurations(checker, [np.asarray(g.joints, float)], q0, g.label)
-            else:
-                cands = resolve_pose(self.ik, checker, g.tcp_pose, q0, g.label)
-            if cache is not None:
-                cache["all"] = cands
-        n_cand = len(cands.configurations)
-        if candidate:
-            if candidate >= n_cand:
-                raise Infeasible(f"{g.label}: no further goal candidate", code="no_path")
-            cands = GoalCandidates(cands.configurations[candidate:candidate + 1], cands.costs[candidate:candidate + 1],
-                                   cands.rejected, cands.n_ik_solutions)
-        timing["ik"] += (time.perf_counter() - t0) * 1000
-        return cands, n_cand
-
-    @_stage(Stage.PATH)
-    def _path(self, g: SegmentGoal, checker, q0, cands: GoalCandidates | None, settings: PlannerSettings,
-              timing: dict) -> JointPath:
-        lim = self.robot.limits
-        t0 = time.perf_counter()
-        if g.kind == "free":
-            if g.level_tolerance_rad is not None:
-                path = self._plan_level(checker, q0, cands, g, settings)
-            else:
-                path = plan_free(checker, q0, cands.configurations, np.asarray(lim.lower), np.asarray(lim.upper), settings)
-        else:
-            poses = g.poses if g.kind == "poses" else tuple(interpolate_poses(self.kin.tcp(q0), g.tcp_pose))
-            path = plan_cartesian(checker, self.ik, q0, poses, g.label)
-        timing["path"] += (time.perf_counter() - t0) * 1000
-        return path
-
-    @_stage(Stage.TIMING)
-    def _time_follow_verify(self, g: SegmentGoal, checker, path: JointPath, tight: bool,
-                            timing: dict) -> tuple[SetpointStream, VerificationReport]:
-        lim = self.robot.limits
-        points = tuple(dict.fromkeys(p for a in (g.attached, *g.also_attached) for p in speed_points(a)))
-        options = replace(self.options, speed_points_tcp=points)
-        if tight:
-            options = replace(options, safety_factor=REPAIR_LIMIT_FACTOR * options.safety_factor,
-                              path=replace(options.path, max_deviation_rad=options.path.max_deviation_rad / REPAIR_DEVIATION_DIVISOR))
-        t0 = time.perf_counter()
-        speed_limits = self.speed_limits_for(g.payload_kg, g.max_speed_mps)
-        # Without user regions there is no near-user limit (the plan's warnings say so).
-        regions = checker.region_distances if checker.scene.regions else None
-        traj = parameterize(path.waypoints, lim, robot=self.robot, payload_kg=g.payload_kg,
-                            region_distances=regions, speed_limits=speed_limits, options=options,
-                            kinematics=self.kin, dynamics=self.dynamics_for(g.payload_kg))
-        timing["parameterize"] += (time.perf_counter() - t0) * 1000
-        t0 = time.perf_counter()
-        stream = follow(traj, lim, robot=self.robot, kinematics=self.kin)
-        if g.hold_s > 0:
-            stream = hold_at_end(stream, g.hold_s)
-        timing["setpoints"] += (time.perf_counter() - t0) * 1000
-        t0 = time.perf_counter()
-        goal = g.tcp_pose if g.tcp_pose is not None else (g.joints if g.joints is not None else self.kin.tcp(path.waypoints[-1]))
-        if g.kind == "poses":
-            goal = g.poses[-1]
-        report = verify(stream, self.robot, lim, g.payload_kg, checker, goal, speed_limits, speed_points_tcp=points)
-        if report.ok and g.level_tolerance_rad is not None:
-            report = self._check_level(stream, g, report)
-        timing["verify"] += (time.perf_counter() - t0) * 1000
-        return stream, report
-
-    def _goal_error(self, g: SegmentGoal, q: np.ndarray) -> tuple[float, float]:
-        if g.joints is not None and g.tcp_pose is None:
-            return pose_error(self.kin.tcp(q), self.kin.tcp(g.joints))
-        target = g.poses[-1] if g.kind == "poses" else g.tcp_pose
-        return pose_error(self.kin.tcp(q), target)
-
-    # -- orientation-constrained carry -----------------------------------------------------------
-    def _plan_level(self, checker, q0, cands: GoalCandidates, g: SegmentGoal, settings: PlannerSettings) -> JointPath:
-        """A carry that keeps the TCP z axis within the tolerance of its start direction.
-
-        First the straight TCP line (orientation held exactly, yaw interpolated); if it is blocked,
-        OMPL plans with a validity checker that also requires the tilt, on edges subdivided so the
-        tilt is checked every 2 degrees of joint motion. The tolerance is then verified on every
-        setpoint (``_check_level``).
-        """
-        try:
-            return plan_cartesian(checker, self.ik, q0, interpolate_poses(self.kin.tcp(q0), g.tcp_pose), g.label)
-        except Infeasible:
-            pass
-        z0 = self.kin.tcp(q0)[:3, 2]
-        tol = 0.7 * g.level_tolerance_rad  # leave room for the smoothing between waypoints
-        kin = self.kin
-
-        class Level:
-            def is_valid(self, q):
-                return _tilt(kin, q, z0) <= tol and checker.is_valid(q)
-
-            def motion_valid(self, a, b):
-                a, b = np.asarray(a), np.asarray(b)
-                n = max(2, int(np.ceil(np.max(np.abs(b - a)) / math.radians(2.0))) + 1)
-                for s in np.linspace(0, 1, n):
-                    if _tilt(kin, a + s * (b - a), z0) > tol:
-                        return False
-                return checker.motion_valid(a, b)
-
-        lim = self.robot.limits
-        goals = [c for c in cands.configurations if _tilt(kin, c, z0) <= tol]
-        if not goals:
-            raise Infeasible(f"{g.label}: no goal configuration keeps the carried object level", code="orientation_constraint")
-        path = plan_free(Level(), q0, goals, np.asarray(lim.lower), np.asarray(lim.upper), settings)
-        return JointPath(_densify(path.waypoints, math.radians(2.0)), "carry", path.planner, path.planning_time_s, path.goal_index)
-
-    def _check_level(self, stream: SetpointStream, g: SegmentGoal, report: VerificationReport) -> VerificationReport:
-        z0 = self.kin.tcp(stream.q[0])[:3, 2]
-        tilts = np.array([_tilt(self.kin, q, z0) for q in stream.q])
-        worst = float(tilts.max())
-        if worst > g.level_tolerance_rad:
-            k = int(tilts.argmax())
-            return replace(report, ok=False, reason="orientation_constraint",
-                           detail=f"the carried object tilts {math.degrees(worst):.1f} deg at t = {stream.t[k]:.3f} s "
-                                  f"(tolerance {math.degrees(g.level_tolerance_rad):.1f} deg)",
-                           failures=report.failures + ("orientation_constraint",))
-        return report
 
 
 MAX_BLOCK_RETRIES = 6
@@ -518,45 +351,10 @@ class RepairStep:
 
 # The first entry is the plan itself; the rest are the repairs, in order (_segment_stages).
 REPAIR_STEPS = (RepairStep(False, False), RepairStep(True, False), RepairStep(False, True, 1000), RepairStep(True, True, 2000))
-REPAIR_DEVIATION_DIVISOR = 4.0
-REPAIR_LIMIT_FACTOR = 0.85
 # A stream that breaks these can come from the blend, the time law or the follower; the others
 # (an inconsistent stream, a goal not reached) are not the smoothing's doing.
 REPAIRABLE = frozenset({"collision", "speed_limit", "torque_limit", "velocity_limit", "acceleration_limit", "jerk_limit",
                         "joint_limits", "orientation_constraint"})
-
-
-def speed_points(attached: AttachedObject | None) -> tuple[tuple[float, float, float], ...]:
-    """TCP-frame points whose speed the near-user limit bounds: the tool's tip (the TCP) and, for a
-    carried object, the corners of its bounding box (the object's points are inside it, and the
-    speed of a point of a rigid body is convex in the point, so no point of the object is faster)."""
-    points = [(0.0, 0.0, 0.0)]
-    if attached is not None:
-        s = [float(v) for v in attached.size]
-        if attached.shape == "box":
-            half = (s[0] / 2, s[1] / 2, s[2] / 2)
-        elif attached.shape == "sphere":
-            half = (s[0],) * 3
-        elif attached.shape == "capsule":
-            half = (s[0], s[0], s[1] / 2 + s[0])
-        elif attached.shape == "cylinder":
-            half = (s[0], s[0], s[1] / 2)
-        else:
-            raise InvalidInput(f"carried object {attached.name!r} has shape {attached.shape!r}; use box, sphere, capsule or cylinder",
-                               field="object")
-        T = attached.pose.matrix()
-        corners = np.array([[sx * half[0], sy * half[1], sz * half[2]] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
-        points += [tuple(float(v) for v in T[:3, :3] @ c + T[:3, 3]) for c in corners]
-    return tuple(points)
-
-
-def hold_at_end(stream: SetpointStream, seconds: float) -> SetpointStream:
-    """``stream`` followed by its last state at rest for ``seconds`` (whole 4 ms steps, rounded up)."""
-    n = int(math.ceil(seconds / stream.dt - 1e-9))
-    q = np.repeat(stream.q[-1:], n + 1, axis=0)
-    z = np.zeros_like(q)
-    rest = SetpointStream(stream.dt, np.arange(n + 1) * stream.dt, q, z, z, z.copy(), "hold")
-    return replace(chain([stream, rest]), kind=stream.kind)
 
 
 def _blocks(goals: list[SegmentGoal]) -> list[range]:
@@ -569,19 +367,7 @@ def _blocks(goals: list[SegmentGoal]) -> list[range]:
     return out
 
 
-def _tilt(kin: Kinematics, q, z0) -> float:
-    z = kin.tcp(q)[:3, 2]
-    return float(math.acos(max(-1.0, min(1.0, float(z @ z0)))))
-
-
-def _densify(W: np.ndarray, step: float) -> np.ndarray:
-    out = [W[0]]
-    for a, b in zip(W[:-1], W[1:]):
-        n = max(1, int(np.ceil(np.max(np.abs(b - a)) / step)))
-        out.extend(a + (b - a) * s for s in np.linspace(0, 1, n + 1)[1:])
-    return np.array(out)
-
-
 def pose_goal_base(scene, pose: Pose, frame: str) -> np.ndarray:
     T = pose.matrix()
     return scene.to_base(T) if frame == "wheelchair" else T
+

@@ -56,11 +56,10 @@ import zenoh
 from core.arm import DT
 from core.errors import AdlMotionError
 from planner.collision import AttachedObject
-from planner.pipeline import speed_points
 from planner.robot_model import JointLimits, RobotModel
 from planner.setpoints import ArmState, connect, stop_from
+from planner.stages import ConnectionStage, ConnectionWork, scaled_limits
 from planner.stopping import STREAM, PathStopPlanner, StopOptions, StopStepper
-from planner.verification import verify
 from planner.wire import jsonable
 
 from .config import ARM_ID_RE, Keys, realtime_thread
@@ -213,13 +212,6 @@ def check_limits(limits: JointLimits, q: np.ndarray, qd: np.ndarray, dt: float, 
     return None
 
 
-def scaled_limits(limits: JointLimits, scale: tuple[float, float, float]) -> JointLimits:
-    """``limits`` with velocity, acceleration and jerk scaled (positions and torques unchanged)."""
-    return dataclasses.replace(limits, velocity=tuple(v * scale[0] for v in limits.velocity),
-                               acceleration=tuple(v * scale[1] for v in limits.acceleration),
-                               jerk=tuple(v * scale[2] for v in limits.jerk))
-
-
 def ruckig_connect(limits: JointLimits, q_from, q_to, scale=(0.25, 0.5, 0.5), dt: float = DT):
     """Samples (after ``q_from``) of ``planner.setpoints.connect`` from rest at ``q_from`` to rest at ``q_to``."""
     s = connect(ArmState.at_rest(q_from), q_to, scaled_limits(limits, scale), dt=dt)
@@ -235,23 +227,15 @@ def verified_connection(arm_q, arm_qd, start, pipeline, payload_kg: float, cfg: 
     with its margin and the speed of its bounding box's corners.
 
     Made with ``cfg.connect_scale`` of the limits; over the near-user speed limit, again twice as slow in time
-    (velocity, acceleration and jerk limits / 2, 4, 8; up to ``cfg.connect_slowdowns`` times). Returns ``(stream, report)``; raises ``StartRefused`` (``connection_unverified``,
-    the verifier's reason and facts) when no connection passes.
+    (velocity, acceleration and jerk limits / 2, 4, 8; up to ``cfg.connect_slowdowns`` times): the pipeline's
+    ``ConnectionStage`` (planner/stages.py). Returns ``(stream, report)``; raises ``StartRefused``
+    (``connection_unverified``, the verifier's reason and facts) when no connection passes.
     """
-    robot = pipeline.robot if pipeline is not None else RobotModel.default()
-    obj = AttachedObject.named(attached) if attached else None
-    checker = None if pipeline is None else pipeline.checker if obj is None else pipeline.checker_for(obj)
-    speed = pipeline.speed_limits_for(payload_kg) if pipeline is not None else None
-    points = speed_points(obj)
-    state = ArmState.of(arm_q, arm_qd)
-    scale = tuple(cfg.connect_scale)
-    for attempt in range(cfg.connect_slowdowns + 1):
-        stream = connect(state, start, scaled_limits(robot.limits, scale), dt=cfg.dt)
-        report = verify(stream, robot, robot.limits, payload_kg, checker, None, speed, speed_points_tcp=points)
-        if report.ok or report.reason != "speed_limit":
-            break
-        # twice as slow in time: the same profile shape, every speed halved (v/2, a/4, j/8)
-        scale = (scale[0] / 2, scale[1] / 4, scale[2] / 8)
+    stage = pipeline.connection if pipeline is not None else ConnectionStage(None)
+    done = stage.run(ConnectionWork(ArmState.of(arm_q, arm_qd), np.asarray(start, dtype=float), payload_kg,
+                                    AttachedObject.named(attached) if attached else None, tuple(cfg.connect_scale),
+                                    cfg.connect_slowdowns, cfg.dt))
+    stream, report = done.stream, done.report
     if not report.ok:
         raise StartRefused("connection_unverified",
                            f"the connection from the arm's joints to the plan's start fails verification "

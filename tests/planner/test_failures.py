@@ -29,14 +29,15 @@ def planner():
 
 
 def _wire_keys_unchanged(res):
-    assert set(res.to_dict()) == {"ok", "plan_id", "error", "timing_ms", "warnings"}
+    assert set(res.to_dict()) == {"ok", "plan_id", "status", "error", "timing_ms", "warnings"}
+    assert res.to_dict()["status"] == res.status.value  # the stage that failed, on the wire
     assert res.failure.to_dict()["error"] == res.error  # one wire form, the failure's
 
 
 def test_success_has_no_failure(planner):
     res = planner.plan({"joints": GOAL_JOINTS, "seed": 1})
     assert res.ok and res.status is PlanStatus.SUCCESS and res.failure is None
-    assert "status" not in res.to_dict()  # the wire reply is as it was
+    assert res.to_dict()["status"] == "success"
 
 
 def test_a_goal_out_of_reach_fails_in_the_ik_stage_with_how_far(planner):

@@ -242,7 +242,7 @@ def _carry_ratio(planner, res):
         if seg.goal.attached is None or seg.goal.attached.shape != "box":
             continue
         q = seg.stream.q
-        lim = pipe.speed_limits_for(seg.goal.payload_kg).speed_limit(
+        lim = pipe.speed_limits.for_segment(pipe.robot, seg.goal.payload_kg).speed_limit(
             pipe.checker_for(seg.goal.attached, seg.goal.allow).region_distances(q), len(q))
         step_lim = np.minimum(lim[1:], lim[:-1])
         near_steps += int((step_lim < 1.0).sum())
@@ -253,7 +253,7 @@ def _carry_ratio(planner, res):
 def test_carried_object_farthest_point_keeps_the_near_user_speed_limit(monkeypatch):
     """The hanger (a 0.42 m wide box) brought to the user's hand: each corner's speed stays within
     the region's limit near the user. Limiting the TCP alone lets the corners go 2x faster."""
-    import planner.pipeline as pipeline_module
+    import planner.stages as stages_module
 
     p = Planner()
     res = p.plan({"adl": "closet_hanger", "seed": 0})
@@ -261,7 +261,7 @@ def test_carried_object_farthest_point_keeps_the_near_user_speed_limit(monkeypat
     ratio, near = _carry_ratio(p, res)
     assert near > 100  # the carry really passes near the user
     assert ratio <= 1.0 + 1e-6
-    monkeypatch.setattr(pipeline_module, "speed_points", lambda attached: ((0.0, 0.0, 0.0),))
+    monkeypatch.setattr(stages_module, "speed_points", lambda attached: ((0.0, 0.0, 0.0),))
     tcp_only = Planner()
     res_tcp = tcp_only.plan({"adl": "closet_hanger", "seed": 0})
     assert res_tcp.ok
@@ -272,9 +272,9 @@ def test_carried_object_farthest_point_keeps_the_near_user_speed_limit(monkeypat
 def _verify_failing_first(monkeypatch, reason, n_fail=1):
     """The real verifier, except that its first ``n_fail`` verdicts are turned into ``reason``
     failures (as the smoothed stream of a free path can fail where the polyline did not)."""
-    import planner.pipeline as pipeline_module
+    import planner.stages as stages_module
 
-    real = pipeline_module.verify
+    real = stages_module.verify
     calls = []
 
     def verify(stream, *args, **kwargs):
@@ -284,7 +284,7 @@ def _verify_failing_first(monkeypatch, reason, n_fail=1):
             return replace(rep, ok=False, reason=reason, detail=f"setpoint 9: injected {reason}", facts={"setpoint": 9})
         return rep
 
-    monkeypatch.setattr(pipeline_module, "verify", verify)
+    monkeypatch.setattr(stages_module, "verify", verify)
     return real, calls
 
 
@@ -325,3 +325,28 @@ def test_repairs_stop_with_the_first_failure_when_none_verifies(monkeypatch):
     assert not res.ok and res.reason == "collision"
     assert 2 <= len(calls) <= 4  # the plan and its repairs, each once
     assert "injected collision" in res.error["message"]
+
+
+# -- the stages ------------------------------------------------------------------------------------
+def test_the_pipeline_is_its_list_of_stages_run_in_order(planner, joint_plan):
+    """The segment stages run by hand, one ``run`` after the other over an immutable work value, give
+    the plan's own setpoints to the bit; the plan's per-stage times are keyed by the stages' names."""
+    from planner.stages import SegmentWork, run_stages
+
+    pipe = planner.pipeline()
+    assert [s.name for s in pipe.stages] == ["ik", "path", "parameterize", "setpoints", "verify", "verify", "stop"]
+    seg = joint_plan.segments[0]
+    timing: dict = {}
+    work = SegmentWork(seg.goal, pipe.segment_checker(seg.goal), np.array(HOME), PlannerSettings(seed=3))
+    done = run_stages(pipe.segment_stages, work, timing)
+    assert work.stream is None and done.report.ok  # each stage returns a new value
+    np.testing.assert_array_equal(done.stream.q, joint_plan.stream.q)
+    np.testing.assert_array_equal(done.stream.qdd, joint_plan.stream.qdd)
+    assert set(timing) == set(seg.timing_ms) == {"ik", "path", "parameterize", "setpoints", "verify"}
+    assert set(joint_plan.timing_ms) == {s.name for s in pipe.stages} | {"total"}
+    assert joint_plan.to_dict()["status"] == "success"
+
+
+def test_a_stage_s_failure_is_placed_at_that_stage_and_its_status_is_on_the_wire(planner):
+    far = planner.plan({"pose": {"position": [1.6, 0.0, 0.3], "rpy": [math.pi, 0, 0]}, "seed": 1})
+    assert far.to_dict()["status"] == "goal_failed" and far.failure.stage == "ik"

@@ -6,13 +6,12 @@ checker for the states passed; the model's torque limits for the verifier's torq
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import pytest
 
 from planner.api import Planner
 from planner.speed_limits import RegionSpeedLimits
+from planner.stages import ConnectionStage
 from planner.robot_model import RobotModel
 from service.executor import ExecutorConfig, StartRefused, StateInvalid, parse_state, verified_connection
 from tests.independent import fk_frames
@@ -40,7 +39,7 @@ def test_a_connection_of_any_size_starts_at_the_arm_ends_at_rest_at_the_start_an
     assert report.ok and report.n_setpoints == len(stream) >= 2
     assert np.array_equal(stream.q[0], REST) and np.array_equal(stream.q[-1], start)
     assert not stream.qd[-1].any() and not stream.qdd[-1].any()
-    lim = pipe.speed_limits_for(0.0).speed_limit(pipe.checker.region_distances(stream.q))
+    lim = pipe.speed_limits.for_segment(pipe.robot, 0.0).speed_limit(pipe.checker.region_distances(stream.q))
     assert np.all(_tcp_speed(stream.q) <= np.minimum(lim[1:], lim[:-1]) * (1 + 1e-3))
     assert np.all(pipe.checker.states_valid(stream.q))
 
@@ -71,18 +70,19 @@ def test_a_connection_through_a_body_is_refused_as_a_collision(pipe):
     assert e.value.detail["check"] == "collision"
 
 
-@dataclass
 class _Strict:
     """A stand-in pipeline with no scene and a 0.1 m/s cap everywhere: forces the slow-down."""
 
     robot = ROBOT
     checker = None
-
-    def speed_limits_for(self, payload_kg):
-        return RegionSpeedLimits(elsewhere_mps=0.1)
+    speed_limits = RegionSpeedLimits(elsewhere_mps=0.1)
 
     def checker_for(self, attached):
         return None
+
+    @property
+    def connection(self):
+        return ConnectionStage(self)
 
 
 def test_over_the_speed_limit_the_connection_is_made_again_slower():

@@ -219,7 +219,7 @@ def test_offset_start_gets_a_verified_connection_within_the_near_user_speed(rig,
     Q = np.array([s[2] for s in sp if s[1] - sp[0][1] < n_conn])
     assert len(Q) >= 0.95 * n_conn and np.abs(Q[-1] - start).max() < 0.01
     pipe = Planner().pipeline("default")
-    limit = pipe.speed_limits_for(0.0).speed_limit(pipe.checker.region_distances(Q))
+    limit = pipe.speed_limits.for_segment(pipe.robot, 0.0).speed_limit(pipe.checker.region_distances(Q))
     v = _tcp_speeds(Q)
     print(f"\nconnection {n_conn} setpoints, peak TCP {v.max():.3f} m/s (limit there {limit[np.argmax(v)]:.2f})")
     assert np.all(v <= np.minimum(limit[1:], limit[:-1]) * (1 + 1e-3)), (v.max(), limit.min())

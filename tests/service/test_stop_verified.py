@@ -190,7 +190,7 @@ def test_a_stop_forced_onto_the_fallback_streams_only_verified_setpoints_and_say
     # what the arm received from the stop request on, verified against the scene (python-fcl) and the
     # near-user speed limits, as the plan was
     tail = _make_stream(stream.dt, stream.q[k_req:r + 1], stream.qd[k_req:r + 1], stream.qdd[k_req:r + 1], "stop")
-    rep = verify(tail, ROBOT, ROBOT.limits, payload, pipe.checker, None, pipe.speed_limits_for(payload))
+    rep = verify(tail, ROBOT, ROBOT.limits, payload, pipe.checker, None, pipe.speed_limits.for_segment(pipe.robot, payload))
     assert rep.ok, (rep.reason, rep.detail)
 
 
