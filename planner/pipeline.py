@@ -31,7 +31,7 @@ from .ik import InverseKinematics
 from .kinematics import Kinematics
 from .parameterization import ParameterizationOptions
 from .path_planning import PlannerSettings
-from .robot_model import JOINT_NAMES, RobotModel
+from .robot_model import RobotModel
 from .setpoints import SetpointStream
 from .speed_limits import RegionSpeedLimits
 from .stages import (ChainStage, ConnectionStage, GoalStage, ParameterizeStage, PathStage, PlanWork, SegmentGoal,
@@ -128,34 +128,17 @@ class PlanResult:
     def trajectory(self) -> dict[str, Any]:
         if not self.ok or self.stream is None:
             raise Infeasible("this plan failed; it has no trajectory", code=self.reason)
-        s = self.stream
-        if s.payload_kg is not None:
-            pl = s.payload_kg
-        else:  # one segment: its payload on every setpoint
-            pl = np.full(len(s), self.segments[0].goal.payload_kg if self.segments else 0.0)
+        # one segment: its payload on every setpoint; a chained stream carries its own per setpoint
+        one = self.segments[0].goal.payload_kg if self.stream.payload_kg is None and self.segments else None
         seg_bounds, t0 = [], 0.0
         for seg in self.segments:
             seg_bounds.append({"label": seg.goal.label, "t_start": t0, "t_end": t0 + float(seg.stream.duration),
                                "payload_kg": seg.goal.payload_kg, "attached": seg.goal.attached.name if seg.goal.attached else None,
                                **_segment_extras(seg.goal)})
             t0 += float(seg.stream.duration)
-        return {
-            "plan_id": self.plan_id,
-            "joint_names": list(JOINT_NAMES),
-            "dt": s.dt,
-            "t": s.t.tolist(),
-            "q": s.q.tolist(),
-            "qd": s.qd.tolist(),
-            "qdd": s.qdd.tolist(),
-            "tau": self.tau.tolist() if self.tau is not None else [],
-            "scene": self.scene,
-            "payload_kg": float(np.max(pl)) if len(pl) else 0.0,
-            "payload_kg_per_setpoint": pl.tolist(),
-            "segments": seg_bounds,
-            "goal": self.request,
-            **self.task_facts,
-            "summary": self.summary(),
-        }
+        return self.stream.to_trajectory_doc(payload_kg=one, tau=self.tau if self.tau is not None else (), scene=self.scene,
+                                             goal=self.request, plan_id=self.plan_id, segments=seg_bounds,
+                                             **self.task_facts, summary=self.summary())
 
 
 def _segment_extras(g: SegmentGoal) -> dict:

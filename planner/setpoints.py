@@ -114,11 +114,17 @@ class SetpointStream:
         tau: np.ndarray | None = None,
         scene: str | None = None,
         goal: dict | None = None,
+        plan_id: str | None = None,
+        **extra,
     ) -> dict:
-        """The trajectory file (docs/API.md). ``tau`` defaults to RNEA with the tool and payload."""
+        """The trajectory file (docs/API.md, "Trajectory file"): the one builder, also of
+        ``PlanResult.trajectory``. ``tau`` defaults to RNEA with the tool and payload; ``payload_kg``
+        None: the stream's own per setpoint; ``extra`` keys (segments, summary...) are added as given."""
         if tau is None:
             tau = stream_torques(self, robot, payload_kg)
-        doc = {
+        pl = self._payload(payload_kg)
+        doc = {} if plan_id is None else {"plan_id": plan_id}
+        doc.update({
             "joint_names": list(JOINT_NAMES),
             "dt": float(self.dt),
             "t": self.t.tolist(),
@@ -126,13 +132,14 @@ class SetpointStream:
             "qd": self.qd.tolist(),
             "qdd": self.qdd.tolist(),
             "tau": np.asarray(tau).tolist(),
-        }
+        })
         if scene is not None:
             doc["scene"] = scene
-        pl = self._payload(payload_kg)
         doc["payload_kg"] = float(pl.max()) if len(pl) else 0.0
+        doc["payload_kg_per_setpoint"] = pl.tolist()
         if goal is not None:
             doc["goal"] = goal
+        doc.update(extra)
         return doc
 
     def _payload(self, payload_kg: float | None) -> np.ndarray:
