@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from core.arrays import freeze_arrays
 from core.errors import Infeasible
 
 from .ik import InverseKinematics
@@ -34,6 +35,9 @@ class GoalCandidates:
     costs: tuple[float, ...]
     rejected: tuple[str, ...] = field(default=())
     n_ik_solutions: int = 0
+
+    def __post_init__(self):
+        freeze_arrays(self)  # read-only: a frozen result is not changed through its arrays
 
     @property
     def best(self) -> np.ndarray:

@@ -32,6 +32,7 @@ import toppra.algorithm as ta
 import toppra.constraint as tc
 from toppra.constraint.linear_constraint import canlinear_colloc_to_interpolate
 
+from core.arrays import freeze_arrays
 from core.errors import Infeasible
 
 from .dynamics import Dynamics
@@ -170,6 +171,9 @@ class TimeLaw:
     sd: np.ndarray  # (G,)
     sdd: np.ndarray  # (G-1,)
     t_grid: np.ndarray  # (G,)
+
+    def __post_init__(self):
+        freeze_arrays(self)  # read-only: a frozen result is not changed through its arrays
 
     @staticmethod
     def from_velocities(gridpoints: np.ndarray, sd: np.ndarray) -> "TimeLaw":

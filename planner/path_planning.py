@@ -19,6 +19,7 @@ from typing import Protocol, Sequence
 
 import numpy as np
 
+from core.arrays import freeze_arrays
 from core.errors import Infeasible, InvalidInput
 from core.poses import pose_error
 
@@ -60,6 +61,9 @@ class JointPath:
     planning_time_s: float
     goal_index: int = 0  # which goal candidate was reached
     notes: tuple[str, ...] = field(default=())
+
+    def __post_init__(self):
+        freeze_arrays(self)  # read-only: a frozen result is not changed through its arrays
 
     @property
     def length_rad(self) -> float:

@@ -15,12 +15,14 @@ import hashlib
 import json
 import time
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from core.arm import DT
+from core.arrays import freeze_arrays
 from core.errors import AdlMotionError, Failure, Infeasible, PlanStatus, Stage
 from core.poses import Pose
 
@@ -31,7 +33,7 @@ from .ik import InverseKinematics
 from .kinematics import Kinematics
 from .parameterization import ParameterizationOptions
 from .path_planning import PlannerSettings
-from .robot_model import RobotModel
+from .robot_model import MAX_PAYLOAD_MODELS, RobotModel
 from .setpoints import SetpointStream
 from .speed_limits import RegionSpeedLimits
 from .stages import (ChainStage, ConnectionStage, GoalStage, ParameterizeStage, PathStage, PlanWork, SegmentGoal,
@@ -62,6 +64,9 @@ class PlanResult:
     task_facts: dict = field(default_factory=dict)  # an ADL's "variant" / "caveat" (adl_catalog.task_facts), in summary()
     stop: StopEnvelope | None = None  # the path-keeping stop from the plan's fastest setpoint (planner/stopping.py)
     failure: Failure | None = None  # the typed error when not ok (``error`` is its wire form)
+
+    def __post_init__(self):
+        freeze_arrays(self)  # read-only: a frozen result is not changed through its arrays
 
     @property
     def status(self) -> PlanStatus:
@@ -179,7 +184,7 @@ class PlanningPipeline:
         self.speed_limits = speed_limits or RegionSpeedLimits()
         self.options = options or ParameterizationOptions()
         self._variants: dict[tuple, CollisionChecker] = {((), ()): checker}
-        self._dynamics: dict[float, Dynamics] = {}
+        self._dynamics = lru_cache(maxsize=MAX_PAYLOAD_MODELS)(lambda payload_kg: Dynamics(robot, payload_kg))
         self.segment_stages = (GoalStage(self), PathStage(self), ParameterizeStage(self), SetpointStage(self), VerifyStage(self))
         self.plan_stages = (ChainStage(self), StopStage(self))
         self.connection = ConnectionStage(self)
@@ -190,11 +195,9 @@ class PlanningPipeline:
         return self.segment_stages + self.plan_stages
 
     def dynamics_for(self, payload_kg: float) -> Dynamics:
-        """This worker's dynamics with ``payload_kg`` (the model is cached by RobotModel; built once each)."""
-        key = float(payload_kg)
-        if key not in self._dynamics:
-            self._dynamics[key] = Dynamics(self.robot, key)
-        return self._dynamics[key]
+        """This worker's dynamics with ``payload_kg``: one per payload, the ``MAX_PAYLOAD_MODELS`` most
+        recently used kept (as RobotModel's pinocchio models)."""
+        return self._dynamics(float(payload_kg))
 
     def checker_for(self, attached: AttachedObject | None, allow: tuple = (), also: tuple = (),
                     margins: tuple = ()) -> CollisionChecker:

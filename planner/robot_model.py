@@ -8,6 +8,7 @@ listed with its source in docs/MODEL.md.
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 
@@ -16,6 +17,7 @@ import pinocchio as pin
 
 JOINT_NAMES: tuple[str, ...] = tuple(f"joint{i}" for i in range(1, 7))
 N_JOINTS = 6
+MAX_PAYLOAD_MODELS = 16  # pinocchio models kept per robot, one per payload (most recently used)
 
 # Vendor geometry (the xArm6 URDF's joint origins, docs/MODEL.md): the upper arm runs 53.5 mm forward and
 # 284.5 mm up from joint 2 to joint 3. The seed's L2 and theta2/3 offsets are derived from it.
@@ -209,12 +211,20 @@ class RobotModel:
         return self.pin_model_with_payload(0.0)
 
     def pin_model_with_payload(self, payload_kg: float) -> pin.Model:
-        """A pinocchio model whose last body also carries the tool and a point payload at the TCP."""
+        """A pinocchio model whose last body also carries the tool and a point payload at the TCP.
+
+        One per payload, the ``MAX_PAYLOAD_MODELS`` most recently used kept (a payload is a request's
+        number: a client sending many must not grow a worker without bound). A plain ordered dict in
+        the instance, so that the model still pickles."""
         key = round(float(payload_kg), 9)
-        cache = self.__dict__.setdefault("_payload_models", {})
-        if key not in cache:
-            cache[key] = self._build(key)
-        return cache[key]
+        cache = self.__dict__.setdefault("_payload_models", OrderedDict())
+        if key in cache:
+            cache.move_to_end(key)
+            return cache[key]
+        model = cache[key] = self._build(key)
+        while len(cache) > MAX_PAYLOAD_MODELS:
+            cache.popitem(last=False)
+        return model
 
     def _build(self, payload_kg: float) -> pin.Model:
         m = pin.Model()

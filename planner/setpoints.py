@@ -30,6 +30,7 @@ import numpy as np
 import ruckig
 from scipy.spatial import cKDTree
 
+from core.arrays import freeze_arrays
 from core.arm import DT
 from core.errors import Infeasible
 
@@ -94,6 +95,9 @@ class SetpointStream:
     max_tcp_deviation_m: float = 0.0
     max_lag_rad: float = 0.0
     payload_kg: np.ndarray | None = field(default=None, repr=False)  # (N,) per setpoint, for chained segments
+
+    def __post_init__(self):
+        freeze_arrays(self)  # read-only: a frozen result is not changed through its arrays
 
     def __len__(self) -> int:
         return len(self.t)

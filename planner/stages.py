@@ -20,6 +20,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from core.arm import DT
+from core.arrays import freeze_arrays
 from core.errors import AdlMotionError, Infeasible, InvalidInput, Stage
 from core.poses import pose_error
 
@@ -59,6 +60,9 @@ class SegmentGoal:
     max_speed_mps: float | None = None  # cap on the TCP and carried-object speed through the segment
     hold_s: float = 0.0  # rest at the segment's end this long (the user takes the bite), inside its stream
 
+    def __post_init__(self):
+        freeze_arrays(self)  # read-only: a frozen value is not changed through its arrays
+
 
 @dataclass(frozen=True)
 class SegmentResult:
@@ -92,6 +96,9 @@ class SegmentWork:
     trajectory: TimedTrajectory | None = None
     stream: SetpointStream | None = None  # SetpointStage
     report: VerificationReport | None = None  # VerifyStage
+
+    def __post_init__(self):
+        freeze_arrays(self)  # read-only: a frozen value is not changed through its arrays
 
 
 @dataclass(frozen=True)
@@ -315,6 +322,9 @@ class ConnectionWork:
     dt: float = DT
     stream: SetpointStream | None = None  # the result: the last connection made
     report: VerificationReport | None = None  # and its verification (``report.ok``: it may be streamed)
+
+    def __post_init__(self):
+        freeze_arrays(self)  # read-only: a frozen value is not changed through its arrays
 
 
 class ConnectionStage:

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from core.arrays import freeze_arrays
 from core.errors import Failure
 from core.poses import Pose
 
@@ -84,6 +85,9 @@ class VerificationReport:
     goal_error_m: float | None = None
     goal_error_rad: float | None = None
     tau: np.ndarray | None = field(default=None, repr=False, compare=False)  # (N, 6), for the trajectory file
+
+    def __post_init__(self):
+        freeze_arrays(self)  # read-only: a frozen result is not changed through its arrays
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)

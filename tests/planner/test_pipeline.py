@@ -350,3 +350,34 @@ def test_the_pipeline_is_its_list_of_stages_run_in_order(planner, joint_plan):
 def test_a_stage_s_failure_is_placed_at_that_stage_and_its_status_is_on_the_wire(planner):
     far = planner.plan({"pose": {"position": [1.6, 0.0, 0.3], "rpy": [math.pi, 0, 0]}, "seed": 1})
     assert far.to_dict()["status"] == "goal_failed" and far.failure.stage == "ik"
+
+
+def test_stage_results_hold_read_only_arrays(joint_plan):
+    """A verified stream cannot be changed through the result's arrays (the frozen types are deep)."""
+    seg = joint_plan.segments[0]
+    arrays = [joint_plan.stream.q, joint_plan.stream.qd, joint_plan.stream.qdd, joint_plan.stream.t, joint_plan.tau,
+              seg.path.waypoints, seg.report.tau, seg.goal.joints, seg.stream.jerk]
+    for a in arrays:
+        with pytest.raises(ValueError, match="read-only"):
+            a[0] = 0.0
+    with pytest.raises(ValueError, match="read-only"):
+        seg.goal_candidates.configurations[0][0] = 0.0
+
+
+def test_the_payload_caches_are_bounded():
+    """A client sending many payloads grows no worker without bound; each model still carries its payload
+    (pinocchio's total mass: the arm's and tool's, plus the payload)."""
+    import pinocchio as pin
+
+    from planner.robot_model import MAX_PAYLOAD_MODELS
+
+    robot = RobotModel.default().with_tool(RobotModel.default().tool)  # a fresh instance: its own cache
+    pipe = PlanningPipeline(robot, CollisionChecker("default", robot))
+    base = pin.computeTotalMass(robot.pin_model_with_payload(0.0))
+    for k in range(3 * MAX_PAYLOAD_MODELS):
+        m = robot.pin_model_with_payload(0.05 * k)
+        assert pin.computeTotalMass(m) == pytest.approx(base + 0.05 * k, abs=1e-9)
+        pipe.dynamics_for(0.05 * k)
+    assert len(robot.__dict__["_payload_models"]) == MAX_PAYLOAD_MODELS
+    assert pipe._dynamics.cache_info().currsize == MAX_PAYLOAD_MODELS
+    assert pipe.dynamics_for(0.05) is pipe.dynamics_for(0.05)  # one per payload while kept
