@@ -69,6 +69,7 @@ class Planner:
     # -- scene and checking ------------------------------------------------------------------------
     def pipeline(self, scene: "str | dict | None" = None):
         """The PlanningPipeline of a scene (built once per scene name, file or document)."""
+        # imported on first use, not to dodge a cycle: `fk`, `ik` and `model` load no FCL, OMPL or TOPP-RA
         from .collision import CollisionChecker
         from .pipeline import PlanningPipeline
         from .scene import Scene
@@ -197,12 +198,6 @@ class Planner:
             return {"ok": True, "solutions": sols, "equivalent_turns": turns, "link": link}
         q = self.iksolver.nearest_of(res.solutions, seed)  # = solve_nearest(T, seed), without re-solving
         return {"ok": True, "solutions": [[float(v) for v in q]], "link": link}
-
-    def feasibility(self, request: dict | None = None) -> dict[str, Any]:
-        """``{"goals": [...]}`` (default: the eleven Table 1 ADLs) -> verdicts (planner/feasibility/)."""
-        from .feasibility import run_feasibility
-
-        return run_feasibility(request, planner=self)
 
     def joints_within_limits(self, joints, field: str = "joints") -> np.ndarray:
         q = parse_joints(joints, field)

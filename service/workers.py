@@ -66,7 +66,7 @@ def run_task(planner, kind: str, doc: dict) -> dict[str, Any]:
         if kind == "plan":
             return _plan_result(planner, doc)
         if kind == "feasibility":
-            return {"summary": jsonable(planner.feasibility(doc))}
+            return {"summary": jsonable(run_feasibility(doc, planner=planner))}
         return {"summary": {"ok": False, "error": {"code": "internal_error", "message": f"unknown task {kind}"}}}
     except AdlMotionError as e:
         return {"summary": e.to_dict()}

@@ -19,8 +19,10 @@ import time
 
 import numpy as np
 
-from core.errors import AdlMotionError, ErrorCode
+from core.errors import AdlMotionError, ErrorCode, Infeasible
 
+from ..adl_catalog import get_task
+from ..goals import rank_configurations, resolve_pose
 from ..payload import PayloadExcess, payload_excess
 from ..wire import jsonable
 from .goalset import Job
@@ -70,8 +72,6 @@ def evaluate(planner, job: Job) -> dict:
     t0 = time.perf_counter()
     base = job.result_meta()
     if job.kind == "adl":
-        from ..adl_catalog import get_task
-
         task = get_task(job.meta["adl"])
         base.update(table1_no=task.table1_no, paper_verdict=task.paper_verdict)
     try:
@@ -146,10 +146,6 @@ def _evaluate_plan(planner, job: Job) -> dict:
 
 def _evaluate_reach(planner, job: Job) -> dict:
     """IK + collision + static torque at the goal (no path)."""
-    from core.errors import Infeasible
-
-    from ..goals import rank_configurations, resolve_pose
-
     goals = planner.request_goals(dict(job.request))
     pipe, start = goals.pipeline, goals.start
     if goals.request.adl is not None:  # a task's pose goals, each with its segment's carried objects

@@ -173,7 +173,7 @@ def run_feasibility(goals_doc: "dict | str | Path | None" = None, workers: int =
     ``"local"`` (a LocalCluster of ``workers`` processes), a scheduler address
     (``tcp://host:8786``) or an open ``DaskEngine``; ``dask_options``: ``DaskEngine``'s keyword
     options. ``journal``: JSONL file; finished goals found there are not redone. ``planner``: reuse
-    this Planner in-process (``Planner.feasibility``). ``on_result(result)`` is called as each goal
+    this Planner in-process. ``on_result(result)`` is called as each goal
     finishes (in completion order). ``summary.engine`` says which engine ran the batch.
     """
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
