@@ -269,6 +269,13 @@ class PathStopPlanner:
     def stepper(self, k: int) -> StopStepper:
         return StopStepper(self, k)
 
+    def stream_stepper(self, k: int) -> StopStepper:
+        """The stream itself from ``k`` to its next point at rest (``STREAM``), decided at once: no search."""
+        st = StopStepper(self, k)
+        if st.method is None:
+            st._decide(STREAM, None)
+        return st
+
     # -- the stop ------------------------------------------------------------------------------
     def stop(self, k: int) -> Stop:
         """The whole stop from setpoint ``k``: exactly what ``stepper(k)`` streams, after ``q[k]``."""

@@ -255,16 +255,17 @@ def stop_facts(stopper) -> dict[str, Any]:
         "stop_replaced": stopper.replaced}
 
 
-class _RowStepper:
-    """Streams precomputed stop rows (q, qd, qdd arrays, the first already sent) after the first, like ``StopStepper``."""
+class _StreamStepper:
+    """Streams a stop that is not on the plan's stream (ruckig's, from the last setpoint sent: its first row)
+    after its first row, with ``StopStepper``'s ``step()``; the stops on the stream are ``StopStepper``'s."""
 
-    def __init__(self, q, qd, qdd):
-        self.rows, self._i = (q, qd, qdd), 0
+    def __init__(self, stream):
+        self.stream, self._i = stream, 0
 
     def step(self):
-        q, qd, qdd = self.rows
-        self._i = min(self._i + 1, len(q) - 1)
-        return q[self._i], qd[self._i], qdd[self._i], self._i == len(q) - 1
+        s = self.stream
+        self._i = min(self._i + 1, len(s) - 1)
+        return s.q[self._i], s.qd[self._i], s.qdd[self._i], self._i == len(s) - 1
 
 
 class Executor:
@@ -724,8 +725,7 @@ class Executor:
             if k is not None and run.phase == "following":
                 first = "path_stop", job.stops.stepper(k)
             elif k is not None:
-                r = job.stops.next_rest(k)
-                first = STREAM.value, _RowStepper(job.q[k:r + 1], job.qd[k:r + 1], job.qdd[k:r + 1])
+                first = STREAM.value, job.stops.stream_stepper(k)
             elif stopper is not None and stopper.method is not None:  # a decided stop: its rows are computed
                 first = stopper.method.value, stopper
             else:
@@ -737,7 +737,7 @@ class Executor:
             try:
                 if attempt is None:
                     s = stop_from(ArmState.of(*self._last_sent), self.limits, dt=self.cfg.dt)
-                    attempt = "ruckig_unverified", _RowStepper(s.q, s.qd, s.qdd)
+                    attempt = "ruckig_unverified", _StreamStepper(s)
                 method, st = attempt
                 deadline = time.monotonic()
                 for _ in range(15000):
