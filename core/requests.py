@@ -13,7 +13,7 @@ import json
 import math
 from typing import Annotated, Any, Literal, TypeVar, Union
 
-from pydantic import BaseModel, Discriminator, Field, PrivateAttr, Tag, ValidationError, model_validator
+from pydantic import AfterValidator, BaseModel, Discriminator, Field, PrivateAttr, Tag, ValidationError, model_validator
 
 from .errors import InvalidInput
 from .scene_document import Finite, Quat, SceneDocument, StrictDoc, Vec3
@@ -103,7 +103,8 @@ class MountDoc(StrictDoc):
 MountSpec = Annotated[Union[Annotated[Annotated[str, Field(min_length=1, max_length=200)], Tag("mount-name")],
                             Annotated[MountDoc, Tag("mount-pose")]],
                       Discriminator(lambda v: "mount-name" if isinstance(v, str) else "mount-pose")]
-_UNION_TAGS = {"mount-name", "mount-pose", "scene-name", "scene-document"}
+_UNION_TAGS = {"mount-name", "mount-pose", "scene-name", "scene-document", "one-value", "value-list", "axis-value",
+               "axis-list", "axis-values", "axis-range"}
 
 
 class FeasibilityGoalDoc(PlanRequest):
@@ -150,6 +151,129 @@ class FeasibilityRequest(StrictDoc):
                 raise InvalidInput(f"{fld}: {problem}; {fix}", code="invalid_request",
                                    errors=[{"field": fld, "problem": problem, "fix": fix}])
         return self
+
+
+# -- goal-set files (docs/FEASIBILITY.md, "Goal-set files"): a goal set of a local feasibility run --------
+Payload = Annotated[Finite, Field(ge=0.0, le=20.0)]
+GoalId = Annotated[str, Field(min_length=1, max_length=160)]
+
+
+def _one_or_list(item):
+    """``item``, or a non-empty list of them (a list makes one variant per value)."""
+    return Annotated[Union[Annotated[item, Tag("one-value")],
+                           Annotated[Annotated[list[item], Field(min_length=1)], Tag("value-list")]],
+                     Discriminator(lambda v: "value-list" if isinstance(v, list) else "one-value")]
+
+
+class AxisRangeDoc(StrictDoc):
+    start: Finite
+    stop: Finite
+    num: Annotated[int, Field(ge=1, le=1000)] | None = None
+    step: Annotated[Finite, Field(gt=0.0)] | None = None
+
+    @model_validator(mode="after")
+    def _num_or_step(self) -> "AxisRangeDoc":
+        if (self.num is None) == (self.step is None):
+            raise ValueError("give exactly one of 'num' (points) or 'step' (m)")
+        return self
+
+
+def _axis_num(v: list[float]) -> list[float]:
+    if not (v[2].is_integer() and 1 <= v[2] <= 1000):
+        raise ValueError("[start, stop, num]: num must be a whole number of points in [1, 1000]")
+    return v
+
+
+class AxisValuesDoc(StrictDoc):
+    values: Annotated[list[Finite], Field(min_length=1, max_length=1000)]
+
+
+# One grid axis (m): a number, [start, stop, num], {start, stop, num | step} or {values: [...]}.
+Axis = Annotated[Union[Annotated[Finite, Tag("axis-value")],
+                       Annotated[Annotated[list[Finite], Field(min_length=3, max_length=3), AfterValidator(_axis_num)],
+                                 Tag("axis-list")],
+                       Annotated[AxisValuesDoc, Tag("axis-values")],
+                       Annotated[AxisRangeDoc, Tag("axis-range")]],
+                 Discriminator(lambda v: "axis-list" if isinstance(v, list) else
+                               ("axis-values" if isinstance(v, dict) and "values" in v else
+                                ("axis-range" if isinstance(v, dict) else "axis-value")))]
+
+
+class OrientationDoc(StrictDoc):
+    rpy: Vec3 | None = None
+    quaternion_wxyz: Quat | None = None
+
+    @model_validator(mode="after")
+    def _one(self) -> "OrientationDoc":
+        if (self.rpy is None) == (self.quaternion_wxyz is None):
+            raise ValueError("give exactly one of 'rpy' [r, p, y] (radians) or 'quaternion_wxyz' [w, x, y, z]")
+        return self
+
+
+class GridDoc(StrictDoc):
+    """A grid of TCP positions (m) in ``frame`` (default wheelchair), each at every orientation."""
+
+    frame: Literal["base", "wheelchair"] | None = None
+    x: Axis
+    y: Axis
+    z: Axis
+    orientations: Annotated[list[OrientationDoc], Field(min_length=1)] | None = None
+    rpy: Vec3 | None = None
+    quaternion_wxyz: Quat | None = None
+
+
+class GoalSetCommon(StrictDoc):
+    """The keys a goal-set file's ``defaults`` may give every goal (and each goal itself)."""
+
+    payload_kg: _one_or_list(Payload) | None = None
+    user_size: _one_or_list(UserSize) | None = None
+    mount: _one_or_list(MountSpec) | None = None
+    scene: SceneRef | None = None
+    frame: Literal["base", "wheelchair"] | None = None
+    mode: Mode | None = None
+    start: Joints | None = None
+    seed: Seed | None = None
+    planner: Name | None = None
+    time_budget_s: Annotated[Finite, Field(gt=0.0, le=120.0)] | None = None
+
+
+class GoalSetEntry(GoalSetCommon):
+    """One goal of a goal-set file: exactly one of ``adl``, ``pose``, ``joints``, ``grid``."""
+
+    id: GoalId | None = None
+    adl: Name | None = None
+    pose: PoseDoc | None = None
+    joints: Joints | None = None
+    grid: GridDoc | None = None
+
+    @model_validator(mode="after")
+    def _one_goal(self) -> "GoalSetEntry":
+        given = [k for k in ("adl", "pose", "joints", "grid") if getattr(self, k) is not None]
+        if len(given) != 1:
+            raise ValueError(f"give exactly one of adl, pose, joints, grid (got {given or 'none'})")
+        return self
+
+
+class SweepDoc(StrictDoc):
+    """Lists crossed with every goal that does not set the key itself."""
+
+    payload_kg: Annotated[list[Payload], Field(min_length=1)] | None = None
+    user_size: Annotated[list[UserSize], Field(min_length=1)] | None = None
+    mount: Annotated[list[MountSpec], Field(min_length=1)] | None = None
+
+
+class GoalSetDoc(StrictDoc):
+    """A goal-set file (YAML or JSON). ``goals`` absent: the eleven Table 1 ADLs."""
+
+    version: int | None = None
+    name: Name | None = None
+    description: Annotated[str, Field(max_length=2000)] | None = None
+    seed: Seed | None = None
+    mode: Mode | None = None
+    defaults: GoalSetCommon | None = None
+    sweep: SweepDoc | None = None
+    mounts: dict[Annotated[str, Field(min_length=1, max_length=200)], MountDoc] | None = None
+    goals: Annotated[list[GoalSetEntry], Field(min_length=1)] | None = None
 
 
 M = TypeVar("M", bound=BaseModel)

@@ -13,6 +13,7 @@ import itertools
 import json
 import math
 import os
+import re
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,17 +22,18 @@ from typing import Any
 import numpy as np
 import yaml
 
-from core.errors import AdlMotionError, InvalidInput
+from collision_models.loader import list_scenes
+from core.errors import InvalidInput
+from core.requests import GoalSetDoc, PlanRequest, validate
 
+from ..adl_catalog import ADL_CATALOG, ADL_TASKS
 
 DEFAULT_SEED = 1
 MODES = ("plan", "reach")
-# Keys of one goal entry (a plan-request goal document plus the goal-set extensions).
+# Keys of a goal entry that go into its plan request (the schema is core.requests.GoalSetDoc).
 _PLAN_KEYS = ("payload_kg", "scene", "start", "seed", "planner", "time_budget_s")
-_GOAL_KEYS = {"id", "adl", "pose", "frame", "joints", "grid", "mode", "user_size", "mount", *_PLAN_KEYS}
-_TOP_KEYS = {"version", "name", "description", "seed", "mode", "defaults", "sweep", "mounts", "goals"}
 _VARIANT_KEYS = ("payload_kg", "user_size", "mount")  # may be lists: each value is one variant
-_GRID_KEYS = {"frame", "x", "y", "z", "orientations", "rpy", "quaternion_wxyz"}
+MAX_GRID_POSITIONS = 100_000
 TOOL_DOWN_RPY = [math.pi, 0.0, 0.0]
 
 
@@ -77,8 +79,6 @@ class GoalSet:
 
 def default_goal_document() -> dict:
     """The eleven ADLs of the seed's Table 1, one goal each."""
-    from ..adl_catalog import ADL_TASKS
-
     return {"name": "table1", "goals": [{"id": t.id, "adl": t.id} for t in ADL_TASKS]}
 
 
@@ -115,51 +115,40 @@ def _fail(where: str, entry: str | None, fld: str, problem: str, fix: str) -> In
     return InvalidInput(f"{at}: {problem}; {fix}", code="invalid_goal_file", file=where, entry=entry, field=fld)
 
 
+def _schema_error(where: str, doc: Any, e: InvalidInput) -> InvalidInput:
+    """The schema's first problem (``validate``'s structured error) as the goal file's: file, entry, field."""
+    first = (e.detail.get("errors") or [{}])[0]
+    fld, problem, fix = first.get("field", "(document)"), first.get("problem", e.message), first.get("fix", "see docs/FEASIBILITY.md")
+    m = re.fullmatch(r"goals\[(\d+)\](?:\.(.+)|(\[.+))?", fld)
+    if m is None:
+        return _fail(where, None, "<top>" if fld == "(document)" else fld, problem, fix)
+    i = int(m.group(1))
+    g = doc["goals"][i]
+    entry = f"goals[{i}] (id {g['id']!r})" if isinstance(g, dict) and "id" in g else f"goals[{i}]"
+    rest = m.group(2) or m.group(3)
+    return _fail(where, entry, rest or ("<goal>" if isinstance(g, dict) else "<entry>"), problem, fix)
+
+
 def _expand(doc: Any, where: str, seed_override: int | None) -> GoalSet:
-    if not isinstance(doc, dict):
-        raise _fail(where, None, "<top>", f"expected a mapping, got {type(doc).__name__}", "write `goals: [...]` (docs/FEASIBILITY.md)")
-    unknown = sorted(set(doc) - _TOP_KEYS)
-    if unknown:
-        raise _fail(where, None, unknown[0], "unknown key", f"use only {sorted(_TOP_KEYS)}")
+    try:  # the one validation of the file's shape and types (core/requests.py); names, ids and sizes below
+        validate(GoalSetDoc, doc)
+    except InvalidInput as e:
+        raise _schema_error(where, doc, e) from None
     seed = doc.get("seed", DEFAULT_SEED) if seed_override is None else seed_override
-    if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**32:
+    if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**32:  # the override's (the file's: the schema)
         raise _fail(where, None, "seed", f"must be an integer in [0, 2^32), got {seed!r}", "give e.g. seed: 1")
     mode = doc.get("mode", None)
-    if mode is not None and mode not in MODES:
-        raise _fail(where, None, "mode", f"unknown mode {mode!r}", f"use one of {list(MODES)}")
     mounts = doc.get("mounts") or {}
-    if not isinstance(mounts, dict):
-        raise _fail(where, None, "mounts", "expected a mapping name -> {position, rpy}", "see docs/FEASIBILITY.md")
-    for name, m in mounts.items():
-        _check_mount(where, None, f"mounts.{name}", m)
     defaults = doc.get("defaults") or {}
     sweep = doc.get("sweep") or {}
-    for key, block in (("defaults", defaults), ("sweep", sweep)):
-        if not isinstance(block, dict):
-            raise _fail(where, None, key, "expected a mapping", "see docs/FEASIBILITY.md")
-    bad = sorted(set(defaults) - (_GOAL_KEYS - {"id", "adl", "pose", "joints", "grid"}))
-    if bad:
-        raise _fail(where, None, f"defaults.{bad[0]}", "not a default", "give only payload_kg, user_size, mount, scene, frame, mode, start, seed, planner, time_budget_s")
-    bad = sorted(set(sweep) - set(_VARIANT_KEYS))
-    if bad:
-        raise _fail(where, None, f"sweep.{bad[0]}", "cannot be swept", f"sweep only {list(_VARIANT_KEYS)}")
-    for k, v in sweep.items():
-        if not isinstance(v, list) or not v:
-            raise _fail(where, None, f"sweep.{k}", "expected a non-empty list", f"write `{k}: [a, b, ...]`")
     goals = doc.get("goals")
     if goals is None:
         goals = default_goal_document()["goals"]
-    if not isinstance(goals, list) or not goals:
-        raise _fail(where, None, "goals", "expected a non-empty list", "write `goals: [{id: a, adl: table_pick}, ...]`")
 
     jobs: list[Job] = []
     seen: dict[str, str] = {}
     for i, g in enumerate(goals):
-        entry = f"goals[{i}]"
-        if not isinstance(g, dict):
-            raise _fail(where, entry, "<entry>", f"expected a mapping, got {g!r}", "give {id, adl|pose|joints|grid, ...}")
-        if "id" in g:
-            entry = f"goals[{i}] (id {g['id']!r})"
+        entry = f"goals[{i}] (id {g['id']!r})" if "id" in g else f"goals[{i}]"
         merged = {**defaults, **g}
         for k, v in sweep.items():
             if k not in g:
@@ -172,75 +161,25 @@ def _expand(doc: Any, where: str, seed_override: int | None) -> GoalSet:
     return GoalSet(tuple(jobs), int(seed), str(doc.get("name", Path(where).stem if where[0] != "<" else where.strip("<>"))), where)
 
 
-def _check_mount(where, entry, fld, m):
-    from core.poses import Pose
-
-    if m in (None, "default"):
-        return
-    if not isinstance(m, dict) or "position" not in m or set(m) - {"id", "position", "rpy", "side"}:
-        raise _fail(where, entry, fld, f"bad mount {m!r}", "give {position: [x, y, z], rpy: [r, p, y]} (xArm base in the wheelchair frame, m, rad) or a name from `mounts`")
-    try:
-        Pose.from_dict({"position": m["position"], "rpy": m.get("rpy", [0.0, 0.0, 0.0])}, field=fld)
-    except AdlMotionError as e:
-        raise _fail(where, entry, fld, e.message, "give position [x, y, z] in metres and rpy [r, p, y] in radians") from None
-    if m.get("side", "right") not in ("left", "right"):
-        raise _fail(where, entry, f"{fld}.side", f"got {m.get('side')!r}", "write left or right")
-
-
 def _as_list(v) -> list:
     return v if isinstance(v, list) else [v]
 
 
 def _expand_goal(where, entry, index, g, mounts, seed, top_mode) -> list[Job]:
-    from core.requests import PlanRequest, validate
-
-    from ..adl_catalog import ADL_CATALOG
-
-    unknown = sorted(set(g) - _GOAL_KEYS)
-    if unknown:
-        raise _fail(where, entry, unknown[0], "unknown key", f"use only {sorted(_GOAL_KEYS)}")
-    given = [k for k in ("adl", "pose", "joints", "grid") if k in g]
-    if len(given) != 1:
-        raise _fail(where, entry, "<goal>", f"give exactly one of adl, pose, joints, grid (got {given or 'none'})",
-                    "see docs/FEASIBILITY.md")
-    kind = given[0]
+    kind = next(k for k in ("adl", "pose", "joints", "grid") if k in g)  # exactly one: the schema's
     gid = g.get("id", f"goal{index}" if kind != "adl" else g["adl"])
-    if not isinstance(gid, str) or not gid or len(gid) > 160:
-        raise _fail(where, entry, "id", f"must be a non-empty string, got {gid!r}", "give a short unique name")
     mode = g.get("mode", top_mode or ("reach" if kind == "grid" else "plan"))
-    if mode not in MODES:
-        raise _fail(where, entry, "mode", f"unknown mode {mode!r}", f"use one of {list(MODES)}")
     if kind == "adl" and g["adl"] not in ADL_CATALOG:
         raise _fail(where, entry, "adl", f"unknown ADL {g['adl']!r}", f"use one of {list(ADL_CATALOG)}")
     if "frame" in g and kind not in ("pose", "grid"):
         g = {k: v for k, v in g.items() if k != "frame"}  # a default frame applies to poses only
     # Variants: each list-valued variant key multiplies the goal.
-    axes = []
-    for k in _VARIANT_KEYS:
-        if k in g:
-            vals = _as_list(g[k])
-            if not vals:
-                raise _fail(where, entry, k, "empty list", "give at least one value")
-            axes.append((k, vals))
+    axes = [(k, _as_list(g[k])) for k in _VARIANT_KEYS if k in g]
     for k, vals in axes:
         for j, v in enumerate(vals):
-            fld = k if len(vals) == 1 else f"{k}[{j}]"
-            if k == "payload_kg" and (not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v < 0):
-                raise _fail(where, entry, fld, f"must be a number >= 0 (kg), got {v!r}", "give the payload in kg")
-            if k == "user_size":
-                from collision_models.builders import anthropometry
-
-                if not isinstance(v, str):
-                    raise _fail(where, entry, fld, f"must be a size name, got {v!r}", "give p05, p50 or p95 (or p05_female, p50_female, p50_male, p95_male)")
-                try:
-                    anthropometry(v)
-                except AdlMotionError as e:
-                    raise _fail(where, entry, fld, e.message, "use a size from collision_models/bodies/anthropometry.yaml") from None
-            if k == "mount":
-                if isinstance(v, str) and v != "default" and v not in mounts:
-                    raise _fail(where, entry, fld, f"unknown mount {v!r}", f"name one of {sorted(mounts) + ['default']} or give {{position, rpy}}")
-                if not isinstance(v, str):
-                    _check_mount(where, entry, fld, v)
+            if k == "mount" and isinstance(v, str) and v != "default" and v not in mounts:
+                raise _fail(where, entry, k if len(vals) == 1 else f"{k}[{j}]", f"unknown mount {v!r}",
+                            f"name one of {sorted(mounts) + ['default']} or give {{position, rpy}}")
     varying = [k for k, vals in axes if len(vals) > 1]
     base_scene = g.get("scene")
     out: list[Job] = []
@@ -307,60 +246,33 @@ def _label(k, v, mounts) -> str:
     return f"{v:g}" if isinstance(v, (int, float)) else str(v)
 
 
-def _axis(where, entry, name, spec) -> np.ndarray:
-    """[start, stop, num] or {start, stop, num|step} or a single value or {values: [...]}."""
-    try:
-        if isinstance(spec, (int, float)) and not isinstance(spec, bool):
-            return np.array([float(spec)])
-        if isinstance(spec, dict):
-            if "values" in spec:
-                return np.array([float(v) for v in spec["values"]])
-            a, b = float(spec["start"]), float(spec["stop"])
-            if "num" in spec:
-                n = int(spec["num"])
-            else:
-                n = int(round(abs(b - a) / float(spec["step"]))) + 1
-            spec = [a, b, n]
-        if isinstance(spec, list) and len(spec) == 3:
-            a, b, n = float(spec[0]), float(spec[1]), spec[2]
-            if not isinstance(n, int) or isinstance(n, bool) or not 1 <= n <= 1000:
-                raise ValueError("num must be an integer in [1, 1000]")
-            if not (math.isfinite(a) and math.isfinite(b)):
-                raise ValueError("start and stop must be finite")
-            return np.linspace(a, b, n)
-    except (KeyError, TypeError, ValueError) as e:
-        raise _fail(where, entry, f"grid.{name}", f"bad axis {spec!r} ({e})",
-                    "give [start, stop, num], {start, stop, step} or {values: [...]} in metres") from None
-    raise _fail(where, entry, f"grid.{name}", f"bad axis {spec!r}", "give [start, stop, num], {start, stop, step} or {values: [...]} in metres")
+def _axis(spec) -> np.ndarray:
+    """A grid axis (validated by the schema): a number, [start, stop, num], {start, stop, num|step} or {values}."""
+    if isinstance(spec, dict) and "values" in spec:
+        return np.array([float(v) for v in spec["values"]])
+    if isinstance(spec, dict):
+        a, b = float(spec["start"]), float(spec["stop"])
+        n = int(spec["num"]) if "num" in spec else int(round(abs(b - a) / float(spec["step"]))) + 1
+        return np.linspace(a, b, n)
+    if isinstance(spec, list):
+        return np.linspace(float(spec[0]), float(spec[1]), int(spec[2]))
+    return np.array([float(spec)])
 
 
 def _grid_targets(where, entry, grid) -> list[tuple[str, dict]]:
-    if not isinstance(grid, dict):
-        raise _fail(where, entry, "grid", "expected a mapping {x, y, z, orientations, frame}", "see docs/FEASIBILITY.md")
-    bad = sorted(set(grid) - _GRID_KEYS)
-    if bad:
-        raise _fail(where, entry, f"grid.{bad[0]}", "unknown key", f"use only {sorted(_GRID_KEYS)}")
-    for k in ("x", "y", "z"):
-        if k not in grid:
-            raise _fail(where, entry, f"grid.{k}", "missing axis", "give [start, stop, num]")
-    xs, ys, zs = (_axis(where, entry, k, grid[k]) for k in ("x", "y", "z"))
-    if len(xs) * len(ys) * len(zs) > 100_000:
-        raise _fail(where, entry, "grid", f"{len(xs) * len(ys) * len(zs)} positions", "keep a grid under 100000 positions")
+    xs, ys, zs = (_axis(grid[k]) for k in ("x", "y", "z"))
+    if len(xs) * len(ys) * len(zs) > MAX_GRID_POSITIONS:
+        raise _fail(where, entry, "grid", f"{len(xs) * len(ys) * len(zs)} positions",
+                    f"keep a grid under {MAX_GRID_POSITIONS} positions")
     if "orientations" in grid:
         oris = grid["orientations"]
-        if not isinstance(oris, list) or not oris:
-            raise _fail(where, entry, "grid.orientations", "expected a non-empty list", "give [{rpy: [r, p, y]}, ...]")
     elif "quaternion_wxyz" in grid:
         oris = [{"quaternion_wxyz": grid["quaternion_wxyz"]}]
     else:
         oris = [{"rpy": grid.get("rpy", TOOL_DOWN_RPY)}]
     frame = grid.get("frame", "wheelchair")
-    if frame not in ("base", "wheelchair"):
-        raise _fail(where, entry, "grid.frame", f"unknown frame {frame!r}", "use base or wheelchair")
     out = []
     for o_i, o in enumerate(oris):
-        if not isinstance(o, dict) or len(set(o) & {"rpy", "quaternion_wxyz"}) != 1 or set(o) - {"rpy", "quaternion_wxyz"}:
-            raise _fail(where, entry, f"grid.orientations[{o_i}]", f"bad orientation {o!r}", "give {rpy: [r, p, y]} or {quaternion_wxyz: [w, x, y, z]}")
         for x, y, z in itertools.product(xs, ys, zs):
             pose = {"position": [round(float(x), 6), round(float(y), 6), round(float(z), 6)], **o}
             out.append((f"/x{x:+.3f}y{y:+.3f}z{z:+.3f}" + (f"o{o_i}" if len(oris) > 1 else ""), {"pose": pose, "frame": frame}))
@@ -406,10 +318,6 @@ def variant_scene_file(scene: str, user_size: str | None = None, mount: dict | N
 def _variant_scene(where, entry, scene, adl, user_size, mount) -> str | None:
     if not user_size and not mount:
         return None
-    from collision_models.loader import list_scenes
-
-    from ..adl_catalog import ADL_CATALOG
-
     base = scene or (ADL_CATALOG[adl].scene if adl else "default")
     if base not in list_scenes():
         raise _fail(where, entry, "scene", f"body-size and mount variants need a shipped scene name, got {base!r}",
