@@ -113,13 +113,25 @@ class PlanWork:
     stop: StopEnvelope | None = None  # StopStage
 
 
-class GoalStage:
-    """Goal candidates: every collision-free IK solution of a free move's goal, ranked (planner/goals.py)."""
+class PlanningStage:
+    """A stage: ``run(work) -> work`` (a new immutable value with this stage's result), over the
+    ``pipe``'s robot model, scene checkers and options; ``name`` is its key in ``timing_ms``,
+    ``stage`` where its errors are placed."""
 
-    name, stage = "ik", Stage.IK
+    name: str
+    stage: Stage
 
     def __init__(self, pipe: "PlanningPipeline"):
         self.pipe = pipe
+
+    def run(self, work):
+        raise NotImplementedError
+
+
+class GoalStage(PlanningStage):
+    """Goal candidates: every collision-free IK solution of a free move's goal, ranked (planner/goals.py)."""
+
+    name, stage = "ik", Stage.IK
 
     def run(self, w: SegmentWork) -> SegmentWork:
         g = w.goal
@@ -140,13 +152,10 @@ class GoalStage:
         return replace(w, resolved=cands, candidates=chosen, n_candidates=n_cand)
 
 
-class PathStage:
+class PathStage(PlanningStage):
     """The joint path: OMPL for a free move (the level carry's own), the IK chain of a Cartesian one."""
 
     name, stage = "path", Stage.PATH
-
-    def __init__(self, pipe: "PlanningPipeline"):
-        self.pipe = pipe
 
     def run(self, w: SegmentWork) -> SegmentWork:
         g, pipe, lim = w.goal, self.pipe, self.pipe.robot.limits
@@ -197,13 +206,10 @@ class PathStage:
         return JointPath(_densify(path.waypoints, math.radians(2.0)), "carry", path.planner, path.planning_time_s, path.goal_index)
 
 
-class ParameterizeStage:
+class ParameterizeStage(PlanningStage):
     """TOPP-RA timing under the joint, torque and near-user speed limits (planner/parameterization.py)."""
 
     name, stage = "parameterize", Stage.TIMING
-
-    def __init__(self, pipe: "PlanningPipeline"):
-        self.pipe = pipe
 
     def run(self, w: SegmentWork) -> SegmentWork:
         g, pipe = w.goal, self.pipe
@@ -221,13 +227,10 @@ class ParameterizeStage:
         return replace(w, speed_limits=speed_limits, speed_points=points, trajectory=traj)
 
 
-class SetpointStage:
+class SetpointStage(PlanningStage):
     """ruckig's 250 Hz following of the timed path, and the segment's hold at its end (planner/setpoints.py)."""
 
     name, stage = "setpoints", Stage.TIMING
-
-    def __init__(self, pipe: "PlanningPipeline"):
-        self.pipe = pipe
 
     def run(self, w: SegmentWork) -> SegmentWork:
         stream = follow(w.trajectory, self.pipe.robot.limits, robot=self.pipe.robot, kinematics=self.pipe.kin)
@@ -236,13 +239,10 @@ class SetpointStage:
         return replace(w, stream=stream)
 
 
-class VerifyStage:
+class VerifyStage(PlanningStage):
     """The check of every setpoint (planner/verification.py), and the level carry's tilt."""
 
     name, stage = "verify", Stage.VERIFY
-
-    def __init__(self, pipe: "PlanningPipeline"):
-        self.pipe = pipe
 
     def run(self, w: SegmentWork) -> SegmentWork:
         g, pipe = w.goal, self.pipe
@@ -268,14 +268,11 @@ class VerifyStage:
         return report
 
 
-class ChainStage:
+class ChainStage(PlanningStage):
     """The verified segments' streams as one (each starts at rest where the previous ends), their torques
     and the goal error at the last setpoint. Timed as part of the verification."""
 
     name, stage = "verify", Stage.VERIFY
-
-    def __init__(self, pipe: "PlanningPipeline"):
-        self.pipe = pipe
 
     def run(self, w: PlanWork) -> PlanWork:
         segs = w.segments
@@ -292,14 +289,11 @@ class ChainStage:
 
 
 
-class StopStage:
+class StopStage(PlanningStage):
     """The path-keeping stop from the plan's fastest setpoint, as the executor would stream it, with the
     heaviest payload of the plan (its torques are the hardest to keep while braking): planner/stopping.py."""
 
     name, stage = "stop", Stage.VERIFY
-
-    def __init__(self, pipe: "PlanningPipeline"):
-        self.pipe = pipe
 
     def run(self, w: PlanWork) -> PlanWork:
         pipe = self.pipe
@@ -327,7 +321,7 @@ class ConnectionWork:
         freeze_arrays(self)  # read-only: a frozen value is not changed through its arrays
 
 
-class ConnectionStage:
+class ConnectionStage(PlanningStage):
     """The jerk-limited connection (``planner.setpoints.connect``) verified by ``verify`` against the full
     limits, the payload's torques, the scene's clearances and the near-user speed limits of the TCP and of
     the carried object. Over the near-user speed limit it is made again twice as slow in time (velocity,
@@ -337,7 +331,7 @@ class ConnectionStage:
     name, stage = "setpoints", Stage.VERIFY
 
     def __init__(self, pipe: "PlanningPipeline | None", robot: RobotModel | None = None):
-        self.pipe = pipe
+        super().__init__(pipe)
         self.robot = pipe.robot if pipe is not None else (robot or RobotModel.default())
 
     def run(self, w: ConnectionWork) -> ConnectionWork:
