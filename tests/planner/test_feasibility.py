@@ -18,6 +18,7 @@ from core.errors import InvalidInput
 from planner.adl_catalog import ADL_TASKS
 from planner.api import Planner
 from planner.feasibility import Journal, load_goal_set, run_feasibility, to_csv
+from tests.planner.test_goalset_schema import SCHEMA_CASES
 
 STRETCHED = [-math.pi / 2, 1.0, -2.0, 0.0, 0.0, 0.0]  # arm horizontal to the right, TCP 0.87 m out
 TOOL_DOWN = [math.pi, 0.0, 0.0]
@@ -169,6 +170,7 @@ def test_variant_scene_is_used(planner):
     ({"goals": [{"id": "g", "grid": {"x": [0, 1], "y": 0, "z": 0}}]}, "goals[0] (id 'g')", "grid.x"),
     ({"goals": [{"id": "a"}]}, "goals[0] (id 'a')", "<goal>"),
     ({"goals": [{"id": "a", "adl": "feed"}], "sweep": {"seed": [1, 2]}}, None, "sweep.seed"),
+    *SCHEMA_CASES,  # the pydantic schema's (tests/planner/test_goalset_schema.py)
 ])
 def test_bad_goal_files_name_entry_and_field(tmp_path, doc, entry, field):
     f = tmp_path / "goals.yaml"
@@ -180,6 +182,7 @@ def test_bad_goal_files_name_entry_and_field(tmp_path, doc, entry, field):
     assert e.detail["field"] == field, e.message
     assert e.detail["entry"] == entry
     assert str(f) in e.message and field in e.message and (entry is None or entry in e.message)
+    assert e.detail["file"] == str(f) and e.message.startswith(f"{f}: ") and "; " in e.message  # problem; fix
 
 
 def test_bad_yaml_and_missing_file(tmp_path):

@@ -1,22 +1,20 @@
 """Goal-set files are validated once, by the pydantic schema of core/requests.py (``GoalSetDoc``), with
 the goal file's structured error: code ``invalid_goal_file``, the file, the entry (index and id) and the
-field, a problem and a fix. The checks that need the catalog or the file as a whole (ADL ids, mount
-names, unique ids, grid size) follow, with the same error."""
+field, a problem and a fix (the cases below, checked by tests/planner/test_feasibility.py). The checks
+that need the catalog or the file as a whole (ADL ids, mount names, unique ids, grid size) follow,
+with the same error."""
 
 from __future__ import annotations
 
 import math
 
-import pytest
-import yaml
-
-from core.errors import InvalidInput
 from core.requests import GoalSetDoc, validate
 from planner.feasibility import load_goal_set
 
 DOWN = [math.pi, 0, 0]
 GRID = {"x": [0.3, 0.5, 2], "y": 0.0, "z": 0.8}
-BAD = [
+# Bad goal files the schema refuses: (document, entry, field); test_feasibility.py loads each as a file.
+SCHEMA_CASES = [
     ([1, 2], None, "<top>"),
     ({"goals": [{"id": "a", "adl": "feed"}], "colour": 1}, None, "colour"),
     ({"goals": [{"id": "a", "adl": "feed"}], "seed": -1}, None, "seed"),
@@ -40,18 +38,6 @@ BAD = [
     ({"goals": [{"id": "g", "grid": {"x": [0, 1, 1000], "y": [0, 1, 1000], "z": 0.5}}]}, "goals[0] (id 'g')", "grid"),
     ({"goals": [{"id": "a", "adl": "feed", "mount": ["default", "nowhere"]}]}, "goals[0] (id 'a')", "mount[1]"),
 ]
-
-
-@pytest.mark.parametrize("doc, entry, field", BAD, ids=[f for _, _, f in BAD])
-def test_a_bad_goal_file_names_the_file_the_entry_and_the_field(tmp_path, doc, entry, field):
-    f = tmp_path / "goals.yaml"
-    f.write_text(yaml.safe_dump(doc))
-    with pytest.raises(InvalidInput) as ei:
-        load_goal_set(f)
-    e = ei.value
-    assert e.code == "invalid_goal_file" and e.detail["file"] == str(f)
-    assert (e.detail["field"], e.detail["entry"]) == (field, entry), e.message
-    assert e.message.startswith(f"{f}: ") and f"{field}: " in e.message and "; " in e.message  # problem; fix
 
 
 def test_the_schema_accepts_what_the_documentation_shows():
