@@ -18,6 +18,8 @@ import planner.kernels  # noqa: F401  (chooses the numba cache directory before 
 import numba as nb
 import numpy as np
 
+from core.arrays import read_only
+
 
 def chain_arrays(model) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(R0 (n,3,3), p0 (n,3), mass (n,), com (n,3), inertia at the CoM (n,3,3), gravity (3,)) of a
@@ -162,4 +164,5 @@ def warm() -> None:
     Q = np.zeros((2, n))
     rnea_batch(R0, p0, mass, com, inertia, g, Q, Q, Q)
     gravity_batch(R0, p0, mass, com, inertia, g, Q)
-    torque_rows(R0, p0, mass, com, inertia, g, Q, Q, Q)
+    for Qs in (Q, read_only(Q.copy())):  # the planner's streams are read-only
+        torque_rows(R0, p0, mass, com, inertia, g, Qs, Qs, Qs)

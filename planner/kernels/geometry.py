@@ -25,6 +25,8 @@ import math
 import numpy as np
 from numba import njit
 
+from core.arrays import read_only
+
 SEPARATED_M = 1e-9  # a segment distance above this is not a touch: distance - radii is exact
 
 
@@ -588,8 +590,9 @@ def region_distances(F, mf, ma, mb, mr, tool_k, body_region, n_regions, isbox, w
 def warm() -> None:
     """Compile (or load from the disk cache) every kernel on small inputs of the planner's types."""
     fixed = np.tile(np.eye(4), (6, 1, 1))
-    F = fk_frames(np.zeros((2, 6)), fixed, np.eye(4))
-    tcp_points(np.zeros((2, 6)), fixed, np.eye(4), np.zeros((1, 3)))
+    for Q in (np.zeros((2, 6)), read_only(np.zeros((2, 6)))):  # the planner's result arrays are read-only
+        F = fk_frames(Q, fixed, np.eye(4))
+        tcp_points(Q, fixed, np.eye(4), np.zeros((1, 3)))
     mf = np.array([1, 7], np.int64)
     ma = np.zeros((2, 3))
     mb = np.array([[0.0, 0.0, 0.1], [0.0, 0.0, 0.1]])
@@ -611,8 +614,10 @@ def warm() -> None:
     for per_state in (True, False):
         clearance_search(F, mf, ma, mb, mr, mhalf, ek, em, ekind, w1, wp, wp, w1, wp, wR, wh, w1,
                          self_i, self_j, sexact, w1[:1], 1e-3, np.inf, per_state)
-    motion_check(np.zeros(6), np.full(6, 0.1), np.ones((2, 6)), np.array([False, False]), np.ones((3, 6)), 0.05, 0.008, fixed, np.eye(4), mf, ma, mb, mr, mhalf, ek, em, ekind, w1,
-                 wp, wp, w1, wp, wR, wh, w1, self_i, self_j, sexact, w1[:1], 1e-3)
+    for q0, q1 in ((np.zeros(6), np.full(6, 0.1)), (read_only(np.zeros(6)), np.full(6, 0.1)),
+                   (read_only(np.zeros(6)), read_only(np.full(6, 0.1)))):  # a read-only start or goal
+        motion_check(q0, q1, np.ones((2, 6)), np.array([False, False]), np.ones((3, 6)), 0.05, 0.008, fixed, np.eye(4), mf, ma, mb,
+                     mr, mhalf, ek, em, ekind, w1, wp, wp, w1, wp, wR, wh, w1, self_i, self_j, sexact, w1[:1], 1e-3)
     region_distances(F, mf, ma, mb, mr, np.array([1], np.int64), np.array([0, -1], np.int64), 1,
                      np.array([False, True]), wp, wp, w1, wp, wR, wh)
 

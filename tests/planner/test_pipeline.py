@@ -381,3 +381,28 @@ def test_the_payload_caches_are_bounded():
     assert len(robot.__dict__["_payload_models"]) == MAX_PAYLOAD_MODELS
     assert pipe._dynamics.cache_info().currsize == MAX_PAYLOAD_MODELS
     assert pipe.dynamics_for(0.05) is pipe.dynamics_for(0.05)  # one per payload while kept
+
+
+def test_warm_kernels_cover_the_read_only_arrays_of_a_plan(planner):
+    """numba compiles a kernel again for a read-only array; ``kernels.warm()`` (``make warm``) compiles
+    those twins too, so a plan after it compiles no kernel for its read-only results."""
+    from numba import types
+    from numba.core.registry import CPUDispatcher
+
+    import planner.kernels as K
+    from planner.kernels import dynamics, geometry, topp
+
+    def signatures():
+        return {(m.__name__, n): set(getattr(m, n).signatures) for m in (geometry, dynamics, topp) for n in dir(m)
+                if isinstance(getattr(m, n), CPUDispatcher)}
+
+    K.warm()
+    before = signatures()
+    assert planner.plan({"adl": "table_pick", "seed": 1}).ok
+    twins = []
+    for key, sigs in signatures().items():
+        for sig in sigs - before[key]:
+            writable = tuple(t.copy(readonly=False) if isinstance(t, types.Array) else t for t in sig)
+            if writable != sig and writable in before[key]:
+                twins.append(f"{key[1]}{sig}")
+    assert not twins, twins
