@@ -1,5 +1,5 @@
-"""Read-only arrays for the frozen result types: a frozen dataclass that holds a writable numpy
-array is only shallowly immutable (``result.q[0] = ...`` would change a verified stream)."""
+"""Read-only arrays for the frozen result types: a frozen dataclass that holds a writable numpy array
+is only shallowly immutable (``result.q[0] = ...`` would change a verified stream)."""
 
 from __future__ import annotations
 
@@ -9,17 +9,24 @@ import numpy as np
 
 
 def read_only(value):
-    """``value``'s numpy arrays (itself, or inside a tuple) made read-only, in place; returns ``value``."""
+    """A read-only view of ``value`` (an array, or a plain tuple of them, nested); anything else as it is.
+    A view, not a copy: the caller's own array stays as it was (writable if it was)."""
     if isinstance(value, np.ndarray):
-        value.flags.writeable = False
-    elif isinstance(value, tuple):
-        for v in value:
-            read_only(v)
+        if not value.flags.writeable:
+            return value
+        view = value.view()
+        view.flags.writeable = False
+        return view
+    if type(value) is tuple and any(isinstance(v, (np.ndarray, tuple)) for v in value):
+        return tuple(read_only(v) for v in value)
     return value
 
 
 def freeze_arrays(obj) -> None:
-    """Every numpy array field of the dataclass instance ``obj`` (and those in its tuple fields)
-    made read-only; called by each frozen result type's ``__post_init__``."""
+    """Every numpy array field of the (frozen) dataclass instance ``obj``, and those in its tuple fields,
+    replaced by a read-only view; called by each frozen result type's ``__post_init__``."""
     for f in dataclasses.fields(obj):
-        read_only(getattr(obj, f.name))
+        value = getattr(obj, f.name)
+        frozen = read_only(value)
+        if frozen is not value:
+            object.__setattr__(obj, f.name, frozen)

@@ -112,6 +112,9 @@ class PlanWork:
     goal_error: tuple[float, float] = (0.0, 0.0)  # m, rad at the last setpoint
     stop: StopEnvelope | None = None  # StopStage
 
+    def __post_init__(self):
+        freeze_arrays(self)  # read-only: a frozen value is not changed through its arrays
+
 
 class PlanningStage:
     """A stage: ``run(work) -> work`` (a new immutable value with this stage's result), over the

@@ -406,3 +406,13 @@ def test_warm_kernels_cover_the_read_only_arrays_of_a_plan(planner):
             if writable != sig and writable in before[key]:
                 twins.append(f"{key[1]}{sig}")
     assert not twins, twins
+
+
+def test_read_only_results_leave_the_caller_s_arrays_as_they_were():
+    from planner.stages import SegmentGoal as Goal
+
+    joints = np.array(GOAL_JOINTS)
+    g = Goal("free", "g", joints=joints, poses=(np.eye(4),))
+    assert not g.joints.flags.writeable and not g.poses[0].flags.writeable and np.shares_memory(g.joints, joints)
+    joints[0] = 0.5  # the caller's array is still its own
+    assert joints.flags.writeable
