@@ -9,7 +9,7 @@ The Python API (docs/API.md): ``from planner import Planner``; ``Planner().plan(
 # modules named here import nothing from this package's __init__, so this is no cycle.
 _PUBLIC = {
     "Planner": "api", "scene_label": "api",
-    "PlanResult": "pipeline", "SegmentResult": "pipeline",  # a plan's result, per segment
+    "PlanResult": "pipeline", "SegmentResult": "stages",  # a plan's result, per segment
     "SetpointStream": "setpoints",  # the 250 Hz setpoints
     "VerificationReport": "verification",
 }

@@ -37,12 +37,11 @@ from .robot_model import MAX_PAYLOAD_MODELS, RobotModel
 from .setpoints import SetpointStream
 from .speed_limits import RegionSpeedLimits
 from .stages import (ChainStage, ConnectionStage, GoalStage, ParameterizeStage, PathStage, PlanWork, SegmentGoal,
-                     SegmentResult, SegmentWork, SetpointStage, StopStage, VerifyStage, hold_at_end, run_stages,
-                     speed_points)
+                     SegmentResult, SegmentWork, SetpointStage, StopStage, VerifyStage, run_stages)
 from .stopping import StopEnvelope
 from .verification import VerificationReport
 
-__all__ = ["PlanningPipeline", "PlanResult", "SegmentGoal", "SegmentResult", "hold_at_end", "speed_points", "plan_id_for"]
+__all__ = ["PlanningPipeline", "PlanResult", "SegmentGoal", "SegmentResult", "plan_id_for"]  # the segment types: stages.py
 
 
 @dataclass(frozen=True)
