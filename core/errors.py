@@ -45,6 +45,7 @@ class ErrorCode(StrEnum):
     NO_PATH = "no_path"
     CARTESIAN_DISCONTINUITY = "cartesian_discontinuity"
     ORIENTATION_CONSTRAINT = "orientation_constraint"
+    GRASP_CONSTRAINT = "grasp_constraint"  # the hand leaves the handle it holds (planner/constrained_path.py)
     ZERO_LENGTH_PATH = "zero_length_path"
     PARAMETERIZATION_FAILED = "parameterization_failed"
     SETPOINT_GENERATION_FAILED = "setpoint_generation_failed"

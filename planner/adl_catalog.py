@@ -44,10 +44,13 @@ class Step:
       stand-off (docs/SAFETY.md, "Bite presentation")
 
     ``back_m`` (free, linear, relative) adds a move of that length back along the TCP's z (the
-    approach axis), after any grasp turn. ``grasp_turn`` (free, linear) marks a handle grasp whose
-    rotation about the handle (the TCP y axis) is free within the block's ``grasp_freedom_deg``
-    (``_grasp_search``); ``also_allow`` (grasp) names scene bodies the carried object may pass
-    through (a door's own handle, which in the world moves with it).
+    approach axis), after any grasp turn. ``grasp_turn`` marks a handle grasp whose rotation about
+    the handle (the TCP y axis) is free within the variant's ``grasp_freedom_deg``: on ``free`` and
+    ``linear`` steps the turn the grasp is taken at (searched: ``task_compiler``), on ``arc`` steps
+    a turn that may change along the swing (``planner.constrained_path``; the swing that lets go
+    of the handle ends at the grasp's own turn). ``carries`` (grasp) names scene bodies fixed to
+    the grasped one (a door's handle): carried with it, and gone from their place in the world
+    while it is held.
     """
 
     kind: str
@@ -64,7 +67,7 @@ class Step:
     label: str = ""
     back_m: float = 0.0
     grasp_turn: bool = False
-    also_allow: tuple[str, ...] = ()
+    carries: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -90,8 +93,9 @@ class AdlTask:
     held_from_start: tuple[str, float] | None = None  # an object already in the gripper (name in objects.yaml, kg)
     held_also: tuple[str, ...] = ()  # further parts of the held object (objects.yaml), checked each on its own
     notes: str = ""
-    # Tried in order: a variant is used when its first move's goal pose has an IK solution clear of
-    # the user's margins; the last is used otherwise (its own failure is then the task's).
+    # Tried in order: a variant is used when its whole task can be followed (every goal clear of the
+    # margins, every approach, swing and lift followable from one of them: task_compiler.choose_variant);
+    # the last is used otherwise (its own failure is then the task's).
     variants: tuple[Variant, ...] = ()
     caveat: str = ""  # what is planned is not the whole task (shown in the reply and in feasibility)
 
@@ -133,13 +137,14 @@ FRIDGE_SWING_DEG = 60.0
 
 def _door(what: str, target: str, door: str, handle: str, angle_deg: float) -> tuple[Step, ...]:
     """Grasp the handle, swing the door about its hinge (the scene's articulation) holding the
-    handle and carrying the door, swing it back closed, let go and back away."""
+    handle and carrying the door with its handle, the grasp free to turn about the handle on the way
+    (``GRASP_FREEDOM_DEG``), swing it back closed, let go and back away."""
     a = math.radians(angle_deg)
     return (Step("free", target, back_m=DOOR_BACK_M, grasp_turn=True, label=f"move in front of the {what} handle"),
             Step("linear", target, grasp_turn=True, label=f"grasp the {what} handle"),
-            Step("grasp", body=door, mass_kg=DOOR_RESISTANCE_KG, also_allow=(handle,)),
-            Step("arc", body=door, angle_rad=a, label=f"open the {what} door {angle_deg:g} deg"),
-            Step("arc", body=door, angle_rad=-a, label=f"close the {what} door"),
+            Step("grasp", body=door, mass_kg=DOOR_RESISTANCE_KG, carries=(handle,)),
+            Step("arc", body=door, angle_rad=a, grasp_turn=True, label=f"open the {what} door {angle_deg:g} deg"),
+            Step("arc", body=door, angle_rad=-a, grasp_turn=True, label=f"close the {what} door"),
             Step("release", body=door),
             Step("relative", back_m=DOOR_BACK_M, label=f"let go of the {what} handle and back away"))
 
@@ -237,11 +242,14 @@ ADL_TASKS: tuple[AdlTask, ...] = (
             notes="the oven (door hinged at its bottom edge, dropped 70 deg): the paper's 87.63 cm Z extent points to "
                   "a handle that moves up and down, which a vertical refrigerator hinge does not. The chair is "
                   "parked parallel to the oven, beside the door (scene kitchen). The hand holds the handle through "
-                  "the swing and carries the door (attached, its hinge resistance as a 1.5 kg payload); the grasp "
-                  "may turn about the handle by up to 45 deg, searched in 15 deg steps (the first turn from which "
-                  "the whole handle block follows by IK, collision-free), because the turn decides on which side "
-                  "of the handle the wrist hangs, and so whether it meets the mount column. The refrigerator "
-                  "(vertical hinge, 60 deg) is the variant fridge; the drawer is its own entry (drawer_open).",
+                  "the swing and carries the door with its handle (attached, its hinge resistance as a 1.5 kg "
+                  "payload). The grasp may turn about the handle by up to 45 deg, because the turn decides on which "
+                  "side of the handle the wrist hangs, and so whether it meets the mount column: the planner holds "
+                  "the target's grasp where it can be followed and otherwise lets the turn change along the swing "
+                  "(planner/constrained_path.py; the grasp itself is taken at the first of 0, +-15, +-30, +-45 deg "
+                  "from which the whole task follows). The variant is the first whose whole task can be followed: "
+                  "the refrigerator (vertical hinge, 60 deg; variant fridge) when the oven's swing cannot. The "
+                  "drawer is its own entry (drawer_open).",
             variants=(Variant("oven", _OVEN, GRASP_FREEDOM_DEG), Variant("fridge", _FRIDGE, GRASP_FREEDOM_DEG))),
     AdlTask("feed", 7, "Take food from a plate on a table to mouth", "feeding",
             _FEED,

@@ -24,6 +24,7 @@ from core.errors import AdlMotionError, Failure, Infeasible, InvalidInput, PlanS
 from core.poses import Pose, pose_error
 
 from .collision import AttachedObject, CollisionChecker
+from .constrained_path import GraspTolerance, check_on_handle, plan_poses
 from .dynamics import Dynamics
 from .goals import GoalCandidates, rank_configurations, resolve_pose
 from .ik import InverseKinematics
@@ -60,6 +61,7 @@ class SegmentGoal:
     margin_exceptions: tuple[tuple[str, str, float], ...] = ()
     max_speed_mps: float | None = None  # cap on the TCP and carried-object speed through the segment
     hold_s: float = 0.0  # rest at the segment's end this long (the user takes the bite), inside its stream
+    grasp_tolerance: GraspTolerance | None = None  # poses: the hand may turn about the handle it holds (constrained_path)
 
 
 @dataclass(frozen=True)
@@ -413,7 +415,7 @@ class PlanningPipeline:
                 path = plan_free(checker, q0, cands.configurations, np.asarray(lim.lower), np.asarray(lim.upper), settings)
         else:
             poses = g.poses if g.kind == "poses" else tuple(interpolate_poses(self.kin.tcp(q0), g.tcp_pose))
-            path = plan_cartesian(checker, self.ik, q0, poses, g.label)
+            path = plan_poses(checker, self.ik, q0, poses, g.grasp_tolerance, g.label)
         timing["path"] += (time.perf_counter() - t0) * 1000
         return path
 
@@ -441,11 +443,13 @@ class PlanningPipeline:
         timing["setpoints"] += (time.perf_counter() - t0) * 1000
         t0 = time.perf_counter()
         goal = g.tcp_pose if g.tcp_pose is not None else (g.joints if g.joints is not None else self.kin.tcp(path.waypoints[-1]))
-        if g.kind == "poses":
-            goal = g.poses[-1]
+        if g.kind == "poses":  # with a grasp freedom the turn it ends at is the path's (checked on every setpoint below)
+            goal = g.poses[-1] if g.grasp_tolerance is None else self.kin.tcp(path.waypoints[-1])
         report = verify(stream, self.robot, lim, g.payload_kg, checker, goal, speed_limits, speed_points_tcp=points)
         if report.ok and g.level_tolerance_rad is not None:
             report = self._check_level(stream, g, report)
+        if report.ok and g.grasp_tolerance is not None:
+            report = check_on_handle(report, stream, self.kin, g.poses, g.grasp_tolerance)
         timing["verify"] += (time.perf_counter() - t0) * 1000
         return stream, report
 
@@ -523,7 +527,7 @@ REPAIR_LIMIT_FACTOR = 0.85
 # A stream that breaks these can come from the blend, the time law or the follower; the others
 # (an inconsistent stream, a goal not reached) are not the smoothing's doing.
 REPAIRABLE = frozenset({"collision", "speed_limit", "torque_limit", "velocity_limit", "acceleration_limit", "jerk_limit",
-                        "joint_limits", "orientation_constraint"})
+                        "joint_limits", "orientation_constraint", "grasp_constraint"})
 
 
 def speed_points(attached: AttachedObject | None) -> tuple[tuple[float, float, float], ...]:

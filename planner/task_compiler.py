@@ -30,6 +30,7 @@ from .adl_catalog import (
     Variant,
 )
 from .collision import AttachedObject, CollisionChecker
+from .constrained_path import GraspTolerance, plan_poses
 from .goals import resolve_pose
 from .ik import InverseKinematics
 from .pipeline import SegmentGoal
@@ -105,6 +106,15 @@ def bite_poses(scene, standoff_m: float) -> tuple[np.ndarray, np.ndarray]:
     return pose(max(standoff_m + PRESENTATION_APPROACH_M, head_m + 0.005)), pose(standoff_m)
 
 
+def _carried_copy(scene, body: str, T_tcp_base: np.ndarray, margin_m: float | None = None) -> AttachedObject:
+    """Scene body ``body`` as an object carried by the TCP at ``T_tcp_base`` (named ``carried_<body>``,
+    distinct from the scene body it was); its margin the body's own unless given."""
+    b = scene.body(body)
+    T = np.linalg.inv(T_tcp_base) @ b.T  # the body in the TCP frame at the grasp
+    m = scene.spec.body(body).margin_m if margin_m is None else margin_m
+    return AttachedObject(f"carried_{body}", b.shape, tuple(b.size), Pose.from_matrix(T), float(m))
+
+
 def _hinge(scene, st: Step) -> tuple:
     """The arc's axis point and direction (wheelchair frame): the step's own, or the hinge of the
     door it turns (``body``: the scene body's ``articulation``)."""
@@ -123,73 +133,70 @@ def grasp_turns(freedom_deg: float) -> tuple[float, ...]:
 
 
 @lru_cache(maxsize=32)
-def _grasp_search(task: AdlTask, variant: Variant, scene, start_key: tuple, robot: RobotModel) -> float:
-    """The first grasp turn (``grasp_turns``) from which the handle block (the approach, the arc and
-    whatever Cartesian moves follow it) can be followed by IK continuation, collision-free, from one
-    of the pre-grasp pose's collision-free IK solutions; 0 if none (the planner then says why).
+def _grasp_search(task: AdlTask, variant: Variant, scene, start_key: tuple, robot: RobotModel) -> float | None:
+    """The first grasp turn (``grasp_turns``) the handle is taken at from which the whole task can be
+    followed (``_task_follows``); None if from none.
 
-    Why a search and not a constraint in the planner: the hand holds the handle, so along the arc
-    the TCP is fixed to the door; the one freedom left is the turn about the handle, which decides
-    on which side of the handle the wrist hangs and so whether it meets the mount column. A turn
-    is constant through the swing (the hand does not slide round the handle), so each turn is one
-    rigid arc, checked here in the planner's own terms (``resolve_pose``, ``plan_cartesian``)."""
+    The turn at the grasp decides where the free move ends (which side of the handle the wrist
+    hangs at the start of the swing); through the swing the turn then varies within the same
+    freedom (``planner.constrained_path``), so the search is short: the target's own grasp (0)
+    follows wherever a turn that changes on the way clears the mount column."""
     ik = InverseKinematics(robot)
     start = np.array(start_key).reshape(4, 4)
     for turn in grasp_turns(variant.grasp_freedom_deg):
-        goals = _compile(task, variant.steps, scene, start, None, turn)
-        if _block_follows(goals, scene, robot, ik):
+        goals = _compile(task, variant.steps, scene, start, None, turn, grasp_freedom_deg=variant.grasp_freedom_deg)
+        if _task_follows(goals, scene, robot, ik):
             return turn
-    return 0.0
+    return None
 
 
-def _block_follows(goals: list[SegmentGoal], scene, robot: RobotModel, ik: InverseKinematics) -> bool:
+def _task_follows(goals: list[SegmentGoal], scene, robot: RobotModel, ik: InverseKinematics) -> bool:
+    """Whether every block of ``goals`` (a free move and the Cartesian moves after it: approach,
+    swing, lift) can be followed, collision-free, from one of its free move's collision-free goal
+    configurations, in the planner's own terms (``resolve_pose``, ``plan_poses``, each segment's
+    carried objects, allowed contacts and margin exceptions). The free moves themselves are left
+    to the planner (OMPL between clear configurations)."""
     from .kinematics import Kinematics
-    from .path_planning import interpolate_poses, plan_cartesian
+    from .path_planning import interpolate_poses
 
     kin = Kinematics(robot)
-    head = next((i for i, g in enumerate(goals) if g.kind == "free" and any(h.kind == "poses" for h in goals[i + 1:])), None)
-    if head is None:
-        return True  # no arc: nothing for a grasp turn to decide
-    block = [goals[head]]
-    for g in goals[head + 1:]:
-        if g.kind == "free":
-            break
-        block.append(g)
-
-    def checker(g):
-        return CollisionChecker(scene, robot, attached=(g.attached,) if g.attached else (), allow=g.allow)
-
-    checkers = [checker(g) for g in block]
-    try:
-        cands = resolve_pose(ik, checkers[0], block[0].tcp_pose, np.zeros(6), block[0].label)
-    except Infeasible:
-        return False
-    for q in cands.configurations:
+    heads = [i for i, g in enumerate(goals) if g.kind == "free"]
+    for n, head in enumerate(heads):
+        block = goals[head:heads[n + 1] if n + 1 < len(heads) else len(goals)]
+        checkers = [CollisionChecker(scene, robot, attached=((g.attached,) if g.attached else ()) + tuple(g.also_attached),
+                                     allow=g.allow, pair_margins=g.margin_exceptions) for g in block]
         try:
-            for g, c in zip(block[1:], checkers[1:]):
-                poses = g.poses if g.kind == "poses" else tuple(interpolate_poses(kin.tcp(q), g.tcp_pose))
-                q = plan_cartesian(c, ik, q, poses, g.label).waypoints[-1]
+            if block[0].tcp_pose is None:
+                continue  # a joint goal: the planner's own goal check
+            cands = resolve_pose(ik, checkers[0], block[0].tcp_pose, np.zeros(6), block[0].label)
         except Infeasible:
+            return False
+        if len(block) == 1:
             continue
-        return True
-    return False
+        for q in cands.configurations:
+            try:
+                for g, c in zip(block[1:], checkers[1:]):
+                    poses = g.poses if g.kind == "poses" else tuple(interpolate_poses(kin.tcp(q), g.tcp_pose))
+                    q = plan_poses(c, ik, q, poses, g.grasp_tolerance, g.label).waypoints[-1]
+            except Infeasible:
+                continue
+            break
+        else:
+            return False
+    return True
 
 
 def choose_variant(task: AdlTask, scene, start_tcp_base: np.ndarray, robot: RobotModel | None = None) -> Variant | None:
-    """The first of the task's variants whose first move's goal pose has a configuration clear of
-    every margin (the planner's own goal rule, ``resolve_pose``); the last one if none has."""
+    """The first of the task's variants the whole task can be followed in (``_task_follows``: every
+    goal has a configuration clear of every margin, and every approach, swing and lift can be
+    followed from one of them; a handle grasp at any turn within its freedom); the last one if
+    none can (its own failure is then the task's)."""
     if not task.variants:
         return None
     robot = robot or RobotModel.default()
     for v in task.variants[:-1]:
-        goals = _compile(task, v.steps, scene, start_tcp_base, None)
-        g = next(g for g in goals if g.tcp_pose is not None)  # every catalog task starts with a free move to a pose
-        checker = CollisionChecker(scene, robot, attached=(g.attached,) if g.attached else (), allow=g.allow)
-        try:
-            resolve_pose(InverseKinematics(robot), checker, g.tcp_pose, np.zeros(6), g.label)
-        except Infeasible:
-            continue
-        return v
+        if _turn(task, v, scene, start_tcp_base, robot) is not None:
+            return v
     return task.variants[-1]
 
 
@@ -200,7 +207,7 @@ def task_facts(task: AdlTask, scene, start_tcp_base: np.ndarray, robot: RobotMod
     if v is not None:
         out["variant"] = v.name
         if v.grasp_freedom_deg:
-            out["grasp_turn_deg"] = round(math.degrees(_turn(task, v, scene, start_tcp_base, robot)), 1)
+            out["grasp_turn_deg"] = round(math.degrees(_turn(task, v, scene, start_tcp_base, robot) or 0.0), 1)
     if task.caveat:
         out["caveat"] = task.caveat
     return out
@@ -218,19 +225,20 @@ def compile_task(task: AdlTask, scene, start_tcp_base: np.ndarray, payload_overr
                            code=ErrorCode.PRESENTATION_UNUSED, field="presentation", adl=task.id)
     if v is None:
         return _compile(task, task.steps, scene, start_tcp_base, payload_override, presentation=pres)
-    return _compile(task, v.steps, scene, start_tcp_base, payload_override, _turn(task, v, scene, start_tcp_base, robot), pres)
+    return _compile(task, v.steps, scene, start_tcp_base, payload_override, _turn(task, v, scene, start_tcp_base, robot) or 0.0,
+                    pres, v.grasp_freedom_deg)
 
 
-def _turn(task: AdlTask, v: Variant, scene, start_tcp_base: np.ndarray, robot: RobotModel | None) -> float:
-    if not v.grasp_freedom_deg:
-        return 0.0
+def _turn(task: AdlTask, v: Variant, scene, start_tcp_base: np.ndarray, robot: RobotModel | None) -> float | None:
+    """The grasp turn of variant ``v`` from which the whole task follows (0 without a freedom), None if none."""
     return _grasp_search(task, v, scene, tuple(np.asarray(start_tcp_base, float).ravel()), robot or RobotModel.default())
 
 
 def _compile(task: AdlTask, steps: tuple[Step, ...], scene, start_tcp_base: np.ndarray,
              payload_override: float | None, grasp_turn_rad: float = 0.0,
-             presentation: Presentation = Presentation()) -> list[SegmentGoal]:
-    """``grasp_turn_rad``: the turn about the handle (TCP y) of every ``grasp_turn`` step's target."""
+             presentation: Presentation = Presentation(), grasp_freedom_deg: float = 0.0) -> list[SegmentGoal]:
+    """``grasp_turn_rad``: the turn about the handle (TCP y) of every ``grasp_turn`` free or linear
+    step's target; ``grasp_freedom_deg``: how far a ``grasp_turn`` arc may turn about the handle."""
     targets_w = {t.name: t.pose.matrix() for t in scene.spec.targets}
     allowed_at = {t.name: t.allowed_bodies for t in scene.spec.targets}
     targets_w["handover"] = _pose_w(*HANDOVER)
@@ -246,6 +254,8 @@ def _compile(task: AdlTask, steps: tuple[Step, ...], scene, start_tcp_base: np.n
     touched: tuple = ()
     also: tuple[AttachedObject, ...] = ()  # the held object's further parts
     parts: tuple = ()  # the parts of one object may touch each other
+    gone: tuple = ()  # pairs (every moving body, a scene body carried away from its place: a door's handle)
+    axis_point = (0.0, 0.0, 0.0)  # a point of the held handle's axis (the TCP y axis through it), TCP frame
     if task.held_from_start:
         carried = AttachedObject.named(task.held_from_start[0])
         payload = task.held_from_start[1]
@@ -255,22 +265,33 @@ def _compile(task: AdlTask, steps: tuple[Step, ...], scene, start_tcp_base: np.n
         payload = payload_override
 
     def segment(kind: str, label: str, allow_: tuple, **kw) -> SegmentGoal:
-        return SegmentGoal(kind, label, payload_kg=pl, attached=carried, allow=allow_ + parts, also_attached=also, **kw)
+        return SegmentGoal(kind, label, payload_kg=pl, attached=carried, allow=allow_ + parts + gone, also_attached=also, **kw)
 
-    for st in steps:
+    moving = tuple(dict.fromkeys(s.link for s in scene.arm_shapes))
+    for n_step, st in enumerate(steps):
         if st.kind == "grasp":
             body = scene.body(st.body)
-            T_obj_tcp = np.linalg.inv(to_base(T)) @ body.T  # the body in the TCP frame at the grasp
-            name = f"carried_{st.body}"  # distinct from the scene body it was (which stays as a ghost)
-            carried = AttachedObject(name, body.shape, tuple(body.size), Pose.from_matrix(T_obj_tcp), 0.005)
+            carried = _carried_copy(scene, st.body, to_base(T), 0.005)  # the scene body stays as a ghost
+            name = carried.name
             payload = st.mass_kg if payload_override is None else payload_override
             # The body stays in the world where it stood (a conservative ghost); the gripper and the
             # carried copy may touch it, and, until the next transport move, what it rested on.
             holding = tuple((n, st.body) for n in ("gripper", "link6", name)) + ((name, "gripper"), (name, "link6"))
-            allow = holding + tuple((name, b) for b in _supports(scene, st.body) + st.also_allow) + touched
+            allow = holding + tuple((name, b) for b in _supports(scene, st.body)) + touched
+            # what is fixed to it (a door's handle) goes with it: carried, each part checked on its own
+            # against the arm's links and the world, and no longer at its place in the world
+            fixed = tuple(_carried_copy(scene, b, to_base(T)) for b in st.carries)
+            also = also + fixed
+            names = (name,) + tuple(o.name for o in also)
+            parts = tuple((a, b) for i, a in enumerate(names) for b in names[i + 1:])
+            parts += tuple((o.name, b) for o in fixed for b in _supports(scene, o.name[len("carried_"):]))
+            gone = tuple((m, b) for b in st.carries for m in moving + names)
+            if fixed:  # the hand turns about the handle's axis: through its centre, along the TCP y axis
+                c = fixed[0].pose.matrix()[:3, 3]
+                axis_point = (float(c[0]), 0.0, float(c[2]))
             continue
         if st.kind == "release":
-            carried, payload, also, parts = None, 0.0 if payload_override is None else payload_override, (), ()
+            carried, payload, also, parts, gone = None, 0.0 if payload_override is None else payload_override, (), (), ()
             continue
         label = st.label or st.kind
         pl = payload + (st.mass_kg if st.kind in ("arc", "twist", "relative") else 0.0)
@@ -345,7 +366,11 @@ def _compile(task: AdlTask, steps: tuple[Step, ...], scene, start_tcp_base: np.n
         else:
             raise InvalidInput(f"task {task.id}: unknown step kind {st.kind!r}", code="invalid_task")
         seg_allow = allow + ((("pen", "board"),) if carried is not None and carried.name == "pen" else ())
-        out.append(segment("poses", label, seg_allow, poses=tuple(to_base(G) for G in poses_w)))
+        tol = None
+        if st.grasp_turn and grasp_freedom_deg:
+            lets_go = n_step + 1 < len(steps) and steps[n_step + 1].kind == "release"
+            tol = GraspTolerance(math.radians(grasp_freedom_deg), end_turn_rad=0.0 if lets_go else None, axis_point_tcp=axis_point)
+        out.append(segment("poses", label, seg_allow, poses=tuple(to_base(G) for G in poses_w), grasp_tolerance=tol))
         T = poses_w[-1]
     return out
 

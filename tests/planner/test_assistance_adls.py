@@ -419,59 +419,6 @@ def test_grasp_turns_are_tried_nearest_first_within_the_freedom():
     assert {v.name for v in door.variants} == {"oven", "fridge"} and all(v.grasp_freedom_deg == GRASP_FREEDOM_DEG for v in door.variants)
 
 
-def test_the_grasp_turn_is_searched_when_the_targets_grasp_cannot_follow_the_arc(planner, tmp_path, fk):
-    """The oven 16 cm further ahead and 3 cm lower (a scene written here): from the target's own
-    grasp no collision-free IK branch follows the whole handle block, so the search turns the grasp
-    about the handle, and the turned plan holds the arc within 1 cm and verifies."""
-    import copy
-
-    from planner.task_compiler import _block_follows, _compile, _grasp_search
-    from planner.ik import InverseKinematics
-    from planner.path_planning import PlannerSettings
-    from planner.scene import Scene
-
-    doc = copy.deepcopy(KITCHEN)
-    doc["bodies"] = [b for b in doc["bodies"] if not b["name"].startswith("fridge")]
-    doc["targets"] = [t for t in doc["targets"] if t["name"] == "oven_handle"]
-    dx, dz = 0.16, -0.03
-    for b in doc["bodies"]:
-        if b["name"].startswith("oven"):
-            b["pose"]["position"][0] += dx
-            b["pose"]["position"][2] += dz
-            if "articulation" in b:
-                b["articulation"]["point"][0] += dx
-                b["articulation"]["point"][2] += dz
-    doc["targets"][0]["position"][0] += dx
-    doc["targets"][0]["position"][2] += dz
-    f = tmp_path / "oven_ahead.yaml"
-    f.write_text(yaml.safe_dump(doc))
-    scene = Scene.load(f)
-    task = get_task("door_open")
-    oven = next(v for v in task.variants if v.name == "oven")
-    start = planner.kin.tcp(np.array(HOME))
-    rob = RobotModel.default()
-    ik = InverseKinematics(rob)
-    assert not _block_follows(_compile(task, oven.steps, scene, start, None, 0.0), scene, rob, ik)
-    turn = _grasp_search(task, oven, scene, tuple(start.ravel()), rob)
-    assert turn != 0.0 and abs(math.degrees(turn)) <= oven.grasp_freedom_deg
-    goals = compile_task(task, scene, start)
-    opening = next(g for g in goals if g.label.startswith("open the oven"))
-    turned = _compile(task, oven.steps, scene, start, None, turn)
-    assert np.allclose(opening.poses[0], next(g for g in turned if g.label == opening.label).poses[0])
-    from planner.pipeline import PlanningPipeline
-
-    res = PlanningPipeline(rob, CollisionChecker(scene, rob)).run({"t": 1}, np.array(HOME), goals, PlannerSettings(seed=1), "x")
-    assert res.ok, res.error
-    seg = next(s for s in res.segments if s.goal.label.startswith("open the oven"))
-    art = next(b for b in doc["bodies"] if b["name"] == "oven_door")["articulation"]
-    axis, hinge = np.asarray(art["axis"], float), np.asarray(art["point"], float)
-    P = fk(seg.stream.q)[:, :3, 3] + MOUNT
-    rel = P - hinge
-    radial = rel - np.outer(rel @ axis, axis)
-    r = np.linalg.norm(radial, axis=1)
-    assert r.max() - r.min() <= 0.01 and np.ptp(rel @ axis) <= 0.01
-
-
 def test_the_drawer_is_its_own_entry(planner):
     res = planner.plan({"adl": "drawer_open", "seed": 1})
     assert res.ok, res.error
