@@ -60,6 +60,9 @@ class AdlOutcome:
     attempts: int = 0
     variant: str = ""  # the way the ADL was planned (door_open: oven / fridge, phone_ear: speaker / ear, ...)
     caveat: str = ""  # what the plan leaves out (kinematics only)
+    not_executed: str = ""  # why the demo plans and verifies it but does not execute it (PLANNED_ONLY)
+    payload_kg: float | None = None  # the load asked for (DEMO_REQUESTS), None: the catalog's
+    route: str = ""  # how the planner got there when it had to choose (``_route``)
 
 
 def free_endpoint(preferred: int = 7447) -> str:
@@ -137,6 +140,8 @@ class PlanAhead:
     (task, outcome, plan or None, trajectory or None) in order."""
 
     def __init__(self, client, tasks, seed: int, start):
+        """``tasks``: the ADLs in the order the demo runs them; a PLANNED_ONLY one is planned from
+        ``start`` (HOME) and the chain goes on from where the previous executed one ends."""
         self._client, self._tasks, self._seed, self._start = client, list(tasks), seed, list(start)
         self._out: queue.Queue = queue.Queue()
         self.trajectories: dict[str, dict] = {}  # as planned ahead, by ADL
@@ -148,15 +153,22 @@ class PlanAhead:
         start = self._start
         try:
             for task in self._tasks:
-                o = AdlOutcome(task.id, task.table1_no, task.title, task.paper_verdict, False, "")
+                o = AdlOutcome(task.id, task.table1_no, task.title, task.paper_verdict, False, "",
+                               not_executed=PLANNED_ONLY.get(task.id, ""), payload_kg=DEMO_REQUESTS.get(task.id, {}).get("payload_kg"))
+                if o.not_executed:
+                    self._out.put((task, o, _plan_adl(self._client, task.id, self._seed, o, self._start), None, None))
+                    continue
+                # the planner itself first tries the free moves' other goal candidates and, on a door, turns
+                # the grasp about the handle (o.route says which it used); only then back to HOME
                 plan = _plan_adl(self._client, task.id, self._seed, o, start)
                 home = None
                 if plan is None and np.abs(np.asarray(start) - np.asarray(self._start)).max() > 1e-6:
                     # refused from where the previous ADL ended: back to the first start, and again from there
+                    refused = f"{o.reason}: {o.detail}"
                     home = _plan_joints(self._client, self._start, self._seed, start)
                     if home is not None:
                         plan = _plan_adl(self._client, task.id, self._seed, o, self._start)
-                        o.detail = "planned from HOME (refused from where the previous ADL ended)"
+                        o.detail = f"planned from HOME (refused from where the previous ADL ended, every goal candidate tried: {refused})"
                 traj = self._client.fetch(o.plan_id, timeout=30) if plan is not None else None
                 if traj is not None:
                     self.trajectories[task.id] = traj
@@ -173,19 +185,27 @@ class PlanAhead:
         return item
 
 
-# The order the demo runs the ADLs in (each from where the previous one ended, no return home in between;
-# the report lists them in Table 1's order): the order with the least motion, 71 s chained against 80 s
-# in Table 1's order and 95 s with a return home after each (the planner's durations of every ADL from
-# every other's end, seed 1, before the hinged oven door and the bite presentation). An ADL refused from
-# where the previous one ended is planned again from HOME, after a move there (PlanAhead). The one the
-# planner refuses (hold_heavy: a payload over the limit, whatever the start) last, so that the arm starts
-# moving after the quickest first plan.
-DEMO_ORDER = ("hold_medicine", "closet_hanger", "jar_lid", "ground_pick", "shelf_pick", "phone_ear", "door_open",
-              "pen_draw", "table_pick", "feed", "hold_heavy")
+# The order the demo executes the ADLs in (each from where the previous one ended, no return home in
+# between; the report lists them in Table 1's order): the order with the least motion, 96 s chained
+# against 102 s from HOME each (the planner's durations of every executed ADL from HOME and from every
+# other's end, seed 1; every order searched over them). An ADL refused from where the previous one
+# ended is planned again from HOME, after a move there (PlanAhead).
+DEMO_ORDER = ("ground_pick", "closet_hanger", "door_open", "pen_draw", "table_pick", "hold_heavy", "shelf_pick", "feed",
+              "phone_ear")
+# Planned and verified through the service, from HOME, but not executed (said in the demo's line and
+# report): the ADLs whose plan is not the whole task, and the entry beside Table 1.
+PLANNED_ONLY = {
+    "hold_medicine": "kinematics only (caveat): shown, not executed",
+    "jar_lid": "kinematics only (caveat): shown, not executed",
+    "drawer_open": "not a Table 1 ADL (door_open is the paper's oven/refrigerator): planned only",
+}
+# What the demo asks beyond the ADL: hold_heavy with a 2 kg load (10 lb, the paper's, is over the arm's
+# rating: refused for payload_limit, as `adl-motion feasibility` shows).
+DEMO_REQUESTS = {"hold_heavy": {"payload_kg": 2.0}}
 
 
 def run_demo(out_dir: Path = ROOT_OUT, seed: int = 1, progress=None) -> dict:
-    from planner.adl_catalog import ADL_TASKS, PAPER_FEASIBLE
+    from planner.adl_catalog import ADL_TASKS, EXTRA_TASKS, PAPER_FEASIBLE
     from core.arm import HOME
     from planner.kinematics import Kinematics
 
@@ -195,24 +215,32 @@ def run_demo(out_dir: Path = ROOT_OUT, seed: int = 1, progress=None) -> dict:
     outcomes: list[AdlOutcome] = []
     trajectories: dict[str, dict] = {}
     say = progress or (lambda msg: None)
-    rank = {a: i for i, a in enumerate(DEMO_ORDER)}
-    tasks = sorted(ADL_TASKS, key=lambda t: rank.get(t.id, len(rank) + t.table1_no))
+    rank = {a: i for i, a in enumerate(DEMO_ORDER + tuple(PLANNED_ONLY))}
+    tasks = sorted(ADL_TASKS + tuple(t for t in EXTRA_TASKS if t.id in PLANNED_ONLY), key=lambda t: rank.get(t.id, len(rank) + t.table1_no))
     serve = ["serve", "--listen", ep, "--workers", "1", "--heartbeat-ms", str(DEMO_HEARTBEAT_MS)]
     sim = ["sim-arm", "--connect", ep, "--watchdog-cycles", str(DEMO_WATCHDOG_CYCLES), "--q0", *map(str, HOME)]
     figures = None
     with Children() as kids:
         kids.start("the service (adl-motion serve)", serve, out_dir / "service.log")
         kids.start("the simulated arm (adl-motion sim-arm)", sim, out_dir / "sim-arm.log")
-        client = _connect(ep, kids)
-        say(f"service and simulated arm up on {ep} (logs in {out_dir})")
-        listener = ArmStateListener(client)
-        ahead = PlanAhead(client, tasks, seed, HOME)  # the arm starts at HOME (--q0)
+        client = _connect(ep, kids, "service_alive")
+        listener = None
         try:
+            # the first plans are made while the simulated arm still starts (each names its start: HOME)
+            ahead = PlanAhead(client, tasks, seed, HOME)  # the arm starts at HOME (--q0)
+            say(f"service up on {ep}, planning (logs in {out_dir})")
+            _connect(ep, kids, "arm_alive", client)
+            say("simulated arm up")
+            listener = ArmStateListener(client)
             for _ in tasks:
                 task, o, plan, traj, home = ahead.next()
                 outcomes.append(o)
                 if plan is None:
                     say(f"{task.id}: infeasible ({o.reason}), planned in {o.plan_ms / 1000:.1f} s")
+                    continue
+                if o.not_executed:
+                    say(f"{task.id}: planned and verified in {o.plan_ms / 1000:.1f} s ({o.duration_s:.1f} s of motion "
+                        f"from HOME), not executed: {o.not_executed}")
                     continue
                 if home is not None:
                     ev = _execute_plan(client, listener, home)
@@ -220,22 +248,26 @@ def run_demo(out_dir: Path = ROOT_OUT, seed: int = 1, progress=None) -> dict:
                         "from where the previous ADL ended")
                 if figures is None and ahead.finished.is_set():  # every plan made: draw while the arm moves
                     figures = Figures(out_dir, ahead.trajectories)
+                when = "while the arm moved" if trajectories else "before the first motion"
                 traj = trajectories[task.id] = _execute(client, listener, task.id, seed, o, traj)
                 q_arm = listener.q()
                 if q_arm is not None and o.executed == "done":
                     goal_q = np.asarray(traj["q"][-1])
                     o.final_error_mm = float(np.linalg.norm(kin.tcp(q_arm)[:3, 3] - kin.tcp(goal_q)[:3, 3]) * 1000)
-                say(f"{task.id}: planned in {o.plan_ms / 1000:.1f} s (while the arm moved), executed "
+                say(f"{task.id}{'' if o.payload_kg is None else f' at {o.payload_kg:g} kg'}: planned in "
+                    f"{o.plan_ms / 1000:.1f} s ({when}){f'; {o.route}' if o.route else ''}, executed "
                     f"{o.duration_s:.1f} s of motion: {o.executed or 'not executed'}"
                     + (f" after {o.attempts} attempts" if o.attempts > 1 else ""))
         finally:
-            listener.close()
+            if listener is not None:
+                listener.close()
             client.close()
     outcomes.sort(key=lambda o: o.table1_no)
     workspace = _workspace(out_dir / "workspace", seed, say)
     figs = figures.result(trajectories) if figures is not None else write_figures(out_dir, trajectories)
     report = write_report(out_dir, outcomes, workspace, figs)
-    failed = [o.id for o in outcomes if o.paper_verdict == PAPER_FEASIBLE and not (o.ok and o.executed == "done")]
+    failed = [o.id for o in outcomes if o.paper_verdict == PAPER_FEASIBLE
+              and not (o.ok and (o.executed == "done" or o.not_executed))]
     return {"ok": not failed, "endpoint": ep, "adls": [o.__dict__ for o in outcomes], "failed_feasible": failed,
             "report": str(report)}
 
@@ -306,7 +338,7 @@ def _plan_adl(client, adl: str, seed: int, o: AdlOutcome, start=None):
     "arm"); fills ``o``; None if infeasible."""
     from .client import ServiceError
 
-    req = {"adl": adl, "seed": seed, **({} if start is None else {"start": list(start)})}
+    req = {"adl": adl, "seed": seed, **DEMO_REQUESTS.get(adl, {}), **({} if start is None else {"start": list(start)})}
     t0 = time.perf_counter()
     try:
         plan = client.plan(req, timeout=120)
@@ -318,7 +350,20 @@ def _plan_adl(client, adl: str, seed: int, o: AdlOutcome, start=None):
     o.duration_s, o.peak_torque_nm = plan["duration_s"], plan["peak_torque_nm"]
     o.energy_j, o.min_clearance_m, o.plan_id = plan["energy_j"], plan["min_clearance_m"], plan["plan_id"]
     o.variant, o.caveat = plan.get("variant", ""), plan.get("caveat", "")
+    o.route = _route(plan)
     return plan
+
+
+def _route(plan: dict) -> str:
+    """What the planner chose where it had to (from the reply's segments): a free move that ends in
+    another than the best goal candidate (an IK branch), a swing whose grasp turned about the handle."""
+    out = []
+    for seg in plan.get("segments", []):
+        k = seg.get("goal_candidate")
+        if k:
+            out.append(f"{seg['label']}: goal candidate {k + 1} of {seg['n_goal_candidates']}")
+        out += [f"{seg['label']}: {n}" for n in seg.get("path_notes", ()) if n.startswith("grasp turn")]
+    return "; ".join(out)
 
 
 # The demo's workspace report: fewer samples than `adl-motion workspace` (its defaults take a minute
@@ -353,7 +398,9 @@ def _workspace(out: Path, seed: int, say) -> dict | None:
         return {"ok": False, "error": f"{type(e).__name__}: {e}"}
 
 
-def _connect(ep: str, kids, wait_s: float = 60.0):
+def _connect(ep: str, kids, alive: str, client=None, wait_s: float = 60.0):
+    """A client of ``ep`` (``client`` if given) once its ``alive`` check (``service_alive`` or
+    ``arm_alive``) answers; a child that dies meanwhile is reported."""
     from .client import Client, ServiceUnavailable
 
     t_end = time.monotonic() + wait_s
@@ -362,14 +409,16 @@ def _connect(ep: str, kids, wait_s: float = 60.0):
         if kids.dead is not None:
             raise kids.error()
         try:
-            c = Client(connect=ep)
-            if c.service_alive(timeout=1.0) and c.arm_alive(timeout=1.0):
+            c = client or Client(connect=ep)
+            if getattr(c, alive)(timeout=1.0):
                 return c
-            c.close()
+            if client is None:
+                c.close()
         except ServiceUnavailable as e:
             last = e
-        time.sleep(0.3)
-    raise ChildExited(f"the service or the simulated arm did not come up on {ep} within {wait_s:.0f} s ({last})",
+        time.sleep(0.1)
+    what = "the service" if alive == "service_alive" else "the simulated arm"
+    raise ChildExited(f"{what} did not come up on {ep} within {wait_s:.0f} s ({last})",
                       fix="read service.log and sim-arm.log in the output folder")
 
 
@@ -411,7 +460,8 @@ COLUMNS = (
     ("duration [s]", "duration of the planned motion"),
     ("peak torque [N·m]", "the largest joint torque over the motion and its joint, gripper and object included"),
     ("energy [J]", "mechanical work at the joints, ∫ Σ|τ·q̇| dt"),
-    ("execution", "what the simulated arm did: done, stopped, aborted (a watchdog), refused, or - (not executed)"),
+    ("execution", "what the simulated arm did: done, stopped, aborted (a watchdog), refused, or planned only (not "
+                  "executed: the kinematics-only ADLs and the drawer, listed below the table)"),
     ("final error [mm]", "distance between the TCP where the simulated arm stopped and where the plan ends"),
 )
 
@@ -462,11 +512,23 @@ def write_report(out_dir: Path, outcomes: list[AdlOutcome], workspace: dict | No
         peak = f"J{int(np.argmax(o.peak_torque_nm)) + 1} {max(o.peak_torque_nm):.1f}" if o.peak_torque_nm else ""
         ours = ("feasible" if o.ok else "infeasible") + (f" ({o.variant})" if o.variant else "") + (" *" if o.caveat else "")
         lines.append(f"| {o.table1_no} | {o.id} | {ours} | {o.reason} | {o.paper_verdict} | "
-                     f"{o.plan_ms:.0f} | {o.duration_s:.1f} | {peak} | {o.energy_j:.1f} | {o.executed or '-'} | "
+                     f"{o.plan_ms:.0f} | {o.duration_s:.1f} | {peak} | {o.energy_j:.1f} | "
+                     f"{o.executed or ('planned only' if o.not_executed and o.ok else '-')} | "
                      f"{'' if o.final_error_mm is None else f'{o.final_error_mm:.2f}'} |")
     lines += ["", f"Run order: {', '.join(DEMO_ORDER)} (the least motion between tasks). Each ADL was planned, while "
                   "the arm executed the one before, from where that one ends (the first from HOME), and joined to "
-                  "the arm's measured state by a verified connection; the two infeasible ones were tried last."]
+                  "the arm's measured state by a verified connection."]
+    shown = [o for o in outcomes if o.not_executed]
+    if shown:
+        lines += ["", "Planned and verified from HOME, not executed:", ""] + [f"- **{o.id}**: {o.not_executed}." for o in shown]
+    loads = [o for o in outcomes if o.payload_kg is not None]
+    if loads:
+        lines += [""] + [f"{o.id} was planned and executed with a {o.payload_kg:g} kg load (payload_kg); the paper's 10 lb "
+                         "(4.54 kg) with the gripper is over the arm's rating and refused for payload_limit "
+                         "(`adl-motion feasibility`)." for o in loads]
+    routed = [o for o in outcomes if o.route]
+    if routed:
+        lines += ["", "Where the planner had to choose:", ""] + [f"- **{o.id}**: {o.route}." for o in routed]
     lines += ["", "Columns:", ""] + [f"- **{c}**: {what}." for c, what in COLUMNS]
     caveats = [o for o in outcomes if o.caveat]
     if caveats:
@@ -503,10 +565,15 @@ def render_demo(doc: dict, console) -> None:
         peak = f"J{int(np.argmax(o['peak_torque_nm'])) + 1} {max(o['peak_torque_nm']):.0f}" if o["peak_torque_nm"] else "-"
         ours = "[green]yes[/]" if o["ok"] else "[red]no[/]"
         t.add_row(str(o["table1_no"]), o["id"], ours, "yes" if o["paper_verdict"] == "achieved" else "no",
-                  f"{o['plan_ms'] / 1000:.1f}", f"{o['duration_s']:.1f}" if o["ok"] else "-", peak, o["executed"] or "-",
+                  f"{o['plan_ms'] / 1000:.1f}", f"{o['duration_s']:.1f}" if o["ok"] else "-", peak,
+                  o["executed"] or ("plan" if o.get("not_executed") and o["ok"] else "-"),
                   "-" if o["final_error_mm"] is None else f"{o['final_error_mm']:.2f}")
     console.print(t)
-    console.print("ours: feasible here; paper: achieved in the seed paper's Table 1 (its verdict, not this run's)")
+    console.print("ours: feasible here; paper: achieved in the seed paper's Table 1 (its verdict, not this run's); "
+                  "run plan: planned and verified, not executed")
+    for o in doc["adls"]:
+        if o.get("not_executed"):
+            console.print(esc(f"  {o['id']}: {o['not_executed']}"))
     for o in doc["adls"]:
         if not o["ok"]:
             console.print(esc(f"  {o['id']}: {o['reason']}"))

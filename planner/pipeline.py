@@ -73,6 +73,7 @@ class SegmentResult:
     n_goal_candidates: int
     timing_ms: dict[str, float] = field(default_factory=dict)  # this segment's stage times
     repairs: tuple[str, ...] = ()  # what was redone after a verification failure (see _segment_stages)
+    goal_candidate: int | None = None  # a free move: which of its goal candidates (best cost first) it ends in
 
 
 @dataclass(frozen=True)
@@ -142,7 +143,9 @@ class PlanResult:
                  "peak_torque_nm": [float(v) for v in s.report.peak_torque_nm],
                  "timing_ms": {k: round(v, 3) for k, v in s.timing_ms.items()},
                  "min_clearance_m": s.report.min_clearance_m, "max_tcp_speed_mps": s.report.max_tcp_speed_mps,
-                 "repairs": list(s.repairs), **_segment_extras(s.goal)}
+                 "repairs": list(s.repairs), **_segment_extras(s.goal),
+                 **({} if s.goal_candidate is None else {"goal_candidate": s.goal_candidate, "n_goal_candidates": s.n_goal_candidates}),
+                 **({"path_notes": list(s.path.notes)} if s.path.notes else {})}
                 for s in self.segments
             ],
             "stop": None if self.stop is None else {
@@ -302,13 +305,15 @@ class PlanningPipeline:
 
         Which IK solution the free move ends in decides whether the Cartesian moves can be followed
         (an arc may run the wrist into the mount on one branch and not on another), so on a
-        Cartesian failure the block is retried with the free move's next goal candidate, best cost
-        first, as task-level planners do. The first error is reported if every candidate fails.
+        Cartesian failure the block is retried with each other goal candidate alone (the best
+        by cost one included if OMPL reached another), best cost first, as task-level planners do.
+        The first error is reported if every candidate fails.
         """
         first_err: AdlMotionError | None = None
         head = goals[block.start]
         n_try = MAX_BLOCK_RETRIES if head.kind == "free" and len(block) > 1 else 1
         head_candidates: dict = {}  # the free move's goal candidates, resolved once for every attempt
+        order: list[int | None] = [None]  # every candidate (OMPL's goal region), then each other alone
         for attempt in range(n_try):
             out: list[SegmentResult] = []
             q = q0
@@ -316,7 +321,7 @@ class PlanningPipeline:
                 for i in block:
                     g = goals[i]
                     s = replace(settings, seed=settings.seed + i)
-                    res = self._segment(g, q, s, timing, candidate=attempt if i == block.start else 0,
+                    res = self._segment(g, q, s, timing, candidate=order[attempt] if i == block.start else None,
                                         cache=head_candidates if i == block.start else None)
                     out.append(res)
                     q = res.stream.q[-1]
@@ -326,13 +331,15 @@ class PlanningPipeline:
                     first_err = type(e).of(e.failure.at(segment=goals[block.start + len(out)].label))
                 if not out:
                     break  # the free move itself failed: other candidates were already its goal region
-                if attempt + 1 >= out[0].n_goal_candidates:
+                if attempt == 0:
+                    order += [k for k in range(out[0].n_goal_candidates) if k != out[0].goal_candidate]
+                if attempt + 1 >= len(order):
                     break
         raise first_err
 
     # -- one segment -------------------------------------------------------------------------------
     def _segment(self, g: SegmentGoal, q0: np.ndarray, settings: PlannerSettings, timing: dict,
-                 candidate: int = 0, cache: dict | None = None) -> SegmentResult:
+                 candidate: int | None = None, cache: dict | None = None) -> SegmentResult:
         own = {k: 0.0 for k in ("ik", "path", "parameterize", "setpoints", "verify")}
         try:
             res = self._segment_stages(g, q0, settings, own, candidate, cache)
@@ -342,7 +349,7 @@ class PlanningPipeline:
         return replace(res, timing_ms=own)
 
     def _segment_stages(self, g: SegmentGoal, q0: np.ndarray, settings: PlannerSettings, timing: dict,
-                        candidate: int, cache: dict | None = None) -> SegmentResult:
+                        candidate: int | None, cache: dict | None = None) -> SegmentResult:
         """Plan, time, follow and verify one segment, repairing a stream that fails verification.
 
         The path was validated as a polyline; what the arm gets is the blended, timed and smoothed
@@ -370,7 +377,8 @@ class PlanningPipeline:
                     continue
             stream, report = self._time_follow_verify(g, checker, path, step.tight, timing)
             if report.ok:
-                return SegmentResult(g, path, stream, report, n_cand, repairs=tuple(repairs))
+                reached = None if cands is None else (candidate if candidate is not None else path.goal_index)
+                return SegmentResult(g, path, stream, report, n_cand, repairs=tuple(repairs), goal_candidate=reached)
             if first is None:
                 first, t_fail = report, time.perf_counter()
             if report.reason not in REPAIRABLE or time.perf_counter() - t_fail > settings.time_budget_s:
@@ -380,7 +388,7 @@ class PlanningPipeline:
                                     facts=dict(first.facts)))
 
     @_stage(Stage.IK)
-    def _goal_candidates(self, g: SegmentGoal, checker, q0, candidate: int, cache: dict | None,
+    def _goal_candidates(self, g: SegmentGoal, checker, q0, candidate: int | None, cache: dict | None,
                          timing: dict) -> tuple[GoalCandidates | None, int]:
         if g.kind != "free":
             return None, 0
@@ -395,7 +403,7 @@ class PlanningPipeline:
             if cache is not None:
                 cache["all"] = cands
         n_cand = len(cands.configurations)
-        if candidate:
+        if candidate is not None:  # that one alone (a block's retry)
             if candidate >= n_cand:
                 raise Infeasible(f"{g.label}: no further goal candidate", code="no_path")
             cands = GoalCandidates(cands.configurations[candidate:candidate + 1], cands.costs[candidate:candidate + 1],
