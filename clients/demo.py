@@ -150,10 +150,14 @@ class PlanAhead:
         self._thread.start()
 
     def _run(self) -> None:
+        from planner.adl_catalog import ADL_TASKS
+
         start = self._start
+        table1 = {t.id for t in ADL_TASKS}
         try:
             for task in self._tasks:
-                o = AdlOutcome(task.id, task.table1_no, task.title, task.paper_verdict, False, "",
+                paper = task.paper_verdict if task.id in table1 else NOT_IN_TABLE_1
+                o = AdlOutcome(task.id, task.table1_no, task.title, paper, False, "",
                                not_executed=PLANNED_ONLY.get(task.id, ""), payload_kg=DEMO_REQUESTS.get(task.id, {}).get("payload_kg"))
                 if o.not_executed:
                     self._out.put((task, o, _plan_adl(self._client, task.id, self._seed, o, self._start), None, None))
@@ -199,6 +203,7 @@ PLANNED_ONLY = {
     "jar_lid": "kinematics only (caveat): shown, not executed",
     "drawer_open": "not a Table 1 ADL (door_open is the paper's oven/refrigerator): planned only",
 }
+NOT_IN_TABLE_1 = "not in Table 1"  # the paper column of drawer_open
 # What the demo asks beyond the ADL: hold_heavy with a 2 kg load (10 lb, the paper's, is over the arm's
 # rating: refused for payload_limit, as `adl-motion feasibility` shows).
 DEMO_REQUESTS = {"hold_heavy": {"payload_kg": 2.0}}
@@ -220,54 +225,58 @@ def run_demo(out_dir: Path = ROOT_OUT, seed: int = 1, progress=None) -> dict:
     serve = ["serve", "--listen", ep, "--workers", "1", "--heartbeat-ms", str(DEMO_HEARTBEAT_MS)]
     sim = ["sim-arm", "--connect", ep, "--watchdog-cycles", str(DEMO_WATCHDOG_CYCLES), "--q0", *map(str, HOME)]
     figures = None
-    with Children() as kids:
-        kids.start("the service (adl-motion serve)", serve, out_dir / "service.log")
-        kids.start("the simulated arm (adl-motion sim-arm)", sim, out_dir / "sim-arm.log")
-        client = _connect(ep, kids, "service_alive")
-        listener = None
-        try:
-            # the first plans are made while the simulated arm still starts (each names its start: HOME)
-            ahead = PlanAhead(client, tasks, seed, HOME)  # the arm starts at HOME (--q0)
-            say(f"service up on {ep}, planning (logs in {out_dir})")
-            _connect(ep, kids, "arm_alive", client)
-            say("simulated arm up")
-            listener = ArmStateListener(client)
-            for _ in tasks:
-                task, o, plan, traj, home = ahead.next()
-                outcomes.append(o)
-                if plan is None:
-                    say(f"{task.id}: infeasible ({o.reason}), planned in {o.plan_ms / 1000:.1f} s")
-                    continue
-                if o.not_executed:
-                    say(f"{task.id}: planned and verified in {o.plan_ms / 1000:.1f} s ({o.duration_s:.1f} s of motion "
-                        f"from HOME), not executed: {o.not_executed}")
-                    continue
-                if home is not None:
-                    ev = _execute_plan(client, listener, home)
-                    say(f"back to HOME first ({home['duration_s']:.1f} s of motion: {ev}): {task.id} is refused "
-                        "from where the previous ADL ended")
-                if figures is None and ahead.finished.is_set():  # every plan made: draw while the arm moves
-                    figures = Figures(out_dir, ahead.trajectories)
-                when = "while the arm moved" if trajectories else "before the first motion"
-                traj = trajectories[task.id] = _execute(client, listener, task.id, seed, o, traj)
-                q_arm = listener.q()
-                if q_arm is not None and o.executed == "done":
-                    goal_q = np.asarray(traj["q"][-1])
-                    o.final_error_mm = float(np.linalg.norm(kin.tcp(q_arm)[:3, 3] - kin.tcp(goal_q)[:3, 3]) * 1000)
-                say(f"{task.id}{'' if o.payload_kg is None else f' at {o.payload_kg:g} kg'}: planned in "
-                    f"{o.plan_ms / 1000:.1f} s ({when}){f'; {o.route}' if o.route else ''}, executed "
-                    f"{o.duration_s:.1f} s of motion: {o.executed or 'not executed'}"
-                    + (f" after {o.attempts} attempts" if o.attempts > 1 else ""))
-        finally:
-            if listener is not None:
-                listener.close()
-            client.close()
-    outcomes.sort(key=lambda o: o.table1_no)
-    workspace = _workspace(out_dir / "workspace", seed, say)
-    figs = figures.result(trajectories) if figures is not None else write_figures(out_dir, trajectories)
-    report = write_report(out_dir, outcomes, workspace, figs)
-    failed = [o.id for o in outcomes if o.paper_verdict == PAPER_FEASIBLE
-              and not (o.ok and (o.executed == "done" or o.not_executed))]
+    workspace = WorkspaceJob(out_dir / "workspace", seed, say)
+    try:
+        with Children() as kids:
+            kids.start("the service (adl-motion serve)", serve, out_dir / "service.log")
+            kids.start("the simulated arm (adl-motion sim-arm)", sim, out_dir / "sim-arm.log")
+            client = _connect(ep, kids, "service_alive")
+            listener = None
+            try:
+                # the first plans are made while the simulated arm still starts (each names its start: HOME)
+                ahead = PlanAhead(client, tasks, seed, HOME)  # the arm starts at HOME (--q0)
+                say(f"service up on {ep}, planning (logs in {out_dir})")
+                _connect(ep, kids, "arm_alive", client)
+                say("simulated arm up")
+                listener = ArmStateListener(client)
+                for _ in tasks:
+                    task, o, plan, traj, home = ahead.next()
+                    outcomes.append(o)
+                    if plan is None:
+                        say(f"{task.id}: infeasible ({o.reason}), planned in {o.plan_ms / 1000:.1f} s")
+                        continue
+                    if o.not_executed:
+                        say(f"{task.id}: planned and verified in {o.plan_ms / 1000:.1f} s ({o.duration_s:.1f} s of motion "
+                            f"from HOME), not executed: {o.not_executed}")
+                        continue
+                    if home is not None:
+                        ev = _execute_plan(client, listener, home)
+                        say(f"back to HOME first ({home['duration_s']:.1f} s of motion: {ev}): {task.id} is refused "
+                            "from where the previous ADL ended")
+                    if figures is None and ahead.finished.is_set():  # every plan made: draw while the arm moves
+                        figures = Figures(out_dir, ahead.trajectories)
+                    when = "while the arm moved" if trajectories else "before the first motion"
+                    workspace.start()  # no-op once started or when reused
+                    traj = trajectories[task.id] = _execute(client, listener, task.id, seed, o, traj)
+                    q_arm = listener.q()
+                    if q_arm is not None and o.executed == "done":
+                        goal_q = np.asarray(traj["q"][-1])
+                        o.final_error_mm = float(np.linalg.norm(kin.tcp(q_arm)[:3, 3] - kin.tcp(goal_q)[:3, 3]) * 1000)
+                    say(f"{task.id}{'' if o.payload_kg is None else f' at {o.payload_kg:g} kg'}: planned in "
+                        f"{o.plan_ms / 1000:.1f} s ({when}){f'; {o.route}' if o.route else ''}, executed "
+                        f"{o.duration_s:.1f} s of motion: {o.executed or 'not executed'}"
+                        + (f" after {o.attempts} attempts" if o.attempts > 1 else ""))
+            finally:
+                if listener is not None:
+                    listener.close()
+                client.close()
+        outcomes.sort(key=lambda o: o.table1_no)
+        figs = figures.result(trajectories) if figures is not None else write_figures(out_dir, trajectories)
+        report = write_report(out_dir, outcomes, workspace.result(), figs)
+        failed = [o.id for o in outcomes if o.paper_verdict == PAPER_FEASIBLE
+                  and not (o.ok and (o.executed == "done" or o.not_executed))]
+    finally:
+        workspace.close()  # a demo that ends early leaves no report job behind
     return {"ok": not failed, "endpoint": ep, "adls": [o.__dict__ for o in outcomes], "failed_feasible": failed,
             "report": str(report)}
 
@@ -371,31 +380,84 @@ def _route(plan: dict) -> str:
 DEMO_WORKSPACE = dict(samples=4000, orientations=6, stow_samples=3000, voxel_m=0.15)
 
 
-def _workspace(out: Path, seed: int, say) -> dict | None:
-    """The workspace report (figures, report.html, extents.json), reused when a previous demo wrote it
-    with the same options (delete the folder to recompute)."""
-    from dataclasses import asdict
+def _workspace_options(seed: int):
+    from reports.workspace import WorkspaceOptions
+
+    return WorkspaceOptions(seed=seed, **DEMO_WORKSPACE)
+
+
+def _workspace_main(out: str, seed: int, conn) -> None:
+    """The job's process: dies with the demo, yields the CPU to it, sends the report's document (or
+    the error) back."""
+    import os
 
     from planner.wire import jsonable
-    from reports.workspace import WorkspaceOptions, workspace_report
+    from reports.workspace import workspace_report
 
-    opts = WorkspaceOptions(seed=seed, **DEMO_WORKSPACE)
-    cached = out / "extents.json"
+    from .launcher import _die_with_parent
+
+    _die_with_parent()
+    os.nice(10)
     try:
-        prev = json.loads(cached.read_text())
-        if prev.get("options") == jsonable(asdict(opts)) and (out / "report.html").exists():
-            say(f"workspace report reused from {time.strftime('%Y-%m-%d %H:%M', time.localtime(cached.stat().st_mtime))} "
-                f"({out}; delete it to recompute)")
-            return {"ok": True, "cached": True, "report": str(out / "report.html")}
-    except (OSError, ValueError):
-        pass
-    try:
-        doc = workspace_report(out, opts)
-        say(f"workspace report written ({out}, reduced sample counts)")
-        return doc
+        conn.send(("ok", jsonable(workspace_report(Path(out), _workspace_options(seed)))))
     except Exception as e:  # noqa: BLE001 - the demo's ADL results stand without it
-        say(f"workspace report failed: {type(e).__name__}: {e}")
-        return {"ok": False, "error": f"{type(e).__name__}: {e}"}
+        conn.send(("error", f"{type(e).__name__}: {e}"))
+
+
+class WorkspaceJob:
+    """The workspace report (figures, report.html, extents.json): reused when a previous demo wrote it
+    with the same options (delete the folder to recompute), else made in a process of its own at low
+    priority while the arm moves (``start``), so that a fresh output folder costs the demo little time
+    of its own; ``result`` waits for it, ``close`` stops it if the demo ends first."""
+
+    def __init__(self, out: Path, seed: int, say):
+        from dataclasses import asdict
+
+        from planner.wire import jsonable
+
+        self.out, self.seed, self.say, self._proc, self._conn = out, seed, say, None, None
+        self.reused: dict | None = None
+        cached = out / "extents.json"
+        try:
+            prev = json.loads(cached.read_text())
+            if prev.get("options") == jsonable(asdict(_workspace_options(seed))) and (out / "report.html").exists():
+                self.reused = {"ok": True, "cached": True, "report": str(out / "report.html")}
+                say(f"workspace report reused from {time.strftime('%Y-%m-%d %H:%M', time.localtime(cached.stat().st_mtime))} "
+                    f"({out}; delete it to recompute)")
+        except (OSError, ValueError):
+            pass
+
+    def start(self) -> None:
+        import multiprocessing as mp
+
+        if self.reused is not None or self._proc is not None:
+            return
+        ctx = mp.get_context("spawn")
+        self._conn, child = ctx.Pipe(duplex=False)
+        self._proc = ctx.Process(target=_workspace_main, args=(str(self.out), self.seed, child), name="workspace", daemon=True)
+        self._proc.start()
+        child.close()
+        self.say("workspace report: being made while the arm moves (reduced sample counts)")
+
+    def result(self) -> dict:
+        if self.reused is not None:
+            return self.reused
+        self.start()
+        try:
+            kind, value = self._conn.recv()
+        except EOFError:
+            kind, value = "error", f"its process exited with code {self._proc.exitcode}"
+        self._proc.join(5)
+        if kind == "ok":
+            self.say(f"workspace report written ({self.out}, reduced sample counts)")
+            return value
+        self.say(f"workspace report failed: {value}")
+        return {"ok": False, "error": value}
+
+    def close(self) -> None:
+        if self._proc is not None and self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(5)
 
 
 def _connect(ep: str, kids, alive: str, client=None, wait_s: float = 60.0):
@@ -510,7 +572,8 @@ def write_report(out_dir: Path, outcomes: list[AdlOutcome], workspace: dict | No
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for o in outcomes:
         peak = f"J{int(np.argmax(o.peak_torque_nm)) + 1} {max(o.peak_torque_nm):.1f}" if o.peak_torque_nm else ""
-        ours = ("feasible" if o.ok else "infeasible") + (f" ({o.variant})" if o.variant else "") + (" *" if o.caveat else "")
+        ours = (("feasible" if o.ok else "infeasible") + (f" ({o.variant})" if o.variant else "")
+                + ("" if o.payload_kg is None else f" at {o.payload_kg:g} kg") + (" *" if o.caveat else ""))
         lines.append(f"| {o.table1_no} | {o.id} | {ours} | {o.reason} | {o.paper_verdict} | "
                      f"{o.plan_ms:.0f} | {o.duration_s:.1f} | {peak} | {o.energy_j:.1f} | "
                      f"{o.executed or ('planned only' if o.not_executed and o.ok else '-')} | "
@@ -564,7 +627,8 @@ def render_demo(doc: dict, console) -> None:
     for o in doc["adls"]:
         peak = f"J{int(np.argmax(o['peak_torque_nm'])) + 1} {max(o['peak_torque_nm']):.0f}" if o["peak_torque_nm"] else "-"
         ours = "[green]yes[/]" if o["ok"] else "[red]no[/]"
-        t.add_row(str(o["table1_no"]), o["id"], ours, "yes" if o["paper_verdict"] == "achieved" else "no",
+        paper = {"achieved": "yes", NOT_IN_TABLE_1: "-"}.get(o["paper_verdict"], "no")
+        t.add_row(str(o["table1_no"]), o["id"], ours, paper,
                   f"{o['plan_ms'] / 1000:.1f}", f"{o['duration_s']:.1f}" if o["ok"] else "-", peak,
                   o["executed"] or ("plan" if o.get("not_executed") and o["ok"] else "-"),
                   "-" if o["final_error_mm"] is None else f"{o['final_error_mm']:.2f}")

@@ -203,6 +203,8 @@ def _segment_extras(g: SegmentGoal) -> dict:
         out["hold_s"] = g.hold_s
     if g.margin_exceptions:
         out["margin_exceptions"] = [{"body": a, "scene_body": b, "margin_m": m} for a, b, m in g.margin_exceptions]
+    if g.grasp_tolerance is not None:  # the hand may turn about the handle by this, either way (rad)
+        out["grasp_freedom_rad"] = g.grasp_tolerance.turn_rad
     return out
 
 

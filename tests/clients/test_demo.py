@@ -50,3 +50,12 @@ def test_a_free_move_that_ends_in_another_goal_candidate_is_named():
     assert _route(doc) == "move in front of the oven handle: goal candidate 2 of 6"
     assert _route({"segments": [{"label": "x", "goal_candidate": 0, "n_goal_candidates": 3}]}) == ""
     assert _route({}) == ""
+
+
+def test_the_drawer_row_does_not_claim_the_papers_verdict(tmp_path):
+    from clients.demo import NOT_IN_TABLE_1
+
+    o = AdlOutcome("drawer_open", 6, "Opening/closing a drawer", NOT_IN_TABLE_1, True, "ok", duration_s=6.6,
+                   not_executed=PLANNED_ONLY["drawer_open"])
+    row = next(line for line in write_report(tmp_path, [o]).read_text().splitlines() if line.startswith("| 6 | drawer_open"))
+    assert "| not in Table 1 |" in row and "achieved" not in row

@@ -115,6 +115,7 @@ def test_where_the_nominal_grasp_is_blocked_the_turn_varies_along_the_swing(ahea
     for label in ("open the oven door 70 deg", "close the oven door"):
         seg = next(s for s in res.segments if s.goal.label == label)
         assert seg.path.planner == "ik_ladder" and seg.report.ok
+        assert res.to_dict()["segments"][res.segments.index(seg)]["grasp_freedom_rad"] == pytest.approx(math.radians(GRASP_FREEDOM_DEG))
         T, grip, R0 = _grip_frames(fk, seg.stream.q, doc)
         rel = grip - hinge
         radial = rel - np.outer(rel @ axis, axis)
@@ -229,3 +230,35 @@ def test_the_door_variant_is_chosen_by_whether_the_whole_task_can_be_followed(tm
     res = PlanningPipeline(rob, CollisionChecker(scene, rob)).run({"t": "blocked"}, np.array(HOME), oven_goals,
                                                                    PlannerSettings(seed=1), scene.name)
     assert res.ok, res.error
+
+
+def test_a_block_that_fails_from_the_candidate_ompl_reached_is_retried_from_the_best_one(planner, monkeypatch):
+    """The door held rigidly (no grasp freedom) from HOME: its pre-grasp pose has two collision-free
+    IK candidates, and the rigid swing follows only from the best one. OMPL (the real one) is aimed at
+    the second when it is given the whole goal region, as it may reach any of them: the block then
+    fails on the swing and is retried from each other candidate alone, the best one included, and
+    the plan says which one the free move ended in."""
+    from dataclasses import replace as _replace
+
+    import planner.pipeline as pipeline_module
+    from planner.task_compiler import _compile
+
+    real = pipeline_module.plan_free
+    aimed = []
+
+    def reaches_the_second(checker, q0, goals, lo, hi, settings):
+        aimed.append(len(goals))
+        if len(goals) > 1:
+            return _replace(real(checker, q0, goals[1:2], lo, hi, settings), goal_index=1)
+        return real(checker, q0, goals, lo, hi, settings)
+
+    monkeypatch.setattr(pipeline_module, "plan_free", reaches_the_second)
+    pipe = planner.pipeline("kitchen")
+    task = get_task("door_open")
+    goals = _compile(task, task.variants[0].steps, pipe.checker.scene, planner.kin.tcp(np.array(HOME)), None, 0.0,
+                     grasp_freedom_deg=0.0)
+    res = pipe.run({"t": "retry"}, np.array(HOME), goals, PlannerSettings(seed=1), "kitchen")
+    assert res.ok, res.error
+    assert aimed[0] >= 2 and aimed[1:] == [1]  # the whole region first, then one candidate alone
+    first = res.to_dict()["segments"][0]
+    assert first["goal_candidate"] == 0 and first["n_goal_candidates"] == aimed[0]
