@@ -225,11 +225,12 @@ def run_demo(out_dir: Path = ROOT_OUT, seed: int = 1, progress=None) -> dict:
     serve = ["serve", "--listen", ep, "--workers", "1", "--heartbeat-ms", str(DEMO_HEARTBEAT_MS)]
     sim = ["sim-arm", "--connect", ep, "--watchdog-cycles", str(DEMO_WATCHDOG_CYCLES), "--q0", *map(str, HOME)]
     figures = None
-    workspace = WorkspaceJob(out_dir / "workspace", seed, say)
+    workspace = None
     try:
         with Children() as kids:
             kids.start("the service (adl-motion serve)", serve, out_dir / "service.log")
             kids.start("the simulated arm (adl-motion sim-arm)", sim, out_dir / "sim-arm.log")
+            workspace = WorkspaceJob(out_dir / "workspace", seed, say)  # its imports while the children start
             client = _connect(ep, kids, "service_alive")
             listener = None
             try:
@@ -276,7 +277,8 @@ def run_demo(out_dir: Path = ROOT_OUT, seed: int = 1, progress=None) -> dict:
         failed = [o.id for o in outcomes if o.paper_verdict == PAPER_FEASIBLE
                   and not (o.ok and (o.executed == "done" or o.not_executed))]
     finally:
-        workspace.close()  # a demo that ends early leaves no report job behind
+        if workspace is not None:
+            workspace.close()  # a demo that ends early leaves no report job behind
     return {"ok": not failed, "endpoint": ep, "adls": [o.__dict__ for o in outcomes], "failed_feasible": failed,
             "report": str(report)}
 
