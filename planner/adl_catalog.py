@@ -245,9 +245,9 @@ ADL_TASKS: tuple[AdlTask, ...] = (
                   "the swing and carries the door with its handle (attached, its hinge resistance as a 1.5 kg "
                   "payload). The grasp may turn about the handle by up to 45 deg, because the turn decides on which "
                   "side of the handle the wrist hangs, and so whether it meets the mount column: the planner holds "
-                  "the target's grasp where it can be followed and otherwise lets the turn change along the swing "
-                  "(planner/constrained_path.py; the grasp itself is taken at the first of 0, +-15, +-30, +-45 deg "
-                  "from which the whole task follows). The variant is the first whose whole task can be followed: "
+                  "a turn through the swing where one can be followed (the first of 0, +-15, +-30, +-45 deg) and "
+                  "otherwise lets the turn change along the swing (planner/constrained_path.py). The variant is "
+                  "the first whose whole task can be followed: "
                   "the refrigerator (vertical hinge, 60 deg; variant fridge) when the oven's swing cannot. The "
                   "drawer is its own entry (drawer_open).",
             variants=(Variant("oven", _OVEN, GRASP_FREEDOM_DEG), Variant("fridge", _FRIDGE, GRASP_FREEDOM_DEG))),

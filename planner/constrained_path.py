@@ -12,7 +12,10 @@ a ladder over turns on a grid of ``turn_step_rad``: each rung's configuration is
 (``InverseKinematics.solve_local``, branch-continuous) from the best neighbouring rung of the
 previous sample, the turn changes by at most one grid step per sample, and the cost is joint motion
 plus a penalty for clearance under ``CLEARANCE_WANTED_M`` (the wrist keeps away from the mount
-column and the user when it can). Units: m, rad; poses are 4x4 TCP poses in the arm's base frame.
+column and the user when it can). The chosen turns are then averaged along the path where that
+stays clear (``_smoothed``) and the path keeps a waypoint per nominal pose only: the time law slows
+down for every corner a staircase of grid steps would make. Units: m, rad; poses are 4x4 TCP poses
+in the arm's base frame.
 
 ``check_on_handle`` is the verifier's side: on every setpoint the TCP stays within
 ``position_m`` of the nominal path, the turn within +-``turn_rad`` and the handle's direction
@@ -42,6 +45,7 @@ CLEARANCE_WANTED_M = 0.03
 CLEARANCE_WEIGHT = 0.2
 TURN_WEIGHT = 0.1
 NOMINAL_WEIGHT = 0.2
+SMOOTH_SAMPLES = 31  # the chosen turns are averaged over this many samples (``_smoothed``)
 BEAM = 24  # rungs kept per sample (the best by cost): about the whole ladder at the default step
 # The follower keeps the turn this far inside the tolerance: the smoothed stream leaves the planned
 # polyline by a little, and the verifier checks the tolerance itself.
@@ -92,12 +96,14 @@ def turn_and_tilt(T_nominal: np.ndarray, T: np.ndarray) -> tuple[float, float]:
     return math.atan2(R[0, 2] - R[2, 0], R[0, 0] + R[2, 2]), math.acos(max(-1.0, min(1.0, float(R[1, 1]))))
 
 
-def _dense(tcp_poses) -> list[np.ndarray]:
-    """The nominal poses with IK samples no farther apart than ``interpolate_poses``'s steps."""
-    out = [np.asarray(tcp_poses[0], float)]
+def _dense(tcp_poses) -> tuple[list[np.ndarray], list[int]]:
+    """The nominal poses with IK samples no farther apart than ``interpolate_poses``'s steps, and the
+    indices of the nominal poses among them."""
+    out, at = [np.asarray(tcp_poses[0], float)], [0]
     for A, B in zip(tcp_poses[:-1], tcp_poses[1:]):
         out.extend(interpolate_poses(np.asarray(A, float), np.asarray(B, float))[1:])
-    return out
+        at.append(len(out) - 1)
+    return out, at
 
 
 def follow_with_turn(checker, ik: InverseKinematics, start: np.ndarray, tcp_poses, tol: GraspTolerance,
@@ -107,7 +113,7 @@ def follow_with_turn(checker, ik: InverseKinematics, start: np.ndarray, tcp_pose
     ``unreachable`` or ``cartesian_discontinuity`` (at the sample where every turn fails, with the
     facts of the best failure) as ``plan_cartesian`` does."""
     t0 = time.perf_counter()
-    poses = _dense(tcp_poses)
+    poses, at = _dense(tcp_poses)
     n = len(poses) - 1
     q0 = np.asarray(start, float)
     turn0, _ = turn_and_tilt(poses[0], ik.kin.tcp(q0))
@@ -158,7 +164,13 @@ def follow_with_turn(checker, ik: InverseKinematics, start: np.ndarray, tcp_pose
             _fail(checker, what, k, n, poses[k], reasons, prev, bound)
         layers.append(sorted(rungs, key=lambda r: r.cost)[:BEAM])
     chosen = _chosen(layers)
-    W = np.array([r.q for r in chosen])
+    turns = np.array([r.turn for r in chosen])
+    W = _smoothed(checker, ik, poses, turns, chosen[0].q, tol)
+    if W is None:
+        W = np.array([r.q for r in chosen])
+    # the path's waypoints at the nominal poses only: the samples between were for the IK's continuity,
+    # and every extra corner is one the time law slows down for (the edges are checked below)
+    W = W[at]
     for k in range(1, len(W)):
         if not checker.motion_valid(W[k - 1], W[k]):
             rep = _closest_of(checker, W[k - 1], W[k])
@@ -168,6 +180,25 @@ def follow_with_turn(checker, ik: InverseKinematics, start: np.ndarray, tcp_pose
     return JointPath(W, "cartesian", "ik_ladder", time.perf_counter() - t0,
                      notes=(f"grasp turn {math.degrees(min(r.turn for r in chosen)):+.0f}.."
                             f"{math.degrees(max(r.turn for r in chosen)):+.0f} deg",))
+
+
+def _smoothed(checker, ik: InverseKinematics, poses, turns: np.ndarray, q0: np.ndarray, tol: GraspTolerance) -> np.ndarray | None:
+    """The ladder's turns averaged over SMOOTH_SAMPLES (a staircase of grid steps makes joint-space
+    corners the time law must slow down for), its ends kept, followed again by the local IK from
+    ``q0``; None where the smoothed turns meet a body, a flip or the end of reach (the ladder's own
+    path then stands)."""
+    k = SMOOTH_SAMPLES
+    pad = np.r_[np.full(k // 2, turns[0]), turns, np.full(k // 2, turns[-1])]
+    smooth = np.convolve(pad, np.ones(k) / k, mode="valid")
+    smooth[0], smooth[-1] = turns[0], turns[-1]
+    out = [np.asarray(q0, float)]
+    for T, t in zip(poses[1:], smooth[1:]):
+        q = ik.solve_local(ik.tcp_to_flange(_turned(T, t, tol.axis_point_tcp)), out[-1])
+        if q is None or float(np.max(np.abs(q - out[-1]))) > MAX_JOINT_STEP_RAD:
+            return None
+        out.append(q)
+    W = np.array(out)
+    return W if bool(np.all(checker.clearances(W) >= 0.0)) else None
 
 
 def _chosen(layers: list[list[_Rung]]) -> list[_Rung]:

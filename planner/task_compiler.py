@@ -138,15 +138,17 @@ def _grasp_search(task: AdlTask, variant: Variant, scene, start_key: tuple, robo
     followed (``_task_follows``); None if from none.
 
     The turn at the grasp decides where the free move ends (which side of the handle the wrist
-    hangs at the start of the swing); through the swing the turn then varies within the same
-    freedom (``planner.constrained_path``), so the search is short: the target's own grasp (0)
-    follows wherever a turn that changes on the way clears the mount column."""
+    hangs at the start of the swing). First every turn held through the swing (the least wrist
+    motion: on the oven moved 16 cm ahead, a 15 deg turn held swings in 14.6 s, the target's grasp
+    turning on the way in 15.6 s), then every turn with the turn free to change along the swing
+    within the freedom (``planner.constrained_path``), where no held turn clears the mount column."""
     ik = InverseKinematics(robot)
     start = np.array(start_key).reshape(4, 4)
-    for turn in grasp_turns(variant.grasp_freedom_deg):
-        goals = _compile(task, variant.steps, scene, start, None, turn, grasp_freedom_deg=variant.grasp_freedom_deg)
-        if _task_follows(goals, scene, robot, ik):
-            return turn
+    for freedom in dict.fromkeys((0.0, variant.grasp_freedom_deg)):
+        for turn in grasp_turns(variant.grasp_freedom_deg):
+            goals = _compile(task, variant.steps, scene, start, None, turn, grasp_freedom_deg=freedom)
+            if _task_follows(goals, scene, robot, ik):
+                return turn
     return None
 
 

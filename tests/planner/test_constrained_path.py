@@ -27,7 +27,7 @@ from planner.path_planning import PlannerSettings, plan_cartesian
 from planner.pipeline import PlanningPipeline
 from planner.robot_model import RobotModel
 from planner.scene import Scene
-from planner.task_compiler import choose_variant, compile_task
+from planner.task_compiler import _compile, _task_follows, choose_variant, compile_task, grasp_turns
 from tests.planner.test_assistance_adls import KITCHEN, MOUNT, fk, oven_plan, planner  # noqa: F401 - fixtures
 
 OVEN_HANDLE = next(b for b in KITCHEN["bodies"] if b["name"] == "oven_handle")
@@ -43,19 +43,19 @@ def _scene(tmp_path, name: str, edit) -> tuple[Scene, dict]:
 
 
 def _oven_ahead(doc):
-    """The oven 16 cm further ahead and 3 cm lower, alone: the target's own grasp held through the
-    swing runs the arm into the mount column / the user (checked below)."""
+    """The oven 16 cm further ahead and 8 cm lower, alone: no grasp turn held through the swing can
+    be followed (checked below)."""
     doc["bodies"] = [b for b in doc["bodies"] if not b["name"].startswith("fridge")]
     doc["targets"] = [t for t in doc["targets"] if t["name"] == "oven_handle"]
     for b in doc["bodies"]:
         if b["name"].startswith("oven"):
             b["pose"]["position"][0] += 0.16
-            b["pose"]["position"][2] -= 0.03
+            b["pose"]["position"][2] -= 0.08
             if "articulation" in b:
                 b["articulation"]["point"][0] += 0.16
-                b["articulation"]["point"][2] -= 0.03
+                b["articulation"]["point"][2] -= 0.08
     doc["targets"][0]["position"][0] += 0.16
-    doc["targets"][0]["position"][2] -= 0.03
+    doc["targets"][0]["position"][2] -= 0.08
 
 
 @pytest.fixture(scope="module")
@@ -95,15 +95,20 @@ def _turn_about_handle(T, R0, hinge_axis, angle):
 
 
 def test_where_the_nominal_grasp_is_blocked_the_turn_varies_along_the_swing(ahead, fk):
-    """Held at the target's own grasp the whole swing is blocked (the rigid IK chain fails on the
-    opening arc from every clear pre-grasp configuration), so the follower turns the hand about the
-    handle as the door drops: the plan verifies, and on every 4 ms setpoint (pinocchio FK) the
+    """Held at any grasp turn (0, +-15, +-30, +-45 deg) the swing is blocked (at the target's own the
+    rigid IK chain fails on the opening arc), so the follower turns the hand about the handle as the
+    door drops: the plan verifies, and on every 4 ms setpoint (pinocchio FK) the
     handle point the hand holds is within 1 cm of its circle about the hinge, the turn is within
     +-GRASP_FREEDOM_DEG and actually changes along the swing, and the handle's direction stays put."""
     scene, doc, pipe, goals, res = ahead
     ik = InverseKinematics(pipe.robot)
     opening_goal = next(g for g in goals if g.label.startswith("open the oven"))
     grasp = next(s for s in res.segments if s.goal.label == "grasp the oven handle")
+    task = get_task("door_open")
+    start = pipe.kin.tcp(np.array(HOME))
+    for turn in grasp_turns(GRASP_FREEDOM_DEG):
+        held = _compile(task, task.variants[0].steps, scene, start, None, turn, grasp_freedom_deg=0.0)
+        assert not _task_follows(held, scene, pipe.robot, ik), math.degrees(turn)
     with pytest.raises(Infeasible) as e:
         plan_cartesian(pipe.segment_checker(opening_goal), ik, grasp.stream.q[-1], opening_goal.poses, "rigid")
     assert e.value.code in ("collision", "cartesian_discontinuity", "unreachable")
@@ -241,7 +246,6 @@ def test_a_block_that_fails_from_the_candidate_ompl_reached_is_retried_from_the_
     from dataclasses import replace as _replace
 
     import planner.pipeline as pipeline_module
-    from planner.task_compiler import _compile
 
     real = pipeline_module.plan_free
     aimed = []
