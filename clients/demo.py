@@ -1,17 +1,24 @@
 """`adl-motion demo` (what `make demo` runs): the main job on embedded defaults.
 
 Starts the service and the MuJoCo-simulated arm as separate processes (zenoh peers on loopback,
-no router, no hardware), runs every Table 1 ADL through the service, executes the ones that
-planned on the simulated arm, prints a table (ADL, our verdict and reason, the paper's verdict,
-planning ms, duration, peak torque, final error) and writes figures and a report to demo-out/.
-Exits non-zero if an ADL the paper achieved fails to plan or to execute.
+no router, no hardware), plans every Table 1 ADL through the service and executes them on the
+simulated arm (hold_heavy with a 2 kg load, ``DEMO_REQUESTS``), except the ones it only plans and
+verifies (``PLANNED_ONLY``: the kinematics-only hold_medicine and jar_lid, and drawer_open beside
+Table 1; each line and the report say so), prints a table (ADL, our verdict and reason, the
+paper's verdict, planning ms, duration, peak torque, final error) and writes figures and a report
+to demo-out/. Exits non-zero if an ADL the paper achieved fails to plan or to execute.
+
+Where the time goes (issue 17; measured on this shared 2-core VM): about 96 s are the executed
+motions in real time (the order with the least chained motion, ``DEMO_ORDER``), about 8 s the
+service's start-up, 4-7 s the first plan (a cold planning worker), the rest well under a second
+between motions; the workspace report is reused, or made while the arm moves (``WorkspaceJob``).
 
 The ADLs run one after the other as a user would ask for them, each from where the previous one
 ended (no return home in between). Planning overlaps the motions: a thread plans each ADL from the
-end of the previous plan while the arm executes (``PlanAhead``), the report's figures are drawn
-while the last motions run, and a cached workspace report is reused. Every execution starts with a
-connection verified from the arm's measured state (``connect``); a plan made ahead whose start the
-arm is not at is re-planned from the arm.
+end of the previous plan while the arm executes, the first ones while the arm still starts
+(``PlanAhead``), and the report's figures are drawn while the last motions run. Every execution
+starts with a connection verified from the arm's measured state (``connect``); a plan made ahead
+whose start the arm is not at is re-planned from the arm.
 
 This shared VM loses its CPU for 40-150 ms at a time, longer than the product's 40 ms heartbeat
 and the arm's 3-cycle (12 ms) watchdog: the demo runs the service with a 250 ms heartbeat and the

@@ -56,8 +56,9 @@ TURN_SLACK_RAD = math.radians(2.0)
 class GraspTolerance:
     """A handle grasp's freedom on a ``poses`` segment (the TCP y axis along the handle).
 
-    ``turn_rad``: the hand may turn about the handle by up to this, either way, from the nominal
-    poses; ``turn_step_rad``: by at most this between IK samples (at most 5 mm / 2 deg apart);
+    ``turn_rad``: the hand may turn about the handle by up to this, either way, from the target's
+    own grasp; the nominal poses carry ``grasp_turn_rad`` of it already (the grasp taken turned), so
+    a turn t from them is allowed where |grasp_turn_rad + t| <= turn_rad; ``turn_step_rad``: by at most this between IK samples (at most 5 mm / 2 deg apart);
     ``end_turn_rad``: the turn the segment ends at (None: any; 0 where the hand lets go as it
     grasped); ``axis_point_tcp``: a point of the handle's axis in the TCP frame (m), about which
     the hand turns. Checked on every setpoint: that point within ``position_m`` of its nominal
@@ -69,6 +70,7 @@ class GraspTolerance:
     position_m: float = 0.01
     tilt_rad: float = math.radians(2.0)
     axis_point_tcp: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    grasp_turn_rad: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -119,6 +121,7 @@ def follow_with_turn(checker, ik: InverseKinematics, start: np.ndarray, tcp_pose
     turn0, _ = turn_and_tilt(poses[0], ik.kin.tcp(q0))
     step = tol.turn_step_rad
     bound = max(0.0, tol.turn_rad - TURN_SLACK_RAD)
+    lo, hi = -bound - tol.grasp_turn_rad, bound - tol.grasp_turn_rad  # from the nominal poses
     end = tol.end_turn_rad
     layers: list[list[_Rung]] = [[_Rung(turn0, q0, 0.0, -1)]]
     for k in range(1, n + 1):
@@ -129,7 +132,7 @@ def follow_with_turn(checker, ik: InverseKinematics, start: np.ndarray, tcp_pose
             j0 = round(r.turn / step)
             for j in (j0 - 1, j0, j0 + 1):
                 turn = j * step
-                if abs(turn) > bound + 1e-12 or abs(turn - r.turn) > 1.5 * step + 1e-12:
+                if not lo - 1e-12 <= turn <= hi + 1e-12 or abs(turn - r.turn) > 1.5 * step + 1e-12:
                     continue
                 if end is not None and abs(turn - end) > left * step + 1e-9:
                     continue  # could not come back to the end turn in the samples left
@@ -266,10 +269,12 @@ class HandleDeviation:
     tilt_at: int
 
 
-def handle_deviation(kin: Kinematics, Q: np.ndarray, tcp_poses, point_tcp=(0.0, 0.0, 0.0)) -> HandleDeviation:
+def handle_deviation(kin: Kinematics, Q: np.ndarray, tcp_poses, point_tcp=(0.0, 0.0, 0.0),
+                     grasp_turn_rad: float = 0.0) -> HandleDeviation:
     """Each setpoint against the nearest point of the nominal path: ``point_tcp`` (the handle's axis
     point) against the polyline of its nominal positions, the orientation against the nominal one
-    interpolated (geodesically) along the nearest piece."""
+    interpolated (geodesically) along the nearest piece; the turn counted from the target's own
+    grasp (the nominal poses carry ``grasp_turn_rad``)."""
     N = np.asarray([np.asarray(T, float) for T in tcp_poses])
     P = kin.tcp_batch(np.asarray(Q, float))
     p = np.asarray(point_tcp, float)
@@ -288,7 +293,7 @@ def handle_deviation(kin: Kinematics, Q: np.ndarray, tcp_poses, point_tcp=(0.0, 
     w = Rotation.from_matrix(rel).as_rotvec()
     Rn = N[m, :3, :3] @ Rotation.from_rotvec(w[m] * sm[:, None]).as_matrix()
     R = np.einsum("sji,sjk->sik", Rn, P[:, :3, :3])  # actual in the nominal frame
-    turns = np.abs(np.arctan2(R[:, 0, 2] - R[:, 2, 0], R[:, 0, 0] + R[:, 2, 2]))
+    turns = np.abs(np.arctan2(R[:, 0, 2] - R[:, 2, 0], R[:, 0, 0] + R[:, 2, 2]) + grasp_turn_rad)
     tilts = np.arccos(np.clip(R[:, 1, 1], -1.0, 1.0))
     a, b, c = int(pos.argmax()), int(turns.argmax()), int(tilts.argmax())
     return HandleDeviation(float(pos[a]), a, float(turns[b]), b, float(tilts[c]), c)
@@ -296,9 +301,10 @@ def handle_deviation(kin: Kinematics, Q: np.ndarray, tcp_poses, point_tcp=(0.0, 
 
 def check_on_handle(report: VerificationReport, stream, kin: Kinematics, tcp_poses, tol: GraspTolerance) -> VerificationReport:
     """``report`` failed with ``grasp_constraint`` where some setpoint leaves the handle: the TCP
-    farther than ``tol.position_m`` from the nominal path, the turn beyond +-``tol.turn_rad``, or
+    farther than ``tol.position_m`` from the nominal path, the turn beyond +-``tol.turn_rad`` of the
+    target's own grasp, or
     the handle's direction tilted more than ``tol.tilt_rad``."""
-    dev = handle_deviation(kin, stream.q, tcp_poses, tol.axis_point_tcp)
+    dev = handle_deviation(kin, stream.q, tcp_poses, tol.axis_point_tcp, tol.grasp_turn_rad)
     facts = dict(off_path_mm=round(dev.position_m * 1000, 2), turn_deg=round(math.degrees(dev.turn_rad), 2),
                  tilt_deg=round(math.degrees(dev.tilt_rad), 2), position_tolerance_mm=round(tol.position_m * 1000, 2),
                  grasp_freedom_deg=round(math.degrees(tol.turn_rad), 2), tilt_tolerance_deg=round(math.degrees(tol.tilt_rad), 2))

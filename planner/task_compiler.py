@@ -139,16 +139,20 @@ def _grasp_search(task: AdlTask, variant: Variant, scene, start_key: tuple, robo
 
     The turn at the grasp decides where the free move ends (which side of the handle the wrist
     hangs at the start of the swing). First every turn held through the swing (the least wrist
-    motion: on the oven moved 16 cm ahead, a 15 deg turn held swings in 14.6 s, the target's grasp
-    turning on the way in 15.6 s), then every turn with the turn free to change along the swing
-    within the freedom (``planner.constrained_path``), where no held turn clears the mount column."""
+    motion: on the oven moved 16 cm ahead and 3 cm lower, a 15 deg turn held swings in 14.6 s, the
+    target's grasp turning on the way in 15.6 s), then, where no held turn can be followed, the
+    target's own grasp with the turn free to change along the swing within the whole freedom
+    (``planner.constrained_path``). Only from the target's grasp: its +-45 deg already span the held
+    turns', and each further start costs a failed search 1-2 s (the blocked oven of the tests:
+    held turns 2.2 s, the ladder 1.3 s from the target's grasp, 10.3 s from all seven)."""
     ik = InverseKinematics(robot)
     start = np.array(start_key).reshape(4, 4)
-    for freedom in dict.fromkeys((0.0, variant.grasp_freedom_deg)):
-        for turn in grasp_turns(variant.grasp_freedom_deg):
-            goals = _compile(task, variant.steps, scene, start, None, turn, grasp_freedom_deg=freedom)
-            if _task_follows(goals, scene, robot, ik):
-                return turn
+    tries = [(turn, 0.0) for turn in grasp_turns(variant.grasp_freedom_deg)]
+    if variant.grasp_freedom_deg:
+        tries.append((0.0, variant.grasp_freedom_deg))
+    for turn, freedom in tries:
+        if _task_follows(_compile(task, variant.steps, scene, start, None, turn, grasp_freedom_deg=freedom), scene, robot, ik):
+            return turn
     return None
 
 
@@ -371,7 +375,8 @@ def _compile(task: AdlTask, steps: tuple[Step, ...], scene, start_tcp_base: np.n
         tol = None
         if st.grasp_turn and grasp_freedom_deg:
             lets_go = n_step + 1 < len(steps) and steps[n_step + 1].kind == "release"
-            tol = GraspTolerance(math.radians(grasp_freedom_deg), end_turn_rad=0.0 if lets_go else None, axis_point_tcp=axis_point)
+            tol = GraspTolerance(math.radians(grasp_freedom_deg), end_turn_rad=0.0 if lets_go else None, axis_point_tcp=axis_point,
+                                 grasp_turn_rad=grasp_turn_rad)
         out.append(segment("poses", label, seg_allow, poses=tuple(to_base(G) for G in poses_w), grasp_tolerance=tol))
         T = poses_w[-1]
     return out
