@@ -18,7 +18,7 @@ import yaml
 
 from core.arm import HOME
 from core.errors import Infeasible
-from planner.adl_catalog import GRASP_FREEDOM_DEG, get_task
+from planner.adl_catalog import DOOR_RESISTANCE_KG, GRASP_FREEDOM_DEG, get_task
 from planner.collision import CollisionChecker
 from planner.constrained_path import check_on_handle
 from planner.goals import resolve_pose
@@ -99,7 +99,8 @@ def test_where_the_nominal_grasp_is_blocked_the_turn_varies_along_the_swing(ahea
     rigid IK chain fails on the opening arc), so the follower turns the hand about the handle as the
     door drops: the plan verifies, and on every 4 ms setpoint (pinocchio FK) the
     handle point the hand holds is within 1 cm of its circle about the hinge, the turn is within
-    +-GRASP_FREEDOM_DEG and actually changes along the swing, and the handle's direction stays put."""
+    +-GRASP_FREEDOM_DEG and actually changes along the swing, and the handle's direction stays put;
+    the simulated arm's independent monitor finds nothing wrong with the stream."""
     scene, doc, pipe, goals, res = ahead
     ik = InverseKinematics(pipe.robot)
     opening_goal = next(g for g in goals if g.label.startswith("open the oven"))
@@ -135,6 +136,12 @@ def test_where_the_nominal_grasp_is_blocked_the_turn_varies_along_the_swing(ahea
     opening, closing = turns
     assert np.ptp(opening) >= 5.0  # not one rigid turn: it changes on the way
     assert abs(opening[0]) <= 0.5 and abs(closing[-1]) <= 0.5  # grasped and let go at the target's own turn
+    # the whole stream, by the simulated arm's independent monitor (limits, torques with the door's
+    # resistance on every setpoint, clearance of the arm to the user and the wheelchair, near-user speed)
+    from clients.invariants import InvariantMonitor
+
+    mon = InvariantMonitor(scene_doc=scene.export("base"), payload_kg=DOOR_RESISTANCE_KG, check_groups=("user", "wheelchair"))
+    assert mon.check_stream(res.stream.q, res.stream.qd, res.stream.qdd) == []
 
 
 def test_the_verifier_refuses_a_stream_that_leaves_the_handle(ahead):
