@@ -112,7 +112,9 @@ class PlanResult:
                  "peak_torque_nm": [float(v) for v in s.report.peak_torque_nm],
                  "timing_ms": {k: round(v, 3) for k, v in s.timing_ms.items()},
                  "min_clearance_m": s.report.min_clearance_m, "max_tcp_speed_mps": s.report.max_tcp_speed_mps,
-                 "repairs": list(s.repairs), **_segment_extras(s.goal)}
+                 "repairs": list(s.repairs), **_segment_extras(s.goal),
+                 **({} if s.goal_candidate is None else {"goal_candidate": s.goal_candidate, "n_goal_candidates": s.n_goal_candidates}),
+                 **({"path_notes": list(s.path.notes)} if s.path.notes else {})}
                 for s in self.segments
             ],
             "stop": None if self.stop is None else {
@@ -154,6 +156,8 @@ def _segment_extras(g: SegmentGoal) -> dict:
         out["hold_s"] = g.hold_s
     if g.margin_exceptions:
         out["margin_exceptions"] = [{"body": a, "scene_body": b, "margin_m": m} for a, b, m in g.margin_exceptions]
+    if g.grasp_tolerance is not None:  # the hand may turn about the handle by this, either way (rad)
+        out["grasp_freedom_rad"] = g.grasp_tolerance.turn_rad
     return out
 
 
@@ -240,13 +244,15 @@ class PlanningPipeline:
 
         Which IK solution the free move ends in decides whether the Cartesian moves can be followed
         (an arc may run the wrist into the mount on one branch and not on another), so on a
-        Cartesian failure the block is retried with the free move's next goal candidate, best cost
-        first, as task-level planners do. The first error is reported if every candidate fails.
+        Cartesian failure the block is retried with each other goal candidate alone (the best
+        by cost one included if OMPL reached another), best cost first, as task-level planners do.
+        The first error is reported if every candidate fails.
         """
         first_err: AdlMotionError | None = None
         head = goals[block.start]
         n_try = MAX_BLOCK_RETRIES if head.kind == "free" and len(block) > 1 else 1
         resolved: GoalCandidates | None = None  # the free move's goal candidates, resolved once for every attempt
+        order: list[int | None] = [None]  # every candidate (OMPL's goal region), then each other alone
         for attempt in range(n_try):
             out: list[SegmentResult] = []
             q = q0
@@ -254,7 +260,7 @@ class PlanningPipeline:
                 for i in block:
                     g = goals[i]
                     s = replace(settings, seed=settings.seed + i)
-                    res = self._segment(g, q, s, timing, candidate=attempt if i == block.start else 0,
+                    res = self._segment(g, q, s, timing, candidate=order[attempt] if i == block.start else None,
                                         resolved=resolved if i == block.start else None)
                     out.append(res)
                     q = res.stream.q[-1]
@@ -265,13 +271,15 @@ class PlanningPipeline:
                 if not out:
                     break  # the free move itself failed: other candidates were already its goal region
                 resolved = out[0].goal_candidates
-                if attempt + 1 >= out[0].n_goal_candidates:
+                if attempt == 0:
+                    order += [k for k in range(out[0].n_goal_candidates) if k != out[0].goal_candidate]
+                if attempt + 1 >= len(order):
                     break
         raise first_err
 
     # -- one segment -------------------------------------------------------------------------------
     def _segment(self, g: SegmentGoal, q0: np.ndarray, settings: PlannerSettings, timing: dict,
-                 candidate: int = 0, resolved: GoalCandidates | None = None) -> SegmentResult:
+                 candidate: int | None = None, resolved: GoalCandidates | None = None) -> SegmentResult:
         own = dict.fromkeys(SEGMENT_TIMING, 0.0)
         try:
             res = self._segment_stages(SegmentWork(g, self.segment_checker(g), q0, settings, candidate, resolved), own)
@@ -310,8 +318,10 @@ class PlanningPipeline:
             done = run_stages(timed, replace(work, tight=step.tight), timing)
             report = done.report
             if report.ok:
+                reached = None if done.candidates is None else (work.candidate if work.candidate is not None
+                                                                else done.path.goal_index)
                 return SegmentResult(g, done.path, done.stream, report, done.n_candidates, repairs=tuple(repairs),
-                                     goal_candidates=done.resolved)
+                                     goal_candidates=done.resolved, goal_candidate=reached)
             if first is None:
                 first, t_fail = report, time.perf_counter()
             if report.reason not in REPAIRABLE or time.perf_counter() - t_fail > settings.time_budget_s:
@@ -339,7 +349,7 @@ REPAIR_STEPS = (RepairStep(False, False), RepairStep(True, False), RepairStep(Fa
 # A stream that breaks these can come from the blend, the time law or the follower; the others
 # (an inconsistent stream, a goal not reached) are not the smoothing's doing.
 REPAIRABLE = frozenset({"collision", "speed_limit", "torque_limit", "velocity_limit", "acceleration_limit", "jerk_limit",
-                        "joint_limits", "orientation_constraint"})
+                        "joint_limits", "orientation_constraint", "grasp_constraint"})
 
 
 def _blocks(goals: list[SegmentGoal]) -> list[range]:

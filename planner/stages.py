@@ -25,6 +25,7 @@ from core.errors import AdlMotionError, Infeasible, InvalidInput, Stage
 from core.poses import pose_error
 
 from .collision import AttachedObject, CollisionChecker
+from .constrained_path import GraspTolerance, check_on_handle, plan_poses
 from .goals import GoalCandidates, rank_configurations, resolve_pose
 from .kinematics import Kinematics
 from .parameterization import TimedTrajectory, parameterize
@@ -59,6 +60,7 @@ class SegmentGoal:
     margin_exceptions: tuple[tuple[str, str, float], ...] = ()
     max_speed_mps: float | None = None  # cap on the TCP and carried-object speed through the segment
     hold_s: float = 0.0  # rest at the segment's end this long (the user takes the bite), inside its stream
+    grasp_tolerance: GraspTolerance | None = None  # poses: the hand may turn about the handle it holds (constrained_path)
 
     def __post_init__(self):
         freeze_arrays(self)  # read-only: a frozen value is not changed through its arrays
@@ -75,6 +77,7 @@ class SegmentResult:
     repairs: tuple[str, ...] = ()  # what was redone after a verification failure (pipeline's REPAIR_STEPS)
     # every goal candidate of a free move (resolved once; the block retry plans to the next one)
     goal_candidates: GoalCandidates | None = field(default=None, repr=False, compare=False)
+    goal_candidate: int | None = None  # a free move: which of its goal candidates (best cost first) it ends in
 
 
 @dataclass(frozen=True)
@@ -85,7 +88,7 @@ class SegmentWork:
     checker: CollisionChecker
     q0: np.ndarray  # the segment's start, at rest
     settings: PlannerSettings
-    candidate: int = 0  # which goal candidate to plan to (the block retry's)
+    candidate: int | None = None  # the one goal candidate to plan to (a block retry's); None: all of them
     resolved: GoalCandidates | None = None  # every goal candidate, resolved by an earlier attempt
     tight: bool = False  # retime along a tighter path, slower (a repair step)
     candidates: GoalCandidates | None = None  # GoalStage: those planned to
@@ -148,7 +151,7 @@ class GoalStage(PlanningStage):
                 cands = resolve_pose(self.pipe.ik, w.checker, g.tcp_pose, w.q0, g.label)
         n_cand, k = len(cands.configurations), w.candidate
         chosen = cands
-        if k:
+        if k is not None:  # that one alone (a block's retry)
             if k >= n_cand:
                 raise Infeasible(f"{g.label}: no further goal candidate", code="no_path")
             chosen = GoalCandidates(cands.configurations[k:k + 1], cands.costs[k:k + 1], cands.rejected, cands.n_ik_solutions)
@@ -170,7 +173,7 @@ class PathStage(PlanningStage):
                                  w.settings)
         else:
             poses = g.poses if g.kind == "poses" else tuple(interpolate_poses(pipe.kin.tcp(w.q0), g.tcp_pose))
-            path = plan_cartesian(w.checker, pipe.ik, w.q0, poses, g.label)
+            path = plan_poses(w.checker, pipe.ik, w.q0, poses, g.grasp_tolerance, g.label)
         return replace(w, path=path)
 
     def _plan_level(self, checker, q0, cands: GoalCandidates, g: SegmentGoal, settings: PlannerSettings) -> JointPath:
@@ -243,19 +246,21 @@ class SetpointStage(PlanningStage):
 
 
 class VerifyStage(PlanningStage):
-    """The check of every setpoint (planner/verification.py), and the level carry's tilt."""
+    """The check of every setpoint (planner/verification.py), the level carry's tilt and a swing's hold on the handle."""
 
     name, stage = "verify", Stage.VERIFY
 
     def run(self, w: SegmentWork) -> SegmentWork:
         g, pipe = w.goal, self.pipe
         goal = g.tcp_pose if g.tcp_pose is not None else (g.joints if g.joints is not None else pipe.kin.tcp(w.path.waypoints[-1]))
-        if g.kind == "poses":
-            goal = g.poses[-1]
+        if g.kind == "poses":  # with a grasp freedom the turn it ends at is the path's (checked on every setpoint below)
+            goal = g.poses[-1] if g.grasp_tolerance is None else pipe.kin.tcp(w.path.waypoints[-1])
         report = verify(w.stream, pipe.robot, pipe.robot.limits, g.payload_kg, w.checker, goal, w.speed_limits,
                         speed_points_tcp=w.speed_points)
         if report.ok and g.level_tolerance_rad is not None:
             report = self._check_level(w.stream, g, report)
+        if report.ok and g.grasp_tolerance is not None:
+            report = check_on_handle(report, w.stream, pipe.kin, g.poses, g.grasp_tolerance)
         return replace(w, report=report)
 
     def _check_level(self, stream: SetpointStream, g: SegmentGoal, report: VerificationReport) -> VerificationReport:
