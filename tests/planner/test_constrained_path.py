@@ -252,9 +252,9 @@ def test_a_block_that_fails_from_the_candidate_ompl_reached_is_retried_from_the_
     the plan says which one the free move ended in."""
     from dataclasses import replace as _replace
 
-    import planner.pipeline as pipeline_module
+    import planner.stages as stages_module  # the path stage calls plan_free
 
-    real = pipeline_module.plan_free
+    real = stages_module.plan_free
     aimed = []
 
     def reaches_the_second(checker, q0, goals, lo, hi, settings):
@@ -263,7 +263,7 @@ def test_a_block_that_fails_from_the_candidate_ompl_reached_is_retried_from_the_
             return _replace(real(checker, q0, goals[1:2], lo, hi, settings), goal_index=1)
         return real(checker, q0, goals, lo, hi, settings)
 
-    monkeypatch.setattr(pipeline_module, "plan_free", reaches_the_second)
+    monkeypatch.setattr(stages_module, "plan_free", reaches_the_second)
     pipe = planner.pipeline("kitchen")
     task = get_task("door_open")
     goals = _compile(task, task.variants[0].steps, pipe.checker.scene, planner.kin.tcp(np.array(HOME)), None, 0.0,
