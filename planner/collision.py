@@ -110,6 +110,7 @@ class _Moving:
     geometry: object
     margin: float
     attached: bool
+    box: np.ndarray | None = None  # half extents (3,) when the body is a box (an attached box); its pose is ``local``
 
 
 class CollisionChecker:
@@ -169,7 +170,8 @@ class CollisionChecker:
         for o in self.attached:
             T = o.pose.matrix()
             a, b, r, exact = bounding_segment(o.shape, o.size, T)
-            mov.append(_Moving(o.name, 7, a, b, r, exact, T, fcl_geometry(o.shape, o.size), o.margin_m, True))
+            box = np.asarray(o.size, float) / 2 if o.shape == "box" else None
+            mov.append(_Moving(o.name, 7, a, b, r, exact, T, fcl_geometry(o.shape, o.size), o.margin_m, True, box))
         self._mov = mov
         self._fcl_mov = [fcl.CollisionObject(m.geometry, fcl.Transform()) for m in mov]
         K = len(mov)
@@ -177,6 +179,11 @@ class CollisionChecker:
         self._ma = np.stack([m.a for m in mov])
         self._mb = np.stack([m.b for m in mov])
         self._mr = np.array([m.radius for m in mov])
+        # attached boxes: the box in its frame (centre, axes, half extents; zero half extents: no box)
+        self._mbc = np.stack([m.local[:3, 3] for m in mov])
+        self._mbR = np.stack([m.local[:3, :3] for m in mov])
+        self._mbh = np.stack([m.box if m.box is not None else np.zeros(3) for m in mov])
+        mbox = self._mbh[:, 0] > 0
         # static: rides on the base, or on link1 with its segment on the joint-1 axis (a solid of
         # revolution about the axis joint 1 turns it about, so the same solid at every angle)
         static = np.array([m.frame == 0 or (m.frame == 1 and bool(np.all(np.abs(np.r_[m.a[:2], m.b[:2]]) <= _ON_AXIS_M)))
@@ -240,21 +247,26 @@ class CollisionChecker:
                 aj = mov[j].attached and self.scene.allowed(mov[j].name, mov[i].name, attached=True)
                 if ai or aj or self.scene.allowed(mov[i].name, mov[j].name):
                     continue
-                sa.append(i); sb.append(j)
-        self._sa = np.array(sa, np.int64); self._sb = np.array(sb, np.int64)
+                # an attached box goes second (the kernel's self pair kinds read it there)
+                sa.append(j if mbox[i] and not mbox[j] else i); sb.append(i if mbox[i] and not mbox[j] else j)
         self._smargin = np.array([SELF_MARGIN_M + mov[i].margin + mov[j].margin for i, j in zip(sa, sb)])
-        self._sexact = np.array([mov[i].exact and mov[j].exact for i, j in zip(sa, sb)], bool)
+        # self pair kinds (kernels.geometry._self_pair): 0 capsules, 1 enclosed, 2 capsule-box, 3 box-box
+        self._sa = np.array(sa, np.int64); self._sb = np.array(sb, np.int64)
+        self._skind = np.array([3 if mbox[i] and mbox[j] else 2 if mbox[j] and mov[i].exact else
+                                0 if mov[i].exact and mov[j].exact else 1 for i, j in zip(sa, sb)], np.int64)
         # every column of the bound arrays: env pairs, then self pairs
         self._n_e = int(self._ek.size)
         self._margin = np.concatenate([self._emargin, self._smargin])
         self._col_k = np.concatenate([self._ek, self._sa])
         self._col_k2 = np.concatenate([np.full(self._n_e, K, np.int64), self._sb])  # K: no second moving body
-        ekind = np.where(self._ebox, np.where(self._emov_exact, 2, 3), np.where(self._eexact, 0, 1)).astype(np.int64)
+        ebox_mov = mbox[self._ek]
+        self._ekind = ekind = np.where(self._ebox, np.where(self._emov_exact, 2, np.where(ebox_mov, 4, 3)),
+                         np.where(self._eexact, 0, np.where(ebox_mov & wexact[self._em], 5, 1))).astype(np.int64)
         c = np.ascontiguousarray
         self._kargs = tuple(c(x) for x in (
-            self._mf, self._ma, self._mb, self._mr, self._mhalf,
+            self._mf, self._ma, self._mb, self._mr, self._mhalf, self._mbc, self._mbR, self._mbh,
             self._ek, self._em, ekind, self._emargin, wp0, wp1, wr, wc, wR, wh, wrad,
-            self._sa, self._sb, self._sexact, self._smargin))
+            self._sa, self._sb, self._skind, self._smargin))
         self._static_clearance(static_pairs)
         self._pair_rho = self._closing_bounds()
         self._motion_kargs = (c(self._rho), c(static), c(self._pair_rho), COARSE_STEP_M, self.max_step_m,
@@ -282,8 +294,8 @@ class CollisionChecker:
             d = self._fcl_pair_distance(k, i, F0[0])
             if m.exact and (w["box"][i] or w["exact"][i]):  # an exact value caps python-fcl's, as per state
                 kind = 2 if w["box"][i] else 0
-                _, hi = kernels._env_pair(A, B, 0, k, m.radius, kind, i, w["p0"], w["p1"], w["r"], w["c"], w["R"], w["h"],
-                                          np.empty(8), math.inf)
+                _, hi = kernels._env_pair(A, B, np.empty((1, 1, 3)), np.empty((1, 1, 3, 3)), np.zeros((1, 3)), 0, k,
+                                          m.radius, kind, i, w["p0"], w["p1"], w["r"], w["c"], w["R"], w["h"], np.empty(8), math.inf)
                 d = min(d, hi)
             c = d - (w["margin"][i] + m.margin)
             if c < self._static_clear:

@@ -24,9 +24,9 @@ def segments(F: np.ndarray, mf: np.ndarray, ma: np.ndarray, mb: np.ndarray) -> t
     return A, B
 
 
-def pair_bounds(F, mf, ma, mb, mr, mhalf,
+def pair_bounds(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh,
                 ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
-                sa, sb, sexact, smargin, full, values, band):
+                sa, sb, skind, smargin, full, values, band):
     """``kernels.geometry.pair_bounds`` in numpy, same arguments and result: (lb, ub, status) with
     (N, P) clearance bounds, env pairs in the first columns then self pairs, and (N,) status 0 free,
     1 collision, 2 python-fcl needed.
@@ -34,7 +34,10 @@ def pair_bounds(F, mf, ma, mb, mr, mhalf,
     With ``full`` every pair gets stage-2 bounds. Otherwise pairs whose bounding spheres clear the
     band keep the sphere bound (``values``) or +inf (only the verdict is wanted); their ub is +inf.
     ``ekind`` per env pair: 0 exact capsule/sphere pair, 1 cylinder (enclosing capsule), 2 box with
-    an exact moving body, 3 box with an enclosed one.
+    an exact moving body, 3 box with an enclosed one, 4 box with an attached box, 5 capsule or sphere
+    with an attached box. The reference bounds an attached box by its enclosing capsule (``mbc``,
+    ``mbR``, ``mbh`` are the kernel's and unused here): kind 4 as 3, kind 5 as 1; self pairs
+    (``skind``) are exact only for two capsules/spheres (kind 0).
     """
     A, B = segments(F, mf, ma, mb)
     N = A.shape[0]
@@ -47,7 +50,7 @@ def pair_bounds(F, mf, ma, mb, mr, mhalf,
         if n_i.size:
             k = ek[p_i]; m = em[p_i]
             a, b, r = A[n_i, k], B[n_i, k], mr[k]
-            isbox = ekind[p_i] >= 2
+            isbox = (ekind[p_i] >= 2) & (ekind[p_i] <= 4)
             lb = np.empty(n_i.size); ub = np.empty(n_i.size)
             cap = ~isbox
             if cap.any():
@@ -75,7 +78,7 @@ def pair_bounds(F, mf, ma, mb, mr, mhalf,
             sd = segment_distance(A[n_i, ia], B[n_i, ia], A[n_i, ib], B[n_i, ib])
             dd = sd - mr[ia] - mr[ib] - smargin[p_i]
             lb_s[n_i, p_i] = np.where(sd > 1e-9, dd, -np.inf)
-            ub_s[n_i, p_i] = np.where(sexact[p_i], dd, np.inf)
+            ub_s[n_i, p_i] = np.where(skind[p_i] == 0, dd, np.inf)  # the rest: enclosed by capsules
     lb = np.concatenate([lb_e, lb_s], axis=1)
     ub = np.concatenate([ub_e, ub_s], axis=1)
     status = np.where((ub < -band).any(axis=1), 1, np.where((lb <= band).any(axis=1), 2, 0))

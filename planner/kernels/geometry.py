@@ -13,9 +13,14 @@ Conventions (all metres, base frame):
 - a pair's value is its clearance, signed distance minus the pair's margin. ``lb``/``ub`` are
   lower/upper bounds of it; ``lb == ub`` where the value is exact.
 
+A moving body that is a box (an attached box) also has its box in its frame: centre ``mbc``,
+axes ``mbR`` (columns), half extents ``mbh`` (all zero for other bodies).
+
 Pair kinds (``ekind``): 0 capsule-capsule exact (both bodies are their segment + radius),
-1 capsule-capsule where one side is only enclosed (a cylinder, an attached box), 2 a box against
-an exact moving capsule, 3 a box against an enclosing capsule (an attached box: a lower bound only).
+1 capsule-capsule where one side is only enclosed (a cylinder), 2 a box against an exact moving
+capsule, 3 a box against an enclosing capsule (an attached cylinder: a lower bound only), 4 an
+attached box against a box, 5 an attached box against a capsule or sphere. Kinds 0, 2, 4, 5 are
+exact (0 also deep inside; 2, 5 while separated; 4 separated and penetrating).
 """
 
 from __future__ import annotations
@@ -257,9 +262,117 @@ def seg_box(ax, ay, az, bx, by, bz, wc, wR, wh, m, ts, lazy=np.inf):
 
 
 @njit(cache=True)
-def _env_pair(A, B, s, k, r, kind, m, wp0, wp1, wr, wc, wR, wh, ts, lazy):
-    """(lb, ub) of the signed distance of capsule k of state s (ends A, B, radius r) to world body m
-    (no margin). A box whose separating-axis gap exceeds ``lazy`` gets only that lower bound."""
+def box_poses(F, mf, mbc, mbR, mbh):
+    """(N, K, 3) centres and (N, K, 3, 3) axes (columns) in the base frame of the moving boxes (the
+    bodies with ``mbh[k, 0] > 0``; the others are left unset)."""
+    n = F.shape[0]
+    K = mf.shape[0]
+    C = np.empty((n, K, 3))
+    R = np.empty((n, K, 3, 3))
+    for s in range(n):
+        for k in range(K):
+            if mbh[k, 0] <= 0.0:
+                continue
+            T = F[s, mf[k]]
+            for i in range(3):
+                C[s, k, i] = T[i, 0] * mbc[k, 0] + T[i, 1] * mbc[k, 1] + T[i, 2] * mbc[k, 2] + T[i, 3]
+                for j in range(3):
+                    R[s, k, i, j] = T[i, 0] * mbR[k, 0, j] + T[i, 1] * mbR[k, 1, j] + T[i, 2] * mbR[k, 2, j]
+    return C, R
+
+
+@njit(cache=True)
+def _box_extent(R, h, ux, uy, uz):
+    """Half width of a box (axes R as columns, half extents h) along the unit direction u."""
+    return (h[0] * abs(R[0, 0] * ux + R[1, 0] * uy + R[2, 0] * uz)
+            + h[1] * abs(R[0, 1] * ux + R[1, 1] * uy + R[2, 1] * uz)
+            + h[2] * abs(R[0, 2] * ux + R[1, 2] * uy + R[2, 2] * uz))
+
+
+@njit(cache=True)
+def box_box(Ca, Ra, Ha, ia, Cb, Rb, Hb, ib, ts, lazy=np.inf):
+    """(exact signed distance, separating-axis gap) of box ``ia`` of the arrays (Ca centres, Ra axes
+    as columns, Ha half extents) and box ``ib`` of (Cb, Rb, Hb), metres.
+
+    The gap is the largest separation over the 15 candidate axes (both boxes' face normals and the
+    cross products of their edge directions): a lower bound of the signed distance everywhere and,
+    while the boxes overlap on every axis (they intersect), minus the penetration depth itself (the
+    Minkowski difference of two boxes has its face normals among those axes). Separated, the closest
+    points lie on an edge of A or at a vertex of B, so the distance is the least of the 12 edges of
+    A to box B (``seg_box``) and the 8 vertices of B to box A. When the gap exceeds ``lazy`` only the
+    gap is computed (the distance is then +inf). ``ts``: scratch space for 8 values."""
+    ca = Ca[ia]
+    A = Ra[ia]
+    ha = Ha[ia]
+    cb = Cb[ib]
+    B = Rb[ib]
+    hb = Hb[ib]
+    dx = cb[0] - ca[0]
+    dy = cb[1] - ca[1]
+    dz = cb[2] - ca[2]
+    gap = -np.inf
+    for a in range(2):
+        for i in range(3):
+            ux = A[0, i] if a == 0 else B[0, i]
+            uy = A[1, i] if a == 0 else B[1, i]
+            uz = A[2, i] if a == 0 else B[2, i]
+            g = abs(dx * ux + dy * uy + dz * uz) - _box_extent(A, ha, ux, uy, uz) - _box_extent(B, hb, ux, uy, uz)
+            if g > gap:
+                gap = g
+    for i in range(3):
+        for j in range(3):
+            ux = A[1, i] * B[2, j] - A[2, i] * B[1, j]
+            uy = A[2, i] * B[0, j] - A[0, i] * B[2, j]
+            uz = A[0, i] * B[1, j] - A[1, i] * B[0, j]
+            L = math.sqrt(ux * ux + uy * uy + uz * uz)
+            if L < 1e-9:  # parallel edges: their plane's normal is already a face normal
+                continue
+            ux /= L
+            uy /= L
+            uz /= L
+            g = abs(dx * ux + dy * uy + dz * uz) - _box_extent(A, ha, ux, uy, uz) - _box_extent(B, hb, ux, uy, uz)
+            if g > gap:
+                gap = g
+    if gap > lazy:
+        return np.inf, gap
+    if gap <= 0.0:
+        return gap, gap
+    best = np.inf
+    # the 12 edges of A: along axis i, through the corners (+-1, +-1) of the other two axes
+    for i in range(3):
+        j = (i + 1) % 3
+        l = (i + 2) % 3
+        ex, ey, ez = ha[i] * A[0, i], ha[i] * A[1, i], ha[i] * A[2, i]
+        for c in range(4):
+            sj = 1.0 if c & 1 else -1.0
+            sl = 1.0 if c & 2 else -1.0
+            ox = ca[0] + sj * ha[j] * A[0, j] + sl * ha[l] * A[0, l]
+            oy = ca[1] + sj * ha[j] * A[1, j] + sl * ha[l] * A[1, l]
+            oz = ca[2] + sj * ha[j] * A[2, j] + sl * ha[l] * A[2, l]
+            d, _, _ = seg_box(ox - ex, oy - ey, oz - ez, ox + ex, oy + ey, oz + ez, Cb, Rb, Hb, ib, ts, best)
+            if d < best:
+                best = d
+    # the 8 vertices of B against A
+    for c in range(8):
+        s0 = 1.0 if c & 1 else -1.0
+        s1 = 1.0 if c & 2 else -1.0
+        s2 = 1.0 if c & 4 else -1.0
+        vx = cb[0] + s0 * hb[0] * B[0, 0] + s1 * hb[1] * B[0, 1] + s2 * hb[2] * B[0, 2] - ca[0]
+        vy = cb[1] + s0 * hb[0] * B[1, 0] + s1 * hb[1] * B[1, 1] + s2 * hb[2] * B[1, 2] - ca[1]
+        vz = cb[2] + s0 * hb[0] * B[2, 0] + s1 * hb[1] * B[2, 1] + s2 * hb[2] * B[2, 2] - ca[2]
+        d2 = _point_box_sq(A[0, 0] * vx + A[1, 0] * vy + A[2, 0] * vz,
+                           A[0, 1] * vx + A[1, 1] * vy + A[2, 1] * vz,
+                           A[0, 2] * vx + A[1, 2] * vy + A[2, 2] * vz, (ha[0], ha[1], ha[2]))
+        if d2 < best * best:
+            best = math.sqrt(d2)
+    return best, gap
+
+
+@njit(cache=True)
+def _env_pair(A, B, BC, BR, mbh, s, k, r, kind, m, wp0, wp1, wr, wc, wR, wh, ts, lazy):
+    """(lb, ub) of the signed distance of moving body k of state s (segment ends A, B, radius r; box
+    poses BC, BR, half extents mbh for an attached box) to world body m (no margin). When a box pair's
+    separating-axis gap exceeds ``lazy`` (a distance) only that lower bound is returned."""
     ax, ay, az = A[s, k, 0], A[s, k, 1], A[s, k, 2]
     bx, by, bz = B[s, k, 0], B[s, k, 1], B[s, k, 2]
     if kind <= 1:
@@ -267,21 +380,63 @@ def _env_pair(A, B, s, k, r, kind, m, wp0, wp1, wr, wc, wR, wh, ts, lazy):
         dd = sd - r - wr[m]
         lo = dd if sd > SEPARATED_M else -np.inf  # crossing axes: depth unknown, no finite bound
         return lo, (dd if kind == 0 else np.inf)
-    exact, gap, ub = seg_box(ax, ay, az, bx, by, bz, wc, wR, wh, m, ts, lazy)
-    if gap > lazy:
+    if kind == 4:
+        exact, gap = box_box(BC[s], BR[s], mbh, k, wc, wR, wh, m, ts, lazy)
+        if gap > lazy:
+            return gap, np.inf
+        if exact > SEPARATED_M or exact < -SEPARATED_M:
+            return exact, exact
+        return gap, np.inf  # touching: python-fcl decides
+    if kind == 5:
+        # the world capsule's axis against the attached box, less the capsule's radius
+        exact, gap, ub = seg_box(wp0[m, 0], wp0[m, 1], wp0[m, 2], wp1[m, 0], wp1[m, 1], wp1[m, 2],
+                                 BC[s], BR[s], mbh, k, ts, lazy + wr[m])
+        rw = wr[m]
+    else:
+        exact, gap, ub = seg_box(ax, ay, az, bx, by, bz, wc, wR, wh, m, ts, lazy + r)
+        rw = r
+    if gap > lazy + rw:
+        return gap - rw, np.inf
+    if exact > SEPARATED_M:
+        return exact - rw, (exact - rw if kind != 3 else np.inf)
+    # the segment touches the box: only the reference bounds (python-fcl decides)
+    return gap - rw, (ub - rw if kind != 3 else np.inf)
+
+
+@njit(cache=True)
+def _self_pair(A, B, BC, BR, mbh, s, k, k2, mr, kind, ts, lazy):
+    """(lb, ub) of the signed distance of moving bodies k and k2 of state s (no margin); ``kind`` (the
+    self pairs' ``skind``): 0 both capsules/spheres (exact), 1 one only enclosed by its capsule, 2 body
+    k2 an attached box and k a capsule/sphere, 3 both attached boxes (exact while separated or
+    penetrating; touching: python-fcl decides). A box pair whose gap exceeds ``lazy`` gets that bound."""
+    if kind <= 1:
+        sd = segseg(A[s, k, 0], A[s, k, 1], A[s, k, 2], B[s, k, 0], B[s, k, 1], B[s, k, 2],
+                    A[s, k2, 0], A[s, k2, 1], A[s, k2, 2], B[s, k2, 0], B[s, k2, 1], B[s, k2, 2])
+        dd = sd - mr[k] - mr[k2]
+        return (dd if sd > SEPARATED_M else -np.inf), (dd if kind == 0 else np.inf)
+    if kind == 3:
+        exact, gap = box_box(BC[s], BR[s], mbh, k, BC[s], BR[s], mbh, k2, ts, lazy)
+        if gap > lazy:
+            return gap, np.inf
+        if exact > SEPARATED_M or exact < -SEPARATED_M:
+            return exact, exact
+        return gap, np.inf
+    r = mr[k]
+    exact, gap, ub = seg_box(A[s, k, 0], A[s, k, 1], A[s, k, 2], B[s, k, 0], B[s, k, 1], B[s, k, 2],
+                             BC[s], BR[s], mbh, k2, ts, lazy + r)
+    if gap > lazy + r:
         return gap - r, np.inf
     if exact > SEPARATED_M:
-        return exact - r, (exact - r if kind == 2 else np.inf)
-    # the segment touches the box: only the reference bounds (python-fcl decides)
-    return gap - r, (ub - r if kind == 2 else np.inf)
+        return exact - r, exact - r
+    return gap - r, ub - r
 
 
 VERDICT, VALUES, FULL, SEARCH_STATES, SEARCH_ALL = 0, 1, 2, 3, 4  # modes of ``_pairs``
 
 
 @njit(cache=True)
-def _pairs(F, mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
-           sa, sb, sexact, smargin, mode, band, floor):
+def _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
+           sa, sb, skind, smargin, mode, band, floor):
     """The one pass over (state, pair) behind ``pair_bounds`` (modes VERDICT, VALUES, FULL) and
     ``clearance_search`` (SEARCH_STATES, SEARCH_ALL); both document what they return.
 
@@ -309,6 +464,7 @@ def _pairs(F, mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr, wc, w
     nc = 0
     ts = np.empty(8)
     A, B = segments(F, mf, ma, mb)
+    BC, BR = box_poses(F, mf, mbc, mbR, mbh)
     run = floor
     # a search over all states seeds its running minimum from every 16th state
     stride = 16 if mode == SEARCH_ALL and n >= 64 else 1
@@ -356,7 +512,7 @@ def _pairs(F, mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr, wc, w
                     culled = x <= 0.0 or d2 > x * x
                     # VALUES keeps the tighter centre-to-box bound of every box pair (the motion
                     # check's coverage reads it); the others try the enclosing sphere first
-                    if kind >= 2 and (mode == VALUES or not culled):
+                    if kind >= 2 and kind <= 4 and (mode == VALUES or not culled):
                         R = wR[m]
                         d2 = _point_box_sq(R[0, 0] * cx + R[1, 0] * cy + R[2, 0] * cz,
                                            R[0, 1] * cx + R[1, 1] * cy + R[2, 1] * cz,
@@ -372,15 +528,13 @@ def _pairs(F, mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr, wc, w
                         continue
                 lazy = np.inf if mode == VALUES or mode == FULL else thr
                 if kind >= 0:
-                    lo, hi = _env_pair(A, B, s, k, mr[k], kind, m, wp0, wp1, wr, wc, wR, wh, ts, lazy + mg + mr[k])
+                    lo, hi = _env_pair(A, B, BC, BR, mbh, s, k, mr[k], kind, m, wp0, wp1, wr, wc, wR, wh, ts, lazy + mg)
                     lo -= mg
                     hi -= mg
                 else:
-                    sd = segseg(A[s, k, 0], A[s, k, 1], A[s, k, 2], B[s, k, 0], B[s, k, 1], B[s, k, 2],
-                                A[s, k2, 0], A[s, k2, 1], A[s, k2, 2], B[s, k2, 0], B[s, k2, 1], B[s, k2, 2])
-                    dd = sd - mr[k] - mr[k2] - mg
-                    lo = dd if sd > SEPARATED_M else -np.inf
-                    hi = dd if sexact[q] else np.inf
+                    lo, hi = _self_pair(A, B, BC, BR, mbh, s, k, k2, mr, skind[q], ts, lazy + mg)
+                    lo -= mg
+                    hi -= mg
                 if not search:
                     lb[s, p] = lo
                     ub[s, p] = hi
@@ -415,9 +569,9 @@ def _pairs(F, mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr, wc, w
 
 
 @njit(cache=True)
-def pair_bounds(F, mf, ma, mb, mr, mhalf,
+def pair_bounds(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh,
                 ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
-                sa, sb, sexact, smargin, full, values, band):
+                sa, sb, skind, smargin, full, values, band):
     """Clearance bounds of every env pair (columns 0..Pe-1) and self pair (Pe..) for N states.
 
     Returns (lb, ub, status): (N, P) bounds and (N,) int8 status, 0 every pair clears the band
@@ -429,14 +583,14 @@ def pair_bounds(F, mf, ma, mb, mr, mhalf,
     is culled, and a state's remaining pairs are +inf once it is known to collide.
     """
     mode = FULL if full else (VALUES if values else VERDICT)
-    out = _pairs(F, mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
-                 sa, sb, sexact, smargin, mode, band, np.inf)
+    out = _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
+                 sa, sb, skind, smargin, mode, band, np.inf)
     return out[0], out[1], out[2]
 
 
 @njit(cache=True)
-def clearance_search(F, mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
-                     sa, sb, sexact, smargin, band, floor, per_state):
+def clearance_search(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
+                     sa, sb, skind, smargin, band, floor, per_state):
     """Branch and bound for exact clearances: each state's minimum (``per_state``) or the minimum over
     all states, below ``floor`` (the static bodies' clearance, part of every state's minimum).
 
@@ -449,8 +603,8 @@ def clearance_search(F, mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1,
     -1: none; over all states only the state holding the minimum is complete), and the undecided
     candidates: state, column, lower and upper bound of the clearance.
     """
-    out = _pairs(F, mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
-                 sa, sb, sexact, smargin, SEARCH_STATES if per_state else SEARCH_ALL, band, floor)
+    out = _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
+                 sa, sb, skind, smargin, SEARCH_STATES if per_state else SEARCH_ALL, band, floor)
     return out[3], out[4], out[5], out[6], out[7], out[8]
 
 
@@ -463,8 +617,8 @@ def _grown(x, cap):
 
 @njit(cache=True)
 def motion_check(q0, q1, rho, static, pair_rho, coarse_step, max_step, fixed, tcp,
-                 mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
-                 sa, sb, sexact, smargin, band):
+                 mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
+                 sa, sb, skind, smargin, band):
     """The checker's motion check of the straight joint segment q0 -> q1 (``CollisionChecker.motion_valid``
     is the reference), without python-fcl: 0 free, 1 in collision, 2 some state needs python-fcl
     (the caller then runs the reference, which resolves it). ``rho`` (K, 6) bounds how far each
@@ -493,8 +647,8 @@ def motion_check(q0, q1, rho, static, pair_rho, coarse_step, max_step, fixed, tc
         T[i] = i * (1.0 / m) if i < m else 1.0  # as np.linspace
         for j in range(6):
             Q[i, j] = q0[j] + T[i] * (q1[j] - q0[j])
-    lb, _, status = pair_bounds(fk_frames(Q, fixed, tcp), mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr,
-                                wc, wR, wh, wrad, sa, sb, sexact, smargin, False, True, band)
+    lb, _, status = pair_bounds(fk_frames(Q, fixed, tcp), mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr,
+                                wc, wR, wh, wrad, sa, sb, skind, smargin, False, True, band)
     for i in range(m + 1):
         if status[i] == 1:
             return 1
@@ -529,8 +683,8 @@ def motion_check(q0, q1, rho, static, pair_rho, coarse_step, max_step, fixed, tc
         t = 0.5 * (T[a] + T[b])
         for j in range(6):
             qm[0, j] = q0[j] + t * (q1[j] - q0[j])
-        lm, _, sm = pair_bounds(fk_frames(qm, fixed, tcp), mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr,
-                                wc, wR, wh, wrad, sa, sb, sexact, smargin, False, True, band)
+        lm, _, sm = pair_bounds(fk_frames(qm, fixed, tcp), mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr,
+                                wc, wR, wh, wrad, sa, sb, skind, smargin, False, True, band)
         if sm[0] == 1:
             return 1
         if sm[0] == 2:
@@ -575,7 +729,7 @@ def region_distances(F, mf, ma, mb, mr, tool_k, body_region, n_regions, isbox, w
                     continue
                 if isbox[i]:
                     _, gap, _ = seg_box(A[s, t, 0], A[s, t, 1], A[s, t, 2], B[s, t, 0], B[s, t, 1], B[s, t, 2],
-                                        wc, wR, wh, i, ts)
+                                        wc, wR, wh, i, ts, -np.inf)  # the gap only (lazy below it)
                     d = gap - r
                 else:
                     d = segseg(A[s, t, 0], A[s, t, 1], A[s, t, 2], B[s, t, 0], B[s, t, 1], B[s, t, 2],
@@ -604,18 +758,22 @@ def warm() -> None:
     w1 = np.full(2, 0.1)
     self_i = np.array([0], np.int64)
     self_j = np.array([1], np.int64)
-    sexact = np.array([True])
+    skind = np.array([2], np.int64)  # body 1, an attached box, against capsule 0
+    mbc = np.zeros((2, 3))
+    mbR = np.tile(np.eye(3), (2, 1, 1))
+    mbh = np.array([[0.0, 0.0, 0.0], [0.05, 0.02, 0.1]])  # body 1: an attached box
     for full, values in ((True, True), (False, True), (False, False)):
-        pair_bounds(F, mf, ma, mb, mr, mhalf, ek, em, ekind, w1, wp, wp, w1, wp, wR, wh, w1,
-                    self_i, self_j, sexact, w1[:1], full, values, 1e-3)
+        pair_bounds(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, w1, wp, wp, w1, wp, wR, wh, w1,
+                    self_i, self_j, skind, w1[:1], full, values, 1e-3)
     for per_state in (True, False):
-        clearance_search(F, mf, ma, mb, mr, mhalf, ek, em, ekind, w1, wp, wp, w1, wp, wR, wh, w1,
-                         self_i, self_j, sexact, w1[:1], 1e-3, np.inf, per_state)
-    motion_check(np.zeros(6), np.full(6, 0.1), np.ones((2, 6)), np.array([False, False]), np.ones((3, 6)), 0.05, 0.008, fixed, np.eye(4), mf, ma, mb, mr, mhalf, ek, em, ekind, w1,
-                 wp, wp, w1, wp, wR, wh, w1, self_i, self_j, sexact, w1[:1], 1e-3)
+        clearance_search(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, w1, wp, wp, w1, wp, wR, wh, w1,
+                         self_i, self_j, skind, w1[:1], 1e-3, np.inf, per_state)
+    motion_check(np.zeros(6), np.full(6, 0.1), np.ones((2, 6)), np.array([False, False]), np.ones((3, 6)), 0.05, 0.008,
+                 fixed, np.eye(4), mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, w1,
+                 wp, wp, w1, wp, wR, wh, w1, self_i, self_j, skind, w1[:1], 1e-3)
     region_distances(F, mf, ma, mb, mr, np.array([1], np.int64), np.array([0, -1], np.int64), 1,
                      np.array([False, True]), wp, wp, w1, wp, wR, wh)
 
 
-__all__ = ["fk_frames", "tcp_points", "segments", "segseg", "seg_box", "pair_bounds", "clearance_search", "motion_check",
+__all__ = ["fk_frames", "tcp_points", "segments", "segseg", "seg_box", "box_poses", "box_box", "pair_bounds", "clearance_search", "motion_check",
            "region_distances", "warm"]

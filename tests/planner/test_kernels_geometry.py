@@ -13,7 +13,7 @@ import fcl
 import numpy as np
 import pinocchio as pin
 import pytest
-from scipy.optimize import minimize_scalar
+from scipy.optimize import lsq_linear, minimize_scalar
 from scipy.spatial import cKDTree
 
 from collision_models.arm import load_arm_shapes
@@ -21,7 +21,7 @@ from collision_models.geometry import segment_distance as reference_segseg
 from collision_models.spec import BodySpec, SceneSpec
 from core.errors import SceneError
 from core.poses import Pose
-from planner.collision import FCL_BAND_M, SELF_MARGIN_M, CollisionChecker
+from planner.collision import FCL_BAND_M, SELF_MARGIN_M, AttachedObject, CollisionChecker
 from planner.kernels import geometry as kg
 from planner.kinematics import Kinematics
 from planner.robot_model import RobotModel
@@ -93,6 +93,68 @@ def test_segment_box_distance_against_brute_force_surface_sampling():
         assert gap <= exact + 1e-12 and exact <= ub + 1e-12
         compared += 1
     assert compared > 100
+
+
+def _box_object(c, R, h):
+    return fcl.CollisionObject(fcl.Box(*(2 * np.asarray(h))), fcl.Transform(np.ascontiguousarray(R), np.asarray(c, float)))
+
+
+def _box_box(ca, Ra, ha, cb, Rb, hb):
+    return kg.box_box(ca[None], Ra[None], ha[None], 0, cb[None], Rb[None], hb[None], 0, np.empty(8))
+
+
+def _box_box_lsq(ca, Ra, ha, cb, Rb, hb) -> float:
+    """Independent distance of two boxes: min |ca + Ra u - cb - Rb v| over |u| <= ha, |v| <= hb, a
+    bounded-variable least-squares problem (0 when they intersect)."""
+    lim = np.r_[ha, hb]
+    res = lsq_linear(np.hstack([Ra, -Rb]), cb - ca, bounds=(-lim, lim), method="bvls", tol=1e-14)
+    return float(np.sqrt(2 * res.cost))
+
+
+def test_box_box_distance_against_python_fcl_and_brute_force_surface_sampling():
+    """Separated boxes: the bounded least-squares distance and python-fcl's to 1e-9 m, and the least distance
+    from box A's sampled surface to box B (a dense upper bound) within the sampling spacing.
+    Intersecting boxes: minus the penetration depth, python-fcl's signed distance to 1e-9 m and never
+    below the least projection overlap over 2,000 random directions (each an upper bound of the
+    depth). The gap is a lower bound of the distance throughout."""
+    rng = np.random.default_rng(13)
+    dirs = rng.normal(size=(2000, 3))
+    dirs /= np.linalg.norm(dirs, axis=1)[:, None]
+    separated = penetrating = 0
+    for _ in range(600):
+        ca, cb = rng.uniform(-0.3, 0.3, 3), rng.uniform(-0.3, 0.3, 3)
+        Ra, Rb = _random_rotation(rng), _random_rotation(rng)
+        ha, hb = rng.uniform(0.005, 0.25, 3), rng.uniform(0.005, 0.25, 3)
+        if rng.random() < 0.2:
+            Rb = Ra.copy()  # parallel edges: no cross-product axis
+        d, gap = _box_box(ca, Ra, ha, cb, Rb, hb)
+        f = fcl.distance(_box_object(ca, Ra, ha), _box_object(cb, Rb, hb), DREQ, fcl.DistanceResult())
+        assert gap <= d + 1e-12
+        assert d == pytest.approx(f, abs=1e-9)
+        if d > 0:
+            assert d == pytest.approx(_box_box_lsq(ca, Ra, ha, cb, Rb, hb), abs=1e-9)
+            pts = _box_surface(ca, Ra, ha, 40)
+            local = np.abs((pts - cb) @ Rb) - hb
+            brute = float(np.linalg.norm(np.maximum(local, 0.0), axis=1).min())
+            assert d <= brute + 1e-12 and brute - d <= 2 * ha.max() / 39
+            separated += 1
+        else:
+            ext_a = np.abs(dirs @ Ra) @ ha
+            ext_b = np.abs(dirs @ Rb) @ hb
+            overlap = ext_a + ext_b - np.abs(dirs @ (cb - ca))
+            assert -d <= overlap.min() + 1e-12
+            penetrating += 1
+    assert separated > 200 and penetrating > 50
+
+
+def test_box_box_lazy_gap_skips_only_far_pairs():
+    rng = np.random.default_rng(14)
+    for _ in range(100):
+        ca, cb = rng.uniform(-0.5, 0.5, 3), rng.uniform(-0.5, 0.5, 3)
+        Ra, Rb, ha, hb = _random_rotation(rng), _random_rotation(rng), rng.uniform(0.01, 0.2, 3), rng.uniform(0.01, 0.2, 3)
+        d, gap = _box_box(ca, Ra, ha, cb, Rb, hb)
+        dl, gl = kg.box_box(ca[None], Ra[None], ha[None], 0, cb[None], Rb[None], hb[None], 0, np.empty(8), 0.05)
+        assert gl == gap and (dl == d if gap <= 0.05 else dl == np.inf)
 
 
 def _convex_distance(seg, other):
@@ -317,6 +379,64 @@ def test_compiled_clearance_is_exact_where_the_pair_is_exact():
         kinds.add(body.shape)
         compared += 1
     assert "box" in kinds and compared >= 30
+
+
+# -- attached boxes (issue 13): exact in the kernel, python-fcl only in the band ---------------------
+@pytest.mark.parametrize("name", ["default", "closet", "shelf", "kitchen"])
+def test_attached_box_pairs_are_exact_against_independent_oracles(name, monkeypatch):
+    """A carried box (the hanger, the phone, placed by pinocchio) against world boxes, world
+    capsules/spheres and arm capsules: the kernel's value is exact wherever the pair is not touching
+    (a capsule: while its axis is apart from the box): box-box equals the bounded least-squares
+    distance to 1e-9 m (python-fcl's GJK was 0.17 mm off at 0.5 m here, so it is the oracle only for
+    intersecting boxes), capsule-box the convex minimization along the capsule's axis to 1e-7 m
+    (python-fcl's GJK is 6 mm off on a phone 0.15 m from link 5). In
+    contact the bounds still bracket the oracle's value, and the checker asks python-fcl only for
+    pairs within the band."""
+    kin = Kinematics(ROBOT)
+    objects = (AttachedObject.named("hanger"), AttachedObject.named("phone"))
+    checker = CollisionChecker(name, attached=objects[:1]).with_attached(objects[1])
+    brute = BruteForce(checker.scene)
+    shapes = {s.link: k for k, s in enumerate(brute.shapes)}
+    Q = np.random.default_rng(zlib.crc32(name.encode()) + 5).uniform(LO, HI, (120, 6))
+    lb, ub, _ = checker._bounds(checker.frames(Q), full=True)
+    seen = {4: 0, 5: 0, "self": 0}
+    for n, q in enumerate(Q):
+        caps = brute.bodies(q)
+        boxes = {o.name: kin.tcp(q) @ o.pose.matrix() for o in objects}
+        half = {o.name: np.asarray(o.size) / 2 for o in objects}
+        for p in range(lb.shape[1]):
+            a, b = checker._pair_names(p)
+            kind = int(checker._ekind[p]) if p < checker._n_e else ("self" if checker._skind[p - checker._n_e] == 2 else None)
+            if kind not in seen:
+                continue
+            T = boxes[a if kind != "self" else b]
+            box = ("box", T[:3, 3], T[:3, :3], half[a if kind != "self" else b])
+            if kind == 4:
+                wb = checker.scene.body(b)
+                f = _box_box_lsq(*box[1:], wb.T[:3, 3], wb.T[:3, :3], np.asarray(wb.size) / 2)
+                tol = 1e-9
+                if f <= 1e-9:  # intersecting: python-fcl's signed distance (EPA)
+                    f = fcl.distance(_box_object(*box[1:]), checker.scene.fcl_objects[checker._em[p]], DREQ, fcl.DistanceResult())
+                    tol = 1e-6
+            else:
+                p0, p1, r = _world_segment(checker.scene.body(b)) if kind == 5 else caps[shapes[a]]
+                f = _convex_distance((np.asarray(p0), np.asarray(p1)), box) - r
+                tol = 1e-7
+            d, d_hi = lb[n, p] + checker._margin[p], ub[n, p] + checker._margin[p]
+            if kind == 4 or f > -r:  # (an axis inside the box: the oracle gives -r, not the depth)
+                assert d <= f + tol and d_hi >= f - tol, (name, n, a, b, d, d_hi, f)
+            if f > 1e-6 if kind != 4 else abs(f) > 1e-6:
+                assert lb[n, p] == ub[n, p] and abs(d - f) <= tol, (name, n, a, b, d, f)
+                seen[kind] += 1
+    assert min(seen.values()) > 100, seen
+    calls = []
+    exact_pair = CollisionChecker._exact_pair
+    monkeypatch.setattr(CollisionChecker, "_exact_pair",
+                        lambda self, p, Fn, hi=math.inf, lo=-math.inf: calls.append((lo, hi)) or exact_pair(self, p, Fn, hi, lo))
+    free = Q[checker.states_valid(Q)]
+    checker.min_clearance(free)
+    checker.check_many(free)
+    assert all(lo < hi or abs(lo) <= FCL_BAND_M for lo, hi in calls)  # an exact value outside the band: never
 
 
 # -- random worlds (issue 15) ------------------------------------------------------------------------
