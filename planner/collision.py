@@ -294,8 +294,8 @@ class CollisionChecker:
             d = self._fcl_pair_distance(k, i, F0[0])
             if m.exact and (w["box"][i] or w["exact"][i]):  # an exact value caps python-fcl's, as per state
                 kind = 2 if w["box"][i] else 0
-                _, hi = kernels._env_pair(A, B, np.empty((1, 1, 3)), np.empty((1, 1, 3, 3)), np.zeros((1, 3)), 0, k,
-                                          m.radius, kind, i, w["p0"], w["p1"], w["r"], w["c"], w["R"], w["h"], np.empty(8), math.inf)
+                _, hi = kernels._env_pair(A, B, 0, k, m.radius, kind, i, w["p0"], w["p1"], w["r"], w["c"], w["R"], w["h"],
+                                          np.empty(8), math.inf)
                 d = min(d, hi)
             c = d - (w["margin"][i] + m.margin)
             if c < self._static_clear:

@@ -299,8 +299,9 @@ def box_box(Ca, Ra, Ha, ia, Cb, Rb, Hb, ib, ts, lazy=np.inf):
     while the boxes overlap on every axis (they intersect), minus the penetration depth itself (the
     Minkowski difference of two boxes has its face normals among those axes). Separated, the closest
     points lie on an edge of A or at a vertex of B, so the distance is the least of the 12 edges of
-    A to box B (``seg_box``) and the 8 vertices of B to box A. When the gap exceeds ``lazy`` only the
-    gap is computed (the distance is then +inf). ``ts``: scratch space for 8 values."""
+    A to box B (``seg_box``) and the 8 vertices of B to box A. As soon as one axis separates by more
+    than ``lazy``, (+inf, that separation) is returned: a lower bound above ``lazy``, not the
+    largest. ``ts``: scratch space for 8 values."""
     ca = Ca[ia]
     A = Ra[ia]
     ha = Ha[ia]
@@ -317,6 +318,8 @@ def box_box(Ca, Ra, Ha, ia, Cb, Rb, Hb, ib, ts, lazy=np.inf):
             uy = A[1, i] if a == 0 else B[1, i]
             uz = A[2, i] if a == 0 else B[2, i]
             g = abs(dx * ux + dy * uy + dz * uz) - _box_extent(A, ha, ux, uy, uz) - _box_extent(B, hb, ux, uy, uz)
+            if g > lazy:
+                return np.inf, g
             if g > gap:
                 gap = g
     for i in range(3):
@@ -331,10 +334,10 @@ def box_box(Ca, Ra, Ha, ia, Cb, Rb, Hb, ib, ts, lazy=np.inf):
             uy /= L
             uz /= L
             g = abs(dx * ux + dy * uy + dz * uz) - _box_extent(A, ha, ux, uy, uz) - _box_extent(B, hb, ux, uy, uz)
+            if g > lazy:
+                return np.inf, g
             if g > gap:
                 gap = g
-    if gap > lazy:
-        return np.inf, gap
     if gap <= 0.0:
         return gap, gap
     best = np.inf
@@ -369,10 +372,9 @@ def box_box(Ca, Ra, Ha, ia, Cb, Rb, Hb, ib, ts, lazy=np.inf):
 
 
 @njit(cache=True)
-def _env_pair(A, B, BC, BR, mbh, s, k, r, kind, m, wp0, wp1, wr, wc, wR, wh, ts, lazy):
-    """(lb, ub) of the signed distance of moving body k of state s (segment ends A, B, radius r; box
-    poses BC, BR, half extents mbh for an attached box) to world body m (no margin). When a box pair's
-    separating-axis gap exceeds ``lazy`` (a distance) only that lower bound is returned."""
+def _env_pair(A, B, s, k, r, kind, m, wp0, wp1, wr, wc, wR, wh, ts, lazy):
+    """(lb, ub) of the signed distance of capsule k of state s (ends A, B, radius r) to world body m
+    (no margin), pair kinds 0-3. A box whose separating-axis gap exceeds ``lazy`` gets only that lower bound."""
     ax, ay, az = A[s, k, 0], A[s, k, 1], A[s, k, 2]
     bx, by, bz = B[s, k, 0], B[s, k, 1], B[s, k, 2]
     if kind <= 1:
@@ -380,40 +382,51 @@ def _env_pair(A, B, BC, BR, mbh, s, k, r, kind, m, wp0, wp1, wr, wc, wR, wh, ts,
         dd = sd - r - wr[m]
         lo = dd if sd > SEPARATED_M else -np.inf  # crossing axes: depth unknown, no finite bound
         return lo, (dd if kind == 0 else np.inf)
+    exact, gap, ub = seg_box(ax, ay, az, bx, by, bz, wc, wR, wh, m, ts, lazy)
+    if gap > lazy:
+        return gap - r, np.inf
+    if exact > SEPARATED_M:
+        return exact - r, (exact - r if kind == 2 else np.inf)
+    # the segment touches the box: only the reference bounds (python-fcl decides)
+    return gap - r, (ub - r if kind == 2 else np.inf)
+
+
+@njit(cache=True)
+def _attached_box_pair(A, B, BC, BR, mbh, s, k, r, kind, m, wp0, wp1, wr, wc, wR, wh, ts, lazy, decide):
+    """(lb, ub) of the signed distance of attached box k of state s (enclosing segment ends A, B,
+    radius r; box poses BC, BR, half extents mbh) to world body m (no margin): kind 4 a box, 5 a
+    capsule/sphere. A pair whose separating-axis gap exceeds ``lazy`` (a distance) gets only that
+    lower bound. Against a box, the enclosing capsule's bound comes first; the exact box distance is
+    computed only when that bound is at most ``decide`` and ``lazy`` (it could hold the minimum, or
+    decide a verdict)."""
     if kind == 4:
+        cap, gap, _ = seg_box(A[s, k, 0], A[s, k, 1], A[s, k, 2], B[s, k, 0], B[s, k, 1], B[s, k, 2],
+                              wc, wR, wh, m, ts, lazy + r)
+        lo = (cap if cap > SEPARATED_M else gap) - r
+        if lo > lazy or lo > decide:
+            return lo, np.inf
         exact, gap = box_box(BC[s], BR[s], mbh, k, wc, wR, wh, m, ts, lazy)
         if gap > lazy:
             return gap, np.inf
         if exact > SEPARATED_M or exact < -SEPARATED_M:
             return exact, exact
         return gap, np.inf  # touching: python-fcl decides
-    if kind == 5:
-        # the world capsule's axis against the attached box, less the capsule's radius
-        exact, gap, ub = seg_box(wp0[m, 0], wp0[m, 1], wp0[m, 2], wp1[m, 0], wp1[m, 1], wp1[m, 2],
-                                 BC[s], BR[s], mbh, k, ts, lazy + wr[m])
-        rw = wr[m]
-    else:
-        exact, gap, ub = seg_box(ax, ay, az, bx, by, bz, wc, wR, wh, m, ts, lazy + r)
-        rw = r
-    if gap > lazy + rw:
-        return gap - rw, np.inf
+    # the world capsule's axis against the attached box, less the capsule's radius
+    exact, gap, ub = seg_box(wp0[m, 0], wp0[m, 1], wp0[m, 2], wp1[m, 0], wp1[m, 1], wp1[m, 2],
+                             BC[s], BR[s], mbh, k, ts, lazy + wr[m])
+    if gap > lazy + wr[m]:
+        return gap - wr[m], np.inf
     if exact > SEPARATED_M:
-        return exact - rw, (exact - rw if kind != 3 else np.inf)
-    # the segment touches the box: only the reference bounds (python-fcl decides)
-    return gap - rw, (ub - rw if kind != 3 else np.inf)
+        return exact - wr[m], exact - wr[m]
+    return gap - wr[m], ub - wr[m]
 
 
 @njit(cache=True)
 def _self_pair(A, B, BC, BR, mbh, s, k, k2, mr, kind, ts, lazy):
-    """(lb, ub) of the signed distance of moving bodies k and k2 of state s (no margin); ``kind`` (the
-    self pairs' ``skind``): 0 both capsules/spheres (exact), 1 one only enclosed by its capsule, 2 body
-    k2 an attached box and k a capsule/sphere, 3 both attached boxes (exact while separated or
+    """(lb, ub) of the signed distance of moving bodies k and k2 of state s (no margin) for the self
+    pairs with an attached box (``skind``; 0 two capsules/spheres, exact, and 1 one only enclosed by
+    its capsule are ``_pairs``' own): 2 body k2 an attached box and k a capsule/sphere, 3 both attached boxes (exact while separated or
     penetrating; touching: python-fcl decides). A box pair whose gap exceeds ``lazy`` gets that bound."""
-    if kind <= 1:
-        sd = segseg(A[s, k, 0], A[s, k, 1], A[s, k, 2], B[s, k, 0], B[s, k, 1], B[s, k, 2],
-                    A[s, k2, 0], A[s, k2, 1], A[s, k2, 2], B[s, k2, 0], B[s, k2, 1], B[s, k2, 2])
-        dd = sd - mr[k] - mr[k2]
-        return (dd if sd > SEPARATED_M else -np.inf), (dd if kind == 0 else np.inf)
     if kind == 3:
         exact, gap = box_box(BC[s], BR[s], mbh, k, BC[s], BR[s], mbh, k2, ts, lazy)
         if gap > lazy:
@@ -528,9 +541,19 @@ def _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0,
                         continue
                 lazy = np.inf if mode == VALUES or mode == FULL else thr
                 if kind >= 0:
-                    lo, hi = _env_pair(A, B, BC, BR, mbh, s, k, mr[k], kind, m, wp0, wp1, wr, wc, wR, wh, ts, lazy + mg)
+                    if kind <= 3:
+                        lo, hi = _env_pair(A, B, s, k, mr[k], kind, m, wp0, wp1, wr, wc, wR, wh, ts, lazy + mg + mr[k])
+                    else:  # VALUES (the motion check's coverage) takes a capsule bound that clears the band
+                        lo, hi = _attached_box_pair(A, B, BC, BR, mbh, s, k, mr[k], kind, m, wp0, wp1, wr, wc, wR, wh, ts,
+                                                    lazy + mg, band + mg if mode == VALUES else np.inf)
                     lo -= mg
                     hi -= mg
+                elif skind[q] <= 1:  # two capsules (the most pairs: inline, as numba calls with arrays cost)
+                    sd = segseg(A[s, k, 0], A[s, k, 1], A[s, k, 2], B[s, k, 0], B[s, k, 1], B[s, k, 2],
+                                A[s, k2, 0], A[s, k2, 1], A[s, k2, 2], B[s, k2, 0], B[s, k2, 1], B[s, k2, 2])
+                    dd = sd - mr[k] - mr[k2] - mg
+                    lo = dd if sd > SEPARATED_M else -np.inf
+                    hi = dd if skind[q] == 0 else np.inf
                 else:
                     lo, hi = _self_pair(A, B, BC, BR, mbh, s, k, k2, mr, skind[q], ts, lazy + mg)
                     lo -= mg

@@ -154,7 +154,7 @@ def test_box_box_lazy_gap_skips_only_far_pairs():
         Ra, Rb, ha, hb = _random_rotation(rng), _random_rotation(rng), rng.uniform(0.01, 0.2, 3), rng.uniform(0.01, 0.2, 3)
         d, gap = _box_box(ca, Ra, ha, cb, Rb, hb)
         dl, gl = kg.box_box(ca[None], Ra[None], ha[None], 0, cb[None], Rb[None], hb[None], 0, np.empty(8), 0.05)
-        assert gl == gap and (dl == d if gap <= 0.05 else dl == np.inf)
+        assert (dl, gl) == (d, gap) if gap <= 0.05 else (dl == np.inf and 0.05 < gl <= gap)
 
 
 def _convex_distance(seg, other):
