@@ -39,6 +39,7 @@ path (the reference) only when a sample needs python-fcl.
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass, field
 
 import fcl
@@ -157,16 +158,8 @@ class CollisionChecker:
 
     def _build(self) -> None:
         sc = self.scene
-        mov: list[_Moving] = []
-        for s in sc.arm_shapes:
-            a, b = np.asarray(s.a, float), np.asarray(s.b, float)
-            local = np.eye(4)
-            ax = b - a
-            L = float(np.linalg.norm(ax))
-            local[:3, :3] = rotation_z_to(ax if L > 1e-12 else np.array([0.0, 0.0, 1.0]))
-            local[:3, 3] = (a + b) / 2
-            geom = fcl.Capsule(s.radius, L) if L > 1e-12 else fcl.Sphere(s.radius)
-            mov.append(_Moving(s.link, _FRAME_INDEX[s.parent], a, b, s.radius, True, local, geom, 0.0, False))
+        shared = _shared(sc)
+        mov: list[_Moving] = list(shared.arm)
         for o in self.attached:
             T = o.pose.matrix()
             a, b, r, exact = bounding_segment(o.shape, o.size, T)
@@ -190,41 +183,21 @@ class CollisionChecker:
                            for m in mov])
         self._static = static
 
-        # world bodies: 'cap' (segment + radius; exact for sphere/capsule) or 'box'
+        # world bodies: 'cap' (segment + radius; exact for sphere/capsule) or 'box' (shared by every checker of the scene)
+        self._w = w = shared.world
         W = len(sc.bodies)
-        wp0 = np.zeros((W, 3)); wp1 = np.zeros((W, 3)); wr = np.zeros(W); wexact = np.zeros(W, bool)
-        wbox = np.zeros(W, bool); wc = np.zeros((W, 3)); wR = np.tile(np.eye(3), (W, 1, 1)); wh = np.zeros((W, 3))
-        wrad = np.zeros(W); wmargin = np.zeros(W)
-        for i, bd in enumerate(sc.bodies):
-            wmargin[i] = bd.margin_m
-            wc[i] = bd.T[:3, 3]
-            if bd.shape == "box":
-                wbox[i] = True
-                wR[i] = bd.T[:3, :3]
-                wh[i] = np.asarray(bd.size) / 2
-                wrad[i] = float(np.linalg.norm(wh[i]))
-            else:
-                a, b, r, exact = bounding_segment(bd.shape, bd.size, bd.T)
-                wp0[i], wp1[i], wr[i], wexact[i] = a, b, r, exact
-                wrad[i] = float(np.linalg.norm(b - a)) / 2 + r
-        self._w = dict(p0=wp0, p1=wp1, r=wr, exact=wexact, box=wbox, c=wc, R=wR, h=wh, rad=wrad, margin=wmargin)
+        wp0, wp1, wr, wexact, wbox, wc, wR, wh, wrad, wmargin = (w[n] for n in ("p0", "p1", "r", "exact", "box", "c", "R", "h", "rad", "margin"))
 
         # displacement bounds rho[k, j] (m per rad) and static reach of each moving body
         self._rho = self._rho_bounds()
         reach_c, reach_r = self._reach()
         # env pairs: moving (non-static) x world, not allowed, and within reach
-        ek, em = [], []
-        static_pairs = []
-        for k, m in enumerate(mov):
-            for i, bd in enumerate(sc.bodies):
-                if self._allowed(m, bd.name):
-                    continue
-                if static[k]:
-                    static_pairs.append((k, i))
-                    continue
-                if np.linalg.norm(wc[i] - reach_c[k]) - wrad[i] > reach_r[k] + wmargin[i] + m.margin + 0.05:
-                    continue
-                ek.append(k); em.append(i)
+        allowed = np.array([[self._allowed(m, bd.name) for bd in sc.bodies] if m.attached or self._allow else shared.allowed[k]
+                            for k, m in enumerate(mov)], bool).reshape(K, W)
+        far = (np.linalg.norm(wc[None] - reach_c[:, None], axis=2) - wrad[None]
+               > reach_r[:, None] + wmargin[None] + np.array([m.margin for m in mov])[:, None] + 0.05)
+        static_pairs = [(int(k), int(i)) for k, i in zip(*np.nonzero(~allowed & static[:, None]))]
+        ek, em = (list(map(int, x)) for x in np.nonzero(~allowed & ~static[:, None] & ~far))
         self._ek = np.array(ek, np.int64); self._em = np.array(em, np.int64)
         self._emargin = wmargin[self._em] + np.array([mov[k].margin for k in ek], float).reshape(-1)
         for a, b, m in self.pair_margins:
@@ -284,6 +257,16 @@ class CollisionChecker:
         """Static arm bodies vs the world, once, at their true pose (the frames of any joint state: they
         do not move). Their clearance enters every state's minimum; a body inside their margin is
         refused (a bad mount or a misplaced body is a scene error, not a planning failure)."""
+        sc = self.scene
+        memo = _shared(sc).static
+        key = (id(self.robot), self.compiled, tuple(static_pairs))
+        if key in memo and memo[key][0] is self.robot:
+            _, self._static_clear, self._static_pair, self._static_dist = memo[key]
+            return
+        self._static_clearance_of(static_pairs)
+        memo[key] = (self.robot, self._static_clear, self._static_pair, self._static_dist)
+
+    def _static_clearance_of(self, static_pairs: list[tuple[int, int]]) -> None:
         sc = self.scene
         F0 = self._frames(np.zeros((1, 6)))
         A, B = self._segments(F0)
@@ -596,6 +579,60 @@ class CollisionChecker:
     @property
     def pair_counts(self) -> dict[str, int]:
         return {"world": int(self._ek.size), "self": int(self._sa.size)}
+
+
+@dataclass
+class _SceneTables:
+    """What every checker of one scene shares: the arm's moving bodies, the world bodies' tables, which
+    world bodies each arm body may touch (the scene's ACM), and the static bodies' clearance per
+    static pair set (memo: a variant carrying an object or allowing a contact has the same)."""
+
+    arm: tuple[_Moving, ...]
+    world: dict[str, np.ndarray]  # read only by the checkers (kept writable: numba compiles read-only arrays anew)
+    allowed: np.ndarray  # (arm bodies, world bodies) bool
+    static: dict = field(default_factory=dict)
+
+
+_SHARED: "weakref.WeakKeyDictionary[Scene, _SceneTables]" = weakref.WeakKeyDictionary()
+
+
+def _shared(sc: Scene) -> _SceneTables:
+    tables = _SHARED.get(sc)
+    if tables is None:
+        tables = _SHARED[sc] = _scene_tables(sc)
+    return tables
+
+
+def _scene_tables(sc: Scene) -> _SceneTables:
+    arm = []
+    for s in sc.arm_shapes:
+        a, b = np.asarray(s.a, float), np.asarray(s.b, float)
+        local = np.eye(4)
+        ax = b - a
+        L = float(np.linalg.norm(ax))
+        local[:3, :3] = rotation_z_to(ax if L > 1e-12 else np.array([0.0, 0.0, 1.0]))
+        local[:3, 3] = (a + b) / 2
+        geom = fcl.Capsule(s.radius, L) if L > 1e-12 else fcl.Sphere(s.radius)
+        arm.append(_Moving(s.link, _FRAME_INDEX[s.parent], a, b, s.radius, True, local, geom, 0.0, False))
+    W = len(sc.bodies)
+    wp0 = np.zeros((W, 3)); wp1 = np.zeros((W, 3)); wr = np.zeros(W); wexact = np.zeros(W, bool)
+    wbox = np.zeros(W, bool); wc = np.zeros((W, 3)); wR = np.tile(np.eye(3), (W, 1, 1)); wh = np.zeros((W, 3))
+    wrad = np.zeros(W); wmargin = np.zeros(W)
+    for i, bd in enumerate(sc.bodies):
+        wmargin[i] = bd.margin_m
+        wc[i] = bd.T[:3, 3]
+        if bd.shape == "box":
+            wbox[i] = True
+            wR[i] = bd.T[:3, :3]
+            wh[i] = np.asarray(bd.size) / 2
+            wrad[i] = float(np.linalg.norm(wh[i]))
+        else:
+            a, b, r, exact = bounding_segment(bd.shape, bd.size, bd.T)
+            wp0[i], wp1[i], wr[i], wexact[i] = a, b, r, exact
+            wrad[i] = float(np.linalg.norm(b - a)) / 2 + r
+    world = dict(p0=wp0, p1=wp1, r=wr, exact=wexact, box=wbox, c=wc, R=wR, h=wh, rad=wrad, margin=wmargin)
+    allowed = np.array([[sc.allowed(m.name, bd.name, attached=False) for bd in sc.bodies] for m in arm], bool).reshape(len(arm), W)
+    return _SceneTables(tuple(arm), world, allowed)
 
 
 def _states(Q) -> np.ndarray:

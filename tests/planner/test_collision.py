@@ -314,3 +314,24 @@ def test_min_clearance_over_states_equals_brute_force_minimum():
     assert value == pytest.approx(float(per_state.min()), abs=1e-12)
     assert per_state[n] == pytest.approx(value, abs=1e-12)
     assert checker.check(Q[n]).closest == pair
+
+
+def test_variants_share_the_scene_tables_and_build_the_same_checker(monkeypatch):
+    """A variant (an attached object, an allowed contact) reuses the scene's arm, world tables and
+    static clearance; built from nothing it has the same tables, bit for bit."""
+    from planner import collision
+    from planner.collision import AttachedObject, CollisionChecker
+    from planner.scene import Scene
+
+    scene = Scene.load("kitchen")
+    variants = lambda: [CollisionChecker(scene), CollisionChecker(scene, attached=(AttachedObject.named("hanger"),)),
+                        CollisionChecker(scene, attached=(AttachedObject.named("bottle"),), allow=(("gripper", "oven_handle"),))]
+    shared = variants()
+    assert all(c._w is shared[0]._w for c in shared)
+    monkeypatch.setattr(collision, "_SHARED", {})  # nothing shared: every checker builds its own
+    monkeypatch.setattr(collision, "_shared", lambda sc: collision._scene_tables(sc))
+    for a, b in zip(shared, variants()):
+        assert b._w is not a._w
+        assert len(a._kargs) == len(b._kargs) and all(np.array_equal(x, y) for x, y in zip(a._kargs, b._kargs))
+        assert (a._static_clear, a._static_pair, a._static_dist) == (b._static_clear, b._static_pair, b._static_dist)
+        assert np.array_equal(a._pair_rho, b._pair_rho) and [m.name for m in a._mov] == [m.name for m in b._mov]
