@@ -251,7 +251,7 @@ class CollisionChecker:
         body_region = np.full(W, -1, np.int64)
         for g, idx in enumerate(self._region_bodies.values()):
             body_region[idx] = g
-        self._region_kargs = (self._tool_k, body_region, len(self._region_names), c(wbox), c(wp0), c(wp1), c(wr), c(wc), c(wR), c(wh))
+        self._region_kargs = (self._tool_k, body_region, len(self._region_names), c(wbox), c(wp0), c(wp1), c(wr), c(wc), c(wR), c(wh), c(wrad))
 
     def _static_clearance(self, static_pairs: list[tuple[int, int]]) -> None:
         """Static arm bodies vs the world, once, at their true pose (the frames of any joint state: they
@@ -566,14 +566,22 @@ class CollisionChecker:
             todo += [(tm, lm[0], tb, lb_b, True), (ta, la, tm, lm[0], True)]
         return True
 
-    def region_distances(self, Q, frames=None) -> dict[str, np.ndarray]:
+    def region_distances(self, Q, frames=None, near_m: float | None = None) -> dict[str, np.ndarray]:
         """Per user region, a lower bound (exact for capsule/sphere bodies) on the signed distance
-        from the gripper and any attached object to that region's bodies, (N,) each, metres."""
-        Q, F = self._given(Q, frames)
+        from the gripper and any attached object to that region's bodies, (N,) each, metres.
+
+        ``near_m``: only whether a distance is below it matters to the caller (a speed limit's
+        "near"): every value below it is the same as without it, and a value at or above it may be a
+        looser lower bound (still at or above it), which spares the exact distances of far bodies."""
+        Q = _states(Q)
+        cutoff = math.inf if near_m is None else float(near_m)
         if self.compiled:
-            D = kernels.region_distances(F, self._mf, self._ma, self._mb, self._mr, *self._region_kargs)
+            F = self._given(Q, frames)[1] if frames is not None else np.zeros((0, 8, 4, 4))
+            D = kernels.region_distances(F, np.ascontiguousarray(Q), self.kin._fixed, self.kin._tcp, self._mf, self._ma, self._mb, self._mr,
+                                         self._mhalf, *self._region_kargs, cutoff)
             return dict(zip(self._region_names, D))
-        world = self._region_kargs[3:]  # the world bodies' tables: box flags, segments, radii, box centres, axes, halves
+        Q, F = self._given(Q, frames)
+        world = self._region_kargs[3:-1]  # the world bodies' tables: box flags, segments, radii, box centres, axes, halves
         return reference.region_distances(F, self._mf, self._ma, self._mb, self._mr, self._tool_k, self._region_bodies, *world)
 
     @property

@@ -10,6 +10,7 @@ speed of ``permissible_contact_speed``, the face limit for an arm and payload of
 
 from __future__ import annotations
 
+import inspect
 import math
 from dataclasses import dataclass, replace
 from typing import Callable, Mapping
@@ -87,11 +88,24 @@ def _common_length(distances: Mapping[str, np.ndarray]) -> int:
     return lengths.pop()
 
 
+def near_cutoff(region_distances: Callable, limits: RegionSpeedLimits) -> dict:
+    """``{"near_m": limits.near_m}`` when the distance function takes a ``near_m`` (the collision
+    checker's: values at or above it may be looser lower bounds, which changes no limit here, as
+    only ``d < near_m`` is read), else ``{}``."""
+    try:
+        takes = "near_m" in inspect.signature(region_distances).parameters
+    except (TypeError, ValueError):  # a callable without a signature
+        takes = False
+    return {"near_m": float(limits.near_m)} if takes else {}
+
+
 def speed_limit_fn(region_distances: RegionDistanceFn, limits: RegionSpeedLimits) -> SpeedLimitFn:
     """Compose the caller's distance function with the per-region limits: Q (N,6) -> (N,) m/s."""
+    near = near_cutoff(region_distances, limits)
+
     def fn(Q):
         Q = np.atleast_2d(Q)
-        return limits.speed_limit(region_distances(Q), len(Q))
+        return limits.speed_limit(region_distances(Q, **near), len(Q))
 
     return fn
 

@@ -39,7 +39,7 @@ from core.poses import Pose
 from .collision import FCL_BAND_M
 from .dynamics import mechanical_energy
 from .kinematics import Kinematics
-from .speed_limits import RegionSpeedLimits
+from .speed_limits import RegionSpeedLimits, near_cutoff
 from .robot_model import N_JOINTS, JointLimits, RobotModel
 from .setpoints import SetpointStream, stream_torques
 
@@ -187,7 +187,8 @@ def verify(
     P = np.einsum("nij,pj->npi", T[:, :3, :3], pts) + T[:, None, :3, 3]
     v_step = np.linalg.norm(np.diff(P, axis=0), axis=2).max(axis=1) / dt  # (N-1,)
     if checker is not None and hasattr(checker, "region_distances"):
-        dist = {r: np.asarray(d, dtype=float) for r, d in checker.region_distances(Q, **on_frames).items()}
+        near = near_cutoff(checker.region_distances, speed_limits)  # only "nearer than near_m" is read below
+        dist = {r: np.asarray(d, dtype=float) for r, d in checker.region_distances(Q, **on_frames, **near).items()}
     else:
         dist = {}
     vlim = speed_limits.speed_limit(dist) if dist else np.full(n, speed_limits.elsewhere_mps)

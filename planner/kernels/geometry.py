@@ -735,27 +735,66 @@ def motion_check(q0, q1, rho, static, pair_rho, coarse_step, max_step, fixed, tc
 
 
 @njit(cache=True)
-def region_distances(F, mf, ma, mb, mr, tool_k, body_region, n_regions, isbox, wp0, wp1, wr, wc, wR, wh):
+def region_distances(F, Q, fixed, tcp, mf, ma, mb, mr, mhalf, tool_k, body_region, n_regions,
+                     isbox, wp0, wp1, wr, wc, wR, wh, wrad, cutoff):
     """(R, N) per user region: a lower bound of the signed distance from the tool bodies (``tool_k``)
     to the region's bodies (``body_region[i]`` = region index of world body i, -1 for none); exact
-    for capsule/sphere bodies, the separating-axis bound for boxes (as the reference)."""
-    n = F.shape[0]
+    for capsule/sphere bodies, the separating-axis bound for boxes (as the reference).
+
+    Frames: ``F`` (N, 8, 4, 4), or an empty F and the joint states ``Q`` (N, 6), whose frames are
+    computed here state by state (the products of ``fk_frames``, so the same values) without storing
+    them. A capsule/sphere body whose bounding sphere is ``cutoff`` or more from the tool body's gets
+    that sphere bound instead of its exact distance (both at or above ``cutoff``): every value below
+    ``cutoff`` is the same as without it, and every value at or above it stays at or above it
+    (+inf: no cutoff). Boxes keep their gap (a sphere bound may exceed it)."""
+    given = F.shape[0] > 0
+    n = F.shape[0] if given else Q.shape[0]
     out = np.full((n_regions, n), np.inf)
     ts = np.empty(8)
-    A, B = segments(F, mf[tool_k], ma[tool_k], mb[tool_k])
+    G = np.zeros((8, 4, 4))
+    J = np.empty((4, 4))
+    for i in range(4):
+        G[0, i, i] = 1.0
+    nt = tool_k.shape[0]
+    A = np.empty((nt, 3))
+    B = np.empty((nt, 3))
     for s in range(n):
-        for t in range(tool_k.shape[0]):
-            r = mr[tool_k[t]]
+        if given:
+            Fs = F[s]
+        else:
+            for j in range(6):
+                _joint_transform(fixed[j], Q[s, j], J)
+                _matmul_into(G[j], J, G[j + 1])
+            _matmul_into(G[6], tcp, G[7])
+            Fs = G
+        for t in range(nt):
+            k = tool_k[t]
+            T = Fs[mf[k]]
+            for i in range(3):
+                A[t, i] = T[i, 0] * ma[k, 0] + T[i, 1] * ma[k, 1] + T[i, 2] * ma[k, 2] + T[i, 3]
+                B[t, i] = T[i, 0] * mb[k, 0] + T[i, 1] * mb[k, 1] + T[i, 2] * mb[k, 2] + T[i, 3]
+        for t in range(nt):
+            k = tool_k[t]
+            r = mr[k]
             for i in range(body_region.shape[0]):
                 g = body_region[i]
                 if g < 0:
                     continue
+                if cutoff < np.inf and not isbox[i]:  # (a box's value is its gap, which a sphere bound may exceed)
+                    cx = 0.5 * (A[t, 0] + B[t, 0]) - wc[i, 0]
+                    cy = 0.5 * (A[t, 1] + B[t, 1]) - wc[i, 1]
+                    cz = 0.5 * (A[t, 2] + B[t, 2]) - wc[i, 2]
+                    sphere = math.sqrt(cx * cx + cy * cy + cz * cz) - mhalf[k] - wrad[i]
+                    if sphere >= cutoff:
+                        if sphere < out[g, s]:
+                            out[g, s] = sphere
+                        continue
                 if isbox[i]:
-                    _, gap, _ = seg_box(A[s, t, 0], A[s, t, 1], A[s, t, 2], B[s, t, 0], B[s, t, 1], B[s, t, 2],
+                    _, gap, _ = seg_box(A[t, 0], A[t, 1], A[t, 2], B[t, 0], B[t, 1], B[t, 2],
                                         wc, wR, wh, i, ts, -np.inf)  # the gap only (lazy below it)
                     d = gap - r
                 else:
-                    d = segseg(A[s, t, 0], A[s, t, 1], A[s, t, 2], B[s, t, 0], B[s, t, 1], B[s, t, 2],
+                    d = segseg(A[t, 0], A[t, 1], A[t, 2], B[t, 0], B[t, 1], B[t, 2],
                                wp0[i, 0], wp0[i, 1], wp0[i, 2], wp1[i, 0], wp1[i, 1], wp1[i, 2]) - r - wr[i]
                 if d < out[g, s]:
                     out[g, s] = d
@@ -794,8 +833,9 @@ def warm() -> None:
     motion_check(np.zeros(6), np.full(6, 0.1), np.ones((2, 6)), np.array([False, False]), np.ones((3, 6)), 0.05, 0.008,
                  fixed, np.eye(4), mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, w1,
                  wp, wp, w1, wp, wR, wh, w1, self_i, self_j, skind, w1[:1], 1e-3)
-    region_distances(F, mf, ma, mb, mr, np.array([1], np.int64), np.array([0, -1], np.int64), 1,
-                     np.array([False, True]), wp, wp, w1, wp, wR, wh)
+    for frames, cutoff in ((F, np.inf), (np.zeros((0, 8, 4, 4)), 0.3)):
+        region_distances(frames, np.zeros((2, 6)), fixed, np.eye(4), mf, ma, mb, mr, mhalf, np.array([1], np.int64),
+                         np.array([0, -1], np.int64), 1, np.array([False, True]), wp, wp, w1, wp, wR, wh, w1, cutoff)
 
 
 __all__ = ["fk_frames", "tcp_points", "segments", "segseg", "seg_box", "box_poses", "box_box", "pair_bounds", "clearance_search", "motion_check",

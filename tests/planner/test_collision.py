@@ -269,6 +269,32 @@ def test_region_distances_are_lower_bounds_of_the_tool_distance(default):
         assert d["head"][n] <= default._fcl_pair_distance(k, head, F[n]) + 1e-7
 
 
+def test_region_distances_with_a_near_cutoff_change_no_near_verdict():
+    """The compiled region distances from joints (FK inside the kernel) equal those from the
+    checker's frames and the numpy reference's; with ``near_m`` every value below it is the same
+    and every other stays at or above it, so no speed limit changes (carrying a box, too)."""
+    from planner.speed_limits import RegionSpeedLimits
+
+    checker = CollisionChecker("default", attached=(AttachedObject.named("phone"),))
+    ref = CollisionChecker("default", attached=(AttachedObject.named("phone"),), compiled=False)
+    Q = np.random.default_rng(8).uniform(LO, HI, (400, 6))
+    plain = checker.region_distances(Q)
+    from_frames = checker.region_distances(Q, frames=checker.frames(Q))
+    numpy_ref = ref.region_distances(Q)
+    limits = RegionSpeedLimits()
+    for near in (0.05, limits.near_m):
+        cut = checker.region_distances(Q, near_m=near)
+        for region, d in plain.items():
+            assert np.array_equal(d, from_frames[region])
+            assert np.abs(d - numpy_ref[region]).max() < 1e-12
+            below = d < near
+            assert 0.05 < below.mean() < 0.95 or near == 0.05, (region, below.mean())
+            assert np.array_equal(cut[region][below], d[below]) and (cut[region][~below] >= near).all()
+        if near == limits.near_m:
+            assert np.array_equal(limits.speed_limit(cut), limits.speed_limit(plain))
+    assert any((checker.region_distances(Q, near_m=0.05)[r] != plain[r]).any() for r in plain)  # far bodies were spared
+
+
 def test_attached_box_clearance_is_exact_not_its_bounding_capsule(tmp_path):
     """Regression: an attached box is enclosed by a capsule; that capsule's distance to a world box
     was once used as an upper bound, reporting a 0.42 m hanger 0.10 m closer than it is."""
