@@ -540,6 +540,10 @@ class CollisionChecker:
             if code < 2:
                 return code == 0
             # some sample needs python-fcl: the same check, resolving it
+        return self._motion_valid_resolved(q0, q1)
+
+    def _motion_valid_resolved(self, q0: np.ndarray, q1: np.ndarray) -> bool:
+        """The motion check in Python (the compiled one's reference), python-fcl for every close call."""
         Dk = self._rho @ np.abs(q1 - q0)  # per moving body: how far any of its points can travel
         Dk[self._static] = 0.0
         D = float(Dk.max())
@@ -565,6 +569,21 @@ class CollisionChecker:
                 return False
             todo += [(tm, lm[0], tb, lb_b, True), (ta, la, tm, lm[0], True)]
         return True
+
+    def edges_valid(self, Q0, Q1) -> np.ndarray:
+        """(M,) bool: ``motion_valid`` of each straight joint segment Q0[e] -> Q1[e] ((M, 6) each), the
+        compiled checks of all edges in one call (a path's edges, a Cartesian segment's steps); an edge
+        that needs python-fcl takes ``motion_valid``'s resolving path."""
+        Q0, Q1 = _states(Q0), _states(Q1)
+        if Q0.shape != Q1.shape:
+            raise InvalidInput(f"edge starts and ends must have the same shape, got {Q0.shape} and {Q1.shape}", field="joints")
+        if not self.compiled:
+            return np.array([self.motion_valid(a, b) for a, b in zip(Q0, Q1)], bool)
+        codes = kernels.motion_checks(np.ascontiguousarray(Q0), np.ascontiguousarray(Q1), *self._motion_kargs)
+        out = codes == 0
+        for e in np.nonzero(codes == 2)[0]:
+            out[e] = self._motion_valid_resolved(Q0[e], Q1[e])
+        return out
 
     def region_distances(self, Q, frames=None, near_m: float | None = None) -> dict[str, np.ndarray]:
         """Per user region, a lower bound (exact for capsule/sphere bodies) on the signed distance

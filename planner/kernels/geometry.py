@@ -735,6 +735,21 @@ def motion_check(q0, q1, rho, static, pair_rho, coarse_step, max_step, fixed, tc
 
 
 @njit(cache=True)
+def motion_checks(Q0, Q1, rho, static, pair_rho, coarse_step, max_step, fixed, tcp,
+                  mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
+                  sa, sb, skind, smargin, band):
+    """``motion_check`` of every edge Q0[e] -> Q1[e] (M, 6) in one call: (M,) int8 codes, 0 free, 1 in
+    collision, 2 python-fcl needed."""
+    M = Q0.shape[0]
+    out = np.empty(M, np.int8)
+    for e in range(M):
+        out[e] = motion_check(Q0[e], Q1[e], rho, static, pair_rho, coarse_step, max_step, fixed, tcp,
+                              mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh,
+                              wrad, sa, sb, skind, smargin, band)
+    return out
+
+
+@njit(cache=True)
 def region_distances(F, Q, fixed, tcp, mf, ma, mb, mr, mhalf, tool_k, body_region, n_regions,
                      isbox, wp0, wp1, wr, wc, wR, wh, wrad, cutoff):
     """(R, N) per user region: a lower bound of the signed distance from the tool bodies (``tool_k``)
@@ -833,10 +848,13 @@ def warm() -> None:
     motion_check(np.zeros(6), np.full(6, 0.1), np.ones((2, 6)), np.array([False, False]), np.ones((3, 6)), 0.05, 0.008,
                  fixed, np.eye(4), mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, w1,
                  wp, wp, w1, wp, wR, wh, w1, self_i, self_j, skind, w1[:1], 1e-3)
+    motion_checks(np.zeros((2, 6)), np.full((2, 6), 0.1), np.ones((2, 6)), np.array([False, False]), np.ones((3, 6)), 0.05,
+                  0.008, fixed, np.eye(4), mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, w1,
+                  wp, wp, w1, wp, wR, wh, w1, self_i, self_j, skind, w1[:1], 1e-3)
     for frames, cutoff in ((F, np.inf), (np.zeros((0, 8, 4, 4)), 0.3)):
         region_distances(frames, np.zeros((2, 6)), fixed, np.eye(4), mf, ma, mb, mr, mhalf, np.array([1], np.int64),
                          np.array([0, -1], np.int64), 1, np.array([False, True]), wp, wp, w1, wp, wR, wh, w1, cutoff)
 
 
-__all__ = ["fk_frames", "tcp_points", "segments", "segseg", "seg_box", "box_poses", "box_box", "pair_bounds", "clearance_search", "motion_check",
+__all__ = ["fk_frames", "tcp_points", "segments", "segseg", "seg_box", "box_poses", "box_box", "pair_bounds", "clearance_search", "motion_check", "motion_checks",
            "region_distances", "warm"]

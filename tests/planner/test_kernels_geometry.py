@@ -19,7 +19,7 @@ from scipy.spatial import cKDTree
 from collision_models.arm import load_arm_shapes
 from collision_models.geometry import segment_distance as reference_segseg
 from collision_models.spec import BodySpec, SceneSpec
-from core.errors import SceneError
+from core.errors import InvalidInput, SceneError
 from core.poses import Pose
 from planner.collision import FCL_BAND_M, SELF_MARGIN_M, AttachedObject, CollisionChecker
 from planner.kernels import geometry as kg
@@ -482,7 +482,7 @@ def test_box_at_the_shoulder_is_refused_naming_link1(compiled):
 
 def test_warm_compiles_every_kernel():
     kg.warm()
-    for fn in (kg.fk_frames, kg.pair_bounds, kg.clearance_search, kg.motion_check, kg.region_distances):
+    for fn in (kg.fk_frames, kg.pair_bounds, kg.clearance_search, kg.motion_check, kg.motion_checks, kg.region_distances):
         assert fn.signatures
 
 
@@ -579,6 +579,27 @@ def test_compiled_motion_check_agrees_with_the_reference_and_dense_sampling(name
     for (a, b), ok in zip(edges, fast):
         if ok:
             assert checker.states_valid(a + t * (b - a)).all()
+
+
+@pytest.mark.parametrize("name", ["default", "kitchen", "closet"])
+def test_batched_edge_checks_equal_the_single_edge_checks(name):
+    """``edges_valid`` (one compiled call for all edges) gives ``motion_valid``'s verdict on every
+    edge, free and colliding ones, with and without a carried box, and a state-sampling oracle never
+    finds a collision on an edge it calls free."""
+    rng = np.random.default_rng(zlib.crc32(name.encode()) + 9)
+    for checker in (CollisionChecker(name), CollisionChecker(name, attached=(AttachedObject.named("hanger"),))):
+        edges = _edges(checker, rng, 60, 1.0)
+        Q0 = np.array([a for a, _ in edges] + list(rng.uniform(LO, HI, (40, 6))))
+        Q1 = np.array([b for _, b in edges] + list(rng.uniform(LO, HI, (40, 6))))
+        batched = checker.edges_valid(Q0, Q1)
+        single = np.array([checker.motion_valid(a, b) for a, b in zip(Q0, Q1)])
+        assert np.array_equal(batched, single)
+        assert batched.any() and not batched.all()
+        t = np.linspace(0, 1, 200)[:, None]
+        for a, b in zip(Q0[batched], Q1[batched]):
+            assert checker.states_valid(a + t * (b - a)).all()
+    with pytest.raises(InvalidInput):
+        checker.edges_valid(Q0[:3], Q1[:2])
 
 
 def test_pair_closing_bounds_hold_on_small_joint_steps():
