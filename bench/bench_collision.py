@@ -6,8 +6,10 @@ minimum clearance of a 2,400-setpoint stream, for the compiled checker and the n
 
 Writes bench/results/collision.json and prints a summary. States are uniform in the joint limits
 (about half collide in the default scene); "typical edges" join a valid state to a valid state
-0.3 rad away (max-norm, as an RRT range), the workload of OMPL's motion validator. The stream is a
-2,400-sample joint path through free states (an ADL plan's size).
+0.3 rad away (max-norm, as an RRT range), the workload of OMPL's motion validator, one call each
+(``motion_valid``) and all in one call (``edges_valid``). The stream is a 2,400-sample joint path
+through free states (an ADL plan's size); the carried-box rows hold the hanger (its free states of
+that stream, the same edges), and ``variant_build_ms`` is the cost of that checker variant.
 """
 
 from __future__ import annotations
@@ -68,11 +70,22 @@ def run(scene: str = "default", seconds: float = 2.0, seed: int = 0, compiled: b
     res = [c.motion_valid(a, b) for a, b in edges]
     out["edges_valid_fraction"] = float(np.mean(res))
     out["edges_per_s"] = _rate(lambda: [c.motion_valid(a, b) for a, b in edges], len(edges), seconds)
+    E0, E1 = np.array([a for a, _ in edges]), np.array([b for _, b in edges])
+    out["edges_per_s_batched"] = _rate(lambda: c.edges_valid(E0, E1), len(edges), seconds)
     out["mean_displacement_bound_m"] = float(np.mean([c.displacement_bound(a, b) for a, b in edges]))
     via = free[:6]
     stream = np.concatenate([a + np.linspace(0, 1, 480, endpoint=False)[:, None] * (b - a) for a, b in zip(via[:-1], via[1:])])
     out["min_clearance_stream_setpoints"] = len(stream)
     out["min_clearance_stream_per_s"] = _rate(lambda: c.min_clearance(stream), 1, seconds)
+    # carrying a box (the hanger): its pairs are exact in the kernel, python-fcl only in the band
+    t0 = time.perf_counter()
+    carry = c.with_attached("hanger")
+    out["variant_build_ms"] = (time.perf_counter() - t0) * 1000  # the scene's tables are shared
+    held = stream[carry.states_valid(stream)]
+    out["carried_box_stream_setpoints"] = len(held)
+    out["carried_box_min_clearance_stream_per_s"] = _rate(lambda: carry.min_clearance(held), 1, seconds)
+    out["carried_box_edges_per_s"] = _rate(lambda: carry.edges_valid(E0, E1), len(edges), seconds)
+    out["region_distances_stream_per_s"] = _rate(lambda: c.region_distances(stream, near_m=0.3), 1, seconds)
     out["machine"] = {"python": platform.python_version(), "cpu_count": os.cpu_count(), "processor": platform.processor()}
     return out
 
@@ -95,7 +108,11 @@ _ROWS = (("states_per_s_batch1000", "states_valid, batches of 1000", "states/s")
          ("states_per_s_single_is_valid", "is_valid, one state per call", "states/s"),
          ("check_per_s_single", "check (exact clearance)", "states/s"),
          ("edges_per_s", "motion_valid, typical edges", "edges/s"),
-         ("min_clearance_stream_per_s", "min_clearance, 2,400 setpoints", "streams/s"))
+         ("edges_per_s_batched", "edges_valid, the same edges", "edges/s"),
+         ("min_clearance_stream_per_s", "min_clearance, 2,400 setpoints", "streams/s"),
+         ("carried_box_min_clearance_stream_per_s", "the same, carrying a box", "streams/s"),
+         ("carried_box_edges_per_s", "edges_valid, carrying a box", "edges/s"),
+         ("region_distances_stream_per_s", "region_distances, 2,400, near", "streams/s"))
 
 
 def main(argv=None) -> int:
@@ -116,7 +133,8 @@ def main(argv=None) -> int:
           f"compiled vs numpy reference, same run:")
     for key, label, unit in _ROWS:
         print(f"  {label:32s} {c[key]:10.0f} vs {r[key]:8.0f} {unit:9s} ({c[key] / r[key]:.1f}x)")
-    print(f"  edges {c['edges_valid_fraction'] * 100:.0f}% valid, mean bound {c['mean_displacement_bound_m']:.2f} m")
+    print(f"  edges {c['edges_valid_fraction'] * 100:.0f}% valid, mean bound {c['mean_displacement_bound_m']:.2f} m; "
+          f"a carried-box variant builds in {c['variant_build_ms']:.1f} ms")
     if "jit" in doc:
         print(f"  numba per process: cold JIT {doc['jit']['jit_cold_s']:.1f} s, warm from cache {doc['jit']['jit_warm_s']:.2f} s")
     print(f"  -> {RESULTS}")
