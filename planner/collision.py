@@ -471,13 +471,16 @@ class CollisionChecker:
         return [(float(cur[n]), self._pair_names(int(arg[n])) if arg[n] >= 0 else self._static_pair, float(dist[n]))
                 for n in range(Q.shape[0])]
 
-    def _search(self, F: np.ndarray, per_state: bool):
+    def _search(self, F: np.ndarray, per_state: bool, Q: np.ndarray | None = None):
         """(best, arg, (cs, cp, clo, chi)): per state the least value decided without python-fcl and its
         column (+inf, -1 if none), and the candidates python-fcl must decide (state, column, lower and
         upper bound), those whose lower bound is below the minimum (the state's, or over all states).
-        The reference decides nothing: every pair of every state is a candidate."""
+        ``Q``, the frames' joint states, lets the search over all states carry each pair's bound from
+        state to state. The reference decides nothing: every pair of every state is a candidate."""
         if self.compiled:
-            best, arg, *cand = kernels.clearance_search(F, *self._kargs, FCL_BAND_M, self._static_clear, per_state)
+            Q = np.ascontiguousarray(Q) if Q is not None else np.zeros((0, 6))
+            best, arg, *cand = kernels.clearance_search(F, *self._kargs, FCL_BAND_M, self._static_clear, per_state,
+                                                        Q, self._rho, self._pair_rho)
             return best, arg, cand
         lb, ub, _ = self._bounds(F, full=True)
         n, P = lb.shape
@@ -489,7 +492,7 @@ class CollisionChecker:
         the pairs whose lower bounds could hold it: python-fcl is asked, least lower bound first, only
         while a candidate pair can go below the minimum found."""
         Q, F = self._given(Q, frames)
-        best, arg, (cs, cp, clo, chi) = self._search(F, per_state=False)
+        best, arg, (cs, cp, clo, chi) = self._search(F, per_state=False, Q=Q)
         n = int(np.argmin(best)) if best.size else 0
         if best.size and best[n] < self._static_clear:
             value, pair = float(best[n]), self._pair_names(int(arg[n]))

@@ -449,7 +449,7 @@ VERDICT, VALUES, FULL, SEARCH_STATES, SEARCH_ALL = 0, 1, 2, 3, 4  # modes of ``_
 
 @njit(cache=True)
 def _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
-           sa, sb, skind, smargin, mode, band, floor):
+           sa, sb, skind, smargin, mode, band, floor, Q, rho, pair_rho):
     """The one pass over (state, pair) behind ``pair_bounds`` (modes VERDICT, VALUES, FULL) and
     ``clearance_search`` (SEARCH_STATES, SEARCH_ALL); both document what they return.
 
@@ -458,6 +458,12 @@ def _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0,
     half-size outside) culls a pair whose bound clears the threshold: the band for bounds, the
     current minimum for a search. Stage 2 gives the pair's (lo, hi) clearance bounds (equal where
     exact). The per-pair code stays inline: numba calls with array arguments cost more than a pair.
+
+    SEARCH_ALL with the joint states ``Q`` (N, 6) of the frames (else an empty Q) carries each pair's
+    last lower bound from state to state, less how far the pair can have closed in between (``rho``
+    (K, 6) per moving body, ``pair_rho`` (P, 6) per pair, m per rad: the motion check's bounds, valid
+    between any two states): a pair whose carried bound is at or above the running minimum is
+    skipped without being looked at (consecutive setpoints are millimetres apart).
     """
     n = F.shape[0]
     Pe = ek.shape[0]
@@ -481,13 +487,34 @@ def _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0,
     run = floor
     # a search over all states seeds its running minimum from every 16th state
     stride = 16 if mode == SEARCH_ALL and n >= 64 else 1
+    carry = mode == SEARCH_ALL and Q.shape[0] == n
+    K = mf.shape[0]
+    slack = np.full(P, -np.inf)  # a lower bound of each pair's clearance at the current state
+    moved = np.zeros(K)  # how far each moving body can have moved since the last state
+    dq = np.zeros(6)
+    last = -1
     for phase in range(2 if stride > 1 else 1):
         for s in range(n):
             if stride > 1 and (phase == 0) != (s % stride == 0):
                 continue
+            if carry and last >= 0:
+                for j in range(6):
+                    dq[j] = abs(Q[s, j] - Q[last, j])
+                for k in range(K):
+                    moved[k] = (rho[k, 0] * dq[0] + rho[k, 1] * dq[1] + rho[k, 2] * dq[2]
+                                + rho[k, 3] * dq[3] + rho[k, 4] * dq[4] + rho[k, 5] * dq[5])
+            last = s
             hit = False
             amb = False
             for p in range(P):
+                if carry:
+                    if p < Pe:
+                        slack[p] -= moved[ek[p]]
+                    else:
+                        slack[p] -= (pair_rho[p, 0] * dq[0] + pair_rho[p, 1] * dq[1] + pair_rho[p, 2] * dq[2]
+                                     + pair_rho[p, 3] * dq[3] + pair_rho[p, 4] * dq[4] + pair_rho[p, 5] * dq[5])
+                    if slack[p] >= run:
+                        continue
                 if hit and mode == VERDICT:
                     lb[s, p] = np.inf
                     ub[s, p] = np.inf
@@ -538,6 +565,8 @@ def _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0,
                         if not search:
                             lb[s, p] = math.sqrt(d2) - reach if mode == VALUES else np.inf
                             ub[s, p] = np.inf
+                        elif carry:
+                            slack[p] = math.sqrt(d2) - reach
                         continue
                 lazy = np.inf if mode == VALUES or mode == FULL else thr
                 if kind >= 0:
@@ -558,6 +587,8 @@ def _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0,
                     lo, hi = _self_pair(A, B, BC, BR, mbh, s, k, k2, mr, skind[q], ts, lazy + mg)
                     lo -= mg
                     hi -= mg
+                if carry:
+                    slack[p] = lo
                 if not search:
                     lb[s, p] = lo
                     ub[s, p] = hi
@@ -607,13 +638,13 @@ def pair_bounds(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh,
     """
     mode = FULL if full else (VALUES if values else VERDICT)
     out = _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
-                 sa, sb, skind, smargin, mode, band, np.inf)
+                 sa, sb, skind, smargin, mode, band, np.inf, np.zeros((0, 6)), np.zeros((0, 6)), np.zeros((0, 6)))
     return out[0], out[1], out[2]
 
 
 @njit(cache=True)
 def clearance_search(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
-                     sa, sb, skind, smargin, band, floor, per_state):
+                     sa, sb, skind, smargin, band, floor, per_state, Q, rho, pair_rho):
     """Branch and bound for exact clearances: each state's minimum (``per_state``) or the minimum over
     all states, below ``floor`` (the static bodies' clearance, part of every state's minimum).
 
@@ -622,12 +653,15 @@ def clearance_search(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, ema
     band is decided here (python-fcl would not change it); every other pair that could still go
     below the minimum is returned for python-fcl.
 
+    Over all states, ``Q`` (N, 6, the frames' joint states; empty: not given), ``rho`` and ``pair_rho``
+    (the motion check's closing bounds) let a pair skip the states it cannot reach the minimum in.
+
     Returns (best, arg, cs, cp, clo, chi): per state the least decided value and its column (+inf,
     -1: none; over all states only the state holding the minimum is complete), and the undecided
     candidates: state, column, lower and upper bound of the clearance.
     """
     out = _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
-                 sa, sb, skind, smargin, SEARCH_STATES if per_state else SEARCH_ALL, band, floor)
+                 sa, sb, skind, smargin, SEARCH_STATES if per_state else SEARCH_ALL, band, floor, Q, rho, pair_rho)
     return out[3], out[4], out[5], out[6], out[7], out[8]
 
 
@@ -844,7 +878,8 @@ def warm() -> None:
                     self_i, self_j, skind, w1[:1], full, values, 1e-3)
     for per_state in (True, False):
         clearance_search(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, w1, wp, wp, w1, wp, wR, wh, w1,
-                         self_i, self_j, skind, w1[:1], 1e-3, np.inf, per_state)
+                         self_i, self_j, skind, w1[:1], 1e-3, np.inf, per_state,
+                         np.zeros((2, 6)), np.ones((2, 6)), np.ones((3, 6)))
     motion_check(np.zeros(6), np.full(6, 0.1), np.ones((2, 6)), np.array([False, False]), np.ones((3, 6)), 0.05, 0.008,
                  fixed, np.eye(4), mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, w1,
                  wp, wp, w1, wp, wR, wh, w1, self_i, self_j, skind, w1[:1], 1e-3)

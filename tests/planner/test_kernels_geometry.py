@@ -549,6 +549,29 @@ def test_minimum_over_states_is_the_least_state_clearance(name):
         assert value <= ref_value + 1e-12 and ref_value - value < FCL_BAND_M
 
 
+@pytest.mark.parametrize("name", ["default", "kitchen", "closet", "table"])
+def test_minimum_over_a_dense_stream_carries_bounds_without_changing_it(name):
+    """A stream's setpoints are millimetres apart, so the search over all states carries each pair's
+    bound from state to state (less its closing bound): its minimum, state and pair equal those of
+    the per-state exact clearances, and of the search without the joint states (no carrying), also
+    carrying a box."""
+    rng = np.random.default_rng(zlib.crc32(name.encode()) + 21)
+    for checker in (CollisionChecker(name), CollisionChecker(name, attached=(AttachedObject.named("hanger"),))):
+        Q = rng.uniform(LO, HI, (3000, 6))
+        via = Q[checker.states_valid(Q)][:5]
+        stream = np.concatenate([a + np.linspace(0, 1, 600, endpoint=False)[:, None] * (b - a) for a, b in zip(via[:-1], via[1:])])
+        value, n, pair = checker.min_clearance(stream)
+        per_state = checker.clearances(stream)
+        assert value == pytest.approx(float(per_state.min()), abs=1e-12) and per_state[n] == pytest.approx(value, abs=1e-12)
+        F = checker.frames(stream)
+        plain = kg.clearance_search(F, *checker._kargs, FCL_BAND_M, checker._static_clear, False,
+                                    np.zeros((0, 6)), checker._rho, checker._pair_rho)
+        carried = kg.clearance_search(F, *checker._kargs, FCL_BAND_M, checker._static_clear, False,
+                                      np.ascontiguousarray(stream), checker._rho, checker._pair_rho)
+        assert float(carried[0].min()) == float(plain[0].min())
+        assert len(carried[2]) <= len(plain[2])  # no more python-fcl candidates
+
+
 def _edges(checker, rng, n, reach):
     Q = rng.uniform(LO, HI, (20 * n, 6))
     free = Q[checker.states_valid(Q)]
