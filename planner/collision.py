@@ -599,8 +599,8 @@ class CollisionChecker:
         cutoff = math.inf if near_m is None else float(near_m)
         if self.compiled:
             F = self._given(Q, frames)[1] if frames is not None else np.zeros((0, 8, 4, 4))
-            D = kernels.region_distances(F, np.ascontiguousarray(Q), self.kin._fixed, self.kin._tcp, self._mf, self._ma, self._mb, self._mr,
-                                         self._mhalf, *self._region_kargs, cutoff)
+            D = kernels.region_distances(F, np.ascontiguousarray(Q), self.kin._fixed, self.kin._tcp, self._mf, self._ma, self._mb,
+                                         self._mr, self._mhalf, self._rho, *self._region_kargs, cutoff)
             return dict(zip(self._region_names, D))
         Q, F = self._given(Q, frames)
         world = self._region_kargs[3:-1]  # the world bodies' tables: box flags, segments, radii, box centres, axes, halves

@@ -784,7 +784,7 @@ def motion_checks(Q0, Q1, rho, static, pair_rho, coarse_step, max_step, fixed, t
 
 
 @njit(cache=True)
-def region_distances(F, Q, fixed, tcp, mf, ma, mb, mr, mhalf, tool_k, body_region, n_regions,
+def region_distances(F, Q, fixed, tcp, mf, ma, mb, mr, mhalf, rho, tool_k, body_region, n_regions,
                      isbox, wp0, wp1, wr, wc, wR, wh, wrad, cutoff):
     """(R, N) per user region: a lower bound of the signed distance from the tool bodies (``tool_k``)
     to the region's bodies (``body_region[i]`` = region index of world body i, -1 for none); exact
@@ -795,7 +795,10 @@ def region_distances(F, Q, fixed, tcp, mf, ma, mb, mr, mhalf, tool_k, body_regio
     them. A capsule/sphere body whose bounding sphere is ``cutoff`` or more from the tool body's gets
     that sphere bound instead of its exact distance (both at or above ``cutoff``): every value below
     ``cutoff`` is the same as without it, and every value at or above it stays at or above it
-    (+inf: no cutoff). Boxes keep their gap (a sphere bound may exceed it)."""
+    (+inf: no cutoff). Boxes keep their gap (a sphere bound may exceed it). With a cutoff and the
+    states ``Q``, each (tool body, region body) value is carried from state to state less how far the
+    tool body can have moved (``rho`` (K, 6), m per rad; a segment distance and a box gap change
+    by at most that): while the carried value stays at or above ``cutoff`` it is the value."""
     given = F.shape[0] > 0
     n = F.shape[0] if given else Q.shape[0]
     out = np.full((n_regions, n), np.inf)
@@ -807,7 +810,18 @@ def region_distances(F, Q, fixed, tcp, mf, ma, mb, mr, mhalf, tool_k, body_regio
     nt = tool_k.shape[0]
     A = np.empty((nt, 3))
     B = np.empty((nt, 3))
+    W = body_region.shape[0]
+    carry = cutoff < np.inf and Q.shape[0] == n
+    slack = np.full((nt, W), -np.inf)
+    moved = np.zeros(nt)
     for s in range(n):
+        if carry and s > 0:
+            for t in range(nt):
+                k = tool_k[t]
+                v = 0.0
+                for j in range(6):
+                    v += rho[k, j] * abs(Q[s, j] - Q[s - 1, j])
+                moved[t] = v
         if given:
             Fs = F[s]
         else:
@@ -829,6 +843,12 @@ def region_distances(F, Q, fixed, tcp, mf, ma, mb, mr, mhalf, tool_k, body_regio
                 g = body_region[i]
                 if g < 0:
                     continue
+                if carry:
+                    slack[t, i] -= moved[t]
+                    if slack[t, i] >= cutoff:
+                        if slack[t, i] < out[g, s]:
+                            out[g, s] = slack[t, i]
+                        continue
                 if cutoff < np.inf and not isbox[i]:  # (a box's value is its gap, which a sphere bound may exceed)
                     cx = 0.5 * (A[t, 0] + B[t, 0]) - wc[i, 0]
                     cy = 0.5 * (A[t, 1] + B[t, 1]) - wc[i, 1]
@@ -837,6 +857,7 @@ def region_distances(F, Q, fixed, tcp, mf, ma, mb, mr, mhalf, tool_k, body_regio
                     if sphere >= cutoff:
                         if sphere < out[g, s]:
                             out[g, s] = sphere
+                        slack[t, i] = sphere
                         continue
                 if isbox[i]:
                     _, gap, _ = seg_box(A[t, 0], A[t, 1], A[t, 2], B[t, 0], B[t, 1], B[t, 2],
@@ -847,6 +868,7 @@ def region_distances(F, Q, fixed, tcp, mf, ma, mb, mr, mhalf, tool_k, body_regio
                                wp0[i, 0], wp0[i, 1], wp0[i, 2], wp1[i, 0], wp1[i, 1], wp1[i, 2]) - r - wr[i]
                 if d < out[g, s]:
                     out[g, s] = d
+                slack[t, i] = d
     return out
 
 
@@ -887,7 +909,7 @@ def warm() -> None:
                   0.008, fixed, np.eye(4), mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, w1,
                   wp, wp, w1, wp, wR, wh, w1, self_i, self_j, skind, w1[:1], 1e-3)
     for frames, cutoff in ((F, np.inf), (np.zeros((0, 8, 4, 4)), 0.3)):
-        region_distances(frames, np.zeros((2, 6)), fixed, np.eye(4), mf, ma, mb, mr, mhalf, np.array([1], np.int64),
+        region_distances(frames, np.zeros((2, 6)), fixed, np.eye(4), mf, ma, mb, mr, mhalf, np.ones((2, 6)), np.array([1], np.int64),
                          np.array([0, -1], np.int64), 1, np.array([False, True]), wp, wp, w1, wp, wR, wh, w1, cutoff)
 
 
