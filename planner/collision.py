@@ -7,7 +7,9 @@ in place). The hot path is batched: one FK for all states of a call, then three 
 1. bounding spheres (every pair the allowed-collision matrix leaves);
 2. exact segment distances for capsule/sphere pairs; for pairs with a box the exact segment-box
    distance (compiled path) or the separating-axis lower bound and a point-to-box upper bound
-   (reference path); cylinders are bounded by their enclosing capsules;
+   (reference path); an attached box is exact in the compiled path too (box-box: the 15-axis
+   separating test and the edge/vertex distances; box-capsule: the capsule's axis to the box), and
+   enclosed by its capsule in the reference; cylinders are bounded by their enclosing capsules;
 3. python-fcl decides every pair the bounds leave within ``FCL_BAND_M`` of its margin.
 
 Stages 1-2 and the FK run compiled (``planner.kernels.geometry``, one pass per batch) unless the
@@ -17,7 +19,13 @@ checker is built with ``compiled=False``, which selects the numpy reference
 So python-fcl is the authority for every close call: a pair is declared free without it only when
 a conservative bound already clears its margin by more than the band, and declared in collision
 without it only when an upper bound is already inside the margin. A pair whose value is exact and
-outside the band (capsules, spheres; boxes when compiled) takes that value without python-fcl.
+outside the band (capsules, spheres; boxes, attached boxes included, when compiled) takes that
+value without python-fcl.
+
+Every checker of one scene shares the scene's tables (arm bodies, world bodies, the arm-world ACM,
+the static clearance per static pair set): a variant carrying an object is cheap to build.
+The search for a stream's minimum clearance carries each pair's bound from setpoint to setpoint
+(less its closing bound, below), and so do the region distances under a near cutoff.
 
 Static arm bodies (the base, and link 1's capsule, which lies on the joint-1 axis and so is the
 same solid at every joint-1 angle) are checked against the world once, at their true pose; their
