@@ -200,8 +200,11 @@ class CollisionChecker:
         self._rho = self._rho_bounds()
         reach_c, reach_r = self._reach()
         # env pairs: moving (non-static) x world, not allowed, and within reach
-        allowed = np.array([[self._allowed(m, bd.name) for bd in sc.bodies] if m.attached or self._allow else shared.allowed[k]
+        allowed = np.array([[self._allowed(m, bd.name) for bd in sc.bodies] if m.attached else shared.allowed[k]
                             for k, m in enumerate(mov)], bool).reshape(K, W)
+        for pair in self.allow:  # the checker's own allowed contacts, on the arm rows the scene's ACM filled
+            for a, b in (pair, pair[::-1]):
+                allowed[np.ix_([m.name == a and not m.attached for m in mov], [bd.name == b for bd in sc.bodies])] = True
         far = (np.linalg.norm(wc[None] - reach_c[:, None], axis=2) - wrad[None]
                > reach_r[:, None] + wmargin[None] + np.array([m.margin for m in mov])[:, None] + 0.05)
         static_pairs = [(int(k), int(i)) for k, i in zip(*np.nonzero(~allowed & static[:, None]))]

@@ -370,3 +370,8 @@ def test_variants_share_the_scene_tables_and_build_the_same_checker(monkeypatch)
         assert len(a._kargs) == len(b._kargs) and all(np.array_equal(x, y) for x, y in zip(a._kargs, b._kargs))
         assert (a._static_clear, a._static_pair, a._static_dist) == (b._static_clear, b._static_pair, b._static_dist)
         assert np.array_equal(a._pair_rho, b._pair_rho) and [m.name for m in a._mov] == [m.name for m in b._mov]
+    # the ACM and the checker's own allowed contacts decide the pairs as a per-pair lookup would
+    for c in shared:
+        pairs = {(c._mov[k].name, c.scene.bodies[i].name) for k, i in zip(c._ek, c._em)}
+        assert not any(c._allowed(c._mov[k], c.scene.bodies[i].name) for k, i in zip(c._ek, c._em))
+        assert (("gripper", "oven_handle") in pairs) == (not c.allow)
