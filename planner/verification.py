@@ -184,8 +184,10 @@ def verify(
     # Near-user speed.
     pts = np.atleast_2d(np.asarray(speed_points_tcp, dtype=float))
     T = frames[:, 7] if shared else kin.tcp_batch(Q)
-    P = np.einsum("nij,pj->npi", T[:, :3, :3], pts) + T[:, None, :3, 3]
-    v_step = np.linalg.norm(np.diff(P, axis=0), axis=2).max(axis=1) / dt  # (N-1,)
+    # the TCP itself needs no rotation (R @ 0 adds only zeros: the same values)
+    P = T[:, None, :3, 3] if not pts.any() else np.einsum("nij,pj->npi", T[:, :3, :3], pts) + T[:, None, :3, 3]
+    step = np.diff(P, axis=0)
+    v_step = np.sqrt(np.add.reduce(step * step, axis=2)).max(axis=1) / dt  # (N-1,), np.linalg.norm's sum
     if checker is not None and hasattr(checker, "region_distances"):
         near = near_cutoff(checker.region_distances, speed_limits)  # only "nearer than near_m" is read below
         dist = {r: np.asarray(d, dtype=float) for r, d in checker.region_distances(Q, **on_frames, **near).items()}
