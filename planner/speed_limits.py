@@ -13,6 +13,7 @@ from __future__ import annotations
 import inspect
 import math
 from dataclasses import dataclass, replace
+from functools import lru_cache
 from typing import Callable, Mapping
 
 import numpy as np
@@ -92,11 +93,15 @@ def near_cutoff(region_distances: Callable, limits: RegionSpeedLimits) -> dict:
     """``{"near_m": limits.near_m}`` when the distance function takes a ``near_m`` (the collision
     checker's: values at or above it may be looser lower bounds, which changes no limit here, as
     only ``d < near_m`` is read), else ``{}``."""
+    return {"near_m": float(limits.near_m)} if _takes_near(getattr(region_distances, "__func__", region_distances)) else {}
+
+
+@lru_cache(maxsize=64)
+def _takes_near(fn: Callable) -> bool:
     try:
-        takes = "near_m" in inspect.signature(region_distances).parameters
+        return "near_m" in inspect.signature(fn).parameters
     except (TypeError, ValueError):  # a callable without a signature
-        takes = False
-    return {"near_m": float(limits.near_m)} if takes else {}
+        return False
 
 
 def speed_limit_fn(region_distances: RegionDistanceFn, limits: RegionSpeedLimits) -> SpeedLimitFn:

@@ -281,6 +281,11 @@ def test_region_distances_with_a_near_cutoff_change_no_near_verdict():
     dense = np.concatenate([a + np.linspace(0, 1, 300, endpoint=False)[:, None] * (b - a) for a, b in zip(via[:-1], via[1:])])
     for Q in (rng.uniform(LO, HI, (400, 6)), dense):  # random states; a stream, whose values are carried
         _region_cutoff_case(checker, ref, Q)
+    # the speed-limit function and the verification pass the cutoff only to a function that takes it
+    from planner.speed_limits import RegionSpeedLimits, near_cutoff
+
+    assert near_cutoff(checker.region_distances, RegionSpeedLimits()) == {"near_m": 0.30}
+    assert near_cutoff(lambda Q: {}, RegionSpeedLimits()) == {}
 
 
 def _region_cutoff_case(checker, ref, Q):
