@@ -30,3 +30,10 @@ def freeze_arrays(obj) -> None:
         frozen = read_only(value)
         if frozen is not value:
             object.__setattr__(obj, f.name, frozen)
+
+
+def kernel_input(value, dtype=float) -> np.ndarray:
+    """``value`` as a C-contiguous, writable array for a compiled kernel: numba compiles one
+    signature per read-only combination of its arguments, so a read-only result array is copied
+    (a few microseconds) rather than costing a compilation at first use."""
+    return np.require(value, dtype=dtype, requirements=("C", "W"))

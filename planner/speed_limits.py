@@ -10,8 +10,10 @@ speed of ``permissible_contact_speed``, the face limit for an arm and payload of
 
 from __future__ import annotations
 
+import inspect
 import math
 from dataclasses import dataclass, replace
+from functools import lru_cache
 from typing import Callable, Mapping
 
 import numpy as np
@@ -87,11 +89,28 @@ def _common_length(distances: Mapping[str, np.ndarray]) -> int:
     return lengths.pop()
 
 
+def near_cutoff(region_distances: Callable, limits: RegionSpeedLimits) -> dict:
+    """``{"near_m": limits.near_m}`` when the distance function takes a ``near_m`` (the collision
+    checker's: values at or above it may be looser lower bounds, which changes no limit here, as
+    only ``d < near_m`` is read), else ``{}``."""
+    return {"near_m": float(limits.near_m)} if _takes_near(getattr(region_distances, "__func__", region_distances)) else {}
+
+
+@lru_cache(maxsize=64)
+def _takes_near(fn: Callable) -> bool:
+    try:
+        return "near_m" in inspect.signature(fn).parameters
+    except (TypeError, ValueError):  # a callable without a signature
+        return False
+
+
 def speed_limit_fn(region_distances: RegionDistanceFn, limits: RegionSpeedLimits) -> SpeedLimitFn:
     """Compose the caller's distance function with the per-region limits: Q (N,6) -> (N,) m/s."""
+    near = near_cutoff(region_distances, limits)
+
     def fn(Q):
         Q = np.atleast_2d(Q)
-        return limits.speed_limit(region_distances(Q), len(Q))
+        return limits.speed_limit(region_distances(Q, **near), len(Q))
 
     return fn
 

@@ -40,7 +40,7 @@ from core.poses import Pose
 from .collision import FCL_BAND_M
 from .dynamics import mechanical_energy
 from .kinematics import Kinematics
-from .speed_limits import RegionSpeedLimits
+from .speed_limits import RegionSpeedLimits, near_cutoff
 from .robot_model import N_JOINTS, JointLimits, RobotModel
 from .setpoints import SetpointStream, stream_torques
 
@@ -188,10 +188,13 @@ def verify(
     # Near-user speed.
     pts = np.atleast_2d(np.asarray(speed_points_tcp, dtype=float))
     T = frames[:, 7] if shared else kin.tcp_batch(Q)
-    P = np.einsum("nij,pj->npi", T[:, :3, :3], pts) + T[:, None, :3, 3]
-    v_step = np.linalg.norm(np.diff(P, axis=0), axis=2).max(axis=1) / dt  # (N-1,)
+    # the TCP itself needs no rotation (R @ 0 adds only zeros: the same values)
+    P = T[:, None, :3, 3] if not pts.any() else np.einsum("nij,pj->npi", T[:, :3, :3], pts) + T[:, None, :3, 3]
+    step = np.diff(P, axis=0)
+    v_step = np.sqrt(np.add.reduce(step * step, axis=2)).max(axis=1) / dt  # (N-1,), np.linalg.norm's sum
     if checker is not None and hasattr(checker, "region_distances"):
-        dist = {r: np.asarray(d, dtype=float) for r, d in checker.region_distances(Q, **on_frames).items()}
+        near = near_cutoff(checker.region_distances, speed_limits)  # only "nearer than near_m" is read below
+        dist = {r: np.asarray(d, dtype=float) for r, d in checker.region_distances(Q, **on_frames, **near).items()}
     else:
         dist = {}
     vlim = speed_limits.speed_limit(dist) if dist else np.full(n, speed_limits.elsewhere_mps)

@@ -13,9 +13,14 @@ Conventions (all metres, base frame):
 - a pair's value is its clearance, signed distance minus the pair's margin. ``lb``/``ub`` are
   lower/upper bounds of it; ``lb == ub`` where the value is exact.
 
+A moving body that is a box (an attached box) also has its box in its frame: centre ``mbc``,
+axes ``mbR`` (columns), half extents ``mbh`` (all zero for other bodies).
+
 Pair kinds (``ekind``): 0 capsule-capsule exact (both bodies are their segment + radius),
-1 capsule-capsule where one side is only enclosed (a cylinder, an attached box), 2 a box against
-an exact moving capsule, 3 a box against an enclosing capsule (an attached box: a lower bound only).
+1 capsule-capsule where one side is only enclosed (a cylinder), 2 a box against an exact moving
+capsule, 3 a box against an enclosing capsule (an attached cylinder: a lower bound only), 4 an
+attached box against a box, 5 an attached box against a capsule or sphere. Kinds 0, 2, 4, 5 are
+exact (0 also deep inside; 2, 5 while separated; 4 separated and penetrating).
 """
 
 from __future__ import annotations
@@ -259,9 +264,119 @@ def seg_box(ax, ay, az, bx, by, bz, wc, wR, wh, m, ts, lazy=np.inf):
 
 
 @njit(cache=True)
+def box_poses(F, mf, mbc, mbR, mbh):
+    """(N, K, 3) centres and (N, K, 3, 3) axes (columns) in the base frame of the moving boxes (the
+    bodies with ``mbh[k, 0] > 0``; the others are left unset)."""
+    n = F.shape[0]
+    K = mf.shape[0]
+    C = np.empty((n, K, 3))
+    R = np.empty((n, K, 3, 3))
+    for s in range(n):
+        for k in range(K):
+            if mbh[k, 0] <= 0.0:
+                continue
+            T = F[s, mf[k]]
+            for i in range(3):
+                C[s, k, i] = T[i, 0] * mbc[k, 0] + T[i, 1] * mbc[k, 1] + T[i, 2] * mbc[k, 2] + T[i, 3]
+                for j in range(3):
+                    R[s, k, i, j] = T[i, 0] * mbR[k, 0, j] + T[i, 1] * mbR[k, 1, j] + T[i, 2] * mbR[k, 2, j]
+    return C, R
+
+
+@njit(cache=True)
+def _box_extent(R, h, ux, uy, uz):
+    """Half width of a box (axes R as columns, half extents h) along the unit direction u."""
+    return (h[0] * abs(R[0, 0] * ux + R[1, 0] * uy + R[2, 0] * uz)
+            + h[1] * abs(R[0, 1] * ux + R[1, 1] * uy + R[2, 1] * uz)
+            + h[2] * abs(R[0, 2] * ux + R[1, 2] * uy + R[2, 2] * uz))
+
+
+@njit(cache=True)
+def box_box(Ca, Ra, Ha, ia, Cb, Rb, Hb, ib, ts, lazy=np.inf):
+    """(exact signed distance, separating-axis gap) of box ``ia`` of the arrays (Ca centres, Ra axes
+    as columns, Ha half extents) and box ``ib`` of (Cb, Rb, Hb), metres.
+
+    The gap is the largest separation over the 15 candidate axes (both boxes' face normals and the
+    cross products of their edge directions): a lower bound of the signed distance everywhere and,
+    while the boxes overlap on every axis (they intersect), minus the penetration depth itself (the
+    Minkowski difference of two boxes has its face normals among those axes). Separated, the closest
+    points lie on an edge of A or at a vertex of B, so the distance is the least of the 12 edges of
+    A to box B (``seg_box``) and the 8 vertices of B to box A. As soon as one axis separates by more
+    than ``lazy``, (+inf, that separation) is returned: a lower bound above ``lazy``, not the
+    largest. ``ts``: scratch space for 8 values."""
+    ca = Ca[ia]
+    A = Ra[ia]
+    ha = Ha[ia]
+    cb = Cb[ib]
+    B = Rb[ib]
+    hb = Hb[ib]
+    dx = cb[0] - ca[0]
+    dy = cb[1] - ca[1]
+    dz = cb[2] - ca[2]
+    gap = -np.inf
+    for a in range(2):
+        for i in range(3):
+            ux = A[0, i] if a == 0 else B[0, i]
+            uy = A[1, i] if a == 0 else B[1, i]
+            uz = A[2, i] if a == 0 else B[2, i]
+            g = abs(dx * ux + dy * uy + dz * uz) - _box_extent(A, ha, ux, uy, uz) - _box_extent(B, hb, ux, uy, uz)
+            if g > lazy:
+                return np.inf, g
+            if g > gap:
+                gap = g
+    for i in range(3):
+        for j in range(3):
+            ux = A[1, i] * B[2, j] - A[2, i] * B[1, j]
+            uy = A[2, i] * B[0, j] - A[0, i] * B[2, j]
+            uz = A[0, i] * B[1, j] - A[1, i] * B[0, j]
+            L = math.sqrt(ux * ux + uy * uy + uz * uz)
+            if L < 1e-9:  # parallel edges: their plane's normal is already a face normal
+                continue
+            ux /= L
+            uy /= L
+            uz /= L
+            g = abs(dx * ux + dy * uy + dz * uz) - _box_extent(A, ha, ux, uy, uz) - _box_extent(B, hb, ux, uy, uz)
+            if g > lazy:
+                return np.inf, g
+            if g > gap:
+                gap = g
+    if gap <= 0.0:
+        return gap, gap
+    best = np.inf
+    # the 12 edges of A: along axis i, through the corners (+-1, +-1) of the other two axes
+    for i in range(3):
+        j = (i + 1) % 3
+        l = (i + 2) % 3
+        ex, ey, ez = ha[i] * A[0, i], ha[i] * A[1, i], ha[i] * A[2, i]
+        for c in range(4):
+            sj = 1.0 if c & 1 else -1.0
+            sl = 1.0 if c & 2 else -1.0
+            ox = ca[0] + sj * ha[j] * A[0, j] + sl * ha[l] * A[0, l]
+            oy = ca[1] + sj * ha[j] * A[1, j] + sl * ha[l] * A[1, l]
+            oz = ca[2] + sj * ha[j] * A[2, j] + sl * ha[l] * A[2, l]
+            d, _, _ = seg_box(ox - ex, oy - ey, oz - ez, ox + ex, oy + ey, oz + ez, Cb, Rb, Hb, ib, ts, best)
+            if d < best:
+                best = d
+    # the 8 vertices of B against A
+    for c in range(8):
+        s0 = 1.0 if c & 1 else -1.0
+        s1 = 1.0 if c & 2 else -1.0
+        s2 = 1.0 if c & 4 else -1.0
+        vx = cb[0] + s0 * hb[0] * B[0, 0] + s1 * hb[1] * B[0, 1] + s2 * hb[2] * B[0, 2] - ca[0]
+        vy = cb[1] + s0 * hb[0] * B[1, 0] + s1 * hb[1] * B[1, 1] + s2 * hb[2] * B[1, 2] - ca[1]
+        vz = cb[2] + s0 * hb[0] * B[2, 0] + s1 * hb[1] * B[2, 1] + s2 * hb[2] * B[2, 2] - ca[2]
+        d2 = _point_box_sq(A[0, 0] * vx + A[1, 0] * vy + A[2, 0] * vz,
+                           A[0, 1] * vx + A[1, 1] * vy + A[2, 1] * vz,
+                           A[0, 2] * vx + A[1, 2] * vy + A[2, 2] * vz, (ha[0], ha[1], ha[2]))
+        if d2 < best * best:
+            best = math.sqrt(d2)
+    return best, gap
+
+
+@njit(cache=True)
 def _env_pair(A, B, s, k, r, kind, m, wp0, wp1, wr, wc, wR, wh, ts, lazy):
     """(lb, ub) of the signed distance of capsule k of state s (ends A, B, radius r) to world body m
-    (no margin). A box whose separating-axis gap exceeds ``lazy`` gets only that lower bound."""
+    (no margin), pair kinds 0-3. A box whose separating-axis gap exceeds ``lazy`` gets only that lower bound."""
     ax, ay, az = A[s, k, 0], A[s, k, 1], A[s, k, 2]
     bx, by, bz = B[s, k, 0], B[s, k, 1], B[s, k, 2]
     if kind <= 1:
@@ -278,12 +393,65 @@ def _env_pair(A, B, s, k, r, kind, m, wp0, wp1, wr, wc, wR, wh, ts, lazy):
     return gap - r, (ub - r if kind == 2 else np.inf)
 
 
+@njit(cache=True)
+def _attached_box_pair(A, B, BC, BR, mbh, s, k, r, kind, m, wp0, wp1, wr, wc, wR, wh, ts, lazy, decide):
+    """(lb, ub) of the signed distance of attached box k of state s (enclosing segment ends A, B,
+    radius r; box poses BC, BR, half extents mbh) to world body m (no margin): kind 4 a box, 5 a
+    capsule/sphere. A pair whose separating-axis gap exceeds ``lazy`` (a distance) gets only that
+    lower bound. Against a box, the enclosing capsule's bound comes first; the exact box distance is
+    computed only when that bound is at most ``decide`` and ``lazy`` (it could hold the minimum, or
+    decide a verdict)."""
+    if kind == 4:
+        cap, gap, _ = seg_box(A[s, k, 0], A[s, k, 1], A[s, k, 2], B[s, k, 0], B[s, k, 1], B[s, k, 2],
+                              wc, wR, wh, m, ts, lazy + r)
+        lo = (cap if cap > SEPARATED_M else gap) - r
+        if lo > lazy or lo > decide:
+            return lo, np.inf
+        exact, gap = box_box(BC[s], BR[s], mbh, k, wc, wR, wh, m, ts, lazy)
+        if gap > lazy:
+            return gap, np.inf
+        if exact > SEPARATED_M or exact < -SEPARATED_M:
+            return exact, exact
+        return gap, np.inf  # touching: python-fcl decides
+    # the world capsule's axis against the attached box, less the capsule's radius
+    exact, gap, ub = seg_box(wp0[m, 0], wp0[m, 1], wp0[m, 2], wp1[m, 0], wp1[m, 1], wp1[m, 2],
+                             BC[s], BR[s], mbh, k, ts, lazy + wr[m])
+    if gap > lazy + wr[m]:
+        return gap - wr[m], np.inf
+    if exact > SEPARATED_M:
+        return exact - wr[m], exact - wr[m]
+    return gap - wr[m], ub - wr[m]
+
+
+@njit(cache=True)
+def _self_pair(A, B, BC, BR, mbh, s, k, k2, mr, kind, ts, lazy):
+    """(lb, ub) of the signed distance of moving bodies k and k2 of state s (no margin) for the self
+    pairs with an attached box (``skind``; 0 two capsules/spheres, exact, and 1 one only enclosed by
+    its capsule are ``_pairs``' own): 2 body k2 an attached box and k a capsule/sphere, 3 both attached boxes (exact while separated or
+    penetrating; touching: python-fcl decides). A box pair whose gap exceeds ``lazy`` gets that bound."""
+    if kind == 3:
+        exact, gap = box_box(BC[s], BR[s], mbh, k, BC[s], BR[s], mbh, k2, ts, lazy)
+        if gap > lazy:
+            return gap, np.inf
+        if exact > SEPARATED_M or exact < -SEPARATED_M:
+            return exact, exact
+        return gap, np.inf
+    r = mr[k]
+    exact, gap, ub = seg_box(A[s, k, 0], A[s, k, 1], A[s, k, 2], B[s, k, 0], B[s, k, 1], B[s, k, 2],
+                             BC[s], BR[s], mbh, k2, ts, lazy + r)
+    if gap > lazy + r:
+        return gap - r, np.inf
+    if exact > SEPARATED_M:
+        return exact - r, exact - r
+    return gap - r, ub - r
+
+
 VERDICT, VALUES, FULL, SEARCH_STATES, SEARCH_ALL = 0, 1, 2, 3, 4  # modes of ``_pairs``
 
 
 @njit(cache=True)
-def _pairs(F, mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
-           sa, sb, sexact, smargin, mode, band, floor):
+def _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
+           sa, sb, skind, smargin, mode, band, floor, Q, rho, pair_rho):
     """The one pass over (state, pair) behind ``pair_bounds`` (modes VERDICT, VALUES, FULL) and
     ``clearance_search`` (SEARCH_STATES, SEARCH_ALL); both document what they return.
 
@@ -292,6 +460,12 @@ def _pairs(F, mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr, wc, w
     half-size outside) culls a pair whose bound clears the threshold: the band for bounds, the
     current minimum for a search. Stage 2 gives the pair's (lo, hi) clearance bounds (equal where
     exact). The per-pair code stays inline: numba calls with array arguments cost more than a pair.
+
+    SEARCH_ALL with the joint states ``Q`` (N, 6) of the frames (else an empty Q) carries each pair's
+    last lower bound from state to state, less how far the pair can have closed in between (``rho``
+    (K, 6) per moving body, ``pair_rho`` (P, 6) per pair, m per rad: the motion check's bounds, valid
+    between any two states): a pair whose carried bound is at or above the running minimum is
+    skipped without being looked at (consecutive setpoints are millimetres apart).
     """
     n = F.shape[0]
     Pe = ek.shape[0]
@@ -311,16 +485,38 @@ def _pairs(F, mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr, wc, w
     nc = 0
     ts = np.empty(8)
     A, B = segments(F, mf, ma, mb)
+    BC, BR = box_poses(F, mf, mbc, mbR, mbh)
     run = floor
     # a search over all states seeds its running minimum from every 16th state
     stride = 16 if mode == SEARCH_ALL and n >= 64 else 1
+    carry = mode == SEARCH_ALL and Q.shape[0] == n
+    K = mf.shape[0]
+    slack = np.full(P, -np.inf)  # a lower bound of each pair's clearance at the current state
+    moved = np.zeros(K)  # how far each moving body can have moved since the last state
+    dq = np.zeros(6)
+    last = -1
     for phase in range(2 if stride > 1 else 1):
         for s in range(n):
             if stride > 1 and (phase == 0) != (s % stride == 0):
                 continue
+            if carry and last >= 0:
+                for j in range(6):
+                    dq[j] = abs(Q[s, j] - Q[last, j])
+                for k in range(K):
+                    moved[k] = (rho[k, 0] * dq[0] + rho[k, 1] * dq[1] + rho[k, 2] * dq[2]
+                                + rho[k, 3] * dq[3] + rho[k, 4] * dq[4] + rho[k, 5] * dq[5])
+            last = s
             hit = False
             amb = False
             for p in range(P):
+                if carry:
+                    if p < Pe:
+                        slack[p] -= moved[ek[p]]
+                    else:
+                        slack[p] -= (pair_rho[p, 0] * dq[0] + pair_rho[p, 1] * dq[1] + pair_rho[p, 2] * dq[2]
+                                     + pair_rho[p, 3] * dq[3] + pair_rho[p, 4] * dq[4] + pair_rho[p, 5] * dq[5])
+                    if slack[p] >= run:
+                        continue
                 if hit and mode == VERDICT:
                     lb[s, p] = np.inf
                     ub[s, p] = np.inf
@@ -358,7 +554,7 @@ def _pairs(F, mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr, wc, w
                     culled = x <= 0.0 or d2 > x * x
                     # VALUES keeps the tighter centre-to-box bound of every box pair (the motion
                     # check's coverage reads it); the others try the enclosing sphere first
-                    if kind >= 2 and (mode == VALUES or not culled):
+                    if kind >= 2 and kind <= 4 and (mode == VALUES or not culled):
                         R = wR[m]
                         d2 = _point_box_sq(R[0, 0] * cx + R[1, 0] * cy + R[2, 0] * cz,
                                            R[0, 1] * cx + R[1, 1] * cy + R[2, 1] * cz,
@@ -371,18 +567,30 @@ def _pairs(F, mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr, wc, w
                         if not search:
                             lb[s, p] = math.sqrt(d2) - reach if mode == VALUES else np.inf
                             ub[s, p] = np.inf
+                        elif carry:
+                            slack[p] = math.sqrt(d2) - reach
                         continue
                 lazy = np.inf if mode == VALUES or mode == FULL else thr
                 if kind >= 0:
-                    lo, hi = _env_pair(A, B, s, k, mr[k], kind, m, wp0, wp1, wr, wc, wR, wh, ts, lazy + mg + mr[k])
+                    if kind <= 3:
+                        lo, hi = _env_pair(A, B, s, k, mr[k], kind, m, wp0, wp1, wr, wc, wR, wh, ts, lazy + mg + mr[k])
+                    else:  # VALUES (the motion check's coverage) takes a capsule bound that clears the band
+                        lo, hi = _attached_box_pair(A, B, BC, BR, mbh, s, k, mr[k], kind, m, wp0, wp1, wr, wc, wR, wh, ts,
+                                                    lazy + mg, band + mg if mode == VALUES else np.inf)
                     lo -= mg
                     hi -= mg
-                else:
+                elif skind[q] <= 1:  # two capsules (the most pairs: inline, as numba calls with arrays cost)
                     sd = segseg(A[s, k, 0], A[s, k, 1], A[s, k, 2], B[s, k, 0], B[s, k, 1], B[s, k, 2],
                                 A[s, k2, 0], A[s, k2, 1], A[s, k2, 2], B[s, k2, 0], B[s, k2, 1], B[s, k2, 2])
                     dd = sd - mr[k] - mr[k2] - mg
                     lo = dd if sd > SEPARATED_M else -np.inf
-                    hi = dd if sexact[q] else np.inf
+                    hi = dd if skind[q] == 0 else np.inf
+                else:
+                    lo, hi = _self_pair(A, B, BC, BR, mbh, s, k, k2, mr, skind[q], ts, lazy + mg)
+                    lo -= mg
+                    hi -= mg
+                if carry:
+                    slack[p] = lo
                 if not search:
                     lb[s, p] = lo
                     ub[s, p] = hi
@@ -417,9 +625,9 @@ def _pairs(F, mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr, wc, w
 
 
 @njit(cache=True)
-def pair_bounds(F, mf, ma, mb, mr, mhalf,
+def pair_bounds(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh,
                 ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
-                sa, sb, sexact, smargin, full, values, band):
+                sa, sb, skind, smargin, full, values, band):
     """Clearance bounds of every env pair (columns 0..Pe-1) and self pair (Pe..) for N states.
 
     Returns (lb, ub, status): (N, P) bounds and (N,) int8 status, 0 every pair clears the band
@@ -431,14 +639,14 @@ def pair_bounds(F, mf, ma, mb, mr, mhalf,
     is culled, and a state's remaining pairs are +inf once it is known to collide.
     """
     mode = FULL if full else (VALUES if values else VERDICT)
-    out = _pairs(F, mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
-                 sa, sb, sexact, smargin, mode, band, np.inf)
+    out = _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
+                 sa, sb, skind, smargin, mode, band, np.inf, np.zeros((0, 6)), np.zeros((0, 6)), np.zeros((0, 6)))
     return out[0], out[1], out[2]
 
 
 @njit(cache=True)
-def clearance_search(F, mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
-                     sa, sb, sexact, smargin, band, floor, per_state):
+def clearance_search(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
+                     sa, sb, skind, smargin, band, floor, per_state, Q, rho, pair_rho):
     """Branch and bound for exact clearances: each state's minimum (``per_state``) or the minimum over
     all states, below ``floor`` (the static bodies' clearance, part of every state's minimum).
 
@@ -447,12 +655,15 @@ def clearance_search(F, mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1,
     band is decided here (python-fcl would not change it); every other pair that could still go
     below the minimum is returned for python-fcl.
 
+    Over all states, ``Q`` (N, 6, the frames' joint states; empty: not given), ``rho`` and ``pair_rho``
+    (the motion check's closing bounds) let a pair skip the states it cannot reach the minimum in.
+
     Returns (best, arg, cs, cp, clo, chi): per state the least decided value and its column (+inf,
     -1: none; over all states only the state holding the minimum is complete), and the undecided
     candidates: state, column, lower and upper bound of the clearance.
     """
-    out = _pairs(F, mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
-                 sa, sb, sexact, smargin, SEARCH_STATES if per_state else SEARCH_ALL, band, floor)
+    out = _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
+                 sa, sb, skind, smargin, SEARCH_STATES if per_state else SEARCH_ALL, band, floor, Q, rho, pair_rho)
     return out[3], out[4], out[5], out[6], out[7], out[8]
 
 
@@ -465,8 +676,8 @@ def _grown(x, cap):
 
 @njit(cache=True)
 def motion_check(q0, q1, rho, static, pair_rho, coarse_step, max_step, fixed, tcp,
-                 mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
-                 sa, sb, sexact, smargin, band):
+                 mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
+                 sa, sb, skind, smargin, band):
     """The checker's motion check of the straight joint segment q0 -> q1 (``CollisionChecker.motion_valid``
     is the reference), without python-fcl: 0 free, 1 in collision, 2 some state needs python-fcl
     (the caller then runs the reference, which resolves it). ``rho`` (K, 6) bounds how far each
@@ -495,8 +706,8 @@ def motion_check(q0, q1, rho, static, pair_rho, coarse_step, max_step, fixed, tc
         T[i] = i * (1.0 / m) if i < m else 1.0  # as np.linspace
         for j in range(6):
             Q[i, j] = q0[j] + T[i] * (q1[j] - q0[j])
-    lb, _, status = pair_bounds(fk_frames(Q, fixed, tcp), mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr,
-                                wc, wR, wh, wrad, sa, sb, sexact, smargin, False, True, band)
+    lb, _, status = pair_bounds(fk_frames(Q, fixed, tcp), mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr,
+                                wc, wR, wh, wrad, sa, sb, skind, smargin, False, True, band)
     for i in range(m + 1):
         if status[i] == 1:
             return 1
@@ -531,8 +742,8 @@ def motion_check(q0, q1, rho, static, pair_rho, coarse_step, max_step, fixed, tc
         t = 0.5 * (T[a] + T[b])
         for j in range(6):
             qm[0, j] = q0[j] + t * (q1[j] - q0[j])
-        lm, _, sm = pair_bounds(fk_frames(qm, fixed, tcp), mf, ma, mb, mr, mhalf, ek, em, ekind, emargin, wp0, wp1, wr,
-                                wc, wR, wh, wrad, sa, sb, sexact, smargin, False, True, band)
+        lm, _, sm = pair_bounds(fk_frames(qm, fixed, tcp), mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr,
+                                wc, wR, wh, wrad, sa, sb, skind, smargin, False, True, band)
         if sm[0] == 1:
             return 1
         if sm[0] == 2:
@@ -560,30 +771,106 @@ def motion_check(q0, q1, rho, static, pair_rho, coarse_step, max_step, fixed, tc
 
 
 @njit(cache=True)
-def region_distances(F, mf, ma, mb, mr, tool_k, body_region, n_regions, isbox, wp0, wp1, wr, wc, wR, wh):
+def motion_checks(Q0, Q1, rho, static, pair_rho, coarse_step, max_step, fixed, tcp,
+                  mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
+                  sa, sb, skind, smargin, band):
+    """``motion_check`` of every edge Q0[e] -> Q1[e] (M, 6) in one call: (M,) int8 codes, 0 free, 1 in
+    collision, 2 python-fcl needed."""
+    M = Q0.shape[0]
+    out = np.empty(M, np.int8)
+    for e in range(M):
+        out[e] = motion_check(Q0[e], Q1[e], rho, static, pair_rho, coarse_step, max_step, fixed, tcp,
+                              mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh,
+                              wrad, sa, sb, skind, smargin, band)
+    return out
+
+
+@njit(cache=True)
+def region_distances(F, Q, fixed, tcp, mf, ma, mb, mr, mhalf, rho, tool_k, body_region, n_regions,
+                     isbox, wp0, wp1, wr, wc, wR, wh, wrad, cutoff):
     """(R, N) per user region: a lower bound of the signed distance from the tool bodies (``tool_k``)
     to the region's bodies (``body_region[i]`` = region index of world body i, -1 for none); exact
-    for capsule/sphere bodies, the separating-axis bound for boxes (as the reference)."""
-    n = F.shape[0]
+    for capsule/sphere bodies, the separating-axis bound for boxes (as the reference).
+
+    Frames: ``F`` (N, 8, 4, 4), or an empty F and the joint states ``Q`` (N, 6), whose frames are
+    computed here state by state (the products of ``fk_frames``, so the same values) without storing
+    them. A capsule/sphere body whose bounding sphere is ``cutoff`` or more from the tool body's gets
+    that sphere bound instead of its exact distance (both at or above ``cutoff``): every value below
+    ``cutoff`` is the same as without it, and every value at or above it stays at or above it
+    (+inf: no cutoff). Boxes keep their gap (a sphere bound may exceed it). With a cutoff and the
+    states ``Q``, each (tool body, region body) value is carried from state to state less how far the
+    tool body can have moved (``rho`` (K, 6), m per rad; a segment distance and a box gap change
+    by at most that): while the carried value stays at or above ``cutoff`` it is the value."""
+    given = F.shape[0] > 0
+    n = F.shape[0] if given else Q.shape[0]
     out = np.full((n_regions, n), np.inf)
     ts = np.empty(8)
-    A, B = segments(F, mf[tool_k], ma[tool_k], mb[tool_k])
+    G = np.zeros((8, 4, 4))
+    J = np.empty((4, 4))
+    for i in range(4):
+        G[0, i, i] = 1.0
+    nt = tool_k.shape[0]
+    A = np.empty((nt, 3))
+    B = np.empty((nt, 3))
+    W = body_region.shape[0]
+    carry = cutoff < np.inf and Q.shape[0] == n
+    slack = np.full((nt, W), -np.inf)
+    moved = np.zeros(nt)
     for s in range(n):
-        for t in range(tool_k.shape[0]):
-            r = mr[tool_k[t]]
+        if carry and s > 0:
+            for t in range(nt):
+                k = tool_k[t]
+                v = 0.0
+                for j in range(6):
+                    v += rho[k, j] * abs(Q[s, j] - Q[s - 1, j])
+                moved[t] = v
+        if given:
+            Fs = F[s]
+        else:
+            for j in range(6):
+                _joint_transform(fixed[j], Q[s, j], J)
+                _matmul_into(G[j], J, G[j + 1])
+            _matmul_into(G[6], tcp, G[7])
+            Fs = G
+        for t in range(nt):
+            k = tool_k[t]
+            T = Fs[mf[k]]
+            for i in range(3):
+                A[t, i] = T[i, 0] * ma[k, 0] + T[i, 1] * ma[k, 1] + T[i, 2] * ma[k, 2] + T[i, 3]
+                B[t, i] = T[i, 0] * mb[k, 0] + T[i, 1] * mb[k, 1] + T[i, 2] * mb[k, 2] + T[i, 3]
+        for t in range(nt):
+            k = tool_k[t]
+            r = mr[k]
             for i in range(body_region.shape[0]):
                 g = body_region[i]
                 if g < 0:
                     continue
+                if carry:
+                    slack[t, i] -= moved[t]
+                    if slack[t, i] >= cutoff:
+                        if slack[t, i] < out[g, s]:
+                            out[g, s] = slack[t, i]
+                        continue
+                if cutoff < np.inf and not isbox[i]:  # (a box's value is its gap, which a sphere bound may exceed)
+                    cx = 0.5 * (A[t, 0] + B[t, 0]) - wc[i, 0]
+                    cy = 0.5 * (A[t, 1] + B[t, 1]) - wc[i, 1]
+                    cz = 0.5 * (A[t, 2] + B[t, 2]) - wc[i, 2]
+                    sphere = math.sqrt(cx * cx + cy * cy + cz * cz) - mhalf[k] - wrad[i]
+                    if sphere >= cutoff:
+                        if sphere < out[g, s]:
+                            out[g, s] = sphere
+                        slack[t, i] = sphere
+                        continue
                 if isbox[i]:
-                    _, gap, _ = seg_box(A[s, t, 0], A[s, t, 1], A[s, t, 2], B[s, t, 0], B[s, t, 1], B[s, t, 2],
-                                        wc, wR, wh, i, ts)
+                    _, gap, _ = seg_box(A[t, 0], A[t, 1], A[t, 2], B[t, 0], B[t, 1], B[t, 2],
+                                        wc, wR, wh, i, ts, -np.inf)  # the gap only (lazy below it)
                     d = gap - r
                 else:
-                    d = segseg(A[s, t, 0], A[s, t, 1], A[s, t, 2], B[s, t, 0], B[s, t, 1], B[s, t, 2],
+                    d = segseg(A[t, 0], A[t, 1], A[t, 2], B[t, 0], B[t, 1], B[t, 2],
                                wp0[i, 0], wp0[i, 1], wp0[i, 2], wp1[i, 0], wp1[i, 1], wp1[i, 2]) - r - wr[i]
                 if d < out[g, s]:
                     out[g, s] = d
+                slack[t, i] = d
     return out
 
 
@@ -607,20 +894,27 @@ def warm() -> None:
     w1 = np.full(2, 0.1)
     self_i = np.array([0], np.int64)
     self_j = np.array([1], np.int64)
-    sexact = np.array([True])
+    skind = np.array([2], np.int64)  # body 1, an attached box, against capsule 0
+    mbc = np.zeros((2, 3))
+    mbR = np.tile(np.eye(3), (2, 1, 1))
+    mbh = np.array([[0.0, 0.0, 0.0], [0.05, 0.02, 0.1]])  # body 1: an attached box
     for full, values in ((True, True), (False, True), (False, False)):
-        pair_bounds(F, mf, ma, mb, mr, mhalf, ek, em, ekind, w1, wp, wp, w1, wp, wR, wh, w1,
-                    self_i, self_j, sexact, w1[:1], full, values, 1e-3)
+        pair_bounds(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, w1, wp, wp, w1, wp, wR, wh, w1,
+                    self_i, self_j, skind, w1[:1], full, values, 1e-3)
     for per_state in (True, False):
-        clearance_search(F, mf, ma, mb, mr, mhalf, ek, em, ekind, w1, wp, wp, w1, wp, wR, wh, w1,
-                         self_i, self_j, sexact, w1[:1], 1e-3, np.inf, per_state)
-    for q0, q1 in ((np.zeros(6), np.full(6, 0.1)), (read_only(np.zeros(6)), np.full(6, 0.1)),
-                   (read_only(np.zeros(6)), read_only(np.full(6, 0.1)))):  # a read-only start or goal
-        motion_check(q0, q1, np.ones((2, 6)), np.array([False, False]), np.ones((3, 6)), 0.05, 0.008, fixed, np.eye(4), mf, ma, mb,
-                     mr, mhalf, ek, em, ekind, w1, wp, wp, w1, wp, wR, wh, w1, self_i, self_j, sexact, w1[:1], 1e-3)
-    region_distances(F, mf, ma, mb, mr, np.array([1], np.int64), np.array([0, -1], np.int64), 1,
-                     np.array([False, True]), wp, wp, w1, wp, wR, wh)
+        clearance_search(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, w1, wp, wp, w1, wp, wR, wh, w1,
+                         self_i, self_j, skind, w1[:1], 1e-3, np.inf, per_state,
+                         np.zeros((2, 6)), np.ones((2, 6)), np.ones((3, 6)))
+    motion_check(np.zeros(6), np.full(6, 0.1), np.ones((2, 6)), np.array([False, False]), np.ones((3, 6)), 0.05, 0.008,
+                 fixed, np.eye(4), mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, w1,
+                 wp, wp, w1, wp, wR, wh, w1, self_i, self_j, skind, w1[:1], 1e-3)
+    motion_checks(np.zeros((2, 6)), np.full((2, 6), 0.1), np.ones((2, 6)), np.array([False, False]), np.ones((3, 6)), 0.05,
+                  0.008, fixed, np.eye(4), mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, w1,
+                  wp, wp, w1, wp, wR, wh, w1, self_i, self_j, skind, w1[:1], 1e-3)
+    for frames, cutoff in ((F, np.inf), (np.zeros((0, 8, 4, 4)), 0.3)):
+        region_distances(frames, np.zeros((2, 6)), fixed, np.eye(4), mf, ma, mb, mr, mhalf, np.ones((2, 6)), np.array([1], np.int64),
+                         np.array([0, -1], np.int64), 1, np.array([False, True]), wp, wp, w1, wp, wR, wh, w1, cutoff)
 
 
-__all__ = ["fk_frames", "tcp_points", "segments", "segseg", "seg_box", "pair_bounds", "clearance_search", "motion_check",
+__all__ = ["fk_frames", "tcp_points", "segments", "segseg", "seg_box", "box_poses", "box_box", "pair_bounds", "clearance_search", "motion_check", "motion_checks",
            "region_distances", "warm"]

@@ -269,6 +269,46 @@ def test_region_distances_are_lower_bounds_of_the_tool_distance(default):
         assert d["head"][n] <= default._fcl_pair_distance(k, head, F[n]) + 1e-7
 
 
+def test_region_distances_with_a_near_cutoff_change_no_near_verdict():
+    """The compiled region distances from joints (FK inside the kernel) equal those from the
+    checker's frames and the numpy reference's; with ``near_m`` every value below it is the same
+    and every other stays at or above it, so no speed limit changes (carrying a box, too), on
+    random states and along a dense stream (where values are carried from state to state)."""
+    checker = CollisionChecker("default", attached=(AttachedObject.named("phone"),))
+    ref = CollisionChecker("default", attached=(AttachedObject.named("phone"),), compiled=False)
+    rng = np.random.default_rng(8)
+    via = rng.uniform(LO, HI, (8, 6))
+    dense = np.concatenate([a + np.linspace(0, 1, 300, endpoint=False)[:, None] * (b - a) for a, b in zip(via[:-1], via[1:])])
+    for Q in (rng.uniform(LO, HI, (400, 6)), dense):  # random states; a stream, whose values are carried
+        _region_cutoff_case(checker, ref, Q)
+    # the speed-limit function and the verification pass the cutoff only to a function that takes it
+    from planner.speed_limits import RegionSpeedLimits, near_cutoff
+
+    assert near_cutoff(checker.region_distances, RegionSpeedLimits()) == {"near_m": 0.30}
+    assert near_cutoff(lambda Q: {}, RegionSpeedLimits()) == {}
+
+
+def _region_cutoff_case(checker, ref, Q):
+    from planner.speed_limits import RegionSpeedLimits
+
+    plain = checker.region_distances(Q)
+    from_frames = checker.region_distances(Q, frames=checker.frames(Q))
+    numpy_ref = ref.region_distances(Q)
+    limits = RegionSpeedLimits()
+    for near in (0.05, limits.near_m):
+        cut = checker.region_distances(Q, near_m=near)
+        cut_frames = checker.region_distances(Q, frames=checker.frames(Q), near_m=near)
+        for region, d in plain.items():
+            assert np.array_equal(cut[region], cut_frames[region])
+            assert np.array_equal(d, from_frames[region])
+            assert np.abs(d - numpy_ref[region]).max() < 1e-12
+            below = d < near
+            assert np.array_equal(cut[region][below], d[below]) and (cut[region][~below] >= near).all()
+        if near == limits.near_m:
+            assert np.array_equal(limits.speed_limit(cut), limits.speed_limit(plain))
+    assert any((checker.region_distances(Q, near_m=0.05)[r] != plain[r]).any() for r in plain)  # far bodies were spared
+
+
 def test_attached_box_clearance_is_exact_not_its_bounding_capsule(tmp_path):
     """Regression: an attached box is enclosed by a capsule; that capsule's distance to a world box
     was once used as an upper bound, reporting a 0.42 m hanger 0.10 m closer than it is."""
@@ -314,3 +354,29 @@ def test_min_clearance_over_states_equals_brute_force_minimum():
     assert value == pytest.approx(float(per_state.min()), abs=1e-12)
     assert per_state[n] == pytest.approx(value, abs=1e-12)
     assert checker.check(Q[n]).closest == pair
+
+
+def test_variants_share_the_scene_tables_and_build_the_same_checker(monkeypatch):
+    """A variant (an attached object, an allowed contact) reuses the scene's arm, world tables and
+    static clearance; built from nothing it has the same tables, bit for bit."""
+    from planner import collision
+    from planner.collision import AttachedObject, CollisionChecker
+    from planner.scene import Scene
+
+    scene = Scene.load("kitchen")
+    variants = lambda: [CollisionChecker(scene), CollisionChecker(scene, attached=(AttachedObject.named("hanger"),)),
+                        CollisionChecker(scene, attached=(AttachedObject.named("bottle"),), allow=(("gripper", "oven_handle"),))]
+    shared = variants()
+    assert all(c._w is shared[0]._w for c in shared)
+    monkeypatch.setattr(collision, "_SHARED", {})  # nothing shared: every checker builds its own
+    monkeypatch.setattr(collision, "_shared", lambda sc: collision._scene_tables(sc))
+    for a, b in zip(shared, variants()):
+        assert b._w is not a._w
+        assert len(a._kargs) == len(b._kargs) and all(np.array_equal(x, y) for x, y in zip(a._kargs, b._kargs))
+        assert (a._static_clear, a._static_pair, a._static_dist) == (b._static_clear, b._static_pair, b._static_dist)
+        assert np.array_equal(a._pair_rho, b._pair_rho) and [m.name for m in a._mov] == [m.name for m in b._mov]
+    # the ACM and the checker's own allowed contacts decide the pairs as a per-pair lookup would
+    for c in shared:
+        pairs = {(c._mov[k].name, c.scene.bodies[i].name) for k, i in zip(c._ek, c._em)}
+        assert not any(c._allowed(c._mov[k], c.scene.bodies[i].name) for k, i in zip(c._ek, c._em))
+        assert (("gripper", "oven_handle") in pairs) == (not c.allow)
