@@ -27,17 +27,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from core.poses import pose_error
 
+from .kernels import ik as kernel
 from .kinematics import Kinematics
-from .robot_model import L1, L2, L3, L4, L5, L6, THETA2_OFFSET, THETA3_OFFSET, RobotModel
+from .robot_model import L1, L2, L5, L6, RobotModel
 
-_D = math.hypot(L3, L4)  # elbow -> wrist distance
-_BETA = math.atan2(L4, L3)
+_D = kernel.D  # elbow -> wrist distance
+_CB, _SB = math.cos(kernel.BETA), math.sin(kernel.BETA)
 _TWO_PI = 2.0 * math.pi
 
 POSITION_TOL_M = 1e-5  # 0.01 mm
 ROTATION_TOL_RAD = math.radians(0.01)
+LOCAL_MAX_JUMP_RAD = 0.5  # solve_local: a joint landing this far from the seed is another solution
+NEWTON_ITERS = 12
 WIDE_JOINTS = (0, 3, 5)
 
 
@@ -124,9 +126,8 @@ class InverseKinematics:
 
     def _complete(self, T: np.ndarray, th6: np.ndarray, shoulder: np.ndarray, elbow: np.ndarray) -> np.ndarray:
         """Full joint vectors (K, 6) for roots theta6 on the given branches."""
-        rows = T.tolist()
-        return np.array([_complete_scalar(rows, float(t), int(sh) * 2 + (0 if el > 0 else 1))
-                         for t, sh, el in zip(th6, shoulder, elbow)]).reshape(-1, 6)
+        b = (np.asarray(shoulder, np.int64) * 2 + np.where(np.asarray(elbow) > 0, 0, 1)).astype(np.int64)
+        return kernel.complete_many(np.ascontiguousarray(T, dtype=float), np.asarray(th6, dtype=float), b)
 
     # -- all solutions ---------------------------------------------------------------------------
     def solve_all(self, T_flange: np.ndarray) -> IKResult:
@@ -309,17 +310,10 @@ class InverseKinematics:
         return q if q is not None else self.solve_nearest(T, seed)
 
     def _local(self, T: np.ndarray, seed: np.ndarray) -> np.ndarray | None:
-        shoulder, elbow = self._branch_of(seed)
-        b = shoulder * 2 + (0 if elbow > 0 else 1)
-        th6 = _newton_scalar(T, float(seed[5]), b)
-        if th6 is None:
-            return None
-        q = self._complete(T, np.array([th6]), np.array([shoulder]), np.array([float(elbow)]))[0]
-        q = self.nearest_turns(q, seed)
-        if q is None or np.max(np.abs(q - seed)) >= 0.5:
-            return None
-        dp, dr = pose_error(self.kin.flange(q), T)
-        return q if dp < POSITION_TOL_M and dr < ROTATION_TOL_RAD else None
+        found, q = kernel.local_solve(np.ascontiguousarray(T), np.ascontiguousarray(seed), self.lower, self.upper,
+                                      self.kin.fixed_placements, LOCAL_MAX_JUMP_RAD, POSITION_TOL_M, ROTATION_TOL_RAD,
+                                      NEWTON_ITERS)
+        return q if found else None
 
     def solve_nearest(self, T_flange: np.ndarray, seed) -> np.ndarray | None:
         """The solution closest to ``seed`` in max-norm over joints (best turn per joint), exactly:
@@ -341,112 +335,11 @@ class InverseKinematics:
 
     def nearest_turns(self, q: np.ndarray, seed: np.ndarray) -> np.ndarray | None:
         """q shifted by 2pi per joint to lie nearest the seed within limits (None if impossible)."""
-        q = q.copy()
-        for j in range(6):
-            q[j] = seed[j] + (math.remainder(q[j] - seed[j], _TWO_PI))
-            if q[j] > self.upper[j]:
-                q[j] -= _TWO_PI
-            if q[j] < self.lower[j]:
-                q[j] += _TWO_PI
-            if not (self.lower[j] - 1e-9 <= q[j] <= self.upper[j] + 1e-9):
-                return None
-        return q
-
-    def _branch_of(self, q: np.ndarray) -> tuple[int, int]:
-        """(shoulder, elbow) of a configuration: which of the four closed-form branches produced it."""
-        # wrist point from theta1..3 (planar chain, see module docstring)
-        phi2 = q[1] + THETA2_OFFSET
-        Phi = phi2 + q[2] + THETA3_OFFSET
-        x1 = L2 * math.cos(phi2) + L3 * math.cos(Phi) - L4 * math.sin(Phi)
-        W = (x1 * math.cos(q[0]), x1 * math.sin(q[0]))
-        th1_direct = math.atan2(W[1], W[0])
-        shoulder = 0 if abs(math.remainder(q[0] - th1_direct, _TWO_PI)) < math.pi / 2 else 1
-        gamma = math.remainder(q[2] + THETA3_OFFSET + _BETA, _TWO_PI)
-        return shoulder, (1 if gamma >= 0 else -1)
+        q = np.array(q, dtype=float)
+        return q if kernel.nearest_turns(q, np.asarray(seed, dtype=float), self.lower, self.upper) else None
 
 
 _B4 = {n: np.repeat(np.arange(4), n) for n in (90, 180, 360, 720)}
-_CB, _SB = math.cos(_BETA), math.sin(_BETA)
-
-
-def _f_scalar(T, th6: float, b: int) -> tuple[float, bool]:
-    """Scalar twin of InverseKinematics._f (plain floats are ~20x faster than numpy for one value)."""
-    r = T
-    c6, s6 = math.cos(th6), math.sin(th6)
-    W0 = r[0][3] - L6 * r[0][2] - L5 * (r[0][0] * c6 - r[0][1] * s6)
-    W1 = r[1][3] - L6 * r[1][2] - L5 * (r[1][0] * c6 - r[1][1] * s6)
-    W2 = r[2][3] - L6 * r[2][2] - L5 * (r[2][0] * c6 - r[2][1] * s6)
-    rho = math.hypot(W0, W1)
-    sgn = -1.0 if b >= 2 else 1.0
-    el = 1.0 if b % 2 == 0 else -1.0
-    px, py = sgn * rho, L1 - W2
-    rr = px * px + py * py
-    c = (rr - L2 * L2 - _D * _D) / (2.0 * L2 * _D)
-    valid = abs(c) <= 1.0
-    cc = min(1.0, max(-1.0, c))
-    sg = el * math.sqrt(1.0 - cc * cc)
-    n1 = math.sqrt(rr) or 1.0
-    a1r, a1i = px / n1, py / n1
-    qr, qi = L2 + _D * cc, _D * sg
-    n2 = math.hypot(qr, qi)
-    a2r, a2i = qr / n2, qi / n2
-    pr, pi_ = a1r * a2r + a1i * a2i, a1i * a2r - a1r * a2i
-    gr, gi = cc * _CB + sg * _SB, sg * _CB - cc * _SB
-    cP, sP = pr * gr - pi_ * gi, pr * gi + pi_ * gr
-    rn = rho or 1.0
-    ct1, st1 = sgn * W0 / rn, sgn * W1 / rn
-    z50 = -s6 * r[0][0] - c6 * r[0][1]
-    z51 = -s6 * r[1][0] - c6 * r[1][1]
-    z52 = -s6 * r[2][0] - c6 * r[2][1]
-    return -sP * (ct1 * z50 + st1 * z51) - cP * z52, valid
-
-
-def _complete_scalar(r, th6: float, b: int) -> list[float]:
-    """theta1..theta5 in closed form for a root theta6 on branch b (see the module docstring)."""
-    c6, s6 = math.cos(th6), math.sin(th6)
-    W0 = r[0][3] - L6 * r[0][2] - L5 * (r[0][0] * c6 - r[0][1] * s6)
-    W1 = r[1][3] - L6 * r[1][2] - L5 * (r[1][0] * c6 - r[1][1] * s6)
-    W2 = r[2][3] - L6 * r[2][2] - L5 * (r[2][0] * c6 - r[2][1] * s6)
-    sgn = -1.0 if b >= 2 else 1.0
-    el = 1.0 if b % 2 == 0 else -1.0
-    th1 = math.atan2(W1, W0) + (math.pi if b >= 2 else 0.0)
-    px, py = sgn * math.hypot(W0, W1), L1 - W2
-    c = (px * px + py * py - L2 * L2 - _D * _D) / (2.0 * L2 * _D)
-    gamma = el * math.acos(min(1.0, max(-1.0, c)))
-    phi2 = math.atan2(py, px) - math.atan2(_D * math.sin(gamma), L2 + _D * math.cos(gamma))
-    Phi = phi2 + gamma - _BETA
-    c1, s1, cP, sP = math.cos(th1), math.sin(th1), math.cos(Phi), math.sin(Phi)
-    # frame 4 at theta4 = 0: Rb = Rz(th1) RotX(-pi/2) Rz(Phi) RotX(-pi/2), by columns
-    rb0 = (c1 * cP, s1 * cP, -sP)
-    rb1 = (s1, -c1, 0.0)
-    rb2 = (-c1 * sP, -s1 * sP, -cP)
-    mz5 = [s6 * r[i][0] + c6 * r[i][1] for i in range(3)]  # -z5
-    vx = rb0[0] * mz5[0] + rb0[1] * mz5[1] + rb0[2] * mz5[2]
-    vy = rb1[0] * mz5[0] + rb1[1] * mz5[1] + rb1[2] * mz5[2]
-    th4 = math.atan2(-vx, vy)
-    c4, s4 = math.cos(th4), math.sin(th4)
-    x5 = [r[i][0] * c6 - r[i][1] * s6 for i in range(3)]  # x axis of frame 5 required by the pose
-    r40 = [c4 * rb0[i] + s4 * rb1[i] for i in range(3)]
-    m00 = r40[0] * x5[0] + r40[1] * x5[1] + r40[2] * x5[2]
-    m10 = rb2[0] * x5[0] + rb2[1] * x5[1] + rb2[2] * x5[2]
-    return [th1, phi2 - THETA2_OFFSET, Phi - phi2 - THETA3_OFFSET, th4, math.atan2(m10, m00), th6]
-
-
-def _newton_scalar(T: np.ndarray, th: float, b: int, iters: int = 12) -> float | None:
-    rows = T.tolist()
-    h = 1e-7
-    for _ in range(iters):
-        f0, v0 = _f_scalar(rows, th, b)
-        if not v0:
-            return None
-        if abs(f0) < 1e-14:
-            return th
-        d = (_f_scalar(rows, th + h, b)[0] - f0) / h
-        if abs(d) < 1e-12:
-            return None
-        th -= max(-0.2, min(0.2, f0 / d))
-    f0, v0 = _f_scalar(rows, th, b)
-    return th if v0 and abs(f0) < 1e-10 else None
 
 
 def _angdist(a: np.ndarray, b: np.ndarray) -> float:

@@ -31,6 +31,11 @@ class Kinematics:
         self._flange_id = self.robot.flange_frame_id
         self._tcp_id = self.robot.tcp_frame_id
 
+    @property
+    def fixed_placements(self) -> np.ndarray:
+        """(6, 4, 4) each joint's placement in its parent frame (link i's frame = placement @ RotZ(q_i))."""
+        return self._fixed
+
     # -- single state (pinocchio) ---------------------------------------------------------------
     def flange(self, q) -> np.ndarray:
         return self._frame(q, self._flange_id)

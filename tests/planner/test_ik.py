@@ -88,6 +88,43 @@ def test_local_continuation_returns_seed_solution(ik):
     assert hits >= 0.98 * len(Q)
 
 
+def test_compiled_f_equals_the_vectorized_f(ik):
+    """The local step's compiled f (planner.kernels.ik) against the enumeration's numpy f, every branch."""
+    from planner.kernels.ik import f_scalar
+
+    rng = np.random.default_rng(21)
+    for q in random_q(50, seed=23):
+        T = fk_frames(q)[5]
+        th = rng.uniform(-math.pi, math.pi, 40)
+        b = np.repeat(np.arange(4), 10)
+        f, valid, _ = ik._f(T, th, b)
+        got = [f_scalar(np.ascontiguousarray(T), float(t), int(k)) for t, k in zip(th, b)]
+        assert [g[1] for g in got] == list(valid)
+        assert np.allclose([g[0] for g in got], f, rtol=0, atol=1e-12)
+
+
+def test_local_step_is_the_exact_nearest_solution(ik):
+    """Where the compiled local step answers, it is one of the enumerated solutions (the turn nearest
+    the seed) and reproduces the pose under an independent FK; nearly always it is the nearest one
+    (not always: near a singularity two solutions lie close together, see ``solve_local``)."""
+    rng = np.random.default_rng(31)
+    answered = nearest = 0
+    Q = random_q(300, seed=37)
+    for q in Q:
+        T = fk_frames(q)[5]
+        seed = q + rng.normal(0, 0.02, 6)
+        got = ik._local(T, seed)
+        if got is None:
+            continue
+        answered += 1
+        dp, dr = pose_error(fk_frames(got)[5], T)
+        assert dp < POSITION_TOL_M and dr < ROTATION_TOL_RAD
+        sols = [ik.nearest_turns(s.q, seed) for s in ik.solve_all(T).solutions]
+        assert min(np.max(np.abs(got - s)) for s in sols if s is not None) < 1e-9
+        nearest += np.max(np.abs(got - ik.solve_nearest(T, seed))) < 1e-9
+    assert answered >= 0.95 * len(Q) and nearest >= 0.95 * answered
+
+
 def test_unreachable_reasons(ik):
     far = np.eye(4)
     far[:3, 3] = [1.5, 0.0, 0.3]
