@@ -371,10 +371,12 @@ def parameterize(
     caps = np.full(len(grid), _X_UNBOUNDED)
     margins = dict(options.reference_margin)
 
+    ref = None
     for it in range(options.max_refinements + 1):
         law, data = solver.solve(caps)
         traj = TimedTrajectory(path, law, w, float(payload_kg), limits, k, data, it)
-        ratios, factor_t, t_check = _reference_ratios(traj, lim, dyn if options.torque else None, cart, vfn, v_range, options, margins)
+        ref = _Reference.sample(traj, dyn if options.torque else None, cart, options.check_dt, ref)
+        ratios, factor_t, t_check = _reference_ratios(ref, lim, vfn, v_range, margins)
         if np.all(factor_t >= 1.0) or it == options.max_refinements:
             break
         caps = _tighten(caps, law, traj, t_check, factor_t, w)
@@ -448,27 +450,87 @@ class _CompiledSolver:
         return _law(self.grid, data.sd_vec), data
 
 
-def _speed_ratios(v: np.ndarray, q: np.ndarray, vfn: SpeedLimitFn, v_range: tuple[float, float], margin: float) -> np.ndarray:
+@dataclass(eq=False)
+class _Reference:
+    """The smoothed reference of one TOPP-RA solve sampled every ``check_dt``: times t (N,), q, qd,
+    qdd (N, 6), torques (N, 6) or None, the Cartesian constraint's points P (N, P, 3), and the speed
+    limit at each state where it was evaluated (``vq``, NaN elsewhere)."""
+
+    law: TimeLaw
+    dt: float
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    tau: np.ndarray | None
+    P: np.ndarray
+    vq: np.ndarray
+
+    @staticmethod
+    def sample(traj: "TimedTrajectory", dyn: Dynamics | None, cart: CartesianSpeedConstraint, dt: float,
+               prev: "_Reference | None") -> "_Reference":
+        """Sample ``traj``; the samples a refinement did not change are taken from ``prev`` (same values)."""
+        t = np.arange(0.0, traj.duration + dt, dt)
+        keep = _unchanged_samples(prev, traj.law, t)
+        tn = t[keep:]
+        q, qd, qdd = traj.sample(tn) if tn.size else (np.zeros((0, N_JOINTS)),) * 3
+        tau = dyn.inverse_dynamics_batch(q, qd, qdd) if dyn is not None and tn.size else np.zeros((len(tn), N_JOINTS))
+        P = cart.points_at(q) if tn.size else np.zeros((0, len(cart.points), 3))
+        vq = np.full(len(tn), np.nan)
+        if keep:
+            q, qd, qdd, P = (np.concatenate([old[:keep], new]) for old, new in ((prev.q, q), (prev.qd, qd), (prev.qdd, qdd), (prev.P, P)))
+            vq = np.r_[prev.vq[:keep], vq]
+            if dyn is not None:
+                tau = np.concatenate([prev.tau[:keep], tau])
+        return _Reference(traj.law, dt, t, q, qd, qdd, tau if dyn is not None else None, P, vq)
+
+
+def _unchanged_samples(prev: _Reference | None, law: TimeLaw, t: np.ndarray) -> int:
+    """How many leading samples at times t of the re-solved ``law`` equal ``prev``'s bit for bit.
+
+    The smoothed sample at t reads the time law on [t - w, t] only, through the gridpoint times,
+    velocities and accelerations of the intervals before t (and prefix sums of them). If the first
+    velocity that changed is sd[m], the gridpoint times t_grid[..m-1] and the accelerations of the
+    intervals before m-1 are the previous ones: every sample before t_grid[m-1] is computed from the
+    same numbers in the same order."""
+    if prev is None or len(prev.law.sd) != len(law.sd) or not np.array_equal(prev.law.gridpoints, law.gridpoints):
+        return 0
+    changed = np.flatnonzero(prev.law.sd != law.sd)
+    if changed.size == 0:
+        keep = min(len(t), len(prev.t))
+    elif changed[0] < 2:
+        return 0
+    else:
+        keep = min(int(np.searchsorted(t, law.t_grid[changed[0] - 1], side="left")), len(prev.t))
+    return keep if np.array_equal(t[:keep], prev.t[:keep]) else 0
+
+
+def _speed_ratios(v: np.ndarray, q: np.ndarray, vfn: SpeedLimitFn, v_range: tuple[float, float], margin: float,
+                  vq: np.ndarray) -> np.ndarray:
     """Per 4 ms step, its point speed over its limit (the strictest of its two ends' ``vfn``).
 
     The limit (a distance query per state: the expensive part) is evaluated only on the steps
     whose ratio could exceed ``margin`` or be the peak: with every limit in ``v_range`` = (lowest,
     highest), a step's ratio lies in [v / highest, v / lowest]. Elsewhere the lower end is
-    returned, which changes neither the peak nor any ratio above the margin.
+    returned, which changes neither the peak nor any ratio above the margin. ``vq`` (N,): the
+    limit at the states where it is known (NaN elsewhere), filled in where evaluated here.
     """
     lo_ratio, hi_ratio = v / v_range[1], v / max(v_range[0], 1e-12)
     ratio = lo_ratio.copy()
     done = np.zeros(len(v), bool)
+    last = len(v) - 1
 
     def evaluate(steps: np.ndarray) -> None:
         steps = steps[~done[steps]]
         if steps.size == 0:
             return
-        states = np.unique(np.r_[steps, np.minimum(steps + 1, len(v) - 1)])
-        vq = np.full(len(v), np.inf)
-        vq[states] = vfn(q[states])
-        last = steps == len(v) - 1
-        ends = np.minimum(vq[steps], np.where(last, np.inf, vq[np.minimum(steps + 1, len(v) - 1)]))
+        wanted = np.zeros(len(v), bool)
+        wanted[steps] = True
+        wanted[np.minimum(steps + 1, last)] = True
+        states = np.flatnonzero(wanted & np.isnan(vq))
+        if states.size:
+            vq[states] = vfn(q[states])
+        ends = np.minimum(vq[steps], np.where(steps == last, np.inf, vq[np.minimum(steps + 1, last)]))
         ratio[steps] = v[steps] / ends
         done[steps] = True
 
@@ -478,11 +540,9 @@ def _speed_ratios(v: np.ndarray, q: np.ndarray, vfn: SpeedLimitFn, v_range: tupl
     return ratio
 
 
-def _reference_ratios(traj: TimedTrajectory, lim, dyn, cart: CartesianSpeedConstraint, vfn, v_range, options, margins):
+def _reference_ratios(ref: _Reference, lim, vfn, v_range, margins):
     """Peak ratios value/limit of the sampled reference, and per sample the factor (<1: slow down) on s-dot^2."""
-    dt = options.check_dt
-    t = np.arange(0.0, traj.duration + dt, dt)
-    q, qd, qdd = traj.sample(t)
+    dt, t, q, qd, qdd = ref.dt, ref.t, ref.q, ref.qd, ref.qdd
     jerk = np.zeros_like(qdd)
     jerk[:-1] = np.diff(qdd, axis=0) / dt
     r = {
@@ -490,13 +550,11 @@ def _reference_ratios(traj: TimedTrajectory, lim, dyn, cart: CartesianSpeedConst
         "acceleration": np.max(np.abs(qdd) / lim["acceleration"], axis=1),
         "jerk": np.max(np.abs(jerk) / lim["jerk"], axis=1),
     }
-    if dyn is not None:
-        tau = dyn.inverse_dynamics_batch(q, qd, qdd)
-        r["torque"] = np.max(np.abs(tau) / lim["torque"], axis=1)
-    P = cart.points_at(q)  # the points of the Cartesian constraint (same kinematics and TCP points)
+    if ref.tau is not None:
+        r["torque"] = np.max(np.abs(ref.tau) / lim["torque"], axis=1)
     v = np.zeros(len(t))
-    v[:-1] = np.linalg.norm(np.diff(P, axis=0), axis=2).max(axis=1) / dt
-    r["speed"] = _speed_ratios(v, q, vfn, v_range, margins.get("speed", 1.0))
+    v[:-1] = np.linalg.norm(np.diff(ref.P, axis=0), axis=2).max(axis=1) / dt
+    r["speed"] = _speed_ratios(v, q, vfn, v_range, margins.get("speed", 1.0), ref.vq)
     # s-dot^2 scales velocity^2, acceleration^1 (roughly), jerk^(3/2), torque's dynamic part ^1.
     power = {"velocity": 2.0, "acceleration": 1.0, "jerk": 2.0 / 3.0, "torque": 1.0, "speed": 2.0}
     factor = np.ones(len(t))

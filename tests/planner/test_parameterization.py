@@ -304,3 +304,37 @@ def test_shared_kinematics_and_dynamics_give_the_same_profile():
     for tr in (shared, other):
         np.testing.assert_array_equal(tr.law.sd, own.law.sd)
         np.testing.assert_array_equal(tr.gridpoints, own.gridpoints)
+
+
+def test_refinements_reuse_only_unchanged_samples(monkeypatch):
+    """A re-solve takes the samples its time law did not change from the previous reference: on
+    fixed segments (near a fake face, so the speed limit is evaluated) every reference and every
+    ratio equals the one sampled and evaluated afresh, bit for bit, and samples are reused."""
+    import planner.parameterization as pz
+
+    fresh, reused = [], []
+    sample, ratios = pz._Reference.sample, pz._reference_ratios
+
+    def checked_sample(traj, dyn, cart, dt, prev):
+        got = sample(traj, dyn, cart, dt, prev)
+        fresh.append(sample(traj, dyn, cart, dt, None))
+        reused.append(pz._unchanged_samples(prev, traj.law, got.t))
+        for name in ("t", "q", "qd", "qdd", "tau", "P"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(fresh[-1], name))
+        return got
+
+    def checked_ratios(ref, lim, vfn, v_range, margins):
+        got = ratios(ref, lim, vfn, v_range, margins)
+        want = ratios(fresh[-1], lim, vfn, v_range, margins)
+        assert got[0] == want[0]
+        np.testing.assert_array_equal(got[1], want[1])
+        return got
+
+    monkeypatch.setattr(pz._Reference, "sample", staticmethod(checked_sample))
+    monkeypatch.setattr(pz, "_reference_ratios", checked_ratios)
+    for W in _fixed_segments():
+        path = build_path(W)
+        a, b = path.path_interval
+        fn = _fake_face(_tcp_positions(path(np.array([0.5 * (a + b)])))[0])
+        parameterize(W, payload_kg=2.0, region_distances=fn)
+    assert len(reused) > len(_fixed_segments()) and sum(reused) > 0
