@@ -23,6 +23,7 @@ from scipy.interpolate import CubicSpline, PPoly
 
 from core.errors import InvalidInput
 
+from .kernels.path import leg_distances
 from .robot_model import N_JOINTS
 
 
@@ -121,17 +122,9 @@ def _unit_blend_deviations(theta: np.ndarray) -> np.ndarray:
     return _leg_distances(P, -u1, np.zeros((n, 2)), u2).max(axis=1)
 
 
-def _segment_distance(P: np.ndarray, A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """Distances (n, M) of points P (n, M, k) from the segments A[i]-B[i] (n, k)."""
-    AB = (B - A)[:, None, :]
-    AP = P - A[:, None, :]
-    t = np.clip((AP * AB).sum(axis=2) / np.maximum((AB * AB).sum(axis=2), 1e-300), 0.0, 1.0)
-    return np.linalg.norm(AP - t[..., None] * AB, axis=2)
-
-
 def _leg_distances(P: np.ndarray, A: np.ndarray, C: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """Distances (n, M) of points P (n, M, k) from the corners' legs A-C and C-B (the nearer leg)."""
-    return np.minimum(_segment_distance(P, A, C), _segment_distance(P, C, B))
+    """Distances (n, M) of points P (n, M, k) from the corners' legs A-C and C-B (the nearer leg), compiled."""
+    return leg_distances(*(np.ascontiguousarray(x, dtype=float) for x in (P, A, C, B)))
 
 
 def _blended_path(W: np.ndarray, max_dev: float) -> GeometricPath:

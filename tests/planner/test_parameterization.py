@@ -338,3 +338,25 @@ def test_refinements_reuse_only_unchanged_samples(monkeypatch):
         fn = _fake_face(_tcp_positions(path(np.array([0.5 * (a + b)])))[0])
         parameterize(W, payload_kg=2.0, region_distances=fn)
     assert len(reused) > len(_fixed_segments()) and sum(reused) > 0
+
+
+def test_compiled_leg_distances_equal_numpy_and_brute_force():
+    """The blend sizing's point-to-leg distances (planner.kernels.path) against the numpy formula,
+    bit for bit (so blends are unchanged), and against brute-force dense sampling of the legs."""
+    from planner.kernels.path import leg_distances
+
+    def numpy_segment(P, A, B):
+        AB = (B - A)[:, None, :]
+        AP = P - A[:, None, :]
+        t = np.clip((AP * AB).sum(axis=2) / np.maximum((AB * AB).sum(axis=2), 1e-300), 0.0, 1.0)
+        return np.linalg.norm(AP - t[..., None] * AB, axis=2)
+
+    rng = np.random.default_rng(8)
+    u = np.linspace(0.0, 1.0, 20001)[None, :, None]
+    for k in (2, 6):
+        P, A, C, B = rng.normal(size=(40, 30, k)), rng.normal(size=(40, k)), rng.normal(size=(40, k)), rng.normal(size=(40, k))
+        got = leg_distances(P, A, C, B)
+        np.testing.assert_array_equal(got, np.minimum(numpy_segment(P, A, C), numpy_segment(P, C, B)))
+        legs = np.concatenate([A[:, None] + u * (C - A)[:, None], C[:, None] + u * (B - C)[:, None]], axis=1)  # (40, S, k)
+        brute = np.array([np.linalg.norm(P[i][:, None] - legs[i][None], axis=2).min(axis=1) for i in range(40)])
+        assert np.all(got <= brute + 1e-12) and np.all(brute - got <= 1e-3)
