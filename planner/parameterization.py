@@ -534,8 +534,8 @@ def _speed_ratios(v: np.ndarray, q: np.ndarray, vfn: SpeedLimitFn, v_range: tupl
         ratio[steps] = v[steps] / ends
         done[steps] = True
 
-    evaluate(np.nonzero(hi_ratio > margin)[0])
-    evaluate(np.argsort(hi_ratio)[-8:])
+    # the steps that could exceed the margin and the eight that could be fastest, in one query
+    evaluate(np.union1d(np.nonzero(hi_ratio > margin)[0], np.argsort(hi_ratio)[-8:]))
     evaluate(np.nonzero(hi_ratio > ratio.max())[0])
     return ratio
 
