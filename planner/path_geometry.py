@@ -9,7 +9,10 @@ Start and goal are reached exactly. For dense waypoint lists (Cartesian segments
 interpolating cubic spline is available instead (``shape="spline"``); its deviation is measured
 and reported, not bounded.
 
-Gridpoints (``make_gridpoints``): uniform along s, refined inside every blend, where the curvature is.
+Gridpoints (``make_gridpoints``): uniform along s, refined inside every blend, where the curvature
+is, in proportion to how far the blend turns (one per ``blend_turn_per_gridpoint_rad`` of corner
+angle, at most ``blend_gridpoints``): a dense Cartesian path's joint-space corners turn by 0.3-3.5 degrees and get
+one, a free-space corner of tens of degrees gets up to eight.
 """
 
 from __future__ import annotations
@@ -33,7 +36,9 @@ class PathOptions:
     max_deviation_rad: float = 0.01  # blends: bound on the distance from the polyline
     grid_spacing_rad: float = 0.03  # uniform gridpoint spacing along the path
     min_gridpoints: int = 30
-    blend_gridpoints: int = 8  # extra gridpoints inside every blend (curvature lives there)
+    blend_gridpoints: int = 8  # most extra gridpoints inside a blend (curvature lives there)
+    # one extra gridpoint per this much corner angle (rad); 0: every blend gets blend_gridpoints
+    blend_turn_per_gridpoint_rad: float = 0.1
 
 
 class GeometricPath(toppra.interpolator.AbstractGeometricPath):
@@ -44,10 +49,12 @@ class GeometricPath(toppra.interpolator.AbstractGeometricPath):
     the ends of every blend (where the gridpoints are refined).
     """
 
-    def __init__(self, ppoly: PPoly, waypoints: np.ndarray, blend_intervals: np.ndarray, deviation_rad: float):
+    def __init__(self, ppoly: PPoly, waypoints: np.ndarray, blend_intervals: np.ndarray, deviation_rad: float,
+                 blend_angles: np.ndarray | None = None):
         self._pp = (ppoly, ppoly.derivative(1), ppoly.derivative(2), ppoly.derivative(3))
         self.waypoints_in = waypoints
         self.blend_intervals = blend_intervals  # (B, 2) s ranges of blends
+        self.blend_angles = np.zeros(len(blend_intervals)) if blend_angles is None else blend_angles  # (B,) corner angles, rad
         self.deviation_rad = float(deviation_rad)
 
     def __call__(self, s, order: int = 0) -> np.ndarray:
@@ -180,7 +187,7 @@ def _blended_path(W: np.ndarray, max_dev: float) -> GeometricPath:
         dev = float(_leg_distances(pp(S.ravel()).reshape(len(b), 41, -1), W[k - 1], W[k], W[k + 1]).max())
     if dev > max_dev * (1 + 1e-6):  # by construction this cannot happen; keep the promise checked
         raise AssertionError(f"blend deviation {dev:.3g} rad exceeds the bound {max_dev:.3g} rad")
-    return GeometricPath(pp, W, np.asarray(blends).reshape(-1, 2), dev)
+    return GeometricPath(pp, W, np.asarray(blends).reshape(-1, 2), dev, theta[np.asarray(corners, dtype=int) - 1])
 
 
 def _polyline_deviation(P: np.ndarray, W: np.ndarray) -> float:
@@ -195,16 +202,20 @@ def _polyline_deviation(P: np.ndarray, W: np.ndarray) -> float:
 
 
 def make_gridpoints(path: GeometricPath, options: PathOptions = PathOptions()) -> np.ndarray:
-    """Uniform gridpoints plus ``blend_gridpoints`` inside every blend."""
+    """Uniform gridpoints plus, inside every blend, one per ``blend_turn_per_gridpoint_rad`` of its
+    corner angle (at most ``blend_gridpoints``; all of them when that option is 0)."""
     a, b = path.path_interval
     n = max(options.min_gridpoints, int(math.ceil((b - a) / options.grid_spacing_rad)) + 1)
     parts = [np.linspace(a, b, n)]
-    for lo, hi in path.blend_intervals:
-        parts.append(np.linspace(lo, hi, options.blend_gridpoints + 2))
+    turn = options.blend_turn_per_gridpoint_rad
+    extra = np.full(len(path.blend_intervals), options.blend_gridpoints)
+    if turn > 0:
+        extra = np.minimum(extra, np.ceil(path.blend_angles / turn)).astype(int)
+    for (lo, hi), k in zip(path.blend_intervals, extra.tolist()):
+        parts.append(np.linspace(lo, hi, k + 2))
     g = np.unique(np.concatenate(parts))
     # Drop near-duplicates (toppra needs strictly increasing gridpoints with sane spacing).
     keep = np.r_[True, np.diff(g) > 1e-6 * max(b - a, 1e-9)]
     g = g[keep]
     g[-1] = b
     return g
-

@@ -360,3 +360,29 @@ def test_compiled_leg_distances_equal_numpy_and_brute_force():
         legs = np.concatenate([A[:, None] + u * (C - A)[:, None], C[:, None] + u * (B - C)[:, None]], axis=1)  # (40, S, k)
         brute = np.array([np.linalg.norm(P[i][:, None] - legs[i][None], axis=2).min(axis=1) for i in range(40)])
         assert np.all(got <= brute + 1e-12) and np.all(brute - got <= 1e-3)
+
+
+def test_blend_gridpoints_follow_the_corner_angle():
+    """Inside each blend, one extra gridpoint per ``blend_turn_per_gridpoint_rad`` of its corner angle
+    (at most ``blend_gridpoints``): the gentle corners of a dense Cartesian-like path get one, sharp
+    free-space corners up to eight; 0 gives every blend all of them."""
+    from planner.path_geometry import make_gridpoints
+
+    s = np.linspace(0.0, 1.0, 40)[:, None]
+    dense = np.hstack([0.6 * s, -0.2 + 0.3 * s**2, -0.8 + 0.4 * s, 0.1 * np.sin(6 * s), 0.9 - 0.5 * s, s])
+    for W in (WAYPOINTS, dense):
+        path = build_path(W)
+        U = np.diff(W, axis=0)
+        U /= np.linalg.norm(U, axis=1)[:, None]
+        corner = np.arccos(np.clip((U[:-1] * U[1:]).sum(axis=1), -1, 1))  # independent corner angles
+        np.testing.assert_allclose(np.sort(path.blend_angles), np.sort(corner[corner > 1e-9]), atol=1e-12)
+        for opts, want in ((PathOptions(), np.minimum(8, np.ceil(path.blend_angles / 0.1))),
+                           (PathOptions(blend_turn_per_gridpoint_rad=0.0), np.full(len(path.blend_angles), 8))):
+            g = make_gridpoints(path, opts)
+            a, b = path.path_interval
+            uniform = np.linspace(a, b, max(opts.min_gridpoints, int(np.ceil((b - a) / opts.grid_spacing_rad)) + 1))
+            for (lo, hi), k in zip(path.blend_intervals, want):
+                inside = int(((g > lo) & (g < hi)).sum())
+                from_uniform = int(((uniform > lo) & (uniform < hi)).sum())
+                assert inside - from_uniform <= k <= inside
+    assert max(build_path(WAYPOINTS).blend_angles) > 0.8 and max(build_path(dense).blend_angles) < 0.1
