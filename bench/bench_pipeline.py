@@ -35,6 +35,33 @@ def _growth(rows):
     return out
 
 
+def gridpoint_choice(seeds: int = 5) -> dict:
+    """The blend-gridpoint choice of this round, before (every blend 8 gridpoints) and now (one per
+    0.1 rad of corner angle), on the six paper ADLs x ``seeds``, interleaved in one process: success,
+    summed trajectory duration and parameterize time (the ratio is the comparison, not the ms)."""
+    from dataclasses import replace
+
+    from planner.adl_catalog import FEASIBLE_IN_PAPER
+    from planner.api import Planner
+
+    choices = {"before": 0.0, "now": None}
+    planners = {k: Planner() for k in choices}
+    rows = {k: [] for k in choices}
+    for adl in FEASIBLE_IN_PAPER:
+        for k, turn in choices.items():
+            pipe = planners[k].pipeline(planners[k].plan({"adl": adl, "seed": 10**6}).scene)
+            if turn is not None:
+                pipe.options = replace(pipe.options, path=replace(pipe.options.path, blend_turn_per_gridpoint_rad=turn))
+        for seed in range(seeds):
+            for k in choices:
+                res = planners[k].plan({"adl": adl, "seed": seed})
+                rows[k].append((res.ok, res.stream.duration if res.ok else 0.0, res.timing_ms.get("parameterize", 0.0)))
+    out = {k: {"success": sum(r[0] for r in v) / len(v), "duration_sum_s": sum(r[1] for r in v),
+               "parameterize_median_ms": _pct([r[2] for r in v], 50)} for k, v in rows.items()}
+    out["parameterize_ratio_now_over_before"] = sum(r[2] for r in rows["now"]) / max(sum(r[2] for r in rows["before"]), 1e-9)
+    return out
+
+
 def run(seeds: int = 50) -> dict:
     from planner.adl_catalog import FEASIBLE_IN_PAPER
     from planner.api import Planner
@@ -82,7 +109,7 @@ def run(seeds: int = 50) -> dict:
         "free_segment_stage_median_ms": {k: _pct([d[k] for d in free_stage], 50) for k in STAGES[:-1]},
         "growth_by_setpoints": _growth(growth),
         "targets": {"plan_median_ms": 100, "plan_p95_ms": 200, "segment_median_ms": 25, "segment_p95_ms": 100, "success": 1.0},
-
+        "gridpoint_choice": gridpoint_choice(min(seeds, 5)),
     }
 
 

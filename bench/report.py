@@ -135,7 +135,13 @@ CHOICES = """## Planning choices changed this round
   halved until proved or at most 8 mm long (before: sampled uniformly at 8 mm), and a self pair's
   closing speed counts only the joints between its two bodies. Verdicts equal the Python reference
   path and 400-sample dense checks on every shipped scene (tests/planner/test_kernels_geometry.py).
-- Gridpoints and the TOPP-RA refinement are unchanged (identical profiles to toppra's, 1e-9).
+- **Blend gridpoints by corner angle** (`PathOptions.blend_turn_per_gridpoint_rad`): a blend gets one
+  extra TOPP-RA gridpoint per 0.1 rad of its joint-space corner angle, at most 8 (before: always 8).
+  Dense Cartesian paths (corners of 0.3-3.5 degrees) drop from ~10x to ~2x the uniform gridpoint
+  density. Six paper ADLs x 5 seeds: 30/30 before and after, summed trajectory duration 360.4 s ->
+  355.2 s, parameterize 0.67x (`bench_pipeline` `gridpoint_choice`, interleaved in one process);
+  20 joint goals behind a blocking box (OMPL paths): 20/20 both, durations 70.60 s -> 70.65 s.
+  The refinement is unchanged (compiled profiles equal toppra's, 1e-9).
 
 Effect, measured: {effect}
 """
