@@ -25,7 +25,7 @@ makes the motion safe is ``planner.verification`` on every 4 ms setpoint actuall
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
 import numpy as np
 import toppra.algorithm as ta
@@ -186,9 +186,19 @@ class TimeLaw:
 
     def state(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(s, s-dot, s-ddot) at times t; at rest at s=0 before 0 and at the end after the duration."""
+        return self._state_at(*self._locate(t))
+
+    def integral(self, t) -> np.ndarray:
+        """The integral of s from 0 to t (s held at its end values outside [0, duration])."""
+        return self._integral_at(*self._locate(t))
+
+    def _locate(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(t, interval index, time into that interval) for times t (shared by ``state`` and ``integral``)."""
         t = np.atleast_1d(np.asarray(t, dtype=float))
         i = np.clip(np.searchsorted(self.t_grid, t, side="right") - 1, 0, len(self.sdd) - 1)
-        tau = np.clip(t, 0.0, self.duration) - self.t_grid[i]
+        return t, i, np.clip(t, 0.0, self.duration) - self.t_grid[i]
+
+    def _state_at(self, t, i, tau):
         u = self.sdd[i]
         s = self.gridpoints[i] + self.sd[i] * tau + 0.5 * u * tau**2
         sd = np.maximum(self.sd[i] + u * tau, 0.0)
@@ -198,14 +208,16 @@ class TimeLaw:
         u = np.where(before | after, 0.0, u)
         return s, sd, u
 
-    def integral(self, t) -> np.ndarray:
-        """The integral of s from 0 to t (s held at its end values outside [0, duration])."""
-        t = np.atleast_1d(np.asarray(t, dtype=float))
+    @cached_property
+    def _cumulative(self) -> np.ndarray:
+        """The integral of s up to each gridpoint time (G,)."""
         dt = np.diff(self.t_grid)
         g, v, u = self.gridpoints[:-1], self.sd[:-1], self.sdd
-        cum = np.r_[0.0, np.cumsum(g * dt + v * dt**2 / 2 + u * dt**3 / 6)]
-        i = np.clip(np.searchsorted(self.t_grid, t, side="right") - 1, 0, len(u) - 1)
-        tau = np.clip(t, 0.0, self.duration) - self.t_grid[i]
+        return np.r_[0.0, np.cumsum(g * dt + v * dt**2 / 2 + u * dt**3 / 6)]
+
+    def _integral_at(self, t, i, tau):
+        g, v, u = self.gridpoints[:-1], self.sd[:-1], self.sdd
+        cum = self._cumulative
         mid = cum[i] + g[i] * tau + v[i] * tau**2 / 2 + u[i] * tau**3 / 6
         T = self.duration
         return np.where(
@@ -250,9 +262,10 @@ class TimedTrajectory:
         w = self.smoothing_s
         if w <= 0:
             return self.law.state(t)
-        s = (self.law.integral(t) - self.law.integral(t - w)) / w
-        s1, sd1, _ = self.law.state(t)
-        s0, sd0, _ = self.law.state(t - w)
+        now, then = self.law._locate(t), self.law._locate(t - w)
+        s = (self.law._integral_at(*now) - self.law._integral_at(*then)) / w
+        s1, sd1, _ = self.law._state_at(*now)
+        s0, sd0, _ = self.law._state_at(*then)
         s = np.clip(s, self.gridpoints[0], self.gridpoints[-1])
         return s, (s1 - s0) / w, (sd1 - sd0) / w
 

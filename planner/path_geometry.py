@@ -211,8 +211,9 @@ def make_gridpoints(path: GeometricPath, options: PathOptions = PathOptions()) -
     extra = np.full(len(path.blend_intervals), options.blend_gridpoints)
     if turn > 0:
         extra = np.minimum(extra, np.ceil(path.blend_angles / turn)).astype(int)
-    for (lo, hi), k in zip(path.blend_intervals, extra.tolist()):
-        parts.append(np.linspace(lo, hi, k + 2))
+    for k in np.unique(extra):  # the blends with k extra gridpoints, in one call (same values as one at a time)
+        sel = path.blend_intervals[extra == k]
+        parts.append(np.linspace(sel[:, 0], sel[:, 1], int(k) + 2, axis=1).ravel())
     g = np.unique(np.concatenate(parts))
     # Drop near-duplicates (toppra needs strictly increasing gridpoints with sane spacing).
     keep = np.r_[True, np.diff(g) > 1e-6 * max(b - a, 1e-9)]
