@@ -256,10 +256,14 @@ class InverseKinematics:
         dp = np.linalg.norm(frames[:, :3, 3] - T[:3, 3], axis=1)
         cos_r = (np.einsum("kij,ij->k", frames[:, :3, :3], T[:3, :3]) - 1.0) / 2.0
         good = np.nonzero((dp < POSITION_TOL_M) & (cos_r > math.cos(ROTATION_TOL_RAD)))[0]
-        distinct: list[tuple[np.ndarray, tuple[int, int]]] = []
-        for k in good:
-            if all(_angdist(Q[k], d[0]) > 1e-6 for d in distinct):
-                distinct.append((Q[k], (int(shoulder[k]), int(elbow[k]))))
+        # pairwise max-norm angle distances of the exact roots, then keep each that is new
+        G = Q[good]
+        apart = np.abs(np.mod(G[:, None] - G[None] + math.pi, _TWO_PI) - math.pi).max(axis=2) > 1e-6
+        kept: list[int] = []
+        for i in range(len(good)):
+            if apart[i, kept].all():
+                kept.append(i)
+        distinct = [(G[i], (int(shoulder[good[i]]), int(elbow[good[i]]))) for i in kept]
         if not distinct:
             return IKResult((), "orientation_unreachable", "no exact solution reproduces the requested orientation")
         sols = []
@@ -340,11 +344,6 @@ class InverseKinematics:
 
 
 _B4 = {n: np.repeat(np.arange(4), n) for n in (90, 180, 360, 720)}
-
-
-def _angdist(a: np.ndarray, b: np.ndarray) -> float:
-    d = np.mod(a - b + math.pi, _TWO_PI) - math.pi
-    return float(np.max(np.abs(d)))
 
 
 def _limit_text(q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> str:
