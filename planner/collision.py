@@ -39,6 +39,7 @@ path (the reference) only when a sample needs python-fcl.
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass, field
 
 import fcl
@@ -110,6 +111,7 @@ class _Moving:
     geometry: object
     margin: float
     attached: bool
+    box: np.ndarray | None = None  # half extents (3,) when the body is a box (an attached box); its pose is ``local``
 
 
 class CollisionChecker:
@@ -156,20 +158,13 @@ class CollisionChecker:
 
     def _build(self) -> None:
         sc = self.scene
-        mov: list[_Moving] = []
-        for s in sc.arm_shapes:
-            a, b = np.asarray(s.a, float), np.asarray(s.b, float)
-            local = np.eye(4)
-            ax = b - a
-            L = float(np.linalg.norm(ax))
-            local[:3, :3] = rotation_z_to(ax if L > 1e-12 else np.array([0.0, 0.0, 1.0]))
-            local[:3, 3] = (a + b) / 2
-            geom = fcl.Capsule(s.radius, L) if L > 1e-12 else fcl.Sphere(s.radius)
-            mov.append(_Moving(s.link, _FRAME_INDEX[s.parent], a, b, s.radius, True, local, geom, 0.0, False))
+        shared = _shared(sc)
+        mov: list[_Moving] = list(shared.arm)
         for o in self.attached:
             T = o.pose.matrix()
             a, b, r, exact = bounding_segment(o.shape, o.size, T)
-            mov.append(_Moving(o.name, 7, a, b, r, exact, T, fcl_geometry(o.shape, o.size), o.margin_m, True))
+            box = np.asarray(o.size, float) / 2 if o.shape == "box" else None
+            mov.append(_Moving(o.name, 7, a, b, r, exact, T, fcl_geometry(o.shape, o.size), o.margin_m, True, box))
         self._mov = mov
         self._fcl_mov = [fcl.CollisionObject(m.geometry, fcl.Transform()) for m in mov]
         K = len(mov)
@@ -177,47 +172,32 @@ class CollisionChecker:
         self._ma = np.stack([m.a for m in mov])
         self._mb = np.stack([m.b for m in mov])
         self._mr = np.array([m.radius for m in mov])
+        # attached boxes: the box in its frame (centre, axes, half extents; zero half extents: no box)
+        self._mbc = np.stack([m.local[:3, 3] for m in mov])
+        self._mbR = np.stack([m.local[:3, :3] for m in mov])
+        self._mbh = np.stack([m.box if m.box is not None else np.zeros(3) for m in mov])
+        mbox = self._mbh[:, 0] > 0
         # static: rides on the base, or on link1 with its segment on the joint-1 axis (a solid of
         # revolution about the axis joint 1 turns it about, so the same solid at every angle)
         static = np.array([m.frame == 0 or (m.frame == 1 and bool(np.all(np.abs(np.r_[m.a[:2], m.b[:2]]) <= _ON_AXIS_M)))
                            for m in mov])
         self._static = static
 
-        # world bodies: 'cap' (segment + radius; exact for sphere/capsule) or 'box'
+        # world bodies: 'cap' (segment + radius; exact for sphere/capsule) or 'box' (shared by every checker of the scene)
+        self._w = w = shared.world
         W = len(sc.bodies)
-        wp0 = np.zeros((W, 3)); wp1 = np.zeros((W, 3)); wr = np.zeros(W); wexact = np.zeros(W, bool)
-        wbox = np.zeros(W, bool); wc = np.zeros((W, 3)); wR = np.tile(np.eye(3), (W, 1, 1)); wh = np.zeros((W, 3))
-        wrad = np.zeros(W); wmargin = np.zeros(W)
-        for i, bd in enumerate(sc.bodies):
-            wmargin[i] = bd.margin_m
-            wc[i] = bd.T[:3, 3]
-            if bd.shape == "box":
-                wbox[i] = True
-                wR[i] = bd.T[:3, :3]
-                wh[i] = np.asarray(bd.size) / 2
-                wrad[i] = float(np.linalg.norm(wh[i]))
-            else:
-                a, b, r, exact = bounding_segment(bd.shape, bd.size, bd.T)
-                wp0[i], wp1[i], wr[i], wexact[i] = a, b, r, exact
-                wrad[i] = float(np.linalg.norm(b - a)) / 2 + r
-        self._w = dict(p0=wp0, p1=wp1, r=wr, exact=wexact, box=wbox, c=wc, R=wR, h=wh, rad=wrad, margin=wmargin)
+        wp0, wp1, wr, wexact, wbox, wc, wR, wh, wrad, wmargin = (w[n] for n in ("p0", "p1", "r", "exact", "box", "c", "R", "h", "rad", "margin"))
 
         # displacement bounds rho[k, j] (m per rad) and static reach of each moving body
         self._rho = self._rho_bounds()
         reach_c, reach_r = self._reach()
         # env pairs: moving (non-static) x world, not allowed, and within reach
-        ek, em = [], []
-        static_pairs = []
-        for k, m in enumerate(mov):
-            for i, bd in enumerate(sc.bodies):
-                if self._allowed(m, bd.name):
-                    continue
-                if static[k]:
-                    static_pairs.append((k, i))
-                    continue
-                if np.linalg.norm(wc[i] - reach_c[k]) - wrad[i] > reach_r[k] + wmargin[i] + m.margin + 0.05:
-                    continue
-                ek.append(k); em.append(i)
+        allowed = np.array([[self._allowed(m, bd.name) for bd in sc.bodies] if m.attached or self._allow else shared.allowed[k]
+                            for k, m in enumerate(mov)], bool).reshape(K, W)
+        far = (np.linalg.norm(wc[None] - reach_c[:, None], axis=2) - wrad[None]
+               > reach_r[:, None] + wmargin[None] + np.array([m.margin for m in mov])[:, None] + 0.05)
+        static_pairs = [(int(k), int(i)) for k, i in zip(*np.nonzero(~allowed & static[:, None]))]
+        ek, em = (list(map(int, x)) for x in np.nonzero(~allowed & ~static[:, None] & ~far))
         self._ek = np.array(ek, np.int64); self._em = np.array(em, np.int64)
         self._emargin = wmargin[self._em] + np.array([mov[k].margin for k in ek], float).reshape(-1)
         for a, b, m in self.pair_margins:
@@ -240,21 +220,26 @@ class CollisionChecker:
                 aj = mov[j].attached and self.scene.allowed(mov[j].name, mov[i].name, attached=True)
                 if ai or aj or self.scene.allowed(mov[i].name, mov[j].name):
                     continue
-                sa.append(i); sb.append(j)
-        self._sa = np.array(sa, np.int64); self._sb = np.array(sb, np.int64)
+                # an attached box goes second (the kernel's self pair kinds read it there)
+                sa.append(j if mbox[i] and not mbox[j] else i); sb.append(i if mbox[i] and not mbox[j] else j)
         self._smargin = np.array([SELF_MARGIN_M + mov[i].margin + mov[j].margin for i, j in zip(sa, sb)])
-        self._sexact = np.array([mov[i].exact and mov[j].exact for i, j in zip(sa, sb)], bool)
+        # self pair kinds (kernels.geometry._self_pair): 0 capsules, 1 enclosed, 2 capsule-box, 3 box-box
+        self._sa = np.array(sa, np.int64); self._sb = np.array(sb, np.int64)
+        self._skind = np.array([3 if mbox[i] and mbox[j] else 2 if mbox[j] and mov[i].exact else
+                                0 if mov[i].exact and mov[j].exact else 1 for i, j in zip(sa, sb)], np.int64)
         # every column of the bound arrays: env pairs, then self pairs
         self._n_e = int(self._ek.size)
         self._margin = np.concatenate([self._emargin, self._smargin])
         self._col_k = np.concatenate([self._ek, self._sa])
         self._col_k2 = np.concatenate([np.full(self._n_e, K, np.int64), self._sb])  # K: no second moving body
-        ekind = np.where(self._ebox, np.where(self._emov_exact, 2, 3), np.where(self._eexact, 0, 1)).astype(np.int64)
+        ebox_mov = mbox[self._ek]
+        self._ekind = ekind = np.where(self._ebox, np.where(self._emov_exact, 2, np.where(ebox_mov, 4, 3)),
+                         np.where(self._eexact, 0, np.where(ebox_mov & wexact[self._em], 5, 1))).astype(np.int64)
         c = np.ascontiguousarray
         self._kargs = tuple(c(x) for x in (
-            self._mf, self._ma, self._mb, self._mr, self._mhalf,
+            self._mf, self._ma, self._mb, self._mr, self._mhalf, self._mbc, self._mbR, self._mbh,
             self._ek, self._em, ekind, self._emargin, wp0, wp1, wr, wc, wR, wh, wrad,
-            self._sa, self._sb, self._sexact, self._smargin))
+            self._sa, self._sb, self._skind, self._smargin))
         self._static_clearance(static_pairs)
         self._pair_rho = self._closing_bounds()
         self._motion_kargs = (c(self._rho), c(static), c(self._pair_rho), COARSE_STEP_M, self.max_step_m,
@@ -266,12 +251,22 @@ class CollisionChecker:
         body_region = np.full(W, -1, np.int64)
         for g, idx in enumerate(self._region_bodies.values()):
             body_region[idx] = g
-        self._region_kargs = (self._tool_k, body_region, len(self._region_names), c(wbox), c(wp0), c(wp1), c(wr), c(wc), c(wR), c(wh))
+        self._region_kargs = (self._tool_k, body_region, len(self._region_names), c(wbox), c(wp0), c(wp1), c(wr), c(wc), c(wR), c(wh), c(wrad))
 
     def _static_clearance(self, static_pairs: list[tuple[int, int]]) -> None:
         """Static arm bodies vs the world, once, at their true pose (the frames of any joint state: they
         do not move). Their clearance enters every state's minimum; a body inside their margin is
         refused (a bad mount or a misplaced body is a scene error, not a planning failure)."""
+        sc = self.scene
+        memo = _shared(sc).static
+        key = (id(self.robot), self.compiled, tuple(static_pairs))
+        if key in memo and memo[key][0] is self.robot:
+            _, self._static_clear, self._static_pair, self._static_dist = memo[key]
+            return
+        self._static_clearance_of(static_pairs)
+        memo[key] = (self.robot, self._static_clear, self._static_pair, self._static_dist)
+
+    def _static_clearance_of(self, static_pairs: list[tuple[int, int]]) -> None:
         sc = self.scene
         F0 = self._frames(np.zeros((1, 6)))
         A, B = self._segments(F0)
@@ -545,6 +540,10 @@ class CollisionChecker:
             if code < 2:
                 return code == 0
             # some sample needs python-fcl: the same check, resolving it
+        return self._motion_valid_resolved(q0, q1)
+
+    def _motion_valid_resolved(self, q0: np.ndarray, q1: np.ndarray) -> bool:
+        """The motion check in Python (the compiled one's reference), python-fcl for every close call."""
         Dk = self._rho @ np.abs(q1 - q0)  # per moving body: how far any of its points can travel
         Dk[self._static] = 0.0
         D = float(Dk.max())
@@ -571,19 +570,96 @@ class CollisionChecker:
             todo += [(tm, lm[0], tb, lb_b, True), (ta, la, tm, lm[0], True)]
         return True
 
-    def region_distances(self, Q, frames=None) -> dict[str, np.ndarray]:
+    def edges_valid(self, Q0, Q1) -> np.ndarray:
+        """(M,) bool: ``motion_valid`` of each straight joint segment Q0[e] -> Q1[e] ((M, 6) each), the
+        compiled checks of all edges in one call (a path's edges, a Cartesian segment's steps); an edge
+        that needs python-fcl takes ``motion_valid``'s resolving path."""
+        Q0, Q1 = _states(Q0), _states(Q1)
+        if Q0.shape != Q1.shape:
+            raise InvalidInput(f"edge starts and ends must have the same shape, got {Q0.shape} and {Q1.shape}", field="joints")
+        if not self.compiled:
+            return np.array([self.motion_valid(a, b) for a, b in zip(Q0, Q1)], bool)
+        codes = kernels.motion_checks(np.ascontiguousarray(Q0), np.ascontiguousarray(Q1), *self._motion_kargs)
+        out = codes == 0
+        for e in np.nonzero(codes == 2)[0]:
+            out[e] = self._motion_valid_resolved(Q0[e], Q1[e])
+        return out
+
+    def region_distances(self, Q, frames=None, near_m: float | None = None) -> dict[str, np.ndarray]:
         """Per user region, a lower bound (exact for capsule/sphere bodies) on the signed distance
-        from the gripper and any attached object to that region's bodies, (N,) each, metres."""
-        Q, F = self._given(Q, frames)
+        from the gripper and any attached object to that region's bodies, (N,) each, metres.
+
+        ``near_m``: only whether a distance is below it matters to the caller (a speed limit's
+        "near"): every value below it is the same as without it, and a value at or above it may be a
+        looser lower bound (still at or above it), which spares the exact distances of far bodies."""
+        Q = _states(Q)
+        cutoff = math.inf if near_m is None else float(near_m)
         if self.compiled:
-            D = kernels.region_distances(F, self._mf, self._ma, self._mb, self._mr, *self._region_kargs)
+            F = self._given(Q, frames)[1] if frames is not None else np.zeros((0, 8, 4, 4))
+            D = kernels.region_distances(F, np.ascontiguousarray(Q), self.kin._fixed, self.kin._tcp, self._mf, self._ma, self._mb, self._mr,
+                                         self._mhalf, *self._region_kargs, cutoff)
             return dict(zip(self._region_names, D))
-        world = self._region_kargs[3:]  # the world bodies' tables: box flags, segments, radii, box centres, axes, halves
+        Q, F = self._given(Q, frames)
+        world = self._region_kargs[3:-1]  # the world bodies' tables: box flags, segments, radii, box centres, axes, halves
         return reference.region_distances(F, self._mf, self._ma, self._mb, self._mr, self._tool_k, self._region_bodies, *world)
 
     @property
     def pair_counts(self) -> dict[str, int]:
         return {"world": int(self._ek.size), "self": int(self._sa.size)}
+
+
+@dataclass
+class _SceneTables:
+    """What every checker of one scene shares: the arm's moving bodies, the world bodies' tables, which
+    world bodies each arm body may touch (the scene's ACM), and the static bodies' clearance per
+    static pair set (memo: a variant carrying an object or allowing a contact has the same)."""
+
+    arm: tuple[_Moving, ...]
+    world: dict[str, np.ndarray]  # read only by the checkers (kept writable: numba compiles read-only arrays anew)
+    allowed: np.ndarray  # (arm bodies, world bodies) bool
+    static: dict = field(default_factory=dict)
+
+
+_SHARED: "weakref.WeakKeyDictionary[Scene, _SceneTables]" = weakref.WeakKeyDictionary()
+
+
+def _shared(sc: Scene) -> _SceneTables:
+    tables = _SHARED.get(sc)
+    if tables is None:
+        tables = _SHARED[sc] = _scene_tables(sc)
+    return tables
+
+
+def _scene_tables(sc: Scene) -> _SceneTables:
+    arm = []
+    for s in sc.arm_shapes:
+        a, b = np.asarray(s.a, float), np.asarray(s.b, float)
+        local = np.eye(4)
+        ax = b - a
+        L = float(np.linalg.norm(ax))
+        local[:3, :3] = rotation_z_to(ax if L > 1e-12 else np.array([0.0, 0.0, 1.0]))
+        local[:3, 3] = (a + b) / 2
+        geom = fcl.Capsule(s.radius, L) if L > 1e-12 else fcl.Sphere(s.radius)
+        arm.append(_Moving(s.link, _FRAME_INDEX[s.parent], a, b, s.radius, True, local, geom, 0.0, False))
+    W = len(sc.bodies)
+    wp0 = np.zeros((W, 3)); wp1 = np.zeros((W, 3)); wr = np.zeros(W); wexact = np.zeros(W, bool)
+    wbox = np.zeros(W, bool); wc = np.zeros((W, 3)); wR = np.tile(np.eye(3), (W, 1, 1)); wh = np.zeros((W, 3))
+    wrad = np.zeros(W); wmargin = np.zeros(W)
+    for i, bd in enumerate(sc.bodies):
+        wmargin[i] = bd.margin_m
+        wc[i] = bd.T[:3, 3]
+        if bd.shape == "box":
+            wbox[i] = True
+            wR[i] = bd.T[:3, :3]
+            wh[i] = np.asarray(bd.size) / 2
+            wrad[i] = float(np.linalg.norm(wh[i]))
+        else:
+            a, b, r, exact = bounding_segment(bd.shape, bd.size, bd.T)
+            wp0[i], wp1[i], wr[i], wexact[i] = a, b, r, exact
+            wrad[i] = float(np.linalg.norm(b - a)) / 2 + r
+    world = dict(p0=wp0, p1=wp1, r=wr, exact=wexact, box=wbox, c=wc, R=wR, h=wh, rad=wrad, margin=wmargin)
+    allowed = np.array([[sc.allowed(m.name, bd.name, attached=False) for bd in sc.bodies] for m in arm], bool).reshape(len(arm), W)
+    return _SceneTables(tuple(arm), world, allowed)
 
 
 def _states(Q) -> np.ndarray:
