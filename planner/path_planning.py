@@ -2,7 +2,8 @@
 
 Collision checking is the checker's (planner/collision.py): OMPL gets its state validity from
 ``checker.is_valid`` and, through a custom MotionValidator, whole edges from
-``checker.motion_valid`` (one batched call per edge, not one Python call per state).
+``checker.motion_valid`` (one batched call per edge, not one Python call per state); a Cartesian
+segment checks a chunk of its IK steps' edges in one ``checker.edges_valid`` call.
 
 Reproducibility: OMPL seeds every RNG it creates from one global generator. ``ou.RNG.setSeed``
 resets that generator (OMPL logs that sampling "already started", but new RNG instances are
@@ -32,6 +33,12 @@ class ValidityChecker(Protocol):
     def is_valid(self, q) -> bool: ...
 
     def motion_valid(self, q0, q1) -> bool: ...
+
+
+class EdgesChecker(ValidityChecker, Protocol):
+    def edges_valid(self, Q0, Q1) -> np.ndarray: ...  # (M,) bool: motion_valid of each edge Q0[e] -> Q1[e]
+
+    def check(self, q): ...  # the contact report (closest pair, clearance) of one state
 
 
 @dataclass(frozen=True)
@@ -253,27 +260,48 @@ def interpolate_poses(T0: np.ndarray, T1: np.ndarray) -> list[np.ndarray]:
     return list(T)
 
 
+# samples whose edges are checked in one batched call: large enough to amortise the call, small
+# enough that IK past an early collision costs little
+CARTESIAN_CHUNK = 32
+
+
 def plan_cartesian(
-    checker: ValidityChecker, ik: InverseKinematics, start: np.ndarray, tcp_poses: Sequence[np.ndarray], what: str = "segment"
+    checker: EdgesChecker, ik: InverseKinematics, start: np.ndarray, tcp_poses: Sequence[np.ndarray], what: str = "segment"
 ) -> JointPath:
     """Follow TCP poses (densely sampled by the caller or by ``interpolate_poses``) with IK continuation.
 
     Fails with ``cartesian_discontinuity`` when a step would flip the configuration or cross a
     singularity (a joint jump above MAX_JOINT_STEP_RAD), ``unreachable`` when a pose has no IK
-    solution near the previous one, ``collision`` when a sample or an edge is not free.
+    solution near the previous one, ``collision`` when a sample or an edge is not free. The
+    failure is the first one along the poses: IK runs a chunk of samples ahead, and the chunk's
+    edges are checked in one ``edges_valid`` call before a later IK failure is reported.
     """
     t0 = time.perf_counter()
-    q = np.asarray(start, dtype=float)
-    path = [q]
-    for k, T in enumerate(tcp_poses[1:], start=1):
-        prev_T = tcp_poses[k - 1]
-        for qn in _continue(ik, q, prev_T, T, k, len(tcp_poses) - 1, what):
-            if not checker.motion_valid(q, qn):
-                rep = _closest(checker, q, qn)
-                raise Infeasible(f"the {what} collides at sample {k} of {len(tcp_poses) - 1}: "
+    path = [np.asarray(start, dtype=float)]
+    n = len(tcp_poses) - 1
+    k = 1
+    while k <= n:
+        base = len(path)
+        sample = []  # the pose sample each new waypoint belongs to
+        failure = None
+        for kk in range(k, min(n, k + CARTESIAN_CHUNK - 1) + 1):
+            try:
+                steps = _continue(ik, path[-1], tcp_poses[kk - 1], tcp_poses[kk], kk, n, what)
+            except Infeasible as e:
+                failure = e
+                break
+            path += steps
+            sample += [kk] * len(steps)
+        if sample:
+            ok = checker.edges_valid(np.array(path[base - 1:-1]), np.array(path[base:]))
+            if not ok.all():
+                e = int(np.argmin(ok))
+                rep = _closest(checker, path[base - 1 + e], path[base + e])
+                raise Infeasible(f"the {what} collides at sample {sample[e]} of {n}: "
                                  f"{' - '.join(rep.closest)} ({rep.min_clearance_m * 1000:.0f} mm clearance)",
                                  code="collision", bodies=list(rep.closest), clearance_mm=round(rep.min_clearance_m * 1000, 1))
-            path.append(qn)
-            q = qn
+        if failure is not None:
+            raise failure
+        k += CARTESIAN_CHUNK
     W = np.array(path)
     return JointPath(W, "cartesian", "ik_chain", time.perf_counter() - t0)
