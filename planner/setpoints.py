@@ -34,6 +34,7 @@ from core.arm import DT
 from core.errors import Infeasible
 
 from .dynamics import Dynamics
+from .kernels.path import nearest_on_polyline
 from .kinematics import Kinematics
 from .robot_model import JOINT_NAMES, N_JOINTS, JointLimits, RobotModel
 
@@ -391,17 +392,7 @@ def path_deviation(path, Q: np.ndarray, kin: Kinematics, spacing_rad: float = 2e
     S = np.linspace(a, b, n)
     P = path(S)
     _, j = cKDTree(P).query(Q)
-    # Refine: project onto the polyline segments on both sides of the nearest sample.
-    best = np.full(len(Q), np.inf)
-    proj = np.empty_like(Q)
-    for lo in (j - 1, j):
-        lo = np.clip(lo, 0, n - 2)
-        A, B = P[lo], P[lo + 1]
-        AB = B - A
-        u = np.clip(((Q - A) * AB).sum(1) / np.maximum((AB * AB).sum(1), 1e-300), 0.0, 1.0)
-        X = A + u[:, None] * AB
-        d = np.linalg.norm(Q - X, axis=1)
-        better = d < best
-        best[better], proj[better] = d[better], X[better]
+    # Refine: project onto the polyline segments on both sides of the nearest sample (compiled).
+    best, proj = nearest_on_polyline(np.ascontiguousarray(Q, dtype=float), np.ascontiguousarray(P), j.astype(np.int64))
     tcp = np.linalg.norm(kin.tcp_points_batch(Q)[:, 0] - kin.tcp_points_batch(proj)[:, 0], axis=1)
     return float(best.max()), float(tcp.max())

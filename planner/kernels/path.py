@@ -1,4 +1,5 @@
-"""Compiled point-to-segment distances for the path geometry's blend sizes and deviation checks.
+"""Compiled point-to-segment distances for the path geometry's blend sizes and deviation checks,
+and the follower's distance from its path.
 
 The reference is ``planner.path_geometry``'s numpy formulation (``_segment_distance``), which this
 kernel computes with the same operations in the same order (sums over a point's coordinates
@@ -46,8 +47,41 @@ def _segment_distance(p, a, b):
     return math.sqrt(s)
 
 
+@njit(cache=True)
+def nearest_on_polyline(Q, P, j):
+    """Distance (N,) and point (N, k) of each Q[i] nearest on the two polyline segments of P (n, k)
+    that meet at its nearest vertex j[i] (P[j-1]-P[j], P[j]-P[j+1], clipped to the polyline's
+    ends); on a tie the first. The follower's path deviation (``setpoints.path_deviation``)."""
+    N, k = Q.shape
+    n = P.shape[0]
+    best = np.full(N, np.inf)
+    proj = np.empty((N, k))
+    X = np.empty(k)
+    for i in range(N):
+        for side in range(2):
+            lo = min(max(j[i] - 1 + side, 0), n - 2)
+            dot = 0.0
+            ab2 = 0.0
+            for c in range(k):
+                ab = P[lo + 1, c] - P[lo, c]
+                dot += (Q[i, c] - P[lo, c]) * ab
+                ab2 += ab * ab
+            u = min(max(dot / max(ab2, 1e-300), 0.0), 1.0)
+            s = 0.0
+            for c in range(k):
+                X[c] = P[lo, c] + u * (P[lo + 1, c] - P[lo, c])
+                r = Q[i, c] - X[c]
+                s += r * r
+            d = math.sqrt(s)
+            if d < best[i]:
+                best[i] = d
+                proj[i] = X
+    return best, proj
+
+
 def warm() -> None:
     P = np.zeros((1, 2, 2))
     A = np.zeros((1, 2))
     leg_distances(P, A, A + 1.0, A + 2.0)
     leg_distances(np.zeros((1, 2, 6)), np.zeros((1, 6)), np.ones((1, 6)), np.full((1, 6), 2.0))
+    nearest_on_polyline(np.zeros((1, 6)), np.ones((2, 6)), np.zeros(1, np.int64))

@@ -186,3 +186,43 @@ def test_follow_is_ruckig_driven_one_cycle_at_a_time(traj, stream):
     np.testing.assert_array_equal(stream.qd[:-1], QD[:-1])
     np.testing.assert_array_equal(stream.qdd[:-1], QDD[:-1])
     np.testing.assert_allclose(stream.q[-1], Q[-1], atol=1e-8, rtol=0)
+
+
+def _nearest_numpy(Q, P, j):
+    """The follower's refinement as numpy (the compiled kernel's reference): the two segments at j."""
+    n = len(P)
+    best = np.full(len(Q), np.inf)
+    proj = np.empty_like(Q)
+    for lo in (j - 1, j):
+        lo = np.clip(lo, 0, n - 2)
+        A, B = P[lo], P[lo + 1]
+        AB = B - A
+        u = np.clip(((Q - A) * AB).sum(1) / np.maximum((AB * AB).sum(1), 1e-300), 0.0, 1.0)
+        X = A + u[:, None] * AB
+        d = np.linalg.norm(Q - X, axis=1)
+        better = d < best
+        best[better], proj[better] = d[better], X[better]
+    return best, proj
+
+
+def test_compiled_path_projection_equals_numpy_and_brute_force():
+    from scipy.spatial import cKDTree
+
+    from planner.kernels.path import nearest_on_polyline
+
+    rng = np.random.default_rng(7)
+    for n, N in ((2, 50), (40, 500), (300, 2000)):
+        P = np.cumsum(rng.normal(scale=0.01, size=(n, 6)), axis=0)
+        P[n // 2] = P[n // 2 - 1]  # a zero-length segment
+        Q = P[rng.integers(0, n, N)] + rng.normal(scale=0.02, size=(N, 6))
+        j = cKDTree(P).query(Q)[1]
+        best, proj = nearest_on_polyline(Q, P, j.astype(np.int64))
+        ref_best, ref_proj = _nearest_numpy(Q, P, j)
+        assert np.array_equal(best, ref_best) and np.array_equal(proj, ref_proj)
+        # brute force: the point is on the polyline, at the distance claimed, and no vertex is nearer
+        assert np.allclose(np.linalg.norm(Q - proj, axis=1), best, rtol=0, atol=1e-15)
+        assert np.all(best <= np.linalg.norm(Q[:, None] - P[None], axis=2).min(axis=1) + 1e-15)
+        seg = [np.clip((proj - P[k]) @ (P[k + 1] - P[k]) / max(np.sum((P[k + 1] - P[k]) ** 2), 1e-300), 0, 1)
+               for k in range(n - 1)]
+        on = np.min([np.linalg.norm(proj - (P[k] + s[:, None] * (P[k + 1] - P[k])), axis=1) for k, s in enumerate(seg)], axis=0)
+        assert on.max() < 1e-12
