@@ -26,7 +26,7 @@ from scipy.interpolate import CubicSpline, PPoly
 
 from core.errors import InvalidInput
 
-from .kernels.path import leg_distances
+from .kernels.path import leg_distances, polyline_blend_deviations
 from .robot_model import N_JOINTS
 
 
@@ -124,9 +124,8 @@ def _unit_blend_deviations(theta: np.ndarray) -> np.ndarray:
     u1 = np.tile([1.0, 0.0], (n, 1))
     u2 = np.stack([np.cos(theta), np.sin(theta)], axis=1)
     c = _quintic_blend((-u1).ravel(), u1.ravel(), u2.ravel(), u2.ravel(), 2.0)  # (6, 2n)
-    x = np.linspace(0.0, 2.0, 201)
-    P = np.polyval(c[:, None, :], x[:, None]).reshape(len(x), n, 2).transpose(1, 0, 2)  # (n, 201, 2)
-    return _leg_distances(P, -u1, np.zeros((n, 2)), u2).max(axis=1)
+    # the blend at 201 points, compiled (polyval's Horner sums and leg_distances, same values)
+    return polyline_blend_deviations(c, np.linspace(0.0, 2.0, 201), -u1, np.zeros((n, 2)), u2)
 
 
 def _leg_distances(P: np.ndarray, A: np.ndarray, C: np.ndarray, B: np.ndarray) -> np.ndarray:

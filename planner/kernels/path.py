@@ -30,6 +30,30 @@ def leg_distances(P, A, C, B):
 
 
 @njit(cache=True)
+def polyline_blend_deviations(c, x, A, C, B):
+    """(n,): for each corner i, the largest distance over the samples ``x`` (M,) of the planar
+    polynomial curve with coefficients ``c`` (K, 2n; descending powers, column 2i + d for
+    coordinate d, evaluated by Horner's rule as ``numpy.polyval``) from the nearer of the legs
+    A[i]-C[i], C[i]-B[i] (n, 2): ``leg_distances`` of the evaluated points, without storing them."""
+    K = c.shape[0]
+    n = A.shape[0]
+    out = np.empty(n)
+    p = np.empty(2)
+    for i in range(n):
+        worst = -np.inf
+        for m in range(x.shape[0]):
+            for d in range(2):
+                y = 0.0
+                for k in range(K):
+                    y = y * x[m] + c[k, 2 * i + d]
+                p[d] = y
+            dist = min(_segment_distance(p, A[i], C[i]), _segment_distance(p, C[i], B[i]))
+            worst = max(worst, dist)
+        out[i] = worst
+    return out
+
+
+@njit(cache=True)
 def _segment_distance(p, a, b):
     k = p.shape[0]
     dot = 0.0
@@ -84,4 +108,5 @@ def warm() -> None:
     A = np.zeros((1, 2))
     leg_distances(P, A, A + 1.0, A + 2.0)
     leg_distances(np.zeros((1, 2, 6)), np.zeros((1, 6)), np.ones((1, 6)), np.full((1, 6), 2.0))
+    polyline_blend_deviations(np.zeros((6, 2)), np.zeros(3), A, A + 1.0, A + 2.0)
     nearest_on_polyline(np.zeros((1, 6)), np.ones((2, 6)), np.zeros(1, np.int64))

@@ -362,6 +362,33 @@ def test_compiled_leg_distances_equal_numpy_and_brute_force():
         assert np.all(got <= brute + 1e-12) and np.all(brute - got <= 1e-3)
 
 
+def test_compiled_blend_deviations_equal_polyval_and_leg_distances():
+    """The blend sizing's unit deviations (one compiled pass) against numpy's polyval of the same
+    coefficients and the point-to-leg distances, bit for bit, and against the closed form at 90 deg
+    sampled densely (an independent evaluation of the quintic)."""
+    from planner.kernels.path import leg_distances
+    from planner.path_geometry import _quintic_blend, _unit_blend_deviations
+
+    rng = np.random.default_rng(9)
+    theta = np.r_[rng.uniform(0.0, np.pi, 500), 1e-10, 0.5 * np.pi, np.pi - 1e-9]
+    n = len(theta)
+    u1 = np.tile([1.0, 0.0], (n, 1))
+    u2 = np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    c = _quintic_blend((-u1).ravel(), u1.ravel(), u2.ravel(), u2.ravel(), 2.0)
+    x = np.linspace(0.0, 2.0, 201)
+    P = np.polyval(c[:, None, :], x[:, None]).reshape(len(x), n, 2).transpose(1, 0, 2)
+    ref = leg_distances(np.ascontiguousarray(P), -u1, np.zeros((n, 2)), u2).max(axis=1)
+    got = _unit_blend_deviations(theta)
+    np.testing.assert_array_equal(got, ref)
+    # 90 deg: the quintic's points by its own coefficients at 20001 samples, nearer leg by geometry
+    k = n - 2
+    xs = np.linspace(0.0, 2.0, 20001)
+    pts = np.stack([sum(c[j, 2 * k + d] * xs ** (5 - j) for j in range(6)) for d in range(2)], axis=1)
+    # legs: x in [-1, 0] on y = 0, and y in [0, 1] on x = 0
+    to_legs = np.minimum(np.hypot(np.maximum(pts[:, 0], 0.0), pts[:, 1]), np.hypot(pts[:, 0], np.minimum(pts[:, 1], 0.0)))
+    assert abs(to_legs.max() - got[k]) < 1e-6
+
+
 def test_blend_gridpoints_follow_the_corner_angle():
     """Inside each blend, one extra gridpoint per ``blend_turn_per_gridpoint_rad`` of its corner angle
     (at most ``blend_gridpoints``): the gentle corners of a dense Cartesian-like path get one, sharp
