@@ -7,7 +7,9 @@ in place). The hot path is batched: one FK for all states of a call, then three 
 1. bounding spheres (every pair the allowed-collision matrix leaves);
 2. exact segment distances for capsule/sphere pairs; for pairs with a box the exact segment-box
    distance (compiled path) or the separating-axis lower bound and a point-to-box upper bound
-   (reference path); cylinders are bounded by their enclosing capsules;
+   (reference path); an attached box is exact in the compiled path too (box-box: the 15-axis
+   separating test and the edge/vertex distances; box-capsule: the capsule's axis to the box), and
+   enclosed by its capsule in the reference; cylinders are bounded by their enclosing capsules;
 3. python-fcl decides every pair the bounds leave within ``FCL_BAND_M`` of its margin.
 
 Stages 1-2 and the FK run compiled (``planner.kernels.geometry``, one pass per batch) unless the
@@ -17,7 +19,13 @@ checker is built with ``compiled=False``, which selects the numpy reference
 So python-fcl is the authority for every close call: a pair is declared free without it only when
 a conservative bound already clears its margin by more than the band, and declared in collision
 without it only when an upper bound is already inside the margin. A pair whose value is exact and
-outside the band (capsules, spheres; boxes when compiled) takes that value without python-fcl.
+outside the band (capsules, spheres; boxes, attached boxes included, when compiled) takes that
+value without python-fcl.
+
+Every checker of one scene shares the scene's tables (arm bodies, world bodies, the arm-world ACM,
+the static clearance per static pair set): a variant carrying an object is cheap to build.
+The search for a stream's minimum clearance carries each pair's bound from setpoint to setpoint
+(less its closing bound, below), and so do the region distances under a near cutoff.
 
 Static arm bodies (the base, and link 1's capsule, which lies on the joint-1 axis and so is the
 same solid at every joint-1 angle) are checked against the world once, at their true pose; their
@@ -192,8 +200,11 @@ class CollisionChecker:
         self._rho = self._rho_bounds()
         reach_c, reach_r = self._reach()
         # env pairs: moving (non-static) x world, not allowed, and within reach
-        allowed = np.array([[self._allowed(m, bd.name) for bd in sc.bodies] if m.attached or self._allow else shared.allowed[k]
+        allowed = np.array([[self._allowed(m, bd.name) for bd in sc.bodies] if m.attached else shared.allowed[k]
                             for k, m in enumerate(mov)], bool).reshape(K, W)
+        for pair in self.allow:  # the checker's own allowed contacts, on the arm rows the scene's ACM filled
+            for a, b in (pair, pair[::-1]):
+                allowed[np.ix_([m.name == a and not m.attached for m in mov], [bd.name == b for bd in sc.bodies])] = True
         far = (np.linalg.norm(wc[None] - reach_c[:, None], axis=2) - wrad[None]
                > reach_r[:, None] + wmargin[None] + np.array([m.margin for m in mov])[:, None] + 0.05)
         static_pairs = [(int(k), int(i)) for k, i in zip(*np.nonzero(~allowed & static[:, None]))]
@@ -471,13 +482,16 @@ class CollisionChecker:
         return [(float(cur[n]), self._pair_names(int(arg[n])) if arg[n] >= 0 else self._static_pair, float(dist[n]))
                 for n in range(Q.shape[0])]
 
-    def _search(self, F: np.ndarray, per_state: bool):
+    def _search(self, F: np.ndarray, per_state: bool, Q: np.ndarray | None = None):
         """(best, arg, (cs, cp, clo, chi)): per state the least value decided without python-fcl and its
         column (+inf, -1 if none), and the candidates python-fcl must decide (state, column, lower and
         upper bound), those whose lower bound is below the minimum (the state's, or over all states).
-        The reference decides nothing: every pair of every state is a candidate."""
+        ``Q``, the frames' joint states, lets the search over all states carry each pair's bound from
+        state to state. The reference decides nothing: every pair of every state is a candidate."""
         if self.compiled:
-            best, arg, *cand = kernels.clearance_search(F, *self._kargs, FCL_BAND_M, self._static_clear, per_state)
+            Q = np.ascontiguousarray(Q) if Q is not None else np.zeros((0, 6))
+            best, arg, *cand = kernels.clearance_search(F, *self._kargs, FCL_BAND_M, self._static_clear, per_state,
+                                                        Q, self._rho, self._pair_rho)
             return best, arg, cand
         lb, ub, _ = self._bounds(F, full=True)
         n, P = lb.shape
@@ -489,7 +503,7 @@ class CollisionChecker:
         the pairs whose lower bounds could hold it: python-fcl is asked, least lower bound first, only
         while a candidate pair can go below the minimum found."""
         Q, F = self._given(Q, frames)
-        best, arg, (cs, cp, clo, chi) = self._search(F, per_state=False)
+        best, arg, (cs, cp, clo, chi) = self._search(F, per_state=False, Q=Q)
         n = int(np.argmin(best)) if best.size else 0
         if best.size and best[n] < self._static_clear:
             value, pair = float(best[n]), self._pair_names(int(arg[n]))
@@ -596,8 +610,8 @@ class CollisionChecker:
         cutoff = math.inf if near_m is None else float(near_m)
         if self.compiled:
             F = self._given(Q, frames)[1] if frames is not None else np.zeros((0, 8, 4, 4))
-            D = kernels.region_distances(F, np.ascontiguousarray(Q), self.kin._fixed, self.kin._tcp, self._mf, self._ma, self._mb, self._mr,
-                                         self._mhalf, *self._region_kargs, cutoff)
+            D = kernels.region_distances(F, np.ascontiguousarray(Q), self.kin._fixed, self.kin._tcp, self._mf, self._ma, self._mb,
+                                         self._mr, self._mhalf, self._rho, *self._region_kargs, cutoff)
             return dict(zip(self._region_names, D))
         Q, F = self._given(Q, frames)
         world = self._region_kargs[3:-1]  # the world bodies' tables: box flags, segments, radii, box centres, axes, halves
