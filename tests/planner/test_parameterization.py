@@ -304,3 +304,112 @@ def test_shared_kinematics_and_dynamics_give_the_same_profile():
     for tr in (shared, other):
         np.testing.assert_array_equal(tr.law.sd, own.law.sd)
         np.testing.assert_array_equal(tr.gridpoints, own.gridpoints)
+
+
+def test_refinements_reuse_only_unchanged_samples(monkeypatch):
+    """A re-solve takes the samples its time law did not change from the previous reference: on
+    fixed segments (near a fake face, so the speed limit is evaluated) every reference and every
+    ratio equals the one sampled and evaluated afresh, bit for bit, and samples are reused."""
+    import planner.parameterization as pz
+
+    fresh, reused = [], []
+    sample, ratios = pz._Reference.sample, pz._reference_ratios
+
+    def checked_sample(traj, dyn, cart, dt, prev):
+        got = sample(traj, dyn, cart, dt, prev)
+        fresh.append(sample(traj, dyn, cart, dt, None))
+        reused.append(pz._unchanged_samples(prev, traj.law, got.t))
+        for name in ("t", "q", "qd", "qdd", "tau", "P"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(fresh[-1], name))
+        return got
+
+    def checked_ratios(ref, lim, vfn, v_range, margins):
+        got = ratios(ref, lim, vfn, v_range, margins)
+        want = ratios(fresh[-1], lim, vfn, v_range, margins)
+        assert got[0] == want[0]
+        np.testing.assert_array_equal(got[1], want[1])
+        return got
+
+    monkeypatch.setattr(pz._Reference, "sample", staticmethod(checked_sample))
+    monkeypatch.setattr(pz, "_reference_ratios", checked_ratios)
+    for W in _fixed_segments():
+        path = build_path(W)
+        a, b = path.path_interval
+        fn = _fake_face(_tcp_positions(path(np.array([0.5 * (a + b)])))[0])
+        parameterize(W, payload_kg=2.0, region_distances=fn)
+    assert len(reused) > len(_fixed_segments()) and sum(reused) > 0
+
+
+def test_compiled_leg_distances_equal_numpy_and_brute_force():
+    """The blend sizing's point-to-leg distances (planner.kernels.path) against the numpy formula,
+    bit for bit (so blends are unchanged), and against brute-force dense sampling of the legs."""
+    from planner.kernels.path import leg_distances
+
+    def numpy_segment(P, A, B):
+        AB = (B - A)[:, None, :]
+        AP = P - A[:, None, :]
+        t = np.clip((AP * AB).sum(axis=2) / np.maximum((AB * AB).sum(axis=2), 1e-300), 0.0, 1.0)
+        return np.linalg.norm(AP - t[..., None] * AB, axis=2)
+
+    rng = np.random.default_rng(8)
+    u = np.linspace(0.0, 1.0, 20001)[None, :, None]
+    for k in (2, 6):
+        P, A, C, B = rng.normal(size=(40, 30, k)), rng.normal(size=(40, k)), rng.normal(size=(40, k)), rng.normal(size=(40, k))
+        got = leg_distances(P, A, C, B)
+        np.testing.assert_array_equal(got, np.minimum(numpy_segment(P, A, C), numpy_segment(P, C, B)))
+        legs = np.concatenate([A[:, None] + u * (C - A)[:, None], C[:, None] + u * (B - C)[:, None]], axis=1)  # (40, S, k)
+        brute = np.array([np.linalg.norm(P[i][:, None] - legs[i][None], axis=2).min(axis=1) for i in range(40)])
+        assert np.all(got <= brute + 1e-12) and np.all(brute - got <= 1e-3)
+
+
+def test_compiled_blend_deviations_equal_polyval_and_leg_distances():
+    """The blend sizing's unit deviations (one compiled pass) against numpy's polyval of the same
+    coefficients and the point-to-leg distances, bit for bit, and against the closed form at 90 deg
+    sampled densely (an independent evaluation of the quintic)."""
+    from planner.kernels.path import leg_distances
+    from planner.path_geometry import _quintic_blend, _unit_blend_deviations
+
+    rng = np.random.default_rng(9)
+    theta = np.r_[rng.uniform(0.0, np.pi, 500), 1e-10, 0.5 * np.pi, np.pi - 1e-9]
+    n = len(theta)
+    u1 = np.tile([1.0, 0.0], (n, 1))
+    u2 = np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    c = _quintic_blend((-u1).ravel(), u1.ravel(), u2.ravel(), u2.ravel(), 2.0)
+    x = np.linspace(0.0, 2.0, 201)
+    P = np.polyval(c[:, None, :], x[:, None]).reshape(len(x), n, 2).transpose(1, 0, 2)
+    ref = leg_distances(np.ascontiguousarray(P), -u1, np.zeros((n, 2)), u2).max(axis=1)
+    got = _unit_blend_deviations(theta)
+    np.testing.assert_array_equal(got, ref)
+    # 90 deg: the quintic's points by its own coefficients at 20001 samples, nearer leg by geometry
+    k = n - 2
+    xs = np.linspace(0.0, 2.0, 20001)
+    pts = np.stack([sum(c[j, 2 * k + d] * xs ** (5 - j) for j in range(6)) for d in range(2)], axis=1)
+    # legs: x in [-1, 0] on y = 0, and y in [0, 1] on x = 0
+    to_legs = np.minimum(np.hypot(np.maximum(pts[:, 0], 0.0), pts[:, 1]), np.hypot(pts[:, 0], np.minimum(pts[:, 1], 0.0)))
+    assert abs(to_legs.max() - got[k]) < 1e-6
+
+
+def test_blend_gridpoints_follow_the_corner_angle():
+    """Inside each blend, one extra gridpoint per ``blend_turn_per_gridpoint_rad`` of its corner angle
+    (at most ``blend_gridpoints``): the gentle corners of a dense Cartesian-like path get one, sharp
+    free-space corners up to eight; 0 gives every blend all of them."""
+    from planner.path_geometry import make_gridpoints
+
+    s = np.linspace(0.0, 1.0, 40)[:, None]
+    dense = np.hstack([0.6 * s, -0.2 + 0.3 * s**2, -0.8 + 0.4 * s, 0.1 * np.sin(6 * s), 0.9 - 0.5 * s, s])
+    for W in (WAYPOINTS, dense):
+        path = build_path(W)
+        U = np.diff(W, axis=0)
+        U /= np.linalg.norm(U, axis=1)[:, None]
+        corner = np.arccos(np.clip((U[:-1] * U[1:]).sum(axis=1), -1, 1))  # independent corner angles
+        np.testing.assert_allclose(np.sort(path.blend_angles), np.sort(corner[corner > 1e-9]), atol=1e-12)
+        for opts, want in ((PathOptions(), np.minimum(8, np.ceil(path.blend_angles / 0.1))),
+                           (PathOptions(blend_turn_per_gridpoint_rad=0.0), np.full(len(path.blend_angles), 8))):
+            g = make_gridpoints(path, opts)
+            a, b = path.path_interval
+            uniform = np.linspace(a, b, max(opts.min_gridpoints, int(np.ceil((b - a) / opts.grid_spacing_rad)) + 1))
+            for (lo, hi), k in zip(path.blend_intervals, want):
+                inside = int(((g > lo) & (g < hi)).sum())
+                from_uniform = int(((uniform > lo) & (uniform < hi)).sum())
+                assert inside - from_uniform <= k <= inside
+    assert max(build_path(WAYPOINTS).blend_angles) > 0.8 and max(build_path(dense).blend_angles) < 0.1
