@@ -24,3 +24,33 @@ def __getattr__(name: str):
 
 
 __all__ = sorted(_PUBLIC)
+
+
+def _defer_pyplot() -> None:
+    """Stand in for ``matplotlib.pyplot`` until something uses it (start-up time, issue 13).
+
+    toppra imports pyplot at module level (``toppra.algorithm``), only for its plotting helpers,
+    which the planner never calls; pyplot's import alone is a third of a second of every fresh
+    process (``adl-motion plan``, a new worker). The stand-in imports the real pyplot on the first
+    attribute anyone reads (``plt.subplots``; ``matplotlib.use`` reads ``switch_backend``) and
+    hands that attribute over, so the figure code of ``reports/`` and ``clients/`` is unchanged.
+    """
+    import importlib
+    import sys
+    import types
+
+    name = "matplotlib.pyplot"
+    if name in sys.modules:
+        return
+    stub = types.ModuleType(name, "matplotlib.pyplot, imported on first use (planner/__init__.py)")
+
+    def __getattr__(attr: str):
+        if sys.modules.get(name) is stub:
+            del sys.modules[name]
+        return getattr(importlib.import_module(name), attr)
+
+    stub.__getattr__ = __getattr__
+    sys.modules[name] = stub
+
+
+_defer_pyplot()

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from core.arm import HOME
-from core.errors import ErrorCode, Failure, InvalidInput
+from core.errors import AdlMotionError, ErrorCode, Failure, InvalidInput
 from core.poses import Pose, parse_joints
 from core.requests import PlanRequest, planner_document, validate
 
@@ -27,6 +27,9 @@ from .robot_model import JOINT_NAMES, RobotModel
 
 # Inline scene documents whose pipelines a Planner keeps (a service worker sees any number of them).
 MAX_DOCUMENT_PIPELINES = 4
+# Compiled ADL tasks a Planner keeps (task, scene, start, payload, presentation): a worker plans the
+# eleven ADLs from a handful of starts; a client that sends many starts only evicts the oldest.
+MAX_COMPILED_TASKS = 64
 
 
 def scene_label(scene: "str | dict") -> str:
@@ -54,6 +57,23 @@ class RequestGoals:
     task_facts: dict
 
 
+@dataclass(frozen=True)
+class _CompiledTask:
+    """An ADL compiled in one scene's ``world``: its segment ``goals`` (read-only arrays) and ``facts``."""
+
+    world: Any
+    goals: tuple
+    facts: dict
+
+
+def _read_only(goal):
+    """The segment goal with its arrays made read-only: a cached goal is shared by every plan."""
+    for a in (goal.tcp_pose, goal.joints, *goal.poses):
+        if isinstance(a, np.ndarray):
+            a.flags.writeable = False
+    return goal
+
+
 class Planner:
     """Plans for one robot; ``scene`` (the default of every request): a shipped scene's name, a scene
     file's path or a scene document (docs/API.md)."""
@@ -65,6 +85,7 @@ class Planner:
         self.iksolver = InverseKinematics(self.robot)
         self._pipelines: dict[str, object] = {}
         self._document_pipelines: OrderedDict[str, object] = OrderedDict()  # the most recent inline scenes
+        self._tasks: OrderedDict[tuple, _CompiledTask] = OrderedDict()  # compile_task's results, most recent last
 
     # -- scene and checking ------------------------------------------------------------------------
     def pipeline(self, scene: "str | dict | None" = None):
@@ -130,21 +151,20 @@ class Planner:
 
         req = validate(PlanRequest, request)
         doc = planner_document(req)
-        scene = doc.get("scene") or self.scene_name  # the validated document, not the model
+        task = None
+        if req.adl is not None:
+            from .adl_catalog import get_task
+
+            task = get_task(req.adl)
+        # the validated document's scene, else the ADL's own, else the Planner's (built only if used)
+        scene = doc.get("scene") or (task.scene if task is not None else self.scene_name)
         pipe = self.pipeline(scene)
         start = self.joints_within_limits(req.start, "start") if req.start is not None else np.array(HOME)
         payload = float(req.payload_kg or 0.0)
         facts: dict = {}
-        if req.adl is not None:
-            from .adl_catalog import get_task
-            from .task_compiler import compile_task, task_facts
-
-            task = get_task(req.adl)
-            scene = doc.get("scene") or task.scene
-            pipe = self.pipeline(scene)
-            goals = compile_task(task, pipe.checker.scene, self.kin.tcp(start), payload_override=req.payload_kg, robot=self.robot,
-                                 presentation=req.presentation)
-            facts = task_facts(task, pipe.checker.scene, self.kin.tcp(start), self.robot)
+        if task is not None:
+            compiled = self._compiled_task(task, scene, pipe, start, req)
+            goals, facts = compiled.goals, dict(compiled.facts)
         elif req.joints is not None:
             q = self.joints_within_limits(req.joints, "joints")
             goals = [SegmentGoal("free", "joint goal", joints=q, payload_kg=payload)]
@@ -153,6 +173,43 @@ class Planner:
             T = pose_goal_base(pipe.checker.scene, pose, req.frame or "base")
             goals = [SegmentGoal("free", "pose goal", tcp_pose=T, payload_kg=payload)]
         return RequestGoals(req, doc, scene, pipe, start, tuple(goals), facts)
+
+    def _compiled_task(self, task, scene, pipe, start: np.ndarray, req: PlanRequest) -> "_CompiledTask":
+        """``compile_task`` and ``task_facts`` of an ADL, computed once per (task, scene, start, payload,
+        presentation) and kept (the door's grasp search alone costs over 100 ms). Valid while the
+        scene's world is the one they were compiled in (an edited scene file is a new world)."""
+        from .task_compiler import compile_task, task_facts
+
+        world = pipe.checker.scene
+        pres = req.presentation.model_dump_json() if req.presentation is not None else None
+        key = (task.id, scene_label(scene), start.tobytes(), req.payload_kg, pres)
+        hit = self._tasks.get(key)
+        if hit is not None and hit.world is world:
+            self._tasks.move_to_end(key)
+            return hit
+        tcp = self.kin.tcp(start)
+        goals = compile_task(task, world, tcp, payload_override=req.payload_kg, robot=self.robot, presentation=req.presentation)
+        hit = self._tasks[key] = _CompiledTask(world, tuple(_read_only(g) for g in goals),
+                                               task_facts(task, world, tcp, self.robot))
+        while len(self._tasks) > MAX_COMPILED_TASKS:
+            self._tasks.popitem(last=False)
+        return hit
+
+    def prepare(self, adls=None) -> "Planner":
+        """Build, before the first request, what planning each ADL from HOME needs once per Planner:
+        its scene's pipeline, its compiled task and its segments' collision checkers (``adls``: ids,
+        default all of Table 1). A worker that calls it plans the first request of each ADL as fast as
+        the next ones. An ADL that cannot be prepared is left to its first request, which says why."""
+        from .adl_catalog import ADL_TASKS
+
+        for adl in adls if adls is not None else [t.id for t in ADL_TASKS]:
+            try:
+                goals = self.request_goals({"adl": adl})
+            except AdlMotionError:
+                continue
+            for g in goals.segments:
+                goals.pipeline.segment_checker(g)
+        return self
 
     def _payload_refusal(self, goals) -> Failure | None:
         """The heaviest segment's object over the rating with the tool (planner/payload.py)."""
