@@ -77,7 +77,7 @@ def run(quick: bool = False) -> dict:
         "plan mode = full pipeline per goal (IK, OMPL, TOPP-RA, 250 Hz setpoints, verification)",
         "reach mode = IK + collision + static gravity torque at the goal only (no path); used for the 1,000-goal grid",
         "2 cores shared with six other engineers' test runs while this ran: absolute times and 2-worker scaling are noisy",
-        "workers_2 = a warm FeasibilityPool; workers_2_cold = run_feasibility(workers=2) as the CLI runs it (pool started for the batch); dask_N = a warm `--dask local` cluster of N worker processes (Planners built); "
+        "workers_2 = a warm FeasibilityPool (each worker prepared Table 1's ADLs at start; the batch goes longest first, by the times this pool measured in the batch before); workers_2_cold = run_feasibility(workers=2) as the CLI runs it (pool started for the batch); dask_N = a warm `--dask local` cluster of N worker processes (Planners built); "
         "dask_cold_start_s = starting that cluster and its Planners; every engine judged Table 1 once before the timed runs "
         "(scene collision worlds built)",
     ]}
@@ -94,7 +94,7 @@ def run(quick: bool = False) -> dict:
     # their first goal in each scene, within the batch
     t1_cold, _ = _timed(lambda: run_feasibility(None, workers=2), 2)
     t1_cold["cpu_ms_per_goal"] = None  # the pool's processes are gone before the count: not comparable
-    with FeasibilityPool(2) as pool:
+    with FeasibilityPool(2, prepare=True) as pool:  # each worker prepares Table 1's ADLs at start
         pool.warm()
         run_feasibility(None, pool=pool)
         t1_2, d2 = _timed(lambda: run_feasibility(None, pool=pool), 2)

@@ -8,6 +8,14 @@
   NUMBA_CACHE_DIR: what a user would pay if the cache were never warmed).
 - first plan in a new worker: a fresh interpreter that builds a Planner and plans once, timed
   from the interpreter's start (target <= 2 s).
+- first-per-ADL overhead: in the warm process, each ADL's first plan minus the median of its
+  later ones (the per-scene and per-ADL work a Planner does once: pipelines, compiled tasks,
+  checkers); ``prepared`` is the same after ``Planner.prepare()`` (what the pool workers do).
+
+Fresh processes run as an installed package would: with the project's byte code written (one
+untimed run first, ``PYTHONDONTWRITEBYTECODE`` unset), so the figure is not the compiler's. Each
+carries its CPU time (user + system) beside the wall time: on a shared machine the wall time
+includes other processes' turns.
 
 Usage: `python -m bench.bench_plan [--seeds N]`.
 """
@@ -17,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -46,6 +55,29 @@ print(json.dumps({"ok": bool(r.ok), "import_and_build_s": t1 - t0, "first_plan_s
 
 def _pct(x, p):
     return float(np.percentile(np.asarray(x, dtype=float), p)) if len(x) else None
+
+
+def first_plan_overhead(seeds: int, prepare: bool) -> dict:
+    """Per ADL: its first plan in a Planner (already warm on another ADL) minus the median of the
+    next ``seeds - 1`` (ms); ``prepare``: the Planner ran ``prepare()`` first."""
+    from planner.adl_catalog import FEASIBLE_IN_PAPER
+    from planner.api import Planner
+
+    planner = Planner()
+    planner.plan({"joints": [0.2, -0.4, -1.1, 0.0, 1.5, 0.0], "seed": 999})  # kernels and the default scene loaded
+    if prepare:
+        planner.prepare(FEASIBLE_IN_PAPER)
+    out = {}
+    for adl in FEASIBLE_IN_PAPER:
+        walls = []
+        for seed in range(max(2, seeds)):
+            t0 = time.perf_counter()
+            planner.plan({"adl": adl, "seed": seed})
+            walls.append((time.perf_counter() - t0) * 1000)
+        out[adl] = {"first_ms": round(walls[0], 1), "next_median_ms": round(_pct(walls[1:], 50), 1),
+                    "overhead_ms": round(walls[0] - _pct(walls[1:], 50), 1)}
+    out["total_overhead_ms"] = round(sum(v["overhead_ms"] for v in out.values()), 1)
+    return out
 
 
 def warm_plans(seeds: int) -> dict:
@@ -87,40 +119,56 @@ def warm_plans(seeds: int) -> dict:
     }
 
 
-def _run(cmd: list[str], env: dict) -> tuple[float, subprocess.CompletedProcess]:
+def _run(cmd: list[str], env: dict) -> tuple[float, subprocess.CompletedProcess, float]:
+    """Wall seconds, the process, and its CPU seconds (user + system, its children included)."""
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     r = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
-    return time.perf_counter() - t0, r
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, r, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
 
 
 def cold_start() -> dict:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env.pop("PYTHONDONTWRITEBYTECODE", None)  # as installed: the byte code is there after the first run
     cli = [sys.executable, "-m", "clients.cli", "plan", "--adl", "table_pick", "--json"]
     out: dict = {}
-    walls = []
+    _run(cli, env)  # untimed: writes the byte code
+    walls, cpus = [], []
     for _ in range(3):
-        wall, r = _run(cli, env)
+        wall, r, cpu = _run(cli, env)
         ok = r.returncode == 0 and json.loads(r.stdout or "{}").get("ok") is True
         walls.append(wall if ok else float("nan"))
+        cpus.append(cpu if ok else float("nan"))
     out["cli_plan_fresh_process_s"] = float(np.nanmedian(walls))
+    out["cli_plan_fresh_process_cpu_s"] = float(np.nanmedian(cpus))
     with tempfile.TemporaryDirectory() as empty:
-        wall, r = _run(cli, dict(env, NUMBA_CACHE_DIR=empty))
+        wall, r, _ = _run(cli, dict(env, NUMBA_CACHE_DIR=empty))
         out["cli_plan_fresh_process_jit_cache_cold_s"] = wall if r.returncode == 0 else None
-    firsts = []
+    firsts, cpus = [], []
     for _ in range(3):
-        wall, r = _run([sys.executable, "-c", _FIRST_PLAN], env)
+        wall, r, cpu = _run([sys.executable, "-c", _FIRST_PLAN], env)
         if r.returncode == 0:
             doc = json.loads(r.stdout.strip().splitlines()[-1])
             firsts.append(doc["import_and_build_s"] + doc["first_plan_s"])
+            cpus.append(cpu)
     out["first_plan_new_worker_s"] = _pct(firsts, 50)
+    out["first_plan_new_worker_cpu_s"] = _pct(cpus, 50)  # the whole process, its exit included
     return out
 
 
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--cold-only", action="store_true", help="only the fresh-process and first-plan figures")
     args = ap.parse_args(argv)
+    if args.cold_only:
+        print(json.dumps({"cold": cold_start(), "first_per_adl": first_plan_overhead(args.seeds, prepare=False)}))
+        return 0
     doc = {"warm": warm_plans(args.seeds), "cold": cold_start(),
+           "first_per_adl": {"plain": first_plan_overhead(args.seeds, prepare=False),
+                             "prepared": first_plan_overhead(args.seeds, prepare=True)},
            "targets": {"median_ms": 100, "p95_ms": 200, "cli_plan_fresh_process_s": 3.0, "first_plan_new_worker_s": 2.0},
            "command": f"python -m bench.bench_plan --seeds {args.seeds}"}
     print(json.dumps(doc["cold"]), flush=True)

@@ -1,4 +1,4 @@
-"""Imported once by the local pool's fork server, before it forks any worker (``runner._pool``).
+"""Imported once by the local pool's fork server, before it forks any worker (``runner.FeasibilityPool``).
 
 Importing this module loads the planning stack (OMPL, python-fcl, pinocchio, numba) and the
 compiled kernels from numba's disk cache, so every pool worker forked from the server starts with

@@ -13,29 +13,25 @@ hash of the job; a rerun with the same journal skips those jobs.
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import json
-import multiprocessing as mp
 import os
-import signal
-import sys
+import queue
 import time
 from collections import deque
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from concurrent.futures.process import BrokenProcessPool
+from functools import partial
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-from core.errors import InvalidInput
+from core.errors import AdlMotionError, ErrorCode, InvalidInput
 
+from ..process_pool import WorkerPool
 from ..wire import jsonable
 from .goalset import Job, load_goal_set
 from .judge import chunks, evaluate, judge_docs
 
 JOURNAL_VERSION = 1
-_PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
 class Journal:
@@ -89,76 +85,19 @@ def _json_default(o):
     raise TypeError(type(o).__name__)
 
 
-def watch_parent(owner_pid: int) -> None:
-    """End this worker process when its parent dies, even by SIGKILL (no orphan keeps computing).
-
-    Linux: ``prctl(PR_SET_PDEATHSIG, SIGKILL)``; the kernel sends it when the parent exits (here the
-    pool's fork server, which exits as soon as ``owner_pid``, the process that owns the pool, dies
-    and the write end of its "alive" pipe closes). Where prctl is missing, a daemon thread polls the
-    parent pid.
-    """
-    _release_forkserver_pipe()
-    parent = os.getppid()
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        ok = sys.platform.startswith("linux") and libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) == 0
-    except (OSError, AttributeError):
-        ok = False
-    if os.getppid() != parent or not _alive(owner_pid):  # the parent or the owner died before prctl took effect
-        os._exit(0)
-    if not ok:
-        import threading
-
-        def poll() -> None:
-            while os.getppid() == parent:
-                time.sleep(0.5)
-            os._exit(0)
-
-        threading.Thread(target=poll, daemon=True, name="watch-parent").start()
+def _judge_task(planner, kind: str, job_docs: list[dict]) -> dict:
+    """A pool worker's task: the verdicts of a chunk of jobs (``judge_docs``)."""
+    return {"results": judge_docs(planner, job_docs)}
 
 
-def _release_forkserver_pipe() -> None:
-    """Close this worker's copy of the fork server's "alive" pipe (multiprocessing hands it to every
-    forked child, for the child's own children). Held here, it would keep the server from seeing
-    the owner's death, and the server, alive, would keep its workers from getting their PDEATHSIG."""
-    from multiprocessing import forkserver
-
-    server = getattr(forkserver, "_forkserver", None)
-    fd = getattr(server, "_forkserver_alive_fd", None)
-    if fd is not None:  # None in a spawned worker
-        try:
-            os.close(fd)
-        except OSError:
-            pass
-        server._forkserver_alive_fd = None
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-_WORKER_PLANNER = None
-
-
-def _worker_init(owner_pid: int, factory=None) -> None:
-    global _WORKER_PLANNER
-    from ..kernels import warm
-
-    watch_parent(owner_pid)
-    warm()  # already in memory when the fork server preloaded it; loads them from the disk cache otherwise
+def _prepared_planner(factory, adls) -> object:
+    """A pool worker's Planner (``factory``, default ``Planner``), ``prepare``d for ``adls``."""
     if factory is None:
         from ..api import Planner as factory
-    _WORKER_PLANNER = factory()
-
-
-def _worker_eval_many(job_docs: list[dict]) -> list[dict]:
-    return judge_docs(_WORKER_PLANNER, job_docs)
+    planner = factory()
+    if adls is not None and hasattr(planner, "prepare"):
+        planner.prepare(None if adls is True else list(adls))
+    return planner
 
 
 def run_feasibility(goals_doc: "dict | str | Path | None" = None, workers: int = 1, *, seed: int | None = None,
@@ -244,53 +183,54 @@ def run_feasibility(goals_doc: "dict | str | Path | None" = None, workers: int =
 
 
 PRELOAD = "planner.feasibility.preload"
-
-
-def _pool_context():
-    """Workers forked from a fork server that has imported the planning stack (``preload.py``),
-    never from this process (a caller may run zenoh or Dask threads); spawned where there is no
-    fork server. Each worker dies with this process."""
-    if "forkserver" not in mp.get_all_start_methods():
-        return mp.get_context("spawn")
-    ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload([PRELOAD])  # read when the server starts: once per process
-    return ctx
-
-
-def _spawn_pool(workers: int, factory=None) -> ProcessPoolExecutor:
-    return ProcessPoolExecutor(max_workers=workers, mp_context=_pool_context(), initializer=_worker_init,
-                               initargs=(os.getpid(), factory))
+MAX_MEASURED = 10_000
 
 
 class FeasibilityPool:
-    """A reusable pool of ``workers`` processes, each with its Planner built once (``with`` block).
+    """A reusable pool of ``workers`` processes, each with its Planner built once (``with`` block):
+    the one worker pool (``planner/process_pool.py``), its workers forked from a fork server that
+    imported the planning stack once (``preload.py``), never from this process.
 
     ``run_feasibility(..., pool=p)`` uses it instead of starting workers per call (mount sweeps,
-    benchmarks); ``warm()`` starts every worker and builds its Planner before the first batch.
-    ``planner_factory``: what each worker calls once to build its Planner (default ``Planner``;
-    pickled by reference). A worker that dies mid-batch (a crash in native code, OOM) breaks the
-    executor: the batch replaces it (``restart``) and goes on (``_run_pool``).
+    benchmarks); ``warm()`` waits until every worker has built its Planner. ``planner_factory``: what
+    each worker calls once to build its Planner (default ``Planner``; pickled by reference).
+    ``prepare``: ADL ids (or True: all of Table 1) each worker prepares at start (``Planner.prepare``),
+    so the first goal of each ADL costs what the next ones do. A worker that dies (a crash in native
+    code, OOM) fails only its own task and is replaced (``restarts`` counts them; ``_run_pool``).
     """
 
-    def __init__(self, workers: int, planner_factory=None):
+    def __init__(self, workers: int, planner_factory=None, prepare=None):
         self.workers = workers
         self.factory = planner_factory
-        self.executor = _spawn_pool(workers, planner_factory)
-        self.restarts = 0
+        self.measured_ms: dict[str, float] = {}  # job key -> its judging time here, for the next batch's order
+        self.pool = WorkerPool(workers, partial(_prepared_planner, planner_factory, prepare), _judge_task,
+                               queue_max=None, task_timeout_s=None, preload=(PRELOAD,))
 
-    def restart(self) -> None:
-        self.executor.shutdown(wait=False, cancel_futures=True)
-        self.executor = _spawn_pool(self.workers, self.factory)
-        self.restarts += 1
+    def remember(self, jobs: list[Job], results: list[dict]) -> None:
+        """Keep plan-mode jobs' judging times (the order of the next batch; reach-mode goals are all
+        alike), the most recent ``MAX_MEASURED`` of them."""
+        for job, res in zip(jobs, results):
+            if job.mode == "plan":
+                self.measured_ms.pop(job.key, None)
+                self.measured_ms[job.key] = float(res.get("ms", 0.0))
+        while len(self.measured_ms) > MAX_MEASURED:
+            del self.measured_ms[next(iter(self.measured_ms))]
 
-    def warm(self) -> "FeasibilityPool":
-        job = Job("warm", "joints", "reach", {"joints": [0.0, -0.5, -1.0, 0.0, 1.5, 0.0], "seed": 1}).to_dict()
-        for f in [self.executor.submit(_worker_eval_many, [job]) for _ in range(2 * self.workers)]:
-            f.result()
+    @property
+    def restarts(self) -> int:
+        """Workers that died and are (or are being) replaced."""
+        return self.pool.died
+
+    def submit(self, jobs: list[Job], callback) -> None:
+        self.pool.submit("judge", [j.to_dict() for j in jobs], callback)
+
+    def warm(self, timeout_s: float = 600.0) -> "FeasibilityPool":
+        if not self.pool.wait_ready(timeout_s):
+            raise RuntimeError(f"the feasibility workers did not start within {timeout_s:.0f} s: {self.pool.start_error}")
         return self
 
     def close(self) -> None:
-        self.executor.shutdown(wait=True, cancel_futures=True)
+        self.pool.close()
 
     def __enter__(self) -> "FeasibilityPool":
         return self
@@ -299,64 +239,93 @@ class FeasibilityPool:
         self.close()
 
 
-def _run_pool(todo: list[Job], workers: int, finish, pool: FeasibilityPool | None = None) -> None:
-    """Every job answered once through ``finish``, a bounded window of chunks in flight.
+# A task step's cost in plain moves: a pen stroke's dense poses cost about eight moves, a door arc
+# three (the per-ADL medians of bench/bench_plan.py); every other step, and a joint or pose goal, one.
+_STEP_MOVES = {"stroke": 8.0, "arc": 3.0}
+_MOVE_MS = 30.0  # a plain move's planning time, about: the unit of the estimate
+_REACH_MS = 2.0
 
-    A worker that dies breaks the whole executor (``BrokenProcessPool`` for every task in flight).
-    The pool is then restarted and the jobs of those tasks are judged again one at a time, alone in
-    the pool (a quarantine, as the Dask engine's): an innocent job is answered normally, one that
-    breaks the pool again is answered ``internal_error`` with ``engine_error: worker_crashed``.
+
+def longest_first(todo: list[Job], measured: dict[str, float] | None = None) -> list[Job]:
+    """The jobs, the costliest first (a stable sort on ``cost_estimate_ms``), so that the last goals
+    to finish are short ones and no worker idles while another finishes a long goal."""
+    return sorted(todo, key=lambda j: cost_estimate_ms(j, measured), reverse=True)
+
+
+def cost_estimate_ms(job: Job, measured: dict[str, float] | None = None) -> float:
+    """A job's expected judging time (ms): what it took when this pool last judged it (``measured``,
+    by job key), else a reach-mode goal's 2 ms, a joint or pose goal's one move, an ADL's moves."""
+    if measured and job.key in measured:
+        return measured[job.key]
+    if job.mode == "reach":
+        return _REACH_MS
+    if job.kind != "adl":
+        return _MOVE_MS
+    from ..adl_catalog import get_task
+
+    try:
+        task = get_task(job.meta["adl"])
+    except (AdlMotionError, KeyError):
+        return _MOVE_MS
+    steps = task.variants[0].steps if task.variants else task.steps
+    return _MOVE_MS * sum(_STEP_MOVES.get(st.kind, 1.0) for st in steps)
+
+
+def _run_pool(todo: list[Job], workers: int, finish, pool: FeasibilityPool | None = None) -> None:
+    """Every job answered once through ``finish``, the costliest first, a bounded window of chunks
+    in flight.
+
+    A worker that dies fails only its own task (``worker_crashed``) and is replaced; the jobs of
+    that task are judged again one at a time (a quarantine, as the Dask engine's): an innocent job
+    is answered normally, one that kills its worker again is answered ``internal_error`` with
+    ``engine_error: worker_crashed``. A pool that cannot start its planner answers every job
+    ``internal_error`` with ``engine_error: planner_unavailable``.
     """
     with contextlib.ExitStack() as stack:
         if pool is None:
             pool = stack.enter_context(FeasibilityPool(min(workers, len(todo))))
-        normal = deque(chunks(todo, pool.workers))
+        normal = deque(chunks(longest_first(todo, pool.measured_ms), pool.workers))
         suspects: deque[Job] = deque()
-        pending: dict = {}  # future -> (jobs, lane)
+        replies: queue.SimpleQueue = queue.SimpleQueue()
+        in_flight = 0
+
+        def submit(jobs: list[Job], lane: str) -> None:
+            nonlocal in_flight
+            pool.submit(jobs, lambda out, jobs=jobs, lane=lane: replies.put((jobs, lane, out)))
+            in_flight += 1
 
         def refill() -> None:
-            if suspects:  # alone in the pool: what breaks it is that job
-                if not pending:
-                    job = suspects.popleft()
-                    pending[pool.executor.submit(_worker_eval_many, [job.to_dict()])] = ([job], "suspect")
-                return
-            while normal and len(pending) < 2 * pool.workers:  # small window: an interruption loses little
-                chunk = normal.popleft()
-                pending[pool.executor.submit(_worker_eval_many, [j.to_dict() for j in chunk])] = (chunk, "normal")
+            while suspects:  # one job a task: what kills its worker is that job
+                submit([suspects.popleft()], "suspect")
+            while normal and in_flight < 2 * pool.workers:  # small window: an interruption loses little
+                submit(normal.popleft(), "normal")
 
-        try:
+        refill()
+        while in_flight:
+            jobs, lane, out = replies.get()
+            in_flight -= 1
+            if "results" in out:
+                pool.remember(jobs, out["results"])
+                finish(list(zip(jobs, out["results"])))
+            else:
+                err = out.get("summary", {}).get("error", {})
+                if err.get("code") == ErrorCode.WORKER_CRASHED and lane == "normal":
+                    suspects.extend(jobs)
+                else:
+                    finish([(job, _engine_failed(job, err)) for job in jobs])
             refill()
-            while pending:
-                done, _ = wait(pending, return_when=FIRST_COMPLETED)
-                broken = False
-                for f in done:
-                    jobs, lane = pending.pop(f)
-                    try:
-                        out = f.result()
-                    except BrokenProcessPool:
-                        broken = True
-                        if lane == "suspect":
-                            finish([(jobs[0], _worker_crashed(jobs[0]))])
-                        else:
-                            suspects.extend(jobs)
-                        continue
-                    finish(list(zip(jobs, out)))
-                if broken:
-                    for jobs, lane in pending.values():  # the rest of the window went down with the pool
-                        suspects.extend(jobs)
-                    pending.clear()
-                    pool.restart()
-                refill()
-        except BaseException:
-            for f in pending:
-                f.cancel()
-            raise
 
 
-def _worker_crashed(job: Job) -> dict:
-    return {**job.result_meta(), "feasible": False, "reason": "internal_error", "engine_error": "worker_crashed",
-            "detail": "the worker process judging this goal died, again when it was judged alone in a new worker: a crash "
-                      "in native code or out of memory (a planner bug; report it with this goal)"}
+def _engine_failed(job: Job, error: dict) -> dict:
+    """The verdict of a job the pool, not the planner, answered: its worker died again when the job
+    was judged alone, or the pool could not start a planner."""
+    code = error.get("code", ErrorCode.INTERNAL_ERROR)
+    if code == ErrorCode.WORKER_CRASHED:
+        detail = ("the worker process judging this goal died, again when it was judged alone in a new worker: a crash "
+                  "in native code or out of memory (a planner bug; report it with this goal)")
+    else:
+        detail = f"the local pool could not judge this goal: {error.get('message', code)}"
+    return {**job.result_meta(), "feasible": False, "reason": "internal_error", "engine_error": str(code), "detail": detail}
 
 
 def summarize(results: list[dict]) -> dict:

@@ -77,3 +77,10 @@ def sigkill_leaves_no_worker(tmp_path: Path, *engine_args: str) -> dict:
         if proc.poll() is None:
             proc.kill()
         log.close()
+
+
+class BrokenPlanner:
+    """A planner that cannot be built (a broken installation): every pool worker fails at start."""
+
+    def __init__(self):
+        raise ImportError("no module named 'ompl' (a broken installation, on purpose)")

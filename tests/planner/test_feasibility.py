@@ -257,8 +257,8 @@ def test_sigkill_of_the_cli_leaves_no_pool_worker(tmp_path):
 
 
 def test_a_goal_that_kills_its_pool_worker_is_an_internal_error_and_the_rest_is_judged(planner):
-    """A worker that dies breaks a ProcessPoolExecutor for every task in flight: the batch restarts
-    the pool, judges those goals again one at a time, and answers only the culprit internal_error."""
+    """A worker that dies fails only its own task and is replaced: the batch judges that task's goals
+    again one at a time, and answers only the culprit internal_error."""
     from planner.feasibility import FeasibilityPool
     from tests.planner.feasibility_helpers import POISON, CrashingPlanner
 
