@@ -232,6 +232,14 @@ class WorkerPool:
         self._wake()
         return task_id
 
+    def cancel(self, task_ids) -> int:
+        """Drop the tasks of ``task_ids`` that still wait (running ones finish); returns how many."""
+        ids = set(task_ids)
+        with self._lock:
+            kept = deque(t for t in self._pending if t.id not in ids)
+            dropped, self._pending = len(self._pending) - len(kept), kept
+        return dropped
+
     def stats(self) -> dict[str, Any]:
         with self._lock:
             return {

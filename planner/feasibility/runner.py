@@ -221,8 +221,8 @@ class FeasibilityPool:
         """Workers that died and are (or are being) replaced."""
         return self.pool.died
 
-    def submit(self, jobs: list[Job], callback) -> None:
-        self.pool.submit("judge", [j.to_dict() for j in jobs], callback)
+    def submit(self, jobs: list[Job], callback) -> int:
+        return self.pool.submit("judge", [j.to_dict() for j in jobs], callback)
 
     def warm(self, timeout_s: float = 600.0) -> "FeasibilityPool":
         if not self.pool.wait_ready(timeout_s):
@@ -287,33 +287,36 @@ def _run_pool(todo: list[Job], workers: int, finish, pool: FeasibilityPool | Non
         normal = deque(chunks(longest_first(todo, pool.measured_ms), pool.workers))
         suspects: deque[Job] = deque()
         replies: queue.SimpleQueue = queue.SimpleQueue()
-        in_flight = 0
+        in_flight: dict[object, int] = {}  # a task's own token -> the pool's task id
 
         def submit(jobs: list[Job], lane: str) -> None:
-            nonlocal in_flight
-            pool.submit(jobs, lambda out, jobs=jobs, lane=lane: replies.put((jobs, lane, out)))
-            in_flight += 1
+            token = object()  # the reply may come back before submit returns the id
+            in_flight[token] = pool.submit(jobs, lambda out: replies.put((token, jobs, lane, out)))
 
         def refill() -> None:
             while suspects:  # one job a task: what kills its worker is that job
                 submit([suspects.popleft()], "suspect")
-            while normal and in_flight < 2 * pool.workers:  # small window: an interruption loses little
+            while normal and len(in_flight) < 2 * pool.workers:  # small window: an interruption loses little
                 submit(normal.popleft(), "normal")
 
-        refill()
-        while in_flight:
-            jobs, lane, out = replies.get()
-            in_flight -= 1
-            if "results" in out:
-                pool.remember(jobs, out["results"])
-                finish(list(zip(jobs, out["results"])))
-            else:
-                err = out.get("summary", {}).get("error", {})
-                if err.get("code") == ErrorCode.WORKER_CRASHED and lane == "normal":
-                    suspects.extend(jobs)
-                else:
-                    finish([(job, _engine_failed(job, err)) for job in jobs])
+        try:
             refill()
+            while in_flight:
+                token, jobs, lane, out = replies.get()
+                in_flight.pop(token, None)
+                if "results" in out:
+                    pool.remember(jobs, out["results"])
+                    finish(list(zip(jobs, out["results"])))
+                else:
+                    err = out.get("summary", {}).get("error", {})
+                    if err.get("code") == ErrorCode.WORKER_CRASHED and lane == "normal":
+                        suspects.extend(jobs)
+                    else:
+                        finish([(job, _engine_failed(job, err)) for job in jobs])
+                refill()
+        except BaseException:  # an interruption: a warm pool is left with no task of this batch waiting
+            pool.pool.cancel(in_flight.values())
+            raise
 
 
 def _engine_failed(job: Job, error: dict) -> dict:

@@ -85,3 +85,20 @@ def test_planner_that_cannot_start_is_reported():
         assert "No module named" in p.stats()["start_error"]
     finally:
         p.close()
+
+
+def test_cancel_drops_only_waiting_tasks():
+    p = WorkerPool(n_workers=1, queue_max=4, factory=FAKE)
+    try:
+        assert p.wait_ready(30)
+        r = Replies()
+        p.submit("plan", {**GOAL, "planner": "sleep:0.5"}, r)  # running
+        time.sleep(0.2)
+        waiting = p.submit("plan", GOAL, r)
+        p.submit("plan", GOAL, r)
+        assert p.cancel([waiting]) == 1 and p.cancel([waiting]) == 0
+        assert len(r.wait(2)) == 2 and all(o["summary"]["ok"] for o in r.items)
+        time.sleep(0.3)
+        assert len(r.items) == 2 and p.stats()["queued"] == 0
+    finally:
+        p.close()
