@@ -58,24 +58,27 @@ def _pct(x, p):
 
 
 def first_plan_overhead(seeds: int, prepare: bool) -> dict:
-    """Per ADL: its first plan in a Planner (already warm on another ADL) minus the median of the
-    next ``seeds - 1`` (ms); ``prepare``: the Planner ran ``prepare()`` first."""
+    """Per ADL: the CPU time of its first plan in a Planner minus the median of its next ``seeds - 1``
+    (ms; CPU, not wall: the difference is a few tens of ms, less than other processes' turns on a
+    shared machine). The Planner first plans another ADL in its own scene (``hold_medicine``), so the
+    process's one-off work (kernels, caches of the stages) is not counted; ``prepare``: it then ran
+    ``prepare()`` for the six."""
     from planner.adl_catalog import FEASIBLE_IN_PAPER
     from planner.api import Planner
 
     planner = Planner()
-    planner.plan({"joints": [0.2, -0.4, -1.1, 0.0, 1.5, 0.0], "seed": 999})  # kernels and the default scene loaded
+    planner.plan({"adl": "hold_medicine", "seed": 999})
     if prepare:
         planner.prepare(FEASIBLE_IN_PAPER)
     out = {}
     for adl in FEASIBLE_IN_PAPER:
-        walls = []
+        cpus = []
         for seed in range(max(2, seeds)):
-            t0 = time.perf_counter()
+            c0 = time.process_time()
             planner.plan({"adl": adl, "seed": seed})
-            walls.append((time.perf_counter() - t0) * 1000)
-        out[adl] = {"first_ms": round(walls[0], 1), "next_median_ms": round(_pct(walls[1:], 50), 1),
-                    "overhead_ms": round(walls[0] - _pct(walls[1:], 50), 1)}
+            cpus.append((time.process_time() - c0) * 1000)
+        out[adl] = {"first_cpu_ms": round(cpus[0], 1), "next_median_cpu_ms": round(_pct(cpus[1:], 50), 1),
+                    "overhead_ms": round(cpus[0] - _pct(cpus[1:], 50), 1)}
     out["total_overhead_ms"] = round(sum(v["overhead_ms"] for v in out.values()), 1)
     return out
 

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from core.arm import HOME
-from core.errors import AdlMotionError, ErrorCode, Failure, InvalidInput
+from core.errors import ErrorCode, Failure, InvalidInput
 from core.poses import Pose, parse_joints
 from core.requests import PlanRequest, planner_document, validate
 
@@ -205,10 +205,10 @@ class Planner:
         for adl in adls if adls is not None else [t.id for t in ADL_TASKS]:
             try:
                 goals = self.request_goals({"adl": adl})
-            except AdlMotionError:
+                for g in goals.segments:
+                    goals.pipeline.segment_checker(g)
+            except Exception:  # noqa: BLE001 - a worker must start whatever one ADL does; its request reports it
                 continue
-            for g in goals.segments:
-                goals.pipeline.segment_checker(g)
         return self
 
     def _payload_refusal(self, goals) -> Failure | None:

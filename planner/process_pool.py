@@ -58,6 +58,19 @@ def resolve(ref):
     return getattr(importlib.import_module(mod), attr or "Planner")
 
 
+def prepared_planner(factory=None, adls=True):
+    """A worker's Planner: ``factory()`` (a callable or ``"module:attr"``; default ``Planner``), then
+    ``prepare``d for ``adls`` (True: every Table 1 ADL; None: not prepared) where it can be, so the
+    worker's first plan of each ADL costs what the next ones do (``Planner.prepare``). Pass it as
+    ``functools.partial(prepared_planner, factory, adls)``."""
+    if factory is None:
+        from .api import Planner as factory  # this layer's own Planner; imported in the worker only
+    planner = resolve(factory)()
+    if adls is not None and hasattr(planner, "prepare"):
+        planner.prepare(None if adls is True else list(adls))
+    return planner
+
+
 # -- worker side ------------------------------------------------------------------------------
 
 def watch_owner(owner_pid: int) -> None:

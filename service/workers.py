@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import json
 import threading
+from functools import partial
 from typing import Any
 
 import numpy as np
 
 from core.errors import AdlMotionError, ErrorCode
 from planner.feasibility import run_feasibility
-from planner.process_pool import Busy, Callback, error_reply, run_handler
+from planner.process_pool import Busy, Callback, error_reply, prepared_planner, run_handler
 from planner.process_pool import WorkerPool as _Pool
 from planner.wire import jsonable
 
@@ -60,12 +61,14 @@ def run_task(planner, kind: str, doc: dict) -> dict[str, Any]:
 
 class WorkerPool(_Pool):
     """The service's pool: ``n_workers`` spawned workers running ``run_task``, each with the Planner
-    of ``factory`` (``"module:attr"``); ``submit`` never blocks: it queues (up to ``queue_max``
-    waiting) or raises ``Busy``."""
+    of ``factory`` (``"module:attr"``), prepared for every ADL at start (``Planner.prepare``: about
+    half a second, so that no request pays an ADL's first-time work); ``submit`` never blocks: it
+    queues (up to ``queue_max`` waiting) or raises ``Busy``."""
 
     def __init__(self, n_workers: int = 1, queue_max: int = 8, factory: str = DEFAULT_FACTORY,
                  task_timeout_s: float = 300.0, restart_backoff_s: float = 2.0):
-        super().__init__(n_workers, factory, _service_task, queue_max=queue_max, task_timeout_s=task_timeout_s,
+        super().__init__(n_workers, partial(prepared_planner, factory, True), _service_task, queue_max=queue_max,
+                         task_timeout_s=task_timeout_s,
                          restart_backoff_s=restart_backoff_s,
                          busy_fix="retry in about a second, or start the service with more --workers")
 

@@ -26,7 +26,7 @@ import numpy as np
 
 from core.errors import AdlMotionError, ErrorCode, InvalidInput
 
-from ..process_pool import WorkerPool
+from ..process_pool import WorkerPool, prepared_planner
 from ..wire import jsonable
 from .goalset import Job, load_goal_set
 from .judge import chunks, evaluate, judge_docs
@@ -88,16 +88,6 @@ def _json_default(o):
 def _judge_task(planner, kind: str, job_docs: list[dict]) -> dict:
     """A pool worker's task: the verdicts of a chunk of jobs (``judge_docs``)."""
     return {"results": judge_docs(planner, job_docs)}
-
-
-def _prepared_planner(factory, adls) -> object:
-    """A pool worker's Planner (``factory``, default ``Planner``), ``prepare``d for ``adls``."""
-    if factory is None:
-        from ..api import Planner as factory
-    planner = factory()
-    if adls is not None and hasattr(planner, "prepare"):
-        planner.prepare(None if adls is True else list(adls))
-    return planner
 
 
 def run_feasibility(goals_doc: "dict | str | Path | None" = None, workers: int = 1, *, seed: int | None = None,
@@ -203,7 +193,7 @@ class FeasibilityPool:
         self.workers = workers
         self.factory = planner_factory
         self.measured_ms: dict[str, float] = {}  # job key -> its judging time here, for the next batch's order
-        self.pool = WorkerPool(workers, partial(_prepared_planner, planner_factory, prepare), _judge_task,
+        self.pool = WorkerPool(workers, partial(prepared_planner, planner_factory, prepare), _judge_task,
                                queue_max=None, task_timeout_s=None, preload=(PRELOAD,))
 
     def remember(self, jobs: list[Job], results: list[dict]) -> None:
