@@ -182,6 +182,7 @@ class _Slot:
     proc: Any
     conn: Connection
     ready: bool = False
+    ever_ready: bool = False
     pid: int = 0
     task: _Task | None = None
     dead: bool = False
@@ -344,7 +345,7 @@ class WorkerPool:
         except (EOFError, OSError):
             return  # the sentinel reports the death
         if msg[0] == "ready":
-            slot.ready, slot.pid = True, msg[1]
+            slot.ready, slot.ever_ready, slot.pid = True, True, msg[1]
             self.start_error = None
         elif msg[0] == "fatal":
             self.start_error = msg[1]
@@ -371,6 +372,9 @@ class WorkerPool:
                 exit_code=code))
             slot.task = None
         slot.conn.close()
+        if not slot.ever_ready and not self.start_error:  # died while starting, before it could say why
+            self.start_error = f"a worker exited with code {slot.proc.exitcode} while starting"
+            self._next_spawn = time.monotonic() + self.restart_backoff_s
         # A planner that cannot even start is retried with a back-off, not in a tight loop.
         slot.respawn_at = self._next_spawn if self.start_error else 0.0
 

@@ -84,3 +84,11 @@ class BrokenPlanner:
 
     def __init__(self):
         raise ImportError("no module named 'ompl' (a broken installation, on purpose)")
+
+
+class DiesAtStart:
+    """A planner whose construction ends the worker process at once (a crash in native code while
+    loading), before the worker can report why."""
+
+    def __init__(self):
+        os._exit(3)

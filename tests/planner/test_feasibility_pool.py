@@ -52,3 +52,15 @@ def test_a_pool_whose_planner_cannot_start_answers_every_goal():
     for r in doc["results"]:
         assert (r["feasible"], r["reason"], r["engine_error"]) == (False, "internal_error", "planner_unavailable")
         assert "ompl" in r["detail"]
+
+
+def test_a_worker_that_dies_while_starting_is_retried_with_a_back_off_and_reported():
+    from tests.planner.feasibility_helpers import DiesAtStart
+
+    goals = {"name": "dies", "mode": "reach", "goals": [{"id": f"g{k}", "joints": q} for k, q in enumerate(JOINTS[:2])]}
+    with FeasibilityPool(1, planner_factory=DiesAtStart) as pool:
+        doc = run_feasibility(goals, pool=pool)
+        assert pool.restarts <= 3  # a back-off between attempts, not a tight respawn loop
+    for r in doc["results"]:
+        assert (r["reason"], r["engine_error"]) == ("internal_error", "planner_unavailable")
+        assert "exited with code 3 while starting" in r["detail"]
