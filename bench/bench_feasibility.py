@@ -64,6 +64,26 @@ def _timed(fn, workers: int = 1):
             "cpu_ms_per_goal": round(1000 * cpu / s["n"], 2)}, doc
 
 
+def _schedule_model(doc, workers: int = 2) -> dict:
+    """What the order of the goals alone gives on ``workers`` free cores: the batch's makespan when
+    each goal takes the time it took in this process (``ms``) and goes to the first free worker, in
+    goal order and costliest first, as goals/s (no load from other processes, no engine overhead)."""
+    import heapq
+
+    ms = [r.get("ms", 0.0) for r in doc["results"]]
+
+    def makespan(order):
+        free = [0.0] * workers
+        for t in order:
+            heapq.heapreplace(free, free[0] + t)
+        return max(free)
+
+    n = len(ms)
+    return {"one_worker_goals_per_s": round(1000 * n / sum(ms), 2),
+            "goal_order_goals_per_s": round(1000 * n / makespan(ms), 2),
+            "longest_first_goals_per_s": round(1000 * n / makespan(sorted(ms, reverse=True)), 2)}
+
+
 def _verdicts(doc):
     return [(r["id"], r["feasible"], r["reason"]) for r in doc["results"]]
 
@@ -125,6 +145,7 @@ def run(quick: bool = False) -> dict:
 
     out["table1_plan"] = engines("table1", t1_1, t1_2, d1, d2)
     out["table1_plan"]["workers_2_cold"] = t1_cold
+    out["table1_plan"]["schedule_model_2_workers"] = _schedule_model(d1)
     out["table1_plan"]["verdicts"] = {r["id"]: r["reason"] for r in d1["results"]}
     out["grid_reach"] = engines("grid", g1, g2, dg1, dg2)
     out["dask_cold_start_s"] = {"workers_1": dask_rows[1]["cold_start_s"], "workers_2": dask_rows[2]["cold_start_s"]}
