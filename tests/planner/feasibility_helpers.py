@@ -77,3 +77,18 @@ def sigkill_leaves_no_worker(tmp_path: Path, *engine_args: str) -> dict:
         if proc.poll() is None:
             proc.kill()
         log.close()
+
+
+class BrokenPlanner:
+    """A planner that cannot be built (a broken installation): every pool worker fails at start."""
+
+    def __init__(self):
+        raise ImportError("no module named 'ompl' (a broken installation, on purpose)")
+
+
+class DiesAtStart:
+    """A planner whose construction ends the worker process at once (a crash in native code while
+    loading), before the worker can report why."""
+
+    def __init__(self):
+        os._exit(3)
