@@ -229,8 +229,9 @@ class Server:
         return stream
 
     def _pipeline(self, meta: dict):
-        """The verifier's context for a plan's scene (built once per scene); None for a plan naming no scene."""
-        scene = meta.get("scene") or "default"
+        """The verifier's context for a plan's scene (built once per scene, or per inline scene document: the
+        one the plan was made in); None for a plan naming no scene."""
+        scene = meta.get("scene_document") or meta.get("scene") or "default"
         if scene == "none":
             return None
         if self._verifier is None:  # imported on first use: the server process starts without the planner stack

@@ -41,6 +41,8 @@ def _plan_result(planner, doc: dict) -> dict[str, Any]:
             "goal": next((k for k in ("adl", "pose", "joints") if k in doc), None),
             # what the gripper carries at the plan's start: the connection to it is verified carrying it too
             "attached_at_start": (traj.get("segments") or [{}])[0].get("attached")}
+    if isinstance(doc.get("scene"), dict):  # an inline scene document: the connection is verified in it too
+        meta["scene_document"] = doc["scene"]
     return {"summary": summary, "trajectory_json": blob, "dt": float(traj.get("dt", 0.004)), "meta": meta, **arrays}
 
 

@@ -105,3 +105,18 @@ def test_feasible_adl_executes_on_the_simulated_arm(rig, adl):
     assert float(np.median(errs)) < 0.01, (adl, float(np.median(errs)))
     # back home for the next ADL
     _execute(c, rec, {"joints": list(HOME), "seed": 1, "scene": "default"})
+
+
+def test_a_plan_in_an_inline_scene_document_executes(rig):
+    """A client's own world, sent as a scene document (no file named): the plan is made in it, and the
+    execution's connection is verified in the same document, not refused as an unknown scene."""
+    from planner.scene import Scene
+
+    c, rec, _ = rig
+    doc = Scene.load("default").export("base")
+    doc = dict(doc, name="my_clinic", bodies=doc["bodies"] + [
+        {"name": "side_cabinet", "shape": "box", "size": [0.3, 0.3, 0.6],
+         "pose": {"position": [0.2, 0.9, 0.3], "quaternion_wxyz": [1, 0, 0, 0]}, "margin_m": 0.02}])
+    plan, ex, ev, tries = _execute(c, rec, {"joints": [0.3, -0.4, -0.9, 0.0, 1.3, 0.0], "seed": 1, "scene": doc})
+    assert plan["scene"].startswith("document:my_clinic@") and ev["event"] == "done", (plan.get("scene"), ev, tries)
+    _execute(c, rec, {"joints": list(HOME), "seed": 1, "scene": doc})  # and back, in the same world
