@@ -13,11 +13,20 @@ from core.errors import AdlMotionError, ErrorCode, Failure, Infeasible, InvalidI
 ROOT = Path(__file__).resolve().parent.parent
 PRODUCT = ("core", "collision_models", "planner", "service", "clients")
 # Calls whose first positional argument is an error code (errors, and the helpers that build one).
-CODE_FIRST = {"StartRefused", "ServiceError", "error_dict", "Failure", "_error", "_err"}
+CODE_FIRST = {"StartRefused", "ServiceError", "error_dict", "error_reply", "Failure", "_error", "_err"}
+
+
+def _code_value(node) -> str | None:
+    """The code a node writes: a string literal, or an ``ErrorCode.NAME`` member (its value)."""
+    if isinstance(node, ast.Constant) and isinstance(node.value, str):
+        return node.value
+    if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id == "ErrorCode":
+        return ErrorCode[node.attr].value
+    return None
 
 
 def _codes_in_source() -> dict[str, str]:
-    """Every literal code the source passes to an error: ``code="..."``, a kind's ``code = "..."``,
+    """Every code the source passes to an error, as a literal or an ``ErrorCode`` member: ``code="..."``, a kind's ``code = "..."``,
     the first argument of the calls in CODE_FIRST and of an error's ``super().__init__("...")``, and
     the ``code`` of an error document written as a dict literal."""
     found: dict[str, str] = {}
@@ -27,27 +36,27 @@ def _codes_in_source() -> dict[str, str]:
             for node in ast.walk(ast.parse(path.read_text())):
                 if isinstance(node, ast.Call):
                     for kw in node.keywords:
-                        if kw.arg == "code" and isinstance(kw.value, ast.Constant) and isinstance(kw.value.value, str):
-                            found.setdefault(kw.value.value, where)
+                        if kw.arg == "code" and (v := _code_value(kw.value)) is not None:
+                            found.setdefault(v, where)
                     fn = node.func
                     name = fn.id if isinstance(fn, ast.Name) else fn.attr if isinstance(fn, ast.Attribute) else ""
                     is_super = (name == "__init__" and isinstance(fn, ast.Attribute) and isinstance(fn.value, ast.Call)
                                 and isinstance(fn.value.func, ast.Name) and fn.value.func.id == "super")
-                    if (name in CODE_FIRST or is_super) and node.args and isinstance(node.args[0], ast.Constant):
-                        v = node.args[0].value
-                        if isinstance(v, str) and v.isidentifier() and v.islower():
+                    if (name in CODE_FIRST or is_super) and node.args:
+                        v = _code_value(node.args[0])
+                        if v is not None and v.isidentifier() and v.islower():
                             found.setdefault(v, where)
                 elif isinstance(node, ast.Dict):  # an error document written out: {"code": ..., "message": ...}
                     keys = [k.value for k in node.keys if isinstance(k, ast.Constant)]
                     if "code" in keys and "message" in keys:
-                        v = node.values[keys.index("code")] if None not in node.keys else None
-                        if isinstance(v, ast.Constant) and isinstance(v.value, str):
-                            found.setdefault(v.value, where)
+                        v = _code_value(node.values[keys.index("code")]) if None not in node.keys else None
+                        if v is not None:
+                            found.setdefault(v, where)
                 elif isinstance(node, ast.ClassDef):
                     for stmt in node.body:
                         if (isinstance(stmt, ast.Assign) and any(isinstance(t, ast.Name) and t.id == "code" for t in stmt.targets)
-                                and isinstance(stmt.value, ast.Constant) and isinstance(stmt.value.value, str)):
-                            found.setdefault(stmt.value.value, where)
+                                and (v := _code_value(stmt.value)) is not None):
+                            found.setdefault(v, where)
     return found
 
 
