@@ -23,7 +23,7 @@ from typing import Any, Callable
 import zenoh
 
 from core.errors import AdlMotionError
-from service.config import DEFAULT_ARM, DEFAULT_ENDPOINT, Keys, client_config
+from service.config import DEFAULT_ARM, DEFAULT_ARM_ID, DEFAULT_ENDPOINT, Keys, client_config
 
 TERMINAL_EVENTS = frozenset({"done", "stopped", "aborted"})
 
@@ -160,6 +160,16 @@ class Client:
 
     def stop(self, reason: str | None = None, timeout: float = 2.0) -> dict[str, Any]:
         return self.request(self.keys.stop, {} if reason is None else {"reason": reason}, timeout)
+
+    def clear_fault(self, arm_id: str = DEFAULT_ARM_ID, timeout: float = 2.0) -> dict[str, Any]:
+        """Clear the fault of the arm controller ``arm_id`` (at rest only): its reply names the fault cleared.
+        ``ServiceError`` ``arm_moving`` / ``arm_not_in_fault`` when refused, ``arm_absent`` when no controller answers."""
+        key = self.keys.clear_fault(arm_id)
+        try:
+            return self.request(key, {}, timeout)
+        except ServiceUnavailable:
+            raise ServiceError("arm_absent", f"no arm controller answers on {key}; start it (`adl-motion sim-arm "
+                               f"--arm-id {arm_id}`) or name the arm that faulted") from None
 
     def status(self, timeout: float = 2.0) -> dict[str, Any]:
         return self.request(self.keys.service_status, None, timeout)

@@ -86,7 +86,38 @@ def _sim_arm(args: argparse.Namespace) -> dict:
                        monitor_scene=args.monitor_scene, arm_id=args.arm_id, plant=plant)
 
 
+def _clear_fault(args: argparse.Namespace) -> dict:
+    import re
+
+    from service.config import ARM_ID_RE
+
+    from .client import Client
+
+    if not re.fullmatch(ARM_ID_RE, args.arm_id):
+        raise InvalidInput(f"--arm-id must match {ARM_ID_RE} (one key chunk)", code="invalid_arguments", field="arm_id")
+    with Client(connect=args.connect, config_file=args.config, arm=args.arm) as c:
+        return c.clear_fault(args.arm_id)
+
+
+def render_cleared(doc: dict, console) -> None:
+    from rich.markup import escape
+
+    fault = doc.get("cleared") or {}
+    console.print(f"[bold green]arm {escape(doc['arm_id'])}: fault cleared[/] ({escape(str(fault.get('reason', '')))}); "
+                  "it is idle and takes setpoints again")
+
+
 def register(sub, common) -> None:
+    p = command(sub, common, "arm", "Requests to an arm controller (docs/PROTOCOL.md).", lambda args: p.print_help())
+    arm_sub = p.add_subparsers(dest="arm_command", metavar="REQUEST")
+    q = command(arm_sub, common, "clear-fault", "Clear the fault of an arm at rest (as the xArm SDK's clean_error, "
+                "motion_enable, set_state(0)); refused while it moves or has no fault.", _clear_fault, render_cleared)
+    q.add_argument("--connect", metavar="ENDPOINT", help="the service's endpoint (default tcp/127.0.0.1:7447)")
+    q.add_argument("--config", metavar="FILE.json5", help="any zenoh config file")
+    q.add_argument("--arm", default="xarm6", help="key prefix adl/<arm> (default xarm6)")
+    q.add_argument("--arm-id", default="arm0", help="the arm controller whose fault to clear (default arm0)")
+
+
     p = command(sub, common, "serve", "Run the zenoh planning and execution service (docs/PROTOCOL.md).", _serve)
     p.add_argument("--config", metavar="FILE.json5", help="any zenoh config file (router, client, TLS, ACL)")
     p.add_argument("--listen", metavar="ENDPOINT", help="listen endpoint (default tcp/127.0.0.1:7447)")

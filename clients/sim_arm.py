@@ -12,7 +12,13 @@ Three layers:
   setpoint for 3 cycles while moving -> ruckig jerk-limited stop of the reference), tracking error.
 * ``SimArmNode`` – zenoh glue: subscribes ``adl/<arm>/setpoints`` (applies only those carrying its
   ``arm_id``), publishes ``adl/<arm>/state/<arm_id>`` at 250 Hz on absolute deadlines and
-  ``adl/<arm>/arm/events``, holds the ``alive/arm/<arm_id>`` token.
+  ``adl/<arm>/arm/events``, holds the ``alive/arm/<arm_id>`` token and answers
+  ``adl/<arm>/clear_fault/<arm_id>``.
+
+A fault (a rejected setpoint) stops the arm and is latched, as on the xArm controller: the arm stays
+in ``fault`` at rest, its reason in every state (``fault``), until a clear-fault request
+(``ArmController.clear_fault``; the vendor's ``clean_error()``, ``motion_enable(True)``,
+``set_state(0)``), which is refused while the arm still moves or is not in fault.
 
 Where a real arm plugs in: an ``XArmBackend`` implementing ``ArmBackend`` with the vendor's
 xArm-Python-SDK in servo mode -- ``XArmAPI(ip)``, ``motion_enable(True)``, ``set_mode(1)``,
@@ -27,6 +33,7 @@ from __future__ import annotations
 
 import json
 import logging
+import queue
 import sys
 import threading
 import time
@@ -38,8 +45,11 @@ import numpy as np
 from collision_models.document import export_document
 from collision_models.loader import load_scene_spec
 from core.arm import DT
+from core.errors import AdlMotionError
 from planner.robot_model import JOINT_NAMES, JointLimits, RobotModel
 from service.config import DEFAULT_ARM_ID
+from service.protocol import StatusRequest, parse
+from service.queries import guarded, payload, reply
 
 from .sim_plant import ActuationDelay, PlantMismatch
 
@@ -57,7 +67,31 @@ class ArmBackend(Protocol):
     def apply(self, q_ref: np.ndarray, qd_ref: np.ndarray, qdd_ref: np.ndarray) -> None:
         """Track this reference for one control cycle (blocks for the cycle on a simulator)."""
 
+    def clear_fault(self) -> None:
+        """Make the arm ready to move again after a fault (an xArm: ``clean_error()``, ``motion_enable(True)``,
+        ``set_mode(1)``, ``set_state(0)``); called at rest only."""
+
     def close(self) -> None: ...
+
+
+CLEAR_WAIT_S = 1.0  # a clear-fault request waits this long for the control loop (it takes one within 4 ms)
+
+# At rest for a clear-fault request: the speed below which the service starts a motion (docs/PROTOCOL.md).
+AT_REST_RAD_S = 0.05
+
+
+class ClearRefused(AdlMotionError):
+    """A clear-fault request the arm refuses (``arm_moving``, ``arm_not_in_fault``); its wire form is the reply."""
+
+
+@dataclass(frozen=True)
+class Rejection:
+    """Why a setpoint was refused: ``check`` (``non_finite``, ``position_limit``, ``velocity_limit``, ``jump``),
+    the joint (1-based, None for non-finite values) and the words."""
+
+    check: str
+    reason: str
+    joint: int | None = None
 
 
 @dataclass(frozen=True)
@@ -135,6 +169,9 @@ class MujocoBackend:
                     body = self.model.body(self.model.geom_bodyid[b]).name
                     out.append(f"{self.model.geom(a).name}:{body}")
         return sorted(set(out))
+
+    def clear_fault(self) -> None:
+        self._ei = np.zeros(6)  # the integrator wound up against the fault's stop
 
     def close(self) -> None:
         pass
@@ -245,6 +282,7 @@ class ArmController:
         self._stopper = None
         self.tracking_error = 0.0
         self.stats = ControllerStats()
+        self.fault: dict | None = None  # why the arm is in fault (latched until ``clear_fault``)
 
     def _event(self, event: str, **kw) -> dict:
         ev = {"event": event, **kw}
@@ -252,15 +290,15 @@ class ArmController:
         del self.stats.events[:-100]
         return ev
 
-    def check(self, sp: Setpoint) -> str | None:
+    def check(self, sp: Setpoint) -> Rejection | None:
         if not all(np.all(np.isfinite(a)) for a in (sp.q, sp.qd, sp.qdd)):
-            return "non-finite values"
+            return Rejection("non_finite", "non-finite values")
         if np.any(sp.q < self.lo - 1e-6) or np.any(sp.q > self.hi + 1e-6):
             j = int(np.argmax((sp.q < self.lo - 1e-6) | (sp.q > self.hi + 1e-6)))
-            return f"joint{j + 1} position {sp.q[j]:.4f} outside [{self.lo[j]:.4f}, {self.hi[j]:.4f}]"
+            return Rejection("position_limit", f"joint{j + 1} position {sp.q[j]:.4f} outside [{self.lo[j]:.4f}, {self.hi[j]:.4f}]", j + 1)
         if np.any(np.abs(sp.qd) > self.vmax * (1 + 1e-6)):
             j = int(np.argmax(np.abs(sp.qd) - self.vmax))
-            return f"joint{j + 1} velocity {sp.qd[j]:.4f} over the limit {self.vmax[j]:.4f} rad/s"
+            return Rejection("velocity_limit", f"joint{j + 1} velocity {sp.qd[j]:.4f} over the limit {self.vmax[j]:.4f} rad/s", j + 1)
         step = np.abs(sp.q - self.ref[0])
         if self.mode in ("idle", "fault"):
             allowed = np.full(6, self.first_jump_rad)
@@ -273,7 +311,7 @@ class ArmController:
             allowed = self.vmax * self.dt * gap * 1.5 + 1e-4
         if np.any(step > allowed):
             j = int(np.argmax(step - allowed))
-            return f"joint{j + 1} jumps {step[j]:.4f} rad from the current reference (allowed {allowed[j]:.4f})"
+            return Rejection("jump", f"joint{j + 1} jumps {step[j]:.4f} rad from the current reference (allowed {allowed[j]:.4f})", j + 1)
         return None
 
     def _start_stop(self) -> None:
@@ -297,8 +335,13 @@ class ArmController:
             else:
                 self.stats.rejected += 1
                 if bad:
-                    events.append(self._event("setpoint_rejected", seq=sp.seq, execution_id=sp.execution_id, reason=bad))
+                    events.append(self._event("setpoint_rejected", seq=sp.seq, execution_id=sp.execution_id,
+                                              reason=bad.reason, check=bad.check))
                 if self.mode != "fault":
+                    # kept until cleared: what the state says and the clear-fault reply names
+                    self.fault = {"code": "setpoint_rejected", "check": bad.check, "joint": bad.joint, "reason": bad.reason,
+                                  "seq": sp.seq, "execution_id": sp.execution_id, "mode_before": self.mode}
+                    events.append(self._event("fault", **self.fault))
                     self.mode = "fault"
                     self._start_stop()
         if sp is None or self.mode == "fault":
@@ -328,13 +371,34 @@ class ArmController:
                                               max_jerk=round(self._stop_jerk, 4), max_acceleration=round(self._stop_acc, 4),
                                               jerk_limit=float(np.max(self.limits.jerk)),
                                               acceleration_limit=float(np.max(self.limits.acceleration))))
-                    self.mode = "idle"
+                    if self.mode != "fault":  # a fault stays until cleared (``clear_fault``)
+                        self.mode = "idle"
         self.backend.apply(*self.ref)
         q, _ = self.backend.read()
         self.tracking_error = float(np.max(np.abs(q - self.ref[0])))
         if self.mode == "tracking":
             self.stats.max_tracking_error = max(self.stats.max_tracking_error, self.tracking_error)
         return events
+
+    def clear_fault(self) -> dict:
+        """Clear a fault at rest (called between cycles): the reference becomes the measured joints at rest, the
+        mode ``idle``; the reply names the fault cleared. ``ClearRefused`` when not in fault, or still moving."""
+        q, qd = self.backend.read()
+        if self.mode != "fault":
+            raise ClearRefused(f"the arm is not in fault (mode {self.mode!r}): nothing to clear", code="arm_not_in_fault",
+                               mode=self.mode, fix="nothing to do: the arm takes setpoints")
+        speed = float(np.max(np.abs(qd)))
+        if self._stopper is not None or speed > AT_REST_RAD_S:
+            raise ClearRefused(f"the arm is still stopping after its fault ({speed:.3f} rad/s); wait until it is at rest "
+                               f"(|qd| <= {AT_REST_RAD_S} rad/s) and retry", code="arm_moving",
+                               max_qd_rad_s=round(speed, 6), tolerance_rad_s=AT_REST_RAD_S,
+                               fix="wait for the arm's at_rest event (adl/<arm>/arm/events) and send the request again")
+        self.backend.clear_fault()
+        cleared, self.fault = self.fault, None
+        self.ref = [q.copy(), np.zeros(6), np.zeros(6)]
+        self.mode, self.missed = "idle", 0
+        self._event("fault_cleared", fault=cleared)
+        return {"ok": True, "mode": self.mode, "cleared": cleared, "q": q.tolist()}
 
 
 class SimArmNode:
@@ -363,6 +427,9 @@ class SimArmNode:
         self._sub = session.declare_subscriber(keys.setpoints, self._on_setpoint)
         self._sub_status = session.declare_subscriber(keys.status, self._on_status) if monitor else None
         self._token = session.liveliness().declare_token(keys.alive_arm(arm_id))
+        # clear-fault requests wait here for the 250 Hz loop, which alone touches the controller
+        self._clears: queue.SimpleQueue = queue.SimpleQueue()
+        self._clear_q = session.declare_queryable(keys.clear_fault(arm_id), guarded(keys.clear_fault(arm_id), self._on_clear_fault))
         self.cycles = 0
 
     def _monitor_for(self, scene: str | None, payload_kg: float, goal: str | None):
@@ -428,6 +495,31 @@ class SimArmNode:
             if self._latest is None or sp.seq > self._latest.seq:
                 self._latest = sp
 
+    def _on_clear_fault(self, query, rid: str) -> None:
+        t0 = time.perf_counter()
+        parse(StatusRequest, payload(query))  # the empty request document: ``{}`` or no payload
+        box: dict[str, Any] = {"done": threading.Event()}
+        self._clears.put(box)
+        if not box["done"].wait(CLEAR_WAIT_S):
+            raise AdlMotionError(f"the arm's control loop did not take the request within {CLEAR_WAIT_S} s; retry",
+                                 code="timeout")
+        reply(query, rid, self.keys.clear_fault(self.arm_id), {**box["reply"], "arm_id": self.arm_id}, t0)
+
+    def _serve_clears(self) -> list[dict]:
+        """The clear-fault requests received since the last cycle, answered between two cycles."""
+        events = []
+        while True:
+            try:
+                box = self._clears.get_nowait()
+            except queue.Empty:
+                return events
+            try:
+                box["reply"] = self.ctl.clear_fault()
+                events.append({"event": "fault_cleared", "fault": box["reply"]["cleared"]})
+            except ClearRefused as e:
+                box["reply"] = e.to_dict()
+            box["done"].set()
+
     def run(self, stop_event: threading.Event, duration_s: float | None = None) -> None:
         dt = self.ctl.dt
         t0 = time.monotonic()
@@ -441,13 +533,14 @@ class SimArmNode:
                 time.sleep(rem)
             elif rem < -2 * dt:  # overrun: re-anchor, never burst
                 t0, k = time.monotonic(), 0
+            cleared = self._serve_clears()
             with self._lock:
                 sp, self._latest = self._latest, None
-            events = self.ctl.cycle(sp)
+            events = cleared + self.ctl.cycle(sp)
             if self._monitor_on and sp is not None and self.ctl.applied_seq == sp.seq:
                 events += self._monitor(sp)
             for ev in events:
-                if ev["event"] in ("watchdog_stop", "at_rest", "invariant_violation"):
+                if ev["event"] in ("watchdog_stop", "at_rest", "invariant_violation", "fault", "fault_cleared"):
                     since = (time.monotonic() - self.last_setpoint_recv) * 1e3 if self.last_setpoint_recv > 0 else None
                     log.info(json.dumps({**ev, "t_mono": round(time.monotonic(), 4), "cycle": self.cycles,
                                          "since_last_setpoint_ms": None if since is None else round(since, 2)}))
@@ -460,13 +553,15 @@ class SimArmNode:
                   "setpoint_seq": self.ctl.applied_seq, "mode": self.ctl.mode, "ignored": self.ignored, "tracking_error_rad": round(self.ctl.tracking_error, 7),
                   "accepted": self.ctl.stats.accepted, "rejected": self.ctl.stats.rejected,
                   "monitored": self.ctl.stats.monitored, "invariant_violations": self.ctl.stats.invariant_violations}
+            if self.ctl.fault is not None:
+                st["fault"] = self.ctl.fault
             contacts = getattr(self.ctl.backend, "contacts", None)
             if contacts:
                 st["collision"] = contacts
             self._pub_state.put(json.dumps(st))
 
     def close(self) -> None:
-        for ent in (self._token, self._sub, self._sub_status, self._pub_state, self._pub_events):
+        for ent in (self._clear_q, self._token, self._sub, self._sub_status, self._pub_state, self._pub_events):
             if ent is None:
                 continue
             try:

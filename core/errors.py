@@ -76,6 +76,7 @@ class ErrorCode(StrEnum):
     ARM_STATE_STALE = "arm_state_stale"
     ARM_FAULT = "arm_fault"
     ARM_MOVING = "arm_moving"
+    ARM_NOT_IN_FAULT = "arm_not_in_fault"  # a clear-fault request to an arm without a fault
     START_MISMATCH = "start_mismatch"
     CONNECTION_UNVERIFIED = "connection_unverified"
     ALREADY_AT_REST = "already_at_rest"

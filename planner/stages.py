@@ -34,7 +34,7 @@ from .robot_model import JointLimits, RobotModel
 from .setpoints import ArmState, SetpointStream, chain, connect, follow
 from .speed_limits import RegionSpeedLimits
 from .stopping import StopEnvelope, stop_envelope
-from .verification import VerificationReport, verify
+from .verification import GOAL_TOL_M, GOAL_TOL_RAD, VerificationReport, verify
 
 
 @dataclass(frozen=True)
@@ -165,6 +165,9 @@ class PathStage(PlanningStage):
 
     def run(self, w: SegmentWork) -> SegmentWork:
         g, pipe, lim = w.goal, self.pipe, self.pipe.robot.limits
+        # a block's retry (``w.candidate``) asks for that other candidate: a real move
+        if g.kind == "free" and w.candidate is None and (note := self._start_at_goal(w.q0, g)) is not None:
+            return replace(w, path=JointPath(np.array([w.q0, w.q0]), REST_PATH, "none", 0.0, notes=(note,)))
         if g.kind == "free":
             if g.level_tolerance_rad is not None:
                 path = self._plan_level(w.checker, w.q0, w.candidates, g, w.settings)
@@ -175,6 +178,19 @@ class PathStage(PlanningStage):
             poses = g.poses if g.kind == "poses" else tuple(interpolate_poses(pipe.kin.tcp(w.q0), g.tcp_pose))
             path = plan_poses(w.checker, pipe.ik, w.q0, poses, g.grasp_tolerance, g.label)
         return replace(w, path=path)
+
+    def _start_at_goal(self, q0: np.ndarray, g: SegmentGoal) -> str | None:
+        """The ``path_notes`` entry of a free move whose start already satisfies its goal within the
+        verifier's goal tolerance (1 mm, 0.5 deg; a joint goal also every joint within 0.5 deg); None otherwise."""
+        kin = self.pipe.kin
+        target = g.tcp_pose if g.tcp_pose is not None else kin.tcp(g.joints)
+        err_m, err_rad = pose_error(kin.tcp(q0), target)
+        if err_m > GOAL_TOL_M or err_rad > GOAL_TOL_RAD:
+            return None
+        if g.joints is not None and float(np.max(np.abs(np.asarray(g.joints, float) - q0))) > GOAL_TOL_RAD:
+            return None  # the same pose on another joint branch (or a turn of J6): a real move
+        return (f"start already at the goal ({err_m * 1e3:.2f} mm, {math.degrees(err_rad):.3f} deg): "
+                "no motion, a segment at rest of zero duration")
 
     def _plan_level(self, checker, q0, cands: GoalCandidates, g: SegmentGoal, settings: PlannerSettings) -> JointPath:
         """A carry that keeps the TCP z axis within the tolerance of its start direction.
@@ -220,11 +236,13 @@ class ParameterizeStage(PlanningStage):
     def run(self, w: SegmentWork) -> SegmentWork:
         g, pipe = w.goal, self.pipe
         points = tuple(dict.fromkeys(p for a in (g.attached, *g.also_attached) for p in speed_points(a)))
+        speed_limits = pipe.speed_limits.for_segment(pipe.robot, g.payload_kg, g.max_speed_mps)
+        if w.path.kind == REST_PATH:  # nothing to time (a path of zero length); SetpointStage holds the start
+            return replace(w, speed_limits=speed_limits, speed_points=points)
         options = replace(pipe.options, speed_points_tcp=points)
         if w.tight:
             options = replace(options, safety_factor=REPAIR_LIMIT_FACTOR * options.safety_factor,
                               path=replace(options.path, max_deviation_rad=options.path.max_deviation_rad / REPAIR_DEVIATION_DIVISOR))
-        speed_limits = pipe.speed_limits.for_segment(pipe.robot, g.payload_kg, g.max_speed_mps)
         # Without user regions there is no near-user limit (the plan's warnings say so).
         regions = w.checker.region_distances if w.checker.scene.regions else None
         traj = parameterize(w.path.waypoints, pipe.robot.limits, robot=pipe.robot, payload_kg=g.payload_kg,
@@ -239,7 +257,10 @@ class SetpointStage(PlanningStage):
     name, stage = "setpoints", Stage.TIMING
 
     def run(self, w: SegmentWork) -> SegmentWork:
-        stream = follow(w.trajectory, self.pipe.robot.limits, robot=self.pipe.robot, kinematics=self.pipe.kin)
+        if w.path.kind == REST_PATH:
+            stream = at_rest(w.q0)
+        else:
+            stream = follow(w.trajectory, self.pipe.robot.limits, robot=self.pipe.robot, kinematics=self.pipe.kin)
         if w.goal.hold_s > 0:
             stream = hold_at_end(stream, w.goal.hold_s)
         return replace(w, stream=stream)
@@ -406,6 +427,18 @@ def speed_points(attached: AttachedObject | None) -> tuple[tuple[float, float, f
         corners = np.array([[sx * half[0], sy * half[1], sz * half[2]] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
         points += [tuple(float(v) for v in T[:3, :3] @ c + T[:3, 3]) for c in corners]
     return tuple(points)
+
+
+# ``JointPath.kind`` of a free move whose start already satisfies its goal (``PathStage``): no motion,
+# its stream the one setpoint at rest where it starts (``at_rest``), verified like any other.
+REST_PATH = "rest"
+
+
+def at_rest(q) -> SetpointStream:
+    """One setpoint at rest at ``q``: a segment of zero duration."""
+    q = np.asarray(q, float).reshape(1, 6)
+    z = np.zeros_like(q)
+    return SetpointStream(DT, np.zeros(1), q, z, z.copy(), z.copy(), "rest")
 
 
 def hold_at_end(stream: SetpointStream, seconds: float) -> SetpointStream:

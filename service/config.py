@@ -105,6 +105,10 @@ class Keys:
         """``adl/<arm>/instances/<id>/<suffix>``: a queryable of exactly one instance (routed fan-out)."""
         return self._k(f"instances/{instance_id}/{suffix}")
 
+    def clear_fault(self, arm_id: str) -> str:
+        """``adl/<arm>/clear_fault/<arm_id>``: one arm controller's clear-fault queryable (docs/PROTOCOL.md)."""
+        return self._k(f"clear_fault/{arm_id}")
+
     def alive_arm(self, arm_id: str = "*") -> str:
         """``adl/<arm>/alive/arm/<arm_id>``: one arm controller's presence."""
         return self._k(f"alive/arm/{arm_id}")

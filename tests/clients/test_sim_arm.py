@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from clients.sim_arm import ArmController, MujocoBackend, Setpoint
+from clients.sim_arm import AT_REST_RAD_S, ArmController, ClearRefused, MujocoBackend, Setpoint
 from harness.fake_planner import quintic
 from planner.robot_model import RobotModel
 
@@ -46,13 +46,14 @@ def test_rejects_and_reports_bad_setpoints_then_stops(arm, mutate, words):
     q, qd = mutate(Q[200], QD[200])
     events = arm.cycle(Setpoint("x", 201, q, qd, QDD[200]))
     assert events[0]["event"] == "setpoint_rejected" and words in events[0]["reason"]
-    assert arm.mode == "fault"
+    assert arm.mode == "fault" and arm.fault["reason"] == events[0]["reason"] and arm.fault["seq"] == 201
+    assert events[1]["event"] == "fault" and events[1]["check"] == arm.fault["check"]
     for _ in range(400):
-        arm.cycle(None)
-        if arm.mode == "idle":
+        if any(e["event"] == "at_rest" for e in arm.cycle(None)):
             break
     q_now, qd_now = arm.backend.read()
-    assert arm.mode == "idle" and np.abs(qd_now).max() < 0.05
+    # stopped, and the fault latched (as on the xArm controller): only a clear-fault request ends it
+    assert arm.mode == "fault" and np.abs(qd_now).max() < 0.05 and arm.fault["reason"] == events[0]["reason"]
     assert LIM.within_position(q_now)
 
 
@@ -77,3 +78,56 @@ def test_stale_and_repeated_setpoints_are_ignored(arm):
     arm.cycle(Setpoint("x", 5, q0 + 0.001, np.zeros(6), np.zeros(6)))
     arm.cycle(Setpoint("x", 4, q0 + 0.001, np.zeros(6), np.zeros(6)))
     assert arm.applied_seq == 5 and arm.stats.accepted == 1
+
+
+def _fault_at_speed(arm):
+    """A rejected setpoint (a jump) at 200 cycles into a quintic: the arm brakes from speed."""
+    _, Q, QD, QDD = quintic(np.zeros(6), GOAL, 2.5)
+    feed(arm, Q[:200], QD[:200], QDD[:200])
+    arm.cycle(Setpoint("x", 201, Q[200] + np.array([0.2, 0, 0, 0, 0, 0]), QD[200], QDD[200]))
+    assert arm.mode == "fault" and arm.fault["check"] == "jump" and arm.fault["joint"] == 1
+
+
+def test_a_fault_is_kept_setpoints_refused_until_cleared_at_rest(arm):
+    _fault_at_speed(arm)
+    with pytest.raises(ClearRefused) as moving:  # still braking
+        arm.clear_fault()
+    assert moving.value.code == "arm_moving" and moving.value.detail["max_qd_rad_s"] > AT_REST_RAD_S
+    for _ in range(400):
+        arm.cycle(None)
+    q_rest = arm.backend.read()[0]
+    # at rest, still in fault: a setpoint where the arm stands is refused too
+    accepted = arm.stats.accepted
+    arm.cycle(Setpoint("x", 300, q_rest, np.zeros(6), np.zeros(6)))
+    assert arm.mode == "fault" and arm.stats.accepted == accepted
+    reply = arm.clear_fault()
+    assert reply["ok"] and reply["mode"] == "idle" and reply["cleared"]["check"] == "jump"
+    assert arm.mode == "idle" and arm.fault is None and np.allclose(arm.ref[0], q_rest) and not np.any(arm.ref[1])
+    with pytest.raises(ClearRefused) as again:
+        arm.clear_fault()
+    assert again.value.code == "arm_not_in_fault" and again.value.detail["mode"] == "idle"
+    # the next motion runs: a quintic from where the arm stopped, tracked without a rejection
+    _, Q, QD, QDD = quintic(q_rest, q_rest + np.array([-0.3, 0.2, 0, 0, 0, 0]), 1.5)
+    feed(arm, Q, QD, QDD, seq0=301)
+    assert arm.stats.accepted == accepted + len(Q) and arm.mode in ("tracking", "idle")
+
+
+def test_a_clear_is_refused_while_tracking(arm):
+    _, Q, QD, QDD = quintic(np.zeros(6), GOAL, 2.5)
+    feed(arm, Q[:100], QD[:100], QDD[:100])
+    with pytest.raises(ClearRefused) as e:
+        arm.clear_fault()
+    assert e.value.code == "arm_not_in_fault" and e.value.detail["mode"] == "tracking"
+    assert e.value.to_dict()["error"]["code"] == "arm_not_in_fault"
+
+
+def test_a_watchdog_stop_then_a_resumed_stream_is_a_fault_with_its_reason(arm):
+    """The stall of the demo: no setpoint for the watchdog's cycles, the arm stops itself, then the stream
+    resumes where it was (too far from the stopped reference): rejected, a fault that stays."""
+    _, Q, QD, QDD = quintic(np.zeros(6), GOAL, 2.5)
+    feed(arm, Q[:300], QD[:300], QDD[:300])
+    for _ in range(60):
+        arm.cycle(None)
+    assert arm.stats.watchdog_stops == 1
+    feed(arm, Q[300:310], QD[300:310], QDD[300:310], seq0=301)
+    assert arm.mode == "fault" and arm.fault["check"] == "jump" and arm.fault["mode_before"] in ("stopping", "idle")
