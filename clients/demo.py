@@ -39,6 +39,8 @@ from pathlib import Path
 
 import numpy as np
 
+from service.config import DEFAULT_ARM_ID
+
 from .launcher import ChildExited, Children
 
 ROOT_OUT = Path("demo-out")
@@ -70,6 +72,7 @@ class AdlOutcome:
     not_executed: str = ""  # why the demo plans and verifies it but does not execute it (PLANNED_ONLY)
     payload_kg: float | None = None  # the load asked for (DEMO_REQUESTS), None: the catalog's
     route: str = ""  # how the planner got there when it had to choose (``_route``)
+    arm_fault: bool = False  # its execution ended in an arm fault (``ArmFaults``)
 
 
 def free_endpoint(preferred: int = 7447) -> str:
@@ -104,6 +107,15 @@ class ArmStateListener:
     def q(self) -> np.ndarray | None:
         with self._lock:
             return None if self.last is None else np.asarray(self.last["q"], dtype=float)
+
+    def fault(self) -> dict | None:
+        """The fault the arm reports (its reason, the setpoint it refused), None if none."""
+        with self._lock:
+            return None if self.last is None else self.last.get("fault")
+
+    def arm_id(self) -> str | None:
+        with self._lock:
+            return None if self.last is None else self.last.get("arm_id")
 
     def wait_at_rest(self, timeout: float = 5.0, tol: float = 1e-3) -> bool:
         """Until the arm reports (almost) zero joint velocity: the service refuses to start a motion
@@ -211,6 +223,7 @@ PLANNED_ONLY = {
     "drawer_open": "not a Table 1 ADL (door_open is the paper's oven/refrigerator): planned only",
 }
 NOT_IN_TABLE_1 = "not in Table 1"  # the paper column of drawer_open
+DEMO_STOPPED = "demo stopped"  # the execution column of the ADLs left after a second arm fault
 # What the demo asks beyond the ADL: hold_heavy with a 2 kg load (10 lb, the paper's, is over the arm's
 # rating: refused for payload_limit, as `adl-motion feasibility` shows).
 DEMO_REQUESTS = {"hold_heavy": {"payload_kg": 2.0}}
@@ -247,33 +260,15 @@ def run_demo(out_dir: Path = ROOT_OUT, seed: int = 1, progress=None) -> dict:
                 _connect(ep, kids, "arm_alive", client)
                 say("simulated arm up")
                 listener = ArmStateListener(client)
-                for _ in tasks:
-                    task, o, plan, traj, home = ahead.next()
-                    outcomes.append(o)
-                    if plan is None:
-                        say(f"{task.id}: infeasible ({o.reason}), planned in {o.plan_ms / 1000:.1f} s")
-                        continue
-                    if o.not_executed:
-                        say(f"{task.id}: planned and verified in {o.plan_ms / 1000:.1f} s ({o.duration_s:.1f} s of motion "
-                            f"from HOME), not executed: {o.not_executed}")
-                        continue
-                    if home is not None:
-                        ev = _execute_plan(client, listener, home)
-                        say(f"back to HOME first ({home['duration_s']:.1f} s of motion: {ev}): {task.id} is refused "
-                            "from where the previous ADL ended")
+
+                def before_motion() -> None:
+                    nonlocal figures
                     if figures is None and ahead.finished.is_set():  # every plan made: draw while the arm moves
                         figures = Figures(out_dir, ahead.trajectories)
-                    when = "while the arm moved" if trajectories else "before the first motion"
                     workspace.start()  # no-op once started or when reused
-                    traj = trajectories[task.id] = _execute(client, listener, task.id, seed, o, traj)
-                    q_arm = listener.q()
-                    if q_arm is not None and o.executed == "done":
-                        goal_q = np.asarray(traj["q"][-1])
-                        o.final_error_mm = float(np.linalg.norm(kin.tcp(q_arm)[:3, 3] - kin.tcp(goal_q)[:3, 3]) * 1000)
-                    say(f"{task.id}{'' if o.payload_kg is None else f' at {o.payload_kg:g} kg'}: planned in "
-                        f"{o.plan_ms / 1000:.1f} s ({when}){f'; {o.route}' if o.route else ''}, executed "
-                        f"{o.duration_s:.1f} s of motion: {o.executed or 'not executed'}"
-                        + (f" after {o.attempts} attempts" if o.attempts > 1 else ""))
+
+                stopped = run_tasks(client, listener, ahead, len(tasks), seed, say, kin, outcomes, trajectories,
+                                    before_motion)
             finally:
                 if listener is not None:
                     listener.close()
@@ -286,8 +281,110 @@ def run_demo(out_dir: Path = ROOT_OUT, seed: int = 1, progress=None) -> dict:
     finally:
         if workspace is not None:
             workspace.close()  # a demo that ends early leaves no report job behind
-    return {"ok": not failed, "endpoint": ep, "adls": [o.__dict__ for o in outcomes], "failed_feasible": failed,
-            "report": str(report)}
+    return demo_doc(ep, outcomes, failed, report, stopped)
+
+
+def demo_doc(ep: str, outcomes: list[AdlOutcome], failed: list[str], report: Path, stopped=None) -> dict:
+    """The demo's reply; a demo a second arm fault stopped (``stopped``) carries the one error format, so the
+    CLI says it and exits 2."""
+    doc = {"ok": not failed and stopped is None, "endpoint": ep, "adls": [o.__dict__ for o in outcomes],
+           "failed_feasible": failed, "report": str(report)}
+    if stopped is not None:
+        err = stopped.to_dict()["error"]
+        doc["error"] = {**err, "message": f"{err['message']}; what ran is in {report}"}
+    return doc
+
+
+def run_tasks(client, listener, ahead, n_tasks: int, seed: int, say, kin, outcomes: list, trajectories: dict,
+              before_motion=lambda: None) -> "AdlMotionError | None":
+    """The ADLs as ``ahead`` planned them, executed one after the other (``outcomes`` and ``trajectories``
+    filled in order). An execution an arm fault ended is said plainly and the fault cleared once
+    (``ArmFaults``); the demo goes on with the next ADL, planned from where the arm is. A second fault
+    stops it: the error returned (None when every ADL ran), the ADLs left not executed."""
+    faults = ArmFaults(client, listener, say)
+    stopped = None
+    from_arm = False  # after a fault: the next ADL is planned again from where the arm stopped
+    for _ in range(n_tasks):
+        task, o, plan, traj, home = ahead.next()
+        outcomes.append(o)
+        if stopped is not None:
+            o.executed, o.detail = DEMO_STOPPED, f"not executed: {stopped.message}"
+            continue
+        if from_arm and plan is not None and not o.not_executed:
+            plan, home = _plan_adl(client, task.id, seed, o), None
+            traj = client.fetch(o.plan_id, timeout=30) if plan is not None else None
+            if plan is None:
+                o.detail = f"refused from where the arm stopped after the fault: {o.detail}"
+        if plan is None:
+            say(f"{task.id}: infeasible ({o.reason}), planned in {o.plan_ms / 1000:.1f} s")
+            continue
+        if o.not_executed:
+            say(f"{task.id}: planned and verified in {o.plan_ms / 1000:.1f} s ({o.duration_s:.1f} s of motion "
+                f"from HOME), not executed: {o.not_executed}")
+            continue
+        if home is not None:
+            ev = _execute_plan(client, listener, home)
+            say(f"back to HOME first ({home['duration_s']:.1f} s of motion: {ev}): {task.id} is refused "
+                "from where the previous ADL ended")
+        before_motion()
+        when = "while the arm moved" if trajectories else "before the first motion"
+        traj = trajectories[task.id] = _execute(client, listener, task.id, seed, o, traj)
+        from_arm = o.arm_fault
+        if o.arm_fault:
+            stopped = faults.recover(task.id, o)
+            continue
+        q_arm = listener.q()
+        if q_arm is not None and o.executed == "done":
+            goal_q = np.asarray(traj["q"][-1])
+            o.final_error_mm = float(np.linalg.norm(kin.tcp(q_arm)[:3, 3] - kin.tcp(goal_q)[:3, 3]) * 1000)
+        say(f"{task.id}{'' if o.payload_kg is None else f' at {o.payload_kg:g} kg'}: planned in "
+            f"{o.plan_ms / 1000:.1f} s ({when}){f'; {o.route}' if o.route else ''}, executed "
+            f"{o.duration_s:.1f} s of motion: {o.executed or 'not executed'}"
+            + (f" after {o.attempts} attempts" if o.attempts > 1 else ""))
+    return stopped
+
+
+class ArmFaults:
+    """The demo's answer to an arm fault (an execution aborted ``arm_fault``, or refused because the arm is in
+    fault): say which ADL and why (the reason the arm keeps in its state), clear the fault once the arm is at
+    rest (``Client.clear_fault``), and go on; the next ADL starts where the arm stopped (re-planned from the
+    arm). A second fault in the same demo is not cleared: ``recover`` returns the error that stops the demo."""
+
+    def __init__(self, client, listener, say):
+        self.client, self.listener, self.say = client, listener, say
+        self.cleared: list[tuple[str, dict]] = []  # (ADL, the fault cleared)
+
+    def recover(self, adl: str, o: AdlOutcome) -> "AdlMotionError | None":
+        from core.errors import AdlMotionError
+
+        from .client import ServiceError
+
+        fault = self.listener.fault() or {}
+        why = fault.get("reason") or "the arm gave no reason"
+        o.detail = f"arm fault during {adl}: {why}"
+        if self.cleared:
+            first, first_fault = self.cleared[0]
+            self.say(f"{adl}: the arm faulted again ({why}); the demo stops (the first fault, during {first}, "
+                     f"was {first_fault.get('reason', 'unexplained')})")
+            return AdlMotionError(f"a second arm fault, during {adl} ({why}), after one during {first} "
+                                  f"({first_fault.get('reason', 'unexplained')}); the demo stopped", code="arm_fault",
+                                  adl=adl, fault=fault, first_adl=first, first_fault=first_fault,
+                                  fix="read sim-arm.log in the output folder (its fault and watchdog_stop lines); a "
+                                      "machine stall of over 100 ms trips the arm's watchdog: rerun on a quieter machine")
+        what = "execution aborted by an arm fault" if o.executed == "aborted" else "execution refused: the arm is in fault"
+        self.say(f"{adl}: {what}: {why}; clearing the fault and going on with the next ADL")
+        self.listener.wait_at_rest(timeout=5.0)
+        try:
+            self.client.clear_fault(self.listener.arm_id() or DEFAULT_ARM_ID)
+        except ServiceError as e:
+            self.say(f"{adl}: the arm's fault could not be cleared ({e.code}: {e.message}); the demo stops")
+            return AdlMotionError(f"the arm faulted during {adl} ({why}) and refused to clear it ({e.code}: "
+                                  f"{e.message}); the demo stopped", code="arm_fault", adl=adl, fault=fault,
+                                  clear_error=e.code, fix="read sim-arm.log in the output folder")
+        self.cleared.append((adl, fault))
+        o.detail += "; the fault was cleared and the demo went on with the next ADL"
+        self.say("fault cleared: the arm is idle; the next ADL is planned from where it stopped")
+        return None
 
 
 def _execute(client, listener, adl: str, seed: int, o: AdlOutcome, traj: dict) -> dict:
@@ -301,6 +398,9 @@ def _execute(client, listener, adl: str, seed: int, o: AdlOutcome, traj: dict) -
         try:
             final = _run_plan(client, listener, o.plan_id, o.duration_s)
         except ServiceError as e:
+            if e.code == "arm_fault":  # the arm is in fault: ``ArmFaults`` clears it, never a retry here
+                o.executed, o.arm_fault = "refused", True
+                return traj
             if e.code in ("start_mismatch", "arm_moving") and not replanned:
                 replanned = True
                 o.detail = f"{e.code}: re-planned from the arm"
@@ -315,6 +415,9 @@ def _execute(client, listener, adl: str, seed: int, o: AdlOutcome, traj: dict) -
         o.attempts = attempt + 1
         if o.executed != "aborted":
             break
+        if final.get("reason") == "arm_fault":
+            o.arm_fault = True
+            return traj
         o.detail = f"execution aborted ({final.get('reason', '')}); retried after re-planning from the arm"
         if _plan_adl(client, adl, seed, o) is None:
             break
@@ -607,6 +710,10 @@ def write_report(out_dir: Path, outcomes: list[AdlOutcome], workspace: dict | No
         lines += ["", "Planned with a caveat (*):", ""] + [f"- **{o.id}**: {o.caveat}" for o in caveats]
     lines += ["", "Reasons for infeasible ADLs:", ""]
     lines += [f"- **{o.id}** ({o.reason}): {o.detail}" for o in outcomes if not o.ok]
+    faulted = [o for o in outcomes if o.arm_fault]
+    if faulted:
+        lines += ["", "Arm faults (the arm stops itself and keeps the fault until it is cleared; the demo clears one "
+                      "and goes on, a second one stops it):", ""] + [f"- **{o.id}**: {o.detail}." for o in faulted]
     retried = [o for o in outcomes if o.attempts > 1]
     lines += ["", f"Watchdogs in this demo: service heartbeat {DEMO_HEARTBEAT_MS} ms, arm watchdog {DEMO_WATCHDOG_CYCLES} cycles "
                   "(product defaults 40 ms and 3 cycles; this shared VM stalls for 40-150 ms at a time). "

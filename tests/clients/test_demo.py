@@ -2,7 +2,10 @@
 it says which way the planner went. The catalog and the plans are the real ones; the whole demo
 run (about 110 s of real-time motion) is measured by hand, not here."""
 
-from clients.demo import DEMO_ORDER, DEMO_REQUESTS, PLANNED_ONLY, AdlOutcome, _route, write_report
+import numpy as np
+
+from clients.demo import (DEMO_ORDER, DEMO_REQUESTS, DEMO_STOPPED, PLANNED_ONLY, AdlOutcome, _plan_adl, _route, demo_doc,
+                          run_tasks, write_report)
 from planner.adl_catalog import ADL_TASKS, EXTRA_TASKS, PAPER_FEASIBLE, get_task
 from tests.planner.test_constrained_path import ahead  # noqa: F401 - fixture: the oven whose swing needs a turn
 
@@ -59,3 +62,130 @@ def test_the_drawer_row_does_not_claim_the_papers_verdict(tmp_path):
                    not_executed=PLANNED_ONLY["drawer_open"])
     row = next(line for line in write_report(tmp_path, [o]).read_text().splitlines() if line.startswith("| 6 | drawer_open"))
     assert "| not in Table 1 |" in row and "achieved" not in row
+
+
+# -- an arm fault during the demo (a faked abort at the execute step; no real stall needed) ----------------
+
+class _Task:
+    def __init__(self, adl):
+        self.id = adl
+
+
+class _Execution:
+    def __init__(self, final):
+        self.final = final
+
+    def wait(self, timeout):
+        return self.final
+
+
+class _Client:
+    """The demo's view of the service: plans (recorded, ``start`` or not), executions whose final event is
+    scripted per ADL (the first execution of ``faults`` ADLs ends ``aborted`` by ``arm_fault``), clear-fault."""
+
+    def __init__(self, faults=()):
+        self.faults, self.plans, self.executed, self.cleared = set(faults), [], [], []
+        self._adl_of = {}
+
+    def plan(self, req, timeout=None):
+        self.plans.append(req)
+        pid = f"{req['adl']}-{len(self.plans)}"
+        self._adl_of[pid] = req["adl"]
+        return {"plan_id": pid, "duration_s": 1.0, "peak_torque_nm": [1.0] * 6, "energy_j": 1.0,
+                "min_clearance_m": 0.05, "segments": []}
+
+    def fetch(self, plan_id, timeout=None):
+        return {"q": [[0.0] * 6, [0.1] * 6]}
+
+    def execute(self, plan_id, connect=True, timeout=None):
+        adl = self._adl_of[plan_id]
+        self.executed.append(adl)
+        if adl in self.faults:
+            self.faults.discard(adl)
+            return _Execution({"event": "aborted", "reason": "arm_fault", "message": "the arm reported a fault"})
+        return _Execution({"event": "done", "max_tracking_error_rad": 0.001})
+
+    def clear_fault(self, arm_id):
+        self.cleared.append(arm_id)
+        return {"ok": True, "arm_id": arm_id, "mode": "idle"}
+
+
+class _Listener:
+    FAULT = {"code": "setpoint_rejected", "check": "jump", "joint": 2,
+             "reason": "joint2 jumps 0.0300 rad from the current reference (allowed 0.0120)"}
+
+    def q(self):
+        return np.full(6, 0.1)
+
+    def wait_at_rest(self, timeout=5.0, tol=1e-3):
+        return True
+
+    def fault(self):
+        return self.FAULT
+
+    def arm_id(self):
+        return "arm0"
+
+
+class _Ahead:
+    """What PlanAhead gives: each ADL planned (from where the previous one ends)."""
+
+    def __init__(self, client, adls):
+        self.items = []
+        for adl in adls:
+            o = AdlOutcome(adl, 1, adl, PAPER_FEASIBLE, False, "")
+            plan = _plan_adl(client, adl, 1, o, start=[0.0] * 6)
+            self.items.append((_Task(adl), o, plan, client.fetch(o.plan_id), None))
+
+    def next(self):
+        return self.items.pop(0)
+
+
+def _run(faults, adls=("ground_pick", "door_open", "feed", "phone_ear")):
+    from planner.kinematics import Kinematics
+
+    client, said = _Client(faults), []
+    ahead = _Ahead(client, adls)
+    outcomes, trajectories = [], {}
+    stopped = run_tasks(client, _Listener(), ahead, len(adls), 1, said.append, Kinematics(), outcomes, trajectories)
+    return client, said, {o.id: o for o in outcomes}, stopped
+
+
+def test_an_arm_fault_is_said_cleared_once_and_the_demo_goes_on_from_where_the_arm_is():
+    client, said, out, stopped = _run(faults={"door_open"})
+    assert stopped is None and client.cleared == ["arm0"]
+    line = next(s for s in said if s.startswith("door_open:"))
+    assert "aborted by an arm fault" in line and _Listener.FAULT["reason"] in line
+    assert out["door_open"].executed == "aborted" and out["door_open"].arm_fault
+    assert _Listener.FAULT["reason"] in out["door_open"].detail and "cleared" in out["door_open"].detail
+    # the faulted ADL is not retried; the next one is planned again from the arm (no ``start``), then executed
+    assert client.executed == ["ground_pick", "door_open", "feed", "phone_ear"]
+    feed_plans = [p for p in client.plans if p["adl"] == "feed"]
+    assert len(feed_plans) == 2 and "start" in feed_plans[0] and "start" not in feed_plans[1]
+    assert all("start" in p for p in client.plans if p["adl"] == "phone_ear")
+    assert [out[a].executed for a in ("ground_pick", "feed", "phone_ear")] == ["done"] * 3
+
+
+def test_a_second_arm_fault_stops_the_demo_with_a_clear_error_and_exit_2(tmp_path, monkeypatch, capsys):
+    client, said, out, stopped = _run(faults={"ground_pick", "feed"})
+    assert client.cleared == ["arm0"]  # the first one only
+    assert stopped is not None and stopped.code == "arm_fault"
+    assert "second arm fault, during feed" in stopped.message and "during ground_pick" in stopped.message
+    assert stopped.detail["adl"] == "feed" and stopped.detail["fix"]
+    assert client.executed == ["ground_pick", "door_open", "feed"]  # phone_ear never started
+    assert out["phone_ear"].executed == DEMO_STOPPED and "second arm fault" in out["phone_ear"].detail
+    assert any(s.startswith("feed: the arm faulted again") for s in said)
+
+    report = write_report(tmp_path, list(out.values()))
+    text = report.read_text()
+    assert "Arm faults" in text and _Listener.FAULT["reason"] in text
+    doc = demo_doc("tcp/127.0.0.1:7447", list(out.values()), ["ground_pick", "feed"], report, stopped)
+    assert doc["ok"] is False and doc["error"]["code"] == "arm_fault" and str(report) in doc["error"]["message"]
+
+    import clients.demo as demo
+    from clients.cli import main
+
+    monkeypatch.setattr(demo, "run_demo", lambda *a, **k: doc)
+    assert main(["demo", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "error: arm_fault: a second arm fault, during feed" in err and "fix: read sim-arm.log" in err
