@@ -24,7 +24,10 @@ This shared VM loses its CPU for 40-150 ms at a time, longer than the product's 
 and the arm's 3-cycle (12 ms) watchdog: the demo runs the service with a 250 ms heartbeat and the
 arm with a 25-cycle (100 ms) watchdog, says so in its report, and re-plans and retries an
 execution such a stall aborted (at most twice). The defaults themselves are checked by the fault
-tests (tests/service/test_e2e_faults.py).
+tests (tests/service/test_e2e_faults.py). A stall can also end in an arm fault (the arm's watchdog stops
+it, and the stream that resumes is too far from the stopped arm to be taken): the arm keeps that fault
+until it is cleared, so the demo says which ADL and why, clears it once and goes on with the next ADL
+planned from where the arm stopped (``ArmFaults``); a second fault stops the demo (``arm_fault``, exit 2).
 """
 
 from __future__ import annotations

@@ -422,7 +422,9 @@ class Executor:
                                arm_id=arm_id, state_age_ms=None if arm.q is None else round(age * 1e3, 2),
                                limit_ms=round(cfg.heartbeat_timeout_s * 1e3, 3))
         if arm.mode == "fault":
-            raise StartRefused("arm_fault", "the arm reports a fault; clear it on the arm and retry", arm_id=arm_id)
+            raise StartRefused("arm_fault", f"arm {arm_id!r} reports a fault (its state's `fault` says why); clear it once "
+                               f"the arm is at rest (`adl-motion arm clear-fault --arm-id {arm_id}`, query "
+                               f"{self.keys.clear_fault(arm_id)}) and retry", arm_id=arm_id)
         if float(np.max(np.abs(arm.qd))) > cfg.start_velocity_tolerance:
             raise StartRefused("arm_moving", "the arm is moving; wait until it is at rest and retry", arm_id=arm_id,
                                arm_qd=arm.qd.round(6).tolist(), tolerance_rad_s=cfg.start_velocity_tolerance)

@@ -9,6 +9,7 @@ import time
 import numpy as np
 import pytest
 
+from clients.cli import main
 from clients.client import ServiceError
 from harness.e2e_helpers import Recorder, execute_until_done, wait_at_rest
 from harness.fake_planner import quintic
@@ -41,7 +42,7 @@ def _stream_with_a_gap(c, q0, gap_s: float = 0.15) -> None:
         pub.undeclare()
 
 
-def test_clear_fault_refused_unless_faulted_at_rest_then_the_next_execution_runs(tmp_path):
+def test_clear_fault_refused_unless_faulted_at_rest_then_the_next_execution_runs(tmp_path, capsys):
     port = free_port()
     with service(tmp_path, port, heartbeat_ms=40), sim_arm(tmp_path, port):
         c = ready_client(port)
@@ -51,6 +52,11 @@ def test_clear_fault_refused_unless_faulted_at_rest_then_the_next_execution_runs
             with pytest.raises(ServiceError) as idle:
                 c.clear_fault("arm0")
             assert idle.value.code == "arm_not_in_fault" and idle.value.doc["error"]["detail"]["mode"] == "idle"
+            # the CLI: the same refusal, exit 2, the structured error as the one JSON object
+            capsys.readouterr()
+            assert main(["arm", "clear-fault", "--connect", f"tcp/127.0.0.1:{port}", "--json"]) == 2
+            out = json.loads(capsys.readouterr().out)
+            assert out["ok"] is False and out["error"]["code"] == "arm_not_in_fault"
             with pytest.raises(ServiceError) as bad:
                 c.request(c.keys.clear_fault("arm0"), {"now": True})
             assert bad.value.code == "invalid_request"
