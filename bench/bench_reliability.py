@@ -208,6 +208,21 @@ def _load_process(args) -> dict:
     return {"stats": dict(stats), "kinds": dict(kinds), "lat": lat}
 
 
+def _clear_fault_at_rest(c, timeout_s: float = 5.0) -> None:
+    """Clear the arm's fault once it has braked to rest (refused ``arm_moving`` until then)."""
+    from clients.client import ServiceError
+
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        try:
+            c.clear_fault()
+            return
+        except ServiceError as e:
+            if e.code != "arm_moving":
+                return
+        time.sleep(0.1)
+
+
 def _pct(a) -> dict:
     a = np.asarray(a if len(a) else [0.0], float)
     return {"p50": round(float(np.percentile(a, 50)), 3), "p99": round(float(np.percentile(a, 99)), 3),
@@ -297,6 +312,8 @@ def bench_load(clients: int = 16, per_client: int = 100, workers: int = 2, queue
                         ex = exec_c.execute(plan["plan_id"])
                         ev = ex.wait(30)
                         executions.append((ex.execution_id, plan["n_setpoints"], ev, t_start))
+                        if ev.get("reason") == "arm_fault":  # kept by the arm until cleared (docs/PROTOCOL.md)
+                            _clear_fault_at_rest(exec_c)
                     except ServiceError as e:
                         executions.append((None, 0, {"event": "refused", "code": e.code}, t_start))
                         time.sleep(0.5)
