@@ -278,6 +278,7 @@ class ArmController:
         self.mode = "idle"  # idle | tracking | stopping | fault
         self.missed = 0
         self.last_seq = -1
+        self.last_execution_id: str | None = None  # ``last_seq`` orders this execution's setpoints
         self.applied_seq = -1
         self._stopper = None
         self.tracking_error = 0.0
@@ -322,10 +323,11 @@ class ArmController:
     def cycle(self, sp: Setpoint | None) -> list[dict]:
         """One 4 ms cycle with the newest setpoint received since the last cycle (or None)."""
         events = []
-        if sp is not None and sp.seq <= self.last_seq:
-            sp = None  # stale or repeated
+        # stale or repeated: within one execution only (a restarted streamer numbers its setpoints anew)
+        if sp is not None and sp.execution_id == self.last_execution_id and sp.seq <= self.last_seq:
+            sp = None
         if sp is not None:
-            self.last_seq = sp.seq
+            self.last_seq, self.last_execution_id = sp.seq, sp.execution_id
             bad = self.check(sp)
             if bad is None and self.mode != "fault":
                 self.ref = [sp.q, sp.qd, sp.qdd]
@@ -492,7 +494,7 @@ class SimArmNode:
             return
         with self._lock:
             self.last_setpoint_recv = time.monotonic()
-            if self._latest is None or sp.seq > self._latest.seq:
+            if self._latest is None or sp.execution_id != self._latest.execution_id or sp.seq > self._latest.seq:
                 self._latest = sp
 
     def _on_clear_fault(self, query, rid: str) -> None:

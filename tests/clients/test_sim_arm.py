@@ -80,6 +80,14 @@ def test_stale_and_repeated_setpoints_are_ignored(arm):
     assert arm.applied_seq == 5 and arm.stats.accepted == 1
 
 
+def test_a_new_execution_numbered_anew_is_applied(arm):
+    """A restarted streamer numbers its setpoints from 0 again: a new execution's are not stale."""
+    q0 = arm.backend.read()[0]
+    arm.cycle(Setpoint("old", 500, q0, np.zeros(6), np.zeros(6)))
+    arm.cycle(Setpoint("new", 1, q0 + 0.001, np.zeros(6), np.zeros(6)))
+    assert arm.applied_seq == 1 and arm.stats.accepted == 2 and arm.mode != "fault"
+
+
 def _fault_at_speed(arm):
     """A rejected setpoint (a jump) at 200 cycles into a quintic: the arm brakes from speed."""
     _, Q, QD, QDD = quintic(np.zeros(6), GOAL, 2.5)
