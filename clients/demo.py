@@ -418,7 +418,7 @@ def _execute(client, listener, adl: str, seed: int, o: AdlOutcome, traj: dict) -
         o.attempts = attempt + 1
         if o.executed != "aborted":
             break
-        if final.get("reason") == "arm_fault":
+        if final.get("reason") == "arm_fault" or _in_fault(listener):  # e.g. a stall's abort, then the stop refused
             o.arm_fault = True
             return traj
         o.detail = f"execution aborted ({final.get('reason', '')}); retried after re-planning from the arm"
@@ -427,6 +427,12 @@ def _execute(client, listener, adl: str, seed: int, o: AdlOutcome, traj: dict) -
         traj = client.fetch(o.plan_id, timeout=30)
     listener.wait_at_rest(timeout=1.0)  # the arm settled on the last setpoint; its state arrived
     return traj
+
+
+def _in_fault(listener) -> bool:
+    """Whether the arm is in fault once it has braked (after an abort the stop streamed to it may be refused)."""
+    listener.wait_at_rest(timeout=1.0)
+    return listener.fault() is not None
 
 
 def _plan_joints(client, goal, seed: int, start):

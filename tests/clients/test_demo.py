@@ -83,8 +83,8 @@ class _Client:
     """The demo's view of the service: plans (recorded, ``start`` or not), executions whose final event is
     scripted per ADL (the first execution of ``faults`` ADLs ends ``aborted`` by ``arm_fault``), clear-fault."""
 
-    def __init__(self, faults=()):
-        self.faults, self.plans, self.executed, self.cleared = set(faults), [], [], []
+    def __init__(self, faults=(), reason="arm_fault"):
+        self.faults, self.reason, self.plans, self.executed, self.cleared = set(faults), reason, [], [], []
         self._adl_of = {}
 
     def plan(self, req, timeout=None):
@@ -102,7 +102,7 @@ class _Client:
         self.executed.append(adl)
         if adl in self.faults:
             self.faults.discard(adl)
-            return _Execution({"event": "aborted", "reason": "arm_fault", "message": "the arm reported a fault"})
+            return _Execution({"event": "aborted", "reason": self.reason, "message": "the execution was aborted"})
         return _Execution({"event": "done", "max_tracking_error_rad": 0.001})
 
     def clear_fault(self, arm_id):
@@ -111,8 +111,13 @@ class _Client:
 
 
 class _Listener:
+    """The arm's state as the demo reads it: in fault (``FAULT``) from the first scripted abort until cleared."""
+
     FAULT = {"code": "setpoint_rejected", "check": "jump", "joint": 2,
              "reason": "joint2 jumps 0.0300 rad from the current reference (allowed 0.0120)"}
+
+    def __init__(self, client):
+        self.client = client
 
     def q(self):
         return np.full(6, 0.1)
@@ -121,7 +126,8 @@ class _Listener:
         return True
 
     def fault(self):
-        return self.FAULT
+        aborted = [a for a in self.client.executed if a in self.client.scripted]
+        return self.FAULT if len(aborted) > len(self.client.cleared) else None
 
     def arm_id(self):
         return "arm0"
@@ -141,13 +147,14 @@ class _Ahead:
         return self.items.pop(0)
 
 
-def _run(faults, adls=("ground_pick", "door_open", "feed", "phone_ear")):
+def _run(faults, adls=("ground_pick", "door_open", "feed", "phone_ear"), reason="arm_fault"):
     from planner.kinematics import Kinematics
 
-    client, said = _Client(faults), []
+    client, said = _Client(faults, reason), []
+    client.scripted = set(faults)
     ahead = _Ahead(client, adls)
     outcomes, trajectories = [], {}
-    stopped = run_tasks(client, _Listener(), ahead, len(adls), 1, said.append, Kinematics(), outcomes, trajectories)
+    stopped = run_tasks(client, _Listener(client), ahead, len(adls), 1, said.append, Kinematics(), outcomes, trajectories)
     return client, said, {o.id: o for o in outcomes}, stopped
 
 
@@ -189,3 +196,11 @@ def test_a_second_arm_fault_stops_the_demo_with_a_clear_error_and_exit_2(tmp_pat
     assert main(["demo", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "error: arm_fault: a second arm fault, during feed" in err and "fix: read sim-arm.log" in err
+
+
+def test_a_stall_abort_that_leaves_the_arm_in_fault_is_an_arm_fault_not_a_retry():
+    """The service's heartbeat abort (a long stall), then the arm refused the stop streamed to it: in fault."""
+    client, said, out, stopped = _run(faults={"door_open"}, reason="arm_heartbeat_lost")
+    assert stopped is None and client.cleared == ["arm0"] and out["door_open"].arm_fault
+    assert client.executed == ["ground_pick", "door_open", "feed", "phone_ear"]
+    assert out["door_open"].ok  # planned fine: not reported infeasible
