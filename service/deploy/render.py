@@ -5,8 +5,9 @@
 
 writes service.json5, arm.json5, ui.json5 (and ``--role NAME`` client configs that use NAME.pem).
 Each arm controller is an ACL subject of its own: ``--arm-id ID=CN`` (default ``arm0=adl-arm``)
-lets the certificate with common name CN publish only ``adl/<arm>/state/ID`` and hold only the token
-``adl/<arm>/alive/arm/ID`` (docs/SECURITY.md); ``arm.json5`` uses the first arm's certificate.
+lets the certificate with common name CN publish only ``adl/<arm>/state/ID``, hold only the token
+``adl/<arm>/alive/arm/ID`` and serve only ``adl/<arm>/clear_fault/ID`` (docs/SECURITY.md); ``arm.json5``
+uses the first arm's certificate.
 """
 
 from __future__ import annotations
@@ -41,9 +42,15 @@ def arm_acl(arms: dict[str, str]) -> dict[str, str]:
             f'key_exprs: ["adl/@ARM@/setpoints", "adl/@ARM@/status"] }},',
             f'{{ id: "{r}_token", permission: "allow", flows: ["ingress"], messages: ["liveliness_token"], '
             f'key_exprs: ["adl/@ARM@/alive/arm/{arm_id}"] }},',
+            # its own clear-fault request only (docs/PROTOCOL.md): it serves it, the UI asks
+            f'{{ id: "{r}_clear_serves", permission: "allow", flows: ["ingress"], messages: ["declare_queryable", "reply"], '
+            f'key_exprs: ["adl/@ARM@/clear_fault/{arm_id}"] }},',
+            f'{{ id: "{r}_clear_asked", permission: "allow", flows: ["egress"], messages: ["query"], '
+            f'key_exprs: ["adl/@ARM@/clear_fault/{arm_id}"] }},',
         ]
         subjects.append(f'{{ id: "{r}", cert_common_names: [{json.dumps(cn)}] }},')
-        names = ", ".join(f'"{r}_{k}"' for k in ("state", "interest", "subscribes", "receives", "token"))
+        names = ", ".join(f'"{r}_{k}"' for k in ("state", "interest", "subscribes", "receives", "token", "clear_serves",
+                                                 "clear_asked"))
         policies.append(f'{{ id: "{r}_policy", rules: [{names}], subjects: ["{r}"] }},')
     pad = "\n      "
     return {"// @ARM_RULES@": pad.join(rules), "// @ARM_SUBJECTS@": pad.join(subjects),

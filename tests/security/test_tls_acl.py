@@ -82,6 +82,10 @@ def test_authorized_ui_plans_fetches_executes_and_stops(secure):
     assert len(replies) == 1 and replies[0]["instance_id"] == iid
     st = secure["arm_state"]
     assert st["accepted"] > 0 and st["monitored"] > 0 and st["invariant_violations"] == 0
+    # the clear-fault request reaches the arm and its answer comes back (refused: the arm is not in fault)
+    with pytest.raises(ServiceError) as e:
+        ui.clear_fault("arm0")
+    assert e.value.code == "arm_not_in_fault", e.value.doc
 
 
 def _requests(svc_log: Path) -> list[dict]:
@@ -111,7 +115,7 @@ def test_intruder_with_a_valid_certificate_can_do_nothing(secure):
                              ("adl/xarm6/plans/**", None), ("adl/xarm6/execute", json.dumps({"plan_id": pid})),
                              ("adl/xarm6/stop", "{}"), ("adl/xarm6/service/status", None),
                              ("adl/xarm6/feasibility", json.dumps({"goals": [{"id": "a", "joints": GOAL_A}]})),
-                             ("adl/xarm6/instances/*/service/status", None),
+                             ("adl/xarm6/instances/*/service/status", None), ("adl/xarm6/clear_fault/arm0", "{}"),
                              (f"adl/xarm6/instances/{iid}/plan", json.dumps({"joints": GOAL_A}))):
             replies = [r for r in s.get(key, payload=payload, timeout=1.5) if r.ok is not None]
             assert replies == [], (key, replies)
