@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Protocol, Sequence
 
 import numpy as np
@@ -58,18 +59,29 @@ class PlannerSettings:
             raise InvalidInput(f"time_budget_s must be in (0, 60] s, got {self.time_budget_s}", field="time_budget_s")
 
 
+class PathKind(StrEnum):
+    """How a ``JointPath`` was made (a string enum: compares equal to its value)."""
+
+    FREE = "free"  # OMPL
+    DIRECT = "direct"  # the straight joint move, when it is free
+    CARTESIAN = "cartesian"  # the IK chain of a TCP pose sequence
+    CARRY = "carry"  # OMPL under the level carry's tilt constraint
+    REST = "rest"  # a free move whose start already meets its goal: no motion
+
+
 @dataclass(frozen=True)
 class JointPath:
     """A piecewise-linear joint-space path whose every edge the checker validated."""
 
     waypoints: np.ndarray  # (K, 6)
-    kind: str  # "free" | "cartesian" | "direct"
+    kind: PathKind
     planner: str
     planning_time_s: float
     goal_index: int = 0  # which goal candidate was reached
     notes: tuple[str, ...] = field(default=())
 
     def __post_init__(self):
+        object.__setattr__(self, "kind", PathKind(self.kind))  # a bare string is checked and typed
         freeze_arrays(self)  # read-only: a frozen result is not changed through its arrays
 
     @property

@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, replace
+from enum import StrEnum
 
 import numpy as np
 
@@ -29,12 +30,20 @@ from .constrained_path import GraspTolerance, check_on_handle, plan_poses
 from .goals import GoalCandidates, rank_configurations, resolve_pose
 from .kinematics import Kinematics
 from .parameterization import TimedTrajectory, parameterize
-from .path_planning import JointPath, PlannerSettings, interpolate_poses, plan_cartesian, plan_free
+from .path_planning import JointPath, PathKind, PlannerSettings, interpolate_poses, plan_cartesian, plan_free
 from .robot_model import JointLimits, RobotModel
 from .setpoints import ArmState, SetpointStream, chain, connect, follow
 from .speed_limits import RegionSpeedLimits
 from .stopping import StopEnvelope, stop_envelope
 from .verification import GOAL_TOL_M, GOAL_TOL_RAD, VerificationReport, verify
+
+
+class SegmentKind(StrEnum):
+    """What a segment asks of the path stage (a string enum: compares equal to its value)."""
+
+    FREE = "free"  # OMPL to a TCP pose or joint goal
+    LINEAR = "linear"  # a straight TCP line to a pose
+    POSES = "poses"  # follow a dense TCP pose sequence (door arcs, pen strokes)
 
 
 @dataclass(frozen=True)
@@ -45,7 +54,7 @@ class SegmentGoal:
     ``poses`` (follow a dense TCP pose sequence: door arcs, pen strokes).
     """
 
-    kind: str
+    kind: SegmentKind
     label: str
     tcp_pose: np.ndarray | None = None  # 4x4, base frame (free / linear)
     joints: np.ndarray | None = None  # joint goal (free)
@@ -63,6 +72,7 @@ class SegmentGoal:
     grasp_tolerance: GraspTolerance | None = None  # poses: the hand may turn about the handle it holds (constrained_path)
 
     def __post_init__(self):
+        object.__setattr__(self, "kind", SegmentKind(self.kind))  # a bare string is checked and typed
         freeze_arrays(self)  # read-only: a frozen value is not changed through its arrays
 
 
@@ -431,7 +441,7 @@ def speed_points(attached: AttachedObject | None) -> tuple[tuple[float, float, f
 
 # ``JointPath.kind`` of a free move whose start already satisfies its goal (``PathStage``): no motion,
 # its stream the one setpoint at rest where it starts (``at_rest``), verified like any other.
-REST_PATH = "rest"
+REST_PATH = PathKind.REST
 
 
 def at_rest(q) -> SetpointStream:
