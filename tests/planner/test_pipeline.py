@@ -390,10 +390,10 @@ def test_warm_kernels_cover_the_read_only_arrays_of_a_plan(planner):
     from numba.core.registry import CPUDispatcher
 
     import planner.kernels as K
-    from planner.kernels import dynamics, geometry, topp
+    from planner.kernels import distances, dynamics, frames, geometry, topp
 
     def signatures():
-        return {(m.__name__, n): set(getattr(m, n).signatures) for m in (geometry, dynamics, topp) for n in dir(m)
+        return {(m.__name__, n): set(getattr(m, n).signatures) for m in (geometry, frames, distances, dynamics, topp) for n in dir(m)
                 if isinstance(getattr(m, n), CPUDispatcher)}
 
     K.warm()
