@@ -23,7 +23,8 @@ outside the band (capsules, spheres; boxes, attached boxes included, when compil
 value without python-fcl.
 
 Every checker of one scene shares the scene's tables (arm bodies, world bodies, the arm-world ACM,
-the static clearance per static pair set): a variant carrying an object is cheap to build.
+the static clearance per static pair set; ``planner.collision_bodies``, with the carried objects and
+the moving bodies' motion bounds): a variant carrying an object is cheap to build.
 The search for a stream's minimum clearance carries each pair's bound from setpoint to setpoint
 (less its closing bound, below), and so do the region distances under a near cutoff.
 
@@ -47,20 +48,18 @@ path (the reference) only when a sample needs python-fcl.
 from __future__ import annotations
 
 import math
-import weakref
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import fcl
 import numpy as np
 
-from collision_models.geometry import bounding_segment, fcl_geometry, signed_distance
-from collision_models.loader import objects_table
-from collision_models.spec import rotation_z_to
+from collision_models.geometry import signed_distance
 from core.arrays import kernel_input
 from core.errors import InvalidInput, SceneError
-from core.poses import Pose
 
 from . import collision_reference as reference
+# _SHARED and _scene_tables are named here too: tests replace the sharing of scene tables on this module
+from .collision_bodies import _SHARED, AttachedObject, _Moving, _scene_tables, _shared, attached_body, closing_bounds, reach, rho_bounds  # noqa: F401
 from .kernels import geometry as kernels
 from .kinematics import Kinematics
 from .robot_model import RobotModel
@@ -70,28 +69,7 @@ FCL_BAND_M = 1e-3
 SELF_MARGIN_M = 0.005
 MAX_STEP_M = 0.008  # Cartesian resolution of the fallback discrete motion check
 COARSE_STEP_M = 0.05  # spacing of the first, coverage-proving samples of an edge
-_FRAME_INDEX = {"link_base": 0, **{f"link{i}": i for i in range(1, 7)}, "tcp": 7}
 _ON_AXIS_M = 1e-12  # a link-1 segment this close to the joint-1 axis is the same solid at every angle
-
-
-@dataclass(frozen=True)
-class AttachedObject:
-    """An object carried by the gripper; ``pose`` = object centre in the TCP frame (shape axis = local z)."""
-
-    name: str
-    shape: str
-    size: tuple[float, ...]
-    pose: Pose = field(default_factory=lambda: Pose((0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)))
-    margin_m: float = 0.01
-
-    @staticmethod
-    def named(name: str) -> "AttachedObject":
-        objs = objects_table()
-        if name not in objs:
-            raise InvalidInput(f"unknown object {name!r}; use one of {sorted(objs)} (collision_models/bodies/objects.yaml)",
-                               field="object")
-        o = objs[name]
-        return AttachedObject(name, o["shape"], tuple(float(v) for v in o["size"]), Pose.from_dict(o["pose"]), float(o.get("margin_m", 0.01)))
 
 
 @dataclass(frozen=True)
@@ -106,21 +84,6 @@ class ContactReport:
     def to_dict(self) -> dict:
         return {"ok": True, "collision": self.collision, "min_clearance_m": float(self.min_clearance_m),
                 "closest": list(self.closest)}
-
-
-@dataclass(frozen=True)
-class _Moving:
-    name: str  # body name for the ACM and reports (arm link, gripper, or the attached object's name)
-    frame: int  # 0 base, 1..6 link1..6, 7 tcp
-    a: np.ndarray  # bounding segment in the frame
-    b: np.ndarray
-    radius: float
-    exact: bool  # the segment + radius is the shape itself (capsule/sphere)
-    local: np.ndarray  # 4x4 pose of the FCL geometry in the frame
-    geometry: object
-    margin: float
-    attached: bool
-    box: np.ndarray | None = None  # half extents (3,) when the body is a box (an attached box); its pose is ``local``
 
 
 class CollisionChecker:
@@ -169,11 +132,7 @@ class CollisionChecker:
         sc = self.scene
         shared = _shared(sc)
         mov: list[_Moving] = list(shared.arm)
-        for o in self.attached:
-            T = o.pose.matrix()
-            a, b, r, exact = bounding_segment(o.shape, o.size, T)
-            box = np.asarray(o.size, float) / 2 if o.shape == "box" else None
-            mov.append(_Moving(o.name, 7, a, b, r, exact, T, fcl_geometry(o.shape, o.size), o.margin_m, True, box))
+        mov += [attached_body(o) for o in self.attached]
         self._mov = mov
         self._fcl_mov = [fcl.CollisionObject(m.geometry, fcl.Transform()) for m in mov]
         K = len(mov)
@@ -198,8 +157,8 @@ class CollisionChecker:
         wp0, wp1, wr, wexact, wbox, wc, wR, wh, wrad, wmargin = (w[n] for n in ("p0", "p1", "r", "exact", "box", "c", "R", "h", "rad", "margin"))
 
         # displacement bounds rho[k, j] (m per rad) and static reach of each moving body
-        self._rho = self._rho_bounds()
-        reach_c, reach_r = self._reach()
+        self._rho = rho_bounds(self.robot, mov)
+        reach_c, reach_r = reach(self.robot, mov)
         # env pairs: moving (non-static) x world, not allowed, and within reach
         allowed = np.array([[self._allowed(m, bd.name) for bd in sc.bodies] if m.attached else shared.allowed[k]
                             for k, m in enumerate(mov)], bool).reshape(K, W)
@@ -253,7 +212,7 @@ class CollisionChecker:
             self._ek, self._em, ekind, self._emargin, wp0, wp1, wr, wc, wR, wh, wrad,
             self._sa, self._sb, self._skind, self._smargin))
         self._static_clearance(static_pairs)
-        self._pair_rho = self._closing_bounds()
+        self._pair_rho = closing_bounds(self._rho, self._mf, self._ek, self._sa, self._sb)
         self._motion_kargs = (c(self._rho), c(static), c(self._pair_rho), COARSE_STEP_M, self.max_step_m,
                               self.kin._fixed, self.kin._tcp) + self._kargs + (FCL_BAND_M,)
         # region bookkeeping: moving bodies near the tool (gripper, attached) vs each user region
@@ -301,57 +260,6 @@ class CollisionChecker:
                 f"scene {sc.name!r}: the arm's {link} is within the margin of {body!r} (clearance "
                 f"{self._static_clear * 1000:.0f} mm) at every joint state; move the mount or that body",
                 field="mount", arm_link=link, body=body, clearance_mm=round(self._static_clear * 1000, 1))
-
-    def _rho_bounds(self) -> np.ndarray:
-        """rho[k, j]: an upper bound on the distance of any point of moving body k from joint j's axis."""
-        dh = self.robot.dh
-        hop = [math.hypot(r.a, r.d) for r in dh]  # |origin of frame i in frame i-1|, i = 1..6
-        tcp = float(np.linalg.norm(self.robot.tcp_offset[:3, 3]))
-        rho = np.zeros((len(self._mov), 6))
-        for k, m in enumerate(self._mov):
-            ext = max(np.linalg.norm(m.a), np.linalg.norm(m.b)) + m.radius
-            last = 6 if m.frame == 7 else m.frame  # joints 1..last move this body
-            for j in range(1, last + 1):
-                # from joint j's frame origin to body k's frame origin: the hops j+1..frame
-                chain = sum(hop[i] for i in range(j, min(m.frame, 6)))
-                if m.frame == 7:
-                    chain += tcp
-                rho[k, j - 1] = chain + ext
-        return rho
-
-    def _closing_bounds(self) -> np.ndarray:
-        """(P, 6): pair p's distance changes by at most ``row_p . |dq|`` on a joint step dq.
-
-        A world pair closes at most as fast as its moving body moves (rho). A self pair's distance
-        depends only on the joints between the two bodies' frames: the joints up to the nearer
-        body's frame move both bodies as one rigid piece, so the pair closes at most as fast as the
-        farther body moves relative to the nearer one's frame (its rho over those joints)."""
-        rows = np.zeros((self._col_k.size, 6))
-        rows[:self._n_e] = self._rho[self._ek]
-        for p, (i, j) in enumerate(zip(self._sa, self._sb), start=self._n_e):
-            fi, fj = min(int(self._mf[i]), 6), min(int(self._mf[j]), 6)  # the TCP rides on link 6
-            far, near = (j, fi) if fj >= fi else (i, fj)
-            rows[p, near:] = self._rho[far, near:]
-        return rows
-
-    def _reach(self) -> tuple[np.ndarray, np.ndarray]:
-        """(centre, radius) of a sphere holding each moving body in every configuration (pair pruning).
-
-        Bodies beyond link 1 hang from the shoulder (frame-2 origin, on the joint-1 axis, fixed in the base)."""
-        dh = self.robot.dh
-        hop = [math.hypot(r.a, r.d) for r in dh]
-        tcp = float(np.linalg.norm(self.robot.tcp_offset[:3, 3]))
-        shoulder = np.array([0.0, 0.0, dh[0].d + dh[1].d])
-        centres, radii = [], []
-        for m in self._mov:
-            ext = max(np.linalg.norm(m.a), np.linalg.norm(m.b)) + m.radius
-            if m.frame >= 2:
-                centres.append(shoulder)
-                radii.append(sum(hop[2: min(m.frame, 6)]) + (tcp if m.frame == 7 else 0.0) + ext)
-            else:
-                centres.append(np.zeros(3))
-                radii.append(sum(hop[: m.frame]) + ext)
-        return np.array(centres), np.array(radii)
 
     # -- frames ------------------------------------------------------------------------------------
     def frames(self, Q) -> np.ndarray:
@@ -621,60 +529,6 @@ class CollisionChecker:
     @property
     def pair_counts(self) -> dict[str, int]:
         return {"world": int(self._ek.size), "self": int(self._sa.size)}
-
-
-@dataclass
-class _SceneTables:
-    """What every checker of one scene shares: the arm's moving bodies, the world bodies' tables, which
-    world bodies each arm body may touch (the scene's ACM), and the static bodies' clearance per
-    static pair set (memo: a variant carrying an object or allowing a contact has the same)."""
-
-    arm: tuple[_Moving, ...]
-    world: dict[str, np.ndarray]  # read only by the checkers (kept writable: numba compiles read-only arrays anew)
-    allowed: np.ndarray  # (arm bodies, world bodies) bool
-    static: dict = field(default_factory=dict)
-
-
-_SHARED: "weakref.WeakKeyDictionary[Scene, _SceneTables]" = weakref.WeakKeyDictionary()
-
-
-def _shared(sc: Scene) -> _SceneTables:
-    tables = _SHARED.get(sc)
-    if tables is None:
-        tables = _SHARED[sc] = _scene_tables(sc)
-    return tables
-
-
-def _scene_tables(sc: Scene) -> _SceneTables:
-    arm = []
-    for s in sc.arm_shapes:
-        a, b = np.asarray(s.a, float), np.asarray(s.b, float)
-        local = np.eye(4)
-        ax = b - a
-        L = float(np.linalg.norm(ax))
-        local[:3, :3] = rotation_z_to(ax if L > 1e-12 else np.array([0.0, 0.0, 1.0]))
-        local[:3, 3] = (a + b) / 2
-        geom = fcl.Capsule(s.radius, L) if L > 1e-12 else fcl.Sphere(s.radius)
-        arm.append(_Moving(s.link, _FRAME_INDEX[s.parent], a, b, s.radius, True, local, geom, 0.0, False))
-    W = len(sc.bodies)
-    wp0 = np.zeros((W, 3)); wp1 = np.zeros((W, 3)); wr = np.zeros(W); wexact = np.zeros(W, bool)
-    wbox = np.zeros(W, bool); wc = np.zeros((W, 3)); wR = np.tile(np.eye(3), (W, 1, 1)); wh = np.zeros((W, 3))
-    wrad = np.zeros(W); wmargin = np.zeros(W)
-    for i, bd in enumerate(sc.bodies):
-        wmargin[i] = bd.margin_m
-        wc[i] = bd.T[:3, 3]
-        if bd.shape == "box":
-            wbox[i] = True
-            wR[i] = bd.T[:3, :3]
-            wh[i] = np.asarray(bd.size) / 2
-            wrad[i] = float(np.linalg.norm(wh[i]))
-        else:
-            a, b, r, exact = bounding_segment(bd.shape, bd.size, bd.T)
-            wp0[i], wp1[i], wr[i], wexact[i] = a, b, r, exact
-            wrad[i] = float(np.linalg.norm(b - a)) / 2 + r
-    world = dict(p0=wp0, p1=wp1, r=wr, exact=wexact, box=wbox, c=wc, R=wR, h=wh, rad=wrad, margin=wmargin)
-    allowed = np.array([[sc.allowed(m.name, bd.name, attached=False) for bd in sc.bodies] for m in arm], bool).reshape(len(arm), W)
-    return _SceneTables(tuple(arm), world, allowed)
 
 
 def _states(Q) -> np.ndarray:
