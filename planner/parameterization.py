@@ -6,6 +6,8 @@ stage follows.
 
 Path shape: ``planner.path_geometry`` (corners blended within ``max_deviation_rad`` of the
 validated polyline). Near-user limits per body region: ``planner.speed_limits``.
+The constraint objects: ``planner.topp_constraints``; the result (``TimeLaw``, ``TimedTrajectory``)
+and the sampled reference the refinement loop checks: ``planner.time_law``.
 
 Constraints (composable toppra constraint objects):
 - joint velocity and acceleration (``safety_factor`` x limits),
@@ -24,274 +26,22 @@ makes the motion safe is ``planner.verification`` on every 4 ms setpoint actuall
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from functools import cached_property, lru_cache
+from dataclasses import dataclass
 
 import numpy as np
 import toppra.algorithm as ta
-import toppra.constraint as tc
-from toppra.constraint.linear_constraint import canlinear_colloc_to_interpolate
 
-from core.arrays import freeze_arrays
 from core.errors import Infeasible
 
 from .dynamics import Dynamics
 from .kernels import topp
 from .kinematics import Kinematics
 from .path_geometry import GeometricPath, PathOptions, build_path, make_gridpoints
-from .robot_model import N_JOINTS, JointLimits, RobotModel
+from .robot_model import JointLimits, RobotModel
 from .speed_limits import RegionDistanceFn, RegionSpeedLimits, SpeedLimitFn, speed_limit_fn
-
-# Upper bound on the squared path velocity where no Cartesian limit applies (toppra's MAXX).
-_X_UNBOUNDED = 1e4
-
-
-# ---------------------------------------------------------------------------------------------
-# Constraints
-# ---------------------------------------------------------------------------------------------
-class CartesianSpeedConstraint(tc.LinearConstraint):
-    """|v_p| <= v_max(q) for points p fixed in the TCP frame, as a bound on x = s-dot^2.
-
-    v_p = (dp/ds) s-dot, so x <= (v_max / |dp/ds|)^2. The limit and |dp/ds| are evaluated at the
-    gridpoints and at the interval midpoints; each gridpoint takes the strictest value of its two
-    half-intervals, so a region boundary crossed between gridpoints still slows the motion.
-    """
-
-    def __init__(self, speed_limit: SpeedLimitFn, kinematics: Kinematics, points_tcp=((0.0, 0.0, 0.0),)):
-        super().__init__()
-        self.speed_limit = speed_limit
-        self.kin = kinematics
-        self.points = np.atleast_2d(np.asarray(points_tcp, dtype=float))
-        self.dof = N_JOINTS
-        self._format_string = f"    Cartesian speed limit at {len(self.points)} TCP-frame points\n"
-
-    def point_speed_gain(self, path, s: np.ndarray) -> np.ndarray:
-        """max over points of |dp/ds| (m per unit s) at path positions s."""
-        q, qs = path(s), path(s, 1)
-        h = 1e-5 / max(float(np.abs(qs).max()), 1e-9)
-        Pp, Pm = self.points_at(q + h * qs), self.points_at(q - h * qs)
-        return (np.linalg.norm(Pp - Pm, axis=2) / (2 * h)).max(axis=1)
-
-    def points_at(self, Q: np.ndarray) -> np.ndarray:
-        """(N, P, 3) base-frame positions of the points at N states (compiled FK)."""
-        return self.kin.tcp_points_batch(Q, self.points)
-
-    def compute_constraint_params(self, path, gridpoints, *args, **kwargs):
-        g = np.asarray(gridpoints, dtype=float)
-        fine = np.empty(2 * len(g) - 1)
-        fine[0::2], fine[1::2] = g, 0.5 * (g[1:] + g[:-1])
-        vmax = np.asarray(self.speed_limit(path(fine)), dtype=float)
-        gain = self.point_speed_gain(path, fine)
-        xf = np.where(gain > 1e-12, (vmax / np.maximum(gain, 1e-12)) ** 2, _X_UNBOUNDED)
-        xf = np.minimum(xf, _X_UNBOUNDED)
-        return None, None, None, None, None, None, _strictest_per_gridpoint(xf)
-
-
-class CurvatureJerkConstraint(tc.LinearConstraint):
-    """A velocity cap where the path bends, so that the joint jerk the curvature causes stays in budget.
-
-    Joint jerk along a path: q' s''' + 3 q'' s' s'' + q''' s'^3. TOPP-RA cannot bound jerk, but the
-    last two terms are geometric: with |s''| <= u_max(s) = min_i a_i / |q'_i| they are bounded by
-    capping s': |q'''_i| s'^3 <= f3 j_i and 3 |q''_i| s' u_max <= f2 j_i. The first term is the
-    time law's own jerk, left to the follower's smoothing. Evaluated on a 2x refined grid like
-    ``CartesianSpeedConstraint``.
-    """
-
-    def __init__(self, accel: np.ndarray, jerk: np.ndarray, f2: float | None = None, f3: float = 0.3):
-        super().__init__()
-        self.a, self.j = np.asarray(accel, float), np.asarray(jerk, float)
-        self.f2, self.f3 = f2, f3
-        self.dof = N_JOINTS
-        self._format_string = "    curvature jerk cap\n"
-
-    def compute_constraint_params(self, path, gridpoints, *args, **kwargs):
-        g = np.asarray(gridpoints, dtype=float)
-        fine = np.empty(2 * len(g) - 1)
-        fine[0::2], fine[1::2] = g, 0.5 * (g[1:] + g[:-1])
-        q1, q2, q3 = np.abs(path(fine, 1)), np.abs(path(fine, 2)), np.abs(path(fine, 3))
-        u_max = np.min(self.a[None] / np.maximum(q1, 1e-9), axis=1)
-        with np.errstate(divide="ignore"):
-            sd3 = np.min(np.cbrt(self.f3 * self.j[None] / np.maximum(q3, 1e-12)), axis=1)
-            sd_cap = sd3
-            if self.f2:
-                sd_cap = np.minimum(sd_cap, np.min(self.f2 * self.j[None] / (3.0 * np.maximum(q2, 1e-12) * u_max[:, None]), axis=1))
-        xf = np.minimum(sd_cap**2, _X_UNBOUNDED)
-        return None, None, None, None, None, None, _strictest_per_gridpoint(xf)
-
-
-def _strictest_per_gridpoint(xf: np.ndarray) -> np.ndarray:
-    """(G, 2) xbound from values on the refined grid: each gridpoint takes its two half-intervals' min."""
-    padded = np.r_[xf[0], xf, xf[-1]]
-    x_hi = np.minimum(np.minimum(padded[1:-1:2], padded[0:-2:2]), padded[2::2])
-    return np.stack([np.zeros_like(x_hi), x_hi], axis=1)
-
-
-def torque_constraint(dynamics: Dynamics, torque_limit) -> tc.JointTorqueConstraint:
-    """toppra's own torque constraint: three inverse-dynamics callbacks per gridpoint (the reference)."""
-    tau = np.asarray(torque_limit, dtype=float)
-    return tc.JointTorqueConstraint(
-        dynamics.inverse_dynamics,
-        np.stack([-tau, tau], axis=1),
-        np.zeros(N_JOINTS),
-        discretization_scheme=tc.DiscretizationType.Interpolation,
-    )
-
-
-class BatchedTorqueConstraint(tc.LinearConstraint):
-    """toppra's ``JointTorqueConstraint`` (no dry friction, interpolation discretization) with its
-    rows a, b, c from one batched inverse-dynamics call (``Dynamics.torque_rows``)."""
-
-    def __init__(self, dynamics: Dynamics, torque_limit):
-        super().__init__()
-        tau = np.asarray(torque_limit, dtype=float)
-        self.dyn = dynamics
-        self.tau_lim = np.stack([-tau, tau], axis=1)
-        self.dof = N_JOINTS
-        self.identical = True
-        self.set_discretization_type(tc.DiscretizationType.Interpolation)
-        self._format_string = "    Torque limit (batched rows)\n"
-
-    def compute_constraint_params(self, path, gridpoints, *args, **kwargs):
-        g = np.asarray(gridpoints, dtype=float)
-        a, b, c = self.dyn.torque_rows(path(g), path(g, 1), path(g, 2))
-        eye = np.eye(self.dof)
-        F = np.vstack([eye, -eye])
-        h = np.r_[self.tau_lim[:, 1], -self.tau_lim[:, 0]]
-        return canlinear_colloc_to_interpolate(a, b, c, F, h, None, None, g, identical=True)
-
-
-# ---------------------------------------------------------------------------------------------
-# Result
-# ---------------------------------------------------------------------------------------------
-@dataclass(frozen=True, eq=False)
-class TimeLaw:
-    """TOPP-RA's s(t): constant path acceleration ``sdd[i]`` on each interval [t_grid[i], t_grid[i+1]]."""
-
-    gridpoints: np.ndarray  # (G,)
-    sd: np.ndarray  # (G,)
-    sdd: np.ndarray  # (G-1,)
-    t_grid: np.ndarray  # (G,)
-
-    def __post_init__(self):
-        freeze_arrays(self)  # read-only: a frozen result is not changed through its arrays
-
-    @staticmethod
-    def from_velocities(gridpoints: np.ndarray, sd: np.ndarray) -> "TimeLaw":
-        ds = np.diff(gridpoints)
-        avg = sd[1:] + sd[:-1]
-        if np.any(avg <= 0):
-            raise Infeasible("time parameterization stalls (zero path velocity inside the path)", code="parameterization_failed")
-        t = np.r_[0.0, np.cumsum(2.0 * ds / avg)]
-        return TimeLaw(gridpoints, sd, 0.5 * np.diff(sd**2) / ds, t)
-
-    @property
-    def duration(self) -> float:
-        return float(self.t_grid[-1])
-
-    def state(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(s, s-dot, s-ddot) at times t; at rest at s=0 before 0 and at the end after the duration."""
-        return self._state_at(*self._locate(t))
-
-    def integral(self, t) -> np.ndarray:
-        """The integral of s from 0 to t (s held at its end values outside [0, duration])."""
-        return self._integral_at(*self._locate(t))
-
-    def _locate(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(t, interval index, time into that interval) for times t (shared by ``state`` and ``integral``)."""
-        t = np.atleast_1d(np.asarray(t, dtype=float))
-        i = np.clip(np.searchsorted(self.t_grid, t, side="right") - 1, 0, len(self.sdd) - 1)
-        return t, i, np.clip(t, 0.0, self.duration) - self.t_grid[i]
-
-    def _state_at(self, t, i, tau):
-        u = self.sdd[i]
-        s = self.gridpoints[i] + self.sd[i] * tau + 0.5 * u * tau**2
-        sd = np.maximum(self.sd[i] + u * tau, 0.0)
-        before, after = t <= 0.0, t >= self.duration
-        s = np.where(before, self.gridpoints[0], np.where(after, self.gridpoints[-1], s))
-        sd = np.where(before | after, 0.0, sd)
-        u = np.where(before | after, 0.0, u)
-        return s, sd, u
-
-    @cached_property
-    def _cumulative(self) -> np.ndarray:
-        """The integral of s up to each gridpoint time (G,)."""
-        dt = np.diff(self.t_grid)
-        g, v, u = self.gridpoints[:-1], self.sd[:-1], self.sdd
-        return np.r_[0.0, np.cumsum(g * dt + v * dt**2 / 2 + u * dt**3 / 6)]
-
-    def _integral_at(self, t, i, tau):
-        g, v, u = self.gridpoints[:-1], self.sd[:-1], self.sdd
-        cum = self._cumulative
-        mid = cum[i] + g[i] * tau + v[i] * tau**2 / 2 + u[i] * tau**3 / 6
-        T = self.duration
-        return np.where(
-            t <= 0.0, self.gridpoints[0] * t, np.where(t >= T, cum[-1] + self.gridpoints[-1] * (t - T), mid)
-        )
-
-
-@dataclass(frozen=True, eq=False)
-class TimedTrajectory:
-    """A timed path: TOPP-RA's time law, box-filtered over ``smoothing_s`` so that it is C2.
-
-    ``sample(t)`` evaluates q(s_w(t)) with s_w(t) = (1/w) * integral of s over [t - w, t]: the path
-    is unchanged, s_w's acceleration is continuous and its jerk bounded by 2 max|s''| / w. The
-    duration is TOPP-RA's plus w. ``toppra_data`` keeps toppra's ParameterizationData.
-    """
-
-    path: GeometricPath
-    law: TimeLaw
-    smoothing_s: float
-    payload_kg: float
-    limits: JointLimits  # the limits it was made for (before safety factors)
-    safety_factor: float
-    toppra_data: object = field(repr=False)
-    refinements: int = 0  # TOPP-RA re-solves needed to bring the sampled reference inside the limits
-    reference_ratios: dict = field(default_factory=dict)  # peak |value| / limit of the sampled reference
-
-    @property
-    def duration(self) -> float:
-        return self.law.duration + self.smoothing_s
-
-    @property
-    def gridpoints(self) -> np.ndarray:
-        return self.law.gridpoints
-
-    @property
-    def n_gridpoints(self) -> int:
-        return len(self.law.gridpoints)
-
-    def path_state(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(s, s-dot, s-ddot) of the smoothed time law at times t."""
-        t = np.atleast_1d(np.asarray(t, dtype=float))
-        w = self.smoothing_s
-        if w <= 0:
-            return self.law.state(t)
-        now, then = self.law._locate(t), self.law._locate(t - w)
-        s = (self.law._integral_at(*now) - self.law._integral_at(*then)) / w
-        s1, sd1, _ = self.law._state_at(*now)
-        s0, sd0, _ = self.law._state_at(*then)
-        s = np.clip(s, self.gridpoints[0], self.gridpoints[-1])
-        return s, (s1 - s0) / w, (sd1 - sd0) / w
-
-    def sample(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(q, qd, qdd) at times t; shapes (6,) for a scalar t, else (N, 6)."""
-        scalar = np.ndim(t) == 0
-        s, sd, sdd = self.path_state(t)
-        qs = self.path(s, 1)
-        q = self.path(s)
-        qd = qs * sd[:, None]
-        qdd = self.path(s, 2) * (sd**2)[:, None] + qs * sdd[:, None]
-        if scalar:
-            return q[0], qd[0], qdd[0]
-        return q, qd, qdd
-
-    @property
-    def start(self) -> np.ndarray:
-        return self.path(self.gridpoints[0])
-
-    @property
-    def goal(self) -> np.ndarray:
-        return self.path(self.gridpoints[-1])
+from .time_law import TimeLaw, TimedTrajectory, _Reference, _unchanged_samples  # noqa: F401  (tests read the reference here)
+from .topp_constraints import (X_UNBOUNDED, BatchedTorqueConstraint, CartesianSpeedConstraint, CurvatureJerkConstraint,
+                               ExtraSpeedCap, joint_constraints, torque_constraint)
 
 
 @dataclass(frozen=True)
@@ -314,19 +64,6 @@ class ParameterizationOptions:
     # segment, TOPP-RA's passes compiled (planner.kernels.topp). False: toppra's own solver with
     # its per-gridpoint pinocchio callbacks on every re-solve (the reference; same profile).
     compiled: bool = True
-
-
-class ExtraSpeedCap(tc.LinearConstraint):
-    """A plain bound x_i <= cap_i on s-dot^2 per gridpoint (the refinement loop's slow-downs)."""
-
-    def __init__(self, cap: np.ndarray):
-        super().__init__()
-        self.cap = np.asarray(cap, dtype=float)
-        self.dof = N_JOINTS
-        self._format_string = "    refinement caps\n"
-
-    def compute_constraint_params(self, path, gridpoints, *args, **kwargs):
-        return None, None, None, None, None, None, np.stack([np.zeros_like(self.cap), self.cap], axis=1)
 
 
 def parameterize(
@@ -376,7 +113,7 @@ def parameterize(
     cart = CartesianSpeedConstraint(lambda Q: ks * vfn(Q), kin, options.speed_points_tcp)
     # The Cartesian bound is evaluated once: the distance function is the expensive part.
     constraints: list = [
-        *_joint_constraints(tuple(k * lim["velocity"]), tuple(k * lim["acceleration"])),
+        *joint_constraints(tuple(k * lim["velocity"]), tuple(k * lim["acceleration"])),
         ExtraSpeedCap(cart.compute_constraint_params(path, grid)[-1][:, 1]),
     ]
     if options.torque:
@@ -385,7 +122,7 @@ def parameterize(
     if options.jerk_aware:
         constraints.append(CurvatureJerkConstraint(k * lim["acceleration"], lim["jerk"]))
     solver = _CompiledSolver(constraints, path, grid) if options.compiled else _ToppraSolver(constraints, path, grid)
-    caps = np.full(len(grid), _X_UNBOUNDED)
+    caps = np.full(len(grid), X_UNBOUNDED)
     margins = dict(options.reference_margin)
 
     ref = None
@@ -398,16 +135,6 @@ def parameterize(
             break
         caps = _tighten(caps, law, traj, t_check, factor_t, w)
     return TimedTrajectory(path, law, w, float(payload_kg), limits, k, data, it, ratios)
-
-
-@lru_cache(maxsize=32)
-def _joint_constraints(velocity: tuple, acceleration: tuple) -> tuple:
-    """toppra's joint velocity and acceleration constraints (stateless; built once per limits:
-    their constructors format the limits into a description, which costs more than a solve)."""
-    return (
-        tc.JointVelocityConstraint(np.asarray(velocity)),
-        tc.JointAccelerationConstraint(np.asarray(acceleration), discretization_scheme=tc.DiscretizationType.Interpolation),
-    )
 
 
 def _parameterization_failed(code) -> Infeasible:
@@ -465,61 +192,6 @@ class _CompiledSolver:
             raise _parameterization_failed(data.return_code)
         data.sd_vec, data.sdd_vec = np.sqrt(xs), us
         return _law(self.grid, data.sd_vec), data
-
-
-@dataclass(eq=False)
-class _Reference:
-    """The smoothed reference of one TOPP-RA solve sampled every ``check_dt``: times t (N,), q, qd,
-    qdd (N, 6), torques (N, 6) or None, the Cartesian constraint's points P (N, P, 3), and the speed
-    limit at each state where it was evaluated (``vq``, NaN elsewhere)."""
-
-    law: TimeLaw
-    dt: float
-    t: np.ndarray
-    q: np.ndarray
-    qd: np.ndarray
-    qdd: np.ndarray
-    tau: np.ndarray | None
-    P: np.ndarray
-    vq: np.ndarray
-
-    @staticmethod
-    def sample(traj: "TimedTrajectory", dyn: Dynamics | None, cart: CartesianSpeedConstraint, dt: float,
-               prev: "_Reference | None") -> "_Reference":
-        """Sample ``traj``; the samples a refinement did not change are taken from ``prev`` (same values)."""
-        t = np.arange(0.0, traj.duration + dt, dt)
-        keep = _unchanged_samples(prev, traj.law, t)
-        tn = t[keep:]
-        q, qd, qdd = traj.sample(tn) if tn.size else (np.zeros((0, N_JOINTS)),) * 3
-        tau = dyn.inverse_dynamics_batch(q, qd, qdd) if dyn is not None and tn.size else np.zeros((len(tn), N_JOINTS))
-        P = cart.points_at(q) if tn.size else np.zeros((0, len(cart.points), 3))
-        vq = np.full(len(tn), np.nan)
-        if keep:
-            q, qd, qdd, P = (np.concatenate([old[:keep], new]) for old, new in ((prev.q, q), (prev.qd, qd), (prev.qdd, qdd), (prev.P, P)))
-            vq = np.r_[prev.vq[:keep], vq]
-            if dyn is not None:
-                tau = np.concatenate([prev.tau[:keep], tau])
-        return _Reference(traj.law, dt, t, q, qd, qdd, tau if dyn is not None else None, P, vq)
-
-
-def _unchanged_samples(prev: _Reference | None, law: TimeLaw, t: np.ndarray) -> int:
-    """How many leading samples at times t of the re-solved ``law`` equal ``prev``'s bit for bit.
-
-    The smoothed sample at t reads the time law on [t - w, t] only, through the gridpoint times,
-    velocities and accelerations of the intervals before t (and prefix sums of them). If the first
-    velocity that changed is sd[m], the gridpoint times t_grid[..m-1] and the accelerations of the
-    intervals before m-1 are the previous ones: every sample before t_grid[m-1] is computed from the
-    same numbers in the same order."""
-    if prev is None or len(prev.law.sd) != len(law.sd) or not np.array_equal(prev.law.gridpoints, law.gridpoints):
-        return 0
-    changed = np.flatnonzero(prev.law.sd != law.sd)
-    if changed.size == 0:
-        keep = min(len(t), len(prev.t))
-    elif changed[0] < 2:
-        return 0
-    else:
-        keep = min(int(np.searchsorted(t, law.t_grid[changed[0] - 1], side="left")), len(prev.t))
-    return keep if np.array_equal(t[:keep], prev.t[:keep]) else 0
 
 
 def _speed_ratios(v: np.ndarray, q: np.ndarray, vfn: SpeedLimitFn, v_range: tuple[float, float], margin: float,
@@ -593,7 +265,7 @@ def _tighten(caps, law: TimeLaw, traj: TimedTrajectory, t, factor, w) -> np.ndar
     hi = np.clip(np.searchsorted(g, s_hi, side="right"), 0, len(g) - 1)
     for a, b, f in zip(lo, hi, factor[over]):
         caps[a : b + 1] = np.minimum(caps[a : b + 1], f * x_now[a : b + 1])
-    caps[0] = caps[-1] = _X_UNBOUNDED  # rest at both ends is set by toppra itself
+    caps[0] = caps[-1] = X_UNBOUNDED  # rest at both ends is set by toppra itself
     return caps
 
 

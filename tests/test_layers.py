@@ -110,3 +110,13 @@ def test_no_import_inside_a_function_hides_a_cycle():
     assert not _cycles(mods, succ)
     # the check finds one: planner.api importing the feasibility package, which stands on planner.api
     assert _cycles(mods, {**succ, "planner.api": succ.get("planner.api", set()) | {"planner.feasibility"}})
+
+
+MAX_PLANNER_MODULE_LINES = 600  # issue 18: a planner module over this holds more than one concern
+
+
+def test_no_planner_module_is_over_600_lines():
+    sizes = {str(p.relative_to(ROOT)): len(p.read_text().splitlines()) for p in (ROOT / "planner").rglob("*.py")}
+    assert any(p.startswith("planner/kernels/") for p in sizes)  # the walk reaches the kernels too
+    over = {p: n for p, n in sizes.items() if n > MAX_PLANNER_MODULE_LINES}
+    assert not over, f"split these by concern: {over}"
