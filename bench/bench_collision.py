@@ -91,9 +91,9 @@ def run(scene: str = "default", seconds: float = 2.0, seed: int = 0, compiled: b
 
 
 def jit_seconds() -> dict:
-    """Seconds for a fresh process to import and warm the geometry kernels: with an empty numba
-    cache (cold JIT), then again on the cache that run wrote (warm)."""
-    code = "import time; t = time.perf_counter(); import planner.kernels.geometry as g; g.warm(); print(time.perf_counter() - t)"
+    """Seconds for a fresh process to import and warm every kernel module (what `make warm` runs): with
+    an empty numba cache (cold JIT), then again on the cache that run wrote (warm)."""
+    code = "import time; t = time.perf_counter(); import planner.kernels as k; k.warm(); print(time.perf_counter() - t)"
     out = {}
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache}
