@@ -8,7 +8,8 @@ The page never talks to zenoh. It talks to this app:
   queryable; it never waits behind a plan request (plans run in another pool, and the service
   answers ``stop`` outside its planning workers).
 - ``POST /api/select`` ``{"adl": id | "rest"}``, ``POST /api/execute`` ``{"plan_id"}``,
-  ``POST /api/back``, ``GET /api/preview/<plan_id>``, ``GET /api/state``.
+  ``POST /api/back``, ``POST /api/clear_fault`` (the arm's latched fault, once it is at rest),
+  ``GET /api/preview/<plan_id>``, ``GET /api/state``.
 
 Safety: while the arm moves, the app watches the page. If no page is connected, or no heartbeat
 arrived for ``heartbeat_s`` (the user lost their STOP button), it sends ``stop`` to the service. If
@@ -162,6 +163,10 @@ def create_app(backend: Backend, allowed_origins: set[str] | None = None, token:
         reply = backend.back()
         return JSONResponse(reply, status_code=200 if reply.get("ok") else 409)
 
+    async def clear_fault(request: Request):
+        reply = await asyncio.to_thread(backend.clear_fault)
+        return JSONResponse(reply, status_code=200 if reply.get("ok") else 409)
+
     async def get_preview(request: Request):
         pv = backend.preview(request.path_params["plan_id"])
         if pv is None:
@@ -228,6 +233,7 @@ def create_app(backend: Backend, allowed_origins: set[str] | None = None, token:
         Route("/api/select", guarded(select), methods=["POST"]),
         Route("/api/execute", guarded(execute), methods=["POST"]),
         Route("/api/back", guarded(back), methods=["POST"]),
+        Route("/api/clear_fault", guarded(clear_fault), methods=["POST"]),
         WebSocketRoute("/ws", ws),
         Mount("/static", StaticFiles(directory=STATIC), name="static"),
     ]

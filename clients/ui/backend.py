@@ -4,14 +4,16 @@ It holds the zenoh client of the service (opened lazily, re-opened after a run o
 retried for a moment after a refusal), a monitor thread that polls the service every ``poll_s``
 (the watchdog's clock), a STOP thread pool of its own (STOP never waits behind a plan) and a work
 pool for plans. Everything that happens becomes an event for ``transition``; what a transition
-asks for (``PlanTask``, ``SafetyStop``, ``CheckFeasibility``) is done here. Pages are told of every
-change of what they show.
+asks for (``PlanTask``, ``SafetyStop``, ``CheckFeasibility``, ``ClearFault``) is done here. Pages are told
+of every change of what they show. The arm controllers' state stream (``adl/<arm>/state/<arm_id>``) is
+watched for their latched fault: each change of it is an ``ArmReported`` event.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import logging
 import threading
 import time
@@ -30,6 +32,7 @@ from .words import detail_rows, plain_title, plan_note, reason_text
 log = logging.getLogger("adl_motion.ui")
 STATUS_FAILS_TO_REOPEN = 10  # polls failed in a row: reopen the session (the service may have restarted)
 MAX_PREVIEWS = 5
+CLEAR_TIMEOUT_S = 3.0  # the arm answers a clear-fault request between two 4 ms cycles
 
 
 class Backend:
@@ -52,6 +55,8 @@ class Backend:
         self._listeners: set[tuple[asyncio.AbstractEventLoop, asyncio.Event]] = set()
         self._feas_thread: threading.Thread | None = None
         self._previews: dict[str, dict] = {}
+        self._arm_faults: dict[str, str | None] = {}  # arm id -> its fault as last reported (JSON), None: no fault
+        self._clear_future = None
         self._monitor = threading.Thread(target=self._monitor_loop, name="ui-monitor", daemon=True)
 
     # -- the state machine ---------------------------------------------------------------------
@@ -70,6 +75,8 @@ class Backend:
                 self._stop_pool.submit(self._stop_call, eff.reason)
             elif isinstance(eff, S.CheckFeasibility):
                 self._start_feasibility()
+            elif isinstance(eff, S.ClearFault):
+                self._clear_future = self._work_pool.submit(self._clear_fault_job, eff.arm_id)
         if shown:
             self.changed()
         return tr
@@ -129,6 +136,7 @@ class Backend:
                     unreachable = True
                 else:
                     c.subscribe_status(lambda ev: self.dispatch(S.ServiceEvent(ev)))
+                    c.session.declare_subscriber(c.keys.state, self._on_arm_state)  # closed with the session
                     self._client, unreachable = c, False
             else:
                 unreachable = False
@@ -146,6 +154,21 @@ class Backend:
                 with contextlib.suppress(Exception):
                     c.close()
             threading.Thread(target=close, daemon=True).start()
+
+    def _on_arm_state(self, sample) -> None:
+        """An arm state (250 Hz, a zenoh thread): an event only when the arm's fault changes."""
+        try:
+            doc = json.loads(sample.payload.to_bytes())
+            arm_id, in_fault = str(doc["arm_id"]), doc.get("mode") == "fault"
+        except (ValueError, KeyError, TypeError):
+            return  # the service validates and counts invalid states; the page only looks for faults
+        fault = doc.get("fault") if isinstance(doc.get("fault"), dict) else {}
+        seen = json.dumps(fault, sort_keys=True) if in_fault else None
+        with self.lock:
+            if arm_id in self._arm_faults and self._arm_faults[arm_id] == seen:
+                return
+            self._arm_faults[arm_id] = seen
+        self.dispatch(S.ArmReported(arm_id, fault if in_fault else None))
 
     # -- monitor: the poll that drives the watchdog -------------------------------------------
     def _monitor_loop(self) -> None:
@@ -288,6 +311,27 @@ class Backend:
                 if e.code not in ("executing", "arm_moving") or time.monotonic() > end:
                     raise
                 time.sleep(0.1)
+
+    def clear_fault(self) -> dict:
+        """Clear the arm's fault (the page's confirmed request): the arm's reply, or the refusal in plain words."""
+        tr = self.dispatch(S.ClearFaultRequested())
+        if tr.refusal is not None:
+            return tr.refusal
+        return self._clear_future.result(timeout=CLEAR_TIMEOUT_S + 5.0)
+
+    def _clear_fault_job(self, arm_id: str) -> dict:
+        try:
+            c = self.client(force=True)
+            if c is None:
+                raise ServiceUnavailable("no connection to the service")
+            reply = c.clear_fault(arm_id, timeout=CLEAR_TIMEOUT_S)
+        except ServiceError as e:
+            log.info("clear fault of %s refused: [%s] %s", arm_id, e.code, e.message)
+            self.dispatch(S.ClearFaultFailed(e.code, e.message, dict(e.detail or {})))
+            return error_dict(e.code, reason_text(e.code, e.detail), **(e.detail or {}))
+        log.warning("fault of %s cleared from the page: %s", arm_id, reply.get("cleared"))
+        self.dispatch(S.ClearFaultDone(reply))
+        return reply
 
     def back(self) -> dict:
         return self.dispatch(S.Back()).refusal or {"ok": True}

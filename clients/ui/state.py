@@ -9,7 +9,13 @@ ADLs' feasibility).
 
 Phases: ``choose`` -> (select) ``planning`` -> ``preview`` | ``plan_failed``; ``preview`` ->
 (started) ``executing`` -> (STOP, a safety stop) ``stopping`` -> (the service's terminal event)
-``finished``; ``back`` returns to ``choose`` from any phase but ``executing`` and ``stopping``.
+``finished``; ``back`` returns to ``choose`` from any phase but ``executing``, ``stopping`` and ``fault``.
+
+Arm fault: the arm controller latches a fault (a setpoint it refused; its state's ``fault`` says why)
+until a clear-fault request. Seen while the arm is not moving (``ArmReported``), or at the end of the
+motion it stopped, -> ``fault``: the reason in plain words, nothing can be chosen; ``ClearFaultRequested``
+-> ``ClearFault`` (the arm refuses while it still moves) -> ``ClearFaultDone`` -> ``choose`` (the arm
+holds where it stands), or ``ClearFaultFailed`` -> ``fault`` with the refusal in plain words.
 
 Safety (the watchdog, evaluated on every poll of the service while the arm moves): no page
 connected or no page heartbeat for ``heartbeat_s`` (the user lost their STOP button), or the arm
@@ -27,9 +33,10 @@ import numpy as np
 
 from clients.client import TERMINAL_EVENTS
 from core.arm import HOME
+from service.config import DEFAULT_ARM_ID
 from core.errors import error_dict
 
-from .words import outcome_text, reason_text
+from .words import detail_rows, fault_text, outcome_text, reason_text
 
 AT_REST_RAD = 0.01  # the arm within this of HOME on every joint is at rest
 ARM_STALE_MS = 500.0  # an arm state older than this: the arm is not connected
@@ -48,6 +55,7 @@ class Phase(StrEnum):
     EXECUTING = "executing"
     STOPPING = "stopping"
     FINISHED = "finished"
+    FAULT = "fault"
 
 
 MOVING = frozenset({Phase.EXECUTING, Phase.STOPPING})
@@ -90,6 +98,10 @@ class UiState:
     arm_state: str = "unknown"
     pages: int = 0  # pages connected
     last_hb: float = 0.0  # monotonic s of the last page heartbeat
+    arm_id: str | None = None  # the arm controller the service reports (whose fault is shown and cleared)
+    arm_fault: dict | None = None  # the arm's latched fault (its state's ``fault``; {} if it gives no facts)
+    clearing: dict | None = None  # the clear-fault request: {"status": "clearing"} or its refusal in words
+    notice: dict | None = None  # {"heading", "text"} on the task list after a fault was cleared
 
 
 # -- events -----------------------------------------------------------------------------------------
@@ -179,6 +191,32 @@ class PageClosed:
 
 
 @dataclass(frozen=True)
+class ArmReported:
+    """The arm controller's fault changed in its state stream: ``fault`` is its state's ``fault`` while
+    its mode is ``fault`` ({} when it gives no facts), None when it is not in fault."""
+
+    arm_id: str
+    fault: dict | None
+
+
+@dataclass(frozen=True)
+class ClearFaultRequested:
+    pass
+
+
+@dataclass(frozen=True)
+class ClearFaultDone:
+    reply: dict  # the arm's reply: {"ok", "arm_id", "mode", "q", "cleared"}
+
+
+@dataclass(frozen=True)
+class ClearFaultFailed:
+    code: str
+    message: str
+    detail: dict
+
+
+@dataclass(frozen=True)
 class Checked:
     """An ADL's feasibility, found by planning it through the service."""
 
@@ -201,6 +239,11 @@ class SafetyStop:
 @dataclass(frozen=True)
 class CheckFeasibility:
     pass
+
+
+@dataclass(frozen=True)
+class ClearFault:
+    arm_id: str
 
 
 @dataclass(frozen=True)
@@ -228,7 +271,53 @@ def at_rest(s: UiState) -> bool | None:
 
 
 def _cleared(s: UiState, phase: Phase, **kw) -> UiState:
+    kw = {"notice": None, **kw}
     return replace(s, phase=phase, task=None, plan=None, message=None, result=None, execution=None, **kw)
+
+
+def _to_fault(s: UiState) -> UiState:
+    """The fault screen; a motion's outcome (``result``) stays to say what was stopped, a plan in
+    progress is dropped (it no longer starts where the arm is)."""
+    return replace(s, phase=Phase.FAULT, gen=s.gen + 1, task=None, plan=None, message=None, clearing=None, notice=None)
+
+
+def _fault_gone(s: UiState, heading: str) -> UiState:
+    return _cleared(s, Phase.CHOOSE, gen=s.gen + 1, arm_fault=None, clearing=None, notice={
+        "heading": heading, "text": "The arm is holding where it stands and can move again. Choose a task: it is "
+                                    "planned from where the arm is now."})
+
+
+def _arm_reported(s: UiState, e: ArmReported) -> Transition:
+    if s.arm_id is not None and e.arm_id != s.arm_id:
+        return Transition(s)  # another arm's state: not the one this page drives
+    if e.fault is not None:
+        s = replace(s, arm_id=e.arm_id, arm_fault=e.fault)
+        # while the arm moves, the service aborts the motion; its end shows the fault (``_finish``)
+        return Transition(s if s.phase in MOVING or s.phase == Phase.FAULT else _to_fault(s))
+    if s.phase != Phase.FAULT:
+        return Transition(replace(s, arm_id=e.arm_id, arm_fault=None))
+    if (s.clearing or {}).get("status") == "clearing":
+        return Transition(s)  # this page's request: its reply ends the fault screen
+    return Transition(_fault_gone(replace(s, arm_id=e.arm_id), "The fault was cleared"))  # by another page, or the CLI
+
+
+def _clear_requested(s: UiState) -> Transition:
+    if s.phase in MOVING:
+        return Transition(s, refusal=error_dict("executing", reason_text("executing")))
+    if s.phase != Phase.FAULT:
+        return Transition(s, refusal=error_dict("arm_not_in_fault", reason_text("arm_not_in_fault")))
+    if (s.clearing or {}).get("status") == "clearing":
+        return Transition(s, refusal=error_dict("busy", "The fault is being cleared. Wait a moment."))
+    return Transition(replace(s, clearing={"status": "clearing"}), (ClearFault(s.arm_id or DEFAULT_ARM_ID),))
+
+
+def _clear_failed(s: UiState, e: ClearFaultFailed) -> Transition:
+    if s.phase != Phase.FAULT:
+        return Transition(s)
+    if e.code == "arm_not_in_fault":  # the arm itself says so: nothing is latched any more
+        return Transition(_fault_gone(s, "The arm has no fault any more"))
+    return Transition(replace(s, clearing={"status": "refused", "code": e.code, "text": reason_text(e.code, e.detail),
+                                           "details": e.message, "facts": detail_rows(e.code, e.detail)}))
 
 
 def _finish(s: UiState, ev: dict) -> UiState:
@@ -238,7 +327,7 @@ def _finish(s: UiState, ev: dict) -> UiState:
     ex = s.execution
     if ex is not None and ev.get("event") == "done":
         ex = replace(ex, fraction=1.0)
-    return replace(s, phase=Phase.FINISHED, execution=ex,
+    return replace(s, phase=Phase.FAULT if s.arm_fault is not None else Phase.FINISHED, execution=ex, clearing=None,
                    result={"event": ev.get("event"), "heading": heading, "text": text, "reason": ev.get("reason")})
 
 
@@ -251,6 +340,8 @@ def _safety_stop(s: UiState, reason: str) -> Transition:
 def _select(s: UiState, e: Select) -> Transition:
     if s.phase in MOVING:
         return Transition(s, refusal=error_dict("executing", reason_text("executing")))
+    if s.phase == Phase.FAULT:
+        return Transition(s, refusal=error_dict("arm_fault", reason_text("arm_fault")))
     if e.adl_id == "rest":
         task = {"id": "rest", "title": "Move the arm back to rest", "kind": "rest"}
     else:
@@ -288,6 +379,7 @@ def _polled(s: UiState, e: Polled) -> Transition:
         if not s.service_ok:
             effects.append(CheckFeasibility())  # the service (back): check what is not known yet
         s = replace(s, service_ok=True, service_text=CONNECTED, service_lost_at=None, arm_ok=arm_ok,
+                    arm_id=a.get("arm_id") or s.arm_id,
                     arm_q=tuple(a["q"]) if arm_ok and a.get("q") is not None else None, arm_state=st.get("state", "unknown"))
     elif not e.connected or e.failures >= 2:
         s = replace(s, service_ok=False, service_text=NOT_CONNECTED, arm_ok=False,
@@ -348,6 +440,8 @@ def transition(s: UiState, e: Any) -> Transition:
     if isinstance(e, Back):
         if s.phase in MOVING:
             return Transition(s, refusal=error_dict("executing", reason_text("executing")))
+        if s.phase == Phase.FAULT:
+            return Transition(s, refusal=error_dict("arm_fault", reason_text("arm_fault")))
         return Transition(_cleared(s, Phase.CHOOSE, gen=s.gen + 1))
     if isinstance(e, StopPressed):
         return Transition(replace(s, phase=Phase.STOPPING) if s.phase == Phase.EXECUTING else s)
@@ -362,6 +456,14 @@ def transition(s: UiState, e: Any) -> Transition:
     if isinstance(e, PageClosed):
         s = replace(s, pages=max(0, s.pages - 1))
         return _safety_stop(s, "ui safety stop: screen closed") if s.pages == 0 else Transition(s)
+    if isinstance(e, ArmReported):
+        return _arm_reported(s, e)
+    if isinstance(e, ClearFaultRequested):
+        return _clear_requested(s)
+    if isinstance(e, ClearFaultDone):
+        return Transition(_fault_gone(s, "The fault is cleared") if s.phase == Phase.FAULT else s)
+    if isinstance(e, ClearFaultFailed):
+        return _clear_failed(s, e)
     if isinstance(e, Checked):
         return Transition(replace(s, adls=tuple({**a, **e.update} if a["id"] == e.adl_id else a for a in s.adls)))
     raise TypeError(f"not a UI event: {e!r}")
@@ -396,5 +498,19 @@ def view(s: UiState, live: dict | None = None) -> dict:
         "result": s.result,
         "live": live,
         "heartbeat_s": s.heartbeat_s,
+        "fault": _fault_view(s),
+        "notice": s.notice,
     }
+
+
+def _fault_view(s: UiState) -> dict | None:
+    """The arm's fault as the page shows it: the reason in words; for a helper the controller's facts
+    (the engineer's sentence apart) and the clear request's progress or refusal."""
+    if s.phase != Phase.FAULT:
+        return None
+    f = s.arm_fault or {}
+    facts = {k: v for k, v in f.items() if k not in ("code", "reason")}
+    return {"arm_id": s.arm_id, "text": fault_text(f), "code": f.get("code", "arm_fault"),
+            "facts": detail_rows(str(f.get("code", "arm_fault")), facts), "details": str(f.get("reason", "")),
+            "clearing": s.clearing}
 

@@ -67,6 +67,8 @@ REASONS = {
     "unknown_adl": "This task is not known to the arm service.",
     "invalid_request": "The request was not understood by the arm service.",
     "internal_error": "Something went wrong inside the arm service.",
+    "arm_fault": "The arm has a fault. A helper can clear it on this screen; then choose the task again.",
+    "arm_not_in_fault": "The arm has no fault to clear.",
 }
 
 
@@ -112,6 +114,28 @@ def outcome_text(event: dict) -> tuple[str, str]:
         code = str(event.get("reason") or "")
         return "Stopped for safety", ABORT_REASONS.get(code, "The motion was stopped for safety. The arm is holding still.")
     return "Finished", "The motion has ended."
+
+
+# Why the arm controller latched its fault (its state's ``fault.check``), in the user's words.
+FAULT_CHECKS = {
+    "jump": "The arm was sent a position too far from where it was, so it stopped itself.",
+    "position_limit": "The arm was sent a position beyond one of its joints' limits, so it stopped itself.",
+    "velocity_limit": "The arm was asked to turn a joint too fast, so it stopped itself.",
+    "non_finite": "The arm was sent a command it could not read, so it stopped itself.",
+}
+FAULT_HOLD = "It is holding where it stands and will not move until its fault is cleared."
+
+
+def fault_text(fault: dict) -> str:
+    """An arm controller's latched fault (its state's ``fault``: ``code``, ``check``, ``joint``,
+    ``mode_before``...) in plain words; a fault without facts (a controller that does not say) too."""
+    check = fault.get("check")
+    if check == "jump" and fault.get("mode_before") in ("stopping", "idle"):
+        # the watchdog's case: the commands paused, the arm stopped, the commands resumed where they were
+        text = "The commands to the arm paused, so it stopped itself; the next command was too far from where it stood."
+    else:
+        text = FAULT_CHECKS.get(check, "The arm reported a fault and stopped itself.")
+    return f"{text} {FAULT_HOLD}"
 
 
 def step_text(label: str) -> str:
@@ -184,6 +208,8 @@ def _fact_value(key: str, v) -> str:
     if isinstance(v, dict):
         return "; ".join(f"{k}: {_fact_value(k, x)}" for k, x in v.items())
     if isinstance(v, float):
+        if key.endswith("_rad_s"):
+            return f"{math.degrees(v):.1f}°/s"
         if key.endswith("_m"):
             return f"{v * 1000:.0f} mm"
         if key.endswith("_rad"):
@@ -202,6 +228,6 @@ def detail_rows(code: str, detail: dict | None) -> list[list[str]]:
     for k, v in (detail or {}).items():
         if k in ("fix",):
             continue
-        name = re.sub(r"_(m|rad|kg|nm|s|mps)$", "", k).replace("_", " ")
+        name = re.sub(r"_(rad_s|m|rad|kg|nm|s|mps)$", "", k).replace("_", " ")
         rows.append([name, _fact_value(k, v)])
     return rows[:10]

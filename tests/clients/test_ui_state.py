@@ -12,6 +12,7 @@ import pytest
 
 from clients.ui import state as S
 from clients.ui.state import Phase
+from clients.ui.words import fault_text, reason_text
 
 ADLS = ({"id": "a", "title": "Task A", "paper_title": "A", "table1_no": 1, "paper_verdict": None, "status": "feasible"},
         {"id": "b", "title": "Task B", "paper_title": "B", "table1_no": 2, "paper_verdict": None, "status": "infeasible",
@@ -23,6 +24,9 @@ BASE = S.UiState(ADLS, heartbeat_s=2.0, service_ok=True, arm_ok=True, pages=1, l
 PREVIEW = replace(BASE, phase=Phase.PREVIEW, gen=3, task={"id": "a"}, plan={"plan_id": "p1", "duration_s": 4.0})
 MOVING = replace(BASE, phase=Phase.EXECUTING, execution=EX)
 STOPPING = replace(MOVING, phase=Phase.STOPPING)
+FAULT = {"code": "setpoint_rejected", "check": "jump", "joint": 6, "reason": "joint6 jumps 0.3 rad", "mode_before": "stopping"}
+FAULTED = replace(BASE, phase=Phase.FAULT, arm_id="arm0", arm_fault=FAULT)
+CLEARING = replace(FAULTED, clearing={"status": "clearing"})
 
 
 def st(state="following", arm=ARM):
@@ -75,6 +79,34 @@ TABLE = [
      (S.CheckFeasibility,), None),
     ("a page closed while moving: safety stop", MOVING, S.PageClosed(), Phase.STOPPING, (S.SafetyStop,), None),
     ("one of two pages closed: the motion goes on", replace(MOVING, pages=2), S.PageClosed(), Phase.EXECUTING, (), None),
+    # the arm's latched fault and its clear
+    ("a fault at rest: the fault screen", BASE, S.ArmReported("arm0", FAULT), Phase.FAULT, (), None),
+    ("a fault while planning: the plan is dropped", replace(BASE, phase=Phase.PLANNING, gen=3), S.ArmReported("arm0", FAULT),
+     Phase.FAULT, (), None),
+    ("a fault without facts is a fault", BASE, S.ArmReported("arm0", {}), Phase.FAULT, (), None),
+    ("another arm's fault is not this page's", replace(BASE, arm_id="arm1"), S.ArmReported("arm0", FAULT), Phase.CHOOSE,
+     (), None),
+    ("a fault while moving: the motion ends first", MOVING, S.ArmReported("arm0", FAULT), Phase.EXECUTING, (), None),
+    ("the motion aborted by the fault: the fault screen", replace(MOVING, arm_fault=FAULT),
+     S.ServiceEvent({"execution_id": "e1", "event": "aborted", "reason": "arm_fault"}), Phase.FAULT, (), None),
+    ("after the motion's end, the fault", replace(BASE, phase=Phase.FINISHED, result={"event": "aborted"}),
+     S.ArmReported("arm0", FAULT), Phase.FAULT, (), None),
+    ("no task while in fault", FAULTED, S.Select("a"), Phase.FAULT, (), "arm_fault"),
+    ("no move to rest while in fault", FAULTED, S.Select("rest"), Phase.FAULT, (), "arm_fault"),
+    ("no way back from the fault", FAULTED, S.Back(), Phase.FAULT, (), "arm_fault"),
+    ("clear requested", FAULTED, S.ClearFaultRequested(), Phase.FAULT, (S.ClearFault,), None),
+    ("a second clear while the first runs", CLEARING, S.ClearFaultRequested(), Phase.FAULT, (), "busy"),
+    ("no clear without a fault", BASE, S.ClearFaultRequested(), Phase.CHOOSE, (), "arm_not_in_fault"),
+    ("no clear while moving", replace(MOVING, arm_fault=FAULT), S.ClearFaultRequested(), Phase.EXECUTING, (), "executing"),
+    ("cleared: back to the tasks", CLEARING, S.ClearFaultDone({"ok": True, "cleared": FAULT}), Phase.CHOOSE, (), None),
+    ("refused: the fault stays", CLEARING, S.ClearFaultFailed("arm_moving", "still stopping", {"max_qd_rad_s": 0.2}),
+     Phase.FAULT, (), None),
+    ("the arm says it has no fault: back to the tasks", CLEARING, S.ClearFaultFailed("arm_not_in_fault", "m", {"mode": "idle"}),
+     Phase.CHOOSE, (), None),
+    ("the state without the fault before this page's reply: wait for it", CLEARING, S.ArmReported("arm0", None),
+     Phase.FAULT, (), None),
+    ("cleared elsewhere (the CLI): back to the tasks", FAULTED, S.ArmReported("arm0", None), Phase.CHOOSE, (), None),
+    ("a late clear reply outside the fault changes nothing", BASE, S.ClearFaultDone({"ok": True}), Phase.CHOOSE, (), None),
 ]
 
 
@@ -123,7 +155,9 @@ def test_the_service_idle_after_the_start_ends_the_motion_and_a_lost_service_say
 EVENTS = [S.Select("a"), S.Select("rest"), S.PlanReady(3, {"plan_id": "p1"}), S.PlanFailed(3, {}), S.ExecuteRequested("p1"),
           S.ExecuteFailed({}), S.Started("e1", "p1", 4.0, "table", T0), S.ServiceEvent({"execution_id": "e1", "event": "done"}),
           S.Back(), S.StopPressed(), S.Polled(T0 + 9, st(), True), S.Polled(T0 + 9, None, False), S.ServiceUnreachable(),
-          S.Heartbeat(T0 + 1), S.PageOpened(T0 + 1), S.PageClosed(), S.Checked("a", {"status": "infeasible"})]
+          S.Heartbeat(T0 + 1), S.PageOpened(T0 + 1), S.PageClosed(), S.Checked("a", {"status": "infeasible"}),
+          S.ArmReported("arm0", FAULT), S.ArmReported("arm0", None), S.ClearFaultRequested(), S.ClearFaultDone({"ok": True}),
+          S.ClearFaultFailed("arm_moving", "m", {})]
 
 
 @pytest.mark.parametrize("phase", list(Phase))
@@ -140,3 +174,30 @@ def test_every_event_in_every_phase(phase):
             assert tr.state.phase in S.MOVING or tr.state.phase is Phase.FINISHED
     with pytest.raises(TypeError):
         S.transition(s0, "stop")
+
+
+def test_the_fault_in_words_its_clear_and_the_notice():
+    s = S.transition(replace(BASE, phase=Phase.PREVIEW, gen=3, plan={"plan_id": "p1"}), S.ArmReported("arm0", FAULT)).state
+    assert s.plan is None and s.gen == 4  # the preview's plan starts where the arm no longer is
+    v = S.view(s)["fault"]
+    assert v["arm_id"] == "arm0" and v["text"] == fault_text(FAULT) and v["details"] == FAULT["reason"]
+    assert v["facts"][0] == ["reason", "setpoint_rejected"] and ["joint", "6"] in v["facts"] and v["clearing"] is None
+    assert "holding where it stands" in v["text"] and "paused" in v["text"]
+    tr = S.transition(s, S.ClearFaultRequested())
+    assert tr.effects == (S.ClearFault("arm0"),) and S.view(tr.state)["fault"]["clearing"] == {"status": "clearing"}
+    refused = S.transition(tr.state, S.ClearFaultFailed("arm_moving", "still stopping", {"max_qd_rad_s": 0.2})).state
+    c = S.view(refused)["fault"]["clearing"]
+    assert c["status"] == "refused" and c["code"] == "arm_moving" and c["text"] == reason_text("arm_moving")
+    assert c["details"] == "still stopping" and c["facts"][1] == ["max qd", "11.5°/s"] and c["facts"][0] == ["reason", "arm_moving"]
+    again = S.transition(refused, S.ClearFaultRequested())
+    assert again.effects == (S.ClearFault("arm0"),)  # a refused clear may be asked again
+    done = S.transition(again.state, S.ClearFaultDone({"ok": True, "cleared": FAULT})).state
+    assert done.arm_fault is None and done.clearing is None and S.view(done)["fault"] is None
+    assert S.view(done)["notice"]["heading"] == "The fault is cleared" and "where it stands" in done.notice["text"]
+    assert S.transition(done, S.Select("a")).state.notice is None  # the notice goes with the next task
+    # the abort's outcome stays on the fault screen: it says what was stopped
+    ended = S.transition(replace(MOVING, arm_fault=FAULT),
+                         S.ServiceEvent({"execution_id": "e1", "event": "aborted", "reason": "arm_fault"})).state
+    assert S.view(ended)["result"]["heading"] == "Stopped for safety" and S.view(ended)["fault"]["text"]
+    # a controller that gives no facts
+    assert S.view(S.transition(BASE, S.ArmReported("arm0", {})).state)["fault"]["text"].startswith("The arm reported a fault")

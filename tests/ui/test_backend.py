@@ -13,15 +13,40 @@ import pytest
 from clients.client import ServiceError
 from clients.ui import preview as PV
 from clients.ui.app import Backend, allowed_hosts, create_app
-from clients.ui.words import reason_text, step_text, thing
+from clients.ui.words import fault_text, reason_text, step_text, thing
 from core.arm import HOME
+from service.config import Keys
 from harness.procs import wait_for
 
+FAULT = {"code": "setpoint_rejected", "check": "jump", "joint": 6, "reason": "joint6 jumps 0.3000 rad from the current "
+         "reference (allowed 0.0189)", "seq": 10000170, "execution_id": "gap-test", "mode_before": "stopping"}
 CATALOG = [{"id": "a", "title": "Task A", "table1_no": 1}, {"id": "b", "title": "Task B", "table1_no": 2}]
+
+
+class FakeSession:
+    """The client's zenoh session, as far as the backend uses it: subscribers, fed by ``put``."""
+
+    def __init__(self):
+        self.subs: dict[str, object] = {}
+
+    def declare_subscriber(self, key, callback):
+        self.subs[key] = callback
+
+    def put(self, key: str, doc: dict) -> None:
+        class Sample:
+            class payload:
+                @staticmethod
+                def to_bytes():
+                    return json.dumps(doc).encode()
+        self.subs[key](Sample())
 
 
 class FakeClient:
     def __init__(self, plan_gate: threading.Event | None = None):
+        self.keys = Keys("xarm6")
+        self.session = FakeSession()
+        self.clears: list[str] = []
+        self.clear_refusal: ServiceError | None = None
         self.stops: list[str] = []
         self.plan_gate = plan_gate
         self.plans_done = 0
@@ -61,6 +86,12 @@ class FakeClient:
     def stop(self, reason=None, timeout=2.0):
         self.stops.append(reason)
         return {"ok": True, "state": "stopping"}
+
+    def clear_fault(self, arm_id="arm0", timeout=2.0):
+        self.clears.append(arm_id)
+        if self.clear_refusal is not None:
+            raise self.clear_refusal
+        return {"ok": True, "arm_id": arm_id, "mode": "idle", "q": self.q, "cleared": FAULT}
 
     def close(self):
         pass
@@ -227,8 +258,10 @@ def test_foreign_host_and_missing_token_are_refused_stop_needs_no_token():
                 assert http.get(path, headers={**tok, "Host": "evil.example"}).status_code == 403
             assert http.post("/api/stop", json={}, headers={"Host": "evil.example:8765"}).status_code == 403
             assert http.post("/api/select", json={"adl": "a"}, headers={**tok, "Host": "evil.example"}).status_code == 403
+            assert http.post("/api/clear_fault", json={}, headers={**tok, "Host": "evil.example"}).status_code == 403
             # no token, or a wrong one: every state-changing call and the websocket are refused
-            for path, doc in (("/api/select", {"adl": "a"}), ("/api/execute", {"plan_id": "p"}), ("/api/back", {})):
+            for path, doc in (("/api/select", {"adl": "a"}), ("/api/execute", {"plan_id": "p"}), ("/api/back", {}),
+                              ("/api/clear_fault", {})):
                 assert http.post(path, json=doc).status_code == 403
                 assert http.post(path, json=doc, headers={"X-ADL-UI-Token": "guess"}).status_code == 403
             assert http.get("/").status_code == 403
@@ -252,5 +285,62 @@ def test_foreign_host_and_missing_token_are_refused_stop_needs_no_token():
             # STOP: one press, no token needed, never refused to a page of this host
             http.cookies.clear()
             assert http.post("/api/stop", json={}).status_code == 200 and fake.stops
+    finally:
+        b.close()
+
+
+def _arm_state(fake: FakeClient, mode: str, fault: dict | None = None) -> None:
+    doc = {"arm_id": "arm0", "seq": 1, "q": fake.q, "qd": [0.0] * 6, "mode": mode, **({"fault": fault} if fault else {})}
+    fake.session.put(fake.keys.state, doc)
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+def test_an_arm_fault_is_shown_in_words_and_cleared_through_the_route():
+    """The arm state's latched fault -> the fault screen (plain words, the facts for a helper); the
+    route clears it with the token only, a refusal comes back in words and leaves the fault shown,
+    and the cleared arm's reply returns the page to the task list."""
+    from starlette.testclient import TestClient
+
+    fake = FakeClient()
+    b = make(fake)
+    app = create_app(b, token="secret-t0ken", hosts=allowed_hosts(extra=["testserver"]))
+    try:
+        with TestClient(app, headers={"X-ADL-UI-Token": "secret-t0ken"}) as http:
+            wait_for(lambda: fake.session.subs, 5, "the arm state subscription")
+            r = http.post("/api/clear_fault", json={})
+            assert r.status_code == 409 and r.json()["error"]["code"] == "arm_not_in_fault" and fake.clears == []
+            _arm_state(fake, "fault", FAULT)
+            _arm_state(fake, "fault", FAULT)  # the same fault in the next state: no new event
+            v = b.snapshot()
+            assert v["phase"] == "fault" and v["fault"]["arm_id"] == "arm0"
+            assert v["fault"]["text"] == fault_text(FAULT) and "_" not in v["fault"]["text"]
+            assert ["check", "jump"] in v["fault"]["facts"] and ["joint", "6"] in v["fault"]["facts"]
+            assert v["fault"]["details"] == FAULT["reason"]
+            assert http.post("/api/select", json={"adl": "a"}).json()["error"]["code"] == "arm_fault"
+            # no token: refused, nothing sent to the arm
+            assert http.post("/api/clear_fault", json={}, headers={"X-ADL-UI-Token": "guess"}).status_code == 403
+            assert fake.clears == []
+            # the arm refuses (still braking): the refusal in words, the fault still shown
+            fake.clear_refusal = ServiceError("arm_moving", "the arm is still stopping after its fault (0.200 rad/s)", {
+                "ok": False, "error": {"code": "arm_moving", "message": "m", "detail": {"max_qd_rad_s": 0.2, "tolerance_rad_s": 0.05}}})
+            r = http.post("/api/clear_fault", json={})
+            assert r.status_code == 409 and r.json()["error"]["code"] == "arm_moving"
+            assert r.json()["error"]["message"] == reason_text("arm_moving")
+            v = b.snapshot()
+            assert v["phase"] == "fault" and v["fault"]["clearing"]["status"] == "refused"
+            assert v["fault"]["clearing"]["text"] == reason_text("arm_moving") and fake.clears == ["arm0"]
+            # at rest: cleared
+            fake.clear_refusal = None
+            r = http.post("/api/clear_fault", json={})
+            assert r.status_code == 200 and r.json()["cleared"] == FAULT and fake.clears == ["arm0", "arm0"]
+            v = b.snapshot()
+            assert v["phase"] == "choose" and v["fault"] is None and v["notice"]["heading"] == "The fault is cleared"
+            _arm_state(fake, "idle")
+            assert b.snapshot()["phase"] == "choose"
+            # a fault cleared elsewhere (the CLI) ends the fault screen too
+            _arm_state(fake, "fault", FAULT)
+            assert b.snapshot()["phase"] == "fault"
+            _arm_state(fake, "idle")
+            assert b.snapshot()["phase"] == "choose" and fake.clears == ["arm0", "arm0"]
     finally:
         b.close()

@@ -21,6 +21,7 @@
   let adlSig = null, bannerText = null, lastAnnounce = "";
   let scanIndex = 0, scanTimer = null;
   let dwellEl = null, dwellTimer = null, dwellUsed = null;
+  let faultConfirm = false;  // the clear-fault confirmation is open (this page only)
   const stopBtn = $("stop-btn");
   window.__adl = { lastActivated: null, settings: () => settings, state: () => state };
 
@@ -123,6 +124,11 @@
         if (!state || !state.plan) return;
         el.disabled = true;
         return post("/api/execute", { plan_id: state.plan.plan_id }).then(() => { el.disabled = false; });
+      case "clear-fault": faultConfirm = true; render(); return focusScreen($("clear-yes"));
+      case "clear-fault-cancel": faultConfirm = false; render(); return focusScreen($("screen-fault").querySelector("[data-action=clear-fault]"));
+      case "clear-fault-confirm":
+        el.disabled = true;
+        return post("/api/clear_fault").then(() => { el.disabled = false; faultConfirm = false; render(); });
       case "close-settings": return toggleSettings(false);
     }
     if (el.id === "settings-btn") return toggleSettings(!settingsOpen);
@@ -160,6 +166,7 @@
     if (want === "plan_failed") renderFailed();
     if (want === "executing") renderExecuting();
     if (want === "finished") renderFinished();
+    if (want === "fault") renderFault();
     stopBtn.classList.toggle("armed", moving());
     document.querySelectorAll(".rest-action").forEach((b) => { b.hidden = state.arm.at_rest !== false; });
     if (want !== screen) { const prev = screen; screen = want; onScreenChange(prev, want); }
@@ -202,6 +209,9 @@
       ? `Checking which tasks are possible… ${state.adls.length - state.checking} of ${state.adls.length} checked.`
       : (feas.length ? "Tasks the arm can do are listed first." : "");
     $("choose-rest").hidden = state.arm.at_rest !== false;
+    $("choose-notice").hidden = !state.notice;
+    $("notice-heading").textContent = state.notice ? `${state.notice.heading}.` : "";
+    $("notice-text").textContent = state.notice ? state.notice.text : "";
     if (sig === adlSig) return;
     adlSig = sig;
     const keep = document.activeElement && document.activeElement.dataset ? document.activeElement.dataset.adl : null;
@@ -265,13 +275,7 @@
     const m = state.message || {};
     $("h-failed").textContent = m.heading || "Not possible right now";
     $("failed-text").textContent = m.text || "";
-    $("failed-facts").replaceChildren(...(m.facts || []).map(([k, v]) => {
-      const tr = document.createElement("tr");
-      const th = document.createElement("th"); th.scope = "row"; th.textContent = k;
-      const td = document.createElement("td"); td.textContent = v;
-      tr.append(th, td);
-      return tr;
-    }));
+    $("failed-facts").replaceChildren(...factRows(m.facts));
     $("failed-details").textContent = m.details || "";
   }
 
@@ -290,6 +294,35 @@
       if (pv && host.dataset.plan !== ex.plan_id) { host.dataset.plan = ex.plan_id; drawViews(host, pv, "ex"); }
       if (pv) updateLive("ex");
     }
+  }
+
+  function factRows(rows) {
+    return (rows || []).map(([k, v]) => {
+      const tr = document.createElement("tr");
+      const th = document.createElement("th"); th.scope = "row"; th.textContent = k;
+      const td = document.createElement("td"); td.textContent = v;
+      tr.append(th, td);
+      return tr;
+    });
+  }
+
+  function renderFault() {
+    const f = state.fault || {};
+    const c = f.clearing || {};
+    const r = state.result;
+    $("fault-result").hidden = !r;
+    $("fault-result").textContent = r ? `${r.heading}. ${r.text}` : "";
+    $("fault-text").textContent = f.text || "";
+    const refused = c.status === "refused";
+    $("fault-refused").hidden = !refused;
+    $("fault-refused").textContent = refused ? `The fault was not cleared: ${c.text}` : "";
+    $("fault-ask").hidden = faultConfirm;
+    $("fault-confirm").hidden = !faultConfirm;
+    $("clear-yes").disabled = c.status === "clearing";
+    $("clear-yes").textContent = c.status === "clearing" ? "Clearing the fault…" : "Yes, clear the fault";
+    const rows = [...(f.facts || []), ...(refused ? [["clear refused", c.code], ...(c.facts || []).slice(1)] : [])];
+    $("fault-facts").replaceChildren(...factRows(rows));
+    $("fault-details").textContent = [f.details, refused ? c.details : ""].filter(Boolean).join(" — ");
   }
 
   function renderFinished() {
@@ -366,12 +399,15 @@
   // ---------------------------------------------------------------- screens, focus, announcements
   function onScreenChange(prev, now) {
     const heading = { choose: "h-choose", planning: "h-planning", preview: "h-preview", plan_failed: "h-failed",
-                      executing: "h-exec", finished: "h-finished", settings: "h-settings" }[now];
+                      executing: "h-exec", finished: "h-finished", fault: "h-fault", settings: "h-settings" }[now];
     const msgs = { planning: "Planning the motion.", preview: "The motion is ready. Check it, then start it.",
                    plan_failed: state && state.message ? `Not possible: ${state.message.text}` : "Not possible.",
                    executing: "The arm is moving. Press STOP at any time.",
                    finished: state && state.result ? `${state.result.heading}. ${state.result.text}` : "Finished.",
-                   choose: "Choose a task.", settings: "Settings." };
+                   fault: state && state.fault ? `The arm reports a fault. ${state.fault.text}` : "The arm reports a fault.",
+                   choose: state && state.notice ? `${state.notice.heading}. Choose a task.` : "Choose a task.",
+                   settings: "Settings." };
+    faultConfirm = false;
     if (now === "executing") {
       stopBtn.focus();  // any Enter or Space now stops
     } else if (heading && prev !== null) {
@@ -380,6 +416,11 @@
     announce(msgs[now] || "");
     if (settings.scan !== "off") { scanIndex = now === "executing" ? 0 : 1; refreshScan(); restartAutoScan(); }
     dwellUsed = null;
+  }
+
+  function focusScreen(e) {  // a control that appeared on this screen: focus it (and the scan highlight)
+    if (!e) return;
+    if (settings.scan !== "off") { const items = scanItems(); highlight(items, Math.max(0, items.indexOf(e))); } else e.focus();
   }
 
   function announce(text, urgent) {
