@@ -16,7 +16,7 @@ from clients.ui.words import fault_text
 from harness.procs import wait_for
 from tests.clients.test_sim_arm_clear_fault import _stream_with_a_gap
 from tests.ui.conftest import audit, shot
-from tests.ui.test_browser import open_ui, result, shortest, wait_screen, with_retries
+from tests.ui.test_browser import _tab_to, open_ui, result, shortest, wait_screen, with_retries
 
 pytestmark = pytest.mark.browser
 # the rig's arm runs a 60-cycle (240 ms) watchdog: the pause must outlast it for the arm to stop itself
@@ -63,8 +63,12 @@ def test_an_arm_fault_is_shown_cleared_from_the_page_and_the_next_task_runs(page
 
         wait_for(lambda: rig.arm_speed() < 0.01, 15, "the faulted arm at rest")
         q_held = _arm_q(rig)
-        page.click("[data-action=clear-fault]")
-        page.click("#clear-yes")
+        # by keyboard this time: the button is reachable, and the confirmation takes the focus
+        page.evaluate("document.activeElement && document.activeElement.blur()")
+        _tab_to(page, "[data-action=clear-fault]")
+        page.keyboard.press("Enter")
+        page.wait_for_function("document.activeElement && document.activeElement.id === 'clear-yes'")
+        page.keyboard.press("Enter")
         wait_screen(page, "screen-choose", 20000)
         assert "cleared" in page.inner_text("#choose-notice") and "where it stands" in page.inner_text("#choose-notice")
         wait_for(lambda: _arm_doc(rig)["mode"] == "idle" and "fault" not in _arm_doc(rig), 5, "the arm's fault cleared")
