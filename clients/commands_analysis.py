@@ -62,6 +62,8 @@ def _render_feasibility(doc: dict, console) -> None:
         paper = r.get("paper_verdict") or ""
         if paper and r.get("agrees_with_paper") is False:
             paper += " [yellow](differs)[/]"
+        elif paper and r.get("agrees_with_paper") is None:  # a payload, user or mount of its own
+            paper = f"[dim]{paper} (other conditions)[/]"
         goal = r["id"] + (f" ({r['variant']})" if r.get("variant") else "") + (" *" if r.get("caveat") else "")
         t.add_row(esc(goal), verdict, esc(r["reason"]), paper)
     console.print(t)
@@ -71,7 +73,11 @@ def _render_feasibility(doc: dict, console) -> None:
     if any(r.get("caveat") for r in doc["results"]):
         console.print("* planned with a caveat (kinematics only): --json gives it")
     if "adl" in s:
-        console.print(f"agrees with the paper on {s['adl']['agree_with_paper']}/{s['adl']['n']} ADLs")
+        a = s["adl"]
+        n = a.get("compared_with_paper", a["n"])
+        console.print(f"agrees with the paper on {a['agree_with_paper']}/{n} ADLs"
+                      + (f" (under the paper's conditions; {a['n'] - n} with a payload, user or mount of their own)"
+                         if n < a["n"] else ""))
     console.print(f"{s['computed']} computed, {s['resumed']} from the journal, {s['elapsed_s']:.1f} s; "
                   "each infeasible goal's detail: --json or --csv FILE")
     fo = s.get("fanout")

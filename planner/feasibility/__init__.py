@@ -11,8 +11,8 @@
 
 from .goalset import MODES, GoalSet, Job, default_goal_document, load_goal_set, variant_scene_file
 from .judge import evaluate, explain
-from .report import CSV_COLUMNS, render_table, to_csv
+from .report import CSV_COLUMNS, to_csv
 from .runner import FeasibilityPool, Journal, run_feasibility, summarize
 
 __all__ = ["FeasibilityPool", "Job", "GoalSet", "load_goal_set", "default_goal_document", "evaluate", "explain", "run_feasibility",
-           "summarize", "to_csv", "render_table", "Journal", "variant_scene_file", "MODES", "CSV_COLUMNS"]
+           "summarize", "to_csv", "Journal", "variant_scene_file", "MODES", "CSV_COLUMNS"]

@@ -91,7 +91,9 @@ def evaluate(planner, job: Job) -> dict:
     except Exception as e:  # noqa: BLE001 - a planner fault is reported for this goal, the batch goes on
         out = {"feasible": False, "reason": "internal_error", "detail": f"{type(e).__name__}: {e} (a planner bug; report it)"}
     res = {**base, **out}
-    if job.kind == "adl" and not job.request.get("payload_kg") and "user_size" not in job.meta and "mount" not in job.meta:
+    # compared with the paper only under the paper's conditions: the ADL's own object, user and mount (a payload
+    # given, even 0 kg, is another question than the paper's)
+    if job.kind == "adl" and job.request.get("payload_kg") is None and "user_size" not in job.meta and "mount" not in job.meta:
         res["agrees_with_paper"] = res["feasible"] == (res["paper_verdict"] == "achieved")
     res["ms"] = round((time.perf_counter() - t0) * 1000, 1)
     return res

@@ -332,6 +332,7 @@ def summarize(results: list[dict]) -> dict:
         out["adl"] = {"n": len(adl), "feasible": sum(r["feasible"] for r in adl),
                       "paper_achieved": sum(r.get("paper_verdict") == "achieved" for r in adl),
                       "agree_with_paper": sum(bool(r.get("agrees_with_paper")) for r in adl),
+                      "compared_with_paper": sum(r.get("agrees_with_paper") is not None for r in adl),
                       "feasible_ids": [r["id"] for r in adl if r["feasible"]]}
     return out
 

@@ -295,3 +295,15 @@ def test_chunks_keep_every_job_once_in_order_and_fit_the_workers():
     assert [j for c in cs for j in c] == sweep  # each job once, in goal order
     assert all(len({j.mode for j in c}) == 1 for c in cs)
     assert max(len(c) for c in cs if c[0].mode == "plan") == 8 and max(len(c) for c in cs if c[0].mode == "reach") == 62
+
+
+def test_only_goals_under_the_papers_conditions_are_compared_with_it(planner):
+    """hold_heavy with its own 10 lb object is the paper's question (refused, as the paper found); the same
+    ADL with a payload given, even 0 kg, is another one: not compared, and not counted as a disagreement."""
+    doc = run_feasibility({"goals": [{"adl": "hold_heavy"}, {"adl": "hold_heavy", "payload_kg": [0.0, 2.0]}]},
+                          planner=planner)
+    by_payload = {round(r["payload_kg"], 2): r for r in doc["results"]}
+    assert by_payload[4.54]["agrees_with_paper"] is True and by_payload[4.54]["reason"] == "payload_limit"
+    assert by_payload[2.0]["feasible"] and by_payload[0.0]["feasible"]
+    assert "agrees_with_paper" not in by_payload[2.0] and "agrees_with_paper" not in by_payload[0.0]
+    assert doc["summary"]["adl"]["compared_with_paper"] == 1 and doc["summary"]["adl"]["agree_with_paper"] == 1
