@@ -85,7 +85,15 @@ class Rig:
         return float(np.abs(st[2]).max()) if st else float("nan")
 
     def home(self) -> None:
-        """Put the arm back at rest through the service (between tests); one retry, on a measured stall only."""
+        """Put the arm back at rest through the service (between tests); one retry, on a measured stall only.
+        A fault an earlier test left latched in the arm (that test has its own verdict) is cleared first, as a
+        caregiver would, and noted: one test's fault must not fail every test after it."""
+        arm = self.client.status()["arm"]
+        if arm.get("mode") == "fault":
+            wait_for(lambda: self.arm_speed() < 0.01, 30, "the faulted arm at rest", interval=0.1)
+            self.client.clear_fault(arm["arm_id"])
+            self.notes.append(f"cleared a fault an earlier test left: {self.rec.last_doc.get(arm['arm_id'], {}).get('fault')}")
+            wait_for(lambda: self.state()["phase"] != "fault", 30, "the page's fault cleared")
         self.back_to_choose()
         early: list = []
         for _ in range(3):  # a done motion, then (at most once) a retry after a measured stall, then the check
