@@ -74,7 +74,7 @@ def _render_feasibility(doc: dict, console) -> None:
         console.print("* planned with a caveat (kinematics only): --json gives it")
     if "adl" in s:
         a = s["adl"]
-        n = a.get("compared_with_paper", a["n"])
+        n = a["compared_with_paper"]
         console.print(f"agrees with the paper on {a['agree_with_paper']}/{n} ADLs"
                       + (f" (under the paper's conditions; {a['n'] - n} with a payload, user or mount of their own)"
                          if n < a["n"] else ""))
