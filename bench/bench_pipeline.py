@@ -35,23 +35,21 @@ def _growth(rows):
     return out
 
 
-def gridpoint_choice(seeds: int = 5) -> dict:
-    """The blend-gridpoint choice of this round, before (every blend 8 gridpoints) and now (one per
-    0.1 rad of corner angle), on the six paper ADLs x ``seeds``, interleaved in one process: success,
-    summed trajectory duration and parameterize time (the ratio is the comparison, not the ms)."""
-    from dataclasses import replace
-
+def planning_choice(before, seeds: int = 5) -> dict:
+    """A planning choice of this round, before (``before(options)``: the pipeline's options as they
+    were) and now (the defaults), on the six paper ADLs x ``seeds``, interleaved in one process:
+    success, summed trajectory duration and parameterize time (the ratio is the comparison, not the ms)."""
     from planner.adl_catalog import FEASIBLE_IN_PAPER
     from planner.api import Planner
 
-    choices = {"before": 0.0, "now": None}
+    choices = ("before", "now")
     planners = {k: Planner() for k in choices}
     rows = {k: [] for k in choices}
     for adl in FEASIBLE_IN_PAPER:
-        for k, turn in choices.items():
+        for k in choices:
             pipe = planners[k].pipeline(planners[k].plan({"adl": adl, "seed": 10**6}).scene)
-            if turn is not None:
-                pipe.options = replace(pipe.options, path=replace(pipe.options.path, blend_turn_per_gridpoint_rad=turn))
+            if k == "before":
+                pipe.options = before(pipe.options)
         for seed in range(seeds):
             for k in choices:
                 res = planners[k].plan({"adl": adl, "seed": seed})
@@ -60,6 +58,21 @@ def gridpoint_choice(seeds: int = 5) -> dict:
                "parameterize_median_ms": _pct([r[2] for r in v], 50)} for k, v in rows.items()}
     out["parameterize_ratio_now_over_before"] = sum(r[2] for r in rows["now"]) / max(sum(r[2] for r in rows["before"]), 1e-9)
     return out
+
+
+def gridpoint_choice(seeds: int = 5) -> dict:
+    """Blend gridpoints: before, every blend 8 gridpoints; now, one per 0.1 rad of corner angle."""
+    from dataclasses import replace
+
+    return planning_choice(lambda o: replace(o, path=replace(o.path, blend_turn_per_gridpoint_rad=0.0)), seeds)
+
+
+def smoothing_choice(seeds: int = 5) -> dict:
+    """The time law's box filter: before, w = 2 max(a_i / j_i) (a reversal of the acceleration limit
+    makes the whole jerk limit); now, ``smoothing_jerk_fraction`` 0.84 of it (w = 0.238 s)."""
+    from dataclasses import replace
+
+    return planning_choice(lambda o: replace(o, smoothing_jerk_fraction=1.0), seeds)
 
 
 def run(seeds: int = 50) -> dict:
@@ -110,6 +123,7 @@ def run(seeds: int = 50) -> dict:
         "growth_by_setpoints": _growth(growth),
         "targets": {"plan_median_ms": 100, "plan_p95_ms": 200, "segment_median_ms": 25, "segment_p95_ms": 100, "success": 1.0},
         "gridpoint_choice": gridpoint_choice(min(seeds, 5)),
+        "smoothing_choice": smoothing_choice(min(seeds, 5)),
     }
 
 

@@ -51,7 +51,14 @@ class ParameterizationOptions:
     path: PathOptions = PathOptions()
     torque: bool = True
     jerk_aware: bool = True  # cap the speed in bends so the curvature's jerk stays in budget
-    smoothing_s: float | None = None  # box filter of the time law; None: 2 max(a_i / j_i)
+    smoothing_s: float | None = None  # box filter of the time law; None: from ``smoothing_jerk_fraction``
+    # The box filter turns an acceleration step into a ramp of jerk step / w. w is chosen so that a full
+    # reversal of the acceleration limit (2 a_i) makes this fraction of the jerk limit: w = 2 max(a_i / j_i)
+    # / fraction. TOPP-RA accelerates at safety_factor x a_i, so its bang-bang switches make 0.95 x 0.84 = 0.8
+    # of it, below the reference's jerk margin (0.9): they need no refinement re-solve (1.0, w = 2 max(a_i /
+    # j_i), needed one on about half the segments; docs/BENCHMARKS.md, "Planning choices"). A tight retime
+    # (lower safety_factor) keeps w, so its jerk demand drops with its acceleration.
+    smoothing_jerk_fraction: float = 0.84
     # Re-solve TOPP-RA (slowing down where needed) until the smoothed reference, sampled every
     # ``check_dt``, is inside these fractions of the limits (jerk: so ruckig can track it exactly).
     max_refinements: int = 6
@@ -100,7 +107,7 @@ def parameterize(
     reusable = (dynamics is not None and dynamics.robot is robot and dynamics.payload_kg == float(payload_kg)
                 and dynamics.compiled == options.compiled)
     dyn = dynamics if reusable else Dynamics(robot, payload_kg, compiled=options.compiled)
-    w = options.smoothing_s if options.smoothing_s is not None else 2.0 * float(np.max(lim["acceleration"] / lim["jerk"]))
+    w = options.smoothing_s if options.smoothing_s is not None else smoothing_window(lim, options)
 
     if region_distances is not None:
         vfn = speed_limit_fn(region_distances, speed_limits)
@@ -135,6 +142,11 @@ def parameterize(
             break
         caps = _tighten(caps, law, traj, t_check, factor_t, w)
     return TimedTrajectory(path, law, w, float(payload_kg), limits, k, data, it, ratios)
+
+
+def smoothing_window(lim: dict, options: ParameterizationOptions = ParameterizationOptions()) -> float:
+    """The box filter's width w (s) for these limits (``ParameterizationOptions.smoothing_jerk_fraction``)."""
+    return 2.0 * float(np.max(lim["acceleration"] / lim["jerk"])) / options.smoothing_jerk_fraction
 
 
 def _parameterization_failed(code) -> Infeasible:

@@ -109,7 +109,8 @@ def test_torque_constraint_is_active():
     tight_tau[1:3] = np.maximum(tight_tau[1:3], gravity[1:3] / 0.95 + 0.2)
     tight = JointLimits(lim.lower, lim.upper, lim.velocity, lim.acceleration, lim.jerk, tuple(tight_tau))
     slow = parameterize(WAYPOINTS, tight, payload_kg=2.0)
-    assert slow.duration > loose.duration * 1.02
+    # TOPP-RA's own time (without the smoothing window both add) is what the torque rows slow down
+    assert slow.law.duration > loose.law.duration * 1.02
     t, q, qd, qdd = _reference(slow)
     assert np.all(np.abs(_rnea(q, qd, qdd, 2.0)) <= tight_tau * (1 + 1e-6))
 
