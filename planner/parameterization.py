@@ -141,7 +141,7 @@ def parameterize(
         if np.all(factor_t >= 1.0) or it == options.max_refinements:
             break
         caps = _tighten(caps, law, traj, t_check, factor_t, w)
-    return TimedTrajectory(path, law, w, float(payload_kg), limits, k, data, it, ratios)
+    return TimedTrajectory(path, law, w, float(payload_kg), limits, k, data, it, ratios, (ref.dt, ref.q, ref.qd, ref.qdd))
 
 
 def smoothing_window(lim: dict, options: ParameterizationOptions = ParameterizationOptions()) -> float:

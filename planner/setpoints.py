@@ -4,7 +4,8 @@ Three generators, each returning a ``SetpointStream`` (the exact sequence that i
 streamed):
 
 - ``follow(traj, limits)``: tracks a TOPP-RA ``TimedTrajectory``. Each 4 ms cycle, ruckig plans
-  from the current setpoint to the trajectory's state (q, qd, qdd) one lookahead ``L`` ahead,
+  from the current setpoint to the trajectory's state (q, qd, qdd) one lookahead ``L`` ahead (for a
+  lookahead of whole cycles, at the time of setpoint k + L/dt: the trajectory's own 4 ms samples),
   with ``minimum_duration = L``, and we keep the first cycle of that plan. The lookahead lets the
   follower start smoothing an acceleration step of TOPP-RA (infinite jerk at gridpoints) before
   it happens, so the setpoints stay close to the path instead of lagging behind it. When the
@@ -22,6 +23,7 @@ Joint position limits are not known to community ruckig; verification checks the
 from __future__ import annotations
 
 import gc
+import itertools
 import math
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -155,14 +157,19 @@ class SetpointStream:
         return np.zeros(len(self))
 
 
-def stream_torques(stream: SetpointStream, robot: RobotModel | None = None, payload_kg: float | None = None) -> np.ndarray:
-    """RNEA (tool + payload) at every setpoint; per-setpoint payloads of a chained stream respected."""
+def stream_torques(stream: SetpointStream, robot: RobotModel | None = None, payload_kg: float | None = None,
+                   dynamics_for=None) -> np.ndarray:
+    """RNEA (tool + payload) at every setpoint; per-setpoint payloads of a chained stream respected.
+
+    ``dynamics_for(payload_kg) -> Dynamics`` (of ``robot``): the caller's models, built once per worker
+    (``PlanningPipeline.dynamics_for``); otherwise built here."""
     robot = robot or RobotModel.default()
+    model = dynamics_for or (lambda m: Dynamics(robot, m))
     pl = stream._payload(payload_kg)
     tau = np.empty_like(stream.q)
     for m in np.unique(pl):
         idx = np.flatnonzero(pl == m)
-        tau[idx] = Dynamics(robot, float(m)).inverse_dynamics_batch(stream.q[idx], stream.qd[idx], stream.qdd[idx])
+        tau[idx] = model(float(m)).inverse_dynamics_batch(stream.q[idx], stream.qd[idx], stream.qdd[idx])
     return tau
 
 
@@ -270,9 +277,14 @@ class _Ruckig:
 
     def arrays(self):
         """The recorded states as (N, 6) arrays; the per-cycle lists are released (the generator is done)."""
-        out = np.array(self.Q, dtype=float), np.array(self.QD, dtype=float), np.array(self.QDD, dtype=float)
+        out = tuple(_rows(x) for x in (self.Q, self.QD, self.QDD))
         self.Q = self.QD = self.QDD = None
         return out
+
+
+def _rows(rows: list) -> np.ndarray:
+    """(N, 6) float array of N lists of 6 floats (the same values as ``np.array``, in about half its time)."""
+    return np.fromiter(itertools.chain.from_iterable(rows), float, count=N_JOINTS * len(rows)).reshape(len(rows), N_JOINTS)
 
 
 def _ruckig_failed(res) -> Infeasible:
@@ -308,7 +320,13 @@ def follow(traj, limits: JointLimits | None = None, *, robot: RobotModel | None 
         raise Infeasible(f"trajectory of {T:.1f} s exceeds the {options.max_duration_s:.0f} s guard", code="setpoint_generation_failed")
     # All lookahead targets at once (the sampler is vectorized; the loop is ruckig only).
     n_track = max(int(math.ceil((T - L) / dt)), 0)
-    tq, tqd, tqdd = traj.sample(np.arange(n_track) * dt + L) if n_track else (np.zeros((0, 6)),) * 3
+    shift = _whole_cycles(L, dt)  # a lookahead of whole cycles: the targets are the trajectory's own 4 ms samples
+    if not n_track:
+        tq, tqd, tqdd = (np.zeros((0, 6)),) * 3
+    elif shift is None:
+        tq, tqd, tqdd = traj.sample(np.arange(n_track) * dt + L)
+    else:
+        tq, tqd, tqdd = traj.sampled(np.arange(shift, shift + n_track), dt)
     inp = rk.inp
     inp.minimum_duration = L
     tqd, tqdd = _target_in_limits(tqd, tqdd, rk.vmax, rk.amax, rk.jmax)
@@ -346,14 +364,20 @@ def _planned_positions(traj, lookahead_q: np.ndarray, n: int, dt: float, L: floa
     """The trajectory's q at setpoint k's time, k < n (for the lag). Where the lookahead is a whole
     number of cycles, setpoint k's planned q is the lookahead target of cycle k - L/dt (already
     sampled); only the first L/dt and the ones past the last target are sampled here."""
-    shift = int(round(L / dt))
-    if shift < 0 or abs(shift * dt - L) > 1e-12:
+    shift = _whole_cycles(L, dt)
+    if shift is None:
         return traj.sample(np.arange(n) * dt)[0]
     body = lookahead_q[: max(n - shift, 0)]
     head = np.arange(min(shift, n))
     tail = np.arange(shift + len(body), n)
-    ends = traj.sample(np.r_[head, tail] * dt)[0]
-    return np.concatenate([ends[: len(head)], body, ends[len(head):]])
+    parts = [traj.sampled(head, dt)[0], body] + ([traj.sampled(tail, dt)[0]] if len(tail) else [])
+    return np.concatenate(parts)
+
+
+def _whole_cycles(L: float, dt: float) -> int | None:
+    """L / dt when the lookahead ``L`` is a whole number of cycles (else None)."""
+    shift = int(round(L / dt))
+    return shift if shift >= 0 and abs(shift * dt - L) <= 1e-12 else None
 
 
 def connect(state: ArmState, q_target, limits: JointLimits | None = None, *, dt: float = DT, max_duration_s: float = 120.0) -> SetpointStream:

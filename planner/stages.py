@@ -287,7 +287,7 @@ class VerifyStage(PlanningStage):
         if g.kind == "poses":  # with a grasp freedom the turn it ends at is the path's (checked on every setpoint below)
             goal = g.poses[-1] if g.grasp_tolerance is None else pipe.kin.tcp(w.path.waypoints[-1])
         report = verify(w.stream, pipe.robot, pipe.robot.limits, g.payload_kg, w.checker, goal, w.speed_limits,
-                        speed_points_tcp=w.speed_points)
+                        speed_points_tcp=w.speed_points, kinematics=pipe.kin, dynamics_for=pipe.dynamics_for)
         if report.ok and g.level_tolerance_rad is not None:
             report = self._check_level(w.stream, g, report)
         if report.ok and g.grasp_tolerance is not None:
@@ -296,7 +296,8 @@ class VerifyStage(PlanningStage):
 
     def _check_level(self, stream: SetpointStream, g: SegmentGoal, report: VerificationReport) -> VerificationReport:
         z0 = self.pipe.kin.tcp(stream.q[0])[:3, 2]
-        tilts = np.array([_tilt(self.pipe.kin, q, z0) for q in stream.q])
+        Z = self.pipe.kin.tcp_batch(stream.q)[:, :3, 2]  # every setpoint's tool axis, one batched FK
+        tilts = np.arccos(np.clip(Z @ z0, -1.0, 1.0))
         worst = float(tilts.max())
         if worst > g.level_tolerance_rad:
             k = int(tilts.argmax())
@@ -380,7 +381,8 @@ class ConnectionStage(PlanningStage):
         points, scale = speed_points(w.attached), tuple(w.scale)
         for _ in range(w.slowdowns + 1):
             stream = connect(w.state, w.start, scaled_limits(robot.limits, scale), dt=w.dt)
-            report = verify(stream, robot, robot.limits, w.payload_kg, checker, None, speed, speed_points_tcp=points)
+            report = verify(stream, robot, robot.limits, w.payload_kg, checker, None, speed, speed_points_tcp=points,
+                            **({} if pipe is None else {"kinematics": pipe.kin, "dynamics_for": pipe.dynamics_for}))
             if report.ok or report.reason != "speed_limit":
                 break
             scale = (scale[0] / 2, scale[1] / 4, scale[2] / 8)  # the same profile shape, every speed halved

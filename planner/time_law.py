@@ -105,6 +105,18 @@ class TimedTrajectory:
     toppra_data: object = field(repr=False)
     refinements: int = 0  # TOPP-RA re-solves needed to bring the sampled reference inside the limits
     reference_ratios: dict = field(default_factory=dict)  # peak |value| / limit of the sampled reference
+    # (dt, q, qd, qdd): this trajectory sampled at t_k = k dt, k = 0, 1, ... (the refinement's last
+    # reference, the same values as ``sample(k * dt)``), which the follower reads instead of sampling again
+    samples: tuple | None = field(default=None, repr=False)
+
+    def sampled(self, k: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q, qd, qdd) at t = k dt for the integers ``k`` (N,): ``sample(k * dt)``, read from ``samples``
+        where they hold them."""
+        k = np.asarray(k, dtype=np.int64)
+        if self.samples is not None and self.samples[0] == dt and len(k) and k[0] >= 0 and k[-1] < len(self.samples[1]) \
+                and np.all(np.diff(k) == 1):
+            return tuple(a[k[0]:k[-1] + 1] for a in self.samples[1:])
+        return self.sample(k * dt)
 
     @property
     def duration(self) -> float:

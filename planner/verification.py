@@ -105,10 +105,15 @@ def verify(
     goal=None,
     speed_limits: RegionSpeedLimits | None = None,
     speed_points_tcp=((0.0, 0.0, 0.0),),
+    *,
+    kinematics: Kinematics | None = None,
+    dynamics_for=None,
 ) -> VerificationReport:
     """Check every setpoint of ``stream`` (module docstring). ``goal``: 6 joints, a 4x4 TCP pose, a ``Pose`` or a pose dict.
 
     ``payload_kg``: a float, a (N,) array per setpoint, or None (the stream's own, else 0).
+    ``kinematics`` and ``dynamics_for(payload_kg) -> Dynamics`` (of ``robot``): the caller's, built once
+    per worker; otherwise built here.
     """
     robot = robot or RobotModel.default()
     limits = limits or robot.limits
@@ -148,9 +153,9 @@ def verify(
 
     # Torque.
     if payload_kg is not None and np.ndim(payload_kg) == 1:
-        tau = _torques_per_setpoint(stream, robot, np.asarray(payload_kg, dtype=float))
+        tau = _torques_per_setpoint(stream, robot, np.asarray(payload_kg, dtype=float), dynamics_for)
     else:
-        tau = stream_torques(stream, robot, None if payload_kg is None else float(payload_kg))
+        tau = stream_torques(stream, robot, None if payload_kg is None else float(payload_kg), dynamics_for)
     peak_tau = np.abs(tau).max(axis=0)
     t_ratio = peak_tau / lim["torque"]
     if np.any(peak_tau > lim["torque"] * (1 + REL_TOL)):
@@ -161,7 +166,7 @@ def verify(
                        "excess_nm": float(peak_tau[j] - lim["torque"][j]), "setpoint": k}))
 
     # Frames of every setpoint, once (module docstring).
-    kin = Kinematics(robot)
+    kin = kinematics or Kinematics(robot)
     shared = checker is not None and hasattr(checker, "frames")
     frames = checker.frames(Q) if shared else None
     on_frames = {"frames": frames} if shared else {}
@@ -252,10 +257,10 @@ def _peak(*arrays: np.ndarray) -> np.ndarray:
     return out
 
 
-def _torques_per_setpoint(stream: SetpointStream, robot: RobotModel, payload: np.ndarray) -> np.ndarray:
+def _torques_per_setpoint(stream: SetpointStream, robot: RobotModel, payload: np.ndarray, dynamics_for=None) -> np.ndarray:
     if payload.shape != (len(stream),):
         raise ValueError(f"payload_kg per setpoint must have shape ({len(stream)},), got {payload.shape}")
-    return stream_torques(replace(stream, payload_kg=payload), robot)
+    return stream_torques(replace(stream, payload_kg=payload), robot, dynamics_for=dynamics_for)
 
 
 def _consistency(stream: SetpointStream, jmax: np.ndarray) -> str | None:

@@ -163,7 +163,8 @@ def test_follow_is_ruckig_driven_one_cycle_at_a_time(traj, stream):
     inp.current_position = list(traj.start)
     rows = [(list(traj.start), [0.0] * 6, [0.0] * 6)]
     n_track = int(math.ceil((T - L) / dt))
-    tq, tqd, tqdd = traj.sample(np.arange(n_track) * dt + L)
+    # cycle k's target: the trajectory at the time of setpoint k + L/dt (L is whole cycles here)
+    tq, tqd, tqdd = traj.sample((np.arange(n_track) + round(L / dt)) * dt)
     tqd, tqdd = _target_in_limits(tqd, tqdd, vmax, amax, jmax)
     inp.minimum_duration = L
     for k in range(n_track):
@@ -186,6 +187,24 @@ def test_follow_is_ruckig_driven_one_cycle_at_a_time(traj, stream):
     np.testing.assert_array_equal(stream.qd[:-1], QD[:-1])
     np.testing.assert_array_equal(stream.qdd[:-1], QDD[:-1])
     np.testing.assert_allclose(stream.q[-1], Q[-1], atol=1e-8, rtol=0)
+
+
+def test_the_trajectorys_own_samples_are_its_samples_and_the_follower_reads_them():
+    """``TimedTrajectory.samples`` (the refinement's last reference, partly carried over from earlier
+    solves) equals sampling the trajectory again, bit for bit, and the follower reading them streams
+    exactly what it streams from a trajectory without them."""
+    from dataclasses import replace
+
+    refined = parameterize(WAYPOINTS, payload_kg=2.0)
+    assert refined.refinements > 0  # the incremental reference (samples kept from earlier solves) is exercised
+    dt, q, qd, qdd = refined.samples
+    again = refined.sample(np.arange(len(q)) * dt)
+    for mine, fresh in zip((q, qd, qdd), again):
+        np.testing.assert_array_equal(mine, fresh)
+    with_samples, without = follow(refined), follow(replace(refined, samples=None))
+    for a, b in ((with_samples.q, without.q), (with_samples.qd, without.qd), (with_samples.qdd, without.qdd)):
+        np.testing.assert_array_equal(a, b)
+    assert with_samples.max_lag_rad == without.max_lag_rad
 
 
 def _nearest_numpy(Q, P, j):
