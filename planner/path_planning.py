@@ -20,6 +20,7 @@ from enum import StrEnum
 from typing import Protocol, Sequence
 
 import numpy as np
+import pinocchio as pin
 
 from core.arrays import freeze_arrays
 from core.errors import Infeasible, InvalidInput
@@ -264,16 +265,26 @@ def _midpose(T0: np.ndarray, T1: np.ndarray) -> np.ndarray:
 
 def interpolate_poses(T0: np.ndarray, T1: np.ndarray) -> list[np.ndarray]:
     """Straight line in position, slerp in rotation, no sample farther apart than the steps."""
-    from scipy.spatial.transform import Rotation, Slerp
-
     dp, dr = pose_error(T0, T1)
     n = max(1, int(math.ceil(max(dp / CARTESIAN_STEP_M, dr / CARTESIAN_STEP_RAD))))
-    slerp = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([T0[:3, :3], T1[:3, :3]])))
     s = np.linspace(0.0, 1.0, n + 1)
     T = np.tile(np.eye(4), (n + 1, 1, 1))
-    T[:, :3, :3] = slerp(s).as_matrix()  # every sample in one call
+    T[:, :3, :3] = T0[:3, :3] @ _geodesic(pin.log3(T0[:3, :3].T @ T1[:3, :3]), s)  # every sample at once
     T[:, :3, 3] = (1 - s)[:, None] * T0[:3, 3] + s[:, None] * T1[:3, 3]
     return list(T)
+
+
+def _geodesic(w: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """exp(s w) (M, 3, 3) for the rotation vector ``w`` (rad) at the fractions ``s`` (M,): the slerp from
+    the identity to exp(w) (Rodrigues' formula, the whole batch in one pass; scipy's Slerp builds
+    quaternion objects, a millisecond per call)."""
+    theta = float(np.linalg.norm(w))
+    if theta < 1e-12:
+        return np.broadcast_to(np.eye(3), (len(s), 3, 3))
+    kx, ky, kz = w / theta
+    K = np.array([[0.0, -kz, ky], [kz, 0.0, -kx], [-ky, kx, 0.0]])
+    a = s * theta
+    return np.eye(3) + np.sin(a)[:, None, None] * K + (1.0 - np.cos(a))[:, None, None] * (K @ K)
 
 
 # samples whose edges are checked in one batched call: large enough to amortise the call, small

@@ -113,10 +113,13 @@ class TimedTrajectory:
         """(q, qd, qdd) at t = k dt for the integers ``k`` (N,): ``sample(k * dt)``, read from ``samples``
         where they hold them."""
         k = np.asarray(k, dtype=np.int64)
-        if self.samples is not None and self.samples[0] == dt and len(k) and k[0] >= 0 and k[-1] < len(self.samples[1]) \
-                and np.all(np.diff(k) == 1):
+        if self.samples is None or self.samples[0] != dt or not len(k) or k[0] < 0 or np.any(np.diff(k) != 1):
+            return self.sample(k * dt)
+        held = max(min(int(k[-1]) + 1, len(self.samples[1])) - int(k[0]), 0)  # how many of k the samples hold
+        if held == len(k):
             return tuple(a[k[0]:k[-1] + 1] for a in self.samples[1:])
-        return self.sample(k * dt)
+        rest = self.sample(k[held:] * dt)
+        return tuple(np.concatenate([a[k[0]:k[0] + held], b]) for a, b in zip(self.samples[1:], rest))
 
     @property
     def duration(self) -> float:

@@ -7,6 +7,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from core.errors import Infeasible
+from core.poses import pose_error
 from planner import path_planning
 from planner.collision import AttachedObject, CollisionChecker
 from planner.ik import InverseKinematics
@@ -78,3 +79,30 @@ def test_batched_cartesian_edges_match_the_per_edge_reference(monkeypatch, chunk
         seen.add(ref[0])
     # the problems reach each outcome, so each branch of the batched loop was compared
     assert {"ok", "collision"} <= seen and len(seen) >= 3, seen
+
+
+def test_interpolated_poses_are_scipys_slerp_and_a_straight_line():
+    """``interpolate_poses`` against scipy's Slerp (quaternions, an independent implementation) and the
+    straight line, on random pose pairs up to a half turn, and its step bound."""
+    from scipy.spatial.transform import Slerp
+
+    from planner.path_planning import CARTESIAN_STEP_M, CARTESIAN_STEP_RAD
+
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        T0, T1 = np.eye(4), np.eye(4)
+        T0[:3, :3] = Rotation.random(random_state=rng).as_matrix()
+        axis = rng.normal(size=3)
+        T1[:3, :3] = Rotation.from_rotvec(axis / np.linalg.norm(axis) * rng.uniform(0.0, 0.999 * np.pi)).as_matrix() @ T0[:3, :3]
+        T0[:3, 3], T1[:3, 3] = rng.uniform(-0.5, 0.5, 3), rng.uniform(-0.5, 0.5, 3)
+        poses = np.array(interpolate_poses(T0, T1))
+        s = np.linspace(0.0, 1.0, len(poses))
+        slerp = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([T0[:3, :3], T1[:3, :3]])))
+        np.testing.assert_allclose(poses[:, :3, :3], slerp(s).as_matrix(), atol=1e-12)
+        np.testing.assert_allclose(poses[:, :3, 3], (1 - s)[:, None] * T0[:3, 3] + s[:, None] * T1[:3, 3], atol=1e-15)
+        np.testing.assert_allclose(poses[:, 3], np.tile([0.0, 0.0, 0.0, 1.0], (len(s), 1)))
+        steps = [pose_error(a, b) for a, b in zip(poses[:-1], poses[1:])]
+        assert max(d for d, _ in steps) <= CARTESIAN_STEP_M * (1 + 1e-9)
+        assert max(r for _, r in steps) <= CARTESIAN_STEP_RAD * (1 + 1e-9)
+    same = np.array(interpolate_poses(T0, T0))
+    np.testing.assert_array_equal(same[0], T0)

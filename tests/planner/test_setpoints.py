@@ -245,3 +245,14 @@ def test_compiled_path_projection_equals_numpy_and_brute_force():
                for k in range(n - 1)]
         on = np.min([np.linalg.norm(proj - (P[k] + s[:, None] * (P[k + 1] - P[k])), axis=1) for k, s in enumerate(seg)], axis=0)
         assert on.max() < 1e-12
+
+
+def test_sampled_reads_what_the_samples_hold_and_samples_the_rest():
+    """``TimedTrajectory.sampled`` over ranges inside, across and past the end of its samples (and
+    not consecutive) equals ``sample(k dt)`` bit for bit."""
+    refined = parameterize(WAYPOINTS, payload_kg=2.0)
+    dt, n = refined.samples[0], len(refined.samples[1])
+    for k in (np.arange(0, 40), np.arange(n - 30, n + 20), np.arange(n + 3, n + 9), np.array([0, 5, 9]), np.arange(0)):
+        got, fresh = refined.sampled(k, dt), refined.sample(k * dt)
+        for a, b in zip(got, fresh):
+            np.testing.assert_array_equal(a, b)
