@@ -194,7 +194,7 @@ def verify(
     pts = np.atleast_2d(np.asarray(speed_points_tcp, dtype=float))
     T = frames[:, 7] if shared else kin.tcp_batch(Q)
     # the TCP itself needs no rotation (R @ 0 adds only zeros: the same values)
-    P = T[:, None, :3, 3] if not pts.any() else np.einsum("nij,pj->npi", T[:, :3, :3], pts) + T[:, None, :3, 3]
+    P = T[:, None, :3, 3] if not pts.any() else np.matmul(T[:, :3, :3], pts.T).transpose(0, 2, 1) + T[:, None, :3, 3]
     step = np.diff(P, axis=0)
     v_step = np.sqrt(np.add.reduce(step * step, axis=2)).max(axis=1) / dt  # (N-1,), np.linalg.norm's sum
     if checker is not None and hasattr(checker, "region_distances"):
