@@ -60,6 +60,33 @@ def planning_choice(before, seeds: int = 5) -> dict:
     return out
 
 
+def joint_goal_choice(before, n: int = 20) -> dict:
+    """The same comparison on ``n`` random collision-free joint goals from HOME in the default scene
+    (fixed seed; free moves, OMPL where the straight move collides): success and summed durations."""
+    from planner.api import Planner
+    from planner.collision import CollisionChecker
+    from planner.robot_model import RobotModel
+
+    rng = np.random.default_rng(7)
+    checker = CollisionChecker("default")
+    lim = RobotModel.default().limits
+    lo, hi = np.maximum(lim.lower, -2.5), np.minimum(lim.upper, 2.5)
+    goals = []
+    while len(goals) < n:
+        q = rng.uniform(lo, hi)
+        if checker.is_valid(q):
+            goals.append(q.tolist())
+    out = {"n": n}
+    for k in ("before", "now"):
+        planner = Planner()
+        if k == "before":
+            pipe = planner.pipeline(planner.plan({"joints": goals[0], "seed": 10**6}).scene)
+            pipe.options = before(pipe.options)
+        res = [planner.plan({"joints": g, "seed": i}) for i, g in enumerate(goals)]
+        out[k] = {"success": sum(r.ok for r in res) / n, "duration_sum_s": sum(r.stream.duration for r in res if r.ok)}
+    return out
+
+
 def gridpoint_choice(seeds: int = 5) -> dict:
     """Blend gridpoints: before, every blend 8 gridpoints; now, one per 0.1 rad of corner angle."""
     from dataclasses import replace
@@ -72,7 +99,10 @@ def smoothing_choice(seeds: int = 5) -> dict:
     makes the whole jerk limit); now, ``smoothing_jerk_fraction`` 0.84 of it (w = 0.238 s)."""
     from dataclasses import replace
 
-    return planning_choice(lambda o: replace(o, smoothing_jerk_fraction=1.0), seeds)
+    def before(o):
+        return replace(o, smoothing_jerk_fraction=1.0)
+
+    return {**planning_choice(before, seeds), "joint_goals": joint_goal_choice(before)}
 
 
 def run(seeds: int = 50) -> dict:

@@ -142,8 +142,18 @@ CHOICES = """## Planning choices changed this round
   355.2 s, parameterize 0.67x (`bench_pipeline` `gridpoint_choice`, interleaved in one process);
   20 joint goals behind a blocking box (OMPL paths): 20/20 both, durations 70.60 s -> 70.65 s.
   The refinement is unchanged (compiled profiles equal toppra's, 1e-9).
-
+{smoothing}
 Effect, measured: {effect}
+"""
+
+SMOOTHING = """- **Smoothing window from a jerk budget** (`ParameterizationOptions.smoothing_jerk_fraction`): the
+  time law's box filter is w = 2 max(a_i/j_i) / 0.84 = 0.238 s (before: 2 max(a_i/j_i) = 0.2 s), so
+  that a full reversal of TOPP-RA's acceleration budget makes 0.8 of the jerk limit, inside the
+  reference's 0.9 jerk margin, so its bang-bang switches no longer make the refinement re-solve
+  TOPP-RA (re-solves per segment 1.14 -> 0.45 on the six ADLs x 5 seeds, counted once by hand). Six paper ADLs x {seeds} seeds: {ok_b:.0f}/{n} before, {ok_n:.0f}/{n} now; summed
+  trajectory duration {d_b:.1f} s -> {d_n:.1f} s; parameterize {ratio:.2f}x (`bench_pipeline`
+  `smoothing_choice`, interleaved in one process); {jn} random joint goals from HOME: {jok_b:.0f}/{jn}
+  before, {jok_n:.0f}/{jn} now, summed durations {jd_b:.2f} s -> {jd_n:.2f} s (each move is w longer).
 """
 
 
@@ -161,7 +171,20 @@ def _choices(docs: dict, before: dict) -> list[str]:
             med = durations[len(durations) // 2] if durations else float("nan")
             bits.append(f"bench-peers {label} ({src['peers'].get('date', '')[:10]}): ours {len(ok_runs)}/{len(runs)} runs "
                         f"verified, median trajectory {med:.2f} s")
-    return CHOICES.format(effect="; ".join(bits) + ".").splitlines() + [""]
+    return CHOICES.format(effect="; ".join(bits) + ".", smoothing=_smoothing(docs)).splitlines() + [""]
+
+
+def _smoothing(docs: dict) -> str:
+    c = docs.get("pipeline", {}).get("smoothing_choice")
+    if not c:
+        return "- **Smoothing window from a jerk budget**: not measured in this run (`python -m bench.bench_pipeline`).\n"
+    n = round(len(docs["pipeline"].get("per_adl", {})) * min(docs["pipeline"].get("seeds", 5), 5))
+    j = c["joint_goals"]
+    jn = j["n"]
+    return SMOOTHING.format(seeds=min(docs["pipeline"].get("seeds", 5), 5), n=n, ok_b=c["before"]["success"] * n,
+                            ok_n=c["now"]["success"] * n, d_b=c["before"]["duration_sum_s"], d_n=c["now"]["duration_sum_s"],
+                            ratio=c["parameterize_ratio_now_over_before"], jn=jn, jok_b=j["before"]["success"] * jn,
+                            jok_n=j["now"]["success"] * jn, jd_b=j["before"]["duration_sum_s"], jd_n=j["now"]["duration_sum_s"])
 
 
 def _read_results(folder: Path) -> dict:
