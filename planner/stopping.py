@@ -53,6 +53,7 @@ from .setpoints import STOP_JERK_RESERVE, ArmState, SetpointStream, _make_stream
 
 REL_TOL = 1e-9  # floating-point slack on the limits (relative)
 FD_REL_TOL = 1e-6  # finite differences of q: rounding of q at 1e-16 rad / dt^3
+ROW_CHUNK = 128  # setpoints whose torque rows are computed together when computed on demand
 
 
 class StopMethod(StrEnum):
@@ -206,7 +207,10 @@ class PathStopPlanner:
 
     def __init__(self, q, qd, qdd, dt: float = DT, limits: JointLimits | None = None, *,
                  robot: RobotModel | None = None, payload_kg: float = 0.0, options: StopOptions = StopOptions(),
-                 dynamics: Dynamics | None = None):
+                 dynamics: Dynamics | None = None, precompute: bool = True):
+        """``precompute`` False: the torque rows of a stretch of the stream are computed when a stop first
+        needs them (a plan's stop envelope reads a few per cent of them); True (the executor's): all of them
+        now, so that no stop computes them inside the 250 Hz loop."""
         self.robot = robot or RobotModel.default()
         self.limits = limits or self.robot.limits
         self.options, self.dt, self.payload_kg = options, float(dt), float(payload_kg)
@@ -221,17 +225,30 @@ class PathStopPlanner:
         # TOPP-RA's torque rows with the stream's time as the path parameter (P' = qd, P'' = qdd)
         ours = dynamics is not None and dynamics.robot is self.robot and dynamics.payload_kg == self.payload_kg and dynamics.compiled
         dyn = dynamics if ours else Dynamics(self.robot, self.payload_kg)
-        self.m, self.c, self.g = dyn.torque_rows(self.q, self.qd, self.qdd)
+        self.m, self.c, self.g = (np.empty_like(self.q) for _ in range(3))
+        self._rows_done = np.zeros(-(-n // ROW_CHUNK), bool)
+        self._dyn = dyn
+        if precompute:
+            self._torque_rows(0, n - 1)
         rest = np.flatnonzero(~np.any(self.qd != 0.0, axis=1) & ~np.any(self.qdd != 0.0, axis=1))
         self._rest = rest if len(rest) and rest[-1] == n - 1 else np.append(rest, n - 1)
-        self._dyn = dyn
+
+    def _torque_rows(self, lo: int, hi: int) -> None:
+        """The torque rows of setpoints lo..hi (inclusive) computed, in chunks of ``ROW_CHUNK`` (each row
+        depends on its own setpoint only: the same values as computing all of them at once)."""
+        for c in range(max(lo, 0) // ROW_CHUNK, min(hi, len(self) - 1) // ROW_CHUNK + 1):
+            if not self._rows_done[c]:
+                a, b = c * ROW_CHUNK, min((c + 1) * ROW_CHUNK, len(self))
+                self.m[a:b], self.c[a:b], self.g[a:b] = self._dyn.torque_rows(self.q[a:b], self.qd[a:b], self.qdd[a:b])
+                self._rows_done[c] = True
 
     @classmethod
     def for_stream(cls, stream: SetpointStream, limits: JointLimits | None = None, *, robot: RobotModel | None = None,
                    payload_kg: float | None = None, options: StopOptions = StopOptions(),
-                   dynamics: Dynamics | None = None) -> "PathStopPlanner":
+                   dynamics: Dynamics | None = None, precompute: bool = True) -> "PathStopPlanner":
         pl = float(np.max(stream._payload(payload_kg))) if len(stream) else 0.0
-        return cls(stream.q, stream.qd, stream.qdd, stream.dt, limits, robot=robot, payload_kg=pl, options=options, dynamics=dynamics)
+        return cls(stream.q, stream.qd, stream.qdd, stream.dt, limits, robot=robot, payload_kg=pl, options=options, dynamics=dynamics,
+                   precompute=precompute)
 
     def __len__(self) -> int:
         return len(self.q)
@@ -334,6 +351,8 @@ class PathStopPlanner:
         i = np.clip(np.floor(x).astype(int), 0, len(self) - 2) if len(self) > 1 else np.zeros(len(x), int)
         w = (x - i)[:, None]
         j = np.minimum(i + 1, len(self) - 1)
+        if len(i):
+            self._torque_rows(int(i.min()), int(j.max()))
 
         def lerp(arr):
             return arr[i] * (1 - w) + arr[j] * w
@@ -421,7 +440,9 @@ def stop_envelope(stream: SetpointStream, limits: JointLimits | None = None, *, 
     ``kinematics`` and ``dynamics`` (for the stream's heaviest payload): the caller's, built once per
     worker; otherwise built here."""
     robot = robot or RobotModel.default()
-    sp = planner or PathStopPlanner.for_stream(stream, limits, robot=robot, payload_kg=payload_kg, dynamics=dynamics)
+    # the envelope's stops read the torque rows of a few per cent of the stream: computed on demand
+    sp = planner or PathStopPlanner.for_stream(stream, limits, robot=robot, payload_kg=payload_kg, dynamics=dynamics,
+                                               precompute=False)
     kin = kinematics or Kinematics(robot)
     tcp = kin.tcp_points_batch(stream.q)[:, 0]
     speed = np.zeros(len(stream))

@@ -267,3 +267,26 @@ def test_envelope_without_stride_is_the_fastest_setpoints_stop(plans):
     assert env.worst_tcp_distance_m == env.stop_tcp_distance_m
     for f in ("fastest_setpoint", "fastest_tcp_speed_mps", "stop_duration_s", "stop_tcp_distance_m", "method"):
         assert getattr(env, f) == getattr(sampled, f), f
+
+
+def test_torque_rows_on_demand_give_the_same_stops_and_compute_only_what_they_read(plans):
+    """A stop planner computing its torque rows on demand (the plan's envelope) stops exactly as one
+    that computed them all (the executor's), from many setpoints, and the rows it computed are the
+    same numbers; the fastest setpoint's stop alone reads a small part of them."""
+    from planner.stopping import ROW_CHUNK
+
+    for name, (stream, payload, eager) in plans.items():
+        lazy = PathStopPlanner.for_stream(stream, payload_kg=payload, precompute=False)
+        assert not lazy._rows_done.any()
+        fast = int(np.argmax(np.abs(stream.qd).max(axis=1)))
+        first = lazy.stop(fast)
+        assert lazy._rows_done.sum() * ROW_CHUNK < len(stream) or len(stream) <= 2 * ROW_CHUNK, name
+        for k in [fast] + _setpoints(stream):
+            a, b = lazy.stop(k), eager.stop(k)
+            assert a.method == b.method and a.duration_s == b.duration_s, (name, k)
+            for x, y in ((a.stream.q, b.stream.q), (a.stream.qd, b.stream.qd), (a.stream.qdd, b.stream.qdd)):
+                np.testing.assert_array_equal(x, y)
+        assert first.duration_s == eager.stop(fast).duration_s
+        done = np.repeat(lazy._rows_done, ROW_CHUNK)[:len(stream)]
+        for rows_lazy, rows_eager in ((lazy.m, eager.m), (lazy.c, eager.c), (lazy.g, eager.g)):
+            np.testing.assert_array_equal(rows_lazy[done], rows_eager[done])
