@@ -34,6 +34,7 @@ from scipy.spatial.transform import Rotation
 from core.errors import ErrorCode, Infeasible
 
 from .ik import InverseKinematics
+from .kernels.path import nearest_pieces
 from .kinematics import Kinematics
 from .path_planning import MAX_JOINT_STEP_RAD, JointPath, interpolate_poses, plan_cartesian
 from .verification import VerificationReport
@@ -282,12 +283,7 @@ def handle_deviation(kin: Kinematics, Q: np.ndarray, tcp_poses, point_tcp=(0.0, 
     actual = P[:, :3, :3] @ p + P[:, :3, 3]
     A, d = nominal[:-1], np.diff(nominal, axis=0)
     L2 = np.maximum(np.einsum("ij,ij->i", d, d), 1e-18)
-    x = actual[:, None, :] - A[None]  # (S, M, 3)
-    s = np.clip(np.einsum("smj,mj->sm", x, d) / L2, 0.0, 1.0)
-    dist = np.linalg.norm(x - s[..., None] * d[None], axis=2)
-    S = np.arange(len(P))
-    m = dist.argmin(axis=1)
-    pos, sm = dist[S, m], s[S, m]
+    m, sm, pos = nearest_pieces(np.ascontiguousarray(actual), np.ascontiguousarray(A), np.ascontiguousarray(d), L2)
     # the rotation of each piece as an axis-angle vector, scaled by where the setpoint falls on it
     rel = np.einsum("mji,mjk->mik", N[:-1, :3, :3], N[1:, :3, :3])
     w = Rotation.from_matrix(rel).as_rotvec()

@@ -1,5 +1,5 @@
 """Compiled point-to-segment distances for the path geometry's blend sizes and deviation checks,
-and the follower's distance from its path.
+the follower's distance from its path and the grasp check's nearest point of a handle's path.
 
 The reference is ``planner.path_geometry``'s numpy formulation (``_segment_distance``), which this
 kernel computes with the same operations in the same order (sums over a point's coordinates
@@ -103,6 +103,33 @@ def nearest_on_polyline(Q, P, j):
     return best, proj
 
 
+@njit(cache=True)
+def nearest_pieces(X, A, D, L2):
+    """For each point X[i] (S, k), the nearest of the polyline's pieces A[m] -> A[m] + D[m] (M, k;
+    L2 (M,) their squared lengths, floored): its index (first on a tie), the fraction along it
+    (clipped to [0, 1]) and the distance. The grasp check's nearest point of the handle's path
+    (``constrained_path.handle_deviation``), without the (S, M, k) arrays of its numpy form."""
+    S, k = X.shape
+    M = A.shape[0]
+    idx = np.zeros(S, np.int64)
+    frac = np.zeros(S)
+    dist = np.full(S, np.inf)
+    for i in range(S):
+        for m in range(M):
+            dot = 0.0
+            for c in range(k):
+                dot += (X[i, c] - A[m, c]) * D[m, c]
+            u = min(max(dot / L2[m], 0.0), 1.0)
+            r2 = 0.0
+            for c in range(k):
+                r = (X[i, c] - A[m, c]) - u * D[m, c]
+                r2 += r * r
+            d = math.sqrt(r2)
+            if d < dist[i]:
+                dist[i], idx[i], frac[i] = d, m, u
+    return idx, frac, dist
+
+
 def warm() -> None:
     P = np.zeros((1, 2, 2))
     A = np.zeros((1, 2))
@@ -110,3 +137,4 @@ def warm() -> None:
     leg_distances(np.zeros((1, 2, 6)), np.zeros((1, 6)), np.ones((1, 6)), np.full((1, 6), 2.0))
     polyline_blend_deviations(np.zeros((6, 2)), np.zeros(3), A, A + 1.0, A + 2.0)
     nearest_on_polyline(np.zeros((1, 6)), np.ones((2, 6)), np.zeros(1, np.int64))
+    nearest_pieces(np.zeros((1, 3)), np.zeros((1, 3)), np.ones((1, 3)), np.ones(1))

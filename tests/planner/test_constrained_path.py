@@ -273,3 +273,28 @@ def test_a_block_that_fails_from_the_candidate_ompl_reached_is_retried_from_the_
     assert aimed[0] >= 2 and aimed[1:] == [1]  # the whole region first, then one candidate alone
     first = res.to_dict()["segments"][0]
     assert first["goal_candidate"] == 0 and first["n_goal_candidates"] == aimed[0]
+
+
+def test_compiled_nearest_pieces_equal_the_numpy_brute_force():
+    """The grasp check's nearest handle-path piece (compiled) against every piece in numpy: the same
+    piece (the first on a tie), fraction and distance, on random polylines with repeated vertices."""
+    from planner.kernels.path import nearest_pieces
+
+    rng = np.random.default_rng(11)
+    for _ in range(50):
+        M, S = int(rng.integers(1, 60)), int(rng.integers(1, 300))
+        V = np.cumsum(rng.normal(scale=0.02, size=(M + 1, 3)), axis=0)
+        V[rng.integers(0, M + 1)] = V[rng.integers(0, M + 1)]  # a zero-length piece now and then
+        X = V[rng.integers(0, M + 1, S)] + rng.normal(scale=0.01, size=(S, 3))
+        A, d = V[:-1], np.diff(V, axis=0)
+        L2 = np.maximum((d * d).sum(axis=1), 1e-18)
+        x = X[:, None, :] - A[None]
+        s = np.clip((x * d[None]).sum(axis=2) / L2, 0.0, 1.0)
+        dist = np.linalg.norm(x - s[..., None] * d[None], axis=2)
+        m = dist.argmin(axis=1)
+        idx, frac, pos = nearest_pieces(X, np.ascontiguousarray(A), np.ascontiguousarray(d), L2)
+        np.testing.assert_allclose(pos, dist.min(axis=1), rtol=0, atol=1e-15)
+        same = idx == m
+        # a different piece only where two pieces are equally near (to rounding)
+        np.testing.assert_allclose(dist[np.arange(S), idx][~same], dist[np.arange(S), m][~same], atol=1e-15)
+        np.testing.assert_allclose(frac[same], s[np.arange(S), m][same], atol=1e-12)
