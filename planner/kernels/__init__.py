@@ -10,7 +10,8 @@ sources (``kernels-<digest>``), under ``__pycache__`` beside the sources, or und
 ``$XDG_CACHE_HOME/adl-motion/numba`` (``~/.cache/adl-motion/numba``) where the package directory
 is not writable (an installed, read-only site-packages), or under a ``NUMBA_CACHE_DIR`` the user
 set. ``make`` warms the cache once after installing (``python -m planner.kernels``), so a fresh
-process loads compiled code instead of compiling it.
+process loads compiled code instead of compiling it; the warm-up also removes the caches of earlier
+sources from the package's ``__pycache__`` (``prune_stale_caches``; a shared base is left alone).
 """
 from __future__ import annotations
 
@@ -47,6 +48,25 @@ def cache_dir_for(digest: str, environ: Mapping[str, str], package_dir: str, wri
         home = environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
         base = os.path.join(home, "adl-motion", "numba")
     return os.path.join(base, CACHE_PREFIX + digest)
+
+
+def prune_stale_caches(current: str, package_dir: str) -> list[str]:
+    """Remove the ``kernels-<digest>`` directories beside ``current`` when they live in the package's own
+    ``__pycache__`` (those were compiled from earlier versions of these very sources and are never read
+    again); a shared base (``NUMBA_CACHE_DIR``, the XDG cache, which other installed versions may use)
+    is left alone. Returns the directories removed."""
+    import shutil
+
+    base = os.path.dirname(os.path.abspath(current))
+    if base != os.path.join(os.path.abspath(package_dir), "__pycache__") or not os.path.isdir(base):
+        return []
+    removed = []
+    for name in sorted(os.listdir(base)):
+        path = os.path.join(base, name)
+        if name.startswith(CACHE_PREFIX) and path != os.path.abspath(current) and os.path.isdir(path):
+            shutil.rmtree(path, ignore_errors=True)
+            removed.append(path)
+    return removed
 
 
 def _choose_cache_dir() -> None:

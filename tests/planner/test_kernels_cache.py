@@ -48,3 +48,22 @@ def test_the_cache_directory_s_base(tmp_path):
     assert K.cache_dir_for(digest, inherited, pkg, True) == os.path.join("/u", name)
     chosen = {"NUMBA_CACHE_DIR": os.environ["NUMBA_CACHE_DIR"]}  # this process's own choice
     assert K.cache_dir_for(K.sources_digest(str(SOURCES)), chosen, str(SOURCES), True) == chosen["NUMBA_CACHE_DIR"]
+
+
+def test_earlier_caches_in_the_package_are_pruned_and_shared_bases_left_alone(tmp_path):
+    pkg = tmp_path / "pkg"
+    base = pkg / "__pycache__"
+    current = base / (K.CACHE_PREFIX + "0" * 16)
+    old = [base / (K.CACHE_PREFIX + c * 16) for c in "ab"]
+    other = base / "not-ours"
+    for d in [current, *old, other]:
+        (d / "x").mkdir(parents=True)
+    removed = K.prune_stale_caches(str(current), str(pkg))
+    assert sorted(removed) == sorted(map(str, old))
+    assert current.is_dir() and other.is_dir() and not any(d.exists() for d in old)
+    # a shared base (NUMBA_CACHE_DIR or the XDG cache) may hold other installed versions' caches
+    shared = tmp_path / "xdg" / "adl-motion" / "numba"
+    mine, theirs = shared / (K.CACHE_PREFIX + "1" * 16), shared / (K.CACHE_PREFIX + "2" * 16)
+    for d in (mine, theirs):
+        d.mkdir(parents=True)
+    assert K.prune_stale_caches(str(mine), str(pkg)) == [] and theirs.is_dir()
