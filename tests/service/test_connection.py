@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 
 from planner.api import Planner
+from planner.dynamics import Dynamics
+from planner.kinematics import Kinematics
 from planner.speed_limits import RegionSpeedLimits
 from planner.stages import ConnectionStage
 from planner.robot_model import RobotModel
@@ -76,9 +78,13 @@ class _Strict:
     robot = ROBOT
     checker = None
     speed_limits = RegionSpeedLimits(elsewhere_mps=0.1)
+    kin = Kinematics(ROBOT)
 
     def checker_for(self, attached):
         return None
+
+    def dynamics_for(self, payload_kg):
+        return Dynamics(ROBOT, payload_kg)
 
     @property
     def connection(self):
