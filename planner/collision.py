@@ -458,12 +458,16 @@ class CollisionChecker:
     def motion_valid(self, q0, q1) -> bool:
         """True when the straight joint-space segment q0 -> q1 keeps every margin (docs/SCENE.md)."""
         q0 = np.asarray(q0, float); q1 = np.asarray(q1, float)
-        if self.compiled:
-            code = kernels.motion_check(kernel_input(q0), kernel_input(q1), *self._motion_kargs)
-            if code < 2:
-                return code == 0
-            # some sample needs python-fcl: the same check, resolving it
-        return self._motion_valid_resolved(q0, q1)
+        if not self.compiled:
+            return self._motion_valid_resolved(q0, q1)
+        code, t, cols, lo, hi = kernels.motion_check(kernel_input(q0), kernel_input(q1), *self._motion_kargs)
+        if code < 2:
+            return code == 0
+        if code == 3:  # more close calls than the kernel keeps: the reference decides them all
+            return self._motion_valid_resolved(q0, q1)
+        # the kernel's samples are free but for close calls: python-fcl decides each (its state, its pair)
+        F = self._frames(q0 + t[:, None] * (q1 - q0))
+        return all(self._exact_pair(int(p), F[n], hi[n], lo[n])[0] >= 0 for n, p in enumerate(cols))
 
     def _motion_valid_resolved(self, q0: np.ndarray, q1: np.ndarray) -> bool:
         """The motion check in Python (the compiled one's reference), python-fcl for every close call."""
@@ -504,8 +508,8 @@ class CollisionChecker:
             return np.array([self.motion_valid(a, b) for a, b in zip(Q0, Q1)], bool)
         codes = kernels.motion_checks(kernel_input(Q0), kernel_input(Q1), *self._motion_kargs)
         out = codes == 0
-        for e in np.nonzero(codes == 2)[0]:
-            out[e] = self._motion_valid_resolved(Q0[e], Q1[e])
+        for e in np.nonzero(codes >= 2)[0]:  # close calls: python-fcl decides them
+            out[e] = self.motion_valid(Q0[e], Q1[e])
         return out
 
     def region_distances(self, Q, frames=None, near_m: float | None = None) -> dict[str, np.ndarray]:

@@ -33,13 +33,16 @@ from .frames import _joint_transform, _matmul_into, box_poses, fk_frames, segmen
 
 
 VERDICT, VALUES, FULL, SEARCH_STATES, SEARCH_ALL = 0, 1, 2, 3, 4  # modes of ``_pairs``
+CLOSE_CALLS = 64  # a motion check leaves at most this many close calls to python-fcl (more: code 3)
 
 
 @njit(cache=True)
 def _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
-           sa, sb, skind, smargin, mode, band, floor, Q, rho, pair_rho):
-    """The one pass over (state, pair) behind ``pair_bounds`` (modes VERDICT, VALUES, FULL) and
-    ``clearance_search`` (SEARCH_STATES, SEARCH_ALL); both document what they return.
+           sa, sb, skind, smargin, mode, band, floor, Q, rho, pair_rho, cols):
+    """The one pass over (state, pair) behind ``pair_bounds`` (modes VERDICT, VALUES, FULL),
+    ``clearance_search`` (SEARCH_STATES, SEARCH_ALL) and the motion check's samples; the first two
+    document what they return. Only the pair columns ``cols`` are looked at (every pair: all
+    columns in order; the bound arrays' other columns are left unset).
 
     Per pair: stage 1 (bounding spheres; for a box first its enclosing sphere, then the body centre's
     distance to the box, which bounds the clearance only while the centre is at least the body's
@@ -94,7 +97,8 @@ def _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0,
             last = s
             hit = False
             amb = False
-            for p in range(P):
+            for c in range(cols.shape[0]):
+                p = cols[c]
                 if carry:
                     if p < Pe:
                         slack[p] -= moved[ek[p]]
@@ -226,7 +230,8 @@ def pair_bounds(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh,
     """
     mode = FULL if full else (VALUES if values else VERDICT)
     out = _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
-                 sa, sb, skind, smargin, mode, band, np.inf, np.zeros((0, 6)), np.zeros((0, 6)), np.zeros((0, 6)))
+                 sa, sb, skind, smargin, mode, band, np.inf, np.zeros((0, 6)), np.zeros((0, 6)), np.zeros((0, 6)),
+                 np.arange(ek.shape[0] + sa.shape[0]))
     return out[0], out[1], out[2]
 
 
@@ -248,8 +253,9 @@ def clearance_search(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, ema
     -1: none; over all states only the state holding the minimum is complete), and the undecided
     candidates: state, column, lower and upper bound of the clearance.
     """
+    mode = SEARCH_STATES if per_state else SEARCH_ALL
     out = _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
-                 sa, sb, skind, smargin, SEARCH_STATES if per_state else SEARCH_ALL, band, floor, Q, rho, pair_rho)
+                 sa, sb, skind, smargin, mode, band, floor, Q, rho, pair_rho, np.arange(ek.shape[0] + sa.shape[0]))
     return out[3], out[4], out[5], out[6], out[7], out[8]
 
 
@@ -264,14 +270,21 @@ def _grown(x, cap):
 def motion_check(q0, q1, rho, static, pair_rho, coarse_step, max_step, fixed, tcp,
                  mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
                  sa, sb, skind, smargin, band):
-    """The checker's motion check of the straight joint segment q0 -> q1 (``CollisionChecker.motion_valid``
-    is the reference), without python-fcl: 0 free, 1 in collision, 2 some state needs python-fcl
-    (the caller then runs the reference, which resolves it). ``rho`` (K, 6) bounds how far each
-    moving body travels per radian of each joint, ``pair_rho`` (P, 6) how far each pair closes.
+    """The checker's motion check of the straight joint segment q0 -> q1 (``CollisionChecker.motion_valid``;
+    its Python path is the reference), without python-fcl. ``rho`` (K, 6) bounds how far each moving
+    body travels per radian of each joint, ``pair_rho`` (P, 6) how far each pair closes.
 
-    Coarse samples every ``coarse_step`` of the largest body displacement bound; an interval whose
-    two ends' clearance lower bounds do not cover what a pair can close in between is halved (its
-    midpoint checked) until it is covered or spans at most ``max_step`` of displacement."""
+    Returns (code, t, p, lo, hi): code 0 free, 1 in collision, 2 free unless python-fcl finds one of
+    the close calls inside its margin: pair column ``p[i]`` at the state q0 + ``t[i]`` (q1 - q0), whose
+    clearance bounds (``lo[i]`` <= band, ``hi[i]`` >= -band) leave it to python-fcl (the caller decides);
+    3 more than ``CLOSE_CALLS`` close calls (the caller runs the reference).
+
+    Both ends are checked on every pair. A pair whose two end bounds cover what it can close over
+    the whole segment (L0 + L1 >= its closing bound) is free on all of it and is not looked at
+    again; the others (the active pairs) get their stage-2 bounds at coarse samples every
+    ``coarse_step`` of the largest body displacement bound, and an interval whose two ends' bounds
+    do not cover what an active pair can close in between is halved (its midpoint checked) until it
+    is covered or spans at most ``max_step`` of displacement."""
     D = 0.0  # how far any point of a moving body can travel
     for k in range(rho.shape[0]):
         if not static[k]:
@@ -285,75 +298,158 @@ def motion_check(q0, q1, rho, static, pair_rho, coarse_step, max_step, fixed, tc
     for p in range(P):
         for j in range(6):
             rate[p] += pair_rho[p, j] * abs(q1[j] - q0[j])
+    # the close calls left to python-fcl: where (t), which pair, its bounds; more than CLOSE_CALLS: code 3
+    rt = np.empty(CLOSE_CALLS)
+    rp = np.empty(CLOSE_CALLS, np.int64)
+    rlo = np.empty(CLOSE_CALLS)
+    rhi = np.empty(CLOSE_CALLS)
+    nr = 0
+    qm = np.empty((2, 6))
+    for j in range(6):
+        qm[0, j] = q0[j]
+        qm[1, j] = q1[j]
+    F = fk_frames(qm, fixed, tcp)
+    lb, ub, status = pair_bounds(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr,
+                                 wc, wR, wh, wrad, sa, sb, skind, smargin, False, True, band)
+    if status[0] == 1 or status[1] == 1:
+        return 1, rt[:0], rp[:0], rlo[:0], rhi[:0]
+    active = np.empty(P, np.int64)
+    na = 0
+    for p in range(P):
+        for e in range(2):
+            if lb[e, p] <= band and ub[e, p] >= -band:
+                nr = _noted(rt, rp, rlo, rhi, nr, float(e), p, lb[e, p], ub[e, p])
+        if lb[0, p] + lb[1, p] < rate[p]:
+            active[na] = p
+            na += 1
+    if na > 0:  # a bounding-sphere (or box-centre) bound may be loose: the stage-2 bounds at both ends
+        full = _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
+                      sa, sb, skind, smargin, FULL, band, np.inf, qm[:0], qm[:0], qm[:0], active[:na])
+        kept = 0
+        for i in range(na):
+            p = active[i]
+            lb[0, p] = max(lb[0, p], full[0][0, p])
+            lb[1, p] = max(lb[1, p], full[0][1, p])
+            if lb[0, p] + lb[1, p] < rate[p]:
+                active[kept] = p
+                kept += 1
+        na = kept
+    if na == 0:
+        return _verdict(rt, rp, rlo, rhi, nr)
+    active = active[:na]
+    ra = np.empty(na)  # an active pair's closing bound over the segment
+    for i in range(na):
+        ra[i] = rate[active[i]]
     cap = 4 * (m + 1)
     T = np.empty(cap)
-    Q = np.empty((m + 1, 6))
+    L = np.empty((cap, na))  # the active pairs' clearance lower bounds at the samples T
     for i in range(m + 1):
         T[i] = i * (1.0 / m) if i < m else 1.0  # as np.linspace
-        for j in range(6):
-            Q[i, j] = q0[j] + T[i] * (q1[j] - q0[j])
-    lb, _, status = pair_bounds(fk_frames(Q, fixed, tcp), mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr,
-                                wc, wR, wh, wrad, sa, sb, skind, smargin, False, True, band)
-    for i in range(m + 1):
-        if status[i] == 1:
-            return 1
-    for i in range(m + 1):
-        if status[i] == 2:
-            return 2
-    L = np.empty((cap, P))
-    L[:m + 1] = lb
+    for i in range(na):
+        L[0, i] = lb[0, active[i]]
+        L[m, i] = lb[1, active[i]]
+    if m > 1:  # the coarse samples between the ends, in one pass
+        Qc = np.empty((m - 1, 6))
+        for i in range(1, m):
+            for j in range(6):
+                Qc[i - 1, j] = q0[j] + T[i] * (q1[j] - q0[j])
+        lc, uc, sc, _, _, _, _, _, _ = _pairs(fk_frames(Qc, fixed, tcp), mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind,
+                                              emargin, wp0, wp1, wr, wc, wR, wh, wrad, sa, sb, skind, smargin, FULL, band,
+                                              np.inf, qm[:0], qm[:0], qm[:0], active)
+        for i in range(1, m):
+            if sc[i - 1] == 1:
+                return 1, rt[:0], rp[:0], rlo[:0], rhi[:0]
+        for i in range(1, m):
+            for c in range(na):
+                p = active[c]
+                L[i, c] = lc[i - 1, p]
+                if lc[i - 1, p] <= band and uc[i - 1, p] >= -band:
+                    nr = _noted(rt, rp, rlo, rhi, nr, T[i], p, lc[i - 1, p], uc[i - 1, p])
     n = m + 1
-    # intervals to prove: (start state, end state, halved?)
-    stack = np.empty((cap, 3), np.int64)
     top = 0
+    stack = np.empty((cap, 3), np.int64)  # intervals to prove: (start sample, end sample, halved?)
     for i in range(m - 1, -1, -1):
         stack[top, 0] = i
         stack[top, 1] = i + 1
         stack[top, 2] = 0
         top += 1
-    undecided = False
-    qm = np.empty((1, 6))
     while top > 0:
         top -= 1
         a = stack[top, 0]
         b = stack[top, 1]
         span = T[b] - T[a]
         covered = True
-        for p in range(P):
-            if L[a, p] + L[b, p] < rate[p] * span:
+        for i in range(na):
+            if L[a, i] + L[b, i] < ra[i] * span:
                 covered = False
                 break
         if covered or (stack[top, 2] == 1 and D * span <= max_step):
             continue
-        t = 0.5 * (T[a] + T[b])
-        for j in range(6):
-            qm[0, j] = q0[j] + t * (q1[j] - q0[j])
-        lm, _, sm = pair_bounds(fk_frames(qm, fixed, tcp), mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr,
-                                wc, wR, wh, wrad, sa, sb, skind, smargin, False, True, band)
-        if sm[0] == 1:
-            return 1
-        if sm[0] == 2:
-            undecided = True
         if n == cap or top + 2 > cap:
             cap *= 2
             T2 = np.empty(cap)
             T2[:n] = T[:n]
             T = T2
-            L2 = np.empty((cap, P))
+            L2 = np.empty((cap, na))
             L2[:n] = L[:n]
             L = L2
             S2 = np.empty((cap, 3), np.int64)
             S2[:top] = stack[:top]
             stack = S2
+        t = 0.5 * (T[a] + T[b])
         T[n] = t
-        L[n] = lm[0]
+        nr = _sample(q0, q1, t, L[n], active, rt, rp, rlo, rhi, nr, qm, fixed, tcp,
+                     mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin,
+                     wp0, wp1, wr, wc, wR, wh, wrad, sa, sb, skind, smargin, band)
+        if nr < 0:
+            return 1, rt[:0], rp[:0], rlo[:0], rhi[:0]
         for h in range(2):
             stack[top, 0] = a if h == 0 else n
             stack[top, 1] = n if h == 0 else b
             stack[top, 2] = 1
             top += 1
         n += 1
-    return 2 if undecided else 0
+    return _verdict(rt, rp, rlo, rhi, nr)
+
+
+@njit(cache=True)
+def _sample(q0, q1, t, L, active, rt, rp, rlo, rhi, nr, qm, fixed, tcp, mf, ma, mb, mr, mhalf, mbc, mbR, mbh,
+            ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad, sa, sb, skind, smargin, band):
+    """One sample of the motion check, the state q0 + t (q1 - q0): the stage-2 clearance lower bounds
+    of the pairs ``active`` into ``L``, and its close calls added to the records (``nr`` of them so
+    far). Returns their count, or -1 when the state is in collision. ``qm``: scratch (>= 1, 6)."""
+    for j in range(6):
+        qm[0, j] = q0[j] + t * (q1[j] - q0[j])
+    lb, ub, status, _, _, _, _, _, _ = _pairs(fk_frames(qm[:1], fixed, tcp), mf, ma, mb, mr, mhalf, mbc, mbR, mbh,
+                                              ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad, sa, sb, skind,
+                                              smargin, FULL, band, np.inf, qm[:0], qm[:0], qm[:0], active)
+    if status[0] == 1:
+        return -1
+    for i in range(active.shape[0]):
+        p = active[i]
+        L[i] = lb[0, p]
+        if lb[0, p] <= band and ub[0, p] >= -band:
+            nr = _noted(rt, rp, rlo, rhi, nr, t, p, lb[0, p], ub[0, p])
+    return nr
+
+
+@njit(cache=True)
+def _noted(rt, rp, rlo, rhi, nr, t, p, lo, hi):
+    """Close call number ``nr`` (t, p, lo, hi) recorded where there is room; the count of them."""
+    if nr < rt.shape[0]:
+        rt[nr] = t
+        rp[nr] = p
+        rlo[nr] = lo
+        rhi[nr] = hi
+    return nr + 1
+
+
+@njit(cache=True)
+def _verdict(rt, rp, rlo, rhi, nr):
+    """A motion check's result once every sample is free but for ``nr`` close calls (see ``motion_check``)."""
+    if nr > rt.shape[0]:
+        return 3, rt[:0], rp[:0], rlo[:0], rhi[:0]
+    return (2 if nr else 0), rt[:nr], rp[:nr], rlo[:nr], rhi[:nr]
 
 
 @njit(cache=True)
@@ -361,13 +457,13 @@ def motion_checks(Q0, Q1, rho, static, pair_rho, coarse_step, max_step, fixed, t
                   mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
                   sa, sb, skind, smargin, band):
     """``motion_check`` of every edge Q0[e] -> Q1[e] (M, 6) in one call: (M,) int8 codes, 0 free, 1 in
-    collision, 2 python-fcl needed."""
+    collision, 2 or 3 close calls for python-fcl (the caller runs ``motion_check`` of that edge for them)."""
     M = Q0.shape[0]
     out = np.empty(M, np.int8)
     for e in range(M):
         out[e] = motion_check(Q0[e], Q1[e], rho, static, pair_rho, coarse_step, max_step, fixed, tcp,
                               mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh,
-                              wrad, sa, sb, skind, smargin, band)
+                              wrad, sa, sb, skind, smargin, band)[0]
     return out
 
 

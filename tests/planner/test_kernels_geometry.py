@@ -587,17 +587,16 @@ def _edges(checker, rng, n, reach):
 
 
 @pytest.mark.parametrize("name", SCENES)
-def test_compiled_motion_check_agrees_with_the_reference_and_dense_sampling(name, monkeypatch):
+def test_compiled_motion_check_agrees_with_the_reference_and_dense_sampling(name):
     """The compiled motion check against the checker's Python path (same bounds, python-fcl for every
     close call) on edges up to 1 rad, and against 400 samples per edge: never free where one collides."""
     checker = CollisionChecker(name)
     edges = _edges(checker, np.random.default_rng(zlib.crc32(name.encode())), 120, 1.0)
-    codes = [kg.motion_check(a, b, *checker._motion_kargs) for a, b in edges]
+    codes = [int(kg.motion_check(a, b, *checker._motion_kargs)[0]) for a, b in edges]
     fast = [checker.motion_valid(a, b) for a, b in edges]
-    monkeypatch.setattr(kg, "motion_check", lambda *args: 2)  # the Python path
-    slow = [checker.motion_valid(a, b) for a, b in edges]
+    slow = [checker._motion_valid_resolved(a, b) for a, b in edges]  # the Python path
     assert fast == slow
-    assert 0 in codes  # the kernel decides most edges itself
+    assert codes.count(0) > len(codes) / 2  # the kernel decides most edges itself
     t = np.linspace(0, 1, 400)[:, None]
     for (a, b), ok in zip(edges, fast):
         if ok:
