@@ -603,6 +603,34 @@ def test_compiled_motion_check_agrees_with_the_reference_and_dense_sampling(name
             assert checker.states_valid(a + t * (b - a)).all()
 
 
+def test_motion_check_leaves_only_its_close_calls_to_python_fcl():
+    """Edges whose samples come within the band of a margin: the kernel records each such (state on
+    the edge, pair) with the bounds of that state (recomputed here from its frames), python-fcl's value
+    lies within them, and the verdict python-fcl gives them is the Python reference path's; so is the
+    verdict of an edge with more close calls than the kernel keeps (code 3: the reference decides)."""
+    checker = CollisionChecker("default")
+    edges = _edges(checker, np.random.default_rng(17), 1000, 0.6)
+    seen = {2: 0, 3: 0}
+    for a, b in edges:
+        code, t, cols, lo, hi = kg.motion_check(a, b, *checker._motion_kargs)
+        if code < 2:
+            continue
+        seen[int(code)] += 1
+        assert checker.motion_valid(a, b) == checker._motion_valid_resolved(a, b)
+        if code == 3:
+            continue
+        assert ((t >= 0) & (t <= 1)).all() and (lo <= FCL_BAND_M).all() and (hi >= -FCL_BAND_M).all()
+        F = checker.frames(a + t[:, None] * (b - a))
+        lb, ub, _ = checker._bounds(F, full=True)
+        for n, p in enumerate(cols):
+            assert lo[n] == pytest.approx(lb[n, p], abs=1e-9) and hi[n] == pytest.approx(ub[n, p], abs=1e-9)
+            k2 = checker._col_k2[p]
+            d = (checker._fcl_pair_distance(checker._col_k[p], checker._em[p], F[n]) if p < checker._n_e
+                 else checker._fcl_pair_distance(checker._col_k[p], None, F[n], k2=k2)) - checker._margin[p]
+            assert lo[n] - 1e-9 <= d <= hi[n] + _fcl_tol(d + checker._margin[p]), (checker._pair_names(p), lo[n], d, hi[n])
+    assert seen[2] >= 5 and seen[3] >= 1, seen
+
+
 @pytest.mark.parametrize("name", ["default", "kitchen", "closet"])
 def test_batched_edge_checks_equal_the_single_edge_checks(name):
     """``edges_valid`` (one compiled call for all edges) gives ``motion_valid``'s verdict on every
