@@ -41,8 +41,10 @@ more than ``sum_j rho[k, j] |dq_j|`` (rho = bound on the distance of the body fr
 and a self pair closes only through the joints between its two bodies' frames. Coarse samples
 whose clearance lower bounds cover the step (c_i + c_{i+1} >= bound) prove the interval free; an
 interval they do not cover is halved until covered or at most ``max_step_m`` of Cartesian motion.
-The compiled path runs the whole check in one kernel call and falls back to this module's Python
-path (the reference) only when a sample needs python-fcl.
+The compiled path runs the whole check in one kernel call: a pair whose two end bounds cover the
+whole segment is not looked at again, the others take their exact bounds at the samples, and
+python-fcl decides the (sample, pair) close calls the kernel records; this module's Python path
+(every pair at every sample) is the reference, with the same verdicts.
 """
 
 from __future__ import annotations
