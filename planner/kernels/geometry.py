@@ -308,6 +308,7 @@ def motion_check(q0, q1, rho, static, pair_rho, coarse_step, max_step, fixed, tc
     for j in range(6):
         qm[0, j] = q0[j]
         qm[1, j] = q1[j]
+    none = np.zeros((0, 6))  # (no joint states to carry bounds over: the same types as pair_bounds')
     F = fk_frames(qm, fixed, tcp)
     lb, ub, status = pair_bounds(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr,
                                  wc, wR, wh, wrad, sa, sb, skind, smargin, False, True, band)
@@ -324,7 +325,7 @@ def motion_check(q0, q1, rho, static, pair_rho, coarse_step, max_step, fixed, tc
             na += 1
     if na > 0:  # a bounding-sphere (or box-centre) bound may be loose: the stage-2 bounds at both ends
         full = _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
-                      sa, sb, skind, smargin, FULL, band, np.inf, qm[:0], qm[:0], qm[:0], active[:na])
+                      sa, sb, skind, smargin, FULL, band, np.inf, none, none, none, active[:na].copy())
         kept = 0
         for i in range(na):
             p = active[i]
@@ -336,7 +337,7 @@ def motion_check(q0, q1, rho, static, pair_rho, coarse_step, max_step, fixed, tc
         na = kept
     if na == 0:
         return _verdict(rt, rp, rlo, rhi, nr)
-    active = active[:na]
+    active = active[:na].copy()
     ra = np.empty(na)  # an active pair's closing bound over the segment
     for i in range(na):
         ra[i] = rate[active[i]]
@@ -355,7 +356,7 @@ def motion_check(q0, q1, rho, static, pair_rho, coarse_step, max_step, fixed, tc
                 Qc[i - 1, j] = q0[j] + T[i] * (q1[j] - q0[j])
         lc, uc, sc, _, _, _, _, _, _ = _pairs(fk_frames(Qc, fixed, tcp), mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind,
                                               emargin, wp0, wp1, wr, wc, wR, wh, wrad, sa, sb, skind, smargin, FULL, band,
-                                              np.inf, qm[:0], qm[:0], qm[:0], active)
+                                              np.inf, none, none, none, active)
         for i in range(1, m):
             if sc[i - 1] == 1:
                 return 1, rt[:0], rp[:0], rlo[:0], rhi[:0]
@@ -366,6 +367,7 @@ def motion_check(q0, q1, rho, static, pair_rho, coarse_step, max_step, fixed, tc
                 if lc[i - 1, p] <= band and uc[i - 1, p] >= -band:
                     nr = _noted(rt, rp, rlo, rhi, nr, T[i], p, lc[i - 1, p], uc[i - 1, p])
     n = m + 1
+    qs = np.empty((1, 6))
     top = 0
     stack = np.empty((cap, 3), np.int64)  # intervals to prove: (start sample, end sample, halved?)
     for i in range(m - 1, -1, -1):
@@ -398,7 +400,7 @@ def motion_check(q0, q1, rho, static, pair_rho, coarse_step, max_step, fixed, tc
             stack = S2
         t = 0.5 * (T[a] + T[b])
         T[n] = t
-        nr = _sample(q0, q1, t, L[n], active, rt, rp, rlo, rhi, nr, qm, fixed, tcp,
+        nr = _sample(q0, q1, t, L[n], active, rt, rp, rlo, rhi, nr, qs, none, fixed, tcp,
                      mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin,
                      wp0, wp1, wr, wc, wR, wh, wrad, sa, sb, skind, smargin, band)
         if nr < 0:
@@ -413,16 +415,16 @@ def motion_check(q0, q1, rho, static, pair_rho, coarse_step, max_step, fixed, tc
 
 
 @njit(cache=True)
-def _sample(q0, q1, t, L, active, rt, rp, rlo, rhi, nr, qm, fixed, tcp, mf, ma, mb, mr, mhalf, mbc, mbR, mbh,
+def _sample(q0, q1, t, L, active, rt, rp, rlo, rhi, nr, qs, none, fixed, tcp, mf, ma, mb, mr, mhalf, mbc, mbR, mbh,
             ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad, sa, sb, skind, smargin, band):
     """One sample of the motion check, the state q0 + t (q1 - q0): the stage-2 clearance lower bounds
     of the pairs ``active`` into ``L``, and its close calls added to the records (``nr`` of them so
-    far). Returns their count, or -1 when the state is in collision. ``qm``: scratch (>= 1, 6)."""
+    far). Returns their count, or -1 when the state is in collision. ``qs``: scratch (1, 6); ``none``: (0, 6)."""
     for j in range(6):
-        qm[0, j] = q0[j] + t * (q1[j] - q0[j])
-    lb, ub, status, _, _, _, _, _, _ = _pairs(fk_frames(qm[:1], fixed, tcp), mf, ma, mb, mr, mhalf, mbc, mbR, mbh,
+        qs[0, j] = q0[j] + t * (q1[j] - q0[j])
+    lb, ub, status, _, _, _, _, _, _ = _pairs(fk_frames(qs, fixed, tcp), mf, ma, mb, mr, mhalf, mbc, mbR, mbh,
                                               ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad, sa, sb, skind,
-                                              smargin, FULL, band, np.inf, qm[:0], qm[:0], qm[:0], active)
+                                              smargin, FULL, band, np.inf, none, none, none, active)
     if status[0] == 1:
         return -1
     for i in range(active.shape[0]):
