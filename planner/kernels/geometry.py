@@ -38,11 +38,11 @@ CLOSE_CALLS = 64  # a motion check leaves at most this many close calls to pytho
 
 @njit(cache=True)
 def _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
-           sa, sb, skind, smargin, mode, band, floor, Q, rho, pair_rho, cols):
+           sa, sb, skind, smargin, mode, band, floor, Q, rho, pair_rho, want):
     """The one pass over (state, pair) behind ``pair_bounds`` (modes VERDICT, VALUES, FULL),
     ``clearance_search`` (SEARCH_STATES, SEARCH_ALL) and the motion check's samples; the first two
-    document what they return. Only the pair columns ``cols`` are looked at (every pair: all
-    columns in order; the bound arrays' other columns are left unset).
+    document what they return. Only the pair columns p with ``want[p]`` are looked at (the bound
+    arrays' other columns are left unset).
 
     Per pair: stage 1 (bounding spheres; for a box first its enclosing sphere, then the body centre's
     distance to the box, which bounds the clearance only while the centre is at least the body's
@@ -97,8 +97,9 @@ def _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0,
             last = s
             hit = False
             amb = False
-            for c in range(cols.shape[0]):
-                p = cols[c]
+            for p in range(P):
+                if not want[p]:
+                    continue
                 if carry:
                     if p < Pe:
                         slack[p] -= moved[ek[p]]
@@ -231,7 +232,7 @@ def pair_bounds(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh,
     mode = FULL if full else (VALUES if values else VERDICT)
     out = _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
                  sa, sb, skind, smargin, mode, band, np.inf, np.zeros((0, 6)), np.zeros((0, 6)), np.zeros((0, 6)),
-                 np.arange(ek.shape[0] + sa.shape[0]))
+                 np.ones(ek.shape[0] + sa.shape[0], np.bool_))
     return out[0], out[1], out[2]
 
 
@@ -255,7 +256,7 @@ def clearance_search(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, ema
     """
     mode = SEARCH_STATES if per_state else SEARCH_ALL
     out = _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
-                 sa, sb, skind, smargin, mode, band, floor, Q, rho, pair_rho, np.arange(ek.shape[0] + sa.shape[0]))
+                 sa, sb, skind, smargin, mode, band, floor, Q, rho, pair_rho, np.ones(ek.shape[0] + sa.shape[0], np.bool_))
     return out[3], out[4], out[5], out[6], out[7], out[8]
 
 
@@ -314,30 +315,28 @@ def motion_check(q0, q1, rho, static, pair_rho, coarse_step, max_step, fixed, tc
                                  wc, wR, wh, wrad, sa, sb, skind, smargin, False, True, band)
     if status[0] == 1 or status[1] == 1:
         return 1, rt[:0], rp[:0], rlo[:0], rhi[:0]
-    active = np.empty(P, np.int64)
+    want = np.zeros(P, np.bool_)  # the active pairs
     na = 0
     for p in range(P):
         for e in range(2):
             if lb[e, p] <= band and ub[e, p] >= -band:
                 nr = _noted(rt, rp, rlo, rhi, nr, float(e), p, lb[e, p], ub[e, p])
         if lb[0, p] + lb[1, p] < rate[p]:
-            active[na] = p
+            want[p] = True
             na += 1
     if na > 0:  # a bounding-sphere (or box-centre) bound may be loose: the stage-2 bounds at both ends
         full = _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
-                      sa, sb, skind, smargin, FULL, band, np.inf, none, none, none, active[:na].copy())
-        kept = 0
-        for i in range(na):
-            p = active[i]
-            lb[0, p] = max(lb[0, p], full[0][0, p])
-            lb[1, p] = max(lb[1, p], full[0][1, p])
-            if lb[0, p] + lb[1, p] < rate[p]:
-                active[kept] = p
-                kept += 1
-        na = kept
+                      sa, sb, skind, smargin, FULL, band, np.inf, none, none, none, want)
+        for p in range(P):
+            if want[p]:
+                lb[0, p] = max(lb[0, p], full[0][0, p])
+                lb[1, p] = max(lb[1, p], full[0][1, p])
+                if lb[0, p] + lb[1, p] >= rate[p]:
+                    want[p] = False
+                    na -= 1
     if na == 0:
         return _verdict(rt, rp, rlo, rhi, nr)
-    active = active[:na].copy()
+    active = np.nonzero(want)[0]  # their columns, in order: the columns of L
     ra = np.empty(na)  # an active pair's closing bound over the segment
     for i in range(na):
         ra[i] = rate[active[i]]
@@ -356,7 +355,7 @@ def motion_check(q0, q1, rho, static, pair_rho, coarse_step, max_step, fixed, tc
                 Qc[i - 1, j] = q0[j] + T[i] * (q1[j] - q0[j])
         lc, uc, sc, _, _, _, _, _, _ = _pairs(fk_frames(Qc, fixed, tcp), mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind,
                                               emargin, wp0, wp1, wr, wc, wR, wh, wrad, sa, sb, skind, smargin, FULL, band,
-                                              np.inf, none, none, none, active)
+                                              np.inf, none, none, none, want)
         for i in range(1, m):
             if sc[i - 1] == 1:
                 return 1, rt[:0], rp[:0], rlo[:0], rhi[:0]
@@ -400,7 +399,7 @@ def motion_check(q0, q1, rho, static, pair_rho, coarse_step, max_step, fixed, tc
             stack = S2
         t = 0.5 * (T[a] + T[b])
         T[n] = t
-        nr = _sample(q0, q1, t, L[n], active, rt, rp, rlo, rhi, nr, qs, none, fixed, tcp,
+        nr = _sample(q0, q1, t, L[n], want, active, rt, rp, rlo, rhi, nr, qs, none, fixed, tcp,
                      mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin,
                      wp0, wp1, wr, wc, wR, wh, wrad, sa, sb, skind, smargin, band)
         if nr < 0:
@@ -415,16 +414,17 @@ def motion_check(q0, q1, rho, static, pair_rho, coarse_step, max_step, fixed, tc
 
 
 @njit(cache=True)
-def _sample(q0, q1, t, L, active, rt, rp, rlo, rhi, nr, qs, none, fixed, tcp, mf, ma, mb, mr, mhalf, mbc, mbR, mbh,
+def _sample(q0, q1, t, L, want, active, rt, rp, rlo, rhi, nr, qs, none, fixed, tcp, mf, ma, mb, mr, mhalf, mbc, mbR, mbh,
             ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad, sa, sb, skind, smargin, band):
     """One sample of the motion check, the state q0 + t (q1 - q0): the stage-2 clearance lower bounds
-    of the pairs ``active`` into ``L``, and its close calls added to the records (``nr`` of them so
-    far). Returns their count, or -1 when the state is in collision. ``qs``: scratch (1, 6); ``none``: (0, 6)."""
+    of the pairs ``active`` (the columns where ``want``) into ``L``, and its close calls added to the
+    records (``nr`` of them so far). Returns their count, or -1 when the state is in collision.
+    ``qs``: scratch (1, 6); ``none``: (0, 6)."""
     for j in range(6):
         qs[0, j] = q0[j] + t * (q1[j] - q0[j])
     lb, ub, status, _, _, _, _, _, _ = _pairs(fk_frames(qs, fixed, tcp), mf, ma, mb, mr, mhalf, mbc, mbR, mbh,
                                               ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad, sa, sb, skind,
-                                              smargin, FULL, band, np.inf, none, none, none, active)
+                                              smargin, FULL, band, np.inf, none, none, none, want)
     if status[0] == 1:
         return -1
     for i in range(active.shape[0]):
