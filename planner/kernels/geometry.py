@@ -304,15 +304,18 @@ def motion_check(q0, q1, rho, static, pair_rho, coarse_step, max_step, fixed, tc
     rp = np.empty(CLOSE_CALLS, np.int64)
     rlo = np.empty(CLOSE_CALLS)
     rhi = np.empty(CLOSE_CALLS)
-    nr = 0
+    nr = np.int64(0)
     qm = np.empty((2, 6))
     for j in range(6):
         qm[0, j] = q0[j]
         qm[1, j] = q1[j]
-    none = np.zeros((0, 6))  # (no joint states to carry bounds over: the same types as pair_bounds')
+    # _pairs' other arguments, of pair_bounds' types (a literal mode would compile _pairs once more)
+    none = np.zeros((0, 6))  # no joint states to carry bounds over
+    full_mode = np.int64(FULL)
     F = fk_frames(qm, fixed, tcp)
-    lb, ub, status = pair_bounds(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr,
-                                 wc, wR, wh, wrad, sa, sb, skind, smargin, False, True, band)
+    lb, ub, status, _, _, _, _, _, _ = _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1,
+                                              wr, wc, wR, wh, wrad, sa, sb, skind, smargin, np.int64(VALUES), band,
+                                              np.inf, none, none, none, np.ones(P, np.bool_))
     if status[0] == 1 or status[1] == 1:
         return 1, rt[:0], rp[:0], rlo[:0], rhi[:0]
     want = np.zeros(P, np.bool_)  # the active pairs
@@ -326,7 +329,7 @@ def motion_check(q0, q1, rho, static, pair_rho, coarse_step, max_step, fixed, tc
             na += 1
     if na > 0:  # a bounding-sphere (or box-centre) bound may be loose: the stage-2 bounds at both ends
         full = _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
-                      sa, sb, skind, smargin, FULL, band, np.inf, none, none, none, want)
+                      sa, sb, skind, smargin, full_mode, band, np.inf, none, none, none, want)
         for p in range(P):
             if want[p]:
                 lb[0, p] = max(lb[0, p], full[0][0, p])
@@ -354,7 +357,7 @@ def motion_check(q0, q1, rho, static, pair_rho, coarse_step, max_step, fixed, tc
             for j in range(6):
                 Qc[i - 1, j] = q0[j] + T[i] * (q1[j] - q0[j])
         lc, uc, sc, _, _, _, _, _, _ = _pairs(fk_frames(Qc, fixed, tcp), mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind,
-                                              emargin, wp0, wp1, wr, wc, wR, wh, wrad, sa, sb, skind, smargin, FULL, band,
+                                              emargin, wp0, wp1, wr, wc, wR, wh, wrad, sa, sb, skind, smargin, full_mode, band,
                                               np.inf, none, none, none, want)
         for i in range(1, m):
             if sc[i - 1] == 1:
@@ -422,9 +425,10 @@ def _sample(q0, q1, t, L, want, active, rt, rp, rlo, rhi, nr, qs, none, fixed, t
     ``qs``: scratch (1, 6); ``none``: (0, 6)."""
     for j in range(6):
         qs[0, j] = q0[j] + t * (q1[j] - q0[j])
+    full_mode = np.int64(FULL)
     lb, ub, status, _, _, _, _, _, _ = _pairs(fk_frames(qs, fixed, tcp), mf, ma, mb, mr, mhalf, mbc, mbR, mbh,
                                               ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad, sa, sb, skind,
-                                              smargin, FULL, band, np.inf, none, none, none, want)
+                                              smargin, full_mode, band, np.inf, none, none, none, want)
     if status[0] == 1:
         return -1
     for i in range(active.shape[0]):
