@@ -603,6 +603,27 @@ def test_compiled_motion_check_agrees_with_the_reference_and_dense_sampling(name
             assert checker.states_valid(a + t * (b - a)).all()
 
 
+@pytest.mark.parametrize("name", ["default", "kitchen"])
+def test_pairs_the_two_ends_prove_stay_free_along_the_whole_edge(name):
+    """What the motion check's active pairs rest on: a pair whose clearance lower bounds at the two
+    ends cover its closing bound over the whole edge (L0 + L1 >= rate) keeps its margin at every one
+    of 300 states along it (its exact value, where exact), on free edges up to 1 rad; most pairs are
+    proved so."""
+    checker = CollisionChecker(name)
+    edges = _edges(checker, np.random.default_rng(zlib.crc32(name.encode()) + 31), 60, 1.0)
+    t = np.linspace(0, 1, 300)[:, None]
+    proved = checked = 0
+    for a, b in edges:
+        ends, _, _ = checker._bounds(checker.frames(np.array([a, b])), full=False)
+        ok = ends[0] + ends[1] >= checker._pair_rho @ np.abs(b - a)
+        lb, ub, _ = checker._bounds(checker.frames(a + t * (b - a)), full=True)
+        exact = (lb == ub) & np.isfinite(lb)
+        assert (lb[:, ok][exact[:, ok]] >= -1e-12).all()
+        proved += int(ok.sum())
+        checked += ok.size
+    assert proved > 0.6 * checked
+
+
 def test_motion_check_leaves_only_its_close_calls_to_python_fcl():
     """Edges whose samples come within the band of a margin: the kernel records each such (state on
     the edge, pair) with the bounds of that state (recomputed here from its frames), python-fcl's value
