@@ -42,7 +42,7 @@ def _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0,
     """The one pass over (state, pair) behind ``pair_bounds`` (modes VERDICT, VALUES, FULL),
     ``clearance_search`` (SEARCH_STATES, SEARCH_ALL) and the motion check's samples; the first two
     document what they return. Only the pair columns p with ``want[p]`` are looked at (the bound
-    arrays' other columns are left unset).
+    arrays' other columns are left unset); an empty ``want``: every pair.
 
     Per pair: stage 1 (bounding spheres; for a box first its enclosing sphere, then the body centre's
     distance to the box, which bounds the clearance only while the centre is at least the body's
@@ -79,6 +79,7 @@ def _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0,
     # a search over all states seeds its running minimum from every 16th state
     stride = 16 if mode == SEARCH_ALL and n >= 64 else 1
     carry = mode == SEARCH_ALL and Q.shape[0] == n
+    subset = want.shape[0] > 0  # an empty ``want``: every pair
     K = mf.shape[0]
     slack = np.full(P, -np.inf)  # a lower bound of each pair's clearance at the current state
     moved = np.zeros(K)  # how far each moving body can have moved since the last state
@@ -98,8 +99,6 @@ def _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0,
             hit = False
             amb = False
             for p in range(P):
-                if not want[p]:
-                    continue
                 if carry:
                     if p < Pe:
                         slack[p] -= moved[ek[p]]
@@ -108,6 +107,8 @@ def _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0,
                                      + pair_rho[p, 3] * dq[3] + pair_rho[p, 4] * dq[4] + pair_rho[p, 5] * dq[5])
                     if slack[p] >= run:
                         continue
+                if subset and not want[p]:  # (after the carry: a carried search skips most pairs above)
+                    continue
                 if hit and mode == VERDICT:
                     lb[s, p] = np.inf
                     ub[s, p] = np.inf
@@ -232,7 +233,7 @@ def pair_bounds(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh,
     mode = FULL if full else (VALUES if values else VERDICT)
     out = _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
                  sa, sb, skind, smargin, mode, band, np.inf, np.zeros((0, 6)), np.zeros((0, 6)), np.zeros((0, 6)),
-                 np.ones(ek.shape[0] + sa.shape[0], np.bool_))
+                 np.ones(0, np.bool_))
     return out[0], out[1], out[2]
 
 
@@ -256,7 +257,7 @@ def clearance_search(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, ema
     """
     mode = SEARCH_STATES if per_state else SEARCH_ALL
     out = _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1, wr, wc, wR, wh, wrad,
-                 sa, sb, skind, smargin, mode, band, floor, Q, rho, pair_rho, np.ones(ek.shape[0] + sa.shape[0], np.bool_))
+                 sa, sb, skind, smargin, mode, band, floor, Q, rho, pair_rho, np.ones(0, np.bool_))
     return out[3], out[4], out[5], out[6], out[7], out[8]
 
 
@@ -315,7 +316,7 @@ def motion_check(q0, q1, rho, static, pair_rho, coarse_step, max_step, fixed, tc
     F = fk_frames(qm, fixed, tcp)
     lb, ub, status, _, _, _, _, _, _ = _pairs(F, mf, ma, mb, mr, mhalf, mbc, mbR, mbh, ek, em, ekind, emargin, wp0, wp1,
                                               wr, wc, wR, wh, wrad, sa, sb, skind, smargin, np.int64(VALUES), band,
-                                              np.inf, none, none, none, np.ones(P, np.bool_))
+                                              np.inf, none, none, none, np.ones(0, np.bool_))
     if status[0] == 1 or status[1] == 1:
         return 1, rt[:0], rp[:0], rlo[:0], rhi[:0]
     want = np.zeros(P, np.bool_)  # the active pairs
