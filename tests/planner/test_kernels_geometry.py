@@ -587,21 +587,69 @@ def _edges(checker, rng, n, reach):
 
 
 @pytest.mark.parametrize("name", SCENES)
-def test_compiled_motion_check_agrees_with_the_reference_and_dense_sampling(name, monkeypatch):
+def test_compiled_motion_check_agrees_with_the_reference_and_dense_sampling(name):
     """The compiled motion check against the checker's Python path (same bounds, python-fcl for every
     close call) on edges up to 1 rad, and against 400 samples per edge: never free where one collides."""
     checker = CollisionChecker(name)
     edges = _edges(checker, np.random.default_rng(zlib.crc32(name.encode())), 120, 1.0)
-    codes = [kg.motion_check(a, b, *checker._motion_kargs) for a, b in edges]
+    codes = [int(kg.motion_check(a, b, *checker._motion_kargs)[0]) for a, b in edges]
     fast = [checker.motion_valid(a, b) for a, b in edges]
-    monkeypatch.setattr(kg, "motion_check", lambda *args: 2)  # the Python path
-    slow = [checker.motion_valid(a, b) for a, b in edges]
+    slow = [checker._motion_valid_resolved(a, b) for a, b in edges]  # the Python path
     assert fast == slow
-    assert 0 in codes  # the kernel decides most edges itself
+    assert codes.count(0) > len(codes) / 2  # the kernel decides most edges itself
     t = np.linspace(0, 1, 400)[:, None]
     for (a, b), ok in zip(edges, fast):
         if ok:
             assert checker.states_valid(a + t * (b - a)).all()
+
+
+@pytest.mark.parametrize("name", ["default", "kitchen"])
+def test_pairs_the_two_ends_prove_stay_free_along_the_whole_edge(name):
+    """What the motion check's active pairs rest on: a pair whose clearance lower bounds at the two
+    ends cover its closing bound over the whole edge (L0 + L1 >= rate) keeps its margin at every one
+    of 300 states along it (its exact value, where exact), on free edges up to 1 rad; most pairs are
+    proved so."""
+    checker = CollisionChecker(name)
+    edges = _edges(checker, np.random.default_rng(zlib.crc32(name.encode()) + 31), 60, 1.0)
+    t = np.linspace(0, 1, 300)[:, None]
+    proved = checked = 0
+    for a, b in edges:
+        ends, _, _ = checker._bounds(checker.frames(np.array([a, b])), full=False)
+        ok = ends[0] + ends[1] >= checker._pair_rho @ np.abs(b - a)
+        lb, ub, _ = checker._bounds(checker.frames(a + t * (b - a)), full=True)
+        exact = (lb == ub) & np.isfinite(lb)
+        assert (lb[:, ok][exact[:, ok]] >= -1e-12).all()
+        proved += int(ok.sum())
+        checked += ok.size
+    assert proved > 0.6 * checked
+
+
+def test_motion_check_leaves_only_its_close_calls_to_python_fcl():
+    """Edges whose samples come within the band of a margin: the kernel records each such (state on
+    the edge, pair) with the bounds of that state (recomputed here from its frames), python-fcl's value
+    lies within them, and the verdict python-fcl gives them is the Python reference path's; so is the
+    verdict of an edge with more close calls than the kernel keeps (code 3: the reference decides)."""
+    checker = CollisionChecker("default")
+    edges = _edges(checker, np.random.default_rng(17), 1000, 0.6)
+    seen = {2: 0, 3: 0}
+    for a, b in edges:
+        code, t, cols, lo, hi = kg.motion_check(a, b, *checker._motion_kargs)
+        if code < 2:
+            continue
+        seen[int(code)] += 1
+        assert checker.motion_valid(a, b) == checker._motion_valid_resolved(a, b)
+        if code == 3:
+            continue
+        assert ((t >= 0) & (t <= 1)).all() and (lo <= FCL_BAND_M).all() and (hi >= -FCL_BAND_M).all()
+        F = checker.frames(a + t[:, None] * (b - a))
+        lb, ub, _ = checker._bounds(F, full=True)
+        for n, p in enumerate(cols):
+            assert lo[n] == pytest.approx(lb[n, p], abs=1e-9) and hi[n] == pytest.approx(ub[n, p], abs=1e-9)
+            k2 = checker._col_k2[p]
+            d = (checker._fcl_pair_distance(checker._col_k[p], checker._em[p], F[n]) if p < checker._n_e
+                 else checker._fcl_pair_distance(checker._col_k[p], None, F[n], k2=k2)) - checker._margin[p]
+            assert lo[n] - 1e-9 <= d <= hi[n] + _fcl_tol(d + checker._margin[p]), (checker._pair_names(p), lo[n], d, hi[n])
+    assert seen[2] >= 5 and seen[3] >= 1, seen
 
 
 @pytest.mark.parametrize("name", ["default", "kitchen", "closet"])
