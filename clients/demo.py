@@ -783,7 +783,10 @@ def _demo(args) -> dict:
 
     say("demo: starting the service and the simulated arm")
     doc = run_demo(Path(args.out), seed=args.seed, progress=say)
-    say(f"demo: done, {sum(o['executed'] == 'done' for o in doc['adls'])} of {len(doc['adls'])} ADLs executed")
+    done = [o for o in doc["adls"] if o["executed"] == "done"]
+    motion = sum(o["duration_s"] or 0.0 for o in done)
+    say(f"demo: done, {len(done)} of {len(doc['adls'])} ADLs executed; {motion:.1f} s of the "
+        f"{time.monotonic() - t0:.1f} s were the arm's motions in real time")
     return doc
 
 
