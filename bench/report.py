@@ -147,13 +147,14 @@ Effect, measured: {effect}
 """
 
 SMOOTHING = """- **Smoothing window from a jerk budget** (`ParameterizationOptions.smoothing_jerk_fraction`): the
-  time law's box filter is w = 2 max(a_i/j_i) / 0.84 = 0.238 s (before: 2 max(a_i/j_i) = 0.2 s), so
-  that a full reversal of TOPP-RA's acceleration budget makes 0.8 of the jerk limit, inside the
-  reference's 0.9 jerk margin, so its bang-bang switches no longer make the refinement re-solve
-  TOPP-RA (re-solves per segment 1.14 -> 0.45 on the six ADLs x 5 seeds, counted once by hand). Six paper ADLs x {seeds} seeds: {ok_b:.0f}/{n} before, {ok_n:.0f}/{n} now; summed
-  trajectory duration {d_b:.1f} s -> {d_n:.1f} s; parameterize {ratio:.2f}x (`bench_pipeline`
-  `smoothing_choice`, interleaved in one process); {jn} random joint goals from HOME: {jok_b:.0f}/{jn}
-  before, {jok_n:.0f}/{jn} now, summed durations {jd_b:.2f} s -> {jd_n:.2f} s (each move is w longer).
+  time law's box filter is w = 2 max(a_i/j_i) / 0.84 = 0.238 s (before: 2 max(a_i/j_i) = 0.2 s). A full
+  reversal of TOPP-RA's acceleration budget then makes 0.8 of the jerk limit, inside the reference's
+  0.9 jerk margin, so its bang-bang switches no longer make the refinement re-solve TOPP-RA
+  (re-solves per segment 1.14 -> 0.45 on the six ADLs x 5 seeds, counted once by hand).
+  Six paper ADLs x {seeds} seeds: {ok_b:.0f}/{n} before, {ok_n:.0f}/{n} now; summed trajectory duration
+  {d_b:.1f} s -> {d_n:.1f} s; parameterize {ratio:.2f}x (`bench_pipeline` `smoothing_choice`,
+  interleaved in one process). {jn} random joint goals from HOME: {jok_b:.0f}/{jn} before, {jok_n:.0f}/{jn} now,
+  summed durations {jd_b:.2f} s -> {jd_n:.2f} s (each move is w longer).
 """
 
 
