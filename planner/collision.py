@@ -63,6 +63,7 @@ from . import collision_reference as reference
 # _SHARED and _scene_tables are named here too: tests replace the sharing of scene tables on this module
 from .collision_bodies import _SHARED, AttachedObject, _Moving, _scene_tables, _shared, attached_body, closing_bounds, reach, rho_bounds  # noqa: F401
 from .kernels import geometry as kernels
+from .kernels import motion as motion_kernels
 from .kinematics import Kinematics
 from .robot_model import RobotModel
 from .scene import Scene
@@ -462,7 +463,7 @@ class CollisionChecker:
         q0 = np.asarray(q0, float); q1 = np.asarray(q1, float)
         if not self.compiled:
             return self._motion_valid_resolved(q0, q1)
-        code, t, cols, lo, hi = kernels.motion_check(kernel_input(q0), kernel_input(q1), *self._motion_kargs)
+        code, t, cols, lo, hi = motion_kernels.motion_check(kernel_input(q0), kernel_input(q1), *self._motion_kargs)
         if code < 2:
             return code == 0
         if code == 3:  # more close calls than the kernel keeps: the reference decides them all
@@ -508,7 +509,7 @@ class CollisionChecker:
             raise InvalidInput(f"edge starts and ends must have the same shape, got {Q0.shape} and {Q1.shape}", field="joints")
         if not self.compiled:
             return np.array([self.motion_valid(a, b) for a, b in zip(Q0, Q1)], bool)
-        codes = kernels.motion_checks(kernel_input(Q0), kernel_input(Q1), *self._motion_kargs)
+        codes = motion_kernels.motion_checks(kernel_input(Q0), kernel_input(Q1), *self._motion_kargs)
         out = codes == 0
         for e in np.nonzero(codes >= 2)[0]:  # close calls: python-fcl decides them
             out[e] = self.motion_valid(Q0[e], Q1[e])

@@ -1,4 +1,4 @@
-"""Compiled geometry kernels (planner/kernels/geometry.py) and the compiled CollisionChecker, held
+"""Compiled geometry kernels (planner/kernels/geometry.py, motion.py) and the compiled CollisionChecker, held
 against independent oracles: pinocchio for FK, brute-force surface sampling and a convex
 minimization for distances, python-fcl over every arm body (link_base and link1 included, placed
 by pinocchio at each state) for verdicts and clearances, on every shipped scene."""
@@ -23,6 +23,7 @@ from core.errors import InvalidInput, SceneError
 from core.poses import Pose
 from planner.collision import FCL_BAND_M, SELF_MARGIN_M, AttachedObject, CollisionChecker
 from planner.kernels import geometry as kg
+from planner.kernels import motion as km
 from planner.kinematics import Kinematics
 from planner.robot_model import RobotModel
 from planner.scene import Scene
@@ -482,7 +483,8 @@ def test_box_at_the_shoulder_is_refused_naming_link1(compiled):
 
 def test_warm_compiles_every_kernel():
     kg.warm()
-    for fn in (kg.fk_frames, kg.pair_bounds, kg.clearance_search, kg.motion_check, kg.motion_checks, kg.region_distances):
+    km.warm()
+    for fn in (kg.fk_frames, kg.pair_bounds, kg.clearance_search, km.motion_check, km.motion_checks, kg.region_distances):
         assert fn.signatures
 
 
@@ -592,7 +594,7 @@ def test_compiled_motion_check_agrees_with_the_reference_and_dense_sampling(name
     close call) on edges up to 1 rad, and against 400 samples per edge: never free where one collides."""
     checker = CollisionChecker(name)
     edges = _edges(checker, np.random.default_rng(zlib.crc32(name.encode())), 120, 1.0)
-    codes = [int(kg.motion_check(a, b, *checker._motion_kargs)[0]) for a, b in edges]
+    codes = [int(km.motion_check(a, b, *checker._motion_kargs)[0]) for a, b in edges]
     fast = [checker.motion_valid(a, b) for a, b in edges]
     slow = [checker._motion_valid_resolved(a, b) for a, b in edges]  # the Python path
     assert fast == slow
@@ -633,7 +635,7 @@ def test_motion_check_leaves_only_its_close_calls_to_python_fcl():
     edges = _edges(checker, np.random.default_rng(17), 1000, 0.6)
     seen = {2: 0, 3: 0}
     for a, b in edges:
-        code, t, cols, lo, hi = kg.motion_check(a, b, *checker._motion_kargs)
+        code, t, cols, lo, hi = km.motion_check(a, b, *checker._motion_kargs)
         if code < 2:
             continue
         seen[int(code)] += 1
