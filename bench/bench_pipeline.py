@@ -35,6 +35,14 @@ def _growth(rows):
     return out
 
 
+def _choose(planner, request: dict, before) -> None:
+    """``planner``'s pipeline for the scene of ``request`` built (by planning it once), with the options as
+    they were before (``before(options)``; None: the defaults)."""
+    pipe = planner.pipeline(planner.plan({**request, "seed": 10**6}).scene)
+    if before is not None:
+        pipe.options = before(pipe.options)
+
+
 def planning_choice(before, seeds: int = 5) -> dict:
     """A planning choice of this round, before (``before(options)``: the pipeline's options as they
     were) and now (the defaults), on the six paper ADLs x ``seeds``, interleaved in one process:
@@ -47,15 +55,14 @@ def planning_choice(before, seeds: int = 5) -> dict:
     rows = {k: [] for k in choices}
     for adl in FEASIBLE_IN_PAPER:
         for k in choices:
-            pipe = planners[k].pipeline(planners[k].plan({"adl": adl, "seed": 10**6}).scene)
-            if k == "before":
-                pipe.options = before(pipe.options)
+            _choose(planners[k], {"adl": adl}, before if k == "before" else None)
         for seed in range(seeds):
             for k in choices:
                 res = planners[k].plan({"adl": adl, "seed": seed})
                 rows[k].append((res.ok, res.stream.duration if res.ok else 0.0, res.timing_ms.get("parameterize", 0.0)))
     out = {k: {"success": sum(r[0] for r in v) / len(v), "duration_sum_s": sum(r[1] for r in v),
                "parameterize_median_ms": _pct([r[2] for r in v], 50)} for k, v in rows.items()}
+    out["seeds"], out["n"] = seeds, len(rows["now"])
     out["parameterize_ratio_now_over_before"] = sum(r[2] for r in rows["now"]) / max(sum(r[2] for r in rows["before"]), 1e-9)
     return out
 
@@ -80,8 +87,7 @@ def joint_goal_choice(before, n: int = 20) -> dict:
     for k in ("before", "now"):
         planner = Planner()
         if k == "before":
-            pipe = planner.pipeline(planner.plan({"joints": goals[0], "seed": 10**6}).scene)
-            pipe.options = before(pipe.options)
+            _choose(planner, {"joints": goals[0]}, before)
         res = [planner.plan({"joints": g, "seed": i}) for i, g in enumerate(goals)]
         out[k] = {"success": sum(r.ok for r in res) / n, "duration_sum_s": sum(r.stream.duration for r in res if r.ok)}
     return out

@@ -179,10 +179,9 @@ def _smoothing(docs: dict) -> str:
     c = docs.get("pipeline", {}).get("smoothing_choice")
     if not c:
         return "- **Smoothing window from a jerk budget**: not measured in this run (`python -m bench.bench_pipeline`).\n"
-    n = round(len(docs["pipeline"].get("per_adl", {})) * min(docs["pipeline"].get("seeds", 5), 5))
-    j = c["joint_goals"]
+    n, j = c["n"], c["joint_goals"]
     jn = j["n"]
-    return SMOOTHING.format(seeds=min(docs["pipeline"].get("seeds", 5), 5), n=n, ok_b=c["before"]["success"] * n,
+    return SMOOTHING.format(seeds=c["seeds"], n=n, ok_b=c["before"]["success"] * n,
                             ok_n=c["now"]["success"] * n, d_b=c["before"]["duration_sum_s"], d_n=c["now"]["duration_sum_s"],
                             ratio=c["parameterize_ratio_now_over_before"], jn=jn, jok_b=j["before"]["success"] * jn,
                             jok_n=j["now"]["success"] * jn, jd_b=j["before"]["duration_sum_s"], jd_n=j["now"]["duration_sum_s"])

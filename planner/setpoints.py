@@ -340,7 +340,8 @@ def follow(traj, limits: JointLimits | None = None, *, robot: RobotModel | None 
         Q, QD, QDD = rk.arrays()
     _snap_final(Q, QD, QDD, goal)
     dev, tcp_dev = path_deviation(traj.path, Q, kinematics or Kinematics(robot))
-    lag = float(np.linalg.norm(Q - _planned_positions(traj, tq, len(Q), dt, L), axis=1).max())
+    # the follower's lag: each setpoint against the trajectory at its own time (the trajectory's 4 ms samples)
+    lag = float(np.linalg.norm(Q - traj.sampled(np.arange(len(Q)), dt)[0], axis=1).max())
     return _make_stream(dt, Q, QD, QDD, "follow", max_path_deviation_rad=dev, max_tcp_deviation_m=tcp_dev, max_lag_rad=lag)
 
 
@@ -358,20 +359,6 @@ def _collector_paused():
     finally:
         if was_enabled:
             gc.enable()
-
-
-def _planned_positions(traj, lookahead_q: np.ndarray, n: int, dt: float, L: float) -> np.ndarray:
-    """The trajectory's q at setpoint k's time, k < n (for the lag). Where the lookahead is a whole
-    number of cycles, setpoint k's planned q is the lookahead target of cycle k - L/dt (already
-    sampled); only the first L/dt and the ones past the last target are sampled here."""
-    shift = _whole_cycles(L, dt)
-    if shift is None:
-        return traj.sample(np.arange(n) * dt)[0]
-    body = lookahead_q[: max(n - shift, 0)]
-    head = np.arange(min(shift, n))
-    tail = np.arange(shift + len(body), n)
-    parts = [traj.sampled(head, dt)[0], body] + ([traj.sampled(tail, dt)[0]] if len(tail) else [])
-    return np.concatenate(parts)
 
 
 def _whole_cycles(L: float, dt: float) -> int | None:

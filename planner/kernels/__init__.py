@@ -50,13 +50,16 @@ def cache_dir_for(digest: str, environ: Mapping[str, str], package_dir: str, wri
     return os.path.join(base, CACHE_PREFIX + digest)
 
 
-def prune_stale_caches(current: str, package_dir: str) -> list[str]:
-    """Remove the ``kernels-<digest>`` directories beside ``current`` when they live in the package's own
+def prune_stale_caches(current: str | None = None, package_dir: str | None = None) -> list[str]:
+    """Remove the ``kernels-<digest>`` directories beside ``current`` (default: this process's
+    ``NUMBA_CACHE_DIR``) when they live in the package's own (default: this package's)
     ``__pycache__`` (those were compiled from earlier versions of these very sources and are never read
     again); a shared base (``NUMBA_CACHE_DIR``, the XDG cache, which other installed versions may use)
     is left alone. Returns the directories removed."""
     import shutil
 
+    current = current or os.environ["NUMBA_CACHE_DIR"]
+    package_dir = package_dir or os.path.dirname(os.path.abspath(__file__))
     base = os.path.dirname(os.path.abspath(current))
     if base != os.path.join(os.path.abspath(package_dir), "__pycache__") or not os.path.isdir(base):
         return []

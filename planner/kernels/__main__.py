@@ -1,10 +1,8 @@
 """``python -m planner.kernels``: compile or load every kernel (run by ``make`` after install)."""
 from __future__ import annotations
 
-import os
 import time
 
-import planner.kernels as kernels
 from planner.kernels import prune_stale_caches, warm
 
 if __name__ == "__main__":
@@ -12,6 +10,6 @@ if __name__ == "__main__":
     per_module = warm()
     parts = ", ".join(f"{name} {s:.1f} s" for name, s in per_module.items()) or "no kernels"
     print(f"compiled kernels ready in {time.perf_counter() - t0:.1f} s ({parts})")
-    stale = prune_stale_caches(os.environ["NUMBA_CACHE_DIR"], os.path.dirname(os.path.abspath(kernels.__file__)))
+    stale = prune_stale_caches()
     if stale:
         print(f"removed {len(stale)} kernel cache(s) of earlier sources")
