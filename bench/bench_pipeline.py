@@ -43,22 +43,23 @@ def _choose(planner, request: dict, before) -> None:
         pipe.options = before(pipe.options)
 
 
-def planning_choice(before, seeds: int = 5) -> dict:
+def planning_choice(before, seeds: int = 5, requests: tuple[dict, ...] | None = None) -> dict:
     """A planning choice of this round, before (``before(options)``: the pipeline's options as they
-    were) and now (the defaults), on the six paper ADLs x ``seeds``, interleaved in one process:
-    success, summed trajectory duration and parameterize time (the ratio is the comparison, not the ms)."""
+    were) and now (the defaults), on ``requests`` (default: the six paper ADLs) x ``seeds``, interleaved
+    in one process: success, summed trajectory duration and parameterize time (the ratio is the
+    comparison, not the ms)."""
     from planner.adl_catalog import FEASIBLE_IN_PAPER
     from planner.api import Planner
 
     choices = ("before", "now")
     planners = {k: Planner() for k in choices}
     rows = {k: [] for k in choices}
-    for adl in FEASIBLE_IN_PAPER:
+    for request in requests or tuple({"adl": adl} for adl in FEASIBLE_IN_PAPER):
         for k in choices:
-            _choose(planners[k], {"adl": adl}, before if k == "before" else None)
+            _choose(planners[k], request, before if k == "before" else None)
         for seed in range(seeds):
             for k in choices:
-                res = planners[k].plan({"adl": adl, "seed": seed})
+                res = planners[k].plan({**request, "seed": seed})
                 rows[k].append((res.ok, res.stream.duration if res.ok else 0.0, res.timing_ms.get("parameterize", 0.0)))
     out = {k: {"success": sum(r[0] for r in v) / len(v), "duration_sum_s": sum(r[1] for r in v),
                "parameterize_median_ms": _pct([r[2] for r in v], 50)} for k, v in rows.items()}
@@ -111,6 +112,22 @@ def smoothing_choice(seeds: int = 5) -> dict:
     return {**planning_choice(before, seeds), "joint_goals": joint_goal_choice(before)}
 
 
+# the assistance ADLs the demo executes beside the paper's six (hold_heavy with its 2 kg)
+ASSISTANCE_REQUESTS = ({"adl": "feed"}, {"adl": "phone_ear"}, {"adl": "hold_heavy", "payload_kg": 2.0})
+
+
+def cartesian_shape_choice(seeds: int = 5) -> dict:
+    """A Cartesian segment's IK chain: before, blended corner by corner; now, a cubic spline within the
+    same deviation bound (planner/path_geometry.py)."""
+    from dataclasses import replace
+
+    def before(o):
+        return replace(o, path=replace(o.path, cartesian_shape="blend"))
+
+    return {**planning_choice(before, seeds), "assistance": planning_choice(before, seeds, ASSISTANCE_REQUESTS),
+            "joint_goals": joint_goal_choice(before)}
+
+
 def run(seeds: int = 50) -> dict:
     from planner.adl_catalog import FEASIBLE_IN_PAPER
     from planner.api import Planner
@@ -160,6 +177,7 @@ def run(seeds: int = 50) -> dict:
         "targets": {"plan_median_ms": 100, "plan_p95_ms": 200, "segment_median_ms": 25, "segment_p95_ms": 100, "success": 1.0},
         "gridpoint_choice": gridpoint_choice(min(seeds, 5)),
         "smoothing_choice": smoothing_choice(min(seeds, 5)),
+        "cartesian_shape_choice": cartesian_shape_choice(min(seeds, 5)),
     }
 
 

@@ -142,7 +142,7 @@ CHOICES = """## Planning choices changed this round
   355.2 s, parameterize 0.67x (`bench_pipeline` `gridpoint_choice`, interleaved in one process);
   20 joint goals behind a blocking box (OMPL paths): 20/20 both, durations 70.60 s -> 70.65 s.
   The refinement is unchanged (compiled profiles equal toppra's, 1e-9).
-{smoothing}
+{smoothing}{cartesian}
 Effect, measured: {effect}
 """
 
@@ -156,6 +156,30 @@ SMOOTHING = """- **Smoothing window from a jerk budget** (`ParameterizationOptio
   interleaved in one process). {jn} random joint goals from HOME: {jok_b:.0f}/{jn} before, {jok_n:.0f}/{jn} now,
   summed durations {jd_b:.2f} s -> {jd_n:.2f} s (each move is w longer).
 """
+
+
+CARTESIAN = """- **Cartesian segments as a spline** (`PathOptions.cartesian_shape`): an IK chain (approach, lift,
+  level carry, a door's arc, the drawn rectangle) is interpolated by a C2 cubic spline within the same
+  0.01 rad bound (measured; blends where it is beyond), instead of blending each of its sampling
+  corners; the blends' bursts of curvature had the jerk set the speed. Six paper ADLs x {seeds} seeds:
+  {ok_b:.0f}/{n} before, {ok_n:.0f}/{n} now; summed trajectory duration {d_b:.1f} s -> {d_n:.1f} s;
+  parameterize {ratio:.2f}x. feed, phone_ear, hold_heavy at 2 kg x {seeds}: {aok_b:.0f}/{an} before,
+  {aok_n:.0f}/{an} now, {ad_b:.1f} s -> {ad_n:.1f} s. {jn} random joint goals (no Cartesian segment):
+  {jd_b:.2f} s -> {jd_n:.2f} s (`bench_pipeline` `cartesian_shape_choice`, interleaved in one process).
+"""
+
+
+def _cartesian(docs: dict) -> str:
+    c = docs.get("pipeline", {}).get("cartesian_shape_choice")
+    if not c:
+        return "- **Cartesian segments as a spline**: not measured in this run (`python -m bench.bench_pipeline`).\n"
+    n, a, j = c["n"], c["assistance"], c["joint_goals"]
+    return CARTESIAN.format(seeds=c["seeds"], n=n, ok_b=c["before"]["success"] * n, ok_n=c["now"]["success"] * n,
+                            d_b=c["before"]["duration_sum_s"], d_n=c["now"]["duration_sum_s"],
+                            ratio=c["parameterize_ratio_now_over_before"], an=a["n"], aok_b=a["before"]["success"] * a["n"],
+                            aok_n=a["now"]["success"] * a["n"], ad_b=a["before"]["duration_sum_s"],
+                            ad_n=a["now"]["duration_sum_s"], jn=j["n"], jd_b=j["before"]["duration_sum_s"],
+                            jd_n=j["now"]["duration_sum_s"])
 
 
 def _choices(docs: dict, before: dict) -> list[str]:
@@ -172,7 +196,8 @@ def _choices(docs: dict, before: dict) -> list[str]:
             med = durations[len(durations) // 2] if durations else float("nan")
             bits.append(f"bench-peers {label} ({src['peers'].get('date', '')[:10]}): ours {len(ok_runs)}/{len(runs)} runs "
                         f"verified, median trajectory {med:.2f} s")
-    return CHOICES.format(effect="; ".join(bits) + ".", smoothing=_smoothing(docs)).splitlines() + [""]
+    return CHOICES.format(effect="; ".join(bits) + ".", smoothing=_smoothing(docs),
+                          cartesian=_cartesian(docs)).splitlines() + [""]
 
 
 def _smoothing(docs: dict) -> str:

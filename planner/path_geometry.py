@@ -5,9 +5,17 @@ corner by a quintic blend (C2: position, tangent and zero curvature match the st
 whose size is chosen so that its distance from the polyline is at most
 ``PathOptions.max_deviation_rad`` (joint-space 2-norm). The deviation of a blend scales linearly
 with its size for a given corner angle, so the bound is met by construction (and re-measured).
-Start and goal are reached exactly. For dense waypoint lists (Cartesian segments from IK) an
-interpolating cubic spline is available instead (``shape="spline"``); its deviation is measured
-and reported, not bounded.
+Start and goal are reached exactly.
+
+A Cartesian segment's waypoints are a smooth curve sampled densely by IK (every few mm): their
+corners (0.3-3.5 degrees) are sampling artefacts. Blended one by one, each of them puts a burst of
+curvature into the path (zero on the lines, a peak in every blend), and the jerk of those bursts,
+not any limit of the arm, sets the speed. For them ``shape="spline"`` interpolates the waypoints with
+a C2 cubic spline whose curvature varies smoothly from one waypoint to the next (a real corner,
+such as a drawn rectangle's, is rounded like a blend). The same bound is kept, by measurement: the
+distance from the polyline is measured on every piece (``SPLINE_SAMPLES_PER_PIECE`` points, each
+against its own leg, which bounds the distance from the whole polyline), and a spline farther than
+0.98 ``max_deviation_rad`` from it is replaced by the blended path.
 
 Gridpoints (``make_gridpoints``): uniform along s, refined inside every blend, where the curvature
 is, in proportion to how far the blend turns (one per ``blend_turn_per_gridpoint_rad`` of corner
@@ -32,7 +40,8 @@ from .robot_model import N_JOINTS
 
 @dataclass(frozen=True)
 class PathOptions:
-    shape: str = "blend"  # "blend" (bounded corner deviation) or "spline" (interpolating cubic)
+    shape: str = "blend"  # "blend" (bounded corner deviation) or "spline" (interpolating cubic, same bound)
+    cartesian_shape: str = "spline"  # the shape of a Cartesian segment's dense IK chain (ParameterizeStage)
     max_deviation_rad: float = 0.01  # blends: bound on the distance from the polyline
     grid_spacing_rad: float = 0.03  # uniform gridpoint spacing along the path
     min_gridpoints: int = 30
@@ -45,17 +54,19 @@ class GeometricPath(toppra.interpolator.AbstractGeometricPath):
     """A C2 joint-space path q(s), s = path length (rad, 2-norm), as a piecewise polynomial.
 
     ``deviation_rad`` is the measured max distance from the input polyline (for blends: from the
-    two legs of their corner, which bounds it); ``breakpoints`` holds
-    the ends of every blend (where the gridpoints are refined).
+    two legs of their corner; for a spline: of each piece from its leg; both bound it);
+    ``blend_intervals`` holds the ends of every blend (where the gridpoints are refined);
+    ``shape`` is "blend" or "spline", the shape built.
     """
 
     def __init__(self, ppoly: PPoly, waypoints: np.ndarray, blend_intervals: np.ndarray, deviation_rad: float,
-                 blend_angles: np.ndarray | None = None):
+                 blend_angles: np.ndarray | None = None, shape: str = "blend"):
         self._pp = (ppoly, ppoly.derivative(1), ppoly.derivative(2), ppoly.derivative(3))
         self.waypoints_in = waypoints
         self.blend_intervals = blend_intervals  # (B, 2) s ranges of blends
         self.blend_angles = np.zeros(len(blend_intervals)) if blend_angles is None else blend_angles  # (B,) corner angles, rad
         self.deviation_rad = float(deviation_rad)
+        self.shape = shape
 
     def __call__(self, s, order: int = 0) -> np.ndarray:
         if order > 3:
@@ -87,21 +98,35 @@ def build_path(waypoints, options: PathOptions = PathOptions()) -> GeometricPath
     W = W[keep]
     if len(W) < 2:
         raise InvalidInput("the path has zero length: start and goal coincide", code="zero_length_path")
+    if options.shape not in ("blend", "spline"):
+        raise InvalidInput(f"unknown path shape {options.shape!r}; use 'blend' or 'spline'")
     if options.shape == "spline":
         path = _spline_path(W)
-    elif options.shape == "blend":
-        path = _blended_path(W, options.max_deviation_rad)
-    else:
-        raise InvalidInput(f"unknown path shape {options.shape!r}; use 'blend' or 'spline'")
-    return path
+        if path.deviation_rad <= SPLINE_DEVIATION_SHARE * options.max_deviation_rad:
+            return path
+    return _blended_path(W, options.max_deviation_rad)
+
+
+# Each spline piece is measured at this many points (ends included) against its own leg. This is a
+# measurement, not a proof (a blend's bound holds by construction): the 2 % that
+# SPLINE_DEVIATION_SHARE leaves is for a peak between samples; the check of every setpoint decides.
+SPLINE_SAMPLES_PER_PIECE = 21
+SPLINE_DEVIATION_SHARE = 0.98
 
 
 def _spline_path(W: np.ndarray) -> GeometricPath:
+    """The natural cubic spline through ``W`` on chord length (zero curvature at both ends, like a
+    blend's ends), with its measured distance from the polyline (module docstring)."""
     s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(W, axis=0), axis=1))]
     cs = CubicSpline(s, W, bc_type="natural")
     pp = PPoly(cs.c, cs.x)
-    dev = _polyline_deviation(pp(np.linspace(s[0], s[-1], max(200, 20 * len(W)))), W)
-    return GeometricPath(pp, W, np.zeros((0, 2)), dev)
+    u = np.linspace(0.0, 1.0, SPLINE_SAMPLES_PER_PIECE)
+    S = s[:-1, None] + np.diff(s)[:, None] * u[None]  # (K-1, M): the samples of each piece
+    P = pp(S.ravel()).reshape(len(W) - 1, len(u), -1)
+    A, AB = W[:-1, None], np.diff(W, axis=0)[:, None]
+    t = np.clip(((P - A) * AB).sum(axis=2) / np.maximum((AB * AB).sum(axis=2), 1e-300), 0.0, 1.0)
+    dev = float(np.linalg.norm(P - A - t[..., None] * AB, axis=2).max())
+    return GeometricPath(pp, W, np.zeros((0, 2)), dev, shape="spline")
 
 
 def _quintic_blend(A, u1, B, u2, length):
@@ -187,17 +212,6 @@ def _blended_path(W: np.ndarray, max_dev: float) -> GeometricPath:
     if dev > max_dev * (1 + 1e-6):  # by construction this cannot happen; keep the promise checked
         raise AssertionError(f"blend deviation {dev:.3g} rad exceeds the bound {max_dev:.3g} rad")
     return GeometricPath(pp, W, np.asarray(blends).reshape(-1, 2), dev, theta[np.asarray(corners, dtype=int) - 1])
-
-
-def _polyline_deviation(P: np.ndarray, W: np.ndarray) -> float:
-    """Max over the points P (M, n) of the distance to the polyline through W (K, n)."""
-    A, B = W[:-1], W[1:]
-    AB = B - A
-    denom = np.maximum((AB * AB).sum(axis=1), 1e-300)
-    AP = P[:, None, :] - A[None]
-    t = np.clip((AP * AB[None]).sum(axis=2) / denom[None], 0.0, 1.0)
-    dist = np.linalg.norm(AP - t[..., None] * AB[None], axis=2)
-    return float(dist.min(axis=1).max())
 
 
 def make_gridpoints(path: GeometricPath, options: PathOptions = PathOptions()) -> np.ndarray:

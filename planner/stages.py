@@ -250,7 +250,9 @@ class ParameterizeStage(PlanningStage):
         if w.path.kind == REST_PATH:  # nothing to time (a path of zero length); SetpointStage holds the start
             return replace(w, speed_limits=speed_limits, speed_points=points)
         options = replace(pipe.options, speed_points_tcp=points)
-        if w.tight:
+        if w.path.kind == "cartesian" and not w.tight:  # a dense IK chain: a spline (path_geometry's docstring)
+            options = replace(options, path=replace(options.path, shape=options.path.cartesian_shape))
+        if w.tight:  # the repair's retime: blends (the shape the bound holds for by construction), tighter
             options = replace(options, safety_factor=REPAIR_LIMIT_FACTOR * options.safety_factor,
                               path=replace(options.path, max_deviation_rad=options.path.max_deviation_rad / REPAIR_DEVIATION_DIVISOR))
         # Without user regions there is no near-user limit (the plan's warnings say so).

@@ -304,6 +304,47 @@ def test_a_stream_failing_verification_is_repaired_by_a_tighter_retime(monkeypat
     assert verify(res.stream, RobotModel.default(), lim, 0.0, CollisionChecker("default"), np.array(GOAL_JOINTS)).ok
 
 
+def test_cartesian_chains_are_splined_and_their_tight_retime_is_blended(monkeypatch):
+    """The shape each segment's path is built with: a spline for an IK chain (kind "cartesian"), blends for
+    a free move; the repair's tight retime of a chain blends at a quarter of the deviation bound."""
+    import planner.parameterization as param_module
+    import planner.stages as stages_module
+
+    real_build, built = param_module.build_path, []
+
+    def build_path(W, options):
+        path = real_build(W, options)
+        built.append((len(W), options.shape, options.max_deviation_rad, path.shape))
+        return path
+
+    monkeypatch.setattr(param_module, "build_path", build_path)
+    res = Planner().plan({"adl": "table_pick", "seed": 1})
+    assert res.ok, res.error
+    kinds = [s.path.kind for s in res.segments]
+    assert "cartesian" in kinds and "direct" in kinds
+    bound = param_module.ParameterizationOptions().path.max_deviation_rad
+    for s, (n, asked, dev, got) in zip(res.segments, built, strict=True):
+        assert n == len(s.path.waypoints)
+        assert (asked, got) == (("spline", "spline") if s.path.kind == "cartesian" else ("blend", "blend"))
+        assert dev == bound
+
+    # the second segment (the approach, a chain) fails its first verification: retimed tight, with blends
+    real_verify, calls = stages_module.verify, []
+
+    def verify(stream, *args, **kwargs):
+        rep = real_verify(stream, *args, **kwargs)
+        calls.append(stream)
+        return replace(rep, ok=False, reason="collision", detail="injected", facts={}) if len(calls) == 2 else rep
+
+    monkeypatch.setattr(stages_module, "verify", verify)
+    built.clear()
+    res = Planner().plan({"adl": "table_pick", "seed": 1})
+    assert res.ok, res.error
+    assert res.segments[1].path.kind == "cartesian"
+    assert res.segments[1].repairs == ("collision: injected",)
+    assert built[1][1:] == ("spline", bound, "spline") and built[2][1:] == ("blend", bound / 4, "blend")
+
+
 def test_repair_replans_a_free_move_when_retiming_is_not_enough(monkeypatch, blocked_scene):
     _real, calls = _verify_failing_first(monkeypatch, "collision", n_fail=2)
     res = Planner().plan({"joints": GOAL_JOINTS, "scene": blocked_scene, "seed": 11, "time_budget_s": 3.0})

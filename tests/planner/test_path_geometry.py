@@ -1,0 +1,119 @@
+"""The path shapes: a Cartesian segment's dense IK chain as a C2 spline, within the blend's bound."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from core.arm import DT
+from planner import Planner
+from planner.kinematics import Kinematics
+from planner.parameterization import ParameterizationOptions, parameterize
+from planner.path_geometry import PathOptions, build_path
+from planner.robot_model import RobotModel
+
+KIN = Kinematics()
+LIM = RobotModel.default().limits.arrays()
+
+
+@pytest.fixture(scope="module")
+def chains():
+    """The Cartesian segments' waypoints (IK chains) of two ADLs: straight approaches and lifts, a door's
+    arc, and a drawn rectangle (four real corners), by label."""
+    planner = Planner()
+    out = {}
+    for adl in ("pen_draw", "door_open"):
+        res = planner.plan({"adl": adl, "seed": 1})
+        assert res.ok, res.error
+        out.update({s.goal.label: s.path.waypoints for s in res.segments if s.path.kind == "cartesian"})
+    assert any("rectangle" in k for k in out) and len(out) >= 6
+    return out
+
+
+def _polyline_distance(P, W):
+    """Brute force: each point's distance from the nearest leg of the polyline through W."""
+    best = np.full(len(P), np.inf)
+    for A, B in zip(W[:-1], W[1:]):
+        u = np.clip((P - A) @ (B - A) / np.dot(B - A, B - A), 0.0, 1.0)
+        best = np.minimum(best, np.linalg.norm(P - (A + u[:, None] * (B - A)), axis=1))
+    return best
+
+
+def _dense(path, per_piece=60):
+    x = path._pp[0].x
+    return np.unique(np.concatenate([np.linspace(a, b, per_piece) for a, b in zip(x[:-1], x[1:])]))
+
+
+def test_spline_of_an_ik_chain_is_c2_exact_at_its_ends_and_inside_the_bound(chains):
+    bound = PathOptions().max_deviation_rad
+    for label, W in chains.items():
+        path = build_path(W, PathOptions(shape="spline"))
+        assert path.shape == "spline", label
+        a, b = path.path_interval
+        np.testing.assert_allclose(path(a), W[0], atol=1e-12)
+        np.testing.assert_allclose(path(b), W[-1], atol=1e-12)
+        # every waypoint is passed through (an interpolating spline)
+        np.testing.assert_allclose(path(path._pp[0].x), W, atol=1e-12)
+        # three times denser than the measurement, against the whole polyline
+        true_dev = _polyline_distance(path(_dense(path)), W).max()
+        assert true_dev <= bound and true_dev <= 1.02 * path.deviation_rad + 1e-12, label
+        for x in path._pp[0].x[1:-1]:  # C2 at every knot: left and right limits agree
+            for order in range(3):
+                np.testing.assert_allclose(path(x - 1e-9, order), path(x + 1e-9, order), atol=1e-5)
+
+
+def test_the_splined_tcp_stays_on_the_cartesian_line_and_on_the_board(chains):
+    """The TCP of the spline (independent FK at dense samples) against the TCP polyline of the IK chain:
+    the straight segments within 0.05 mm of it; the rectangle rounds its corners in the board's plane only
+    (0.05 mm off it) and by at most 3 mm."""
+    for label, W in chains.items():
+        path = build_path(W, PathOptions(shape="spline"))
+        P = KIN.tcp_batch(path(_dense(path, 20)))[:, :3, 3]
+        Wt = KIN.tcp_batch(W)[:, :3, 3]
+        off_line = _polyline_distance(P, Wt).max()
+        if "rectangle" in label:
+            c = Wt.mean(axis=0)
+            normal = np.linalg.svd(Wt - c)[2][2]
+            assert np.abs((Wt - c) @ normal).max() < 1e-9  # the drawn rectangle is planar
+            assert np.abs((P - c) @ normal).max() < 5e-5
+            assert off_line < 3e-3
+        else:
+            assert off_line < 5e-5, label
+
+
+def test_a_spline_beyond_the_bound_falls_back_to_the_blended_path():
+    """Long legs at sharp corners: the natural spline swings far from the polyline; the bound is kept by
+    blending instead."""
+    W = np.array([[0.0] * 6, [0.8, -0.3, -0.5, 0.4, 0.6, 0.2], [1.2, 0.2, -1.0, -0.3, 1.0, -0.5], [0.5, 0.3, -0.4, 0.0, 0.5, 0.0]])
+    for bound in (0.005, 0.02):
+        path = build_path(W, PathOptions(shape="spline", max_deviation_rad=bound))
+        assert path.shape == "blend"
+        assert _polyline_distance(path(_dense(path)), W).max() <= bound * (1 + 1e-6)
+    loose = build_path(W, PathOptions(shape="spline", max_deviation_rad=10.0))  # a bound it meets
+    assert loose.shape == "spline" and loose.deviation_rad > 0.02
+
+
+def test_splined_chains_time_faster_with_the_same_limits_on_every_sample(chains):
+    """The same waypoints, the same limits: the spline's smooth curvature lets TOPP-RA go faster than the
+    blends' bursts (in total over the chains, and on the rectangle by over 25 %), and its reference
+    (sampled every 4 ms, derivatives by finite differences) stays inside the limits' margins."""
+    totals = {"blend": 0.0, "spline": 0.0}
+    for label, W in chains.items():
+        got = {}
+        for shape in totals:
+            opts = ParameterizationOptions(path=PathOptions(shape=shape))
+            traj = parameterize(W, payload_kg=0.2, options=opts)
+            assert traj.path.shape == shape
+            got[shape] = traj.duration
+            totals[shape] += traj.duration
+            if shape == "spline":
+                t = np.arange(0.0, traj.duration + DT, DT)
+                q, qd, qdd = traj.sample(t)
+                np.testing.assert_allclose(np.gradient(q, DT, axis=0)[2:-2], qd[2:-2], atol=2e-3)
+                assert np.all(np.abs(qd) <= 0.98 * LIM["velocity"] + 1e-9)
+                assert np.all(np.abs(qdd) <= 0.98 * LIM["acceleration"] + 1e-6)
+                jerk = np.diff(qdd, axis=0) / DT
+                assert np.all(np.abs(jerk) <= 0.9 * LIM["jerk"] * 1.001), label
+        if "rectangle" in label:
+            assert got["spline"] < 0.75 * got["blend"]
+    assert totals["spline"] < 0.9 * totals["blend"]
