@@ -76,14 +76,19 @@ def render_plan(doc: dict, console) -> None:
     console.print(f"min clearance {'-' if clear is None else f'{clear * 1000:.0f} mm'}, goal error "
                   f"{(doc['goal_error_m'] or 0) * 1000:.2f} mm, peak torque {_peak(doc['peak_torque_nm'])} N·m")
     t = Table(title="segments")
-    for c in ("segment", "kind", "time [s]", "load [kg]", "peak [N·m]", "clear. [mm]", "TCP [mm/s]"):
-        t.add_column(esc(c), justify="left" if c in ("segment", "kind") else "right")
+    t.add_column("segment", ratio=1, min_width=16)  # the only column that wraps: the numbers never do
+    t.add_column("kind", no_wrap=True)
+    for c in ("time\n[s]", "load\n[kg]", "peak\n[N·m]", "clear.\n[mm]", "TCP\n[mm/s]"):
+        t.add_column(esc(c), justify="right", no_wrap=True)
     for sg in doc["segments"]:
         c = sg["min_clearance_m"]
         t.add_row(sg["label"], sg["kind"], f"{sg['duration_s']:.2f}", f"{sg['payload_kg']:g}", _peak(sg["peak_torque_nm"]),
                   "-" if c is None else f"{c * 1000:.0f}", f"{sg['max_tcp_speed_mps'] * 1000:.0f}")
     console.print(t)
-    console.print(esc("planning time [ms]: ") + ", ".join(f"{k} {v:.0f}" for k, v in doc["timing_ms"].items()))
+    stages = dict(doc["timing_ms"])
+    total = stages.pop("total", None)  # on a line of its own: the stages' line then fits 80 columns
+    console.print(esc("planning time [ms]: ") + ("" if total is None else f"{total:.0f} in all; ") + "by stage:")
+    console.print("  " + ", ".join(f"{k} {v:.0f}" for k, v in stages.items()))
     if doc.get("out"):
         console.print(f"[bold green]wrote[/] the trajectory file to {doc['out']}")
 

@@ -167,6 +167,12 @@ PRESENTATION_APPROACH_M = 0.10
 PRESENTATION_SLACK_M = 0.002
 SPOON_BOWL = "spoon_bowl"
 
+# A door the arm swings (an arc step), a drawer or a lid it moves (a step with mass_kg): the hand and
+# the held body no faster than the arm may move near the user (0.25 m/s, RegionSpeedLimits.body_mps),
+# wherever it is. The arm pulls on something fixed to the world whose hinge or runners, friction and
+# inertia are modelled only as a mass at the handle (docs/SAFETY.md).
+MOVED_BODY_SPEED_MPS = 0.25
+
 
 @dataclass(frozen=True)
 class Presentation:

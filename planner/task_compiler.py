@@ -20,6 +20,7 @@ from core.poses import Pose
 from .adl_catalog import (
     GRASP_TURN_STEP_DEG,
     HANDOVER,
+    MOVED_BODY_SPEED_MPS,
     PRESENTATION_APPROACH_M,
     PRESENTATION_SLACK_M,
     PRESENTATION_SPEED_MPS,
@@ -301,6 +302,8 @@ def _compile(task: AdlTask, steps: tuple[Step, ...], scene, start_tcp_base: np.n
             continue
         label = st.label or st.kind
         pl = payload + (st.mass_kg if st.kind in ("arc", "twist", "relative") else 0.0)
+        moves_body = st.kind == "arc" or (st.kind in ("twist", "relative") and st.mass_kg > 0)  # a door, a drawer, a lid
+        moved = {"max_speed_mps": MOVED_BODY_SPEED_MPS} if moves_body else {}
         if st.kind in ("free", "linear"):
             if st.target not in targets_w:
                 raise InvalidInput(f"task {task.id}: scene {scene.name!r} has no target {st.target!r}", code="invalid_task")
@@ -328,7 +331,7 @@ def _compile(task: AdlTask, steps: tuple[Step, ...], scene, start_tcp_base: np.n
         if st.kind == "relative":
             goal = T.copy()
             goal[:3, 3] += np.asarray(st.offset_m) - st.back_m * T[:3, 2]
-            out.append(segment("linear", label, allow, tcp_pose=to_base(goal)))
+            out.append(segment("linear", label, allow, tcp_pose=to_base(goal), **moved))
             T = goal
             continue
         if st.kind == "present":
@@ -377,7 +380,7 @@ def _compile(task: AdlTask, steps: tuple[Step, ...], scene, start_tcp_base: np.n
             lets_go = n_step + 1 < len(steps) and steps[n_step + 1].kind == "release"
             tol = GraspTolerance(math.radians(grasp_freedom_deg), end_turn_rad=0.0 if lets_go else None, axis_point_tcp=axis_point,
                                  grasp_turn_rad=grasp_turn_rad)
-        out.append(segment("poses", label, seg_allow, poses=tuple(to_base(G) for G in poses_w), grasp_tolerance=tol))
+        out.append(segment("poses", label, seg_allow, poses=tuple(to_base(G) for G in poses_w), grasp_tolerance=tol, **moved))
         T = poses_w[-1]
     return out
 

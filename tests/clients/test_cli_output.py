@@ -127,6 +127,24 @@ def test_plan_table_has_units_and_matches_the_json(capsys):
     assert f"{seg['max_tcp_speed_mps'] * 1000:.0f}" in out
 
 
+def test_an_adls_plan_table_wraps_only_its_labels(capsys):
+    """At 80 columns only a long segment label wraps: each number, each kind and each stage's time stays
+    whole on its line."""
+    code, out, _ = plain(capsys, "plan", "--adl", "door_open", "--seed", "1")
+    assert code == 0
+    assert_readable(out)
+    doc = as_json(capsys, "plan", "--adl", "door_open", "--seed", "1")
+    rows = [ln for ln in out.splitlines() if ln.startswith("│")]
+    for seg in doc["segments"]:
+        row = next(r for r in rows if f" {seg['kind']} " in r and f" {seg['duration_s']:.2f} " in r)
+        assert f" {seg['max_tcp_speed_mps'] * 1000:.0f} " in row and f" {seg['payload_kg']:g} " in row
+    assert "…" not in out
+    stage_line = next(ln for ln in out.splitlines() if ln.startswith("  ik "))
+    for k, v in doc["timing_ms"].items():
+        if k != "total":
+            assert re.search(rf"\b{k} \d+", stage_line), (k, stage_line)
+
+
 def test_scene_draws_the_arm_at_home_by_default(capsys, tmp_path):
     from core.arm import HOME
 

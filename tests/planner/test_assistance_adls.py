@@ -408,6 +408,36 @@ def test_the_oven_is_the_default_door_and_the_door_travels_with_the_hand(oven_pl
     assert worst > 0.05, worst
 
 
+MOVED_BODY_MPS = 0.25  # docs/SAFETY.md: a door, drawer or lid the arm moves, at its handle
+
+
+@pytest.mark.parametrize("what", ["oven", "refrigerator", "drawer"])
+def test_a_door_or_drawer_the_arm_moves_goes_no_faster_than_near_the_user(request, planner, fk, what):
+    """The hand (pinocchio TCP of the exported URDF, finite differences of the 4 ms setpoints) and the
+    corners of the handle it holds stay within the body speed while the door swings or the drawer slides,
+    although neither is near the user (the arm may go 1 m/s elsewhere)."""
+    if what == "drawer":
+        res = planner.plan({"adl": "drawer_open", "seed": 1})
+        assert res.ok, res.error
+        moving = [s for s in res.segments if s.goal.label.startswith("pull the drawer")]
+    else:
+        moving = list(_swing(request.getfixturevalue("oven_plan" if what == "oven" else "fridge_plan"), what))
+    assert moving
+    for seg in moving:
+        corners = [np.zeros(3)]
+        if seg.goal.attached is not None and seg.goal.attached.shape == "box":
+            half = np.asarray(seg.goal.attached.size) / 2
+            T_obj = seg.goal.attached.pose.matrix()
+            for sign in np.ndindex(2, 2, 2):  # the carried door's corners, in the TCP frame
+                corners.append(T_obj[:3, :3] @ (half * (2 * np.array(sign) - 1)) + T_obj[:3, 3])
+        T = fk(seg.stream.q)
+        for c in corners:
+            P = T[:, :3, :3] @ c + T[:, :3, 3]
+            v = np.linalg.norm(np.diff(P, axis=0), axis=1) / 0.004
+            assert v.max() <= MOVED_BODY_MPS * 1.001, (seg.goal.label, v.max())
+        assert np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1).max() / 0.004 > 0.5 * MOVED_BODY_MPS  # it does move
+
+
 def test_grasp_turns_are_tried_nearest_first_within_the_freedom():
     from planner.adl_catalog import GRASP_FREEDOM_DEG
     from planner.task_compiler import grasp_turns
