@@ -516,9 +516,9 @@ def _workspace_main(out: str, seed: int, conn) -> None:
     from planner.wire import jsonable
     from reports.workspace import workspace_report
 
-    from .launcher import _die_with_parent
+    from .launcher import die_with_parent
 
-    _die_with_parent()
+    die_with_parent()
     os.nice(10)
     try:
         conn.send(("ok", jsonable(workspace_report(Path(out), _workspace_options(seed)))))

@@ -61,7 +61,8 @@ def require_free(host: str, port: int, what: str, flag: str) -> None:
                            host=host, port=port, fix=f"stop the program that holds it, or choose another with {flag}")
 
 
-def _die_with_parent() -> None:  # in the child, before exec
+def die_with_parent() -> None:
+    """In a child before exec (``preexec_fn``): the kernel sends it SIGTERM when its parent dies."""
     with contextlib.suppress(Exception):
         ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
@@ -71,7 +72,7 @@ class Child:
         self.name, self.log = name, Path(log)
         self._fh = open(self.log, "wb")
         self.proc = subprocess.Popen([sys.executable, "-m", "clients.cli", *argv], stdout=self._fh, stderr=subprocess.STDOUT,
-                                     start_new_session=True, preexec_fn=_die_with_parent,
+                                     start_new_session=True, preexec_fn=die_with_parent,
                                      env=dict(os.environ, PYTHONUNBUFFERED="1"))
 
     def tail(self, n: int = TAIL_LINES) -> list[str]:

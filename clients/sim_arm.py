@@ -572,18 +572,21 @@ class SimArmNode:
                 pass
 
 
-def open_session_with_retry(config, wait_s: float):
-    """A client session, retried until ``wait_s`` (the service may start after the arm)."""
+def open_session_with_retry(config, wait_s: float, stop_event: threading.Event | None = None):
+    """A client session, retried until ``wait_s`` (the service may start after the arm); None when
+    ``stop_event`` is set first (SIGTERM or SIGINT while it waits)."""
     import zenoh
 
     end = time.monotonic() + wait_s
-    while True:
+    stop_event = stop_event or threading.Event()
+    while not stop_event.is_set():
         try:
             return zenoh.open(config)
         except zenoh.ZError:
             if time.monotonic() >= end:
                 raise
-            time.sleep(0.2)
+            stop_event.wait(0.2)
+    return None
 
 
 def run_sim_arm(connect: str | None = None, config_file: str | None = None, arm: str = "xarm6", q0=None,
@@ -617,13 +620,16 @@ def run_sim_arm(connect: str | None = None, config_file: str | None = None, arm:
     # thread holding the GIL at normal priority, preempted by a busy CPU, would stall the 250 Hz loop.
     realtime_thread(5)
     try:
-        session = open_session_with_retry(client_config(config_file, connect), wait_s)
+        session = open_session_with_retry(client_config(config_file, connect), wait_s, stop_event)
     except Exception as e:  # noqa: BLE001 - zenoh.ZError: nobody listens there, or a bad config
         from core.errors import AdlMotionError
 
         raise AdlMotionError(f"cannot reach the service at {connect or 'the configured endpoint'} within {wait_s} s "
                              f"({str(e).splitlines()[0][:200]}); start `adl-motion serve` first or fix --connect/--config",
                              code="service_unavailable") from None
+    if session is None:  # told to stop before the service was there: nothing ran
+        log.info(json.dumps({"event": "sim_arm_stopped", "before": "the service was reached"}))
+        return {"ok": True, "cycles": 0, "stopped_before_connecting": True}
     node = SimArmNode(session, Keys(arm), ctl, monitor=monitor, monitor_scene=monitor_scene, arm_id=arm_id)
     realtime_thread()  # the main thread runs the 250 Hz loop: above the zenoh threads
     pm = backend.plant

@@ -11,6 +11,8 @@ import sys
 import time
 from pathlib import Path
 
+from clients.launcher import die_with_parent
+
 ROOT = Path(__file__).resolve().parents[1]
 FAKE = "harness.fake_planner:FakePlanner"
 
@@ -29,9 +31,11 @@ def _env() -> dict:
 
 
 def spawn(args: list[str], log_path: Path) -> subprocess.Popen:
+    """``adl-motion <args>`` in a session of its own, its output in ``log_path``; it gets SIGTERM if the
+    test process dies (a SIGKILLed pytest runs no fixture's clean-up)."""
     log = open(log_path, "wb")
     return subprocess.Popen([sys.executable, "-m", "clients.cli", *args], cwd=ROOT, env=_env(),
-                            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+                            stdout=log, stderr=subprocess.STDOUT, start_new_session=True, preexec_fn=die_with_parent)
 
 
 def terminate(proc: subprocess.Popen, timeout: float = 5.0) -> None:
