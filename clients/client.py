@@ -98,6 +98,7 @@ class Client:
                 raise ServiceUnavailable(f"cannot reach the adl-motion service at {self._endpoint} ({e}); start it with "
                                          "`adl-motion serve` or pass the right --connect endpoint") from None
         self.session = session
+        self.replies_lost = 0  # idempotent queries asked again because their reply was lost (``request``)
         self._events: dict[str, list[dict]] = defaultdict(list)
         self._cond = threading.Condition()
         self._listeners: list[Callable[[dict], None]] = []
@@ -109,14 +110,23 @@ class Client:
 
     # -- requests ----------------------------------------------------------------------------
     def request(self, key: str, doc: dict | None = None, timeout: float | None = None, raw: bool = False,
-                cancel: zenoh.CancellationToken | None = None):
+                cancel: zenoh.CancellationToken | None = None, idempotent: bool = False):
         """One query; the reply document (or bytes with ``raw``). ``cancel.cancel()`` ends it early
-        (it then raises ``ServiceUnavailable``)."""
+        (it then raises ``ServiceUnavailable``).
+
+        ``idempotent``: asking again gives the same answer (plan: the service's cache; fetch, feasibility,
+        status). Such a query that ends with no reply while the service's liveliness token is present is
+        asked once more: its reply was lost on the way (zenoh can deliver a query's final message before
+        its reply, eclipse-zenoh/zenoh#1734), so the whole wait can be up to twice ``timeout``. Execute,
+        stop and clear-fault are never asked twice."""
         timeout = self.timeout_s if timeout is None else timeout
         payload = None if doc is None else json.dumps(doc, allow_nan=False)
         t0 = time.monotonic()
         extra = {} if cancel is None else {"cancellation_token": cancel}
         replies = list(self.session.get(key, payload=payload, timeout=timeout, **extra))
+        if not replies and idempotent and not (cancel is not None and cancel.is_cancelled) and self.service_alive():
+            self.replies_lost += 1
+            replies = list(self.session.get(key, payload=payload, timeout=timeout, **extra))
         if not replies:
             raise ServiceUnavailable(f"nobody serves {key}; is `adl-motion serve` running (arm {self.keys.arm!r})?")
         r = replies[0]
@@ -139,14 +149,14 @@ class Client:
     def plan(self, request: dict[str, Any], timeout: float | None = None) -> dict[str, Any]:
         """A plan; without ``start`` it begins where the connected arm is (reply ``start_source``: ``arm``,
         ``home`` when no arm is connected, ``request``), docs/PROTOCOL.md."""
-        return self.request(self.keys.plan, request, timeout)
+        return self.request(self.keys.plan, request, timeout, idempotent=True)
 
     def fetch(self, plan_id: str, timeout: float | None = None) -> dict[str, Any]:
         """The full trajectory file of a stored plan."""
-        return self.request(self.keys.plan_key(plan_id), None, timeout)
+        return self.request(self.keys.plan_key(plan_id), None, timeout, idempotent=True)
 
     def feasibility(self, goals: list[dict[str, Any]], timeout: float | None = None) -> dict[str, Any]:
-        return self.request(self.keys.feasibility, {"goals": goals}, timeout)
+        return self.request(self.keys.feasibility, {"goals": goals}, timeout, idempotent=True)
 
     def execute(self, plan_id: str, connect: bool = True, timeout: float = 5.0,
                 on_client_loss: str = "stop", arm_id: str | None = None) -> Execution:
@@ -172,7 +182,7 @@ class Client:
                                f"--arm-id {arm_id}`) or name the arm that faulted") from None
 
     def status(self, timeout: float = 2.0) -> dict[str, Any]:
-        return self.request(self.keys.service_status, None, timeout)
+        return self.request(self.keys.service_status, None, timeout, idempotent=True)
 
     def service_alive(self, timeout: float = 1.0) -> bool:
         return any(r.ok is not None for r in self.session.liveliness().get(self.keys.alive_service, timeout=timeout))
