@@ -12,7 +12,8 @@ corners (0.3-3.5 degrees) are sampling artefacts. Blended one by one, each of th
 curvature into the path (zero on the lines, a peak in every blend), and the jerk of those bursts,
 not any limit of the arm, sets the speed. For them ``shape="spline"`` interpolates the waypoints with
 a C2 cubic spline whose curvature varies smoothly from one waypoint to the next (a real corner,
-such as a drawn rectangle's, is rounded like a blend). The same bound is kept, by measurement: the
+such as a drawn rectangle's, is passed through with a small swing beyond it, where a blend cuts
+inside it: 1-2 mm at the rectangle's corners). The same bound is kept, by measurement: the
 distance from the polyline is measured on every piece (``SPLINE_SAMPLES_PER_PIECE`` points, each
 against its own leg, which bounds the distance from the whole polyline), and a spline farther than
 0.98 ``max_deviation_rad`` from it is replaced by the blended path.
@@ -51,7 +52,8 @@ class PathOptions:
 
 
 class GeometricPath(toppra.interpolator.AbstractGeometricPath):
-    """A C2 joint-space path q(s), s = path length (rad, 2-norm), as a piecewise polynomial.
+    """A C2 joint-space path q(s), as a piecewise polynomial: s is the path length (rad, 2-norm) for
+    blends, the polyline's chord length for a spline (a spline's |q'(s)| is then close to, not exactly, 1).
 
     ``deviation_rad`` is the measured max distance from the input polyline (for blends: from the
     two legs of their corner; for a spline: of each piece from its leg; both bound it);
