@@ -159,11 +159,12 @@ SMOOTHING = """- **Smoothing window from a jerk budget** (`ParameterizationOptio
 
 
 CARTESIAN = """- **Cartesian segments as a spline** (`PathOptions.cartesian_shape`): an IK chain (approach, lift,
-  level carry, a door's arc, the drawn rectangle) is interpolated by a C2 cubic spline within the same
-  0.01 rad bound (measured; blends where it is beyond), instead of blending each of its sampling
+  level carry, a door's arc, each line of the drawn rectangle) is interpolated by a C2 cubic spline
+  within the same 0.01 rad bound (measured; blends where it is beyond), instead of blending each of its sampling
   corners; the blends' bursts of curvature had the jerk set the speed. "now" includes the 0.25 m/s
   cap on a door's swing and a drawer's pull added with it (`MOVED_BODY_SPEED_MPS`; the oven door
-  swung at 0.46 m/s without it, 0.12 m/s with blends). Six paper ADLs x {seeds} seeds:
+  swung at 0.46 m/s without it, 0.12 m/s with blends), and, in both, a drawn polyline as one segment per
+  line, the pen at rest at its corners (a spline swung 1-2 mm beyond them). Six paper ADLs x {seeds} seeds:
   {ok_b:.0f}/{n} before, {ok_n:.0f}/{n} now; summed trajectory duration {d_b:.1f} s -> {d_n:.1f} s;
   parameterize {ratio:.2f}x. feed, phone_ear, hold_heavy at 2 kg x {seeds}: {aok_b:.0f}/{an} before,
   {aok_n:.0f}/{an} now, {ad_b:.1f} s -> {ad_n:.1f} s. {jn} random joint goals (no Cartesian segment):

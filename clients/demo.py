@@ -212,10 +212,10 @@ class PlanAhead:
 
 
 # The order the demo executes the ADLs in (each from where the previous one ended, no return home in
-# between; the report lists them in Table 1's order): 78.2 s of motion chained against 84.2 s from HOME
+# between; the report lists them in Table 1's order): 77.3 s of motion chained against 83.2 s from HOME
 # each (the planner's durations of every executed ADL from HOME and from every other's end, seed 1).
 # Chosen as the order with the least motion when it was 96 s; searched again over every order at
-# 78.2 s, the best is 77.8 s, so it was kept. An ADL refused from where the previous one ended is
+# 77.3 s, the best is 76.9 s, so it was kept. An ADL refused from where the previous one ended is
 # planned again from HOME, after a move there (PlanAhead).
 DEMO_ORDER = ("ground_pick", "closet_hanger", "door_open", "pen_draw", "table_pick", "hold_heavy", "shelf_pick", "feed",
               "phone_ear")

@@ -36,7 +36,8 @@ class Step:
     - ``relative``: straight TCP line by ``offset_m`` from where the last step ended (lift / retreat)
     - ``grasp`` / ``release``: the named scene body becomes / stops being the carried object
     - ``arc``: rotate the TCP by ``angle_rad`` about the axis (``axis``, through ``point``)
-    - ``stroke``: follow the polyline of ``points`` (TCP positions) at the current orientation
+    - ``stroke``: follow the polyline of ``points`` (TCP positions) at the current orientation, one
+      segment per line ("<label> (line i of n)"), at rest at every corner
     - ``twist``: rotate the TCP about its own z by ``angle_rad``
     - ``present``: the bite presentation (``bite_poses``): a straight approach along the mouth's
       outward normal to the stand-off, a rest, and the retreat the same way, slow, with the

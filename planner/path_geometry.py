@@ -11,9 +11,10 @@ A Cartesian segment's waypoints are a smooth curve sampled densely by IK (every 
 corners (0.3-3.5 degrees) are sampling artefacts. Blended one by one, each of them puts a burst of
 curvature into the path (zero on the lines, a peak in every blend), and the jerk of those bursts,
 not any limit of the arm, sets the speed. For them ``shape="spline"`` interpolates the waypoints with
-a C2 cubic spline whose curvature varies smoothly from one waypoint to the next (a real corner,
-such as a drawn rectangle's, is passed through with a small swing beyond it, where a blend cuts
-inside it: 1-2 mm at the rectangle's corners). The same bound is kept, by measurement: the
+a C2 cubic spline whose curvature varies smoothly from one waypoint to the next (a real corner
+would be passed with a small swing beyond it, where a blend cuts inside it; the task compiler
+makes each line of a drawn polyline a segment of its own, so the pen stops at its corners). The
+same bound is kept, by measurement: the
 distance from the polyline is measured on every piece (``SPLINE_SAMPLES_PER_PIECE`` points, each
 against its own leg, which bounds the distance from the whole polyline), and a spline farther than
 0.98 ``max_deviation_rad`` from it is replaced by the blended path.

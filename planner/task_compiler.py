@@ -345,6 +345,20 @@ def _compile(task: AdlTask, steps: tuple[Step, ...], scene, start_tcp_base: np.n
             out.append(segment("linear", "retreat from the mouth", allow, tcp_pose=to_base(targets_w["bite_start"]), **near))
             T = targets_w["bite_start"]
             continue
+        seg_allow = allow + ((("pen", "board"),) if carried is not None and carried.name == "pen" else ())
+        if st.kind == "stroke":
+            # One segment per line of the polyline, each from rest to rest: at a real corner the pen stops
+            # (any path through it at speed would round the corner off or swing beyond it).
+            from .path_planning import interpolate_poses
+
+            lines = [pt for prev, pt in zip((T[:3, 3], *st.points), st.points) if np.linalg.norm(np.subtract(pt, prev)) > 1e-9]
+            for i, pt in enumerate(lines, 1):
+                nxt = T.copy()
+                nxt[:3, 3] = pt
+                poses = tuple(to_base(G) for G in interpolate_poses(T, nxt))
+                out.append(segment("poses", f"{label} (line {i} of {len(lines)})", seg_allow, poses=poses))
+                T = nxt
+            continue
         poses_w: list[np.ndarray] = []
         if st.kind == "arc":
             n = max(2, int(math.ceil(abs(st.angle_rad) / math.radians(1.0))))
@@ -362,19 +376,8 @@ def _compile(task: AdlTask, steps: tuple[Step, ...], scene, start_tcp_base: np.n
                 G = T.copy()
                 G[:3, :3] = T[:3, :3] @ _rot_about((0, 0, 1), a)
                 poses_w.append(G)
-        elif st.kind == "stroke":
-            from .path_planning import interpolate_poses
-
-            cur = T
-            poses_w.append(cur)
-            for pt in st.points:
-                nxt = cur.copy()
-                nxt[:3, 3] = pt
-                poses_w.extend(interpolate_poses(cur, nxt)[1:])
-                cur = nxt
         else:
             raise InvalidInput(f"task {task.id}: unknown step kind {st.kind!r}", code="invalid_task")
-        seg_allow = allow + ((("pen", "board"),) if carried is not None and carried.name == "pen" else ())
         tol = None
         if st.grasp_turn and grasp_freedom_deg:
             lets_go = n_step + 1 < len(steps) and steps[n_step + 1].kind == "release"

@@ -19,15 +19,22 @@ LIM = RobotModel.default().limits.arrays()
 @pytest.fixture(scope="module")
 def chains():
     """The Cartesian segments' waypoints (IK chains) of two ADLs: straight approaches and lifts, a door's
-    arc, and a drawn rectangle (four real corners), by label."""
+    arcs, and a drawn rectangle's four lines, by label."""
     planner = Planner()
     out = {}
     for adl in ("pen_draw", "door_open"):
         res = planner.plan({"adl": adl, "seed": 1})
         assert res.ok, res.error
         out.update({s.goal.label: s.path.waypoints for s in res.segments if s.path.kind == "cartesian"})
-    assert any("rectangle" in k for k in out) and len(out) >= 6
+    assert sum("rectangle" in k for k in out) == 4 and len(out) >= 9
     return out
+
+
+@pytest.fixture(scope="module")
+def pen_plan():
+    res = Planner().plan({"adl": "pen_draw", "seed": 1})
+    assert res.ok, res.error
+    return res
 
 
 def _polyline_distance(P, W):
@@ -62,23 +69,33 @@ def test_spline_of_an_ik_chain_is_c2_exact_at_its_ends_and_inside_the_bound(chai
                 np.testing.assert_allclose(path(x - 1e-9, order), path(x + 1e-9, order), atol=1e-5)
 
 
-def test_the_splined_tcp_stays_on_the_cartesian_line_and_on_the_board(chains):
+def test_the_splined_tcp_stays_on_the_cartesian_line(chains):
     """The TCP of the spline (independent FK at dense samples) against the TCP polyline of the IK chain:
-    the straight segments within 0.05 mm of it; the rectangle rounds its corners in the board's plane only
-    (0.05 mm off it) and by at most 3 mm."""
+    within 0.05 mm of it, on straight lines and on the door's arcs."""
     for label, W in chains.items():
         path = build_path(W, PathOptions(shape="spline"))
         P = KIN.tcp_batch(path(_dense(path, 20)))[:, :3, 3]
         Wt = KIN.tcp_batch(W)[:, :3, 3]
-        off_line = _polyline_distance(P, Wt).max()
-        if "rectangle" in label:
-            c = Wt.mean(axis=0)
-            normal = np.linalg.svd(Wt - c)[2][2]
-            assert np.abs((Wt - c) @ normal).max() < 1e-9  # the drawn rectangle is planar
-            assert np.abs((P - c) @ normal).max() < 5e-5
-            assert off_line < 3e-3
-        else:
-            assert off_line < 5e-5, label
+        assert _polyline_distance(P, Wt).max() < 5e-5, label
+
+
+def test_the_drawn_rectangle_has_sharp_corners_on_the_board(pen_plan):
+    """Every 4 ms setpoint of the drawing (independent FK) lies within 0.05 mm of the rectangle's four
+    lines and in the board's plane; the pen is at rest at each corner, so no corner is rounded or overshot."""
+    lines = [s for s in pen_plan.segments if s.goal.label.startswith("draw a rectangle")]
+    assert [s.goal.label for s in lines] == [f"draw a rectangle (line {i} of 4)" for i in range(1, 5)]
+    ends = [KIN.tcp(s.stream.q[0])[:3, 3] for s in lines] + [KIN.tcp(lines[-1].stream.q[-1])[:3, 3]]
+    corners = np.array(ends)
+    np.testing.assert_allclose(corners[0], corners[-1], atol=1e-3)  # closed
+    side = np.linalg.norm(np.diff(corners, axis=0), axis=1)
+    np.testing.assert_allclose(side, 0.25, atol=1e-3)
+    P = np.concatenate([KIN.tcp_batch(s.stream.q)[:, :3, 3] for s in lines])
+    assert _polyline_distance(P, corners).max() < 5e-5
+    c = corners[:4].mean(axis=0)
+    normal = np.linalg.svd(corners[:4] - c)[2][2]
+    assert np.abs((P - c) @ normal).max() < 5e-5
+    for s in lines:  # from rest to rest
+        assert np.abs(s.stream.qd[[0, -1]]).max() < 1e-6
 
 
 def test_a_spline_beyond_the_bound_falls_back_to_the_blended_path():
@@ -95,7 +112,7 @@ def test_a_spline_beyond_the_bound_falls_back_to_the_blended_path():
 
 def test_splined_chains_time_faster_with_the_same_limits_on_every_sample(chains):
     """The same waypoints, the same limits: the spline's smooth curvature lets TOPP-RA go faster than the
-    blends' bursts (in total over the chains, and on the rectangle by over 25 %), and its reference
+    blends' bursts (in total over the chains, and on each drawn line by over 25 %), and its reference
     (sampled every 4 ms, derivatives by finite differences) stays inside the limits' margins."""
     totals = {"blend": 0.0, "spline": 0.0}
     for label, W in chains.items():
