@@ -112,8 +112,8 @@ def smoothing_choice(seeds: int = 5) -> dict:
     return {**planning_choice(before, seeds), "joint_goals": joint_goal_choice(before)}
 
 
-# the assistance ADLs the demo executes beside the paper's six (hold_heavy with its 2 kg)
-ASSISTANCE_REQUESTS = ({"adl": "feed"}, {"adl": "phone_ear"}, {"adl": "hold_heavy", "payload_kg": 2.0})
+# the assistance ADLs the demo executes beside the paper's six, asked as the demo asks them (hold_heavy at 2 kg)
+ASSISTANCE_ADLS = ("feed", "phone_ear", "hold_heavy")
 
 
 def cartesian_shape_choice(seeds: int = 5) -> dict:
@@ -121,10 +121,13 @@ def cartesian_shape_choice(seeds: int = 5) -> dict:
     same deviation bound (planner/path_geometry.py)."""
     from dataclasses import replace
 
+    from clients.demo import DEMO_REQUESTS
+
     def before(o):
         return replace(o, path=replace(o.path, cartesian_shape="blend"))
 
-    return {**planning_choice(before, seeds), "assistance": planning_choice(before, seeds, ASSISTANCE_REQUESTS),
+    assistance = tuple({"adl": a, **DEMO_REQUESTS.get(a, {})} for a in ASSISTANCE_ADLS)
+    return {**planning_choice(before, seeds), "assistance": planning_choice(before, seeds, assistance),
             "joint_goals": joint_goal_choice(before)}
 
 

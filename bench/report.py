@@ -172,17 +172,20 @@ CARTESIAN = """- **Cartesian segments as a spline** (`PathOptions.cartesian_shap
 """
 
 
-def _cartesian(docs: dict) -> str:
-    c = docs.get("pipeline", {}).get("cartesian_shape_choice")
+def _choice(docs: dict, key: str, title: str, template: str) -> str:
+    """The paragraph of a before/after planning choice (``bench_pipeline``'s ``key``): ``template`` filled
+    with its counts and sums (prefix ``j`` the joint goals, ``a`` the assistance ADLs, where measured)."""
+    c = docs.get("pipeline", {}).get(key)
     if not c:
-        return "- **Cartesian segments as a spline**: not measured in this run (`python -m bench.bench_pipeline`).\n"
-    n, a, j = c["n"], c["assistance"], c["joint_goals"]
-    return CARTESIAN.format(seeds=c["seeds"], n=n, ok_b=c["before"]["success"] * n, ok_n=c["now"]["success"] * n,
-                            d_b=c["before"]["duration_sum_s"], d_n=c["now"]["duration_sum_s"],
-                            ratio=c["parameterize_ratio_now_over_before"], an=a["n"], aok_b=a["before"]["success"] * a["n"],
-                            aok_n=a["now"]["success"] * a["n"], ad_b=a["before"]["duration_sum_s"],
-                            ad_n=a["now"]["duration_sum_s"], jn=j["n"], jd_b=j["before"]["duration_sum_s"],
-                            jd_n=j["now"]["duration_sum_s"])
+        return f"- **{title}**: not measured in this run (`python -m bench.bench_pipeline`).\n"
+    fields = {"seeds": c["seeds"], "ratio": c["parameterize_ratio_now_over_before"]}
+    for prefix, part in (("", c), ("j", c.get("joint_goals")), ("a", c.get("assistance"))):
+        if part:
+            n = part["n"]
+            fields.update({f"{prefix}n": n, f"{prefix}ok_b": part["before"]["success"] * n,
+                           f"{prefix}ok_n": part["now"]["success"] * n, f"{prefix}d_b": part["before"]["duration_sum_s"],
+                           f"{prefix}d_n": part["now"]["duration_sum_s"]})
+    return template.format(**fields)
 
 
 def _choices(docs: dict, before: dict) -> list[str]:
@@ -199,20 +202,9 @@ def _choices(docs: dict, before: dict) -> list[str]:
             med = durations[len(durations) // 2] if durations else float("nan")
             bits.append(f"bench-peers {label} ({src['peers'].get('date', '')[:10]}): ours {len(ok_runs)}/{len(runs)} runs "
                         f"verified, median trajectory {med:.2f} s")
-    return CHOICES.format(effect="; ".join(bits) + ".", smoothing=_smoothing(docs),
-                          cartesian=_cartesian(docs)).splitlines() + [""]
-
-
-def _smoothing(docs: dict) -> str:
-    c = docs.get("pipeline", {}).get("smoothing_choice")
-    if not c:
-        return "- **Smoothing window from a jerk budget**: not measured in this run (`python -m bench.bench_pipeline`).\n"
-    n, j = c["n"], c["joint_goals"]
-    jn = j["n"]
-    return SMOOTHING.format(seeds=c["seeds"], n=n, ok_b=c["before"]["success"] * n,
-                            ok_n=c["now"]["success"] * n, d_b=c["before"]["duration_sum_s"], d_n=c["now"]["duration_sum_s"],
-                            ratio=c["parameterize_ratio_now_over_before"], jn=jn, jok_b=j["before"]["success"] * jn,
-                            jok_n=j["now"]["success"] * jn, jd_b=j["before"]["duration_sum_s"], jd_n=j["now"]["duration_sum_s"])
+    return CHOICES.format(effect="; ".join(bits) + ".", smoothing=_choice(docs, "smoothing_choice", "Smoothing window from a jerk budget", SMOOTHING),
+                          cartesian=_choice(docs, "cartesian_shape_choice", "Cartesian segments as a spline",
+                                            CARTESIAN)).splitlines() + [""]
 
 
 def _read_results(folder: Path) -> dict:

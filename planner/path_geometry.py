@@ -126,9 +126,7 @@ def _spline_path(W: np.ndarray) -> GeometricPath:
     u = np.linspace(0.0, 1.0, SPLINE_SAMPLES_PER_PIECE)
     S = s[:-1, None] + np.diff(s)[:, None] * u[None]  # (K-1, M): the samples of each piece
     P = pp(S.ravel()).reshape(len(W) - 1, len(u), -1)
-    A, AB = W[:-1, None], np.diff(W, axis=0)[:, None]
-    t = np.clip(((P - A) * AB).sum(axis=2) / np.maximum((AB * AB).sum(axis=2), 1e-300), 0.0, 1.0)
-    dev = float(np.linalg.norm(P - A - t[..., None] * AB, axis=2).max())
+    dev = float(_leg_distances(P, W[:-1], W[1:], W[1:]).max())  # each piece against its own leg (the second is a point)
     return GeometricPath(pp, W, np.zeros((0, 2)), dev, shape="spline")
 
 

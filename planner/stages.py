@@ -220,18 +220,18 @@ class PathStage(PlanningStage):
 
         class Level:
             def is_valid(self, q):
-                return _tilt(kin, q, z0) <= tol and checker.is_valid(q)
+                return _tilts(kin.tcp(q)[:3, 2], z0) <= tol and checker.is_valid(q)
 
             def motion_valid(self, a, b):
                 a, b = np.asarray(a), np.asarray(b)
                 n = max(2, int(np.ceil(np.max(np.abs(b - a)) / math.radians(2.0))) + 1)
-                for s in np.linspace(0, 1, n):
-                    if _tilt(kin, a + s * (b - a), z0) > tol:
-                        return False
+                s = np.linspace(0, 1, n)[:, None]
+                if np.any(_tilts(kin.tcp_batch(a + s * (b - a))[:, :3, 2], z0) > tol):  # every 2 degrees, one batched FK
+                    return False
                 return checker.motion_valid(a, b)
 
         lim = self.pipe.robot.limits
-        goals = [c for c in cands.configurations if _tilt(kin, c, z0) <= tol]
+        goals = [c for c in cands.configurations if _tilts(kin.tcp(c)[:3, 2], z0) <= tol]
         if not goals:
             raise Infeasible(f"{g.label}: no goal configuration keeps the carried object level", code="orientation_constraint")
         path = plan_free(Level(), q0, goals, np.asarray(lim.lower), np.asarray(lim.upper), settings)
@@ -298,8 +298,7 @@ class VerifyStage(PlanningStage):
 
     def _check_level(self, stream: SetpointStream, g: SegmentGoal, report: VerificationReport) -> VerificationReport:
         z0 = self.pipe.kin.tcp(stream.q[0])[:3, 2]
-        Z = self.pipe.kin.tcp_batch(stream.q)[:, :3, 2]  # every setpoint's tool axis, one batched FK
-        tilts = np.arccos(np.clip(Z @ z0, -1.0, 1.0))
+        tilts = _tilts(self.pipe.kin.tcp_batch(stream.q)[:, :3, 2], z0)  # every setpoint, one batched FK
         worst = float(tilts.max())
         if worst > g.level_tolerance_rad:
             k = int(tilts.argmax())
@@ -465,9 +464,10 @@ def hold_at_end(stream: SetpointStream, seconds: float) -> SetpointStream:
 
 
 
-def _tilt(kin: Kinematics, q, z0) -> float:
-    z = kin.tcp(q)[:3, 2]
-    return float(math.acos(max(-1.0, min(1.0, float(z @ z0)))))
+def _tilts(Z: np.ndarray, z0: np.ndarray):
+    """The level carry's tilt (rad): the angle between the tool axis Z ((3,) or (N, 3)) and its start
+    direction z0."""
+    return np.arccos(np.clip(Z @ z0, -1.0, 1.0))
 
 
 def _densify(W: np.ndarray, step: float) -> np.ndarray:

@@ -34,6 +34,7 @@ from .collision import AttachedObject, CollisionChecker
 from .constrained_path import GraspTolerance, plan_poses
 from .goals import resolve_pose
 from .ik import InverseKinematics
+from .path_planning import interpolate_poses
 from .stages import SegmentGoal
 from .robot_model import RobotModel
 
@@ -164,7 +165,6 @@ def _task_follows(goals: list[SegmentGoal], scene, robot: RobotModel, ik: Invers
     carried objects, allowed contacts and margin exceptions). The free moves themselves are left
     to the planner (OMPL between clear configurations)."""
     from .kinematics import Kinematics
-    from .path_planning import interpolate_poses
 
     kin = Kinematics(robot)
     heads = [i for i, g in enumerate(goals) if g.kind == "free"]
@@ -349,8 +349,6 @@ def _compile(task: AdlTask, steps: tuple[Step, ...], scene, start_tcp_base: np.n
         if st.kind == "stroke":
             # One segment per line of the polyline, each from rest to rest: at a real corner the pen stops
             # (any path through it at speed would round the corner off or swing beyond it).
-            from .path_planning import interpolate_poses
-
             lines = [pt for prev, pt in zip((T[:3, 3], *st.points), st.points) if np.linalg.norm(np.subtract(pt, prev)) > 1e-9]
             for i, pt in enumerate(lines, 1):
                 nxt = T.copy()
