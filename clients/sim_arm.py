@@ -47,7 +47,7 @@ from collision_models.loader import load_scene_spec
 from core.arm import DT
 from core.errors import AdlMotionError
 from planner.robot_model import JOINT_NAMES, JointLimits, RobotModel
-from service.config import DEFAULT_ARM_ID
+from service.config import DEFAULT_ARM_ID, restored_scheduling
 from service.protocol import StatusRequest, parse
 from service.queries import guarded, payload, reply
 
@@ -589,6 +589,7 @@ def open_session_with_retry(config, wait_s: float, stop_event: threading.Event |
     return None
 
 
+@restored_scheduling()  # run in-process, the arm leaves its caller's thread as it found it
 def run_sim_arm(connect: str | None = None, config_file: str | None = None, arm: str = "xarm6", q0=None,
                 scene_file: str | None = None, wait_s: float = 30.0, duration_s: float | None = None,
                 stop_event: threading.Event | None = None, watchdog_cycles: int = 3, monitor: bool = True,

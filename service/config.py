@@ -9,7 +9,9 @@ peer's liveliness token disappears quickly; the 40 ms state heartbeat still is t
 
 from __future__ import annotations
 
+import contextlib
 import json
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -168,6 +170,30 @@ def boost_priority(nice: int = -10) -> bool:
         return True
     except (OSError, AttributeError):
         return False
+
+
+@contextlib.contextmanager
+def restored_scheduling():
+    """Undo at the end of the block (or of the function it decorates) what it did to the calling thread's
+    nice value and scheduling policy and to the interpreter's switch interval (``boost_priority``,
+    ``realtime_thread``). A sim arm or service run in-process (a test, a script) must not leave its
+    caller's thread real-time: every process that thread starts later would inherit SCHED_FIFO."""
+    import os
+
+    interval = sys.getswitchinterval()
+    try:
+        saved = os.getpriority(os.PRIO_PROCESS, 0), os.sched_getscheduler(0), os.sched_getparam(0)
+    except (OSError, AttributeError):
+        saved = None
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(interval)
+        if saved is not None:
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(0, saved[1], saved[2])
+            with contextlib.suppress(OSError):
+                os.setpriority(os.PRIO_PROCESS, 0, saved[0])
 
 
 def realtime_thread(priority: int = 10) -> bool:

@@ -26,7 +26,7 @@ from core.errors import AdlMotionError, InvalidInput
 from core.requests import FeasibilityRequest, planner_document
 
 from . import protocol as P
-from .config import DEFAULT_ARM, INSTANCE_ID_RE, Keys, boost_priority, new_instance_id
+from .config import DEFAULT_ARM, INSTANCE_ID_RE, Keys, boost_priority, new_instance_id, restored_scheduling
 from .executor import ExecutorConfig, StartRefused, verified_connection
 from .plan_store import PlanStore, StoredPlan
 from .queries import answer, configure_logging, dumps, guarded, payload, reply
@@ -276,6 +276,7 @@ class Server:
             self.pool.close()
 
 
+@restored_scheduling()  # run in-process, the service leaves its caller's thread as it found it
 def serve(opts: ServerOptions, ready: Callable[[Server], None] | None = None, stop_event: threading.Event | None = None) -> int:
     """Run until SIGINT/SIGTERM (or ``stop_event``); stops any motion before exiting."""
     configure_logging()

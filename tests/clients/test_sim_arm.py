@@ -139,3 +139,44 @@ def test_a_watchdog_stop_then_a_resumed_stream_is_a_fault_with_its_reason(arm):
     assert arm.stats.watchdog_stops == 1
     feed(arm, Q[300:310], QD[300:310], QDD[300:310], seq0=301)
     assert arm.mode == "fault" and arm.fault["check"] == "jump" and arm.fault["mode_before"] in ("stopping", "idle")
+
+
+def test_an_arm_run_in_process_leaves_its_callers_thread_as_it_found_it():
+    """run_sim_arm raises the calling thread to SCHED_FIFO and nice -10 for its 250 Hz loop; when it returns
+    or fails (here: no service), the thread's policy, priority, nice value and the interpreter's switch
+    interval are back. A test process left real-time made every browser it started later real-time too."""
+    import os
+    import sys
+    import threading
+
+    from clients.sim_arm import run_sim_arm
+    from core.errors import AdlMotionError
+    from harness.procs import free_port
+    from service.config import boost_priority, realtime_thread, restored_scheduling
+
+    seen = {}
+
+    def state():
+        return (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority, os.getpriority(os.PRIO_PROCESS, 0),
+                sys.getswitchinterval())
+
+    def caller():  # a thread of its own: the policy is per thread, and the main thread's signal handlers stay pytest's
+        seen["before"] = state()
+        with restored_scheduling():
+            boost_priority()
+            seen["raised"] = realtime_thread(5)
+            seen["inside"] = state()
+        seen["after_block"] = state()
+        try:
+            run_sim_arm(connect=f"tcp/127.0.0.1:{free_port()}", wait_s=0.2)
+        except AdlMotionError as e:
+            seen["error"] = e.code
+        seen["after_arm"] = state()
+
+    t = threading.Thread(target=caller)
+    t.start()
+    t.join(60)
+    assert seen["error"] == "service_unavailable"
+    if seen["raised"]:  # this machine lets us raise it (CAP_SYS_NICE): the block really changed it
+        assert seen["inside"][0] == os.SCHED_FIFO and seen["inside"] != seen["before"]
+    assert seen["after_block"] == seen["before"] and seen["after_arm"] == seen["before"]
