@@ -9,11 +9,14 @@ from collections import defaultdict
 
 import numpy as np
 
+from core.arm import DT
+
 
 class Recorder:
     """Setpoints (by execution) and arm states as received by a subscriber, with receive times."""
 
-    def __init__(self, client):
+    def __init__(self, client, links=()):
+        self.links = tuple(links)  # links between arm and service that measure their own stalls (longest_stall_s)
         self.sp = defaultdict(list)  # execution_id -> [(recv, seq, q, qd, qdd, arm_id)]
         self.states = []  # (recv, q, qd, setpoint seq applied, mode, state seq)
         self.last_doc = {}  # arm id -> its latest state document
@@ -71,12 +74,21 @@ STALL_S = 0.040  # a gap this long in a 4 ms stream is a stall of this machine, 
 
 def stall_evidence(rec: Recorder, t_from: float, t_to: float, ev: dict | None = None) -> str | None:
     """Measured evidence that this machine stalled in [t_from, t_to] (receive clock): the streamer's recorded
-    cycle lateness (``max_lateness_ms`` of an aborted event, ``timing.lateness_max_ms``), or a gap in the arm's
-    state stream by the arm's own clock (``t_mono``) or by its arrival here. None when there is none."""
+    cycle lateness (``max_lateness_ms`` of an aborted event, ``timing.lateness_max_ms``), a stall of a link
+    the arm's states cross (``rec.links``, measured by the link itself), or a gap in the arm's state stream
+    by the arm's own clock (``t_mono``) or by its arrival here. None when there is none."""
     ev = ev or {}
     late = ev.get("max_lateness_ms", (ev.get("timing") or {}).get("lateness_max_ms"))
     if late is not None and late > STALL_S * 1e3:
         return f"streamer cycle {late} ms late"
+    # A link that stalled holds the arm's states back: the service sees that stall plus up to a cycle of
+    # phase and a cycle of its own check, so a link stall explains a state age two cycles longer.
+    age_ms = ev.get("last_state_age_ms") if ev.get("reason") == "arm_heartbeat_lost" else None
+    need_s = (age_ms * 1e-3 if age_ms else STALL_S) - 2 * DT
+    for link in rec.links:
+        g = link.longest_stall_s(t_from, t_to)
+        if g >= need_s:
+            return f"link stalled {g * 1e3:.0f} ms"
     with rec.lock:
         times = [(r, m) for r, m in rec.state_times if t_from <= r <= t_to]
     if len(times) < 2:

@@ -3,94 +3,65 @@
 from __future__ import annotations
 
 import json
-import socket
+import subprocess
+import sys
 import threading
-import time
 from pathlib import Path
+
+from clients.launcher import die_with_parent
 
 
 class CuttableProxy:
-    """Forwards 127.0.0.1:<listen_port> to 127.0.0.1:<target_port>; ``cut()`` drops every connection and
-    refuses new ones (a network interruption), ``restore()`` forwards again."""
+    """Forwards 127.0.0.1:<listen_port> to 127.0.0.1:<target_port> through ``link_proc``, a process of its
+    own; ``cut()`` drops every connection and refuses new ones (a network interruption), ``restore()``
+    forwards again, ``longest_stall_s`` is the link's own measured lateness (retry evidence: the
+    Recorder's ``links``)."""
 
     def __init__(self, listen_port: int, target_port: int):
         self.listen_port, self.target_port = listen_port, target_port
-        self._srv = socket.socket()
-        self._srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self._srv.bind(("127.0.0.1", listen_port))
-        self._srv.listen(16)
-        self._srv.settimeout(0.1)
-        self._conns: list[socket.socket] = []
+        self._proc = subprocess.Popen([sys.executable, "-m", "tests.reliability.link_proc", str(listen_port),
+                                       str(target_port)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                                      preexec_fn=die_with_parent)
         self._lock = threading.Lock()
-        self._open = True
-        self._closed = False
-        self.accepted = 0
-        self._t = threading.Thread(target=self._accept, daemon=True)
-        self._t.start()
+        self._ask("ready")
 
-    def _accept(self) -> None:
-        while not self._closed:
-            try:
-                c, _ = self._srv.accept()
-            except (TimeoutError, socket.timeout):
-                continue
-            except OSError:
-                return
-            if not self._open:
-                c.close()
-                continue
-            try:
-                up = socket.create_connection(("127.0.0.1", self.target_port), timeout=1.0)
-            except OSError:
-                c.close()
-                continue
-            for s in (c, up):
-                s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-                s.settimeout(None)
-            with self._lock:
-                self._conns += [c, up]
-                self.accepted += 1
-            threading.Thread(target=self._pipe, args=(c, up), daemon=True).start()
-            threading.Thread(target=self._pipe, args=(up, c), daemon=True).start()
-
-    @staticmethod
-    def _pipe(a: socket.socket, b: socket.socket) -> None:
-        try:
-            while True:
-                data = a.recv(65536)
-                if not data:
-                    break
-                b.sendall(data)
-        except OSError:
-            pass
-        for s in (a, b):
-            try:
-                s.shutdown(socket.SHUT_RDWR)
-            except OSError:
-                pass
+    def _ask(self, *words) -> dict:
+        with self._lock:
+            self._proc.stdin.write(" ".join(map(str, words)) + "\n")
+            self._proc.stdin.flush()
+            line = self._proc.stdout.readline()
+        if not line:
+            raise RuntimeError(f"the link process ended (rc {self._proc.poll()})")
+        return json.loads(line)
 
     def cut(self) -> float:
         """Drop every forwarded connection now; returns the time of the cut (monotonic)."""
-        self._open = False
-        t = time.monotonic()
-        with self._lock:
-            conns, self._conns = self._conns, []
-        for s in conns:
-            try:
-                s.shutdown(socket.SHUT_RDWR)
-            except OSError:
-                pass
-            s.close()
-        return t
+        return self._ask("cut")["t"]
 
     def restore(self) -> None:
-        self._open = True
+        self._ask("restore")
+
+    @property
+    def pid(self) -> int:
+        return self._proc.pid
+
+    @property
+    def accepted(self) -> int:
+        return self._ask("stalls", 0, 0)["accepted"]
+
+    def longest_stall_s(self, t_from: float, t_to: float) -> float:
+        """The longest time the link's loop was not running, among stalls overlapping [t_from, t_to]."""
+        return self._ask("stalls", t_from, t_to)["longest_s"]
 
     def close(self) -> None:
-        self._closed = True
-        self.cut()
-        self._srv.close()
-        self._t.join(1.0)
+        if self._proc.poll() is None:
+            self._proc.stdin.close()
+            try:
+                self._proc.wait(2)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                self._proc.wait(2)
+        self._proc.stdout.close()
 
 
 def json_lines(path: Path) -> list[dict]:

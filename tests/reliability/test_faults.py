@@ -13,15 +13,14 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
 
-from harness.e2e_helpers import Recorder, execute_until_done
+from harness.e2e_helpers import Recorder, execute_until_done, retry_on_stall, stall_evidence
 from harness.procs import ROOT, _env, free_port, plan_from_arm, ready_client, service, sim_arm, terminate, wait_for
 from tests.reliability.helpers import CuttableProxy, arm_events
-from harness.e2e_helpers import Recorder, execute_until_done, retry_on_stall
-from harness.procs import ROOT, _env, free_port, plan_from_arm, ready_client, service, sim_arm, terminate, wait_for
 
 pytestmark = pytest.mark.e2e
 LONG = [1.0, -0.3, -0.5, 0.6, 0.5, 0.8]  # ~3.1 s from zero
@@ -168,7 +167,7 @@ def test_network_interruption_between_service_and_arm_stops_and_recovers(tmp_pat
     try:
         with service(tmp_path, port, heartbeat_ms=40), sim_arm(tmp_path, pport, name="arm"):
             c = ready_client(port)
-            rec = Recorder(c)
+            rec = Recorder(c, links=[proxy])  # its stalls are evidence too
             early: list = []
             try:
                 for attempt in range(ATTEMPTS):
@@ -207,6 +206,34 @@ def test_network_interruption_between_service_and_arm_stops_and_recovers(tmp_pat
             finally:
                 rec.close()
                 c.close()
+    finally:
+        proxy.close()
+
+
+def test_the_cuttable_link_measures_its_own_stall_as_retry_evidence():
+    """The link's lateness is retry evidence (``Recorder.links``), so it must see a stall that happened and
+    none before it: the link process is stopped (SIGSTOP) for 120 ms. A heartbeat abort whose state age the
+    stall explains (within two cycles) has evidence; one the stall does not explain has none from it."""
+    proxy = CuttableProxy(free_port(), free_port())
+    try:
+        time.sleep(0.2)
+        t0 = time.monotonic()
+        os.kill(proxy.pid, signal.SIGSTOP)
+        time.sleep(0.12)
+        os.kill(proxy.pid, signal.SIGCONT)
+        t1 = time.monotonic()
+        assert 0.115 <= proxy.longest_stall_s(t0, t1) < 1.0
+        assert proxy.longest_stall_s(t0 - 3600, t0 - 3599) == 0.0
+
+        class Rec:  # a recorder that saw no arm state: the link is the only evidence
+            lock, state_times, links = threading.Lock(), [], (proxy,)
+
+        def abort(age_ms):
+            return {"event": "aborted", "reason": "arm_heartbeat_lost", "last_state_age_ms": age_ms}
+
+        assert stall_evidence(Rec, t0, t1, abort(41.4)).startswith("link stalled")
+        assert stall_evidence(Rec, t0, t1, abort(200.0)) is None
+        assert stall_evidence(Rec, t0 - 3600, t0 - 3599, abort(41.4)) is None
     finally:
         proxy.close()
 
