@@ -2,7 +2,8 @@
 
 Each kernel module here has a pure-Python/numpy or library reference (pinocchio, python-fcl,
 toppra) that stays selectable and is the oracle in the tests; the kernels give the reference's
-result, faster.
+result, faster. IK (``ik.py``) has no second implementation: its oracle is the independent FK
+(``tests/independent.py``), with a dense scan for the enumeration.
 
 JIT cost must not reach users, so every kernel is compiled with ``cache=True``, into the directory
 ``_choose_cache_dir`` sets as ``NUMBA_CACHE_DIR`` before numba loads: one per digest of the kernel

@@ -1,10 +1,10 @@
-"""Compiled local IK step of the xArm6: Newton on the scalar equation f(theta6), then closed form.
+"""Compiled IK of the xArm6: every solution of a pose (``enumerate_solutions``) and the local step.
 
 The derivation is ``planner.ik``'s (module docstring, docs/MODEL.md): for a flange pose T and a
 branch b (shoulder * 2 + elbow-down), f(theta6) = y3 . z5 vanishes exactly at the solutions, and
-theta1..theta5 follow in closed form from a root. ``planner.ik.InverseKinematics._f`` is the
-vectorized twin of ``f_scalar`` (enumeration of all solutions); the tests hold this kernel against
-it, against the exact enumeration ``solve_nearest`` and against pinocchio's FK.
+theta1..theta5 follow in closed form from a root. ``enumerate_solutions`` finds every root (all
+solutions of a pose); the tests hold f against an independent FK's y3 . z5, every enumeration
+against the configuration the pose came from, and the local step against the enumeration.
 
 ``local_solve`` is the Cartesian follower's inner step (thousands per ADL plan): branch of the
 seed, Newton from the seed's theta6, closed form, the 2pi turn of each joint nearest the seed,
@@ -30,8 +30,13 @@ NEWTON_MAX_STEP = 0.2  # rad per Newton step
 
 
 @njit(cache=True)
-def f_scalar(r, th6, b):
-    """(f(theta6), wrist point reachable) on branch b for flange pose r (4, 4)."""
+def f_and_cosine(r, th6, b):
+    """(f(theta6), cosine of the elbow angle) on branch b for flange pose r (4, 4); the wrist point is
+    reachable where |cosine| <= 1 (f is evaluated at the clipped cosine elsewhere).
+
+    Unit complex numbers carry the planar angles: e^{i Phi} = e^{i atan2(py,px)}
+    * conj(e^{i atan2(D s_gamma, L2 + D c)}) * e^{i gamma} * e^{-i beta}, so the only trigonometry
+    is cos/sin theta6."""
     c6, s6 = math.cos(th6), math.sin(th6)
     W0 = r[0, 3] - L6 * r[0, 2] - L5 * (r[0, 0] * c6 - r[0, 1] * s6)
     W1 = r[1, 3] - L6 * r[1, 2] - L5 * (r[1, 0] * c6 - r[1, 1] * s6)
@@ -42,7 +47,6 @@ def f_scalar(r, th6, b):
     px, py = sgn * rho, L1 - W2
     rr = px * px + py * py
     c = (rr - L2 * L2 - D * D) / (2.0 * L2 * D)
-    valid = abs(c) <= 1.0
     cc = min(1.0, max(-1.0, c))
     sg = el * math.sqrt(1.0 - cc * cc)
     n1 = math.sqrt(rr)
@@ -60,7 +64,14 @@ def f_scalar(r, th6, b):
     z50 = -s6 * r[0, 0] - c6 * r[0, 1]
     z51 = -s6 * r[1, 0] - c6 * r[1, 1]
     z52 = -s6 * r[2, 0] - c6 * r[2, 1]
-    return -sP * (ct1 * z50 + st1 * z51) - cP * z52, valid
+    return -sP * (ct1 * z50 + st1 * z51) - cP * z52, c
+
+
+@njit(cache=True)
+def f_scalar(r, th6, b):
+    """(f(theta6), wrist point reachable) on branch b for flange pose r (4, 4)."""
+    f, c = f_and_cosine(r, th6, b)
+    return f, abs(c) <= 1.0
 
 
 @njit(cache=True)
@@ -101,15 +112,6 @@ def complete(r, th6, b, q):
     q[3] = th4
     q[4] = math.atan2(m10, m00)
     q[5] = th6
-
-
-@njit(cache=True)
-def complete_many(r, th6, b):
-    """(K, 6) closed-form solutions for roots th6 (K,) on branches b (K,)."""
-    out = np.empty((th6.shape[0], 6))
-    for k in range(th6.shape[0]):
-        complete(r, th6[k], b[k], out[k])
-    return out
 
 
 @njit(cache=True)
@@ -211,10 +213,210 @@ def local_solve(T, seed, lower, upper, fixed, max_jump, pos_tol, rot_tol, iters)
     return dp < pos_tol and dr < rot_tol, q
 
 
+# -- every solution -------------------------------------------------------------------------------
+ENUM_OK, ENUM_UNREACHABLE, ENUM_NO_BRACKET, ENUM_NO_EXACT = 0, 1, 2, 3  # enumerate_solutions' status
+DOUBLE_ROOT_F = 0.02  # a local minimum of |f| below this may hide two roots in one grid cell
+DOUBLE_ROOT_POINTS = 24  # points of the sub-grid searched around such a minimum
+EDGE_POINTS = 16  # points of the sub-grid on each side of a reach edge (squared spacing)
+ILLINOIS_ITERS = 60
+DISTINCT_RAD = 1e-6  # two roots closer than this (max-norm, up to turns) are one solution
+
+
+@njit(cache=True)
+def shoulder_distance_range(r):
+    """|W(theta6) - O1|^2 = K + A cos(theta6) + B sin(theta6): (K, A, B, M = hypot(A, B))."""
+    a0 = r[0, 3] - L6 * r[0, 2]
+    a1 = r[1, 3] - L6 * r[1, 2]
+    a2 = r[2, 3] - L6 * r[2, 2] - L1
+    K = a0 * a0 + a1 * a1 + a2 * a2 + L5 * L5
+    A = -2.0 * L5 * (a0 * r[0, 0] + a1 * r[1, 0] + a2 * r[2, 0])
+    B = 2.0 * L5 * (a0 * r[0, 1] + a1 * r[1, 1] + a2 * r[2, 1])
+    return K, A, B, math.hypot(A, B)
+
+
+@njit(cache=True)
+def _sign(x):
+    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
+
+
+@njit(cache=True)
+def _subgrid_brackets(r, b, a, z, k, quadratic, bb, lo, hi, exact_b, exact_x):
+    """Sign changes of f on k points from a to z (squared spacing towards a if quadratic) appended to
+    (bb, lo, hi); points where f is exactly 0 to (exact_b, exact_x). The end points count as
+    reachable up to 1e-9 on the cosine (a reach edge itself)."""
+    xs, fs, vs = np.empty(k), np.empty(k), np.empty(k, np.bool_)
+    for j in range(k):
+        u = j / (k - 1)
+        if quadratic:
+            u = u * u
+        xs[j] = a + (z - a) * u
+        f, c = f_and_cosine(r, xs[j], b)
+        fs[j] = f
+        vs[j] = abs(c) <= 1.0 + 1e-9
+    for j in range(k - 1):
+        if vs[j] and vs[j + 1] and _sign(fs[j]) != _sign(fs[j + 1]):
+            bb.append(b)
+            lo.append(xs[j])
+            hi.append(xs[j + 1])
+    for j in range(k):
+        if vs[j] and fs[j] == 0.0:
+            exact_b.append(b)
+            exact_x.append(xs[j])
+
+
+@njit(cache=True)
+def _illinois(r, b, x0, x1):
+    """A root of f in the sign-change bracket [x0, x1] on branch b: Illinois (regula falsi that halves a
+    stale end), to ~1e-15 rad."""
+    f0 = f_and_cosine(r, x0, b)[0]
+    f1 = f_and_cosine(r, x1, b)[0]
+    side = 0.0
+    for _ in range(ILLINOIS_ITERS):
+        denom = f1 - f0
+        x = x1 - f1 * (x1 - x0) / denom if denom != 0.0 else 0.5 * (x0 + x1)
+        fx = f_and_cosine(r, x, b)[0]
+        if _sign(fx) == _sign(f1):
+            if side > 0.0:
+                f0 = 0.5 * f0
+            side = 1.0
+        else:
+            x0, f0 = x1, f1
+            side = 0.0
+        x1, f1 = x, fx
+        if abs(fx) < 1e-14 or abs(x1 - x0) < 1e-13:
+            break
+    return x1
+
+
+@njit(cache=True)
+def enumerate_solutions(r, samples, fixed, pos_tol, rot_tol):
+    """(status, Q (K, 6), branches (K,)): every distinct solution of flange pose r, angles in [-pi, pi).
+
+    Roots of f on each branch: sign changes on a uniform theta6 grid of ``samples`` cells, sub-grids
+    around near-double roots (minima of |f| under DOUBLE_ROOT_F, two roots in one cell) and on both
+    sides of each reach edge (where the elbow branches meet and f varies like a square root), each
+    bracket polished by Illinois. Then theta1..theta5 in closed form, kept only where FK reproduces
+    the pose within (pos_tol m, rot_tol rad) and when new. status: ENUM_OK, ENUM_UNREACHABLE (no
+    theta6 puts the wrist point in reach), ENUM_NO_BRACKET (f has no root), ENUM_NO_EXACT (no root
+    reproduces the pose)."""
+    n = samples
+    step = _TWO_PI / n
+    F = np.empty((4, n))
+    V = np.empty(n, np.bool_)
+    for i in range(n):
+        th = -math.pi + i * step
+        c = 0.0
+        for b in range(4):
+            f, c = f_and_cosine(r, th, b)
+            F[b, i] = f
+        V[i] = abs(c) <= 1.0  # reach does not depend on the branch
+    empty_q, empty_b = np.empty((0, 6)), np.empty(0, np.int64)
+    if not V.any():
+        return ENUM_UNREACHABLE, empty_q, empty_b
+    bb, lo, hi = [0], [0.0], [0.0]  # typed by their first items, removed below
+    bb.pop(), lo.pop(), hi.pop()
+    # 1. sign changes between reachable neighbours (the grid wraps around)
+    for b in range(4):
+        for i in range(n):
+            j = (i + 1) % n
+            if V[i] and V[j] and _sign(F[b, i]) != _sign(F[b, j]):
+                bb.append(b)
+                lo.append(-math.pi + i * step)
+                hi.append(-math.pi + i * step + step)
+    # 2. near-double roots, then 3. both sides of each reach edge; each group's exact zeros after its brackets
+    K, A, B, M = shoulder_distance_range(r)
+    edges = [0.0]
+    edges.pop()
+    if M >= 1e-12:
+        phi = math.atan2(B, A)
+        for rad in (L2 + D, D - L2):
+            x = (rad * rad - K) / M
+            if -1.0 <= x <= 1.0:
+                d = math.acos(x)
+                edges.append(phi + d)
+                edges.append(phi - d)
+    for group in range(2):
+        exact_b, exact_x = [0], [0.0]
+        exact_b.pop(), exact_x.pop()
+        if group == 0:
+            for b in range(4):
+                for i in range(n):
+                    ip, jn = (i - 1) % n, (i + 1) % n
+                    a_i = abs(F[b, i])
+                    if (V[ip] and V[i] and V[jn] and a_i <= abs(F[b, ip]) and a_i <= abs(F[b, jn])
+                            and a_i < DOUBLE_ROOT_F):
+                        g = -math.pi + i * step
+                        _subgrid_brackets(r, b, g - step, g + step, DOUBLE_ROOT_POINTS, False, bb, lo, hi,
+                                          exact_b, exact_x)
+        else:
+            for b in range(4):
+                for side in (-1.0, 1.0):
+                    for e in edges:
+                        _subgrid_brackets(r, b, e, e + side * step, EDGE_POINTS, True, bb, lo, hi, exact_b, exact_x)
+        for k in range(len(exact_b)):
+            bb.append(exact_b[k])
+            lo.append(exact_x[k])
+            hi.append(exact_x[k])
+    if len(bb) == 0:
+        return ENUM_NO_BRACKET, empty_q, empty_b
+    Q = np.empty((len(bb), 6))
+    out_b = np.empty(len(bb), np.int64)
+    q = np.empty(6)
+    kept = 0
+    for k in range(len(bb)):
+        root = _illinois(r, bb[k], lo[k], hi[k]) if lo[k] != hi[k] else lo[k]
+        complete(r, _remainder(root), bb[k], q)
+        for j in range(6):
+            q[j] = _remainder(q[j])
+            if q[j] >= math.pi:  # [-pi, pi), as np.mod(x + pi, 2 pi) - pi
+                q[j] -= _TWO_PI
+        dp, dr = flange_pose_error(q, fixed, r)
+        if not (dp < pos_tol and dr < rot_tol):
+            continue
+        new = True
+        for m in range(kept):
+            far = False
+            for j in range(6):
+                if abs(_remainder(q[j] - Q[m, j])) > DISTINCT_RAD:
+                    far = True
+                    break
+            if not far:
+                new = False
+                break
+        if new:
+            Q[kept] = q
+            out_b[kept] = bb[k]
+            kept += 1
+    if kept == 0:
+        return ENUM_NO_EXACT, empty_q, empty_b
+    return ENUM_OK, Q[:kept].copy(), out_b[:kept].copy()
+
+
+@njit(cache=True)
+def nearest_solution(Q, seed, lower, upper):
+    """(found, q): of solutions Q (K, 6), the one nearest the seed in max-norm, each joint at its turn
+    nearest the seed within limits (``nearest_turns``); the first of equals."""
+    best = np.empty(6)
+    best_d = np.inf
+    q = np.empty(6)
+    for k in range(Q.shape[0]):
+        q[:] = Q[k]
+        if not nearest_turns(q, seed, lower, upper):
+            continue
+        d = 0.0
+        for j in range(6):
+            d = max(d, abs(q[j] - seed[j]))
+        if d < best_d:
+            best[:] = q
+            best_d = d
+    return best_d < np.inf, best
+
+
 def warm() -> None:
     T = np.eye(4)
     T[:3, 3] = (0.3, 0.0, 0.3)
     fixed = np.tile(np.eye(4), (6, 1, 1))
     lim = np.full(6, 6.0)
     local_solve(T, np.zeros(6), -lim, lim, fixed, 0.5, 1e-5, 1e-4, 12)
-    complete_many(T, np.zeros(2), np.zeros(2, np.int64))
+    st, Q, _ = enumerate_solutions(T, 360, fixed, 1e-5, 1e-4)
+    nearest_solution(Q, np.zeros(6), -lim, lim)

@@ -5,7 +5,8 @@ import pytest
 
 from core.poses import pose_error
 from planner.ik import POSITION_TOL_M, ROTATION_TOL_RAD, InverseKinematics
-from planner.robot_model import RobotModel
+from planner.kernels.ik import complete, f_scalar
+from planner.robot_model import L5, L6, RobotModel
 from tests.independent import fk_frames
 
 TWO_PI = 2 * math.pi
@@ -88,19 +89,58 @@ def test_local_continuation_returns_seed_solution(ik):
     assert hits >= 0.98 * len(Q)
 
 
-def test_compiled_f_equals_the_vectorized_f(ik):
-    """The local step's compiled f (planner.kernels.ik) against the enumeration's numpy f, every branch."""
-    from planner.kernels.ik import f_scalar
-
+def test_f_is_the_joint4_axis_dot_the_joint5_axis_under_an_independent_fk():
+    """f(theta6) on branch b is z4 . z5 (joints 4 and 5 can realise the orientation where it vanishes):
+    the closed form's theta1..theta3 for that theta6 put the independent FK's wrist (frame 5's origin)
+    at W(theta6), and its joint-4 axis dotted with z5(theta6) = R (-sin, -cos, 0) is f."""
     rng = np.random.default_rng(21)
+    checked = 0
     for q in random_q(50, seed=23):
-        T = fk_frames(q)[5]
-        th = rng.uniform(-math.pi, math.pi, 40)
-        b = np.repeat(np.arange(4), 10)
-        f, valid, _ = ik._f(T, th, b)
-        got = [f_scalar(np.ascontiguousarray(T), float(t), int(k)) for t, k in zip(th, b)]
-        assert [g[1] for g in got] == list(valid)
-        assert np.allclose([g[0] for g in got], f, rtol=0, atol=1e-12)
+        T = np.ascontiguousarray(fk_frames(q)[5])
+        for th6, b in zip(rng.uniform(-math.pi, math.pi, 12), np.tile(np.arange(4), 3)):
+            f, reachable = f_scalar(T, float(th6), int(b))
+            if not reachable:
+                continue
+            q_closed = np.empty(6)
+            complete(T, float(th6), int(b), q_closed)
+            frames = fk_frames(q_closed)
+            W = T[:3, 3] + T[:3, :3] @ np.array([-L5 * math.cos(th6), L5 * math.sin(th6), -L6])
+            z5 = T[:3, :3] @ np.array([-math.sin(th6), -math.cos(th6), 0.0])
+            assert np.linalg.norm(frames[4][:3, 3] - W) < 1e-12
+            assert abs(frames[3][:3, 2] @ z5 - f) < 1e-12
+            checked += 1
+    assert checked > 300
+
+
+def test_enumeration_misses_no_root_a_dense_scan_finds(ik):
+    """Every solution a dense scan of f finds (40,000 theta6 per branch, sign changes bisected, kept
+    where the independent FK reproduces the pose) is among the enumerated ones (the 360-cell grid with
+    its sub-grids; before joint limits), on poses near singularities too (J5 near 0: the wrist folds)."""
+    Q = random_q(16, seed=41)
+    Q[8:, 4] = np.random.default_rng(43).uniform(-0.02, 0.02, 8)  # J5 near 0
+    grid = np.linspace(-math.pi, math.pi, 40000, endpoint=False)
+    found = 0
+    for q in Q:
+        T = np.ascontiguousarray(fk_frames(q)[5])
+        enumerated = ik._enumerate(T)[1]  # every distinct exact solution, before joint limits
+        for b in range(4):
+            F = np.array([f_scalar(T, float(t), b) for t in grid])
+            f, ok = F[:, 0], F[:, 1] > 0
+            for i in np.nonzero(ok & np.roll(ok, -1) & (np.sign(f) != np.sign(np.roll(f, -1))))[0]:
+                lo, hi = grid[i], grid[i] + 2 * math.pi / grid.size
+                for _ in range(60):
+                    mid = 0.5 * (lo + hi)
+                    if np.sign(f_scalar(T, mid, b)[0]) == np.sign(f[i]):
+                        lo = mid
+                    else:
+                        hi = mid
+                q_root = np.empty(6)
+                complete(T, 0.5 * (lo + hi), b, q_root)
+                dp, dr = pose_error(fk_frames(q_root)[5], T)
+                if dp < POSITION_TOL_M and dr < ROTATION_TOL_RAD:
+                    found += 1
+                    assert any(same_up_to_turns(e, q_root, 1e-7) for e in enumerated), (q, b, q_root)
+    assert found >= 16
 
 
 def test_local_step_is_the_exact_nearest_solution(ik):
@@ -140,8 +180,7 @@ def test_unreachable_reasons(ik):
     res2 = ik.solve_all(T)
     assert not res2.ok and res2.reason == "orientation_unreachable"
     th6 = np.linspace(-math.pi, math.pi, 20000, endpoint=False)
-    _, valid, _ = ik._f(T, th6, np.zeros(th6.size, dtype=int))
-    assert valid.any()  # the position part is reachable
+    assert any(f_scalar(np.ascontiguousarray(T), float(t), 0)[1] for t in th6)  # the position part is reachable
 
 
 def test_joint_limit_reason():
