@@ -15,20 +15,17 @@ that stream, the same edges), and ``variant_build_ms`` is the cost of that check
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 
+from bench.common import write_result
 from planner.collision import CollisionChecker
 
-RESULTS = Path(__file__).parent / "results" / "collision.json"
 
 
 def _rate(fn, n_items: int, seconds: float) -> float:
@@ -86,7 +83,6 @@ def run(scene: str = "default", seconds: float = 2.0, seed: int = 0, compiled: b
     out["carried_box_min_clearance_stream_per_s"] = _rate(lambda: carry.min_clearance(held), 1, seconds)
     out["carried_box_edges_per_s"] = _rate(lambda: carry.edges_valid(E0, E1), len(edges), seconds)
     out["region_distances_stream_per_s"] = _rate(lambda: c.region_distances(stream, near_m=0.3), 1, seconds)
-    out["machine"] = {"python": platform.python_version(), "cpu_count": os.cpu_count(), "processor": platform.processor()}
     return out
 
 
@@ -126,8 +122,7 @@ def main(argv=None) -> int:
     doc["reference"] = run(args.scene, args.seconds, compiled=False)
     if not args.no_jit:
         doc["jit"] = jit_seconds()
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(doc, indent=1) + "\n")
+    path = write_result("collision", doc)
     c, r = doc, doc["reference"]
     print(f"collision checker, scene {c['scene']!r} ({c['pairs']['world']} world + {c['pairs']['self']} self pairs), "
           f"compiled vs numpy reference, same run:")
@@ -137,7 +132,7 @@ def main(argv=None) -> int:
           f"a carried-box variant builds in {c['variant_build_ms']:.1f} ms")
     if "jit" in doc:
         print(f"  numba per process: cold JIT {doc['jit']['jit_cold_s']:.1f} s, warm from cache {doc['jit']['jit_warm_s']:.2f} s")
-    print(f"  -> {RESULTS}")
+    print(f"  -> {path}")
     return 0
 
 

@@ -26,14 +26,17 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-OUT = ROOT / "bench" / "results" / "reliability.json"
+from bench.common import RESULTS, write_result  # noqa: E402
+
+OUT = RESULTS / "reliability.json"
 
 
 def _save(section: str, doc: dict) -> None:
     data = json.loads(OUT.read_text()) if OUT.exists() else {}
     data[section] = {**doc, "recorded": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    OUT.write_text(json.dumps(data, indent=1) + "\n")
+    for key in ("name", "date", "machine"):  # write_result's own, from the run before
+        data.pop(key, None)
+    write_result("reliability", data)
 
 
 # -- invariants ------------------------------------------------------------------------------------

@@ -23,6 +23,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench.common import write_result  # noqa: E402
 from core.arm import HOME  # noqa: E402  (where the simulated arm starts)
 from harness.e2e_helpers import Recorder  # noqa: E402
 from harness.procs import FAKE, free_port, plan_from_arm, ready_client, service, sim_arm  # noqa: E402
@@ -91,9 +92,7 @@ def main(argv=None) -> int:
     out["concurrent_plans"] = {f"{w}_workers": _throughput(tmp, factory, w) for w in (1, 2)}
     one, two = out["concurrent_plans"]["1_workers"], out["concurrent_plans"]["2_workers"]
     out["concurrent_plans"]["speedup_2_vs_1"] = two["plans_per_s"] / one["plans_per_s"]
-    res = ROOT / "bench" / "results"
-    res.mkdir(parents=True, exist_ok=True)
-    (res / "service.json").write_text(json.dumps(out, indent=2) + "\n")
+    write_result("service", out)
     s = out["stream"]
     print(f"planner {factory}")
     print(f"plan round trip: new {out['plan_round_trip_ms']['new_median']:.1f} ms, repeated "

@@ -6,21 +6,18 @@ Not a test: nothing here asserts on time.
 
 from __future__ import annotations
 
-import json
-import platform
 import statistics
 import time
-from pathlib import Path
 
 import numpy as np
 
+from bench.common import write_result
 from planner.parameterization import ParameterizationOptions, parameterize
 from planner.path_geometry import build_path
 from planner.robot_model import RobotModel
 from planner.setpoints import ArmState, follow, stop_from
 from planner.verification import verify
 
-OUT = Path(__file__).parent / "results" / "trajectory.json"
 REPEATS = 5
 
 
@@ -88,13 +85,11 @@ def main() -> None:
     rng = np.random.default_rng(0)
     parameterize(_random_path(rng, 3))  # warm caches (pinocchio payload models, imports)
     result = {
-        "machine": {"python": platform.python_version(), "processor": platform.processor() or platform.machine()},
         "repeats": REPEATS,
         "toppra_by_gridpoints": bench_gridpoints(rng),
         "pipeline_by_length": bench_lengths(rng),
     }
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    OUT.write_text(json.dumps(result, indent=2))
+    path = write_result("trajectory", result)
     print("TOPP-RA, one solve with torque constraints (median ms):")
     for r in result["toppra_by_gridpoints"]:
         print(f"  {r['gridpoints']:4d} gridpoints  {r['toppra_ms']:7.2f} ms")
@@ -105,7 +100,7 @@ def main() -> None:
             f" {r['parameterize_ms']:9.1f} {r['follow_ms']:10.1f} {r['ruckig_us_per_step']:7.1f} {r['verify_ms']:10.1f}"
             f" {r['setpoint_deviation_rad']:9.2e} {r['setpoint_tcp_deviation_m']:10.2e} {r['verified']}"
         )
-    print(f"wrote {OUT}")
+    print(f"wrote {path}")
 
 
 if __name__ == "__main__":

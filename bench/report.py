@@ -30,15 +30,14 @@ def _fmt(v) -> str:
 
 
 def _section(doc: dict, path: Path) -> list[str]:
-    import datetime as dt
-
     name = doc.get("name") or path.stem
-    date = doc.get("date") or dt.datetime.fromtimestamp(path.stat().st_mtime, dt.timezone.utc).isoformat(timespec="seconds")
-    m = doc.get("machine") or machine()
-    if not isinstance(m, dict) or "cpu" not in m:  # a bench that wrote its own description
-        m = machine()
-    out = [f"## {name}", "", f"Run {date} on {m.get('cpu', '?')} ({m.get('cores', '?')} cores, {m.get('memory', '')}); "
-           f"`bench/results/{path.name}`.", ""]
+    # every bench writes its date (common.write_result); the reliability bench's sections, each its own
+    recorded = [v["recorded"] for v in doc.values() if isinstance(v, dict) and v.get("recorded")]
+    date = doc.get("date") or (f"{max(recorded)} (latest section)" if recorded else "(date not recorded)")
+    m = doc.get("machine")
+    where = (f"{m.get('cpu', '?')} ({m.get('cores', '?')} cores, {m.get('memory', '')})" if isinstance(m, dict) and "cpu" in m
+             else "(machine not recorded)")
+    out = [f"## {name}", "", f"Run {date} on {where}; `bench/results/{path.name}`.", ""]
     if "summary_md" in doc:
         out += [doc["summary_md"], ""]
         return out
