@@ -17,7 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
-import httpx
+import httpx2
 import numpy as np
 import pytest
 
@@ -66,7 +66,7 @@ def artifacts() -> Path:
 class Rig:
     def __init__(self, url: str, client, recorder, tmp: Path, token: str):
         self.url, self.client, self.rec, self.tmp, self.token = url, client, recorder, tmp, token
-        self.http = httpx.Client(base_url=url, timeout=30, headers={"Content-Type": "application/json",
+        self.http = httpx2.Client(base_url=url, timeout=30, headers={"Content-Type": "application/json",
                                                                      "X-ADL-UI-Token": token})
         self.notes: list[str] = []
 

@@ -345,10 +345,10 @@ def test_closing_the_page_during_motion_stops_the_arm(browser_ctx, rig):
 
 
 def test_foreign_host_and_missing_token_refused_page_works_at_127_and_localhost(page, rig, artifacts):
-    import httpx
+    import httpx2
 
     # what a DNS-rebinding page would send: its own name as Host; and requests without the token
-    with httpx.Client(base_url=rig.url, timeout=30) as bare:
+    with httpx2.Client(base_url=rig.url, timeout=30) as bare:
         assert bare.get("/", headers={"Host": "evil.example"}).status_code == 403
         assert bare.post("/api/select", content='{"adl": "table_pick"}',
                          headers={"Host": "evil.example", "X-ADL-UI-Token": rig.token}).status_code == 403
