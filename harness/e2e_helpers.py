@@ -76,15 +76,18 @@ def stall_evidence(rec: Recorder, t_from: float, t_to: float, ev: dict | None = 
     """Measured evidence that this machine stalled in [t_from, t_to] (receive clock): the streamer's recorded
     cycle lateness (``max_lateness_ms`` of an aborted event, ``timing.lateness_max_ms``), a stall of a link
     the arm's states cross (``rec.links``, measured by the link itself), or a gap in the arm's state stream
-    by the arm's own clock (``t_mono``) or by its arrival here. None when there is none."""
+    by the arm's own clock (``t_mono``) or by its arrival here. None when there is none.
+
+    A gap is a stall when it is STALL_S long, or, for a heartbeat abort, when it explains the state age the
+    service measured: the service sees a gap plus up to a cycle of phase and a cycle of its own check, so
+    a gap two cycles shorter than that age explains it (a 41 ms age and a 39 ms gap seen here are one
+    stall, measured at two places)."""
     ev = ev or {}
     late = ev.get("max_lateness_ms", (ev.get("timing") or {}).get("lateness_max_ms"))
     if late is not None and late > STALL_S * 1e3:
         return f"streamer cycle {late} ms late"
-    # A link that stalled holds the arm's states back: the service sees that stall plus up to a cycle of
-    # phase and a cycle of its own check, so a link stall explains a state age two cycles longer.
     age_ms = ev.get("last_state_age_ms") if ev.get("reason") == "arm_heartbeat_lost" else None
-    need_s = (age_ms * 1e-3 if age_ms else STALL_S) - 2 * DT
+    need_s = min(STALL_S, age_ms * 1e-3 - 2 * DT) if age_ms else STALL_S
     for link in rec.links:
         g = link.longest_stall_s(t_from, t_to)
         if g >= need_s:
@@ -96,7 +99,7 @@ def stall_evidence(rec: Recorder, t_from: float, t_to: float, ev: dict | None = 
     recv = np.diff([r for r, _ in times])
     mono = np.diff([m for _, m in times if m is not None]) if all(m is not None for _, m in times) else np.zeros(1)
     gap = max(float(recv.max()), float(mono.max()) if len(mono) else 0.0)
-    return f"arm state gap {gap * 1e3:.0f} ms" if gap > STALL_S else None
+    return f"arm state gap {gap * 1e3:.0f} ms" if gap >= need_s else None
 
 
 STALL_ABORTS = ("arm_heartbeat_lost",)  # the only abort a stall of this machine causes; arm_fault is the product's

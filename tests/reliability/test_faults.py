@@ -16,8 +16,10 @@ import sys
 import threading
 import time
 
+import numpy as np
 import pytest
 
+from core.arm import DT
 from harness.e2e_helpers import Recorder, execute_until_done, retry_on_stall, stall_evidence
 from harness.procs import ROOT, _env, free_port, plan_from_arm, ready_client, service, sim_arm, terminate, wait_for
 from tests.reliability.helpers import CuttableProxy, arm_events
@@ -210,10 +212,32 @@ def test_network_interruption_between_service_and_arm_stops_and_recovers(tmp_pat
         proxy.close()
 
 
+class _Observed:
+    """What ``stall_evidence`` reads of a Recorder: arm states by receive time, and the links they cross."""
+
+    def __init__(self, gaps_s=(), links=()):
+        t = 1000.0 + np.concatenate([[0.0], np.cumsum([DT] * 20 + list(gaps_s) + [DT] * 20)])
+        self.lock, self.links, self.state_times = threading.Lock(), tuple(links), [(float(r), float(r)) for r in t]
+
+
+def _heartbeat_abort(age_ms):
+    return {"event": "aborted", "reason": "arm_heartbeat_lost", "last_state_age_ms": age_ms}
+
+
+def test_a_gap_is_a_stall_at_40_ms_or_when_it_explains_the_heartbeat_aborts_state_age():
+    """Retry evidence (``stall_evidence``): a 40 ms gap in the arm's states is a stall; a shorter one only
+    explains a heartbeat abort whose measured state age it is within two 4 ms cycles of."""
+    window = (999.0, 1002.0)
+    assert stall_evidence(_Observed([0.041]), *window) is not None
+    assert stall_evidence(_Observed([0.036]), *window) is None
+    assert stall_evidence(_Observed([0.036]), *window, _heartbeat_abort(41.4)) is not None
+    assert stall_evidence(_Observed([0.020]), *window, _heartbeat_abort(41.4)) is None
+    assert stall_evidence(_Observed([0.020]), *window, {"event": "aborted", "reason": "arm_fault"}) is None
+
+
 def test_the_cuttable_link_measures_its_own_stall_as_retry_evidence():
     """The link's lateness is retry evidence (``Recorder.links``), so it must see a stall that happened and
-    none before it: the link process is stopped (SIGSTOP) for 120 ms. A heartbeat abort whose state age the
-    stall explains (within two cycles) has evidence; one the stall does not explain has none from it."""
+    none where there was none: the link process is stopped (SIGSTOP) for 120 ms."""
     proxy = CuttableProxy(free_port(), free_port())
     try:
         time.sleep(0.2)
@@ -224,16 +248,10 @@ def test_the_cuttable_link_measures_its_own_stall_as_retry_evidence():
         t1 = time.monotonic()
         assert 0.115 <= proxy.longest_stall_s(t0, t1) < 1.0
         assert proxy.longest_stall_s(t0 - 3600, t0 - 3599) == 0.0
-
-        class Rec:  # a recorder that saw no arm state: the link is the only evidence
-            lock, state_times, links = threading.Lock(), [], (proxy,)
-
-        def abort(age_ms):
-            return {"event": "aborted", "reason": "arm_heartbeat_lost", "last_state_age_ms": age_ms}
-
-        assert stall_evidence(Rec, t0, t1, abort(41.4)).startswith("link stalled")
-        assert stall_evidence(Rec, t0, t1, abort(200.0)) is None
-        assert stall_evidence(Rec, t0 - 3600, t0 - 3599, abort(41.4)) is None
+        seen = _Observed(links=[proxy])  # its arm states show no gap: the link is the only evidence
+        assert stall_evidence(seen, t0, t1, _heartbeat_abort(41.4)).startswith("link stalled")
+        assert stall_evidence(seen, t0, t1).startswith("link stalled")
+        assert stall_evidence(seen, t0 - 3600, t0 - 3599, _heartbeat_abort(41.4)) is None
     finally:
         proxy.close()
 
