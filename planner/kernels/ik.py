@@ -17,7 +17,8 @@ import planner.kernels  # noqa: F401  (chooses the numba cache directory before 
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.typed import List
 
 from planner.robot_model import L1, L2, L3, L4, L5, L6, THETA2_OFFSET, THETA3_OFFSET
 
@@ -313,8 +314,7 @@ def enumerate_solutions(r, samples, fixed, pos_tol, rot_tol):
     empty_q, empty_b = np.empty((0, 6)), np.empty(0, np.int64)
     if not V.any():
         return ENUM_UNREACHABLE, empty_q, empty_b
-    bb, lo, hi = [0], [0.0], [0.0]  # typed by their first items, removed below
-    bb.pop(), lo.pop(), hi.pop()
+    bb, lo, hi = List.empty_list(types.int64), List.empty_list(types.float64), List.empty_list(types.float64)
     # 1. sign changes between reachable neighbours (the grid wraps around)
     for b in range(4):
         for i in range(n):
@@ -325,8 +325,7 @@ def enumerate_solutions(r, samples, fixed, pos_tol, rot_tol):
                 hi.append(-math.pi + i * step + step)
     # 2. near-double roots, then 3. both sides of each reach edge; each group's exact zeros after its brackets
     K, A, B, M = shoulder_distance_range(r)
-    edges = [0.0]
-    edges.pop()
+    edges = List.empty_list(types.float64)
     if M >= 1e-12:
         phi = math.atan2(B, A)
         for rad in (L2 + D, D - L2):
@@ -336,8 +335,7 @@ def enumerate_solutions(r, samples, fixed, pos_tol, rot_tol):
                 edges.append(phi + d)
                 edges.append(phi - d)
     for group in range(2):
-        exact_b, exact_x = [0], [0.0]
-        exact_b.pop(), exact_x.pop()
+        exact_b, exact_x = List.empty_list(types.int64), List.empty_list(types.float64)
         if group == 0:
             for b in range(4):
                 for i in range(n):
