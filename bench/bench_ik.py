@@ -28,6 +28,9 @@ def run(n: int = 5000, seed: int = 1) -> dict:
     Q = rng.uniform(ik.lower, ik.upper, size=(n, 6))
     Ts = [kin.flange(q) for q in Q]
     seeds = Q + rng.normal(0.0, 0.05, size=Q.shape)  # a nearby seed, as along a path
+    # each query kind once before its timing: a kernel loaded (or compiled) from the disk cache inside the
+    # timed loop would be counted as queries
+    ik.solve_all(Ts[0]), ik.solve_local(Ts[0], seeds[0]), ik.solve_nearest(Ts[0], seeds[0])
 
     t0 = time.perf_counter()
     found = sum(any(_same(s.q, q) for s in ik.solve_all(T).solutions) for q, T in zip(Q, Ts))
