@@ -116,6 +116,12 @@ def num(v, digits: int = 3) -> str:
     return f"{v:.{digits}g}" if abs(v) < 10 ** digits else f"{v:.0f}"
 
 
+def fixed(v: float, decimals: int = 1) -> str:
+    """A number with ``decimals`` decimals, as in a table of mm or degrees; never ``-0.0`` for a rounding
+    noise such as -1.7e-16 (rounded first, then the sign of zero dropped)."""
+    return f"{round(float(v), decimals) + 0.0:.{decimals}f}"
+
+
 def _cell(v) -> str:
     if isinstance(v, dict):
         return ", ".join(f"{k} {_cell(x)}" for k, x in v.items())

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from core.errors import InvalidInput
 
-from .cli import angles, command, esc, num, render_written
+from .cli import angles, command, esc, fixed, num, render_written
 
 TOOL_DOWN_RPY = (math.pi, 0.0, 0.0)  # the default goal orientation of `plan` and `ik`: the tool pointing down
 
@@ -18,8 +18,8 @@ def _pose_table(pose: dict, title: str):
     t = Table(title=title)
     for c in ("", "x", "y", "z", ""):
         t.add_column(esc(c), justify="right")
-    t.add_row(esc("position [mm]"), *(f"{v * 1000 + 0.0:.1f}" for v in pose["position"]), "")
-    t.add_row(esc("roll, pitch, yaw [deg]"), *(f"{math.degrees(v) + 0.0:.1f}" for v in pose["rpy"]), "fixed axes XYZ")
+    t.add_row(esc("position [mm]"), *(fixed(v * 1000) for v in pose["position"]), "")
+    t.add_row(esc("roll, pitch, yaw [deg]"), *(fixed(math.degrees(v)) for v in pose["rpy"]), "fixed axes XYZ")
     w, x, y, z = pose["quaternion_wxyz"]
     t.add_row("quaternion x, y, z; w", *(num(v, 4) for v in (x, y, z)), f"w {num(w, 4)}")
     return t
@@ -30,7 +30,7 @@ def render_fk(doc: dict, console) -> None:
 
 
 def _joint_row(q) -> list[str]:
-    return [f"{math.degrees(v) + 0.0:.1f}" for v in q]
+    return [fixed(math.degrees(v)) for v in q]
 
 
 def render_ik(doc: dict, console) -> None:

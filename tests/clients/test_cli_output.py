@@ -21,6 +21,7 @@ from clients.cli import WIDTH, main
 
 REPRS = ("'ok': True", "'ok': False", "np.float64", "array(", "{'", "':", "None,")
 SCIENTIFIC = re.compile(r"\d\.\d+e[-+]\d\d")
+NEGATIVE_ZERO = re.compile(r"(?<![\w.])-0(\.0+)?(?![\w.])")  # "-0.0": a rounding noise shown as a sign
 
 
 @pytest.fixture(autouse=True)
@@ -42,11 +43,18 @@ def as_json(capsys, *argv) -> dict:
     return json.loads(out[-1])
 
 
+def _one_decimal(v: float) -> str:
+    """As a person writes it: one decimal, and 0.0 (not -0.0) for what rounds to zero."""
+    text = f"{v:.1f}"
+    return "0.0" if text == "-0.0" else text
+
+
 def assert_readable(text: str, *units: str) -> None:
     assert text.strip(), "no output"
     for r in REPRS:
         assert r not in text, f"a Python repr {r!r} in:\n{text}"
     assert not SCIENTIFIC.search(text), f"scientific notation in:\n{text}"
+    assert not NEGATIVE_ZERO.search(text), f"a negative zero in:\n{text}"
     wide = [ln for ln in text.splitlines() if len(ln) > WIDTH]
     assert not wide, f"{len(wide)} lines wider than {WIDTH} columns, e.g. {wide[0]!r}"
     for u in units:
@@ -62,7 +70,7 @@ def test_fk_table_in_mm_and_degrees_matches_the_json(capsys):
     for v in doc["pose"]["position"]:
         assert f"{v * 1000:.1f}" in out
     for v in doc["pose"]["rpy"]:
-        assert f"{math.degrees(v) + 0.0:.1f}" in out
+        assert _one_decimal(math.degrees(v)) in out
     # the zero pose: no "-0.0" and no 3.6e-17
     code, out, _ = plain(capsys, "fk", "--joints", "0", "0", "0", "0", "0", "0")
     assert_readable(out, "[mm]")
@@ -80,7 +88,7 @@ def test_ik_all_lists_solutions_in_degrees_and_summarises_turn_equivalents(capsy
     assert len(rows) == len(doc["solutions"]), "turn-equivalents are summarised, not listed"
     assert f"{n_turns} turn-equivalents" in out
     for s in doc["solutions"]:
-        assert all(f"{math.degrees(v) + 0.0:.1f}" in out for v in s)
+        assert all(_one_decimal(math.degrees(v)) in out for v in s)
 
 
 def test_ik_defaults_the_orientation_like_plan(capsys):
