@@ -27,7 +27,6 @@ from bench.common import write_result
 from planner.collision import CollisionChecker
 
 
-
 def _rate(fn, n_items: int, seconds: float) -> float:
     fn()  # warm up
     t0 = time.perf_counter()

@@ -40,7 +40,6 @@ POSITION_TOL_M = 1e-5  # 0.01 mm
 ROTATION_TOL_RAD = math.radians(0.01)
 LOCAL_MAX_JUMP_RAD = 0.5  # solve_local: a joint landing this far from the seed is another solution
 NEWTON_ITERS = 12
-WIDE_JOINTS = (0, 3, 5)
 
 
 @dataclass(frozen=True)
@@ -162,22 +161,15 @@ class InverseKinematics:
     def solve_nearest(self, T_flange: np.ndarray, seed) -> np.ndarray | None:
         """The solution closest to ``seed`` in max-norm over joints (best turn per joint), exactly:
         all solutions are enumerated. None when the pose has no solution within limits."""
-        status, Q, _ = self._enumerate(np.ascontiguousarray(T_flange, dtype=float))
-        found, q = kernel.nearest_solution(Q, np.ascontiguousarray(seed, dtype=float), self.lower, self.upper)
-        return q if found else None
+        return self._nearest(self._enumerate(np.ascontiguousarray(T_flange, dtype=float))[1], seed)
 
     def nearest_of(self, solutions, seed) -> np.ndarray | None:
         """Of already enumerated ``solutions`` (IKSolution), the one ``solve_nearest`` picks for ``seed``."""
-        seed = np.asarray(seed, dtype=float)
-        best, best_d = None, math.inf
-        for s in solutions:
-            q = self.nearest_turns(s.q, seed)
-            if q is None:
-                continue
-            d = float(np.max(np.abs(q - seed)))
-            if d < best_d:
-                best, best_d = q, d
-        return best
+        return self._nearest(np.array([s.q for s in solutions], dtype=float).reshape(-1, 6), seed)
+
+    def _nearest(self, Q: np.ndarray, seed) -> np.ndarray | None:
+        found, q = kernel.nearest_solution(Q, np.ascontiguousarray(seed, dtype=float), self.lower, self.upper)
+        return q if found else None
 
     def nearest_turns(self, q: np.ndarray, seed: np.ndarray) -> np.ndarray | None:
         """q shifted by 2pi per joint to lie nearest the seed within limits (None if impossible)."""

@@ -17,24 +17,27 @@ LIM = RobotModel.default().limits.arrays()
 
 
 @pytest.fixture(scope="module")
-def chains():
-    """The Cartesian segments' waypoints (IK chains) of two ADLs: straight approaches and lifts, a door's
-    arcs, and a drawn rectangle's four lines, by label."""
+def plans():
+    """pen_draw and door_open at seed 1, each planned once for the module."""
     planner = Planner()
-    out = {}
-    for adl in ("pen_draw", "door_open"):
-        res = planner.plan({"adl": adl, "seed": 1})
+    out = {adl: planner.plan({"adl": adl, "seed": 1}) for adl in ("pen_draw", "door_open")}
+    for res in out.values():
         assert res.ok, res.error
-        out.update({s.goal.label: s.path.waypoints for s in res.segments if s.path.kind == "cartesian"})
+    return out
+
+
+@pytest.fixture(scope="module")
+def chains(plans):
+    """The Cartesian segments' waypoints (IK chains) of the two ADLs: straight approaches and lifts, a door's
+    arcs, and a drawn rectangle's four lines, by label."""
+    out = {s.goal.label: s.path.waypoints for res in plans.values() for s in res.segments if s.path.kind == "cartesian"}
     assert sum("rectangle" in k for k in out) == 4 and len(out) >= 9
     return out
 
 
 @pytest.fixture(scope="module")
-def pen_plan():
-    res = Planner().plan({"adl": "pen_draw", "seed": 1})
-    assert res.ok, res.error
-    return res
+def pen_plan(plans):
+    return plans["pen_draw"]
 
 
 def _polyline_distance(P, W):

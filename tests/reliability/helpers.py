@@ -47,7 +47,7 @@ class CuttableProxy:
 
     @property
     def accepted(self) -> int:
-        return self._ask("stalls", 0, 0)["accepted"]
+        return self._ask("accepted")["accepted"]
 
     def longest_stall_s(self, t_from: float, t_to: float) -> float:
         """The longest time the link's loop was not running, among stalls overlapping [t_from, t_to]."""

@@ -10,8 +10,8 @@ last one is a stall of this machine, kept as (end, length) for the tests' retry 
 
 Commands, one per line on stdin, each answered by one JSON line on stdout:
 ``ready`` -> {"port"}; ``cut`` -> {"t"} (every connection dropped, new ones refused);
-``restore`` -> {}; ``stalls T_FROM T_TO`` -> {"longest_s", "accepted"} (monotonic clock, which
-is the same in every process). End of stdin (the test ended or died) closes everything.
+``restore`` -> {}; ``accepted`` -> {"accepted"} (connections forwarded so far); ``stalls T_FROM
+T_TO`` -> {"longest_s"} (monotonic clock, which is the same in every process). End of stdin (the test ended or died) closes everything.
 """
 
 from __future__ import annotations
@@ -108,7 +108,9 @@ class Link:
         elif cmd == "stalls":
             t_from, t_to = float(args[0]), float(args[1])
             overlapping = [g for end, g in self.stalls if end >= t_from and end - g <= t_to]
-            out = {"longest_s": max(overlapping, default=0.0), "accepted": self.accepted}
+            out = {"longest_s": max(overlapping, default=0.0)}
+        elif cmd == "accepted":
+            out = {"accepted": self.accepted}
         sys.stdout.write(json.dumps(out) + "\n")
         sys.stdout.flush()
 
